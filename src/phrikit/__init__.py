@@ -1,0 +1,86 @@
+"""phrikit: physical human-robot interaction control.
+
+The dual-loop controller of Chen et al. (2025): an admittance outer loop
+that reshapes the reference from the human's force, and ARINNSE, a neural
+adaptive RISE inner loop, with the paper's baselines and a float64 JAX
+simulator. See ``docs/design.md`` for the map of the package.
+
+Importing phrikit switches JAX to float64 (``jax_enable_x64``): the paper's
+chattering-limited metrics and the energy tests need it, and JAX reads the
+flag once, before the first array is made.
+"""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+from phrikit.analysis.metrics import performance_indices  # noqa: E402
+from phrikit.controllers import ARINNSE, RISE, SMC, PDGravity, RBFNetwork  # noqa: E402
+from phrikit.errors import (  # noqa: E402
+    DivergenceError,
+    ParameterError,
+    PhrikitError,
+    ReferenceSingularityError,
+    SimulationError,
+)
+from phrikit.interaction import (  # noqa: E402
+    CartesianAdmittance,
+    ConstantPulse,
+    HalfSinePulse,
+    Interaction,
+    JointAdmittance,
+    JointReference,
+)
+from phrikit.robots import Robot, TwoLinkArm  # noqa: E402
+from phrikit.simulation import (  # noqa: E402
+    BatchResult,
+    SimulationResult,
+    SimulationWarning,
+    simulate,
+    simulate_batch,
+)
+from phrikit.trajectories import (  # noqa: E402
+    Constant,
+    FunctionSignal,
+    Polynomial,
+    Sinusoid,
+    minimum_jerk,
+    paper_hri_path,
+    paper_tracking_trajectory,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ARINNSE",
+    "RISE",
+    "SMC",
+    "BatchResult",
+    "CartesianAdmittance",
+    "Constant",
+    "ConstantPulse",
+    "DivergenceError",
+    "FunctionSignal",
+    "HalfSinePulse",
+    "Interaction",
+    "JointAdmittance",
+    "JointReference",
+    "PDGravity",
+    "ParameterError",
+    "PhrikitError",
+    "Polynomial",
+    "RBFNetwork",
+    "ReferenceSingularityError",
+    "Robot",
+    "SimulationError",
+    "SimulationResult",
+    "SimulationWarning",
+    "Sinusoid",
+    "TwoLinkArm",
+    "minimum_jerk",
+    "paper_hri_path",
+    "paper_tracking_trajectory",
+    "performance_indices",
+    "simulate",
+    "simulate_batch",
+]

@@ -1,0 +1,99 @@
+"""Input checks shared by every parameter dataclass.
+
+Checks run on concrete values only: when JAX rebuilds a module from traced
+leaves (inside ``jit`` or ``vmap``) there is nothing to check, and the value
+was checked when the user built it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from phrikit.errors import ParameterError
+
+
+def is_traced(value: Any) -> bool:
+    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(value))
+
+
+def _concrete(field: str, value: Any) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterError(field, value, "a real number or array of real numbers") from None
+    if not np.all(np.isfinite(arr)):
+        raise ParameterError(field, value, "finite numbers (no NaN or inf)")
+    return arr
+
+
+def scalar(field: str, value: Any, *, positive: bool = False, nonnegative: bool = False):
+    """Return ``value`` as a float64 JAX scalar after checking its range."""
+    if is_traced(value):
+        return value
+    arr = _concrete(field, value)
+    if arr.shape != ():
+        raise ParameterError(field, value, "a scalar")
+    if positive and not arr > 0:
+        raise ParameterError(field, value, "a number > 0")
+    if nonnegative and not arr >= 0:
+        raise ParameterError(field, value, "a number >= 0")
+    return jnp.asarray(arr, dtype=jnp.float64)
+
+
+def vector(
+    field: str,
+    value: Any,
+    n: int | None = None,
+    *,
+    positive: bool = False,
+    nonnegative: bool = False,
+):
+    """Return ``value`` as a float64 vector of length ``n``; a scalar is broadcast."""
+    if is_traced(value):
+        return value
+    arr = _concrete(field, value)
+    if arr.ndim == 0 and n is not None:
+        arr = np.full(n, float(arr))
+    if arr.ndim != 1 or (n is not None and arr.shape[0] != n):
+        want = f"a vector of length {n}" if n is not None else "a 1-D vector"
+        raise ParameterError(field, value, f"{want} (got shape {arr.shape})")
+    if positive and not np.all(arr > 0):
+        raise ParameterError(field, value, "all entries > 0")
+    if nonnegative and not np.all(arr >= 0):
+        raise ParameterError(field, value, "all entries >= 0")
+    return jnp.asarray(arr, dtype=jnp.float64)
+
+
+def spd_matrix(field: str, value: Any, n: int, *, semidefinite: bool = False):
+    """Return a symmetric positive (semi)definite ``n x n`` matrix.
+
+    A scalar or a vector is read as a diagonal, which is how the paper states
+    its gain and admittance matrices (``diag(10, 10)``).
+    """
+    if is_traced(value):
+        return value
+    arr = _concrete(field, value)
+    if arr.ndim == 0:
+        arr = np.eye(n) * float(arr)
+    elif arr.ndim == 1 and arr.shape[0] == n:
+        arr = np.diag(arr)
+    if arr.shape != (n, n):
+        raise ParameterError(field, value, f"a scalar, a length-{n} diagonal or an {n}x{n} matrix")
+    if not np.allclose(arr, arr.T, rtol=1e-12, atol=1e-12):
+        raise ParameterError(field, value, "a symmetric matrix")
+    eig_min = float(np.linalg.eigvalsh(arr).min())
+    if semidefinite and eig_min < -1e-12:
+        raise ParameterError(field, value, "a positive semidefinite matrix (eigenvalues >= 0)")
+    if not semidefinite and eig_min <= 0:
+        raise ParameterError(field, value, "a positive definite matrix (eigenvalues > 0)")
+    return jnp.asarray(arr, dtype=jnp.float64)
+
+
+def choice(field: str, value: Any, allowed: tuple) -> Any:
+    if value not in allowed:
+        raise ParameterError(field, value, "one of " + ", ".join(repr(a) for a in allowed))
+    return value

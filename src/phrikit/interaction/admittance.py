@@ -1,0 +1,219 @@
+"""The outer loop: reference generators, with or without admittance.
+
+Cartesian admittance, SPEC section 3 (the paper's (1) with its sign fixed):
+
+    Md (xddot_r - xddot_d) + Cd (xdot_r - xdot_d) + Gd (x_r - x_d) = F_h - F_d
+
+integrated as the deviation ``dx = x_r - x_d`` and its rate, so the reference
+returns exactly to ``x_d`` when the push ends. Joint references follow from
+closed-form inverse kinematics on the elbow branch of the initial
+configuration and from SPEC (4):
+
+    qdot_r  = J^+(q_r) xdot_r
+    qddot_r = J^+(q_r) (xddot_r - Jdot(q_r, qdot_r) qdot_r)
+
+Positions come from inverse kinematics, not from integrating ``qdot_r``, so
+``Psi(q_r) = x_r`` holds to rounding and cannot drift. The joint-space
+variant applies the same law to ``q`` with the human's joint torque
+``J(q)^T F_h``. The inner loop never sees ``Md, Cd, Gd``.
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from phrikit import _validation as v
+from phrikit.errors import ParameterError
+from phrikit.robots.base import Robot
+from phrikit.trajectories.signals import Signal
+
+__all__ = [
+    "CartesianAdmittance",
+    "JointAdmittance",
+    "JointReference",
+    "Reference",
+    "ReferenceGenerator",
+]
+
+
+class Reference(NamedTuple):
+    """What the outer loop hands the inner loop at one instant (rad, rad/s, rad/s^2, m)."""
+
+    q_r: jax.Array
+    qdot_r: jax.Array
+    qddot_r: jax.Array
+    q_d: jax.Array
+    x_r: jax.Array
+    x_d: jax.Array
+
+
+class ReferenceGenerator(eqx.Module):
+    """Interface of an outer loop with explicit state.
+
+    ``init`` builds the state from the initial configuration;
+    ``__call__`` returns ``(reference, state_derivative, margin)`` where
+    ``margin <= 0`` flags an unreachable or singular reference.
+    """
+
+    @abc.abstractmethod
+    def init(self, t0, q0, robot: Robot):
+        """Outer-loop state at ``t0`` for the arm starting at ``q0``."""
+
+    @abc.abstractmethod
+    def __call__(self, t, state, robot: Robot, human_force):
+        """Reference at ``t`` given the measured human force ``human_force`` (N)."""
+
+    def check(self, robot: Robot) -> None:
+        """Raise :class:`ParameterError` if this generator does not fit ``robot``."""
+
+
+class JointReference(ReferenceGenerator):
+    """No admittance: ``q_r = q_d`` (SPEC section 7, test 1).
+
+    Parameters
+    ----------
+    trajectory : Signal
+        Desired joint trajectory ``q_d(t)``, rad.
+    """
+
+    trajectory: Signal
+
+    def __check_init__(self):
+        if not isinstance(self.trajectory, Signal):
+            raise ParameterError("trajectory", self.trajectory, "a phrikit Signal")
+
+    def check(self, robot):
+        _check_dim("trajectory", self.trajectory, robot.n_joints)
+
+    def init(self, t0, q0, robot):
+        return ()
+
+    def __call__(self, t, state, robot, human_force):
+        q_d, qd_d, qdd_d = self.trajectory.derivatives(t)
+        x_d = robot.forward_kinematics(q_d)
+        return Reference(q_d, qd_d, qdd_d, q_d, x_d, x_d), (), jnp.ones(())
+
+
+class JointAdmittance(ReferenceGenerator):
+    """Joint-space admittance, the paper's (1) read literally.
+
+    ``Md (qddot_r - qddot_d) + Cd (qdot_r - qdot_d) + Gd (q_r - q_d) = J(q)^T F_h - tau_d``
+
+    Parameters
+    ----------
+    trajectory : Signal
+        Desired joint trajectory ``q_d(t)``, rad.
+    Md, Cd, Gd : array_like
+        Virtual inertia (kg m^2), damping (N m s/rad) and stiffness (N m/rad);
+        scalar, diagonal or full matrix. ``Md`` positive definite, ``Cd`` and
+        ``Gd`` positive semidefinite.
+    desired_torque : array_like
+        ``tau_d``, N m (default 0).
+    """
+
+    trajectory: Signal
+    Md: jax.Array
+    Cd: jax.Array
+    Gd: jax.Array
+    desired_torque: jax.Array
+    Md_inv: jax.Array
+
+    def __init__(self, trajectory: Signal, Md, Cd, Gd, desired_torque=0.0):
+        if not isinstance(trajectory, Signal):
+            raise ParameterError("trajectory", trajectory, "a phrikit Signal")
+        n = trajectory.dim
+        self.trajectory = trajectory
+        self.Md = v.spd_matrix("Md", Md, n)
+        self.Cd = v.spd_matrix("Cd", Cd, n, semidefinite=True)
+        self.Gd = v.spd_matrix("Gd", Gd, n, semidefinite=True)
+        self.desired_torque = v.vector("desired_torque", desired_torque, n)
+        # Kept beside Md so the hot loop multiplies instead of solving.
+        self.Md_inv = jnp.linalg.inv(self.Md)
+
+    def check(self, robot):
+        _check_dim("trajectory", self.trajectory, robot.n_joints)
+
+    def init(self, t0, q0, robot):
+        n = robot.n_joints
+        return (jnp.zeros(n), jnp.zeros(n))
+
+    def __call__(self, t, state, robot, human_force):
+        dq, dqdot = state
+        q_d, qd_d, qdd_d = self.trajectory.derivatives(t)
+        q_r = q_d + dq
+        tau_h = robot.jacobian(q_r).T @ human_force
+        dqddot = self.Md_inv @ (tau_h - self.desired_torque - self.Cd @ dqdot - self.Gd @ dq)
+        ref = Reference(
+            q_r, qd_d + dqdot, qdd_d + dqddot, q_d, robot.forward_kinematics(q_r),
+            robot.forward_kinematics(q_d),
+        )
+        return ref, (dqdot, dqddot), jnp.ones(())
+
+
+class CartesianAdmittance(ReferenceGenerator):
+    """Cartesian admittance plus inverse kinematics (SPEC (1) and (4)).
+
+    Parameters
+    ----------
+    path : Signal
+        Desired end-effector path ``x_d(t)``, m.
+    Md, Cd, Gd : array_like
+        Virtual mass (kg), damping (N s/m) and stiffness (N/m); scalar,
+        diagonal or full matrix (paper: ``diag(10, 10), diag(10, 10), diag(1, 1)``).
+    desired_force : array_like
+        ``F_d``, N (default 0: free guidance).
+
+    Notes
+    -----
+    Initial state: ``x_r(0) = x_d(0)``, ``xdot_r(0) = xdot_d(0)`` (SPEC 8;
+    the paper's path starts at rest so this is its ``xdot_r(0) = 0``). The
+    elbow branch is the one of ``q(0)``.
+    """
+
+    path: Signal
+    Md: jax.Array
+    Cd: jax.Array
+    Gd: jax.Array
+    desired_force: jax.Array
+    Md_inv: jax.Array
+
+    def __init__(self, path: Signal, Md, Cd, Gd, desired_force=0.0):
+        if not isinstance(path, Signal):
+            raise ParameterError("path", path, "a phrikit Signal")
+        m = path.dim
+        self.path = path
+        self.Md = v.spd_matrix("Md", Md, m)
+        self.Cd = v.spd_matrix("Cd", Cd, m, semidefinite=True)
+        self.Gd = v.spd_matrix("Gd", Gd, m, semidefinite=True)
+        self.desired_force = v.vector("desired_force", desired_force, m)
+        self.Md_inv = jnp.linalg.inv(self.Md)
+
+    def check(self, robot):
+        _check_dim("path", self.path, robot.task_dim)
+
+    def init(self, t0, q0, robot):
+        m = robot.task_dim
+        return (jnp.zeros(m), jnp.zeros(m), robot.branch_of(q0))
+
+    def __call__(self, t, state, robot, human_force):
+        dx, dxdot, branch = state
+        x_d, xd_d, xdd_d = self.path.derivatives(t)
+        dxddot = self.Md_inv @ (human_force - self.desired_force - self.Cd @ dxdot - self.Gd @ dx)
+        x_r, xd_r, xdd_r = x_d + dx, xd_d + dxdot, xdd_d + dxddot
+        q_r, margin = robot.inverse_kinematics(x_r, branch)
+        qd_r = robot.solve_jacobian(q_r, xd_r)
+        qdd_r = robot.solve_jacobian(q_r, xdd_r - robot.jacobian_dot(q_r, qd_r) @ qd_r)
+        q_d, _ = robot.inverse_kinematics(x_d, branch)
+        ref = Reference(q_r, qd_r, qdd_r, q_d, x_r, x_d)
+        return ref, (dxdot, dxddot, jnp.zeros_like(branch)), margin
+
+
+def _check_dim(field: str, signal: Signal, n: int) -> None:
+    if signal.dim != n:
+        raise ParameterError(field, f"<{type(signal).__name__} of dim {signal.dim}>", f"dimension {n}")
+

@@ -1,0 +1,108 @@
+"""Human force profiles and joint disturbances (SPEC sections 2 and 8).
+
+Sign convention (SPEC section 2): ``F_h`` is the force of the human on the
+end-effector, N. The plant (3) sees ``tau_f = J^T F_r`` with ``F_r = -F_h``
+the force the robot exerts on the human, so a push adds ``J^T F_h`` to the
+joint torques. The disturbance ``f_d(t)`` (N m) enters (3) on the left-hand
+side: ``M qddot + C qdot + G + f_d = tau - tau_f``.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from phrikit import _validation as v
+from phrikit.errors import ParameterError
+from phrikit.trajectories.signals import Signal
+
+__all__ = ["ConstantPulse", "HalfSinePulse", "Interaction"]
+
+
+class _Window(Signal):
+    """Shared fields of force profiles active on ``[t_start, t_end)``."""
+
+    amplitude: jax.Array
+    t_start: jax.Array
+    t_end: jax.Array
+
+    def __init__(self, amplitude, t_start: float, t_end: float):
+        self.amplitude = v.vector("amplitude", amplitude)
+        self.t_start = v.scalar("t_start", t_start, nonnegative=True)
+        self.t_end = v.scalar("t_end", t_end)
+        if not v.is_traced(t_end) and not float(self.t_end) > float(self.t_start):
+            raise ParameterError("t_end", t_end, f"a time > t_start = {float(self.t_start)} s")
+
+    @property
+    def dim(self) -> int:
+        return self.amplitude.shape[-1]
+
+    def _active(self, t):
+        return (t >= self.t_start) & (t < self.t_end)
+
+
+class ConstantPulse(_Window):
+    """``F(t) = amplitude`` on ``[t_start, t_end)``, zero elsewhere (N)."""
+
+    def value(self, t):
+        return jnp.where(self._active(t), self.amplitude, 0.0)
+
+    def derivatives(self, t):
+        zero = jnp.zeros_like(self.amplitude)
+        return self.value(t), zero, zero
+
+
+class HalfSinePulse(_Window):
+    """``F(t) = amplitude sin(pi (t - t_start) / (t_end - t_start))`` on the window (N).
+
+    Continuous at both edges, which keeps RK4 at its order; the SPEC's
+    Section 4.2 push is ``HalfSinePulse([0.05, 0], 10, 15)``.
+    """
+
+    def value(self, t):
+        return self.derivatives(t)[0]
+
+    def derivatives(self, t):
+        w = jnp.pi / (self.t_end - self.t_start)
+        arg = w * (t - self.t_start)
+        on = self._active(t)
+        a = self.amplitude
+        return (
+            jnp.where(on, a * jnp.sin(arg), 0.0),
+            jnp.where(on, a * w * jnp.cos(arg), 0.0),
+            jnp.where(on, -a * w**2 * jnp.sin(arg), 0.0),
+        )
+
+
+class Interaction(eqx.Module):
+    """What acts on the robot besides its actuators.
+
+    Parameters
+    ----------
+    disturbance : Signal, optional
+        Joint disturbance ``f_d(t)`` (N m), shape ``(n_joints,)``; default none.
+    human_force : Signal, optional
+        Human force on the end-effector ``F_h(t)`` (N), shape ``(task_dim,)``;
+        default none.
+    """
+
+    disturbance: Signal | None = None
+    human_force: Signal | None = None
+
+    def __check_init__(self):
+        for name in ("disturbance", "human_force"):
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, Signal):
+                raise ParameterError(name, value, "a phrikit Signal (e.g. Sinusoid, HalfSinePulse) or None")
+
+    def joint_disturbance(self, t, n: int):
+        if self.disturbance is None:
+            return jnp.zeros(n)
+        return self.disturbance.value(t)
+
+    def force(self, t, m: int):
+        if self.human_force is None:
+            return jnp.zeros(m)
+        return self.human_force.value(t)
+

@@ -1,0 +1,156 @@
+"""Result objects: time series as NumPy arrays, metrics, plots, save and load."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from phrikit.analysis import metrics as _metrics
+from phrikit.errors import ParameterError
+
+__all__ = ["BatchResult", "SimulationResult"]
+
+#: Recorded channels and their units, in the order of :class:`~phrikit.simulation.system.Sample`.
+CHANNELS: dict[str, str] = {
+    "q": "rad",
+    "qdot": "rad/s",
+    "q_r": "rad",
+    "qdot_r": "rad/s",
+    "qddot_r": "rad/s^2",
+    "q_d": "rad",
+    "x": "m",
+    "x_r": "m",
+    "x_d": "m",
+    "U": "N m",
+    "tau": "N m",
+    "F_h": "N",
+    "W_hat_norm": "1",
+    "beta": "N m",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class SimulationResult:
+    """One run's time series, cut at the last valid sample if the run stopped early.
+
+    Attributes
+    ----------
+    t : (T,) time, s
+    q, qdot, q_r, qdot_r, qddot_r, q_d : (T, n) joint signals (rad, rad/s, rad/s^2)
+    x, x_r, x_d : (T, m) end-effector position, its reference and the desired path, m
+    U : (T, n) controller output ``U = tau - tau_f``, N m
+    tau : (T, n) actuator torque, N m
+    F_h : (T, m) human force on the end-effector, N
+    W_hat_norm : (T,) Frobenius norm of the network weights (0 without a network)
+    beta : (T,) robust gain, N m
+    status : "completed", "diverged" or "singular_reference"
+    message : human-readable account of how the run ended
+    info : metadata (controller, dt, t_final, ...)
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    qdot: np.ndarray
+    q_r: np.ndarray
+    qdot_r: np.ndarray
+    qddot_r: np.ndarray
+    q_d: np.ndarray
+    x: np.ndarray
+    x_r: np.ndarray
+    x_d: np.ndarray
+    U: np.ndarray
+    tau: np.ndarray
+    F_h: np.ndarray
+    W_hat_norm: np.ndarray
+    beta: np.ndarray
+    status: str = "completed"
+    message: str = ""
+    info: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    @property
+    def completed(self) -> bool:
+        return self.status == "completed"
+
+    @property
+    def error(self) -> np.ndarray:
+        """Tracking error ``e = q - q_r``, rad (the paper's (11))."""
+        return self.q - self.q_r
+
+    def metrics(self, window: float = 2.0) -> dict[str, dict[str, float]]:
+        """SPEC section 6 indices per joint; see :func:`phrikit.analysis.performance_indices`."""
+        return _metrics.performance_indices(self, window)
+
+    def plot(self, kind: str = "overview", ax=None):
+        """Plot the run; see :func:`phrikit.analysis.plots.plot_result` for ``kind``."""
+        from phrikit.analysis.plots import plot_result
+
+        return plot_result(self, kind=kind, ax=ax)
+
+    def save(self, path: str | Path) -> Path:
+        """Write the result to a ``.npz`` file (arrays plus JSON metadata)."""
+        path = Path(path)
+        arrays = {name: getattr(self, name) for name in ("t", *CHANNELS)}
+        meta = {"status": self.status, "message": self.message, "info": self.info}
+        np.savez_compressed(path, **arrays, _meta=np.array(json.dumps(meta)))
+        return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
+
+    @classmethod
+    def load(cls, path: str | Path) -> SimulationResult:
+        """Read a result written by :meth:`save`."""
+        path = Path(path)
+        if not path.exists():
+            raise ParameterError("path", str(path), "an existing .npz file written by SimulationResult.save")
+        with np.load(path, allow_pickle=False) as data:
+            missing = [k for k in ("t", *CHANNELS, "_meta") if k not in data]
+            if missing:
+                raise ParameterError("path", str(path), f"a phrikit result file (missing {missing})")
+            arrays = {k: data[k] for k in ("t", *CHANNELS)}
+            meta = json.loads(str(data["_meta"]))
+        return cls(**arrays, status=meta["status"], message=meta["message"], info=meta["info"])
+
+
+@dataclasses.dataclass(frozen=True)
+class BatchResult:
+    """Many runs of one problem: decimated series, online metrics, final states.
+
+    Attributes
+    ----------
+    t : (T,) saved sample times, s (shared by all runs)
+    series : dict of (B, T, ...) arrays, the channels of :data:`CHANNELS`
+    status : (B,) status string per run
+    metrics : dict of (B, n) arrays ``E2a_e, Ema, E2a_U, max_e, max_U``
+        from full-resolution online accumulators (NaN for runs that stopped)
+    final_q, final_qdot : (B, n) state at the final time (last valid state for stopped runs)
+    messages : (B,) how each run ended
+    """
+
+    t: np.ndarray
+    series: dict[str, np.ndarray]
+    status: np.ndarray
+    metrics: dict[str, np.ndarray]
+    final_q: np.ndarray
+    final_qdot: np.ndarray
+    messages: tuple[str, ...]
+    info: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return self.status.shape[0]
+
+    @property
+    def n_completed(self) -> int:
+        return int(np.sum(self.status == "completed"))
+
+    def run(self, i: int) -> SimulationResult:
+        """Run ``i`` as a :class:`SimulationResult` on the saved grid, cut if it stopped."""
+        if not -len(self) <= i < len(self):
+            raise ParameterError("i", i, f"an index in [0, {len(self)})")
+        keep = int(self.info["n_valid"][i])
+        arrays = {k: v[i, :keep] for k, v in self.series.items()}
+        return SimulationResult(
+            t=self.t[:keep], **arrays, status=str(self.status[i]), message=self.messages[i],
+            info={k: val for k, val in self.info.items() if k != "n_valid"},
+        )

@@ -1,0 +1,372 @@
+"""The entry points: :func:`simulate` (one run) and :func:`simulate_batch` (many runs).
+
+Both compile the same pure-JAX core (:func:`phrikit.simulation.integrate.run`)
+with ``jit``; the batch adds ``vmap``. Inputs are checked here, once, in
+Python, so the compiled code never sees a bad value.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+from typing import Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from phrikit import _validation as v
+from phrikit.controllers.base import Controller
+from phrikit.errors import (
+    DivergenceError,
+    ParameterError,
+    ReferenceSingularityError,
+)
+from phrikit.interaction.admittance import ReferenceGenerator
+from phrikit.interaction.forces import Interaction
+from phrikit.robots.base import Robot
+from phrikit.simulation import integrate
+from phrikit.simulation.result import CHANNELS, BatchResult, SimulationResult
+from phrikit.simulation.system import ClosedLoop
+
+__all__ = ["SimulationWarning", "simulate", "simulate_batch"]
+
+OnFailure = Literal["raise", "warn", "ignore"]
+
+
+class SimulationWarning(RuntimeWarning):
+    """Issued when a run stops early and ``on_failure="warn"``."""
+
+
+def simulate(
+    robot: Robot,
+    controller: Controller,
+    reference: ReferenceGenerator,
+    *,
+    q0,
+    qdot0=None,
+    t_final: float,
+    dt: float = 1e-3,
+    interaction: Interaction | None = None,
+    t0: float = 0.0,
+    save_every: int = 1,
+    metrics_window: float = 2.0,
+    on_failure: OnFailure = "raise",
+    unroll: int = 1,
+) -> SimulationResult:
+    """Simulate the closed loop with fixed-step RK4 over all states together.
+
+    Parameters
+    ----------
+    robot : Robot
+        The simulated plant.
+    controller : Controller
+        Inner loop (ARINNSE, RISE, SMC, PDGravity or your own).
+    reference : ReferenceGenerator
+        Outer loop: ``JointReference`` (``q_r = q_d``), ``JointAdmittance`` or
+        ``CartesianAdmittance``.
+    q0, qdot0 : array_like, shape (n,)
+        Initial joint positions (rad) and velocities (rad/s, default 0).
+    t_final : float
+        Final time, s; must be a whole number of steps ``dt``.
+    dt : float
+        Step, s (default 1e-3).
+    interaction : Interaction, optional
+        Joint disturbance and human force (default: none).
+    t0 : float
+        Initial time, s.
+    save_every : int
+        Record every ``save_every``-th step (must divide the step count).
+    metrics_window : float
+        Length of the final window of ``Ema`` (s) for the online metrics.
+    on_failure : {"raise", "warn", "ignore"}
+        What a run that stops early does: raise :class:`DivergenceError` or
+        :class:`ReferenceSingularityError` (the cut result is on ``.result``),
+        warn and return the cut result, or return it silently.
+    unroll : int
+        Loop unrolling of the scan (speed only; results are identical).
+
+    Returns
+    -------
+    SimulationResult
+    """
+    system, q0, qdot0, grid = _prepare(
+        robot, controller, reference, interaction, q0, qdot0, t_final, dt, t0, save_every,
+        metrics_window, on_failure, unroll, batch=False,
+    )
+    out = _run_single(system, q0, qdot0, *grid, unroll)
+    out = jax.device_get(out)
+    names = _leaf_names(system, q0, qdot0, grid[0])
+    result = _assemble(out, None, grid, names, _info(system, grid))
+    if not result.completed:
+        _report(result, on_failure)
+    return result
+
+
+def simulate_batch(
+    robot: Robot | Sequence[Robot],
+    controller: Controller | Sequence[Controller],
+    reference: ReferenceGenerator | Sequence[ReferenceGenerator],
+    *,
+    q0,
+    qdot0=None,
+    t_final: float,
+    dt: float = 1e-3,
+    interaction: Interaction | Sequence[Interaction] | None = None,
+    t0: float = 0.0,
+    save_every: int | None = None,
+    metrics_window: float = 2.0,
+    unroll: int = 1,
+) -> BatchResult:
+    """Simulate ``B`` runs in one vectorised call (``jax.vmap`` of :func:`simulate`'s core).
+
+    ``q0`` (and ``qdot0``) have shape ``(B, n)``. Each of ``robot``,
+    ``controller``, ``reference`` and ``interaction`` is either one object
+    shared by all runs or a sequence of ``B`` objects of the same kind (say,
+    perturbed gains), stacked into one batched pytree. Runs that stop early
+    do not stop the batch: their status says why.
+
+    ``save_every`` defaults to the number of steps in 0.1 s, so memory stays
+    ``O(B t_final / 0.1)``; the metrics are accumulated at full resolution.
+    """
+    q0 = np.asarray(q0, dtype=float)
+    if q0.ndim != 2:
+        raise ParameterError("q0", f"<array of shape {q0.shape}>", "an array of shape (B, n_joints)")
+    B = q0.shape[0]
+    robot, ax_r = _stack("robot", robot, B)
+    controller, ax_c = _stack("controller", controller, B)
+    reference, ax_g = _stack("reference", reference, B)
+    interaction, ax_i = _stack("interaction", interaction, B)
+    if save_every is None:
+        save_every = _default_save_every(t_final, dt)
+    single = [_first(x, a) for x, a in ((robot, ax_r), (controller, ax_c), (reference, ax_g))]
+    inter0 = _first(interaction, ax_i) if interaction is not None else None
+    n = single[0].n_joints if isinstance(single[0], Robot) else None
+    qdot0 = np.zeros_like(q0) if qdot0 is None else np.asarray(qdot0, dtype=float)
+    if qdot0.shape != q0.shape:
+        raise ParameterError("qdot0", f"<array of shape {qdot0.shape}>", f"shape {q0.shape} like q0")
+    # Validate once on the first run's objects; stacking already forced equal structure.
+    system0, _, _, grid = _prepare(
+        *single, inter0, q0[0] if B else np.zeros(n or 0), qdot0[0] if B else None, t_final, dt,
+        t0, save_every, metrics_window, "ignore", unroll, batch=True,
+    )
+    for name, arr in (("q0", q0), ("qdot0", qdot0)):
+        if not np.all(np.isfinite(arr)):
+            raise ParameterError(name, "<array with NaN or inf>", "finite numbers")
+    interaction = Interaction() if interaction is None else interaction
+    system = ClosedLoop(robot, controller, reference, interaction)
+    axes = ClosedLoop(ax_r, ax_c, ax_g, ax_i)
+    out = _run_batch(system, jnp.asarray(q0), jnp.asarray(qdot0), *grid, unroll, axes)
+    out = jax.device_get(out)
+    names = _leaf_names(system0, jnp.asarray(q0[0]), jnp.asarray(qdot0[0]), grid[0])
+    info = _info(system0, grid)
+    runs = [_assemble(out, i, grid, names, info, arrays=False) for i in range(B)]
+    status = np.array([r[0] for r in runs])
+    n_valid = np.array([r[2] for r in runs])
+    series = {k: np.asarray(getattr(out.samples, k)) for k in CHANNELS}
+    final = {k: np.asarray(getattr(out.final_sample, k))[:, None] for k in CHANNELS}
+    steps_end = grid[3] // grid[4]
+    series = {k: np.concatenate([series[k], final[k]], axis=1) for k in CHANNELS}
+    t = grid[0] + grid[1] * grid[4] * np.arange(steps_end + 1)
+    metrics = _batch_metrics(out, series, grid, status)
+    info = {**info, "n_valid": n_valid}
+    return BatchResult(
+        t, series, status, metrics, np.asarray(out.final_state.q), np.asarray(out.final_state.qdot),
+        tuple(r[1] for r in runs), info,
+    )
+
+
+# --- compiled cores ----------------------------------------------------------------
+
+
+@eqx.filter_jit
+def _run_single(system, q0, qdot0, t0, dt, window_start, n_steps, save_every, unroll):
+    X0 = system.init(t0, q0, qdot0)
+    return integrate.run(system, X0, t0, dt, n_steps, save_every, window_start, unroll)
+
+
+@eqx.filter_jit
+def _run_batch(system, q0, qdot0, t0, dt, window_start, n_steps, save_every, unroll, axes):
+    def one(s, a, b):
+        X0 = s.init(t0, a, b)
+        return integrate.run(s, X0, t0, dt, n_steps, save_every, window_start, unroll)
+
+    return jax.vmap(one, in_axes=(axes, 0, 0))(system, q0, qdot0)
+
+
+# --- checks ------------------------------------------------------------------------
+
+
+def _prepare(
+    robot, controller, reference, interaction, q0, qdot0, t_final, dt, t0, save_every,
+    metrics_window, on_failure, unroll, *, batch: bool,
+):
+    if not isinstance(robot, Robot):
+        raise ParameterError("robot", robot, "a phrikit Robot (e.g. TwoLinkArm())")
+    if not isinstance(controller, Controller):
+        raise ParameterError("controller", controller, "a phrikit Controller (ARINNSE, RISE, SMC, PDGravity)")
+    if not isinstance(reference, ReferenceGenerator):
+        raise ParameterError(
+            "reference", reference, "a ReferenceGenerator (JointReference, JointAdmittance, CartesianAdmittance)"
+        )
+    interaction = Interaction() if interaction is None else interaction
+    if not isinstance(interaction, Interaction):
+        raise ParameterError("interaction", interaction, "an Interaction or None")
+    n, m = robot.n_joints, robot.task_dim
+    if controller.n_joints != n:
+        raise ParameterError("controller", type(controller).__name__, f"a controller for {n} joints")
+    reference.check(robot)
+    if interaction.disturbance is not None and interaction.disturbance.dim != n:
+        raise ParameterError("interaction.disturbance", interaction.disturbance.dim, f"dimension {n}")
+    if interaction.human_force is not None and interaction.human_force.dim != m:
+        raise ParameterError("interaction.human_force", interaction.human_force.dim, f"dimension {m}")
+    q0 = v.vector("q0", q0, n)
+    qdot0 = jnp.zeros(n) if qdot0 is None else v.vector("qdot0", qdot0, n)
+    dt_v = float(v.scalar("dt", dt, positive=True))
+    tf = float(v.scalar("t_final", t_final, positive=True))
+    t0_v = float(v.scalar("t0", t0))
+    n_steps = round(tf / dt_v)
+    if n_steps < 1 or not math.isclose(n_steps * dt_v, tf, rel_tol=1e-9, abs_tol=1e-12):
+        raise ParameterError("t_final", t_final, f"a whole number (>= 1) of steps dt = {dt_v} s")
+    if not isinstance(save_every, int | np.integer) or save_every < 1 or n_steps % save_every:
+        raise ParameterError("save_every", save_every, f"a positive integer dividing the {n_steps} steps")
+    window = float(v.scalar("metrics_window", metrics_window, positive=True))
+    v.choice("on_failure", on_failure, ("raise", "warn", "ignore"))
+    if not isinstance(unroll, int | np.integer) or unroll < 1:
+        raise ParameterError("unroll", unroll, "an integer >= 1")
+    system = ClosedLoop(robot, controller, reference, interaction)
+    if not batch:
+        _, _, margin = reference(t0_v, reference.init(t0_v, q0, robot), robot, interaction.force(t0_v, m))
+        if not float(margin) > 0:
+            raise ReferenceSingularityError(
+                f"the reference at t0 = {t0_v} s is unreachable or singular for q0 = "
+                f"{np.round(np.asarray(q0), 6).tolist()} rad",
+                time=t0_v,
+            )
+    grid = (t0_v, dt_v, t0_v + tf - window, int(n_steps), int(save_every))
+    return system, q0, qdot0, grid
+
+
+def _default_save_every(t_final, dt) -> int:
+    try:
+        n_steps = round(float(t_final) / float(dt))
+        k = max(1, round(0.1 / float(dt)))
+    except (TypeError, ValueError, ZeroDivisionError):
+        return 1  # _prepare reports the bad value
+    while k > 1 and n_steps % k:
+        k -= 1
+    return k
+
+
+def _stack(name: str, obj, B: int):
+    if obj is None or not isinstance(obj, list | tuple):
+        return obj, None
+    if len(obj) != B:
+        raise ParameterError(name, f"<sequence of {len(obj)}>", f"one object, or a sequence of B = {B}")
+    defs = {jax.tree.structure(o) for o in obj}
+    if len(defs) != 1:
+        raise ParameterError(name, "<sequence of differing objects>", "objects of one kind and shape")
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *obj), 0
+
+
+def _first(obj, axis):
+    if axis is None:
+        return obj
+    return jax.tree.map(lambda x: x[0], obj)
+
+
+# --- results -----------------------------------------------------------------------
+
+
+def _leaf_names(system, q0, qdot0, t0) -> list[str]:
+    X0 = jax.eval_shape(system.init, t0, q0, qdot0)
+    paths = jax.tree_util.tree_flatten_with_path(X0)[0]
+    return [jax.tree_util.keystr(p).lstrip(".") for p, _ in paths]
+
+
+def _info(system, grid) -> dict:
+    t0, dt, _, n_steps, save_every = grid
+    return {
+        "controller": type(system.controller).__name__,
+        "reference": type(system.reference).__name__,
+        "robot": type(system.robot).__name__,
+        "dt": dt,
+        "t0": t0,
+        "t_final": t0 + n_steps * dt,
+        "save_every": save_every,
+    }
+
+
+def _pick(tree, i):
+    return jax.tree.map(lambda x: np.asarray(x) if i is None else np.asarray(x)[i], tree)
+
+
+def _assemble(out, i, grid, names, info, arrays: bool = True):
+    t0, dt, _, n_steps, save_every = grid
+    samples, final = _pick(out.samples, i), _pick(out.final_sample, i)
+    code = int(np.asarray(out.code if i is None else out.code[i]))
+    n_saved = n_steps // save_every
+    status, message, n_valid = "completed", "completed", n_saved + 1
+    if code != integrate.OK:
+        k = int(np.asarray(out.fail_step if i is None else out.fail_step[i]))
+        t_a, t_b = t0 + k * dt, t0 + (k + 1) * dt
+        n_valid = k // save_every + 1
+        X = _pick(out.final_state, i)
+        if code == integrate.NONFINITE:
+            leaf = int(np.asarray(out.fail_leaf if i is None else out.fail_leaf[i]))
+            status = "diverged"
+            message = (
+                f"{info['controller']}: state '{names[leaf]}' became non-finite between "
+                f"t = {t_a:.6g} s and t = {t_b:.6g} s; last finite state "
+                f"q = {_fmt(X.q)} rad, qdot = {_fmt(X.qdot)} rad/s"
+            )
+        else:
+            status = "singular_reference"
+            row = min(n_valid - 1, samples.q.shape[0] - 1)
+            message = (
+                f"the reference left the reachable workspace or reached a singularity between "
+                f"t = {t_a:.6g} s and t = {t_b:.6g} s; last valid reference "
+                f"x_r = {_fmt(samples.x_r[row])} m, q_r = {_fmt(samples.q_r[row])} rad, "
+                f"arm at q = {_fmt(X.q)} rad"
+            )
+        t_keep = t0 + (n_valid - 1) * save_every * dt
+        message += f"; the result keeps the {n_valid} samples up to t = {t_keep:.6g} s"
+    if not arrays:
+        return status, message, n_valid
+    series = {k: np.concatenate([getattr(samples, k), getattr(final, k)[None]]) for k in CHANNELS}
+    t = t0 + dt * save_every * np.arange(n_saved + 1)
+    series = {k: val[:n_valid] for k, val in series.items()}
+    return SimulationResult(t=t[:n_valid], **series, status=status, message=message, info=info)
+
+
+def _batch_metrics(out, series, grid, status):
+    t0, dt, _, n_steps, _ = grid
+    acc = jax.tree.map(np.asarray, out.acc)
+    Tf = n_steps * dt
+    e0 = series["q"][:, 0] - series["q_r"][:, 0]
+    eN = series["q"][:, -1] - series["q_r"][:, -1]
+    U0, UN = series["U"][:, 0], series["U"][:, -1]
+    metrics = {
+        "E2a_e": np.sqrt(dt * (acc.e2 - (e0**2 + eN**2) / 2) / Tf),
+        "Ema": acc.ema,
+        "E2a_U": np.sqrt(dt * (acc.U2 - (U0**2 + UN**2) / 2) / Tf),
+        "max_e": acc.e_max,
+        "max_U": acc.U_max,
+    }
+    bad = status != "completed"
+    return {k: np.where(bad[:, None], np.nan, val) for k, val in metrics.items()}
+
+
+def _fmt(x) -> str:
+    return str(np.round(np.asarray(x, dtype=float), 6).tolist())
+
+
+def _report(result: SimulationResult, on_failure: str) -> None:
+    if on_failure == "ignore":
+        return
+    cls = DivergenceError if result.status == "diverged" else ReferenceSingularityError
+    if on_failure == "raise":
+        raise cls(result.message, time=float(result.t[-1]), result=result)
+    warnings.warn(result.message, SimulationWarning, stacklevel=3)
