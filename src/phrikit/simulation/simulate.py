@@ -342,7 +342,7 @@ def _assemble(out, i, grid, names, info, arrays: bool = True):
 
 
 def _batch_metrics(out, series, grid, status):
-    t0, dt, _, n_steps, _ = grid
+    _, dt, _, n_steps, _ = grid
     acc = jax.tree.map(np.asarray, out.acc)
     Tf = n_steps * dt
     e0 = series["q"][:, 0] - series["q_r"][:, 0]
