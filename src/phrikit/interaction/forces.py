@@ -13,6 +13,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from phrikit import _fastmath as fm
 from phrikit import _validation as v
 from phrikit.errors import ParameterError
 from phrikit.trajectories.signals import Signal
@@ -68,10 +69,11 @@ class HalfSinePulse(_Window):
         arg = w * (t - self.t_start)
         on = self._active(t)
         a = self.amplitude
+        s, c = fm.sincos(arg)
         return (
-            jnp.where(on, a * jnp.sin(arg), 0.0),
-            jnp.where(on, a * w * jnp.cos(arg), 0.0),
-            jnp.where(on, -a * w**2 * jnp.sin(arg), 0.0),
+            jnp.where(on, a * s, 0.0),
+            jnp.where(on, a * w * c, 0.0),
+            jnp.where(on, -a * w**2 * s, 0.0),
         )
 
 

@@ -1,10 +1,13 @@
 """Fixed-step RK4 over the whole closed loop, as one ``lax.scan``.
 
-The scan carries the state, a failure code and the step of the first
-failure. After a failure the state is frozen, so the last finite state
-survives for the report; the caller cuts the recorded samples there.
-Online accumulators give the SPEC section 6 metrics without storing the
-trajectory, which is what makes ``vmap`` over thousands of runs fit in memory.
+On a CPU a step of this small ODE costs less than the launch of the kernels
+XLA splits it into, so the loop is laid out for few kernels, not few flops:
+the state is one flat vector (one fused RK4 update per stage instead of one
+per leaf), recorded signals are packed into one row per sample (one write),
+and the failure check is a single reduction. After a failure the state is
+frozen, so the last finite state survives for the report; the caller cuts the
+recorded samples there. Online metric accumulators (for batches, which keep
+no full trajectory) are compiled in only when asked for.
 """
 
 from __future__ import annotations
@@ -13,7 +16,9 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
+from jax.flatten_util import ravel_pytree
 
 from phrikit.simulation.system import ClosedLoop, Sample, SimState
 
@@ -21,7 +26,7 @@ OK, SINGULAR, NONFINITE = 0, 1, 2
 
 
 class Accumulators(NamedTuple):
-    """Running sums for the metrics (trapezoid rule on the sample grid)."""
+    """Running sums for the metrics on the sample grid (every step)."""
 
     e2: jax.Array  # sum of e_k^2 over samples, per joint
     U2: jax.Array  # sum of U_k^2
@@ -31,21 +36,33 @@ class Accumulators(NamedTuple):
 
 
 class RunOutput(NamedTuple):
-    samples: Sample  # leading axis: saved samples (the final sample not included)
-    final_sample: Sample
+    rows: jax.Array  # (n_saved, width): packed samples, the final sample not included
+    final_row: jax.Array  # (width,)
     final_state: SimState
     code: jax.Array
     fail_step: jax.Array
-    fail_leaf: jax.Array
-    acc: Accumulators
+    acc: Accumulators | None
 
 
-def _tree_add(x, y, a):
-    return jax.tree.map(lambda xi, yi: xi + a * yi, x, y)
+def pack(sample: Sample) -> jax.Array:
+    """One row per sample: the fields of :class:`Sample`, raveled and concatenated."""
+    return jnp.concatenate([jnp.ravel(x) for x in sample])
 
 
-def _leaf_finite(tree):
-    return jnp.stack([jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree.leaves(tree)])
+def unpack(rows: np.ndarray, layout: Sample) -> dict[str, np.ndarray]:
+    """Split packed rows (``(..., width)``) back into named arrays of the layout's shapes."""
+    out, start = {}, 0
+    for name, ref in zip(Sample._fields, layout, strict=True):
+        size = int(np.prod(ref.shape))
+        block = rows[..., start : start + size]
+        out[name] = block.reshape(rows.shape[:-1] + tuple(ref.shape))
+        start += size
+    return out
+
+
+def sample_layout(system: ClosedLoop, X0: SimState, t0) -> Sample:
+    """Shapes of the recorded signals, without running anything."""
+    return jax.eval_shape(lambda x: system.rhs(t0, x)[1], X0)
 
 
 def _accumulate(acc: Accumulators, s: Sample, in_window) -> Accumulators:
@@ -59,6 +76,35 @@ def _accumulate(acc: Accumulators, s: Sample, in_window) -> Accumulators:
     )
 
 
+def rk4_step(system: ClosedLoop, unravel, t, x, dt):
+    """One classical RK4 step of the flat state ``x``.
+
+    Returns ``(x_next, sample at t, smallest reference margin of the four stages)``.
+    """
+
+    def f(tt, xx):
+        dX, sample, margin = system.rhs(tt, unravel(xx))
+        return ravel_pytree(dX)[0], sample, margin
+
+    k1, sample, m1 = f(t, x)
+    k2, _, m2 = f(t + dt / 2, x + (dt / 2) * k1)
+    k3, _, m3 = f(t + dt / 2, x + (dt / 2) * k2)
+    k4, _, m4 = f(t + dt, x + dt * k3)
+    x_next = x + (dt / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x_next, sample, jnp.minimum(jnp.minimum(m1, m2), jnp.minimum(m3, m4))
+
+
+def first_nonfinite_leaf(system: ClosedLoop, X: SimState, t, dt) -> str:
+    """Name of the first state leaf that one RK4 step from ``(t, X)`` makes non-finite."""
+    x, unravel = ravel_pytree(X)
+    x_next, _, _ = rk4_step(system, unravel, t, x, dt)
+    paths = jax.tree_util.tree_flatten_with_path(unravel(x_next))[0]
+    for path, leaf in paths:
+        if not np.all(np.isfinite(np.asarray(leaf))):
+            return jax.tree_util.keystr(path).lstrip(".")
+    return "<none: the step is finite when repeated>"
+
+
 def run(
     system: ClosedLoop,
     X0: SimState,
@@ -68,58 +114,52 @@ def run(
     save_every: int,
     window_start,
     unroll: int = 1,
-):
+    accumulate: bool = False,
+) -> RunOutput:
     """Integrate ``n_steps`` RK4 steps of ``dt`` from ``(t0, X0)``; pure JAX.
 
-    ``window_start`` is the first time (s) of the Ema window. Samples are
-    recorded every ``save_every`` steps, taken from the first RK4 stage so
-    no extra right-hand-side evaluation is spent on them.
+    Samples are recorded every ``save_every`` steps from the first RK4 stage,
+    so recording costs no extra right-hand-side evaluation. ``window_start``
+    (s) opens the ``Ema`` window of the online accumulators.
     """
+    x0, unravel = ravel_pytree(X0)
     n = system.robot.n_joints
 
-    def step(carry, k):
-        X, code, fail_step, fail_leaf, acc = carry
+    def step(carry, k, record: bool):
+        x, code, fail_step, acc = carry
         t = t0 + k * dt
-        k1, sample, m1 = system.rhs(t, X)
-        k2, _, m2 = system.rhs(t + dt / 2, _tree_add(X, k1, dt / 2))
-        k3, _, m3 = system.rhs(t + dt / 2, _tree_add(X, k2, dt / 2))
-        k4, _, m4 = system.rhs(t + dt, _tree_add(X, k3, dt))
-        X_new = jax.tree.map(
-            lambda x, a, b, c, d: x + (dt / 6) * (a + 2 * b + 2 * c + d), X, k1, k2, k3, k4
-        )
-        finite = _leaf_finite(X_new)
-        ref_ok = jnp.minimum(jnp.minimum(m1, m2), jnp.minimum(m3, m4)) > 0
-        now = jnp.where(ref_ok, jnp.where(jnp.all(finite), OK, NONFINITE), SINGULAR)
+        x_new, sample, margin = rk4_step(system, unravel, t, x, dt)
+        ref_ok = margin > 0
+        # A NaN or inf anywhere makes the sum non-finite: one reduction checks all.
+        now = jnp.where(ref_ok, jnp.where(jnp.isfinite(jnp.sum(x_new)), OK, NONFINITE), SINGULAR)
         first = (code == OK) & (now != OK)
         fail_step = jnp.where(first, k, fail_step)
-        fail_leaf = jnp.where(first & (now == NONFINITE), jnp.argmin(finite), fail_leaf)
         code = jnp.where(code == OK, now, code)
-        healthy = code == OK
-        X = jax.tree.map(lambda a, b: jnp.where(healthy, a, b), X_new, X)
-        acc = _accumulate(acc, sample, t >= window_start - dt / 2)
-        return (X, code, fail_step, fail_leaf, acc), sample
+        x = jnp.where(code == OK, x_new, x)
+        if acc is not None:
+            acc = _accumulate(acc, sample, t >= window_start - dt / 2)
+        return (x, code, fail_step, acc), (pack(sample) if record else None)
 
     def block(carry, kb):
         base = kb * save_every
-        carry, sample = step(carry, base)
+        carry, row = step(carry, base, True)
         if save_every > 1:
             carry, _ = lax.scan(
-                lambda c, j: (step(c, base + j)[0], None),
+                lambda c, j: step(c, base + j, False),
                 carry,
                 jnp.arange(1, save_every),
                 unroll=min(unroll, save_every - 1),
             )
-        return carry, sample
+        return carry, row
 
-    zeros = jnp.zeros(n)
-    acc0 = Accumulators(zeros, zeros, zeros, zeros, zeros)
-    carry0 = (X0, jnp.asarray(OK), jnp.asarray(-1), jnp.asarray(-1), acc0)
-    n_blocks = n_steps // save_every
-    carry, samples = lax.scan(
-        block, carry0, jnp.arange(n_blocks), unroll=unroll if save_every == 1 else 1
+    acc0 = Accumulators(*(jnp.zeros(n) for _ in range(5))) if accumulate else None
+    carry0 = (x0, jnp.asarray(OK), jnp.asarray(-1), acc0)
+    carry, rows = lax.scan(
+        block, carry0, jnp.arange(n_steps // save_every), unroll=unroll if save_every == 1 else 1
     )
-    X, code, fail_step, fail_leaf, acc = carry
-    t_end = t0 + n_steps * dt
-    _, final_sample, _ = system.rhs(t_end, X)
-    acc = _accumulate(acc, final_sample, True)
-    return RunOutput(samples, final_sample, X, code, fail_step, fail_leaf, acc)
+    x, code, fail_step, acc = carry
+    X = unravel(x)
+    _, final_sample, _ = system.rhs(t0 + n_steps * dt, X)
+    if acc is not None:
+        acc = _accumulate(acc, final_sample, True)
+    return RunOutput(rows, pack(final_sample), X, code, fail_step, acc)

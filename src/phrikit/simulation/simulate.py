@@ -28,7 +28,7 @@ from phrikit.interaction.admittance import ReferenceGenerator
 from phrikit.interaction.forces import Interaction
 from phrikit.robots.base import Robot
 from phrikit.simulation import integrate
-from phrikit.simulation.result import CHANNELS, BatchResult, SimulationResult
+from phrikit.simulation.result import BatchResult, SimulationResult
 from phrikit.simulation.system import ClosedLoop
 
 __all__ = ["SimulationWarning", "simulate", "simulate_batch"]
@@ -96,10 +96,9 @@ def simulate(
         robot, controller, reference, interaction, q0, qdot0, t_final, dt, t0, save_every,
         metrics_window, on_failure, unroll, batch=False,
     )
-    out = _run_single(system, q0, qdot0, *grid, unroll)
-    out = jax.device_get(out)
-    names = _leaf_names(system, q0, qdot0, grid[0])
-    result = _assemble(out, None, grid, names, _info(system, grid))
+    out = jax.device_get(_run_single(system, q0, qdot0, *grid, unroll))
+    layout = integrate.sample_layout(system, system.init(grid[0], q0, qdot0), grid[0])
+    result = _assemble(out, None, grid, layout, system, _info(system, grid))
     if not result.completed:
         _report(result, on_failure)
     return result
@@ -158,18 +157,17 @@ def simulate_batch(
     interaction = Interaction() if interaction is None else interaction
     system = ClosedLoop(robot, controller, reference, interaction)
     axes = ClosedLoop(ax_r, ax_c, ax_g, ax_i)
-    out = _run_batch(system, jnp.asarray(q0), jnp.asarray(qdot0), *grid, unroll, axes)
-    out = jax.device_get(out)
-    names = _leaf_names(system0, jnp.asarray(q0[0]), jnp.asarray(qdot0[0]), grid[0])
+    out = jax.device_get(_run_batch(system, jnp.asarray(q0), jnp.asarray(qdot0), *grid, unroll, axes))
+    layout = integrate.sample_layout(system0, system0.init(grid[0], q0[0], qdot0[0]), grid[0])
     info = _info(system0, grid)
-    runs = [_assemble(out, i, grid, names, info, arrays=False) for i in range(B)]
+    runs = [
+        _assemble(out, i, grid, layout, _run_system(system, axes, i), info, arrays=False) for i in range(B)
+    ]
     status = np.array([r[0] for r in runs])
     n_valid = np.array([r[2] for r in runs])
-    series = {k: np.asarray(getattr(out.samples, k)) for k in CHANNELS}
-    final = {k: np.asarray(getattr(out.final_sample, k))[:, None] for k in CHANNELS}
-    steps_end = grid[3] // grid[4]
-    series = {k: np.concatenate([series[k], final[k]], axis=1) for k in CHANNELS}
-    t = grid[0] + grid[1] * grid[4] * np.arange(steps_end + 1)
+    rows = np.concatenate([out.rows, out.final_row[:, None]], axis=1)
+    series = integrate.unpack(rows, layout)
+    t = grid[0] + grid[1] * grid[4] * np.arange(rows.shape[1])
     metrics = _batch_metrics(out, series, grid, status)
     info = {**info, "n_valid": n_valid}
     return BatchResult(
@@ -191,9 +189,22 @@ def _run_single(system, q0, qdot0, t0, dt, window_start, n_steps, save_every, un
 def _run_batch(system, q0, qdot0, t0, dt, window_start, n_steps, save_every, unroll, axes):
     def one(s, a, b):
         X0 = s.init(t0, a, b)
-        return integrate.run(s, X0, t0, dt, n_steps, save_every, window_start, unroll)
+        return integrate.run(s, X0, t0, dt, n_steps, save_every, window_start, unroll, accumulate=True)
 
     return jax.vmap(one, in_axes=(axes, 0, 0))(system, q0, qdot0)
+
+
+def _run_system(system: ClosedLoop, axes: ClosedLoop, i: int) -> ClosedLoop:
+    """The unbatched system of run ``i``."""
+    parts = [
+        part if ax is None else jax.tree.map(lambda x: x[i], part)
+        for part, ax in zip(
+            (system.robot, system.controller, system.reference, system.interaction),
+            (axes.robot, axes.controller, axes.reference, axes.interaction),
+            strict=True,
+        )
+    ]
+    return ClosedLoop(*parts)
 
 
 # --- checks ------------------------------------------------------------------------
@@ -280,12 +291,6 @@ def _first(obj, axis):
 # --- results -----------------------------------------------------------------------
 
 
-def _leaf_names(system, q0, qdot0, t0) -> list[str]:
-    X0 = jax.eval_shape(system.init, t0, q0, qdot0)
-    paths = jax.tree_util.tree_flatten_with_path(X0)[0]
-    return [jax.tree_util.keystr(p).lstrip(".") for p, _ in paths]
-
-
 def _info(system, grid) -> dict:
     t0, dt, _, n_steps, save_every = grid
     return {
@@ -303,9 +308,8 @@ def _pick(tree, i):
     return jax.tree.map(lambda x: np.asarray(x) if i is None else np.asarray(x)[i], tree)
 
 
-def _assemble(out, i, grid, names, info, arrays: bool = True):
+def _assemble(out, i, grid, layout, system, info, arrays: bool = True):
     t0, dt, _, n_steps, save_every = grid
-    samples, final = _pick(out.samples, i), _pick(out.final_sample, i)
     code = int(np.asarray(out.code if i is None else out.code[i]))
     n_saved = n_steps // save_every
     status, message, n_valid = "completed", "completed", n_saved + 1
@@ -315,30 +319,31 @@ def _assemble(out, i, grid, names, info, arrays: bool = True):
         n_valid = k // save_every + 1
         X = _pick(out.final_state, i)
         if code == integrate.NONFINITE:
-            leaf = int(np.asarray(out.fail_leaf if i is None else out.fail_leaf[i]))
+            leaf = integrate.first_nonfinite_leaf(system, X, t_a, dt)
             status = "diverged"
             message = (
-                f"{info['controller']}: state '{names[leaf]}' became non-finite between "
+                f"{info['controller']}: state '{leaf}' became non-finite between "
                 f"t = {t_a:.6g} s and t = {t_b:.6g} s; last finite state "
                 f"q = {_fmt(X.q)} rad, qdot = {_fmt(X.qdot)} rad/s"
             )
         else:
             status = "singular_reference"
-            row = min(n_valid - 1, samples.q.shape[0] - 1)
+            rows = out.rows if i is None else out.rows[i]
+            last = integrate.unpack(np.asarray(rows[min(n_valid, rows.shape[0]) - 1]), layout)
             message = (
                 f"the reference left the reachable workspace or reached a singularity between "
                 f"t = {t_a:.6g} s and t = {t_b:.6g} s; last valid reference "
-                f"x_r = {_fmt(samples.x_r[row])} m, q_r = {_fmt(samples.q_r[row])} rad, "
+                f"x_r = {_fmt(last['x_r'])} m, q_r = {_fmt(last['q_r'])} rad, "
                 f"arm at q = {_fmt(X.q)} rad"
             )
         t_keep = t0 + (n_valid - 1) * save_every * dt
         message += f"; the result keeps the {n_valid} samples up to t = {t_keep:.6g} s"
     if not arrays:
         return status, message, n_valid
-    series = {k: np.concatenate([getattr(samples, k), getattr(final, k)[None]]) for k in CHANNELS}
-    t = t0 + dt * save_every * np.arange(n_saved + 1)
-    series = {k: val[:n_valid] for k, val in series.items()}
-    return SimulationResult(t=t[:n_valid], **series, status=status, message=message, info=info)
+    rows = np.concatenate([out.rows, out.final_row[None]])[:n_valid]
+    series = integrate.unpack(rows, layout)
+    t = t0 + dt * save_every * np.arange(n_valid)
+    return SimulationResult(t=t, **series, status=status, message=message, info=info)
 
 
 def _batch_metrics(out, series, grid, status):

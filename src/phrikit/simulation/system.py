@@ -17,6 +17,7 @@ from typing import NamedTuple
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 
 from phrikit.controllers.base import Controller, Measurement
 from phrikit.interaction.admittance import ReferenceGenerator
@@ -64,15 +65,22 @@ class ClosedLoop(eqx.Module):
         outer = self.reference.init(t0, q0, self.robot)
         F_h = self.interaction.force(t0, self.robot.task_dim)
         ref, _, _ = self.reference(t0, outer, self.robot, F_h)
-        meas = Measurement(q0, qdot0, -self.robot.jacobian(q0).T @ F_h)
+        meas = Measurement(q0, qdot0, self.interaction_torque(q0, F_h))
         return SimState(q0, qdot0, self.controller.init(t0, meas, ref), outer)
+
+    def interaction_torque(self, q, F_h):
+        """``tau_f = J(q)^T F_r = -J(q)^T F_h`` (SPEC (3)); exactly 0 with no human force."""
+        if self.interaction.human_force is None:
+            # Known zero at trace time: skip the Jacobian instead of multiplying it by 0.
+            return jnp.zeros(self.robot.n_joints)
+        return -self.robot.jacobian(q).T @ F_h
 
     def rhs(self, t, X: SimState):
         """``(dX/dt, sample, margin)`` at time ``t``; ``margin <= 0`` flags a bad reference."""
         robot = self.robot
         F_h = self.interaction.force(t, robot.task_dim)
         ref, d_outer, margin = self.reference(t, X.outer, robot, F_h)
-        tau_f = -robot.jacobian(X.q).T @ F_h
+        tau_f = self.interaction_torque(X.q, F_h)
         U, d_ctrl, info = self.controller(t, X.controller, Measurement(X.q, X.qdot, tau_f), ref)
         tau = U + tau_f
         f_d = self.interaction.joint_disturbance(t, robot.n_joints)
