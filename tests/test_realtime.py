@@ -59,6 +59,7 @@ def test_reset_and_step_are_deterministic(arm):
     # The compiled flat step is the same function as the pytree one.
     tau_tree, next_tree, _ = loop.step(loop.unflatten(a, q, qd), q, qd, F)
     np.testing.assert_allclose(tau_a, tau_tree, rtol=1e-13)
+    np.testing.assert_allclose(loop.unflatten(next_a, q, qd).controller.W_hat, next_tree.controller.W_hat, rtol=1e-13)
 
 
 def test_torque_adds_interaction_feedforward(arm):

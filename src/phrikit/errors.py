@@ -51,7 +51,7 @@ class SimulationError(PhrikitError, RuntimeError):
     result : SimulationResult or None
         The samples computed before the stop (cut at the last valid sample).
     time : float
-        Simulation time of the stop, s.
+        Start of the step in which the run failed, s (the result ends at or before it).
     """
 
     def __init__(self, message: str, *, time: float, result: Any = None):
@@ -69,5 +69,6 @@ class ReferenceSingularityError(SimulationError):
 
 
 def _short(value: Any) -> str:
-    text = repr(value)
+    # "<...>" strings are descriptions of a value too large or opaque to print.
+    text = value if isinstance(value, str) and value.startswith("<") else repr(value)
     return text if len(text) <= 120 else text[:117] + "..."

@@ -2,12 +2,18 @@
 
 On a CPU a step of this small ODE costs less than the launch of the kernels
 XLA splits it into, so the loop is laid out for few kernels, not few flops:
-the state is one flat vector (one fused RK4 update per stage instead of one
-per leaf), recorded signals are packed into one row per sample (one write),
-and the failure check is a single reduction. After a failure the state is
-frozen, so the last finite state survives for the report; the caller cuts the
-recorded samples there. Online metric accumulators (for batches, which keep
-no full trajectory) are compiled in only when asked for.
+
+- the state is one flat vector (one fused RK4 update per stage instead of one
+  per leaf), and the failure check is a single reduction;
+- the loop records only that state vector; the signals of a sample (``U``,
+  ``q_r``, ``x``, ...) are recomputed afterwards from the recorded states by
+  the same right-hand side, vectorised over all samples
+  (:func:`samples_from_states`), since a sample at ``t_k`` is a function of
+  ``X_k`` alone. That halves the cost of a recorded step.
+
+After a failure the state is frozen, so the last finite state survives for the
+report; the caller cuts the record there. Online metric accumulators (for
+batches, which keep no full trajectory) are compiled in only when asked for.
 """
 
 from __future__ import annotations
@@ -36,33 +42,17 @@ class Accumulators(NamedTuple):
 
 
 class RunOutput(NamedTuple):
-    rows: jax.Array  # (n_saved, width): packed samples, the final sample not included
-    final_row: jax.Array  # (width,)
+    states: jax.Array  # (n_saved + 1, dim): flat state at each saved time, the final one included
     final_state: SimState
     code: jax.Array
     fail_step: jax.Array
     acc: Accumulators | None
 
 
-def pack(sample: Sample) -> jax.Array:
-    """One row per sample: the fields of :class:`Sample`, raveled and concatenated."""
-    return jnp.concatenate([jnp.ravel(x) for x in sample])
-
-
-def unpack(rows: np.ndarray, layout: Sample) -> dict[str, np.ndarray]:
-    """Split packed rows (``(..., width)``) back into named arrays of the layout's shapes."""
-    out, start = {}, 0
-    for name, ref in zip(Sample._fields, layout, strict=True):
-        size = int(np.prod(ref.shape))
-        block = rows[..., start : start + size]
-        out[name] = block.reshape(rows.shape[:-1] + tuple(ref.shape))
-        start += size
-    return out
-
-
-def sample_layout(system: ClosedLoop, X0: SimState, t0) -> Sample:
-    """Shapes of the recorded signals, without running anything."""
-    return jax.eval_shape(lambda x: system.rhs(t0, x)[1], X0)
+def samples_from_states(system: ClosedLoop, X0: SimState, t, states) -> Sample:
+    """The recorded signals at times ``t`` (``(T,)``) from flat states ``(T, dim)``."""
+    unravel = ravel_pytree(X0)[1]
+    return jax.vmap(lambda tk, xk: system.rhs(tk, unravel(xk))[1])(t, states)
 
 
 def _accumulate(acc: Accumulators, s: Sample, in_window) -> Accumulators:
@@ -138,7 +128,7 @@ def run(
         x = jnp.where(code == OK, x_new, x)
         if acc is not None:
             acc = _accumulate(acc, sample, t >= window_start - dt / 2)
-        return (x, code, fail_step, acc), (pack(sample) if record else None)
+        return (x, code, fail_step, acc), (carry[0] if record else None)
 
     def block(carry, kb):
         base = kb * save_every
@@ -159,7 +149,8 @@ def run(
     )
     x, code, fail_step, acc = carry
     X = unravel(x)
-    _, final_sample, _ = system.rhs(t0 + n_steps * dt, X)
     if acc is not None:
+        _, final_sample, _ = system.rhs(t0 + n_steps * dt, X)
         acc = _accumulate(acc, final_sample, True)
-    return RunOutput(rows, pack(final_sample), X, code, fail_step, acc)
+    states = jnp.concatenate([rows, x[None]])
+    return RunOutput(states, X, code, fail_step, acc)

@@ -29,7 +29,7 @@ from phrikit.interaction.forces import Interaction
 from phrikit.robots.base import Robot
 from phrikit.simulation import integrate
 from phrikit.simulation.result import BatchResult, SimulationResult
-from phrikit.simulation.system import ClosedLoop
+from phrikit.simulation.system import ClosedLoop, Sample
 
 __all__ = ["SimulationWarning", "simulate", "simulate_batch"]
 
@@ -97,8 +97,7 @@ def simulate(
         metrics_window, on_failure, unroll, batch=False,
     )
     out = jax.device_get(_run_single(system, q0, qdot0, *grid, unroll))
-    layout = integrate.sample_layout(system, system.init(grid[0], q0, qdot0), grid[0])
-    result = _assemble(out, None, grid, layout, system, _info(system, grid))
+    result = _assemble(out, None, grid, system, _info(system, grid))
     if not result.completed:
         _report(result, on_failure)
     return result
@@ -157,17 +156,16 @@ def simulate_batch(
     interaction = Interaction() if interaction is None else interaction
     system = ClosedLoop(robot, controller, reference, interaction)
     axes = ClosedLoop(ax_r, ax_c, ax_g, ax_i)
-    out = jax.device_get(_run_batch(system, jnp.asarray(q0), jnp.asarray(qdot0), *grid, unroll, axes))
-    layout = integrate.sample_layout(system0, system0.init(grid[0], q0[0], qdot0[0]), grid[0])
+    out, samples = _run_batch(system, jnp.asarray(q0), jnp.asarray(qdot0), *grid, unroll, axes)
+    out, samples = jax.device_get((out, samples))
     info = _info(system0, grid)
     runs = [
-        _assemble(out, i, grid, layout, _run_system(system, axes, i), info, arrays=False) for i in range(B)
+        _assemble((out, samples), i, grid, _run_system(system, axes, i), info, arrays=False) for i in range(B)
     ]
     status = np.array([r[0] for r in runs])
     n_valid = np.array([r[2] for r in runs])
-    rows = np.concatenate([out.rows, out.final_row[:, None]], axis=1)
-    series = integrate.unpack(rows, layout)
-    t = grid[0] + grid[1] * grid[4] * np.arange(rows.shape[1])
+    series = {k: np.asarray(getattr(samples, k)) for k in Sample._fields}
+    t = _sample_times(grid)
     metrics = _batch_metrics(out, series, grid, status)
     info = {**info, "n_valid": n_valid}
     return BatchResult(
@@ -179,17 +177,27 @@ def simulate_batch(
 # --- compiled cores ----------------------------------------------------------------
 
 
+def _sample_times(grid) -> np.ndarray:
+    t0, dt, _, n_steps, save_every = grid
+    return t0 + dt * save_every * np.arange(n_steps // save_every + 1)
+
+
 @eqx.filter_jit
 def _run_single(system, q0, qdot0, t0, dt, window_start, n_steps, save_every, unroll):
     X0 = system.init(t0, q0, qdot0)
-    return integrate.run(system, X0, t0, dt, n_steps, save_every, window_start, unroll)
+    out = integrate.run(system, X0, t0, dt, n_steps, save_every, window_start, unroll)
+    t = t0 + dt * save_every * jnp.arange(n_steps // save_every + 1)
+    return out, integrate.samples_from_states(system, X0, t, out.states)
 
 
 @eqx.filter_jit
 def _run_batch(system, q0, qdot0, t0, dt, window_start, n_steps, save_every, unroll, axes):
+    t = t0 + dt * save_every * jnp.arange(n_steps // save_every + 1)
+
     def one(s, a, b):
         X0 = s.init(t0, a, b)
-        return integrate.run(s, X0, t0, dt, n_steps, save_every, window_start, unroll, accumulate=True)
+        out = integrate.run(s, X0, t0, dt, n_steps, save_every, window_start, unroll, accumulate=True)
+        return out, integrate.samples_from_states(s, X0, t, out.states)
 
     return jax.vmap(one, in_axes=(axes, 0, 0))(system, q0, qdot0)
 
@@ -230,9 +238,13 @@ def _prepare(
         raise ParameterError("controller", type(controller).__name__, f"a controller for {n} joints")
     reference.check(robot)
     if interaction.disturbance is not None and interaction.disturbance.dim != n:
-        raise ParameterError("interaction.disturbance", interaction.disturbance.dim, f"dimension {n}")
+        raise ParameterError(
+            "interaction.disturbance", f"<signal of dimension {interaction.disturbance.dim}>", f"dimension {n}"
+        )
     if interaction.human_force is not None and interaction.human_force.dim != m:
-        raise ParameterError("interaction.human_force", interaction.human_force.dim, f"dimension {m}")
+        raise ParameterError(
+            "interaction.human_force", f"<signal of dimension {interaction.human_force.dim}>", f"dimension {m}"
+        )
     q0 = v.vector("q0", q0, n)
     qdot0 = jnp.zeros(n) if qdot0 is None else v.vector("qdot0", qdot0, n)
     dt_v = float(v.scalar("dt", dt, positive=True))
@@ -308,11 +320,12 @@ def _pick(tree, i):
     return jax.tree.map(lambda x: np.asarray(x) if i is None else np.asarray(x)[i], tree)
 
 
-def _assemble(out, i, grid, layout, system, info, arrays: bool = True):
+def _assemble(out, i, grid, system, info, arrays: bool = True):
+    """Status, message and (unless ``arrays`` is False) the cut result of run ``i``."""
+    out, samples = out
     t0, dt, _, n_steps, save_every = grid
     code = int(np.asarray(out.code if i is None else out.code[i]))
-    n_saved = n_steps // save_every
-    status, message, n_valid = "completed", "completed", n_saved + 1
+    status, message, n_valid = "completed", "completed", n_steps // save_every + 1
     if code != integrate.OK:
         k = int(np.asarray(out.fail_step if i is None else out.fail_step[i]))
         t_a, t_b = t0 + k * dt, t0 + (k + 1) * dt
@@ -328,22 +341,22 @@ def _assemble(out, i, grid, layout, system, info, arrays: bool = True):
             )
         else:
             status = "singular_reference"
-            rows = out.rows if i is None else out.rows[i]
-            last = integrate.unpack(np.asarray(rows[min(n_valid, rows.shape[0]) - 1]), layout)
+            last = _pick(samples, i)
             message = (
                 f"the reference left the reachable workspace or reached a singularity between "
                 f"t = {t_a:.6g} s and t = {t_b:.6g} s; last valid reference "
-                f"x_r = {_fmt(last['x_r'])} m, q_r = {_fmt(last['q_r'])} rad, "
+                f"x_r = {_fmt(last.x_r[n_valid - 1])} m, q_r = {_fmt(last.q_r[n_valid - 1])} rad, "
                 f"arm at q = {_fmt(X.q)} rad"
             )
         t_keep = t0 + (n_valid - 1) * save_every * dt
         message += f"; the result keeps the {n_valid} samples up to t = {t_keep:.6g} s"
+        info = {**info, "failure_time": t_a}
     if not arrays:
         return status, message, n_valid
-    rows = np.concatenate([out.rows, out.final_row[None]])[:n_valid]
-    series = integrate.unpack(rows, layout)
-    t = t0 + dt * save_every * np.arange(n_valid)
-    return SimulationResult(t=t, **series, status=status, message=message, info=info)
+    series = {k: np.asarray(v)[:n_valid] for k, v in samples._asdict().items()}
+    return SimulationResult(
+        t=_sample_times(grid)[:n_valid], **series, status=status, message=message, info=info
+    )
 
 
 def _batch_metrics(out, series, grid, status):
@@ -373,5 +386,5 @@ def _report(result: SimulationResult, on_failure: str) -> None:
         return
     cls = DivergenceError if result.status == "diverged" else ReferenceSingularityError
     if on_failure == "raise":
-        raise cls(result.message, time=float(result.t[-1]), result=result)
+        raise cls(result.message, time=float(result.info["failure_time"]), result=result)
     warnings.warn(result.message, SimulationWarning, stacklevel=3)

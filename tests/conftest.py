@@ -1,0 +1,70 @@
+"""Shared helpers for the phrikit test suite.
+
+JAX compiles each new simulation configuration once (1-3 s on CPU). The
+compiled cores are cached per process by ``eqx.filter_jit``, keyed on the
+pytree structure and the static grid (``dt``, ``t_final``, ``save_every``,
+...), so tests that share the constants below share compilations across
+files too.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import phrikit as pk
+from phrikit.controllers import ControlInfo, Controller
+from phrikit.simulation import CHANNELS
+
+#: The short horizon most simulator tests use (s) and the default step.
+T_SHORT = 2.0
+DT = 1e-3
+
+#: SPEC section 2 parameters of the paper's arm.
+B1, B2, B3, GRAV = 3.473, 0.196, 0.242, 9.8
+L1, L2 = 0.26, 0.286
+
+
+class ZeroTorque(Controller):
+    """A controller that applies no torque: the plant alone, for energy tests."""
+
+    @property
+    def n_joints(self) -> int:
+        return 2
+
+    def init(self, t0, measurement, reference):
+        return ()
+
+    def __call__(self, t, state, measurement, reference):
+        return jnp.zeros(2), (), ControlInfo(jnp.zeros(()), jnp.zeros(()))
+
+
+def wrap_angle(a):
+    """Map angles to (-pi, pi]."""
+    return np.angle(np.exp(1j * np.asarray(a)))
+
+
+def assert_results_close(a, b, rtol=1e-12, channels=("t", *CHANNELS)):
+    """Every channel of ``a`` equals ``b`` to ``rtol``, relative to the channel's scale.
+
+    Vectorised (``vmap``) and single runs may differ in the last bits, since
+    XLA fuses them differently; values near zero are compared against the
+    largest magnitude in the channel.
+    """
+    for name in channels:
+        x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
+        assert x.shape == y.shape, f"{name}: shape {x.shape} != {y.shape}"
+        scale = max(float(np.max(np.abs(y), initial=0.0)), 1e-300)
+        np.testing.assert_allclose(x, y, rtol=rtol, atol=rtol * scale, err_msg=name)
+
+
+@pytest.fixture(scope="session")
+def robot():
+    return pk.TwoLinkArm()
+
+
+@pytest.fixture(scope="session")
+def tracking_reference():
+    """SPEC section 7, test 1: ``q_r = q_d = [sin t, cos t]``."""
+    return pk.JointReference(pk.paper_tracking_trajectory())
