@@ -1,0 +1,1 @@
+"""The ``phrikit`` command line (typer); the entry point is :func:`phrikit.cli.main.main`."""

@@ -1,0 +1,64 @@
+"""The paper-reproduction layer: experiment files, their runner, the paper's numbers, reports and figures.
+
+- :mod:`~phrikit.experiments.schema`: pydantic models of an experiment file
+  and :func:`load_experiment`, whose errors are one line each
+  (``FILE: key.path = VALUE is invalid: WHAT IS ALLOWED``).
+- :mod:`~phrikit.experiments.runner`: build the phrikit objects of a file
+  and run every controller it lists (:func:`run_experiment`).
+- :mod:`~phrikit.experiments.paper`: Tables 1-3 of Chen et al. (2025).
+- :mod:`~phrikit.experiments.report`: ``tables.md``, ``results.json``.
+- :mod:`~phrikit.experiments.figures`: the paper's Figures 5-18.
+
+The shipped files (Section 4.1 ``paper_tracking`` and Section 4.2
+``paper_hri``) are listed by :func:`shipped_experiments`; in a source
+checkout they are also under ``experiments/`` at the repository root.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+from phrikit.experiments.runner import ExperimentRun, build, run_experiment
+from phrikit.experiments.schema import Experiment, ExperimentFileError, load_experiment, parse_experiment
+
+__all__ = [
+    "Experiment",
+    "ExperimentFileError",
+    "ExperimentRun",
+    "build",
+    "load_experiment",
+    "parse_experiment",
+    "resolve_experiment",
+    "run_experiment",
+    "shipped_experiments",
+]
+
+
+def shipped_experiments() -> dict[str, Path]:
+    """Name -> path of every experiment file shipped with phrikit, sorted by name."""
+    folder = Path(str(resources.files("phrikit.experiments") / "data"))
+    return {p.stem: p for p in sorted(folder.glob("*.yaml"))}
+
+
+def resolve_experiment(name_or_path: str | Path) -> Path:
+    """A path as given if it exists, else the shipped experiment of that name (``paper_hri``, ...).
+
+    Raises
+    ------
+    ExperimentFileError
+        Neither a file nor a shipped experiment.
+    """
+    path = Path(name_or_path)
+    if path.exists():
+        return path
+    shipped = shipped_experiments()
+    stem = path.stem if path.suffix in (".yaml", ".yml") and path.parent == Path(".") else str(name_or_path)
+    if stem in shipped:
+        return shipped[stem]
+    names = ", ".join(shipped) or "none"
+    raise ExperimentFileError(
+        str(name_or_path), "file", str(name_or_path), "",
+        message=f"no such file, and not a shipped experiment (shipped: {names})",
+    )
+

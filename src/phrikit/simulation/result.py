@@ -28,8 +28,8 @@ CHANNELS: dict[str, str] = {
     "U": "N m",
     "tau": "N m",
     "F_h": "N",
-    "W_hat_norm": "1",
-    "beta": "N m",
+    "W_hat_norm": "N m/s",
+    "beta": "N m/s",
 }
 
 
@@ -45,8 +45,8 @@ class SimulationResult:
     U : (T, n) controller output ``U = tau - tau_f``, N m
     tau : (T, n) actuator torque, N m
     F_h : (T, m) human force on the end-effector, N
-    W_hat_norm : (T,) Frobenius norm of the network weights (0 without a network)
-    beta : (T,) robust gain, N m
+    W_hat_norm : (T,) Frobenius norm of the network weights, N m/s (0 without a network)
+    beta : (T,) robust gain, N m/s (it multiplies sign(gamma) inside the integral of U)
     status : "completed", "diverged" or "singular_reference"
     message : human-readable account of how the run ended
     info : metadata (controller, dt, t_final, ...)

@@ -1,0 +1,391 @@
+"""The ``phrikit`` command: reproduce the paper, run an experiment file, list the shipped ones.
+
+``phrikit reproduce`` runs Section 4.1 and 4.2 of Chen et al. (2025) from
+the shipped experiment files and writes ``tables.md``, ``results.json``,
+``timings.json`` and the PNG Figures 5-18. ``phrikit run FILE`` runs one
+experiment file; ``phrikit list`` lists the shipped ones.
+
+Every error a user can cause (a bad file, flag or value, a run that
+diverges, a folder that cannot be written) prints one red line and exits
+with status 2, without a traceback.
+
+JAX's persistent compilation cache is switched on for every command (in
+``$PHRIKIT_CACHE_DIR``, else ``$XDG_CACHE_HOME/phrikit/jax``, else
+``~/.cache/phrikit/jax``), so the compiled simulators of one run are
+reused by the next. ``timings.json`` splits the wall time:
+``compile_s`` is the tracing, lowering and XLA compilation (or cache
+lookup) time JAX reports through ``jax.monitoring``; ``simulate_s`` the
+rest of the time spent inside ``simulate``; ``plot_s`` drawing and saving
+the figures; ``total_s`` the whole command after Python start-up,
+including importing JAX.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+from rich.table import Table
+from rich.text import Text
+
+__all__ = ["app", "default_cache_dir", "main"]
+
+#: At most this many steps per run: every step is recorded, so memory grows with it.
+MAX_STEPS = 5_000_000
+
+app = typer.Typer(
+    name="phrikit",
+    help="Physical human-robot interaction control (Chen et al. 2025): reproduce the paper, run experiments.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+)
+
+
+def default_cache_dir() -> Path:
+    """Where compiled simulators are kept: ``$PHRIKIT_CACHE_DIR``, ``$XDG_CACHE_HOME/phrikit/jax`` or ``~/.cache``."""
+    if os.environ.get("PHRIKIT_CACHE_DIR"):
+        return Path(os.environ["PHRIKIT_CACHE_DIR"])
+    base = Path(os.environ["XDG_CACHE_HOME"]) if os.environ.get("XDG_CACHE_HOME") else Path.home() / ".cache"
+    return base / "phrikit" / "jax"
+
+
+def _enable_cache(cache_dir: Path | None, enabled: bool) -> Path | None:
+    """Switch JAX's persistent compilation cache on (small programs included) or off."""
+    import jax
+
+    if not enabled:
+        jax.config.update("jax_enable_compilation_cache", False)
+        return None
+    path = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None  # an unwritable cache only costs speed
+    jax.config.update("jax_enable_compilation_cache", True)
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    # Cache every program: the defaults skip those compiled in under 1 s, which is most of ours.
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    return path
+
+
+def _stderr() -> Console:
+    # Built per call, not at import, so a test runner's swapped streams are the ones written to.
+    return Console(stderr=True, highlight=False)
+
+
+def _errors_to_exit(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Turn every expected failure into one red line and exit status 2."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        from phrikit.errors import PhrikitError
+
+        try:
+            return fn(*args, **kwargs)
+        except PhrikitError as exc:
+            message = str(exc)
+        except OSError as exc:
+            target = exc.filename if exc.filename is not None else ""
+            message = f"{target}: {exc.strerror or exc}" if target else str(exc)
+        except KeyboardInterrupt:
+            _stderr().print(Text("interrupted", style="red"), soft_wrap=True)
+            raise typer.Exit(130) from None
+        _stderr().print(Text(f"error: {message}", style="bold red"), soft_wrap=True)
+        raise typer.Exit(2)
+
+    return wrapper
+
+
+class _Steps:
+    """A rich progress display of the runs and figures of one command."""
+
+    def __init__(self, console: Console, total: int):
+        self.progress = Progress(
+            SpinnerColumn(), TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+            TimeElapsedColumn(), console=console, transient=False,
+        )
+        self.task = self.progress.add_task("starting", total=total)
+
+    def __enter__(self) -> _Steps:
+        self.progress.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.progress.__exit__(*exc)
+
+    def start(self, text: str) -> None:
+        self.progress.update(self.task, description=text)
+
+    def done(self) -> None:
+        self.progress.advance(self.task)
+
+
+def _override(config, *, dt: float | None, t_final: float | None, flag: str):
+    """``config`` with a new step/run length, errors naming the command-line flag."""
+    from phrikit.errors import ParameterError
+
+    try:
+        new = config.with_overrides(dt=dt, t_final=t_final)
+    except ParameterError as exc:
+        if exc.field == "dt" and dt is None and t_final is not None:
+            # Only the run length was given: it is the one that does not fit the file's step.
+            step = config.simulation.dt
+            raise ParameterError("--t-final", t_final, f"a whole number of steps dt = {step:g} s") from None
+        name = {"dt": flag, "t_final": "--t-final"}.get(exc.field, exc.field)
+        raise ParameterError(name, exc.value, exc.allowed) from None
+    n = round(new.simulation.t_final / new.simulation.dt)
+    if n > MAX_STEPS:
+        raise ParameterError(
+            flag, new.simulation.dt,
+            f"a step giving at most {MAX_STEPS:,} steps per run (experiment {config.name} would take {n:,}; "
+            "every step is recorded)",
+        )
+    return new
+
+
+def _check_step(dt: float, check_dt: float | None) -> float:
+    return dt / 2 if check_dt is None else check_dt
+
+
+# --- options shared by the commands -------------------------------------------------
+
+OutOption = Annotated[Path, typer.Option("--out", "-o", help="Folder to write into (created if missing).")]
+CacheDirOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--cache-dir",
+        help="Folder of JAX's persistent compilation cache (default: $PHRIKIT_CACHE_DIR, else "
+        "$XDG_CACHE_HOME/phrikit/jax, else ~/.cache/phrikit/jax).",
+    ),
+]
+NoCacheOption = Annotated[
+    bool, typer.Option("--no-cache", help="Do not read or write the persistent compilation cache.")
+]
+FiguresOption = Annotated[
+    bool, typer.Option("--figures/--no-figures", help="Write the PNG figures (on by default).")
+]
+CheckDtOption = Annotated[
+    float | None,
+    typer.Option("--check-dt", help="Step of the step-size check, s (default: half of the run's step)."),
+]
+
+
+@app.command()
+@_errors_to_exit
+def reproduce(
+    out: OutOption = Path("results"),
+    dt: Annotated[
+        float | None,
+        typer.Option("--dt", help="Integration step for both experiments, s (default: the files' 1e-3 s)."),
+    ] = None,
+    t_final_scale: Annotated[
+        float,
+        typer.Option(
+            "--t-final-scale",
+            help="Shorten both runs to this fraction of their length (0 < S <= 1; e.g. 0.1 gives 2 s and 3 s, "
+            "for quick tests). Tables then no longer compare like with like.",
+        ),
+    ] = 1.0,
+    check: Annotated[
+        bool,
+        typer.Option(
+            "--check/--no-check",
+            help="Repeat every run at a finer step and mark the values that still move with dt (on by default).",
+        ),
+    ] = True,
+    check_dt: CheckDtOption = None,
+    figures: FiguresOption = True,
+    cache_dir: CacheDirOption = None,
+    no_cache: NoCacheOption = False,
+) -> None:
+    """Run Sections 4.1 and 4.2 of the paper and write every table and figure.
+
+    Writes into OUT: tables.md (Tables 1-3, the paper's values beside ours,
+    the step-size check and what differs and why), results.json (our
+    metrics), timings.json (compile, simulate, plot and total seconds) and
+    figure05_*.png ... figure18_*.png (the paper's Figures 5-18).
+    """
+    started = time.perf_counter()
+    console = _stderr()
+    _enable_cache(cache_dir, not no_cache)
+
+    import phrikit
+    from phrikit.experiments import load_experiment, run_experiment, shipped_experiments
+    from phrikit.experiments.figures import paper_figures
+    from phrikit.experiments.paper import EXPERIMENTS
+    from phrikit.experiments.report import results_document, tables_markdown, write_json
+    from phrikit.experiments.runner import scaled_t_final
+
+    shipped = shipped_experiments()
+    configs = {}
+    for section, stem in EXPERIMENTS:
+        config = load_experiment(shipped[stem])
+        step = config.simulation.dt if dt is None else dt
+        t_final = scaled_t_final(config, t_final_scale, step) if t_final_scale != 1.0 else None
+        configs[section] = _override(config, dt=dt, t_final=t_final, flag="--dt")
+    checks_cfg = {}
+    if check:
+        for section, config in configs.items():
+            fine = _check_step(config.simulation.dt, check_dt)
+            checks_cfg[section] = _override(config, dt=fine, t_final=None, flag="--check-dt")
+    out.mkdir(parents=True, exist_ok=True)
+
+    n_runs = sum(len(c.controllers) for c in configs.values()) * (2 if check else 1)
+    runs, checks = {}, {}
+    with _Steps(console, n_runs + (1 if figures else 0) + 1) as steps:
+        for label, todo, store in (("", configs, runs), ("step check, ", checks_cfg, checks)):
+            for section, config in todo.items():
+                store[section] = run_experiment(
+                    config,
+                    on_start=lambda name, c=config, lab=label: steps.start(
+                        f"{lab}{c.name}: {name} (dt = {c.simulation.dt:g} s, Tf = {c.simulation.t_final:g} s)"
+                    ),
+                    on_done=lambda *_: steps.done(),
+                )
+        steps.start("writing tables.md and results.json")
+        write_json(results_document(runs), out / "results.json")
+        text = tables_markdown(runs, checks or None, version=phrikit.__version__, shortened=t_final_scale != 1.0)
+        (out / "tables.md").write_text(text, encoding="utf-8")
+        steps.done()
+        plot_start = time.perf_counter()
+        pngs = []
+        if figures:
+            steps.start("drawing Figures 5-18")
+            pngs = paper_figures(runs, out)
+            steps.done()
+        plot_s = time.perf_counter() - plot_start
+    all_runs = [*runs.values(), *checks.values()]
+    timings = _timings(all_runs, plot_s, time.perf_counter() - started)
+    write_json(timings, out / "timings.json")
+    typer.echo(_summary(out, pngs, ["tables.md", "results.json", "timings.json"], timings))
+
+
+@app.command()
+@_errors_to_exit
+def run(
+    file: Annotated[
+        str, typer.Argument(help="An experiment YAML file, or the name of a shipped one (see `phrikit list`).")
+    ],
+    out: OutOption = Path("results"),
+    dt: Annotated[float | None, typer.Option("--dt", help="Integration step, s (default: the file's).")] = None,
+    t_final: Annotated[
+        float | None, typer.Option("--t-final", help="Run length, s (default: the file's); whole steps of dt.")
+    ] = None,
+    check: Annotated[
+        bool,
+        typer.Option(
+            "--check/--no-check", help="Also run at a finer step and mark step-limited values (off by default)."
+        ),
+    ] = False,
+    check_dt: CheckDtOption = None,
+    figures: FiguresOption = True,
+    cache_dir: CacheDirOption = None,
+    no_cache: NoCacheOption = False,
+) -> None:
+    """Run every controller of one experiment file.
+
+    Writes into OUT: results.json ({"settings": {...}, NAME: {controller:
+    {joint: {E2a_e, Ema, E2a_U}}}}), tables.md (the metrics), timings.json
+    and NAME_*.png figures.
+    """
+    started = time.perf_counter()
+    console = _stderr()
+    _enable_cache(cache_dir, not no_cache)
+
+    from phrikit.experiments import load_experiment, resolve_experiment, run_experiment
+    from phrikit.experiments.figures import experiment_figures
+    from phrikit.experiments.report import run_document, run_markdown, write_json
+
+    config = load_experiment(resolve_experiment(file))
+    config = _override(config, dt=dt, t_final=t_final, flag="--dt")
+    check_cfg = None
+    if check:
+        check_cfg = _override(config, dt=_check_step(config.simulation.dt, check_dt), t_final=None, flag="--check-dt")
+    out.mkdir(parents=True, exist_ok=True)
+    n = len(config.controllers) * (2 if check else 1)
+    with _Steps(console, n + (1 if figures else 0) + 1) as steps:
+        results = []
+        for c in (config, check_cfg):
+            if c is None:
+                continue
+            results.append(run_experiment(
+                c,
+                on_start=lambda name, c=c: steps.start(f"{c.name}: {name} (dt = {c.simulation.dt:g} s)"),
+                on_done=lambda *_: steps.done(),
+            ))
+        main_run, fine = results[0], (results[1] if len(results) > 1 else None)
+        steps.start("writing tables.md and results.json")
+        write_json(run_document(main_run), out / "results.json")
+        (out / "tables.md").write_text(run_markdown(main_run, fine), encoding="utf-8")
+        steps.done()
+        plot_start = time.perf_counter()
+        pngs = []
+        if figures:
+            steps.start("drawing figures")
+            pngs = experiment_figures(main_run, out)
+            steps.done()
+        plot_s = time.perf_counter() - plot_start
+    timings = _timings(results, plot_s, time.perf_counter() - started)
+    write_json(timings, out / "timings.json")
+    typer.echo(_summary(out, pngs, ["tables.md", "results.json", "timings.json"], timings))
+
+
+@app.command(name="list")
+@_errors_to_exit
+def list_experiments() -> None:
+    """List the experiment files shipped with phrikit (names usable with `phrikit run`)."""
+    from phrikit.experiments import load_experiment, shipped_experiments
+
+    table = Table(title="Shipped experiments", title_justify="left")
+    for column in ("name", "controllers", "Tf (s)", "dt (s)", "title"):
+        table.add_column(column, overflow="fold")
+    shipped = shipped_experiments()
+    for name, path in shipped.items():
+        cfg = load_experiment(path, check_build=False)
+        # Text cells: a title like "q_d = [sin t, cos t]" is not rich markup.
+        cells = (name, ", ".join(c.label for c in cfg.controllers), f"{cfg.simulation.t_final:g}",
+                 f"{cfg.simulation.dt:g}", cfg.title)
+        table.add_row(*(Text(c) for c in cells))
+    console = Console(highlight=False)
+    console.print(table)
+    folder = next(iter(shipped.values())).parent if shipped else None
+    console.print(Text(f"{len(shipped)} experiments in {folder}"), soft_wrap=True)
+
+
+def _timings(runs, plot_s: float, total_s: float) -> dict[str, float]:
+    compile_s = sum(r.compile_s for r in runs)
+    simulate_s = sum(r.simulate_s for r in runs)
+    return {
+        "compile_s": round(compile_s, 3),
+        "simulate_s": round(simulate_s, 3),
+        "plot_s": round(plot_s, 3),
+        "total_s": round(total_s, 3),
+    }
+
+
+def _summary(out: Path, pngs: list[Path], files: list[str], timings: dict[str, float]) -> str:
+    figs = f"{len(pngs)} figures, " if pngs else ""
+    return (
+        f"Wrote {figs}{', '.join(files)} to {out}/ in {timings['total_s']:.1f} s "
+        f"(compile {timings['compile_s']:.1f} s, simulate {timings['simulate_s']:.1f} s, "
+        f"plot {timings['plot_s']:.1f} s)."
+    )
+
+
+def main() -> None:
+    """Entry point of the ``phrikit`` script."""
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,76 @@
+# Section 4.2 of Chen et al., "Human-Robot Interaction for a Manipulator Based on a
+# Neural Adaptive RISE Controller Using Admittance Model", Electronics 2025, 14(24), 4862.
+# Human-robot interaction: Cartesian admittance outer loop + ARINNSE inner loop on the
+# minimum-jerk path, with the joint disturbance d(t) = 10 sin t [1, 1] and a human push
+# from 10 s to 15 s.
+# Every value is spelled out. "paper" marks a value the paper states; "SPEC 8" marks a
+# default for what the paper leaves open (see SPEC.md section 8 and docs).
+# Units: SI throughout (rad, m, N, N m, kg, s).
+
+name: paper_hri
+title: "Section 4.2: admittance + ARINNSE on a minimum-jerk path with a 10-15 s human push"
+description: >
+  The admittance model reshapes the desired path x_d(t) into the reference x_r(t) from
+  the human force; inverse kinematics gives q_r; ARINNSE tracks q_r under the joint
+  disturbance. Metrics per joint over [0, Tf] (Table 3 of the paper); Figures 11-18.
+
+robot:
+  type: two_link
+  b1: 3.473            # kg m^2, paper
+  b2: 0.196            # kg m^2, paper
+  b3: 0.242            # kg m^2, paper
+  g: 9.8               # m/s^2, paper
+  l1: 0.26             # m, SPEC 8: the only pair with Psi([0.5, 0.9]) = x_d(0) to 2e-5 m
+  l2: 0.286            # m, SPEC 8
+  singularity_margin: 0.01   # smallest |sin q2| of an inverse-kinematics solution
+
+simulation:
+  t_final: 30.0        # s, the minimum-jerk move lasts T = 30 s, paper
+  dt: 1.0e-3           # s, fixed-step RK4 over plant, admittance and controller states, SPEC 8
+  metrics_window: 2.0  # s, Ema is the max |e| over the last 2 s, paper
+
+initial_state:
+  q0: [0.5, 0.9]       # rad, paper
+  qdot0: [0.0, 0.0]    # rad/s, SPEC 8 (not stated; the path starts at rest)
+
+reference:
+  type: cartesian_admittance   # Md (xddot_r - xddot_d) + Cd (xdot_r - xdot_d) + Gd (x_r - x_d) = F_h - F_d
+  Md: [10.0, 10.0]     # kg, diag(10, 10), paper
+  Cd: [10.0, 10.0]     # N s/m, diag(10, 10), paper
+  Gd: [1.0, 1.0]       # N/m, diag(1, 1), paper
+  F_d: [0.0, 0.0]      # N, desired contact force: free guidance, SPEC 8
+  path:                # x_d(t), m: the paper's minimum-jerk polynomials, ascending powers of t (s)
+    type: polynomial
+    coefficients:
+      #   t^0      t^1  t^2  t^3          t^4          t^5
+      - [0.2768,   0.0, 0.0, -1.4795e-5,  7.3975e-7,  -9.8634e-9]   # x_d1, paper
+      - [0.4065,   0.0, 0.0,  2.1242e-5, -1.0621e-6,   1.4162e-8]   # x_d2, paper
+
+interaction:
+  disturbance:         # f_d(t) = d(t) = [10 sin t, 10 sin t] N m on the joints, whole run, paper
+    type: sinusoid
+    amplitude: [10.0, 10.0]    # N m
+    omega: [1.0, 1.0]          # rad/s
+    phase: [0.0, 0.0]          # rad
+    offset: [0.0, 0.0]         # N m
+  human_force:         # F_h on the end-effector, 10 s to 15 s (paper); shape and size SPEC 8
+    type: half_sine_pulse      # amplitude sin(pi (t - t_start) / (t_end - t_start)) on [t_start, t_end)
+    amplitude: [0.05, 0.0]     # N, along +x (Gd = 1 N/m is so soft that 0.05 N moves x_r about 1 cm)
+    t_start: 10.0              # s, paper
+    t_end: 15.0                # s, paper
+
+controllers:
+  - type: ARINNSE      # the paper's controller, Section 3, Section 4.2 gains
+    name: ARINNSE
+    ks: 100.0                # paper
+    kw: 1.0                  # paper
+    kn: 1.0                  # paper
+    xi: 100.0                # 1/s, paper
+    eta: [1.5, 1.5]          # 1/s, paper
+    epsilon: 1.0e-3          # rad/s, dead zone of beta (30), SPEC 8 (not stated in the paper)
+    rbf:                     # SPEC 8: the paper gives no RBF design; phrikit's RBFNetwork.grid default
+      n_nodes: 9             # Gaussian nodes, centres on the diagonal of the scaled input cube
+      low: -2.0              # first centre level (scaled input units)
+      high: 2.0              # last centre level
+      sigma: 3.0             # common width (scaled input units)
+      u_scale: 20.0          # N m, divisor of the U entries of alpha = [q, qdot, q_r, qdot_r, qddot_r, U]

@@ -1,0 +1,76 @@
+# Section 4.1 of Chen et al., "Human-Robot Interaction for a Manipulator Based on a
+# Neural Adaptive RISE Controller Using Admittance Model", Electronics 2025, 14(24), 4862.
+# Tracking without interaction: SMC, RISE and ARINNSE on q_d(t) = [sin t, cos t].
+# Every value is spelled out. "paper" marks a value the paper states; "SPEC 8" marks a
+# default for what the paper leaves open (see SPEC.md section 8 and docs).
+# Units: SI throughout (rad, rad/s, N m, kg m^2, s).
+
+name: paper_tracking
+title: "Section 4.1: joint tracking of q_d = [sin t, cos t] by SMC, RISE and ARINNSE"
+description: >
+  Ideal conditions without external interaction: no admittance (q_r = q_d),
+  no disturbance, no human force. Metrics E2a[e], Ema and E2a[U] per joint
+  over [0, Tf] (Tables 1 and 2 of the paper); Figures 5-10.
+
+robot:
+  type: two_link
+  b1: 3.473            # kg m^2, paper
+  b2: 0.196            # kg m^2, paper
+  b3: 0.242            # kg m^2, paper
+  g: 9.8               # m/s^2, paper
+  l1: 0.26             # m, SPEC 8 (paper gives no link lengths; unused without a Cartesian loop)
+  l2: 0.286            # m, SPEC 8
+  singularity_margin: 0.01   # smallest |sin q2| of an inverse-kinematics solution (unused here)
+
+simulation:
+  t_final: 20.0        # s, SPEC 8 (the paper's run length is not stated; its plots span 20 s)
+  dt: 1.0e-3           # s, fixed-step RK4 over plant and controller states together, SPEC 8
+  metrics_window: 2.0  # s, Ema is the max |e| over the last 2 s, paper
+
+initial_state:
+  q0: [0.0, 1.0]       # rad, paper
+  qdot0: [0.0, 0.0]    # rad/s, SPEC 8 (not stated in the paper; note qdot_d(0) = [1, 0])
+
+reference:
+  type: joint          # no admittance: q_r = q_d
+  trajectory:
+    type: sinusoid     # offset + amplitude * sin(omega t + phase)
+    amplitude: [1.0, 1.0]                # rad
+    omega: [1.0, 1.0]                    # rad/s
+    phase: [0.0, 1.5707963267948966]     # rad: [sin t, cos t] = [sin t, sin(t + pi/2)]
+    offset: [0.0, 0.0]                   # rad
+
+interaction:
+  disturbance: null    # f_d = 0, "ideal conditions without external interaction", SPEC 8
+  human_force: null    # no human force in Section 4.1
+
+controllers:
+  - type: SMC          # model-based law reconstructed in SPEC 5 (the paper does not give it):
+                       # s = edot + lam e, U = M(q)(qddot_r - lam edot) + C qdot + G - beta sign(s);
+                       # the model is the exact arm above
+    name: SMC
+    lam: [5.0, 5.0]          # 1/s, lambda_smc = diag(5, 5), paper
+    beta: 1.5                # N m, beta_smc, paper
+    boundary_layer: 0.0      # rad/s, 0 = pure sign (the paper states no boundary layer)
+
+  - type: RISE         # Xian et al. 2004, integrated form, U(0) = 0
+    name: RISE
+    ks: 20.0                 # ks1, paper
+    beta: 5.8                # beta_c1, paper
+    xi: 20.0                 # 1/s, xi1, paper
+    eta: [1.5, 1.5]          # 1/s, eta1 = diag(1.5, 1.5), paper
+
+  - type: ARINNSE      # the paper's controller, Section 3
+    name: ARINNSE
+    ks: 20.0                 # paper
+    kw: 1.0                  # paper
+    kn: 1.0                  # paper
+    xi: 20.0                 # 1/s, paper
+    eta: [1.5, 1.5]          # 1/s, paper
+    epsilon: 1.0e-3          # rad/s, dead zone of beta (30), SPEC 8 (not stated in the paper)
+    rbf:                     # SPEC 8: the paper gives no RBF design; phrikit's RBFNetwork.grid default
+      n_nodes: 9             # Gaussian nodes, centres on the diagonal of the scaled input cube
+      low: -2.0              # first centre level (scaled input units)
+      high: 2.0              # last centre level
+      sigma: 3.0             # common width (scaled input units)
+      u_scale: 20.0          # N m, divisor of the U entries of alpha = [q, qdot, q_r, qdot_r, qddot_r, U]

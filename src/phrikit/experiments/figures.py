@@ -1,0 +1,323 @@
+"""The paper's Figures 5-18, redrawn from our runs, as PNG files.
+
+Section 4.1 (tracking, three controllers): Figures 5/6 joint tracking
+(desired black solid; SMC, RISE, ARINNSE dashed in the paper's yellow, blue,
+red), 7/8 tracking errors, 9/10 control inputs. Section 4.2 (interaction,
+ARINNSE): 11/12 joint tracking (actual blue, reference red, desired black),
+13/14 Cartesian tracking of x1 and x2, 15 errors, 16 control inputs,
+17 the norm of the network weights, 18 the adaptive gain beta.
+
+Every figure is titled with the paper's figure number, has SI units on its
+axes and a legend; the tracking figures add a panel zooming on the first
+2 s, where the transient is, and the interaction figures shade the 10-15 s
+window of the human's push. The same drawings, unnumbered, serve
+``phrikit run`` for any experiment file.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import matplotlib as mpl
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+
+from phrikit.analysis.plots import (
+    ROLE_COLORS,
+    STYLE,
+    controller_color,
+    new_figure,
+    plot_series,
+    shade_window,
+)
+from phrikit.experiments import schema as s
+from phrikit.experiments.runner import ExperimentRun
+from phrikit.simulation import SimulationResult
+
+__all__ = ["experiment_figures", "hri_figures", "paper_figures", "push_window", "tracking_figures"]
+
+#: Length of the zoom on the transient, s.
+ZOOM_S = 2.0
+
+
+def push_window(config: s.Experiment) -> tuple[float, float] | None:
+    """``(t_start, t_end)`` of the human-force pulse of an experiment, s, if it has one."""
+    force = config.interaction.human_force
+    if isinstance(force, s.HalfSinePulseConfig | s.ConstantPulseConfig):
+        return (force.t_start, force.t_end)
+    return None
+
+
+def _title(number: int | None, text: str, prefix: str) -> str:
+    return f"Figure {number}: {text}" if number is not None else f"{prefix}: {text}"
+
+
+def _save(fig: Figure, out_dir: Path, name: str) -> Path:
+    path = out_dir / f"{name}.png"
+    fig.savefig(path)
+    return path
+
+
+def _setting(run: ExperimentRun) -> str:
+    return f"phrikit, RK4 dt = {run.dt:g} s"
+
+
+def _subtitle(ax: Axes, text: str) -> None:
+    """The run's settings, small and grey, right-aligned above ``ax``."""
+    ax.set_title(text, loc="right", fontsize=8.5, color="0.35")
+
+
+def _legend_below(fig: Figure, ax: Axes, ncol: int | None = None) -> None:
+    handles, labels = ax.get_legend_handles_labels()
+    seen: dict[str, object] = {}
+    for h, lab in zip(handles, labels, strict=True):
+        if isinstance(h, Line2D) and h.get_linestyle() not in ("-", "solid"):
+            # A staggered dash offset looks broken in a short legend swatch; show a plain dash.
+            h = Line2D([], [], color=h.get_color(), lw=h.get_linewidth(), ls="--")
+        seen.setdefault(lab, h)
+    fig.legend(list(seen.values()), list(seen), loc="outside lower center", ncol=ncol or len(seen), frameon=False)
+
+
+# --- Section 4.1: several controllers on one joint ----------------------------------
+
+
+def _comparison(
+    run: ExperimentRun, signal: str, joint: int, title: str, ylabel: str, *, log_panel: bool = False,
+    abs_label: str | None = None,
+) -> Figure:
+    """Full run (left), the first 2 s (right) and optionally ``|signal|`` on a log scale (below)."""
+    results = run.results
+    first = next(iter(results.values()))
+    t_end = float(first.t[-1])
+    height = 6.4 if log_panel else 4.2
+    fig = new_figure((11, height))
+    if log_panel:
+        grid = fig.add_gridspec(2, 2, width_ratios=(3, 1.25), height_ratios=(1, 1))
+        full, zoom, low = fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1]), fig.add_subplot(grid[1, :])
+    else:
+        grid = fig.add_gridspec(1, 2, width_ratios=(3, 1.25))
+        full, zoom, low = fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1]), None
+    zoom_range = (float(first.t[0]), min(float(first.t[0]) + ZOOM_S, t_end))
+    if signal == "q":
+        for ax, rng in ((full, None), (zoom, zoom_range)):
+            plot_series(ax, first.t, first.q_d[:, joint], t_range=rng, color="black", lw=1.6,
+                        label=f"desired $q_{{d,{joint + 1}}}$")
+    for i, (name, r) in enumerate(results.items()):
+        y = {"q": r.q, "e": r.q - r.q_r, "U": r.U}[signal][:, joint]
+        style = {"color": controller_color(name, i), "lw": 1.4, "label": name}
+        if signal == "q":
+            # Curves that coincide at this scale still differ: the legend says by how much.
+            style["label"] = f"{name} (max |e| = {np.max(np.abs(r.q[:, joint] - r.q_r[:, joint])):.2g} rad)"
+            # The paper's dashed lines; staggered dash offsets keep coinciding curves (RISE and
+            # ARINNSE track almost identically) visible as alternating colours.
+            style["ls"] = (4 * i, (4, 4 * max(len(results) - 1, 1)))
+        for ax, rng in ((full, None), (zoom, zoom_range)):
+            plot_series(ax, r.t, y, t_range=rng, **style)
+        if low is not None:
+            plot_series(low, r.t, np.abs(y), color=style["color"], lw=1.0, label=name)
+    full.set_title(f"whole run, 0-{t_end:g} s", loc="left")
+    zoom.set_title(f"zoom: first {zoom_range[1] - zoom_range[0]:g} s (transient)", loc="left")
+    for ax in (full, zoom):
+        ax.set_xlabel("time t (s)")
+        ax.set_ylabel(ylabel)
+    full.set_xlim(first.t[0], t_end)
+    zoom.set_xlim(*zoom_range)
+    if low is not None:
+        low.set_yscale("log")
+        window = run.config.simulation.metrics_window
+        low.axvspan(t_end - window, t_end, color="0.85", alpha=0.7, lw=0, zorder=0,
+                    label=f"Ema window (last {window:g} s)")
+        low.set_xlim(first.t[0], t_end)
+        low.set_xlabel("time t (s)")
+        low.set_ylabel(abs_label or ylabel)
+        low.set_title("magnitude on a log scale (steady-state accuracy)", loc="left")
+    fig.suptitle(title, fontsize=12)
+    _subtitle(full, _setting(run))
+    _legend_below(fig, low if low is not None else full)
+    return fig
+
+
+def tracking_figures(run: ExperimentRun, out_dir: Path, *, first_number: int | None = 5) -> list[Path]:
+    """Figures 5-10 (or their unnumbered equivalents): tracking, error and control per joint."""
+    out_dir = Path(out_dir)
+    prefix = run.config.name
+    n_joints = next(iter(run.results.values())).q.shape[1]
+    paths = []
+    # (signal, caption, y label, with a log panel of |e_j|, file stem)
+    specs = (
+        ("q", "Tracking performance of joint {j} in joint space", "$q_{j}$ (rad)", False, "tracking_joint{j}"),
+        ("e", "Tracking error of joint {j}", "$e_{j} = q_{j} - q_{{r,{j}}}$ (rad)", True, "error_joint{j}"),
+        ("U", "Control input of joint {j}", "$U_{j}$ (N m)", False, "control_joint{j}"),
+    )
+    number = first_number
+    with mpl.rc_context(STYLE):
+        for signal, text, ylabel, log_panel, slug in specs:
+            for j in range(n_joints):
+                title = _title(number, text.format(j=j + 1), prefix)
+                fig = _comparison(run, signal, j, title, ylabel.format(j=j + 1), log_panel=log_panel,
+                                  abs_label=f"$|e_{j + 1}|$ (rad)")
+                stem = f"figure{number:02d}_{slug.format(j=j + 1)}" if number is not None else \
+                    f"{prefix}_{slug.format(j=j + 1)}"
+                paths.append(_save(fig, out_dir, stem))
+                number = None if number is None else number + 1
+    return paths
+
+
+# --- Section 4.2: one controller under interaction ---------------------------------
+
+
+def _deviation_pair(
+    fig: Figure, r: SimulationResult, actual: np.ndarray, reference: np.ndarray, desired: np.ndarray,
+    sym: str, index: int, unit: str, small_unit: str, factor: float, window,
+) -> Axes:
+    """Actual, reference and desired (top) and their deviations from desired (bottom); returns the top axes."""
+    act, ref, des = f"{sym}_{{{index}}}", f"{sym}_{{r,{index}}}", f"{sym}_{{d,{index}}}"
+    top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(1.4, 1))
+    plot_series(top, r.t, desired, color=ROLE_COLORS["desired"], lw=1.6, label=f"desired ${des}$")
+    plot_series(top, r.t, reference, color=ROLE_COLORS["reference"], lw=1.3, ls=(0, (5, 3)),
+                label=f"reference ${ref}$")
+    plot_series(top, r.t, actual, color=ROLE_COLORS["actual"], lw=1.1, ls=(0, (1.5, 1.5)), label=f"actual ${act}$")
+    bottom.axhline(0.0, color=ROLE_COLORS["desired"], lw=1.2)
+    plot_series(bottom, r.t, (reference - desired) * factor, color=ROLE_COLORS["reference"], lw=1.3,
+                label=f"${ref} - {des}$ (admittance yield)")
+    plot_series(bottom, r.t, (actual - desired) * factor, color=ROLE_COLORS["actual"], lw=1.0,
+                ls=(0, (1.5, 1.5)), label=f"${act} - {des}$ (actual)")
+    for ax in (top, bottom):
+        ax.set_xlim(r.t[0], r.t[-1])
+        shade_window(ax, window)
+    top.set_ylabel(f"${act}$ ({unit})")
+    bottom.set_ylabel(f"deviation from ${des}$ ({small_unit})")
+    bottom.set_xlabel("time t (s)")
+    top.legend(loc="best")
+    bottom.legend(loc="best")
+    return top
+
+
+def _per_joint(
+    fig: Figure, r: SimulationResult, y: np.ndarray, sym: str, unit: str, window, *, zoom: bool
+) -> Axes:
+    """One row per joint (plus a zoom on the first 2 s); returns the top-left axes."""
+    n = y.shape[1]
+    if zoom:
+        grid = fig.add_gridspec(n, 2, width_ratios=(3, 1.25))
+        rows = [(fig.add_subplot(grid[j, 0]), fig.add_subplot(grid[j, 1])) for j in range(n)]
+    else:
+        rows = [(ax, None) for ax in np.atleast_1d(fig.subplots(n, 1, sharex=True))]
+    z_range = (float(r.t[0]), min(float(r.t[0]) + ZOOM_S, float(r.t[-1])))
+    for j, (ax, zax) in enumerate(rows):
+        color = ROLE_COLORS["actual"] if j == 0 else ROLE_COLORS["reference"]
+        plot_series(ax, r.t, y[:, j], color=color, lw=1.1, label=sym.format(j=j + 1))
+        ax.set_xlim(r.t[0], r.t[-1])
+        shade_window(ax, window)
+        ax.set_ylabel(sym.format(j=j + 1) + f" ({unit}), joint {j + 1}")
+        if zax is not None:
+            plot_series(zax, r.t, y[:, j], t_range=z_range, color=color, lw=1.1)
+            zax.set_xlim(*z_range)
+            if j == 0:
+                zax.set_title(f"zoom: first {z_range[1] - z_range[0]:g} s", loc="left")
+        if j == n - 1:
+            ax.set_xlabel("time t (s)")
+            if zax is not None:
+                zax.set_xlabel("time t (s)")
+    handles = [h for ax, _ in rows for h in ax.get_legend_handles_labels()[0]]
+    labels = [lab for ax, _ in rows for lab in ax.get_legend_handles_labels()[1]]
+    unique = dict(zip(labels, handles, strict=True))
+    unique = dict(sorted(unique.items(), key=lambda kv: "human force" in kv[0]))  # the band last
+    fig.legend(list(unique.values()), list(unique), loc="outside lower center", ncol=len(unique), frameon=False)
+    return rows[0][0]
+
+
+def hri_figures(
+    run: ExperimentRun, out_dir: Path, *, controller: str | None = None, first_number: int | None = 11
+) -> list[Path]:
+    """Figures 11-18 (or their unnumbered equivalents) for one controller of ``run``."""
+    out_dir = Path(out_dir)
+    name = controller or next(iter(run.results))
+    r = run.results[name]
+    window = push_window(run.config)
+    prefix = run.config.name if controller is None else f"{run.config.name}_{name}"
+    push = f"; human push {window[0]:g}-{window[1]:g} s shaded" if window is not None else ""
+    tag = f"{name}, {_setting(run)}{push}"
+    number = first_number
+    paths = []
+
+    def emit(fig: Figure, top: Axes, text: str, slug: str) -> None:
+        nonlocal number
+        fig.suptitle(_title(number, text, prefix), fontsize=12)
+        _subtitle(top, tag)
+        stem = f"figure{number:02d}_{slug}" if number is not None else f"{prefix}_{slug}"
+        paths.append(_save(fig, out_dir, stem))
+        number = None if number is None else number + 1
+
+    with mpl.rc_context(STYLE):
+        for j in range(r.q.shape[1]):
+            fig = new_figure((11, 6))
+            top = _deviation_pair(fig, r, r.q[:, j], r.q_r[:, j], r.q_d[:, j], "q", j + 1, "rad", "mrad", 1e3,
+                                  window)
+            emit(fig, top, f"Tracking performance of joint {j + 1} in joint space", f"hri_joint{j + 1}")
+        for k in range(r.x.shape[1]):
+            fig = new_figure((11, 6))
+            top = _deviation_pair(fig, r, r.x[:, k], r.x_r[:, k], r.x_d[:, k], "x", k + 1, "m", "mm", 1e3, window)
+            emit(fig, top, f"Tracking performance in Cartesian space, coordinate x{k + 1}", f"hri_cartesian_x{k + 1}")
+        fig = new_figure((11, 5.5))
+        top = _per_joint(fig, r, r.q - r.q_r, "$e_{j}$", "rad", window, zoom=True)
+        emit(fig, top, "Tracking error of joint 1 and joint 2", "hri_errors")
+        fig = new_figure((11, 5.5))
+        top = _per_joint(fig, r, r.U, "$U_{j}$", "N m", window, zoom=True)
+        emit(fig, top, "Control input of joint 1 and joint 2", "hri_control")
+        fig = new_figure((11, 4))
+        ax = fig.subplots()
+        plot_series(ax, r.t, r.W_hat_norm, color=ROLE_COLORS["actual"], lw=1.3, label=r"$\|\hat W\|_F$")
+        ax.set_xlim(r.t[0], r.t[-1])
+        shade_window(ax, window)
+        ax.set_xlabel("time t (s)")
+        ax.set_ylabel(r"$\|\hat W\|_F$ (N m/s)")
+        ax.legend(loc="best")
+        emit(fig, ax, "Norm of the NN weights of the designed controller", "hri_nn_weights")
+        fig = new_figure((11, 4))
+        ax = fig.subplots()
+        plot_series(ax, r.t, r.beta, color=ROLE_COLORS["reference"], lw=1.3, label=r"$\beta$")
+        ax.set_xlim(r.t[0], r.t[-1])
+        shade_window(ax, window)
+        ax.set_xlabel("time t (s)")
+        ax.set_ylabel(r"$\beta$ (N m/s)")
+        ax.legend(loc="best")
+        emit(fig, ax, "Adaptive term β of the designed controller", "hri_beta")
+    return paths
+
+
+# --- entry points ------------------------------------------------------------------
+
+
+def paper_figures(runs: Mapping[str, ExperimentRun], out_dir: Path) -> list[Path]:
+    """Figures 5-18 from the ``"tracking"`` and ``"hri"`` runs of ``phrikit reproduce``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return tracking_figures(runs["tracking"], out_dir, first_number=5) + hri_figures(
+        runs["hri"], out_dir, first_number=11
+    )
+
+
+def experiment_figures(run: ExperimentRun, out_dir: Path) -> list[Path]:
+    """Unnumbered figures for any experiment (``phrikit run``).
+
+    Several controllers: the comparison figures of Section 4.1 (tracking,
+    error, control per joint). Any controller in an experiment with an
+    admittance reference or a network: the single-run figures of
+    Section 4.2 for each.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths: list[Path] = []
+    if len(run.results) > 1:
+        paths += tracking_figures(run, out_dir, first_number=None)
+    interactive = not isinstance(run.config.reference, s.JointReferenceConfig)
+    configs = {c.label: c for c in run.config.controllers}
+    for name in run.results:
+        if len(run.results) == 1 or interactive or isinstance(configs[name], s.ARINNSEConfig):
+            paths += hri_figures(run, out_dir, controller=None if len(run.results) == 1 else name,
+                                 first_number=None)
+    return paths

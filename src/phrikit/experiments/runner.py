@@ -1,0 +1,309 @@
+"""Turn a validated experiment into phrikit objects and run every controller it lists.
+
+:func:`build` makes the robot, reference, interaction and controllers of an
+:class:`~phrikit.experiments.schema.Experiment`; :func:`run_experiment`
+simulates each controller in turn (one ``simulate`` call each, so each is
+one compiled program) and returns an :class:`ExperimentRun`. Step and run
+length can be overridden without editing the file.
+
+Timing: :class:`CompileTimer` adds up the durations JAX itself reports for
+tracing, lowering and XLA compilation (``jax.monitoring`` events, including
+the lookup in the persistent compilation cache when one is set). The
+simulate time of a run is its wall time minus that compile time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import jax
+import numpy as np
+
+from phrikit.controllers import ARINNSE, RISE, SMC, PDGravity, RBFNetwork
+from phrikit.controllers.base import Controller
+from phrikit.errors import ParameterError
+from phrikit.experiments import schema as s
+from phrikit.interaction import (
+    CartesianAdmittance,
+    ConstantPulse,
+    HalfSinePulse,
+    Interaction,
+    JointAdmittance,
+    JointReference,
+)
+from phrikit.interaction.admittance import ReferenceGenerator
+from phrikit.robots import TwoLinkArm
+from phrikit.simulation import SimulationResult, simulate
+from phrikit.trajectories import Constant, Polynomial, Sinusoid, minimum_jerk
+from phrikit.trajectories.signals import Signal
+
+__all__ = [
+    "BuiltExperiment",
+    "CompileTimer",
+    "ExperimentRun",
+    "build",
+    "build_controller",
+    "build_interaction",
+    "build_reference",
+    "build_robot",
+    "build_signal",
+    "run_experiment",
+    "scaled_t_final",
+]
+
+#: JAX's own duration events for turning Python into an executable.
+COMPILE_EVENTS = (
+    "/jax/core/compile/jaxpr_trace_duration",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration",
+    "/jax/core/compile/backend_compile_duration",
+)
+
+
+# --- building ----------------------------------------------------------------------
+
+
+def build_robot(cfg: s.RobotConfig) -> TwoLinkArm:
+    """The arm of ``robot:``."""
+    return TwoLinkArm(
+        b1=cfg.b1, b2=cfg.b2, b3=cfg.b3, g=cfg.g, l1=cfg.l1, l2=cfg.l2, singularity_margin=cfg.singularity_margin
+    )
+
+
+def build_signal(cfg) -> Signal:
+    """A :class:`~phrikit.trajectories.signals.Signal` from a signal or force-profile section."""
+    if isinstance(cfg, s.SinusoidConfig):
+        return Sinusoid(cfg.amplitude, cfg.omega, cfg.phase, cfg.offset, dim=cfg.dim)
+    if isinstance(cfg, s.PolynomialConfig):
+        return Polynomial(cfg.coefficients)
+    if isinstance(cfg, s.MinimumJerkConfig):
+        return minimum_jerk(cfg.start, cfg.goal, cfg.duration)
+    if isinstance(cfg, s.ConstantConfig):
+        return Constant(cfg.level)
+    if isinstance(cfg, s.HalfSinePulseConfig):
+        return HalfSinePulse(cfg.amplitude, cfg.t_start, cfg.t_end)
+    if isinstance(cfg, s.ConstantPulseConfig):
+        return ConstantPulse(cfg.amplitude, cfg.t_start, cfg.t_end)
+    raise ParameterError("signal", cfg, "a signal section of an experiment file")
+
+
+def build_reference(cfg) -> ReferenceGenerator:
+    """The outer loop of ``reference:``."""
+    if isinstance(cfg, s.JointReferenceConfig):
+        return JointReference(build_signal(cfg.trajectory))
+    if isinstance(cfg, s.JointAdmittanceConfig):
+        return JointAdmittance(build_signal(cfg.trajectory), cfg.Md, cfg.Cd, cfg.Gd, desired_torque=cfg.tau_d)
+    if isinstance(cfg, s.CartesianAdmittanceConfig):
+        return CartesianAdmittance(build_signal(cfg.path), cfg.Md, cfg.Cd, cfg.Gd, desired_force=cfg.F_d)
+    raise ParameterError("reference", cfg, "a reference section of an experiment file")
+
+
+def build_interaction(cfg: s.InteractionConfig) -> Interaction:
+    """Disturbance and human force of ``interaction:``."""
+    return Interaction(
+        disturbance=None if cfg.disturbance is None else build_signal(cfg.disturbance),
+        human_force=None if cfg.human_force is None else build_signal(cfg.human_force),
+    )
+
+
+def build_controller(cfg, robot: TwoLinkArm) -> Controller:
+    """One controller; model-based ones (SMC, PD) get the exact arm as their model."""
+    if isinstance(cfg, s.SMCConfig):
+        return SMC(lam=cfg.lam, beta=cfg.beta, boundary_layer=cfg.boundary_layer, model=robot)
+    if isinstance(cfg, s.RISEConfig):
+        return RISE(ks=cfg.ks, beta=cfg.beta, xi=cfg.xi, eta=cfg.eta, n_joints=robot.n_joints)
+    if isinstance(cfg, s.ARINNSEConfig):
+        r = cfg.rbf
+        network = RBFNetwork.grid(
+            r.n_nodes, robot.n_joints, low=r.low, high=r.high, sigma=r.sigma, u_scale=r.u_scale
+        )
+        return ARINNSE(
+            ks=cfg.ks, kw=cfg.kw, kn=cfg.kn, xi=cfg.xi, eta=cfg.eta, epsilon=cfg.epsilon,
+            network=network, n_joints=robot.n_joints,
+        )
+    if isinstance(cfg, s.PDConfig):
+        return PDGravity(kp=cfg.kp, kd=cfg.kd, model=robot)
+    raise ParameterError("controller", cfg, "a controller section of an experiment file")
+
+
+@dataclasses.dataclass(frozen=True)
+class BuiltExperiment:
+    """The phrikit objects of one experiment, ready for :func:`phrikit.simulate`."""
+
+    robot: TwoLinkArm
+    reference: ReferenceGenerator
+    interaction: Interaction
+    controllers: dict[str, Controller]
+
+
+def build(config: s.Experiment) -> BuiltExperiment:
+    """Every object of ``config``.
+
+    Raises
+    ------
+    ParameterError
+        With the key path of the section whose object refused its values
+        (a validated file should not get here; the core's checks are the
+        last word).
+    """
+    with _section("robot"):
+        robot = build_robot(config.robot)
+    with _section("reference"):
+        reference = build_reference(config.reference)
+        reference.check(robot)
+    with _section("interaction"):
+        interaction = build_interaction(config.interaction)
+    controllers = {}
+    for i, c in enumerate(config.controllers):
+        with _section(f"controllers[{i}]"):
+            controllers[c.label] = build_controller(c, robot)
+    return BuiltExperiment(robot, reference, interaction, controllers)
+
+
+@contextmanager
+def _section(prefix: str) -> Iterator[None]:
+    try:
+        yield
+    except ParameterError as exc:
+        if isinstance(exc, s.ExperimentFileError):
+            raise
+        raise ParameterError(f"{prefix}.{exc.field}", exc.value, exc.allowed) from None
+
+
+# --- running -----------------------------------------------------------------------
+
+
+class CompileTimer:
+    """Adds up JAX's compile-time events while active (use as a context manager).
+
+    ``seconds`` is the sum of tracing, lowering and XLA compilation (or
+    persistent-cache lookup) reported by ``jax.monitoring`` during the
+    ``with`` block, in s.
+    """
+
+    def __init__(self) -> None:
+        self.seconds = 0.0
+
+    def _listen(self, event: str, duration: float, **_: Any) -> None:
+        if event in COMPILE_EVENTS:
+            self.seconds += duration
+
+    def __enter__(self) -> CompileTimer:
+        jax.monitoring.register_event_duration_secs_listener(self._listen)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        jax.monitoring.unregister_event_duration_listener(self._listen)
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentRun:
+    """The results of one experiment: one :class:`SimulationResult` per controller.
+
+    Attributes
+    ----------
+    config : Experiment
+        The experiment as run (with any overrides applied).
+    results : dict
+        Controller label -> result, in the file's order.
+    compile_s, simulate_s : float
+        Compile time (JAX's events) and the rest of the simulate wall time, s.
+    """
+
+    config: s.Experiment
+    results: dict[str, SimulationResult]
+    compile_s: float
+    simulate_s: float
+
+    @property
+    def dt(self) -> float:
+        return self.config.simulation.dt
+
+    @property
+    def t_final(self) -> float:
+        return self.config.simulation.t_final
+
+    def metrics(self) -> dict[str, dict[str, dict[str, float]]]:
+        """Controller -> joint -> ``{E2a_e, Ema, E2a_U, max_e, max_U}``."""
+        window = self.config.simulation.metrics_window
+        return {name: r.metrics(window) for name, r in self.results.items()}
+
+
+def scaled_t_final(config: s.Experiment, scale: float, dt: float | None = None) -> float:
+    """``scale * t_final`` rounded to a whole number (>= 1) of steps ``dt`` (default: the file's)."""
+    if not (isinstance(scale, int | float) and 0 < scale <= 1 and math.isfinite(scale)):
+        raise ParameterError("--t-final-scale", scale, "a number in (0, 1]")
+    step = config.simulation.dt if dt is None else dt
+    n = max(1, round(config.simulation.t_final * scale / step))
+    return n * step
+
+
+def run_experiment(
+    config: s.Experiment,
+    *,
+    dt: float | None = None,
+    t_final: float | None = None,
+    controllers: list[str] | None = None,
+    on_start: Callable[[str], None] | None = None,
+    on_done: Callable[[str, SimulationResult], None] | None = None,
+) -> ExperimentRun:
+    """Simulate every controller of ``config`` (or those named in ``controllers``).
+
+    Parameters
+    ----------
+    config : Experiment
+        A validated experiment.
+    dt, t_final : float, optional
+        Override the file's step and run length, s (``t_final`` must be a
+        whole number of steps).
+    controllers : list of str, optional
+        Labels to run (default: all, in the file's order).
+    on_start, on_done : callable, optional
+        Called with the label before, and with the label and result after,
+        each run (for progress displays).
+
+    Returns
+    -------
+    ExperimentRun
+
+    Raises
+    ------
+    ParameterError
+        A bad override or controller label.
+    SimulationError
+        A run diverged or its reference became unreachable (the message says
+        when and where; the cut result is on the exception).
+    """
+    if dt is not None or t_final is not None:
+        config = config.with_overrides(dt=dt, t_final=t_final)
+    built = build(config)
+    names = list(built.controllers)
+    if controllers is not None:
+        unknown = [c for c in controllers if c not in built.controllers]
+        if unknown:
+            raise ParameterError("controllers", unknown, f"labels of this experiment: {', '.join(names)}")
+        names = list(controllers)
+    sim, init = config.simulation, config.initial_state
+    results: dict[str, SimulationResult] = {}
+    compile_s = wall_s = 0.0
+    for name in names:
+        if on_start is not None:
+            on_start(name)
+        start = time.perf_counter()
+        with CompileTimer() as timer:
+            result = simulate(
+                built.robot, built.controllers[name], built.reference, q0=np.asarray(init.q0),
+                qdot0=np.asarray(init.qdot0), t_final=sim.t_final, dt=sim.dt, interaction=built.interaction,
+                metrics_window=sim.metrics_window,
+            )
+        wall_s += time.perf_counter() - start
+        compile_s += timer.seconds
+        results[name] = result
+        if on_done is not None:
+            on_done(name, result)
+    return ExperimentRun(config, results, compile_s, max(wall_s - compile_s, 0.0))
+

@@ -1,0 +1,728 @@
+"""Experiment files: the pydantic models, the YAML loader and its error messages.
+
+An experiment file spells out one simulated study: the arm, the run length
+and step, the initial state, the outer loop (reference), what acts on the
+arm (interaction) and every controller to compare, each with all its gains.
+:func:`load_experiment` reads and validates one; every problem becomes one
+:class:`ExperimentFileError` whose message reads
+
+    FILE: key.path = VALUE is invalid: WHAT IS ALLOWED
+
+so a command line can print it as one line, with no traceback. Every
+physical value is required (nothing is silently defaulted), because the
+point of a file is to make a run reproducible from the file alone.
+
+YAML detail: PyYAML follows YAML 1.1, where ``1e-3`` (no dot) is a string.
+The loader here reads it as the float a person means, and rejects duplicate
+keys instead of keeping the last one silently.
+"""
+
+import difflib
+import math
+import re
+import types
+import typing
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import annotated_types
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import PydanticCustomError
+
+from phrikit.errors import ParameterError
+
+__all__ = [
+    "ARINNSEConfig",
+    "CartesianAdmittanceConfig",
+    "ConstantConfig",
+    "ConstantPulseConfig",
+    "Experiment",
+    "ExperimentFileError",
+    "HalfSinePulseConfig",
+    "InitialState",
+    "InteractionConfig",
+    "JointAdmittanceConfig",
+    "JointReferenceConfig",
+    "MinimumJerkConfig",
+    "PDConfig",
+    "PolynomialConfig",
+    "RBFConfig",
+    "RISEConfig",
+    "RobotConfig",
+    "SMCConfig",
+    "SimulationConfig",
+    "SinusoidConfig",
+    "load_experiment",
+    "parse_experiment",
+]
+
+#: Joints (and task-space coordinates) of the only arm the files describe so far.
+N_JOINTS = 2
+
+
+class ExperimentFileError(ParameterError):
+    """An experiment file is missing, unreadable or invalid.
+
+    ``str(err)`` is one line, ``"FILE: key.path = VALUE is invalid: WHAT IS ALLOWED"``
+    (or ``"FILE: <what went wrong>"`` when the file cannot be read at all).
+
+    Attributes
+    ----------
+    file : str
+        The file as the user named it.
+    field, value, allowed
+        As in :class:`~phrikit.errors.ParameterError`; ``field`` is the dotted
+        key path inside the file (list items as ``[i]``).
+    """
+
+    def __init__(self, file: str | Path, field: str, value: Any, allowed: str, *, message: str | None = None):
+        super().__init__(field, value, allowed)
+        self.file = str(file)
+        self.args = (f"{self.file}: {message if message is not None else self.args[0]}",)
+
+
+# --- value types -------------------------------------------------------------------
+# Strict numbers: YAML's `true` or a quoted "20" is a mistake, not a number.
+
+
+def _real(*, gt: float | None = None, ge: float | None = None, lt: float | None = None, description: str = ""):
+    return Annotated[
+        float, Field(strict=True, allow_inf_nan=False, gt=gt, ge=ge, lt=lt, description=description or None)
+    ]
+
+
+def _vec(n: int = N_JOINTS, *, gt: float | None = None, ge: float | None = None, description: str = ""):
+    item = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=gt, ge=ge)]
+    return Annotated[list[item], Field(min_length=n, max_length=n, description=description or None)]
+
+
+Real = _real()
+PositiveReal = _real(gt=0)
+NonNegReal = _real(ge=0)
+AnyVector = Annotated[list[Annotated[float, Field(strict=True, allow_inf_nan=False)]], Field(min_length=1)]
+
+
+class _Strict(BaseModel):
+    """Base of every section: unknown keys are errors, objects are immutable."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+
+def _field_problem(field: str, value: Any, allowed: str) -> PydanticCustomError:
+    """A cross-field check failure that still names one key (see :func:`_explain`)."""
+    return PydanticCustomError(
+        "phrikit_field", "{field} = {value} is invalid: {allowed}",
+        {"field": field, "value": value if isinstance(value, str) and value.startswith("<") else repr(value),
+         "allowed": allowed},
+    )
+
+
+# --- robot and run ------------------------------------------------------------------
+
+
+class RobotConfig(_Strict):
+    """The paper's planar two-link arm (SPEC section 2)."""
+
+    type: Literal["two_link"]
+    b1: _real(gt=0, description="lumped inertia, kg m^2")
+    b2: _real(gt=0, description="lumped inertia, kg m^2")
+    b3: _real(ge=0, description="lumped inertia, kg m^2")
+    g: _real(ge=0, description="gravity, m/s^2")
+    l1: _real(gt=0, description="link 1 length, m")
+    l2: _real(gt=0, description="link 2 length, m")
+    singularity_margin: _real(gt=0, lt=1, description="smallest |sin q2| allowed on the reference") = 1e-2
+
+    @model_validator(mode="after")
+    def _positive_definite(self):
+        if not self.b3**2 < self.b1 * self.b2:
+            raise _field_problem(
+                "b3", self.b3, f"b3^2 < b1*b2 = {self.b1 * self.b2:.6g} so that M(q) is positive definite"
+            )
+        return self
+
+
+class SimulationConfig(_Strict):
+    """Run length, fixed RK4 step and the final window of ``Ema``."""
+
+    t_final: _real(gt=0, description="run length Tf, s")
+    dt: _real(gt=0, description="fixed RK4 step, s")
+    metrics_window: _real(gt=0, description="final window of Ema, s")
+
+    @model_validator(mode="after")
+    def _whole_steps(self):
+        n = round(self.t_final / self.dt)
+        if n < 1 or not math.isclose(n * self.dt, self.t_final, rel_tol=1e-9, abs_tol=1e-12):
+            raise _field_problem("dt", self.dt, f"a step that divides t_final = {self.t_final} s into whole steps")
+        if self.metrics_window > self.t_final:
+            raise _field_problem(
+                "metrics_window", self.metrics_window, f"a window no longer than t_final = {self.t_final} s"
+            )
+        return self
+
+
+class InitialState(_Strict):
+    """``q(0)`` and ``qdot(0)``."""
+
+    q0: _vec(description="initial joint positions, rad")
+    qdot0: _vec(description="initial joint velocities, rad/s")
+
+
+# --- signals -----------------------------------------------------------------------
+
+
+class SinusoidConfig(_Strict):
+    """``offset + amplitude * sin(omega t + phase)``, element-wise."""
+
+    type: Literal["sinusoid"]
+    amplitude: AnyVector
+    omega: Annotated[list[NonNegReal], Field(min_length=1, description="angular frequency, rad/s")]
+    phase: AnyVector
+    offset: AnyVector
+
+    @model_validator(mode="after")
+    def _same_length(self):
+        n = len(self.amplitude)
+        for key in ("omega", "phase", "offset"):
+            if len(getattr(self, key)) != n:
+                raise _field_problem(key, getattr(self, key), f"a list of {n} numbers, like amplitude")
+        return self
+
+    @property
+    def dim(self) -> int:
+        return len(self.amplitude)
+
+
+class PolynomialConfig(_Strict):
+    """``s_i(t) = sum_k coefficients[i][k] t^k`` (ascending powers)."""
+
+    type: Literal["polynomial"]
+    coefficients: Annotated[
+        list[AnyVector], Field(min_length=1, description="one row of ascending-power coefficients per coordinate")
+    ]
+
+    @model_validator(mode="after")
+    def _rectangular(self):
+        widths = {len(row) for row in self.coefficients}
+        if len(widths) != 1:
+            raise _field_problem("coefficients", self.coefficients, "rows of equal length (one per coordinate)")
+        return self
+
+    @property
+    def dim(self) -> int:
+        return len(self.coefficients)
+
+
+class MinimumJerkConfig(_Strict):
+    """Minimum-jerk move from ``start`` to ``goal`` in ``duration`` s."""
+
+    type: Literal["minimum_jerk"]
+    start: AnyVector
+    goal: AnyVector
+    duration: _real(gt=0, description="move duration, s")
+
+    @model_validator(mode="after")
+    def _same_length(self):
+        if len(self.goal) != len(self.start):
+            raise _field_problem("goal", self.goal, f"a list of {len(self.start)} numbers, like start")
+        return self
+
+    @property
+    def dim(self) -> int:
+        return len(self.start)
+
+
+class ConstantConfig(_Strict):
+    """A constant signal."""
+
+    type: Literal["constant"]
+    level: AnyVector
+
+    @property
+    def dim(self) -> int:
+        return len(self.level)
+
+
+class _PulseConfig(_Strict):
+    amplitude: AnyVector
+    t_start: _real(ge=0, description="start of the push, s")
+    t_end: _real(ge=0, description="end of the push, s")
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if not self.t_end > self.t_start:
+            raise _field_problem("t_end", self.t_end, f"a time > t_start = {self.t_start} s")
+        return self
+
+    @property
+    def dim(self) -> int:
+        return len(self.amplitude)
+
+
+class HalfSinePulseConfig(_PulseConfig):
+    """``amplitude sin(pi (t - t_start) / (t_end - t_start))`` on ``[t_start, t_end)``, N."""
+
+    type: Literal["half_sine_pulse"]
+
+
+class ConstantPulseConfig(_PulseConfig):
+    """``amplitude`` on ``[t_start, t_end)``, zero elsewhere, N."""
+
+    type: Literal["constant_pulse"]
+
+
+SignalConfig = Annotated[
+    SinusoidConfig | PolynomialConfig | MinimumJerkConfig | ConstantConfig, Field(discriminator="type")
+]
+ForceConfig = Annotated[
+    HalfSinePulseConfig | ConstantPulseConfig | SinusoidConfig | ConstantConfig, Field(discriminator="type")
+]
+
+
+def _check_dim(key: str, signal, n: int, what: str) -> None:
+    if signal is not None and signal.dim != n:
+        raise _field_problem(key, f"<{signal.type} of dimension {signal.dim}>", f"a signal of dimension {n} ({what})")
+
+
+# --- outer loop --------------------------------------------------------------------
+
+
+class JointReferenceConfig(_Strict):
+    """No admittance: ``q_r = q_d`` (Section 4.1)."""
+
+    type: Literal["joint"]
+    trajectory: SignalConfig
+
+    @model_validator(mode="after")
+    def _dims(self):
+        _check_dim("trajectory", self.trajectory, N_JOINTS, "one per joint, rad")
+        return self
+
+
+class JointAdmittanceConfig(_Strict):
+    """Joint-space admittance, the paper's (1) read literally."""
+
+    type: Literal["joint_admittance"]
+    trajectory: SignalConfig
+    Md: _vec(gt=0, description="diagonal virtual inertia, kg m^2")
+    Cd: _vec(ge=0, description="diagonal virtual damping, N m s/rad")
+    Gd: _vec(ge=0, description="diagonal virtual stiffness, N m/rad")
+    tau_d: _vec(description="desired joint torque, N m")
+
+    @model_validator(mode="after")
+    def _dims(self):
+        _check_dim("trajectory", self.trajectory, N_JOINTS, "one per joint, rad")
+        return self
+
+
+class CartesianAdmittanceConfig(_Strict):
+    """Cartesian admittance plus inverse kinematics (Section 4.2, SPEC (1) and (4))."""
+
+    type: Literal["cartesian_admittance"]
+    path: SignalConfig
+    Md: _vec(gt=0, description="diagonal virtual mass, kg")
+    Cd: _vec(ge=0, description="diagonal virtual damping, N s/m")
+    Gd: _vec(ge=0, description="diagonal virtual stiffness, N/m")
+    F_d: _vec(description="desired contact force, N")
+
+    @model_validator(mode="after")
+    def _dims(self):
+        _check_dim("path", self.path, N_JOINTS, "x and y of the end-effector, m")
+        return self
+
+
+ReferenceConfig = Annotated[
+    JointReferenceConfig | JointAdmittanceConfig | CartesianAdmittanceConfig, Field(discriminator="type")
+]
+
+
+class InteractionConfig(_Strict):
+    """What acts on the arm besides its actuators (``null`` for nothing)."""
+
+    disturbance: ForceConfig | None = Field(description="joint disturbance f_d(t), N m")
+    human_force: ForceConfig | None = Field(description="human force on the end-effector F_h(t), N")
+
+    @model_validator(mode="after")
+    def _dims(self):
+        _check_dim("disturbance", self.disturbance, N_JOINTS, "one torque per joint, N m")
+        _check_dim("human_force", self.human_force, N_JOINTS, "x and y force on the end-effector, N")
+        return self
+
+
+# --- inner loop --------------------------------------------------------------------
+
+
+class _ControllerBase(_Strict):
+    name: Annotated[
+        str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_-]*$", description="label in tables and figures")
+    ] | None = None
+
+    @property
+    def label(self) -> str:
+        return self.name or self.type  # type: ignore[attr-defined]
+
+
+class SMCConfig(_ControllerBase):
+    """Model-based sliding-mode control (the law reconstructed in SPEC section 5)."""
+
+    type: Literal["SMC"]
+    lam: _vec(gt=0, description="sliding-surface slope diag(lambda), 1/s")
+    beta: _real(ge=0, description="switching gain, N m")
+    boundary_layer: _real(ge=0, description="saturation width phi, rad/s; 0 is the pure sign")
+
+
+class RISEConfig(_ControllerBase):
+    """Classical RISE (Xian et al. 2004)."""
+
+    type: Literal["RISE"]
+    ks: _real(gt=0, description="feedback gain, N m s/rad")
+    beta: _real(ge=0, description="constant robust gain")
+    xi: _real(gt=0, description="integral rate, 1/s")
+    eta: _vec(gt=0, description="error filter diag(eta), 1/s")
+
+
+class RBFConfig(_Strict):
+    """The RBF network grid (``RBFNetwork.grid``): centres on the diagonal of the scaled input cube."""
+
+    n_nodes: Annotated[int, Field(strict=True, ge=1, description="number of Gaussian nodes")]
+    low: _real(description="first centre level (scaled input)")
+    high: _real(description="last centre level (scaled input)")
+    sigma: _real(gt=0, description="node width (scaled input)")
+    u_scale: _real(gt=0, description="divisor of the control-input entries of alpha, N m")
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if not self.high > self.low:
+            raise _field_problem("high", self.high, f"a number > low = {self.low}")
+        return self
+
+
+class ARINNSEConfig(_ControllerBase):
+    """The paper's neural adaptive RISE controller (Section 3)."""
+
+    type: Literal["ARINNSE"]
+    ks: _real(gt=0, description="feedback gain, N m s/rad")
+    kw: _real(ge=0, description="weight-leakage gain")
+    kn: _real(ge=0, description="learning rate; 0 freezes the network")
+    xi: _real(gt=0, description="integral rate, 1/s")
+    eta: _vec(gt=0, description="error filter diag(eta), 1/s")
+    epsilon: _real(ge=0, description="dead zone of the adaptive gain, rad/s")
+    rbf: RBFConfig
+
+
+class PDConfig(_ControllerBase):
+    """PD plus model gravity (a sanity baseline, not in the paper)."""
+
+    type: Literal["PD"]
+    kp: _vec(gt=0, description="stiffness diag(kp), N m/rad")
+    kd: _vec(gt=0, description="damping diag(kd), N m s/rad")
+
+
+ControllerConfig = Annotated[
+    SMCConfig | RISEConfig | ARINNSEConfig | PDConfig, Field(discriminator="type")
+]
+
+
+# --- the file ----------------------------------------------------------------------
+
+
+class Experiment(_Strict):
+    """One experiment file."""
+
+    name: Annotated[str, Field(pattern=r"^[a-z][a-z0-9_]*$", description="identifier: lowercase, digits, _")]
+    title: Annotated[str, Field(min_length=1, description="one-line title")]
+    description: str = ""
+    robot: RobotConfig
+    simulation: SimulationConfig
+    initial_state: InitialState
+    reference: ReferenceConfig
+    interaction: InteractionConfig
+    controllers: Annotated[list[ControllerConfig], Field(min_length=1, description="controllers to compare")]
+
+    @model_validator(mode="after")
+    def _unique_labels(self):
+        seen: set[str] = set()
+        for i, c in enumerate(self.controllers):
+            if c.label in seen:
+                raise _field_problem(
+                    f"controllers[{i}].name", c.label, "a label not used by another controller (set name:)"
+                )
+            seen.add(c.label)
+        return self
+
+    def with_overrides(self, *, dt: float | None = None, t_final: float | None = None) -> "Experiment":
+        """A copy with another step and/or run length, validated like the file.
+
+        Raises
+        ------
+        ParameterError
+            When the pair no longer gives a whole number of steps.
+        """
+        sim = self.simulation.model_dump()
+        if dt is not None:
+            sim["dt"] = dt
+        if t_final is not None:
+            sim["t_final"] = t_final
+            sim["metrics_window"] = min(sim["metrics_window"], t_final)
+        try:
+            new_sim = SimulationConfig.model_validate(sim)
+        except ValidationError as exc:
+            field, value, allowed = _explain(exc.errors()[0], SimulationConfig)
+            raise ParameterError(field, value, f"{allowed} (experiment {self.name})") from None
+        return self.model_copy(update={"simulation": new_sim})
+
+
+# --- loading -----------------------------------------------------------------------
+
+_FLOAT = re.compile(
+    r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+    |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+    |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+    |[-+]?\.(?:inf|Inf|INF)
+    |\.(?:nan|NaN|NAN))$""",
+    re.VERBOSE,
+)
+
+
+class _DuplicateKey(Exception):
+    def __init__(self, key: Any, line: int):
+        self.key, self.line = key, line
+
+
+class _Loader(yaml.SafeLoader):
+    """Safe loader that reads ``1e-3`` as a float and refuses duplicate keys."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            if key in seen:
+                raise _DuplicateKey(key, key_node.start_mark.line + 1)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+_Loader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT, list("-+0123456789."))
+
+
+def load_experiment(path: str | Path, *, check_build: bool = True) -> Experiment:
+    """Read, validate and return one experiment file.
+
+    Parameters
+    ----------
+    path : str or Path
+        A YAML experiment file.
+    check_build : bool
+        Also build every phrikit object once (milliseconds), so a file that
+        loads is a file that runs; the core's own checks then also report
+        with the file and key path.
+
+    Returns
+    -------
+    Experiment
+
+    Raises
+    ------
+    ExperimentFileError
+        One-line message naming the file, the key path, the value and what
+        is allowed (or why the file could not be read).
+    """
+    path = Path(path)
+    shown = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ExperimentFileError(shown, "file", shown, "", message="no such file") from None
+    except IsADirectoryError:
+        raise ExperimentFileError(shown, "file", shown, "", message="is a directory, not an experiment file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ExperimentFileError(shown, "file", shown, "", message=f"cannot be read ({exc})") from None
+    return parse_experiment(text, source=shown, check_build=check_build)
+
+
+def parse_experiment(text: str, source: str = "<string>", *, check_build: bool = True) -> Experiment:
+    """Validate experiment YAML given as text; ``source`` names it in messages (see :func:`load_experiment`)."""
+    try:
+        data = yaml.load(text, Loader=_Loader)  # _Loader is a SafeLoader
+    except _DuplicateKey as exc:
+        raise ExperimentFileError(
+            source, str(exc.key), exc.key, "", message=f"key {exc.key!r} appears twice in one mapping (line {exc.line})"
+        ) from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ExperimentFileError(source, "yaml", None, "", message=f"not valid YAML{where}: {problem}") from None
+    if not isinstance(data, Mapping):
+        keys = ", ".join(Experiment.model_fields)
+        raise ExperimentFileError(source, "(top level)", data, f"a mapping with the keys {keys}")
+    try:
+        experiment = Experiment.model_validate(data)
+    except ValidationError as exc:
+        # An unknown key usually is a typo of a missing one: name the typo, it carries the hint.
+        errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
+        field, value, allowed = _explain(errors[0], Experiment)
+        if len(errors) > 1:
+            allowed += f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''} in this file)"
+        raise ExperimentFileError(source, field, value, allowed) from None
+    if check_build:
+        from phrikit.experiments.runner import build  # the runner imports this module
+
+        try:
+            build(experiment)
+        except ParameterError as exc:
+            raise ExperimentFileError(source, exc.field, exc.value, exc.allowed) from None
+    return experiment
+
+
+# --- error messages ----------------------------------------------------------------
+
+
+class _Missing:
+    def __repr__(self) -> str:
+        return "<missing>"
+
+
+_MISSING = _Missing()
+
+
+class _Verbatim:
+    """Shows a prepared repr as is (model-validator errors carry the repr already)."""
+
+    def __init__(self, text: str):
+        self.text = text
+
+    def __repr__(self) -> str:
+        return self.text
+
+
+def _explain(err: Mapping[str, Any], root: type[BaseModel]) -> tuple[str, Any, str]:
+    """``(key path, value, what is allowed)`` for one pydantic error."""
+    kind, ctx = err["type"], err.get("ctx") or {}
+    path, model, field, tail = _walk(root, err["loc"])
+    value = err.get("input", _MISSING)
+    desc = f" ({field.description})" if field is not None and field.description else ""
+
+    def join(*parts: str) -> str:
+        return ".".join(p for p in (path, *parts) if p).replace(".[", "[")
+
+    if kind == "phrikit_field":
+        return join(ctx["field"]), _Verbatim(ctx["value"]), ctx["allowed"]
+    if kind == "extra_forbidden":
+        allowed = list(model.model_fields) if model is not None else []
+        close = difflib.get_close_matches(str(err["loc"][-1]), allowed, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        return path, value, f"unknown key{hint} (allowed here: {', '.join(allowed)})"
+    if kind == "missing":
+        return path, _MISSING, f"this key is required{desc}"
+    if kind in ("union_tag_invalid", "union_tag_not_found"):
+        tags = ", ".join(repr(t) for t in _tags(tail))
+        if kind == "union_tag_not_found":
+            return join("type"), _MISSING, f"a 'type' key is required, one of {tags}"
+        return join("type"), ctx.get("tag"), f"one of {tags}"
+    if kind in ("model_type", "model_attributes_type", "dict_type"):
+        keys = ", ".join(tail.model_fields) if isinstance(tail, type) and issubclass(tail, BaseModel) else ""
+        return path, value, f"a mapping with the keys {keys}" if keys else "a mapping"
+    if kind in ("too_short", "too_long"):
+        lo, hi = _lengths(field)
+        if lo is not None and lo == hi:
+            n = f"exactly {lo}"
+        else:
+            n = f"at least {lo}" if kind == "too_short" else f"at most {hi}"
+        return path, value, f"a list of {n} items{desc}"
+    bounds = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}
+    if kind in bounds:
+        limit = next(iter(ctx.values()))
+        return path, value, f"a number {bounds[kind]} {limit:g}{desc}"
+    plain = {
+        "float_type": "a number",
+        "float_parsing": "a number",
+        "finite_number": "a finite number (no inf or nan)",
+        "int_type": "an integer",
+        "int_parsing": "an integer",
+        "int_from_float": "an integer (no fractional part)",
+        "string_type": "a string",
+        "list_type": "a list",
+        "bool_type": "true or false",
+    }
+    if kind in plain:
+        return path, value, plain[kind] + desc
+    if kind == "literal_error":
+        return path, value, f"one of {ctx.get('expected')}"
+    if kind == "string_pattern_mismatch":
+        return path, value, f"a string matching {ctx.get('pattern')}{desc}"
+    if kind == "value_error":
+        return path, value, str(ctx.get("error", err["msg"]))
+    return path, value, str(err["msg"]) + desc
+
+
+def _walk(root: type[BaseModel], loc: tuple) -> tuple[str, type[BaseModel] | None, Any, Any]:
+    """Follow a pydantic error location through the models.
+
+    Returns the user-facing key path (discriminator tags dropped, list
+    indices as ``[i]``), the model that holds the last key, that key's
+    ``FieldInfo`` and the annotation the location ends at.
+    """
+    parts: list[str] = []
+    ann: Any = root
+    model: type[BaseModel] | None = None
+    field = None
+    for item in loc:
+        ann = _strip(ann)
+        if isinstance(item, int):
+            parts.append(f"[{item}]")
+            ann = typing.get_args(ann)[0] if typing.get_origin(ann) is list else None
+            continue
+        members = _union_members(ann)
+        if members is not None:
+            match = [m for m in members if item in _tags(m)]
+            if match:  # a discriminator tag: not a key the user wrote
+                ann = match[0]
+                continue
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            model = ann
+            field = ann.model_fields.get(item)
+            ann = field.annotation if field is not None else None
+        else:
+            ann = None
+        parts.append(str(item))
+    path = ".".join(parts).replace(".[", "[")
+    return path, model, field, _strip(ann)
+
+
+def _strip(ann: Any) -> Any:
+    """Drop ``Annotated`` and ``None`` from an annotation."""
+    while typing.get_origin(ann) is Annotated:
+        ann = typing.get_args(ann)[0]
+    if typing.get_origin(ann) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(ann) if a is not type(None)]
+        if len(args) == 1:
+            return _strip(args[0])
+    return ann
+
+
+def _union_members(ann: Any) -> list | None:
+    if typing.get_origin(ann) in (typing.Union, types.UnionType):
+        return [_strip(a) for a in typing.get_args(ann) if a is not type(None)]
+    return None
+
+
+def _tags(ann: Any) -> list[str]:
+    """The ``type`` literals of a model, or of every model in a union."""
+    members = _union_members(ann)
+    if members is not None:
+        return [t for m in members for t in _tags(m)]
+    if isinstance(ann, type) and issubclass(ann, BaseModel) and "type" in ann.model_fields:
+        return list(typing.get_args(ann.model_fields["type"].annotation))
+    return []
+
+
+def _lengths(field) -> tuple[int | None, int | None]:
+    lo = hi = None
+    for meta in getattr(field, "metadata", ()):
+        if isinstance(meta, annotated_types.MinLen):
+            lo = meta.min_length
+        if isinstance(meta, annotated_types.MaxLen):
+            hi = meta.max_length
+    return lo, hi

@@ -1,0 +1,341 @@
+"""Experiment files, their runner, the paper's numbers, the report writers and plot_result.
+
+Runs are kept short (the shipped experiments cut to 2 s and 3 s, as
+``phrikit reproduce --t-final-scale 0.1`` does) so the compiled simulators
+are shared with tests/test_cli.py in one pytest process.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+import yaml
+
+import phrikit as pk
+from phrikit.errors import ParameterError
+from phrikit.experiments import (
+    Experiment,
+    ExperimentFileError,
+    build,
+    load_experiment,
+    parse_experiment,
+    resolve_experiment,
+    run_experiment,
+    schema,
+    shipped_experiments,
+)
+from phrikit.experiments.paper import TABLES, paper_text, paper_values
+from phrikit.experiments.report import (
+    StepCheck,
+    results_document,
+    run_document,
+    run_markdown,
+    step_checks,
+    tables_markdown,
+)
+from phrikit.experiments.runner import ExperimentRun, scaled_t_final
+
+REPO = Path(__file__).resolve().parents[1]
+SHIPPED = shipped_experiments()
+TRACKING_TEXT = SHIPPED["paper_tracking"].read_text()
+HRI_TEXT = SHIPPED["paper_hri"].read_text()
+
+
+# --- shipped files -------------------------------------------------------------------
+
+
+def test_the_paper_experiments_are_shipped():
+    assert {"paper_tracking", "paper_hri"} <= set(SHIPPED)
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_every_shipped_experiment_validates_and_builds(name):
+    config = load_experiment(SHIPPED[name])
+    assert isinstance(config, Experiment)
+    assert config.name == name
+    built = build(config)
+    assert list(built.controllers) == [c.label for c in config.controllers]
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_repo_root_experiments_folder_holds_the_same_files(name):
+    path = REPO / "experiments" / f"{name}.yaml"
+    assert path.exists()
+    assert load_experiment(path) == load_experiment(SHIPPED[name])
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_shipped_files_spell_out_every_value(name):
+    # Optional keys have defaults in the schema; the shipped files must not lean on them.
+    raw = yaml.safe_load(SHIPPED[name].read_text())
+    assert "singularity_margin" in raw["robot"]
+    for c in raw["controllers"]:
+        model = {"SMC": schema.SMCConfig, "RISE": schema.RISEConfig, "ARINNSE": schema.ARINNSEConfig}[c["type"]]
+        assert set(model.model_fields) <= set(c)
+        if c["type"] == "ARINNSE":
+            assert set(schema.RBFConfig.model_fields) == set(c["rbf"])
+
+
+def test_paper_tracking_has_the_papers_values():
+    cfg = load_experiment(SHIPPED["paper_tracking"])
+    assert cfg.initial_state.q0 == [0.0, 1.0]
+    assert cfg.simulation.t_final == 20.0 and cfg.simulation.dt == 1e-3
+    gains = {c.label: c for c in cfg.controllers}
+    assert gains["SMC"].lam == [5.0, 5.0] and gains["SMC"].beta == 1.5
+    assert (gains["RISE"].ks, gains["RISE"].beta, gains["RISE"].xi) == (20.0, 5.8, 20.0)
+    a = gains["ARINNSE"]
+    assert (a.ks, a.kw, a.kn, a.xi, a.eta) == (20.0, 1.0, 1.0, 20.0, [1.5, 1.5])
+    assert cfg.interaction.disturbance is None and cfg.interaction.human_force is None
+
+
+def test_paper_hri_has_the_papers_values():
+    cfg = load_experiment(SHIPPED["paper_hri"])
+    assert cfg.initial_state.q0 == [0.5, 0.9] and cfg.simulation.t_final == 30.0
+    ref = cfg.reference
+    assert isinstance(ref, schema.CartesianAdmittanceConfig)
+    assert (ref.Md, ref.Cd, ref.Gd) == ([10.0, 10.0], [10.0, 10.0], [1.0, 1.0])
+    np.testing.assert_array_equal(np.asarray(build(cfg).reference.path.coefficients),
+                                  np.asarray(pk.paper_hri_path().coefficients))
+    hf = cfg.interaction.human_force
+    assert (hf.t_start, hf.t_end, hf.amplitude) == (10.0, 15.0, [0.05, 0.0])
+    assert cfg.interaction.disturbance.amplitude == [10.0, 10.0]
+    (a,) = cfg.controllers
+    assert (a.ks, a.xi) == (100.0, 100.0)
+
+
+def test_built_objects_match_the_file():
+    built = build(load_experiment(SHIPPED["paper_tracking"]))
+    smc = built.controllers["SMC"]
+    assert smc.model is built.robot  # the model-based law uses the exact arm
+    assert built.controllers["ARINNSE"].network.n_nodes == 9
+    q_d = built.reference.trajectory.value(1.0)
+    np.testing.assert_allclose(np.asarray(q_d), [np.sin(1.0), np.cos(1.0)], atol=1e-15)
+
+
+def test_resolve_experiment_accepts_names_and_paths(tmp_path):
+    assert resolve_experiment("paper_hri") == SHIPPED["paper_hri"]
+    assert resolve_experiment("paper_hri.yaml") == SHIPPED["paper_hri"]
+    own = tmp_path / "mine.yaml"
+    own.write_text(TRACKING_TEXT)
+    assert resolve_experiment(own) == own
+    with pytest.raises(ExperimentFileError, match="not a shipped experiment"):
+        resolve_experiment("no_such_experiment")
+
+
+# --- bad files -----------------------------------------------------------------------
+
+BAD = [
+    # (name, text, substrings of the one-line message)
+    ("unknown key", TRACKING_TEXT + "\ncolour: red\n", ["colour = 'red'", "unknown key", "allowed here: name"]),
+    ("typo suggests", TRACKING_TEXT.replace("    kw: 1.0 ", "    kww: 1.0 "),
+     ["controllers[2].kww = 1.0", "did you mean 'kw'"]),
+    ("wrong type", TRACKING_TEXT.replace("ks: 20.0                 # paper", "ks: fast"),
+     ["controllers[2].ks = 'fast'", "a number"]),
+    ("bool is not a number", TRACKING_TEXT.replace("b1: 3.473", "b1: yes"), ["robot.b1 = True", "a number"]),
+    ("quoted number", TRACKING_TEXT.replace("b1: 3.473", "b1: '3.473'"), ["robot.b1 = '3.473'", "a number"]),
+    ("out of range", TRACKING_TEXT.replace("ks: 20.0                 # ks1", "ks: -20.0  # ks1"),
+     ["controllers[1].ks = -20.0", "a number > 0"]),
+    ("list length", TRACKING_TEXT.replace("lam: [5.0, 5.0]", "lam: [5.0, 5.0, 5.0]"),
+     ["controllers[0].lam = [5.0, 5.0, 5.0]", "exactly 2"]),
+    ("list item range", TRACKING_TEXT.replace("lam: [5.0, 5.0]", "lam: [5.0, -5.0]"),
+     ["controllers[0].lam[1] = -5.0", "> 0"]),
+    ("missing key", TRACKING_TEXT.replace("    xi: 20.0                 # 1/s, xi1, paper\n", ""),
+     ["controllers[1].xi = <missing>", "required"]),
+    ("unknown controller", TRACKING_TEXT.replace("- type: SMC", "- type: PID"),
+     ["controllers[0].type = 'PID'", "'SMC', 'RISE', 'ARINNSE'"]),
+    ("unknown signal", TRACKING_TEXT.replace("type: sinusoid", "type: sine"),
+     ["reference.trajectory.type = 'sine'", "'sinusoid'"]),
+    ("infinite", TRACKING_TEXT.replace("b2: 0.196", "b2: .inf"), ["robot.b2 = inf", "finite"]),
+    ("integer", TRACKING_TEXT.replace("n_nodes: 9", "n_nodes: 9.5"), ["rbf.n_nodes = 9.5", "an integer"]),
+    ("whole steps", TRACKING_TEXT.replace("dt: 1.0e-3 ", "dt: 3.0e-3 "),
+     ["simulation.dt = 0.003", "whole steps"]),
+    ("mass matrix", TRACKING_TEXT.replace("b3: 0.242", "b3: 0.9"), ["robot.b3 = 0.9", "positive definite"]),
+    ("duplicate key", TRACKING_TEXT.replace("b2: 0.196", "b2: 0.196\n  b2: 0.2"), ["'b2' appears twice", "line"]),
+    ("yaml syntax", TRACKING_TEXT.replace("b2: 0.196", "b2: [0.196"), ["not valid YAML at line"]),
+    ("not a mapping", "- 1\n- 2\n", ["(top level) = [1, 2]", "a mapping"]),
+    ("empty file", "", ["(top level) = None"]),
+    ("duplicate label", TRACKING_TEXT.replace("name: RISE", "name: SMC"), ["controllers[1].name = 'SMC'"]),
+    ("push window", HRI_TEXT.replace("t_end: 15.0", "t_end: 5.0"),
+     ["interaction.human_force.t_end = 5.0", "t_start = 10.0"]),
+    ("force dimension", HRI_TEXT.replace("amplitude: [0.05, 0.0]", "amplitude: [0.05, 0.0, 1.0]"),
+     ["interaction.human_force = <half_sine_pulse of dimension 3>", "dimension 2"]),
+    ("sinusoid lengths", HRI_TEXT.replace("phase: [0.0, 0.0]", "phase: [0.0]"),
+     ["interaction.disturbance.phase = [0.0]", "like amplitude"]),
+    ("rbf order", TRACKING_TEXT.replace("high: 2.0", "high: -3.0"), ["rbf.high = -3.0", "> low = -2.0"]),
+    ("no type", TRACKING_TEXT.replace("- type: SMC", "- typ: SMC"), ["controllers[0].type = <missing>"]),
+    ("section not a mapping", yaml.safe_dump({**yaml.safe_load(HRI_TEXT), "robot": 3}), ["robot = 3", "a mapping"]),
+    ("list not a list", yaml.safe_dump({**yaml.safe_load(HRI_TEXT), "controllers": 3}),
+     ["controllers = 3", "a list"]),
+]
+
+
+@pytest.mark.parametrize(("name", "text", "expected"), BAD, ids=[b[0] for b in BAD])
+def test_each_bad_file_gives_one_clear_line(tmp_path, name, text, expected):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ExperimentFileError) as info:
+        load_experiment(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}: ")
+    assert "\n" not in message
+    for part in expected:
+        assert part in message, message
+    assert isinstance(info.value, ParameterError)
+
+
+def test_missing_file_and_directory(tmp_path):
+    with pytest.raises(ExperimentFileError, match="no such file"):
+        load_experiment(tmp_path / "nope.yaml")
+    with pytest.raises(ExperimentFileError, match="is a directory"):
+        load_experiment(tmp_path)
+
+
+def test_message_format_names_file_key_value_and_allowed():
+    err = ExperimentFileError("f.yaml", "controllers[0].ks", -1.0, "a number > 0")
+    assert str(err) == "f.yaml: controllers[0].ks = -1.0 is invalid: a number > 0"
+    assert (err.file, err.field, err.value) == ("f.yaml", "controllers[0].ks", -1.0)
+
+
+def test_yaml_exponent_without_dot_is_a_float():
+    cfg = parse_experiment(TRACKING_TEXT.replace("dt: 1.0e-3 ", "dt: 1e-3 "))
+    assert cfg.simulation.dt == 1e-3
+
+
+def test_overrides_are_validated():
+    cfg = load_experiment(SHIPPED["paper_tracking"])
+    assert cfg.with_overrides(dt=1e-4).simulation.dt == 1e-4
+    short = cfg.with_overrides(t_final=1.0)
+    assert short.simulation.t_final == 1.0 and short.simulation.metrics_window == 1.0
+    with pytest.raises(ParameterError, match="whole steps"):
+        cfg.with_overrides(dt=3e-3)
+    with pytest.raises(ParameterError, match="> 0"):
+        cfg.with_overrides(dt=0.0)
+    assert scaled_t_final(cfg, 0.1) == pytest.approx(2.0)
+    with pytest.raises(ParameterError, match=r"\(0, 1\]"):
+        scaled_t_final(cfg, 0.0)
+
+
+# --- runs, reports and plots ----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def runs():
+    """The two paper experiments, cut to 2 s and 3 s."""
+    out = {}
+    for section, stem, tf in (("tracking", "paper_tracking", 2.0), ("hri", "paper_hri", 3.0)):
+        out[section] = run_experiment(load_experiment(SHIPPED[stem]), t_final=tf)
+    return out
+
+
+def test_run_experiment_runs_every_controller(runs):
+    tr = runs["tracking"]
+    assert list(tr.results) == ["SMC", "RISE", "ARINNSE"]
+    assert all(r.completed for r in tr.results.values())
+    assert tr.t_final == 2.0 and tr.results["SMC"].t[-1] == pytest.approx(2.0)
+    assert tr.compile_s >= 0 and tr.simulate_s >= 0
+    hri = runs["hri"].results["ARINNSE"]
+    assert float(np.max(hri.W_hat_norm)) > 0  # the network learns
+
+
+def test_run_experiment_can_pick_controllers_and_rejects_unknown_ones(runs):
+    cfg = load_experiment(SHIPPED["paper_tracking"])
+    one = run_experiment(cfg, t_final=2.0, controllers=["RISE"])
+    assert list(one.results) == ["RISE"]
+    np.testing.assert_array_equal(one.results["RISE"].q, runs["tracking"].results["RISE"].q)
+    with pytest.raises(ParameterError, match="labels of this experiment"):
+        run_experiment(cfg, t_final=2.0, controllers=["PID"])
+
+
+def test_results_document_has_exactly_the_required_shape(runs):
+    doc = results_document(runs)
+    assert set(doc) == {"settings", "tracking", "hri"}
+    assert doc["settings"] == {"dt": 0.001, "tracking_Tf": 2.0, "hri_Tf": 3.0}
+    assert set(doc["tracking"]) == {"SMC", "RISE", "ARINNSE"}
+    assert set(doc["hri"]) == {"ARINNSE"}
+    for section in ("tracking", "hri"):
+        for joints in doc[section].values():
+            assert set(joints) == {"joint1", "joint2"}
+            for metrics in joints.values():
+                assert set(metrics) == {"E2a_e", "Ema", "E2a_U"}
+                assert all(type(v) is float and np.isfinite(v) for v in metrics.values())
+    json.dumps(doc, allow_nan=False)
+
+
+def test_run_document_and_markdown(runs):
+    doc = run_document(runs["hri"])
+    assert doc["settings"] == {"experiment": "paper_hri", "dt": 0.001, "t_final": 3.0}
+    assert set(doc["paper_hri"]["ARINNSE"]) == {"joint1", "joint2"}
+    text = run_markdown(runs["tracking"])
+    assert "| SMC | 1 |" in text and "E2a[e] (rad)" in text
+
+
+def _perturbed(run: ExperimentRun, factor: float) -> ExperimentRun:
+    """The same run with every error scaled, standing in for a run at another step."""
+    results = {k: dataclasses.replace(r, q=r.q_r + factor * (r.q - r.q_r)) for k, r in run.results.items()}
+    return dataclasses.replace(run, results=results, config=run.config.with_overrides(dt=run.dt / 2))
+
+
+def test_tables_markdown_sets_paper_beside_ours(runs):
+    checks = {"tracking": _perturbed(runs["tracking"], 1.5), "hri": _perturbed(runs["hri"], 1.0)}
+    text = tables_markdown(runs, checks, version="0.1.0", shortened=True)
+    for table in TABLES:
+        assert f"## Table {table.number}: {table.caption}" in text
+    printed = paper_text()
+    assert f"| SMC | {printed['tracking']['SMC']['joint1']['E2a_e']} |" in text
+    assert "| joint 1 | 0.0120 |" in text  # the paper's digits, as printed
+    assert "## Step-size check" in text and "## What differs and why" in text
+    assert "shortened" in text
+    assert "†" in text  # the perturbed tracking errors moved
+    assert "within a factor 2" in text
+    # The HRI errors did not move in the stand-in check: its Ema is called converged.
+    assert "Converged Ema values (a property of the closed loop): hri ARINNSE joint1" in text
+
+
+def test_step_checks_classify_by_relative_change(runs):
+    same = step_checks({"hri": runs["hri"]}, {"hri": runs["hri"]})
+    assert same and all(c.converged for c in same)
+    c = StepCheck("tracking", "SMC", "joint1", "Ema", 2e-5, 1e-5, 1e-3, 5e-4)
+    assert not c.converged and c.ratio == pytest.approx(2.0) and c.rel_change == pytest.approx(0.5)
+    assert StepCheck("t", "R", "joint1", "E2a_e", 1.0, 1.0 + 1e-5, 1e-3, 5e-4).converged
+
+
+def test_paper_values_are_the_papers_tables():
+    values = paper_values()
+    assert values["tracking"]["ARINNSE"]["joint1"] == {"E2a_e": 0.0515, "Ema": 2.2e-3, "E2a_U": 28.0857}
+    assert values["tracking"]["SMC"]["joint2"]["E2a_e"] == 0.0003
+    assert values["hri"]["ARINNSE"]["joint2"] == {"E2a_e": 0.0151, "Ema": 1.2661e-4, "E2a_U": 7.2041}
+    values["hri"]["ARINNSE"]["joint2"]["Ema"] = 0.0  # a fresh copy each time
+    assert paper_values()["hri"]["ARINNSE"]["joint2"]["Ema"] == 1.2661e-4
+
+
+@pytest.mark.parametrize("kind", ["overview", "joints", "errors", "control", "cartesian", "adaptation"])
+def test_plot_result_kinds(runs, kind):
+    result = runs["hri"].results["ARINNSE"]
+    fig = result.plot(kind)
+    try:
+        assert fig.axes
+        assert all(ax.get_xlabel() in ("", "time t (s)") for ax in fig.axes)
+    finally:
+        plt.close(fig)
+
+
+def test_plot_result_into_given_axes_and_bad_arguments(runs):
+    result = runs["tracking"].results["RISE"]
+    fig, ax = plt.subplots()
+    try:
+        assert result.plot("errors", ax=ax) is fig
+        assert ax.get_ylabel() == "e (rad)"
+        with pytest.raises(ParameterError, match="kind"):
+            result.plot("nonsense")
+        with pytest.raises(ParameterError, match="overview"):
+            result.plot("overview", ax=ax)
+    finally:
+        plt.close(fig)
