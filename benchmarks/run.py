@@ -1,0 +1,462 @@
+"""phrikit benchmark suite: ``python benchmarks/run.py [--quick]``.
+
+Prints a table of figures against their targets and writes
+``benchmarks/results.json`` with exactly these keys (seconds unless named)::
+
+    single_run   {naive_s, phrikit_s, speedup}     Section 4.1 RISE run, 20 s at dt = 1e-3
+    arinnse_run  {naive_s, phrikit_s, speedup}     the same with ARINNSE (default network)
+    batch        {N, runs_per_s}                   N perturbed RISE runs, one simulate_batch call
+    tick         {p50_us, p99_us}                  one RealtimeLoop period called from Python
+    rbf_scaling  {"9", "50", "200"}                us per RK4 step of ARINNSE with p RBF nodes
+    reproduce    {cold_s, warm_s, compile_s, simulate_s, plot_s}   ``phrikit reproduce``
+
+Everything else (individual repeats, first-call times, the cold split, the
+machine) goes to ``benchmarks/results_extra.json``. The naive NumPy reference
+(:mod:`naive`) must agree with phrikit on the final state to 1e-9, or the
+script exits with status 1. Timings never fail the run: a figure below its
+target is reported as ``BELOW TARGET`` and the exit status stays 0.
+See ``benchmarks/README.md`` for the method.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+import naive  # benchmarks/naive.py: the script's own folder is first on sys.path
+import phrikit as pk
+from phrikit.simulation.realtime import RealtimeLoop
+
+HERE = Path(__file__).resolve().parent
+Q0 = (0.0, 1.0)
+T_FINAL = 20.0
+DT = 1e-3
+AGREEMENT_TOL = 1e-9
+RBF_NODES = (9, 50, 200)
+NAIVE_SLOW_S = 5.0  # a naive run longer than this is repeated 3 times instead of 5
+
+
+# --- helpers -------------------------------------------------------------------------
+
+
+def timed(fn):
+    """Run ``fn()`` once; return ``(wall seconds, result)`` by ``time.perf_counter``."""
+    start = time.perf_counter()
+    out = fn()
+    return time.perf_counter() - start, out
+
+
+def median_time(fn, repeats):
+    """Median wall time of ``repeats`` calls of ``fn``; returns ``(median, all times)``."""
+    times = [timed(fn)[0] for _ in range(repeats)]
+    return statistics.median(times), times
+
+
+def paper_problem():
+    """The Section 4.1 arm and reference (``q_r = q_d = [sin t, cos t]``)."""
+    return pk.TwoLinkArm(), pk.JointReference(pk.paper_tracking_trajectory())
+
+
+def naive_network(network):
+    """phrikit's :class:`~phrikit.RBFNetwork` as plain NumPy arrays for :mod:`naive`."""
+    return naive.Network(
+        np.asarray(network.centers, dtype=float), float(network.sigma), np.asarray(network.input_scale, dtype=float)
+    )
+
+
+def log(msg):
+    """Progress line on stderr (the table goes to stdout)."""
+    print(f"[bench] {msg}", file=sys.stderr, flush=True)
+
+
+# --- figures -------------------------------------------------------------------------
+
+
+def bench_run(name, controller, naive_fn, quick):
+    """phrikit vs the naive loop on the Section 4.1 run, with the agreement check.
+
+    Parameters
+    ----------
+    name : str
+        Label for messages.
+    controller : phrikit.controllers.base.Controller
+        The phrikit controller.
+    naive_fn : callable
+        ``naive_fn() -> (q, qdot)`` running the same 20 s problem in NumPy.
+    quick : bool
+        Time the naive loop once instead of 3-5 times and skip the
+        ``save_every=20`` information.
+
+    Returns
+    -------
+    figure : dict
+        ``{naive_s, phrikit_s, speedup}``.
+    extra : dict
+        Individual times, first-call time, the ``save_every=20`` time, the
+        agreement error.
+    """
+    arm, ref = paper_problem()
+
+    def run_phrikit(save_every=1):
+        return pk.simulate(arm, controller, ref, q0=list(Q0), t_final=T_FINAL, dt=DT, save_every=save_every)
+
+    first_s, res = timed(run_phrikit)
+    pk_s, pk_times = median_time(run_phrikit, 5)
+    first20_s, pk20_s = None, None
+    if not quick:
+        first20_s, _ = timed(lambda: run_phrikit(20))
+        pk20_s, _ = median_time(lambda: run_phrikit(20), 5)
+    log(f"{name}: phrikit {pk_s:.4f} s (first call {first_s:.2f} s); running the naive loop")
+
+    t1, (q, qdot) = timed(naive_fn)
+    naive_times = [t1]
+    if not quick:
+        more = 2 if t1 > NAIVE_SLOW_S else 4
+        naive_times += [timed(naive_fn)[0] for _ in range(more)]
+    naive_s = statistics.median(naive_times)
+
+    got = np.concatenate([res.q[-1], res.qdot[-1]])
+    want = np.concatenate([q, qdot])
+    err = float(np.max(np.abs(got - want)))
+    if not res.completed or not err <= AGREEMENT_TOL:
+        print(f"{name}: naive and phrikit disagree (max |diff| = {err:.3e} > {AGREEMENT_TOL:g}, "
+              f"phrikit status {res.status!r})")
+        print(f"  naive   [q, qdot](T) = {want.tolist()}")
+        print(f"  phrikit [q, qdot](T) = {got.tolist()}")
+        raise SystemExit(1)
+    log(f"{name}: naive {naive_s:.3f} s over {len(naive_times)} run(s); agreement {err:.2e}")
+    figure = {"naive_s": naive_s, "phrikit_s": pk_s, "speedup": naive_s / pk_s}
+    extra = {
+        "phrikit_times_s": pk_times,
+        "phrikit_first_call_s": first_s,
+        "phrikit_save_every_20_s": pk20_s,
+        "phrikit_save_every_20_first_call_s": first20_s,
+        "naive_times_s": naive_times,
+        "naive_repeats": len(naive_times),
+        "max_abs_final_state_diff": err,
+        "final_state_phrikit": got.tolist(),
+    }
+    return figure, extra
+
+
+def bench_batch(n_runs, seed=0, save_every=1000):
+    """``n_runs`` perturbed RISE runs as one :func:`phrikit.simulate_batch` call.
+
+    ``q0 = [0, 1] + 0.1 N(0, 1)``, ``qdot0 = 0.1 N(0, 1)`` from
+    ``numpy.random.default_rng(seed)``. One untimed warm-up call of the same
+    shapes compiles; the second call is timed once (a call takes tens of
+    seconds, so no median).
+    """
+    arm, ref = paper_problem()
+    rng = np.random.default_rng(seed)
+    q0 = np.asarray(Q0) + 0.1 * rng.standard_normal((n_runs, 2))
+    qdot0 = 0.1 * rng.standard_normal((n_runs, 2))
+
+    def call():
+        return pk.simulate_batch(
+            arm, pk.RISE(), ref, q0=q0, qdot0=qdot0, t_final=T_FINAL, dt=DT, save_every=save_every
+        )
+
+    first_s, _ = timed(call)
+    log(f"batch: warm-up call (compiles) {first_s:.1f} s; timing one call")
+    wall, res = timed(call)
+    completed = int(np.sum(res.status == "completed"))
+    figure = {"N": n_runs, "runs_per_s": n_runs / wall}
+    extra = {"wall_s": wall, "first_call_s": first_s, "completed": completed, "save_every": save_every, "seed": seed}
+    return figure, extra
+
+
+def bench_tick(n_calls=10_000, n_warmup=100):
+    """Latency of one :class:`RealtimeLoop` period (reference + ARINNSE) called from Python.
+
+    The plant is integrated in NumPy between ticks (semi-implicit Euler, one
+    step of the period, untimed) so every call sees a new measurement as
+    NumPy arrays; each returned torque is converted with ``np.asarray``. Only
+    ``step`` plus that conversion is inside ``perf_counter_ns``.
+    """
+    arm, ref = paper_problem()
+    q = np.asarray(Q0, dtype=float)
+    qdot = np.zeros(2)
+    force = np.zeros(2)
+    reset, step = RealtimeLoop(arm, pk.ARINNSE(), ref, DT).compile(q, qdot, force)
+    state = reset(0.0, q, qdot, force)
+    lat = np.empty(n_calls, dtype=np.int64)
+    for i in range(n_warmup + n_calls):
+        start = time.perf_counter_ns()
+        tau, state, _ = step(state, q, qdot, force)
+        tau = np.asarray(tau)
+        stop = time.perf_counter_ns()
+        if i >= n_warmup:
+            lat[i - n_warmup] = stop - start
+        qdot = qdot + DT * naive.forward_dynamics(q, qdot, tau)
+        q = q + DT * qdot
+    us = lat / 1e3
+    t_end = (n_warmup + n_calls) * DT
+    q_d, _, _ = naive.desired(t_end)
+    figure = {"p50_us": float(np.percentile(us, 50)), "p99_us": float(np.percentile(us, 99))}
+    extra = {
+        "calls": n_calls,
+        "warmup_calls": n_warmup,
+        "p90_us": float(np.percentile(us, 90)),
+        "p999_us": float(np.percentile(us, 99.9)),
+        "max_us": float(us.max()),
+        "mean_us": float(us.mean()),
+        "final_tracking_error_rad": float(np.max(np.abs(q - q_d))),
+    }
+    return figure, extra
+
+
+def bench_rbf(horizon, repeats):
+    """Microseconds per RK4 step of ARINNSE with ``RBFNetwork.grid(p, 2)``, p in 9, 50, 200.
+
+    Each size is simulated once untimed (compilation), then ``repeats``
+    times; the median wall time over ``horizon / dt`` steps is reported.
+    """
+    arm, ref = paper_problem()
+    n_steps = round(horizon / DT)
+    figure, extra = {}, {"horizon_s": horizon, "repeats": repeats}
+    for p in RBF_NODES:
+        ctrl = pk.ARINNSE(network=pk.RBFNetwork.grid(p, 2))
+
+        def call(ctrl=ctrl):
+            return pk.simulate(arm, ctrl, ref, q0=list(Q0), t_final=horizon, dt=DT)
+
+        first_s, _ = timed(call)
+        wall, _ = median_time(call, repeats)
+        figure[str(p)] = wall / n_steps * 1e6
+        extra[f"first_call_s_{p}"] = first_s
+    base = figure[str(RBF_NODES[0])]
+    extra["ratio_vs_9"] = {k: v / base for k, v in figure.items()}
+    (p0, p1, p2), (t0, t1, t2) = RBF_NODES, (figure[str(p)] for p in RBF_NODES)
+    extra["per_node_us"] = (t2 - t0) / (p2 - p0)
+    line_at_p1 = t0 + (t2 - t0) * (p1 - p0) / (p2 - p0)
+    extra["mid_point_deviation"] = abs(t1 - line_at_p1) / t1
+    log(f"rbf: {', '.join(f'{k} nodes {v:.2f} us/step' for k, v in figure.items())}")
+    return figure, extra
+
+
+def phrikit_command():
+    """The ``phrikit`` console script of this interpreter, or None if it does not run."""
+    script = Path(sys.executable).with_name("phrikit")
+    cmd = [str(script)] if script.exists() else ["phrikit"]
+    try:
+        help_text = subprocess.run(
+            [*cmd, "reproduce", "--help"], capture_output=True, text=True, timeout=120, check=False
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return None, ""
+    if help_text.returncode != 0:
+        return None, help_text.stdout + help_text.stderr
+    return cmd, help_text.stdout
+
+
+def quick_flags(help_text):
+    """The CLI's own quick mode: ``--quick`` if it has one, else a 0.1 horizon without the dt check."""
+    if "--quick" in help_text:
+        return ["--quick"]
+    flags = ["--t-final-scale", "0.1"] if "--t-final-scale" in help_text else []
+    return flags + (["--no-check"] if "--no-check" in help_text else [])
+
+
+def bench_reproduce(quick):
+    """Wall time of ``phrikit reproduce`` in fresh processes, cold then warm.
+
+    A new temporary directory is handed to phrikit's persistent compilation
+    cache (``PHRIKIT_CACHE_DIR``), so the first run compiles everything and
+    the second finds it cached. The split comes from each run's
+    ``timings.json``. With ``quick`` the CLI's quick flags are passed (see
+    :func:`quick_flags`). Returns ``(figure, extra)``; values are None when
+    the CLI is missing or fails.
+    """
+    empty = dict.fromkeys(("cold_s", "warm_s", "compile_s", "simulate_s", "plot_s"))
+    cmd, help_text = phrikit_command()
+    if cmd is None:
+        log("reproduce: `phrikit reproduce` unavailable")
+        return empty, {"available": False, "reason": help_text.strip()[-2000:] or "phrikit CLI not found"}
+    flags = quick_flags(help_text) if quick else []
+    extra = {"available": True, "flags": flags}
+    with tempfile.TemporaryDirectory(prefix="phrikit-bench-") as tmp:
+        env = {**os.environ, "PHRIKIT_CACHE_DIR": str(Path(tmp) / "jax-cache")}
+        runs = {}
+        for label in ("cold", "warm"):
+            out = Path(tmp) / f"out-{label}"
+            log(f"reproduce: {label} run {' '.join([*cmd, 'reproduce', '--out', str(out), *flags])}")
+            wall, proc = timed(
+                lambda out=out: subprocess.run(
+                    [*cmd, "reproduce", "--out", str(out), *flags],
+                    capture_output=True, text=True, env=env, timeout=1800, check=False,
+                )
+            )
+            timings_path = out / "timings.json"
+            if proc.returncode != 0 or not timings_path.exists():
+                log(f"reproduce: {label} run failed (rc {proc.returncode})")
+                extra.update(available=False, reason=(proc.stdout + proc.stderr)[-2000:], returncode=proc.returncode)
+                return empty, extra
+            runs[label] = (wall, json.loads(timings_path.read_text()))
+    (cold_s, cold_t), (warm_s, warm_t) = runs["cold"], runs["warm"]
+    figure = {
+        "cold_s": cold_s,
+        "warm_s": warm_s,
+        "compile_s": warm_t.get("compile_s"),
+        "simulate_s": warm_t.get("simulate_s"),
+        "plot_s": warm_t.get("plot_s"),
+    }
+    extra.update(cold_timings=cold_t, warm_timings=warm_t)
+    return figure, extra
+
+
+# --- report --------------------------------------------------------------------------
+
+
+def verdict(value, must, goal, higher_is_better=True):
+    """``meets goal``, ``meets must`` or ``BELOW TARGET`` (``n/a`` for a missing value)."""
+    if value is None:
+        return "n/a"
+
+    def ok(limit):
+        return value >= limit if higher_is_better else value <= limit
+
+    return "meets goal" if ok(goal) else "meets must" if ok(must) else "BELOW TARGET"
+
+
+def rows(res, extra, quick):
+    """Table rows ``(figure, value, target, verdict)``."""
+    b, tk, rb, rp = (res[k] for k in ("batch", "tick", "rbf_scaling", "reproduce"))
+    out = []
+    for key, label in (("single_run", "RISE 20 s run"), ("arinnse_run", "ARINNSE 20 s run")):
+        r, e = res[key], extra[key]
+        reps = e["naive_repeats"]
+        out += [
+            (f"{label}: naive NumPy", f"{r['naive_s']:.3f} s", f"median of {reps}", ""),
+            (f"{label}: phrikit", f"{r['phrikit_s'] * 1e3:.1f} ms", "median of 5, after compile", ""),
+            (f"{label}: phrikit save_every=20", _ms(e["phrikit_save_every_20_s"]), "(info)", ""),
+            (f"{label}: speedup", f"{r['speedup']:.1f}x", "must >= 100x, goal 300x", verdict(r["speedup"], 100, 300)),
+            (f"{label}: final-state agreement", f"{e['max_abs_final_state_diff']:.1e}", "<= 1e-9", "ok"),
+        ]
+    n_note = " (--quick)" if quick else ""
+    out += [
+        (f"batch: runs/s at N={b['N']:,}{n_note}", f"{b['runs_per_s']:.0f}/s",
+         "must >= 500, goal 740 (N=10,000)", verdict(b["runs_per_s"], 500, 740)),
+        ("batch: completed", f"{extra['batch']['completed']:,}/{b['N']:,}", "all", ""),
+        ("tick: p50 (ARINNSE, 10,000 calls)", f"{tk['p50_us']:.1f} us", "(info)", ""),
+        ("tick: p99", f"{tk['p99_us']:.1f} us", "must <= 100 us, goal 20 us",
+         verdict(tk["p99_us"], 100, 20, higher_is_better=False)),
+    ]
+    ratios = extra["rbf_scaling"]["ratio_vs_9"]
+    horizon = extra["rbf_scaling"]["horizon_s"]
+    for k, val in rb.items():
+        out.append((f"rbf: {k} nodes ({horizon:g} s run)", f"{val:.2f} us/step", f"{ratios[k]:.2f}x of 9 nodes", ""))
+    dev = extra["rbf_scaling"]["mid_point_deviation"]
+    worst = ratios["200"] / (200 / 9)
+    rbf_verdict = "meets goal" if worst <= 1.25 and dev <= 0.10 else "meets must" if worst <= 1.25 else "BELOW TARGET"
+    out.append(("rbf: linearity", f"200/9 = {ratios['200']:.2f}x, mid-point off line {dev:.0%}",
+                "must: <= 1.25 x linear (27.8x); goal: + on a line (10%)", rbf_verdict))
+    if rp["warm_s"] is None:
+        out.append(("reproduce", "unavailable", "warm <= 5x / 2x naive RISE run", "n/a"))
+    else:
+        naive_s = res["single_run"]["naive_s"]
+        cold = extra["reproduce"]["cold_timings"]
+        flags = "".join(f" {f}" for f in extra["reproduce"]["flags"])
+        target = "must <= 5x naive, goal 2x" + (" (full run; these flags shorten it)" if flags else "")
+        warm_verdict = verdict(rp["warm_s"], 5 * naive_s, 2 * naive_s, higher_is_better=False)
+        out += [
+            (f"reproduce{flags}: cold", f"{rp['cold_s']:.1f} s", _split(cold), ""),
+            ("reproduce: warm", f"{rp['warm_s']:.1f} s ({rp['warm_s'] / naive_s:.2f}x naive RISE)",
+             target, warm_verdict),
+            ("reproduce: warm split", _split(rp), "(info)", ""),
+        ]
+    return out
+
+
+def _ms(seconds):
+    return "skipped (--quick)" if seconds is None else f"{seconds * 1e3:.1f} ms"
+
+
+def _split(t):
+    return ", ".join(f"{k[:-2]} {t[k]:.1f} s" for k in ("compile_s", "simulate_s", "plot_s") if t.get(k) is not None)
+
+
+def print_table(table_rows, title):
+    """Print the rows with rich (a phrikit dependency)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    for col in ("figure", "value", "target", "verdict"):
+        table.add_column(col)
+    for row in table_rows:
+        style = "bold red" if row[3] == "BELOW TARGET" else None
+        table.add_row(*row, style=style)
+    Console(width=160).print(table)
+
+
+def machine_info():
+    """What the figures were measured on."""
+    import jax
+
+    return {
+        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "numpy": np.__version__,
+        "phrikit": pk.__version__,
+        "cpu_count": os.cpu_count(),
+        "platform": platform.platform(),
+        "load_average_at_start": os.getloadavg(),
+        "jax_backend": jax.default_backend(),
+    }
+
+
+def main(argv=None):
+    """Run every figure, print the table, write the JSON files; exit 0 unless the naive check fails."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--quick", action="store_true", help="N=1,000 batch, 5 s RBF runs, one naive repeat, shortened reproduce"
+    )
+    args = parser.parse_args(argv)
+    quick = args.quick
+    t_start = time.perf_counter()
+    extra = {"machine": machine_info(), "quick": quick}
+    res = {}
+
+    res["single_run"], extra["single_run"] = bench_run(
+        "single_run", pk.RISE(), lambda: naive.simulate_rise(Q0, (0.0, 0.0), T_FINAL, DT), quick
+    )
+    arinnse = pk.ARINNSE()
+    net = naive_network(arinnse.network)
+    res["arinnse_run"], extra["arinnse_run"] = bench_run(
+        "arinnse_run", arinnse, lambda: naive.simulate_arinnse(net, Q0, (0.0, 0.0), T_FINAL, DT), quick
+    )
+    res["batch"], extra["batch"] = bench_batch(1_000 if quick else 10_000)
+    log(f"batch: {res['batch']['runs_per_s']:.0f} runs/s")
+    res["tick"], extra["tick"] = bench_tick()
+    log(f"tick: p50 {res['tick']['p50_us']:.1f} us, p99 {res['tick']['p99_us']:.1f} us")
+    res["rbf_scaling"], extra["rbf_scaling"] = bench_rbf(5.0 if quick else T_FINAL, 3)
+    res["reproduce"], extra["reproduce"] = bench_reproduce(quick)
+    extra["benchmark_wall_s"] = time.perf_counter() - t_start
+    extra["machine"]["load_average_at_end"] = os.getloadavg()
+
+    (HERE / "results.json").write_text(json.dumps(res, indent=2) + "\n")
+    (HERE / "results_extra.json").write_text(json.dumps(extra, indent=2) + "\n")
+    load = extra["machine"]["load_average_at_start"][0], extra["machine"]["load_average_at_end"][0]
+    title = (f"phrikit benchmarks{' (--quick)' if quick else ''}, {extra['machine']['date']}, "
+             f"{extra['machine']['cpu_count']} cores, load {load[0]:.1f} -> {load[1]:.1f}, "
+             f"{extra['benchmark_wall_s']:.0f} s")
+    print_table(rows(res, extra, quick), title)
+    print(f"wrote {HERE / 'results.json'} and {HERE / 'results_extra.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
