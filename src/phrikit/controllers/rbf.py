@@ -18,7 +18,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from phrikit import _fastmath as fm
 from phrikit import _validation as v
 from phrikit.errors import ParameterError
 
@@ -83,4 +82,4 @@ class RBFNetwork(eqx.Module):
     def __call__(self, alpha):
         z = alpha / self.input_scale
         d2 = jnp.sum((z[None, :] - self.centers) ** 2, axis=-1)
-        return fm.exp(-d2 / (2 * self.sigma**2))
+        return jnp.exp(-d2 / (2 * self.sigma**2))

@@ -13,7 +13,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from phrikit import _fastmath as fm
 from phrikit import _validation as v
 from phrikit.errors import ParameterError
 from phrikit.trajectories.signals import Signal
@@ -69,7 +68,7 @@ class HalfSinePulse(_Window):
         arg = w * (t - self.t_start)
         on = self._active(t)
         a = self.amplitude
-        s, c = fm.sincos(arg)
+        s, c = jnp.sin(arg), jnp.cos(arg)
         return (
             jnp.where(on, a * s, 0.0),
             jnp.where(on, a * w * c, 0.0),

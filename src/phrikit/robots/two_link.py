@@ -11,10 +11,9 @@ The paper prints ``A2 = b3 (2 qd1 + qd2^2) sin q2``; the form above, the
 one that makes ``C qd`` the Coriolis vector of ``M``, follows the SPEC. The
 paper gives no link lengths; the defaults ``l1 = 0.26 m, l2 = 0.286 m`` are the
 only pair that puts ``Psi([0.5, 0.9])`` on the Section 4.2 path start (SPEC 8).
-Every 2x2 solve is written out (a LAPACK call per step costs more than the
-whole model) and the trigonometry goes through :mod:`phrikit._fastmath`
-(library ``sin``/``cos`` are unfusable scalar calls on CPU), with
-``sin(q1 + q2)`` and ``cos(q1 + q2)`` from the angle-addition formulas.
+Every 2x2 solve is written out: a LAPACK call per step costs more than the
+whole model. ``sin(q1 + q2)`` and ``cos(q1 + q2)`` come from the
+angle-addition formulas, so one evaluation needs four transcendental calls.
 """
 
 from __future__ import annotations
@@ -22,7 +21,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from phrikit import _fastmath as fm
 from phrikit import _validation as v
 from phrikit.errors import ParameterError
 from phrikit.robots.base import Robot
@@ -32,8 +30,8 @@ __all__ = ["TwoLinkArm"]
 
 def _trig(q):
     """``(s1, c1, s2, c2, s12, c12)`` from two argument reductions."""
-    s1, c1 = fm.sincos(q[0])
-    s2, c2 = fm.sincos(q[1])
+    s1, c1 = jnp.sin(q[0]), jnp.cos(q[0])
+    s2, c2 = jnp.sin(q[1]), jnp.cos(q[1])
     return s1, c1, s2, c2, s1 * c2 + c1 * s2, c1 * c2 - s1 * s2
 
 
@@ -97,18 +95,18 @@ class TwoLinkArm(Robot):
     # --- dynamics -------------------------------------------------------------
 
     def mass_matrix(self, q):
-        c2 = fm.cos(q[1])
+        c2 = jnp.cos(q[1])
         m11 = self.b1 + self.b2 + 2 * self.b3 * c2
         m12 = self.b2 + self.b3 * c2
         return jnp.array([[m11, m12], [m12, self.b2 + 0 * c2]])
 
     def coriolis_matrix(self, q, qdot):
-        h = -self.b3 * fm.sin(q[1])
+        h = -self.b3 * jnp.sin(q[1])
         return jnp.array([[h * qdot[1], h * (qdot[0] + qdot[1])], [-h * qdot[0], 0 * h]])
 
     def coriolis(self, q, qdot):
         """Coriolis and centripetal vector ``C(q, qdot) qdot``, N m."""
-        s2 = fm.sin(q[1])
+        s2 = jnp.sin(q[1])
         return self.b3 * s2 * jnp.array([-(2 * qdot[0] * qdot[1] + qdot[1] ** 2), qdot[0] ** 2])
 
     def gravity(self, q):
@@ -169,7 +167,7 @@ class TwoLinkArm(Robot):
         return jnp.stack([q1, q2]), margin
 
     def branch_of(self, q):
-        return jnp.where(fm.sin(q[1]) >= 0, 1.0, -1.0)
+        return jnp.where(jnp.sin(q[1]) >= 0, 1.0, -1.0)
 
     def solve_jacobian(self, q, rhs):
         """``J(q)^-1 rhs`` by the explicit 2x2 inverse (J is square for this arm)."""

@@ -54,7 +54,7 @@ def simulate(
     save_every: int = 1,
     metrics_window: float = 2.0,
     on_failure: OnFailure = "raise",
-    unroll: int = 1,
+    unroll: int = 2,
 ) -> SimulationResult:
     """Simulate the closed loop with fixed-step RK4 over all states together.
 
@@ -86,7 +86,8 @@ def simulate(
         :class:`ReferenceSingularityError` (the cut result is on ``.result``),
         warn and return the cut result, or return it silently.
     unroll : int
-        Loop unrolling of the scan (speed only; results are identical).
+        Steps per loop iteration of the scan (speed only; results are identical;
+        2 measured fastest on a 2-core CPU, see benchmarks/README.md).
 
     Returns
     -------
@@ -97,6 +98,8 @@ def simulate(
         metrics_window, on_failure, unroll, batch=False,
     )
     out = jax.device_get(_run_single(system, q0, qdot0, *grid, unroll))
+    if int(out[0].code) == integrate.SINGULAR and int(out[0].fail_step) == 0:
+        _check_initial_reference(system, grid[0], q0)
     result = _assemble(out, None, grid, system, _info(system, grid))
     if not result.completed:
         _report(result, on_failure)
@@ -260,16 +263,24 @@ def _prepare(
     if not isinstance(unroll, int | np.integer) or unroll < 1:
         raise ParameterError("unroll", unroll, "an integer >= 1")
     system = ClosedLoop(robot, controller, reference, interaction)
-    if not batch:
-        _, _, margin = reference(t0_v, reference.init(t0_v, q0, robot), robot, interaction.force(t0_v, m))
-        if not float(margin) > 0:
-            raise ReferenceSingularityError(
-                f"the reference at t0 = {t0_v} s is unreachable or singular for q0 = "
-                f"{np.round(np.asarray(q0), 6).tolist()} rad",
-                time=t0_v,
-            )
     grid = (t0_v, dt_v, t0_v + tf - window, int(n_steps), int(save_every))
     return system, q0, qdot0, grid
+
+
+def _check_initial_reference(system: ClosedLoop, t0: float, q0) -> None:
+    """Raise if the reference is already unusable at ``t0``: then there is no run to keep.
+
+    Evaluated op by op, so it runs only after the compiled run has flagged its first step.
+    """
+    robot, reference = system.robot, system.reference
+    force = system.interaction.force(t0, robot.task_dim)
+    _, _, margin = reference(t0, reference.init(t0, q0, robot), robot, force)
+    if not float(margin) > 0:
+        raise ReferenceSingularityError(
+            f"the reference at t0 = {t0} s is unreachable or singular for q0 = "
+            f"{np.round(np.asarray(q0), 6).tolist()} rad",
+            time=t0,
+        )
 
 
 def _default_save_every(t_final, dt) -> int:

@@ -16,7 +16,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from phrikit import _fastmath as fm
 from phrikit import _validation as v
 from phrikit.errors import ParameterError
 
@@ -77,11 +76,11 @@ class Sinusoid(Signal):
         return self.amplitude.shape[-1]
 
     def value(self, t):
-        return self.offset + self.amplitude * fm.sin(self.omega * t + self.phase)
+        return self.offset + self.amplitude * jnp.sin(self.omega * t + self.phase)
 
     def derivatives(self, t):
         arg = self.omega * t + self.phase
-        s, c = fm.sincos(arg)
+        s, c = jnp.sin(arg), jnp.cos(arg)
         a = self.amplitude
         return self.offset + a * s, a * self.omega * c, -a * self.omega**2 * s
 
