@@ -223,7 +223,7 @@ def reproduce(
     from phrikit.experiments import load_experiment, run_experiment, shipped_experiments
     from phrikit.experiments.figures import paper_figures
     from phrikit.experiments.paper import EXPERIMENTS
-    from phrikit.experiments.report import results_document, tables_markdown, write_json
+    from phrikit.experiments.report import results_document, tables_markdown
     from phrikit.experiments.runner import scaled_t_final
 
     shipped = shipped_experiments()
@@ -252,22 +252,12 @@ def reproduce(
                     ),
                     on_done=lambda *_: steps.done(),
                 )
-        steps.start("writing tables.md and results.json")
-        write_json(results_document(runs), out / "results.json")
         text = tables_markdown(runs, checks or None, version=phrikit.__version__, shortened=t_final_scale != 1.0)
-        (out / "tables.md").write_text(text, encoding="utf-8")
-        steps.done()
-        plot_start = time.perf_counter()
-        pngs = []
-        if figures:
-            steps.start("drawing Figures 5-18")
-            pngs = paper_figures(runs, out)
-            steps.done()
-        plot_s = time.perf_counter() - plot_start
-    all_runs = [*runs.values(), *checks.values()]
-    timings = _timings(all_runs, plot_s, time.perf_counter() - started)
-    write_json(timings, out / "timings.json")
-    typer.echo(_summary(out, pngs, ["tables.md", "results.json", "timings.json"], timings))
+        _write_outputs(
+            steps, out, results_document(runs), text,
+            ("drawing Figures 5-18", lambda: paper_figures(runs, out)) if figures else None,
+            [*runs.values(), *checks.values()], started,
+        )
 
 
 @app.command()
@@ -304,7 +294,7 @@ def run(
 
     from phrikit.experiments import load_experiment, resolve_experiment, run_experiment
     from phrikit.experiments.figures import experiment_figures
-    from phrikit.experiments.report import run_document, run_markdown, write_json
+    from phrikit.experiments.report import run_document, run_markdown
 
     config = load_experiment(resolve_experiment(file))
     config = _override(config, dt=dt, t_final=t_final, flag="--dt")
@@ -324,20 +314,11 @@ def run(
                 on_done=lambda *_: steps.done(),
             ))
         main_run, fine = results[0], (results[1] if len(results) > 1 else None)
-        steps.start("writing tables.md and results.json")
-        write_json(run_document(main_run), out / "results.json")
-        (out / "tables.md").write_text(run_markdown(main_run, fine), encoding="utf-8")
-        steps.done()
-        plot_start = time.perf_counter()
-        pngs = []
-        if figures:
-            steps.start("drawing figures")
-            pngs = experiment_figures(main_run, out)
-            steps.done()
-        plot_s = time.perf_counter() - plot_start
-    timings = _timings(results, plot_s, time.perf_counter() - started)
-    write_json(timings, out / "timings.json")
-    typer.echo(_summary(out, pngs, ["tables.md", "results.json", "timings.json"], timings))
+        _write_outputs(
+            steps, out, run_document(main_run), run_markdown(main_run, fine),
+            ("drawing figures", lambda: experiment_figures(main_run, out)) if figures else None,
+            results, started,
+        )
 
 
 @app.command(name="list")
@@ -360,6 +341,29 @@ def list_experiments() -> None:
     console.print(table)
     folder = next(iter(shipped.values())).parent if shipped else None
     console.print(Text(f"{len(shipped)} experiments in {folder}"), soft_wrap=True)
+
+
+def _write_outputs(steps, out: Path, document: dict, tables: str, draw, runs: list, started: float) -> None:
+    """Write results.json and tables.md, draw the figures, then timings.json and the summary line.
+
+    ``draw`` is ``(label, callable returning the PNG paths)`` or ``None`` for no figures.
+    """
+    from phrikit.experiments.report import write_json
+
+    steps.start("writing tables.md and results.json")
+    write_json(document, out / "results.json")
+    (out / "tables.md").write_text(tables, encoding="utf-8")
+    steps.done()
+    plot_start = time.perf_counter()
+    pngs = []
+    if draw is not None:
+        steps.start(draw[0])
+        pngs = draw[1]()
+        steps.done()
+    plot_s = time.perf_counter() - plot_start
+    timings = _timings(runs, plot_s, time.perf_counter() - started)
+    write_json(timings, out / "timings.json")
+    typer.echo(_summary(out, pngs, ["tables.md", "results.json", "timings.json"], timings))
 
 
 def _timings(runs, plot_s: float, total_s: float) -> dict[str, float]:
