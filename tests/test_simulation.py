@@ -280,3 +280,12 @@ def test_save_load_round_trip_of_a_cut_result(tmp_path, robot, tracking_referenc
 def test_load_missing_file_raises(tmp_path):
     with pytest.raises(ParameterError, match=r"^path = "):
         pk.SimulationResult.load(tmp_path / "nope.npz")
+
+
+@pytest.mark.parametrize(("n_steps", "save_every"), [(20000, 1), (20000, 20), (1000, 8), (97, 1), (30000, 1000)])
+def test_check_interval_divides_the_run_and_the_save_grid(n_steps, save_every):
+    from phrikit.simulation.integrate import check_interval
+
+    block = check_interval(n_steps, save_every)
+    assert n_steps % block == 0 and block % save_every == 0
+    assert block <= max(64, save_every)

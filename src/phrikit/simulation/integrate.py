@@ -11,8 +11,10 @@ XLA splits it into, so the loop is laid out for few kernels, not few flops:
   (:func:`samples_from_states`), since a sample at ``t_k`` is a function of
   ``X_k`` alone. That halves the cost of a recorded step.
 
-After a failure the state is frozen, so the last finite state survives for the
-report; the caller cuts the record there. Online metric accumulators (for
+Failures are checked once per block of about 64 steps (a check per step
+costs as much as the step); a failed block is undone and the state frozen
+at its start, and :func:`locate_failure` replays that block step by step to
+name the exact step and state. The caller cuts the record there. Online metric accumulators (for
 batches, which keep no full trajectory) are compiled in only when asked for.
 """
 
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -84,15 +87,50 @@ def rk4_step(system: ClosedLoop, unravel, t, x, dt):
     return x_next, sample, jnp.minimum(jnp.minimum(m1, m2), jnp.minimum(m3, m4))
 
 
-def first_nonfinite_leaf(system: ClosedLoop, X: SimState, t, dt) -> str:
-    """Name of the first state leaf that one RK4 step from ``(t, X)`` makes non-finite."""
+class Failure(NamedTuple):
+    """Where, inside a flagged block, a run first failed (found by :func:`locate_failure`)."""
+
+    code: int  # SINGULAR or NONFINITE
+    step: int  # index k of the failing step [t_k, t_k + dt]
+    leaf: str  # the state leaf that became non-finite ("" for a singular reference)
+    state: SimState  # the last good state, at t_k
+
+
+def locate_failure(system: ClosedLoop, X: SimState, k0: int, t0: float, dt: float, n: int) -> Failure:
+    """Replay up to ``n`` steps from the good state ``X`` at step ``k0`` to find the first bad one.
+
+    The compiled loop checks only once per block; this replays the flagged
+    block step by step, with the same RK4 step, so the report names the exact
+    step and leaf.
+    """
+    for j in range(n):
+        k = k0 + j
+        X_next, margin = _replay_step(system, t0 + k * dt, X, dt)
+        if not float(margin) > 0:
+            return Failure(SINGULAR, k, "", X)
+        paths = jax.tree_util.tree_flatten_with_path(X_next)[0]
+        bad = [jax.tree_util.keystr(p).lstrip(".") for p, v in paths if not np.all(np.isfinite(np.asarray(v)))]
+        if bad:
+            return Failure(NONFINITE, k, bad[0], X)
+        X = X_next
+    # Not reproduced step by step (a NaN only the fused loop produced): report the block's end.
+    return Failure(NONFINITE, k0 + n - 1, "<not reproduced when replayed>", X)
+
+
+@eqx.filter_jit
+def _replay_step(system: ClosedLoop, t, X: SimState, dt):
     x, unravel = ravel_pytree(X)
-    x_next, _, _ = rk4_step(system, unravel, t, x, dt)
-    paths = jax.tree_util.tree_flatten_with_path(unravel(x_next))[0]
-    for path, leaf in paths:
-        if not np.all(np.isfinite(np.asarray(leaf))):
-            return jax.tree_util.keystr(path).lstrip(".")
-    return "<none: the step is finite when repeated>"
+    x_next, _, margin = rk4_step(system, unravel, t, x, dt)
+    return unravel(x_next), margin
+
+
+def check_interval(n_steps: int, save_every: int, target: int = 64) -> int:
+    """Steps per failure check: a multiple of ``save_every`` dividing ``n_steps``, near ``target``."""
+    n_saved = n_steps // save_every
+    d = max(1, target // save_every)
+    while n_saved % d:
+        d -= 1
+    return d * save_every
 
 
 def run(
@@ -108,49 +146,55 @@ def run(
 ) -> RunOutput:
     """Integrate ``n_steps`` RK4 steps of ``dt`` from ``(t0, X0)``; pure JAX.
 
-    Samples are recorded every ``save_every`` steps from the first RK4 stage,
-    so recording costs no extra right-hand-side evaluation. ``window_start``
+    The state is recorded every ``save_every`` steps. Failures (a bad
+    reference margin or a non-finite state) are checked once per block of
+    :func:`check_interval` steps; a failed block is undone, the state stays
+    frozen at its start (the last state known good) and ``fail_step`` is the
+    block's first step, for :func:`locate_failure` to replay. ``window_start``
     (s) opens the ``Ema`` window of the online accumulators.
     """
     x0, unravel = ravel_pytree(X0)
     n = system.robot.n_joints
+    block_len = check_interval(n_steps, save_every)
 
-    def step(carry, k, record: bool):
-        x, code, fail_step, acc = carry
+    def step(carry, k):
+        x, margin_min, acc = carry
         t = t0 + k * dt
         x_new, sample, margin = rk4_step(system, unravel, t, x, dt)
-        ref_ok = margin > 0
-        # A NaN or inf anywhere makes the sum non-finite: one reduction checks all.
-        now = jnp.where(ref_ok, jnp.where(jnp.isfinite(jnp.sum(x_new)), OK, NONFINITE), SINGULAR)
-        first = (code == OK) & (now != OK)
-        fail_step = jnp.where(first, k, fail_step)
-        code = jnp.where(code == OK, now, code)
-        x = jnp.where(code == OK, x_new, x)
         if acc is not None:
             acc = _accumulate(acc, sample, t >= window_start - dt / 2)
-        return (x, code, fail_step, acc), (carry[0] if record else None)
+        return (x_new, jnp.minimum(margin_min, margin), acc), None
+
+    def saved(carry, k_first):
+        # One recorded state, then save_every steps.
+        if save_every == 1:
+            return step(carry, k_first)[0], carry[0]
+        carry_out, _ = lax.scan(step, carry, k_first + jnp.arange(save_every), unroll=min(unroll, save_every))
+        return carry_out, carry[0]
 
     def block(carry, kb):
-        base = kb * save_every
-        carry, row = step(carry, base, True)
-        if save_every > 1:
-            carry, _ = lax.scan(
-                lambda c, j: step(c, base + j, False),
-                carry,
-                jnp.arange(1, save_every),
-                unroll=min(unroll, save_every - 1),
-            )
-        return carry, row
+        x, code, fail_step, acc = carry
+        first = kb * block_len
+        (x_end, margin_min, acc_end), rows = lax.scan(
+            saved,
+            (x, jnp.asarray(jnp.inf), acc),
+            first + save_every * jnp.arange(block_len // save_every),
+            unroll=unroll if save_every == 1 else 1,
+        )
+        # A NaN or inf anywhere makes the sum non-finite: one reduction checks the block.
+        now = jnp.where(margin_min > 0, jnp.where(jnp.isfinite(jnp.sum(x_end)), OK, NONFINITE), SINGULAR)
+        fail_step = jnp.where((code == OK) & (now != OK), first, fail_step)
+        code = jnp.where(code == OK, now, code)
+        x = jnp.where(code == OK, x_end, x)
+        return (x, code, fail_step, acc_end), rows
 
     acc0 = Accumulators(*(jnp.zeros(n) for _ in range(5))) if accumulate else None
     carry0 = (x0, jnp.asarray(OK), jnp.asarray(-1), acc0)
-    carry, rows = lax.scan(
-        block, carry0, jnp.arange(n_steps // save_every), unroll=unroll if save_every == 1 else 1
-    )
+    carry, rows = lax.scan(block, carry0, jnp.arange(n_steps // block_len))
     x, code, fail_step, acc = carry
     X = unravel(x)
     if acc is not None:
         _, final_sample, _ = system.rhs(t0 + n_steps * dt, X)
         acc = _accumulate(acc, final_sample, True)
-    states = jnp.concatenate([rows, x[None]])
+    states = jnp.concatenate([rows.reshape(-1, x0.shape[0]), x[None]])
     return RunOutput(states, X, code, fail_step, acc)

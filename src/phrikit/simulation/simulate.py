@@ -95,12 +95,12 @@ def simulate(
     """
     system, q0, qdot0, grid = _prepare(
         robot, controller, reference, interaction, q0, qdot0, t_final, dt, t0, save_every,
-        metrics_window, on_failure, unroll, batch=False,
+        metrics_window, on_failure, unroll,
     )
     out = jax.device_get(_run_single(system, q0, qdot0, *grid, unroll))
     if int(out[0].code) == integrate.SINGULAR and int(out[0].fail_step) == 0:
         _check_initial_reference(system, grid[0], q0)
-    result = _assemble(out, None, grid, system, _info(system, grid))
+    result = _assemble(out, None, grid, lambda: system, _info(system, grid))
     if not result.completed:
         _report(result, on_failure)
     return result
@@ -133,8 +133,8 @@ def simulate_batch(
     ``O(B t_final / 0.1)``; the metrics are accumulated at full resolution.
     """
     q0 = np.asarray(q0, dtype=float)
-    if q0.ndim != 2:
-        raise ParameterError("q0", f"<array of shape {q0.shape}>", "an array of shape (B, n_joints)")
+    if q0.ndim != 2 or q0.shape[0] < 1:
+        raise ParameterError("q0", f"<array of shape {q0.shape}>", "an array of shape (B, n_joints), B >= 1")
     B = q0.shape[0]
     robot, ax_r = _stack("robot", robot, B)
     controller, ax_c = _stack("controller", controller, B)
@@ -144,14 +144,12 @@ def simulate_batch(
         save_every = _default_save_every(t_final, dt)
     single = [_first(x, a) for x, a in ((robot, ax_r), (controller, ax_c), (reference, ax_g))]
     inter0 = _first(interaction, ax_i) if interaction is not None else None
-    n = single[0].n_joints if isinstance(single[0], Robot) else None
     qdot0 = np.zeros_like(q0) if qdot0 is None else np.asarray(qdot0, dtype=float)
     if qdot0.shape != q0.shape:
         raise ParameterError("qdot0", f"<array of shape {qdot0.shape}>", f"shape {q0.shape} like q0")
     # Validate once on the first run's objects; stacking already forced equal structure.
     system0, _, _, grid = _prepare(
-        *single, inter0, q0[0] if B else np.zeros(n or 0), qdot0[0] if B else None, t_final, dt,
-        t0, save_every, metrics_window, "ignore", unroll, batch=True,
+        *single, inter0, q0[0], qdot0[0], t_final, dt, t0, save_every, metrics_window, "ignore", unroll
     )
     for name, arr in (("q0", q0), ("qdot0", qdot0)):
         if not np.all(np.isfinite(arr)):
@@ -162,8 +160,10 @@ def simulate_batch(
     out, samples = _run_batch(system, jnp.asarray(q0), jnp.asarray(qdot0), *grid, unroll, axes)
     out, samples = jax.device_get((out, samples))
     info = _info(system0, grid)
+    # A run's own (unbatched) system is only needed to diagnose a failure.
     runs = [
-        _assemble((out, samples), i, grid, _run_system(system, axes, i), info, arrays=False) for i in range(B)
+        _assemble((out, samples), i, grid, lambda i=i: _run_system(system, axes, i), info, arrays=False)
+        for i in range(B)
     ]
     status = np.array([r[0] for r in runs])
     n_valid = np.array([r[2] for r in runs])
@@ -223,7 +223,7 @@ def _run_system(system: ClosedLoop, axes: ClosedLoop, i: int) -> ClosedLoop:
 
 def _prepare(
     robot, controller, reference, interaction, q0, qdot0, t_final, dt, t0, save_every,
-    metrics_window, on_failure, unroll, *, batch: bool,
+    metrics_window, on_failure, unroll,
 ):
     if not isinstance(robot, Robot):
         raise ParameterError("robot", robot, "a phrikit Robot (e.g. TwoLinkArm())")
@@ -331,19 +331,24 @@ def _pick(tree, i):
     return jax.tree.map(lambda x: np.asarray(x) if i is None else np.asarray(x)[i], tree)
 
 
-def _assemble(out, i, grid, system, info, arrays: bool = True):
-    """Status, message and (unless ``arrays`` is False) the cut result of run ``i``."""
+def _assemble(out, i, grid, get_system, info, arrays: bool = True):
+    """Status, message and (unless ``arrays`` is False) the cut result of run ``i``.
+
+    ``get_system()`` returns the run's closed loop; it is called only for a run that failed.
+    """
     out, samples = out
     t0, dt, _, n_steps, save_every = grid
     code = int(np.asarray(out.code if i is None else out.code[i]))
     status, message, n_valid = "completed", "completed", n_steps // save_every + 1
     if code != integrate.OK:
-        k = int(np.asarray(out.fail_step if i is None else out.fail_step[i]))
+        k0 = int(np.asarray(out.fail_step if i is None else out.fail_step[i]))
+        failure = integrate.locate_failure(
+            get_system(), _pick(out.final_state, i), k0, t0, dt, integrate.check_interval(n_steps, save_every)
+        )
+        k, leaf, X = failure.step, failure.leaf, jax.tree.map(np.asarray, failure.state)
         t_a, t_b = t0 + k * dt, t0 + (k + 1) * dt
         n_valid = k // save_every + 1
-        X = _pick(out.final_state, i)
-        if code == integrate.NONFINITE:
-            leaf = integrate.first_nonfinite_leaf(system, X, t_a, dt)
+        if failure.code == integrate.NONFINITE:
             status = "diverged"
             message = (
                 f"{info['controller']}: state '{leaf}' became non-finite between "
