@@ -268,24 +268,22 @@ def hri_figures(
         fig = new_figure((11, 5.5))
         top = _per_joint(fig, r, r.U, "$U_{j}$", "N m", window, zoom=True)
         emit(fig, top, "Control input of joint 1 and joint 2", "hri_control")
-        fig = new_figure((11, 4))
-        ax = fig.subplots()
-        plot_series(ax, r.t, r.W_hat_norm, color=ROLE_COLORS["actual"], lw=1.3, label=r"$\|\hat W\|_F$")
-        ax.set_xlim(r.t[0], r.t[-1])
-        shade_window(ax, window)
-        ax.set_xlabel("time t (s)")
-        ax.set_ylabel(r"$\|\hat W\|_F$ (N m/s)")
-        ax.legend(loc="best")
-        emit(fig, ax, "Norm of the NN weights of the designed controller", "hri_nn_weights")
-        fig = new_figure((11, 4))
-        ax = fig.subplots()
-        plot_series(ax, r.t, r.beta, color=ROLE_COLORS["reference"], lw=1.3, label=r"$\beta$")
-        ax.set_xlim(r.t[0], r.t[-1])
-        shade_window(ax, window)
-        ax.set_xlabel("time t (s)")
-        ax.set_ylabel(r"$\beta$ (N m/s)")
-        ax.legend(loc="best")
-        emit(fig, ax, "Adaptive term β of the designed controller", "hri_beta")
+        for y, role, symbol, title, stem in (
+            (
+                r.W_hat_norm, "actual", r"$\|\hat W\|_F$",
+                "Norm of the NN weights of the designed controller", "hri_nn_weights",
+            ),
+            (r.beta, "reference", r"$\beta$", "Adaptive term β of the designed controller", "hri_beta"),
+        ):
+            fig = new_figure((11, 4))
+            ax = fig.subplots()
+            plot_series(ax, r.t, y, color=ROLE_COLORS[role], lw=1.3, label=symbol)
+            ax.set_xlim(r.t[0], r.t[-1])
+            shade_window(ax, window)
+            ax.set_xlabel("time t (s)")
+            ax.set_ylabel(f"{symbol} (N m/s)")
+            ax.legend(loc="best")
+            emit(fig, ax, title, stem)
     return paths
 
 
