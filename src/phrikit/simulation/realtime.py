@@ -19,10 +19,11 @@ import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
 from phrikit import _validation as v
-from phrikit.controllers.base import Controller, Measurement
+from phrikit.controllers.base import Controller
 from phrikit.errors import ParameterError
 from phrikit.interaction.admittance import ReferenceGenerator
 from phrikit.robots.base import Robot
+from phrikit.simulation.system import dual_loop, initial_states, interaction_torque
 
 __all__ = ["LoopState", "RealtimeLoop"]
 
@@ -67,24 +68,24 @@ class RealtimeLoop(eqx.Module):
     def reset(self, t0, q, qdot, human_force=None) -> LoopState:
         """Loop state at ``t0`` from the first measurement ``(q, qdot)``."""
         F_h = self._force(human_force)
-        outer = self.reference.init(t0, q, self.robot)
-        ref, _, _ = self.reference(t0, outer, self.robot, F_h)
-        meas = Measurement(q, qdot, -self.robot.jacobian(q).T @ F_h)
-        return LoopState(jnp.asarray(t0, dtype=jnp.float64), self.controller.init(t0, meas, ref), outer)
+        tau_f = interaction_torque(self.robot, q, F_h)
+        ctrl, outer = initial_states(self.robot, self.controller, self.reference, t0, q, qdot, F_h, tau_f)
+        return LoopState(jnp.asarray(t0, dtype=jnp.float64), ctrl, outer)
 
     def step(self, state: LoopState, q, qdot, human_force=None):
         """``(tau, next_state, margin)`` for one period; ``margin <= 0`` flags a bad reference."""
         F_h = self._force(human_force)
-        ref, d_outer, margin = self.reference(state.t, state.outer, self.robot, F_h)
-        tau_f = -self.robot.jacobian(q).T @ F_h
-        U, d_ctrl, _ = self.controller(state.t, state.controller, Measurement(q, qdot, tau_f), ref)
+        c = dual_loop(
+            self.robot, self.controller, self.reference, state.t, state.controller, state.outer, q, qdot, F_h,
+            interaction_torque(self.robot, q, F_h),
+        )
         dt = self.dt
         nxt = LoopState(
             state.t + dt,
-            jax.tree.map(lambda x, dx: x + dt * dx, state.controller, d_ctrl),
-            jax.tree.map(lambda x, dx: x + dt * dx, state.outer, d_outer),
+            jax.tree.map(lambda x, dx: x + dt * dx, state.controller, c.d_controller),
+            jax.tree.map(lambda x, dx: x + dt * dx, state.outer, c.d_outer),
         )
-        return U + tau_f, nxt, margin
+        return c.tau, nxt, c.margin
 
     def _force(self, human_force):
         if human_force is None:

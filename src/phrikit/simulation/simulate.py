@@ -97,7 +97,7 @@ def simulate(
         robot, controller, reference, interaction, q0, qdot0, t_final, dt, t0, save_every,
         metrics_window, on_failure, unroll,
     )
-    out = jax.device_get(_run_single(system, q0, qdot0, *grid, unroll))
+    out = jax.device_get(_run_single(system, q0, qdot0, jnp.asarray(_sample_times(grid)), *grid, unroll))
     if int(out[0].code) == integrate.SINGULAR and int(out[0].fail_step) == 0:
         _check_initial_reference(system, grid[0], q0)
     result = _assemble(out, None, grid, lambda: system, _info(system, grid))
@@ -157,7 +157,8 @@ def simulate_batch(
     interaction = Interaction() if interaction is None else interaction
     system = ClosedLoop(robot, controller, reference, interaction)
     axes = ClosedLoop(ax_r, ax_c, ax_g, ax_i)
-    out, samples = _run_batch(system, jnp.asarray(q0), jnp.asarray(qdot0), *grid, unroll, axes)
+    t_saved = jnp.asarray(_sample_times(grid))
+    out, samples = _run_batch(system, jnp.asarray(q0), jnp.asarray(qdot0), t_saved, *grid, unroll, axes)
     out, samples = jax.device_get((out, samples))
     info = _info(system0, grid)
     # A run's own (unbatched) system is only needed to diagnose a failure.
@@ -168,7 +169,7 @@ def simulate_batch(
     status = np.array([r[0] for r in runs])
     n_valid = np.array([r[2] for r in runs])
     series = {k: np.asarray(getattr(samples, k)) for k in Sample._fields}
-    t = _sample_times(grid)
+    t = np.asarray(t_saved)
     metrics = _batch_metrics(out, series, grid, status)
     info = {**info, "n_valid": n_valid}
     return BatchResult(
@@ -186,21 +187,18 @@ def _sample_times(grid) -> np.ndarray:
 
 
 @eqx.filter_jit
-def _run_single(system, q0, qdot0, t0, dt, window_start, n_steps, save_every, unroll):
+def _run_single(system, q0, qdot0, t_saved, t0, dt, window_start, n_steps, save_every, unroll):
     X0 = system.init(t0, q0, qdot0)
     out = integrate.run(system, X0, t0, dt, n_steps, save_every, window_start, unroll)
-    t = t0 + dt * save_every * jnp.arange(n_steps // save_every + 1)
-    return out, integrate.samples_from_states(system, X0, t, out.states)
+    return out, integrate.samples_from_states(system, X0, t_saved, out.states)
 
 
 @eqx.filter_jit
-def _run_batch(system, q0, qdot0, t0, dt, window_start, n_steps, save_every, unroll, axes):
-    t = t0 + dt * save_every * jnp.arange(n_steps // save_every + 1)
-
+def _run_batch(system, q0, qdot0, t_saved, t0, dt, window_start, n_steps, save_every, unroll, axes):
     def one(s, a, b):
         X0 = s.init(t0, a, b)
         out = integrate.run(s, X0, t0, dt, n_steps, save_every, window_start, unroll, accumulate=True)
-        return out, integrate.samples_from_states(s, X0, t, out.states)
+        return out, integrate.samples_from_states(s, X0, t_saved, out.states)
 
     return jax.vmap(one, in_axes=(axes, 0, 0))(system, q0, qdot0)
 

@@ -19,8 +19,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from phrikit.controllers.base import Controller, Measurement
-from phrikit.interaction.admittance import ReferenceGenerator
+from phrikit.controllers.base import ControlInfo, Controller, Measurement
+from phrikit.interaction.admittance import Reference, ReferenceGenerator
 from phrikit.interaction.forces import Interaction
 from phrikit.robots.base import Robot
 
@@ -53,6 +53,44 @@ class Sample(NamedTuple):
     beta: jax.Array
 
 
+class Control(NamedTuple):
+    """The dual loop at one instant: what the actuators get and what the loop states do."""
+
+    tau: jax.Array
+    U: jax.Array
+    tau_f: jax.Array
+    reference: Reference
+    d_controller: object
+    d_outer: object
+    margin: jax.Array
+    info: ControlInfo
+
+
+def interaction_torque(robot: Robot, q, F_h):
+    """``tau_f = J(q)^T F_r = -J(q)^T F_h``, N m (SPEC (3))."""
+    return -robot.jacobian(q).T @ F_h
+
+
+def initial_states(robot: Robot, controller: Controller, reference: ReferenceGenerator, t0, q0, qdot0, F_h, tau_f):
+    """``(controller_state, outer_state)`` at ``t0`` from the first measurement."""
+    outer = reference.init(t0, q0, robot)
+    ref, _, _ = reference(t0, outer, robot, F_h)
+    return controller.init(t0, Measurement(q0, qdot0, tau_f), ref), outer
+
+
+def dual_loop(
+    robot: Robot, controller: Controller, reference: ReferenceGenerator, t, ctrl_state, outer_state, q, qdot, F_h, tau_f
+) -> Control:
+    """Outer loop, then inner loop, at time ``t``; the actuators apply ``tau = U + tau_f``.
+
+    Shared by the simulator (:meth:`ClosedLoop.rhs`) and the sampled-data
+    :class:`~phrikit.simulation.realtime.RealtimeLoop`, so both run the same law.
+    """
+    ref, d_outer, margin = reference(t, outer_state, robot, F_h)
+    U, d_ctrl, info = controller(t, ctrl_state, Measurement(q, qdot, tau_f), ref)
+    return Control(U + tau_f, U, tau_f, ref, d_ctrl, d_outer, margin, info)
+
+
 class ClosedLoop(eqx.Module):
     """Robot + controller + reference generator + interaction, as one pytree."""
 
@@ -62,32 +100,33 @@ class ClosedLoop(eqx.Module):
     interaction: Interaction
 
     def init(self, t0, q0, qdot0) -> SimState:
-        outer = self.reference.init(t0, q0, self.robot)
         F_h = self.interaction.force(t0, self.robot.task_dim)
-        ref, _, _ = self.reference(t0, outer, self.robot, F_h)
-        meas = Measurement(q0, qdot0, self.interaction_torque(q0, F_h))
-        return SimState(q0, qdot0, self.controller.init(t0, meas, ref), outer)
+        ctrl, outer = initial_states(
+            self.robot, self.controller, self.reference, t0, q0, qdot0, F_h, self.interaction_torque(q0, F_h)
+        )
+        return SimState(q0, qdot0, ctrl, outer)
 
     def interaction_torque(self, q, F_h):
-        """``tau_f = J(q)^T F_r = -J(q)^T F_h`` (SPEC (3)); exactly 0 with no human force."""
+        """:func:`interaction_torque`, exactly 0 when the interaction has no human force."""
         if self.interaction.human_force is None:
             # Known zero at trace time: skip the Jacobian instead of multiplying it by 0.
             return jnp.zeros(self.robot.n_joints)
-        return -self.robot.jacobian(q).T @ F_h
+        return interaction_torque(self.robot, q, F_h)
 
     def rhs(self, t, X: SimState):
         """``(dX/dt, sample, margin)`` at time ``t``; ``margin <= 0`` flags a bad reference."""
         robot = self.robot
         F_h = self.interaction.force(t, robot.task_dim)
-        ref, d_outer, margin = self.reference(t, X.outer, robot, F_h)
-        tau_f = self.interaction_torque(X.q, F_h)
-        U, d_ctrl, info = self.controller(t, X.controller, Measurement(X.q, X.qdot, tau_f), ref)
-        tau = U + tau_f
+        c = dual_loop(
+            robot, self.controller, self.reference, t, X.controller, X.outer, X.q, X.qdot, F_h,
+            self.interaction_torque(X.q, F_h),
+        )
         f_d = self.interaction.joint_disturbance(t, robot.n_joints)
-        qddot = robot.forward_dynamics(X.q, X.qdot, tau - tau_f - f_d)
+        qddot = robot.forward_dynamics(X.q, X.qdot, c.tau - c.tau_f - f_d)
+        ref = c.reference
         sample = Sample(
             X.q, X.qdot, ref.q_r, ref.qdot_r, ref.qddot_r, ref.q_d,
-            robot.forward_kinematics(X.q), ref.x_r, ref.x_d, U, tau, F_h,
-            info.W_hat_norm, info.beta,
+            robot.forward_kinematics(X.q), ref.x_r, ref.x_d, c.U, c.tau, F_h,
+            c.info.W_hat_norm, c.info.beta,
         )
-        return SimState(X.qdot, qddot, d_ctrl, d_outer), sample, margin
+        return SimState(X.qdot, qddot, c.d_controller, c.d_outer), sample, c.margin
