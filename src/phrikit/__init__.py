@@ -7,12 +7,18 @@ simulator. See ``docs/design.md`` for the map of the package.
 
 Importing phrikit switches JAX to float64 (``jax_enable_x64``): the paper's
 chattering-limited metrics and the energy tests need it, and JAX reads the
-flag once, before the first array is made.
+flag once, before the first array is made. For the same reason it adds one
+compile option for its simulation loops to ``XLA_FLAGS`` if JAX has not yet
+started (see ``phrikit/_xla.py``; ``PHRIKIT_XLA_DEFAULTS=1`` turns it off):
+results are identical with or without it, only the speed differs.
 """
 
 import jax
 
+from phrikit import _xla
+
 jax.config.update("jax_enable_x64", True)
+_xla.configure_small_loops()
 
 from phrikit.analysis.metrics import performance_indices  # noqa: E402
 from phrikit.controllers import ARINNSE, RISE, SMC, PDGravity, RBFNetwork  # noqa: E402

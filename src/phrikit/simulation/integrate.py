@@ -1,15 +1,14 @@
 """Fixed-step RK4 over the whole closed loop, as one ``lax.scan``.
 
-On a CPU a step of this small ODE costs less than the launch of the kernels
-XLA splits it into, so the loop is laid out for few kernels, not few flops:
+On a CPU a step of this small ODE costs less than the way XLA lays it out,
+so the loop is laid out for that (measured in benchmarks/README.md):
 
 - the state is one flat vector (one fused RK4 update per stage instead of one
   per leaf), and the failure check is a single reduction;
-- the loop records only that state vector; the signals of a sample (``U``,
-  ``q_r``, ``x``, ...) are recomputed afterwards from the recorded states by
-  the same right-hand side, vectorised over all samples
-  (:func:`samples_from_states`), since a sample at ``t_k`` is a function of
-  ``X_k`` alone. That halves the cost of a recorded step.
+- each recorded sample is the first RK4 stage's evaluation of the step that
+  starts at that time, so recording costs stores, not a second evaluation;
+- phrikit asks XLA to compile the whole loop as one native function
+  (``phrikit/_xla.py``), which removes the per-kernel dispatch of each step.
 
 Failures are checked once per block of about 64 steps (a check per step
 costs as much as the step); a failed block is undone and the state frozen
@@ -45,17 +44,11 @@ class Accumulators(NamedTuple):
 
 
 class RunOutput(NamedTuple):
-    states: jax.Array  # (n_saved + 1, dim): flat state at each saved time, the final one included
+    samples: Sample  # leaves (n_saved + 1, ...): the signals at each saved time, the final one included
     final_state: SimState
     code: jax.Array
     fail_step: jax.Array
     acc: Accumulators | None
-
-
-def samples_from_states(system: ClosedLoop, X0: SimState, t, states) -> Sample:
-    """The recorded signals at times ``t`` (``(T,)``) from flat states ``(T, dim)``."""
-    unravel = ravel_pytree(X0)[1]
-    return jax.vmap(lambda tk, xk: system.rhs(tk, unravel(xk))[1])(t, states)
 
 
 def _accumulate(acc: Accumulators, s: Sample, in_window) -> Accumulators:
@@ -163,14 +156,15 @@ def run(
         x_new, sample, margin = rk4_step(system, unravel, t, x, dt)
         if acc is not None:
             acc = _accumulate(acc, sample, t >= window_start - dt / 2)
-        return (x_new, jnp.minimum(margin_min, margin), acc), None
+        return (x_new, jnp.minimum(margin_min, margin), acc), sample
 
     def saved(carry, k_first):
         # One recorded state, then save_every steps.
         if save_every == 1:
-            return step(carry, k_first)[0], carry[0]
+            return step(carry, k_first)
+        sample = system.rhs(t0 + k_first * dt, unravel(carry[0]))[1]
         carry_out, _ = lax.scan(step, carry, k_first + jnp.arange(save_every), unroll=min(unroll, save_every))
-        return carry_out, carry[0]
+        return carry_out, sample
 
     def block(carry, kb):
         x, code, fail_step, acc = carry
@@ -193,8 +187,8 @@ def run(
     carry, rows = lax.scan(block, carry0, jnp.arange(n_steps // block_len))
     x, code, fail_step, acc = carry
     X = unravel(x)
+    _, final_sample, _ = system.rhs(t0 + n_steps * dt, X)
     if acc is not None:
-        _, final_sample, _ = system.rhs(t0 + n_steps * dt, X)
         acc = _accumulate(acc, final_sample, True)
-    states = jnp.concatenate([rows.reshape(-1, x0.shape[0]), x[None]])
-    return RunOutput(states, X, code, fail_step, acc)
+    samples = jax.tree.map(lambda r, f: jnp.concatenate([r.reshape(-1, *f.shape), f[None]]), rows, final_sample)
+    return RunOutput(samples, X, code, fail_step, acc)

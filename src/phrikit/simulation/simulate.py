@@ -97,8 +97,8 @@ def simulate(
         robot, controller, reference, interaction, q0, qdot0, t_final, dt, t0, save_every,
         metrics_window, on_failure, unroll,
     )
-    out = jax.device_get(_run_single(system, q0, qdot0, jnp.asarray(_sample_times(grid)), *grid, unroll))
-    if int(out[0].code) == integrate.SINGULAR and int(out[0].fail_step) == 0:
+    out = jax.device_get(_run_single(system, q0, qdot0, *grid, unroll))
+    if int(out.code) == integrate.SINGULAR and int(out.fail_step) == 0:
         _check_initial_reference(system, grid[0], q0)
     result = _assemble(out, None, grid, lambda: system, _info(system, grid))
     if not result.completed:
@@ -157,19 +157,18 @@ def simulate_batch(
     interaction = Interaction() if interaction is None else interaction
     system = ClosedLoop(robot, controller, reference, interaction)
     axes = ClosedLoop(ax_r, ax_c, ax_g, ax_i)
-    t_saved = jnp.asarray(_sample_times(grid))
-    out, samples = _run_batch(system, jnp.asarray(q0), jnp.asarray(qdot0), t_saved, *grid, unroll, axes)
-    out, samples = jax.device_get((out, samples))
+    out = jax.device_get(_run_batch(system, jnp.asarray(q0), jnp.asarray(qdot0), *grid, unroll, axes))
+    samples = out.samples
     info = _info(system0, grid)
     # A run's own (unbatched) system is only needed to diagnose a failure.
     runs = [
-        _assemble((out, samples), i, grid, lambda i=i: _run_system(system, axes, i), info, arrays=False)
+        _assemble(out, i, grid, lambda i=i: _run_system(system, axes, i), info, arrays=False)
         for i in range(B)
     ]
     status = np.array([r[0] for r in runs])
     n_valid = np.array([r[2] for r in runs])
     series = {k: np.asarray(getattr(samples, k)) for k in Sample._fields}
-    t = np.asarray(t_saved)
+    t = _sample_times(grid)
     metrics = _batch_metrics(out, series, grid, status)
     info = {**info, "n_valid": n_valid}
     return BatchResult(
@@ -187,18 +186,14 @@ def _sample_times(grid) -> np.ndarray:
 
 
 @eqx.filter_jit
-def _run_single(system, q0, qdot0, t_saved, t0, dt, window_start, n_steps, save_every, unroll):
-    X0 = system.init(t0, q0, qdot0)
-    out = integrate.run(system, X0, t0, dt, n_steps, save_every, window_start, unroll)
-    return out, integrate.samples_from_states(system, X0, t_saved, out.states)
+def _run_single(system, q0, qdot0, t0, dt, window_start, n_steps, save_every, unroll):
+    return integrate.run(system, system.init(t0, q0, qdot0), t0, dt, n_steps, save_every, window_start, unroll)
 
 
 @eqx.filter_jit
-def _run_batch(system, q0, qdot0, t_saved, t0, dt, window_start, n_steps, save_every, unroll, axes):
+def _run_batch(system, q0, qdot0, t0, dt, window_start, n_steps, save_every, unroll, axes):
     def one(s, a, b):
-        X0 = s.init(t0, a, b)
-        out = integrate.run(s, X0, t0, dt, n_steps, save_every, window_start, unroll, accumulate=True)
-        return out, integrate.samples_from_states(s, X0, t_saved, out.states)
+        return integrate.run(s, s.init(t0, a, b), t0, dt, n_steps, save_every, window_start, unroll, accumulate=True)
 
     return jax.vmap(one, in_axes=(axes, 0, 0))(system, q0, qdot0)
 
@@ -334,7 +329,7 @@ def _assemble(out, i, grid, get_system, info, arrays: bool = True):
 
     ``get_system()`` returns the run's closed loop; it is called only for a run that failed.
     """
-    out, samples = out
+    samples = out.samples
     t0, dt, _, n_steps, save_every = grid
     code = int(np.asarray(out.code if i is None else out.code[i]))
     status, message, n_valid = "completed", "completed", n_steps // save_every + 1

@@ -19,6 +19,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from phrikit._xla import materialize
 from phrikit.controllers.base import ControlInfo, Controller, Measurement
 from phrikit.interaction.admittance import Reference, ReferenceGenerator
 from phrikit.interaction.forces import Interaction
@@ -86,8 +87,11 @@ def dual_loop(
     Shared by the simulator (:meth:`ClosedLoop.rhs`) and the sampled-data
     :class:`~phrikit.simulation.realtime.RealtimeLoop`, so both run the same law.
     """
+    # Computed once each: the controller's many outputs would otherwise each recompute them.
     ref, d_outer, margin = reference(t, outer_state, robot, F_h)
+    ref = materialize(ref)
     U, d_ctrl, info = controller(t, ctrl_state, Measurement(q, qdot, tau_f), ref)
+    U = materialize(U)
     return Control(U + tau_f, U, tau_f, ref, d_ctrl, d_outer, margin, info)
 
 

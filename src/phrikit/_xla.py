@@ -1,0 +1,63 @@
+"""How phrikit asks XLA:CPU to compile its simulation loops (internal).
+
+Two measured fixes for the same problem: a step of the closed loop is a few
+hundred flops, so on a CPU it costs what XLA's code layout costs, not what
+the math costs (benchmarks/README.md, "Where the time goes"). Neither changes
+a result: the states agree bit for bit, except that ``-0.0`` may come out as
+``0.0``.
+
+- :func:`configure_small_loops` (called once, from ``phrikit/__init__``)
+  raises XLA:CPU's ``xla_cpu_small_while_loop_byte_threshold``. XLA then
+  compiles a whole ``lax.scan`` into one native function instead of
+  dispatching each fused kernel of each step from its runtime, which is most
+  of the cost of a 20,000-step run. The option can only be given through
+  ``XLA_FLAGS`` before JAX creates its CPU client, so it is process-wide,
+  like ``jax_enable_x64``; it changes how while loops are compiled, never
+  what they compute. It is skipped (and phrikit is only slower) when the
+  client already exists, when ``XLA_FLAGS`` already sets
+  ``xla_backend_extra_options``, or when ``PHRIKIT_XLA_DEFAULTS=1``.
+- :func:`materialize` makes XLA compute a value once per evaluation. XLA
+  fuses cheap element-wise producers (``sin`` and ``cos`` count as cheap)
+  into every consumer element, so a reference used by the 18 weight
+  derivatives of ARINNSE had its trigonometry evaluated 18 times per stage.
+"""
+
+from __future__ import annotations
+
+import os
+
+import jax
+import jax.numpy as jnp
+
+SMALL_LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold"
+# Bytes one loop iteration may touch and still be compiled as one function.
+# XLA's default (1 KiB) excludes any closed loop with a recorded trajectory;
+# measured: single runs ~2x faster, batches of 1,000-10,000 runs faster too.
+SMALL_LOOP_BYTES = 1 << 40
+
+
+def _backend_started() -> bool:
+    try:
+        from jax._src import xla_bridge
+
+        return bool(xla_bridge.backends_are_initialized())
+    except (ImportError, AttributeError):  # private API moved: assume the worst
+        return True
+
+
+def configure_small_loops() -> bool:
+    """Add the small-loop option to ``XLA_FLAGS`` if it can still take effect; True if added."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if os.environ.get("PHRIKIT_XLA_DEFAULTS") == "1" or "xla_backend_extra_options" in flags or _backend_started():
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} --xla_backend_extra_options={SMALL_LOOP_OPTION}={SMALL_LOOP_BYTES}".strip()
+    return True
+
+
+def materialize(tree):
+    """``tree`` unchanged in value, but computed once by XLA instead of once per consumer element.
+
+    A reduction is never fused into its consumers, so summing each leaf with
+    zeros over a new axis of length 2 stores it (``x + 0 == x`` exactly).
+    """
+    return jax.tree.map(lambda x: jnp.sum(jnp.stack([x, jnp.zeros_like(x)]), axis=0), tree)
