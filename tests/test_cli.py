@@ -107,9 +107,10 @@ def test_tables_md_has_the_three_tables_and_the_account(reproduced):
 
 def test_timings_json(reproduced):
     timings = json.loads((reproduced[0] / "timings.json").read_text())
-    assert list(timings) == ["compile_s", "simulate_s", "plot_s", "total_s"]
+    assert list(timings) == ["compile_s", "simulate_s", "plot_s", "draw_s", "total_s"]
     assert all(isinstance(v, float) and v >= 0 for v in timings.values())
     assert timings["total_s"] >= timings["plot_s"]
+    assert timings["draw_s"] > 0  # the figures were drawn (by the workers), and timed
 
 
 def test_run_one_file(tmp_path, cache_dir, reproduced):

@@ -282,10 +282,27 @@ def test_load_missing_file_raises(tmp_path):
         pk.SimulationResult.load(tmp_path / "nope.npz")
 
 
-@pytest.mark.parametrize(("n_steps", "save_every"), [(20000, 1), (20000, 20), (1000, 8), (97, 1), (30000, 1000)])
-def test_check_interval_divides_the_run_and_the_save_grid(n_steps, save_every):
-    from phrikit.simulation.integrate import check_interval
+@pytest.mark.parametrize(("n_saved", "save_every"), [(20000, 1), (1000, 20), (125, 8), (97, 1), (30, 1000)])
+def test_block_samples_divides_the_record(n_saved, save_every):
+    from phrikit.simulation.integrate import block_samples
 
-    block = check_interval(n_steps, save_every)
-    assert n_steps % block == 0 and block % save_every == 0
-    assert block <= max(64, save_every)
+    block = block_samples(n_saved, save_every)
+    assert n_saved % block == 0
+    assert block * save_every <= max(256, save_every)
+
+
+def test_a_finer_step_with_the_same_samples_reuses_the_compiled_program(robot, tracking_reference):
+    """dt and save_every are traced: dt/2 with save_every=2 runs the dt program, not a new one."""
+    import importlib
+
+    sim_module = importlib.import_module("phrikit.simulation.simulate")  # the module, not the function
+
+    core = sim_module._run_single
+    kw = dict(q0=Q0, t_final=0.2)
+    coarse = pk.simulate(robot, pk.RISE(), tracking_reference, dt=1e-3, **kw)
+    n_programs = core._cached._cache_size()
+    fine = pk.simulate(robot, pk.RISE(), tracking_reference, dt=5e-4, save_every=2, **kw)
+    assert core._cached._cache_size() == n_programs
+    np.testing.assert_array_equal(fine.t, coarse.t)
+    # A different step, not a copy, on the same sample grid (RISE's sign term keeps the gap above dt^4).
+    assert 0 < np.max(np.abs(fine.q - coarse.q)) < 1e-4

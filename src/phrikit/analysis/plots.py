@@ -14,7 +14,6 @@ accumulates in pyplot's registry.
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Sequence
 from typing import Any
 
@@ -83,22 +82,24 @@ def decimate(t: np.ndarray, y: np.ndarray, max_points: int = 4000) -> tuple[np.n
     """Thin a 1-D series to about ``max_points`` points, keeping each bucket's min and max.
 
     Plain striding would alias a chattering signal into a smooth-looking
-    line; keeping both extremes of every bucket draws its true envelope.
+    line; keeping both extremes of every bucket (the first index of each,
+    as ``np.argmin``) draws its true envelope. The ends are always kept.
     """
     t, y = np.asarray(t), np.asarray(y)
     n = t.shape[0]
     buckets = max_points // 2
     if n <= max_points or buckets < 1:
         return t, y
-    edges = np.linspace(0, n, buckets + 1).astype(int)
-    idx = []
-    for a, b in itertools.pairwise(edges):
-        if b <= a:
-            continue
-        seg = y[a:b]
-        i, j = a + int(np.argmin(seg)), a + int(np.argmax(seg))
-        idx.extend(sorted({i, j}))
-    idx = np.unique(np.concatenate([[0], idx, [n - 1]]))
+    starts = np.linspace(0, n, buckets + 1).astype(int)[:-1]  # n > 2 * buckets: no bucket is empty
+    bucket = np.repeat(np.arange(buckets), np.diff(np.append(starts, n)))
+    keep = [np.array([0, n - 1])]
+    for extreme in (np.minimum, np.maximum):
+        hit = np.flatnonzero(y == extreme.reduceat(y, starts)[bucket])
+        # The first hit of each bucket; a bucket with a NaN has none, and keeps its first point.
+        first = np.full(buckets, -1)
+        first[bucket[hit][::-1]] = hit[::-1]
+        keep.append(np.where(first >= 0, first, starts))
+    idx = np.unique(np.concatenate(keep))
     return t[idx], y[idx]
 
 

@@ -15,9 +15,11 @@ JAX's persistent compilation cache is switched on for every command (in
 reused by the next. ``timings.json`` splits the wall time:
 ``compile_s`` is the tracing, lowering and XLA compilation (or cache
 lookup) time JAX reports through ``jax.monitoring``; ``simulate_s`` the
-rest of the time spent inside ``simulate``; ``plot_s`` drawing and saving
-the figures; ``total_s`` the whole command after Python start-up,
-including importing JAX.
+rest of the time spent inside ``simulate``; ``plot_s`` the wait for the
+figures after the last simulation (two worker processes draw them while the
+simulations run, see ``cli/figure_pool.py``); ``draw_s`` their drawing time
+summed over the figure groups; ``total_s`` the whole command after Python
+start-up, including importing JAX.
 """
 
 from __future__ import annotations
@@ -157,6 +159,13 @@ def _check_step(dt: float, check_dt: float | None) -> float:
     return dt / 2 if check_dt is None else check_dt
 
 
+def _samples_per_step(dt: float, fine: float) -> int:
+    """``k`` when ``fine = dt / k``: the check run then records on the main run's time grid,
+    so both are compared at the same instants and share one compiled simulator; else 1."""
+    k = round(dt / fine)
+    return k if k >= 1 and abs(k * fine - dt) <= 1e-9 * dt else 1
+
+
 # --- options shared by the commands -------------------------------------------------
 
 OutOption = Annotated[Path, typer.Option("--out", "-o", help="Folder to write into (created if missing).")]
@@ -220,8 +229,8 @@ def reproduce(
     _enable_cache(cache_dir, not no_cache)
 
     import phrikit
+    from phrikit.cli.figure_pool import FigurePool
     from phrikit.experiments import load_experiment, run_experiment, shipped_experiments
-    from phrikit.experiments.figures import paper_figures
     from phrikit.experiments.paper import EXPERIMENTS
     from phrikit.experiments.report import results_document, tables_markdown
     from phrikit.experiments.runner import scaled_t_final
@@ -233,29 +242,42 @@ def reproduce(
         step = config.simulation.dt if dt is None else dt
         t_final = scaled_t_final(config, t_final_scale, step) if t_final_scale != 1.0 else None
         configs[section] = _override(config, dt=dt, t_final=t_final, flag="--dt")
-    checks_cfg = {}
+    checks_cfg, check_save = {}, {}
     if check:
         for section, config in configs.items():
             fine = _check_step(config.simulation.dt, check_dt)
             checks_cfg[section] = _override(config, dt=fine, t_final=None, flag="--check-dt")
+            check_save[section] = _samples_per_step(config.simulation.dt, checks_cfg[section].simulation.dt)
     out.mkdir(parents=True, exist_ok=True)
 
     n_runs = sum(len(c.controllers) for c in configs.values()) * (2 if check else 1)
     runs, checks = {}, {}
-    with _Steps(console, n_runs + (1 if figures else 0) + 1) as steps:
+    figs = "phrikit.experiments.figures"
+    draw_groups = {"tracking": (f"{figs}:tracking_figures", 5), "hri": (f"{figs}:hri_figures", 11)}
+    # Section 4.2 first: its one run is short and its 8 figures are the longest drawing job.
+    order = sorted(configs, key=lambda section: section != "hri")
+    with _Steps(console, n_runs + (1 if figures else 0) + 1) as steps, FigurePool(2 if figures else 0) as pool:
         for label, todo, store in (("", configs, runs), ("step check, ", checks_cfg, checks)):
-            for section, config in todo.items():
+            for section in (sec for sec in order if sec in todo):
+                config = todo[section]
                 store[section] = run_experiment(
                     config,
+                    save_every=check_save[section] if store is checks else 1,
                     on_start=lambda name, c=config, lab=label: steps.start(
                         f"{lab}{c.name}: {name} (dt = {c.simulation.dt:g} s, Tf = {c.simulation.t_final:g} s)"
                     ),
                     on_done=lambda *_: steps.done(),
                 )
+                if figures and store is runs:
+                    # Drawn by a worker while the next runs simulate.
+                    fn, first = draw_groups[section]
+                    pool.submit(fn, runs[section], out, first_number=first)
+        runs = {sec: runs[sec] for sec in configs}  # the paper's order again, for the tables
+        checks = {sec: checks[sec] for sec in checks_cfg}
         text = tables_markdown(runs, checks or None, version=phrikit.__version__, shortened=t_final_scale != 1.0)
         _write_outputs(
             steps, out, results_document(runs), text,
-            ("drawing Figures 5-18", lambda: paper_figures(runs, out)) if figures else None,
+            ("drawing Figures 5-18", pool) if figures else None,
             [*runs.values(), *checks.values()], started,
         )
 
@@ -292,8 +314,8 @@ def run(
     console = _stderr()
     _enable_cache(cache_dir, not no_cache)
 
+    from phrikit.cli.figure_pool import FigurePool
     from phrikit.experiments import load_experiment, resolve_experiment, run_experiment
-    from phrikit.experiments.figures import experiment_figures
     from phrikit.experiments.report import run_document, run_markdown
 
     config = load_experiment(resolve_experiment(file))
@@ -303,20 +325,23 @@ def run(
         check_cfg = _override(config, dt=_check_step(config.simulation.dt, check_dt), t_final=None, flag="--check-dt")
     out.mkdir(parents=True, exist_ok=True)
     n = len(config.controllers) * (2 if check else 1)
-    with _Steps(console, n + (1 if figures else 0) + 1) as steps:
+    with _Steps(console, n + (1 if figures else 0) + 1) as steps, FigurePool(1 if figures else 0) as pool:
         results = []
         for c in (config, check_cfg):
             if c is None:
                 continue
             results.append(run_experiment(
                 c,
+                save_every=1 if c is config else _samples_per_step(config.simulation.dt, c.simulation.dt),
                 on_start=lambda name, c=c: steps.start(f"{c.name}: {name} (dt = {c.simulation.dt:g} s)"),
                 on_done=lambda *_: steps.done(),
             ))
+            if figures and c is config:
+                pool.submit("phrikit.experiments.figures:experiment_figures", results[0], out)
         main_run, fine = results[0], (results[1] if len(results) > 1 else None)
         _write_outputs(
             steps, out, run_document(main_run), run_markdown(main_run, fine),
-            ("drawing figures", lambda: experiment_figures(main_run, out)) if figures else None,
+            ("drawing figures", pool) if figures else None,
             results, started,
         )
 
@@ -346,7 +371,9 @@ def list_experiments() -> None:
 def _write_outputs(steps, out: Path, document: dict, tables: str, draw, runs: list, started: float) -> None:
     """Write results.json and tables.md, draw the figures, then timings.json and the summary line.
 
-    ``draw`` is ``(label, callable returning the PNG paths)`` or ``None`` for no figures.
+    ``draw`` is ``(label, FigurePool)``, whose groups are already drawing, or ``None`` for no
+    figures. ``plot_s`` is the wall time spent waiting for them once the simulations are done;
+    ``draw_s`` the drawing time of all groups, most of it overlapping the simulations.
     """
     from phrikit.experiments.report import write_json
 
@@ -355,24 +382,26 @@ def _write_outputs(steps, out: Path, document: dict, tables: str, draw, runs: li
     (out / "tables.md").write_text(tables, encoding="utf-8")
     steps.done()
     plot_start = time.perf_counter()
-    pngs = []
+    pngs, draw_s = [], 0.0
     if draw is not None:
         steps.start(draw[0])
-        pngs = draw[1]()
+        pngs = draw[1].collect()
+        draw_s = draw[1].draw_s
         steps.done()
     plot_s = time.perf_counter() - plot_start
-    timings = _timings(runs, plot_s, time.perf_counter() - started)
+    timings = _timings(runs, plot_s, draw_s, time.perf_counter() - started)
     write_json(timings, out / "timings.json")
     typer.echo(_summary(out, pngs, ["tables.md", "results.json", "timings.json"], timings))
 
 
-def _timings(runs, plot_s: float, total_s: float) -> dict[str, float]:
+def _timings(runs, plot_s: float, draw_s: float, total_s: float) -> dict[str, float]:
     compile_s = sum(r.compile_s for r in runs)
     simulate_s = sum(r.simulate_s for r in runs)
     return {
         "compile_s": round(compile_s, 3),
         "simulate_s": round(simulate_s, 3),
         "plot_s": round(plot_s, 3),
+        "draw_s": round(draw_s, 3),
         "total_s": round(total_s, 3),
     }
 
@@ -382,7 +411,7 @@ def _summary(out: Path, pngs: list[Path], files: list[str], timings: dict[str, f
     return (
         f"Wrote {figs}{', '.join(files)} to {out}/ in {timings['total_s']:.1f} s "
         f"(compile {timings['compile_s']:.1f} s, simulate {timings['simulate_s']:.1f} s, "
-        f"plot {timings['plot_s']:.1f} s)."
+        f"plot {timings['plot_s']:.1f} s after the runs)."
     )
 
 

@@ -57,7 +57,8 @@ def _title(number: int | None, text: str, prefix: str) -> str:
 
 def _save(fig: Figure, out_dir: Path, name: str) -> Path:
     path = out_dir / f"{name}.png"
-    fig.savefig(path)
+    # zlib level 1: a third of the encoding time of the default 6, for files about 1.3x larger.
+    fig.savefig(path, pil_kwargs={"compress_level": 1})
     return path
 
 

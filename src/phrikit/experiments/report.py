@@ -262,7 +262,8 @@ def _step_section(step: list[StepCheck], runs: Mapping[str, ExperimentRun]) -> l
     lines = [
         "## Step-size check",
         "",
-        f"Every run repeated at dt = {cdt:g} s. Each cell: relative change of the metric; for Ema also "
+        f"Every run repeated at dt = {cdt:g} s, with the metrics taken on the same {dt:g} s sample grid, "
+        "so only the integration step differs. Each cell: relative change of the metric; for Ema also "
         f"Ema(dt = {dt:g}) / Ema(dt = {cdt:g}) (a value near {dt / cdt:g} means Ema scales with dt). "
         f"Changes below {CONVERGED_REL:.1%} count as converged.",
         "",

@@ -248,6 +248,7 @@ def run_experiment(
     dt: float | None = None,
     t_final: float | None = None,
     controllers: list[str] | None = None,
+    save_every: int = 1,
     on_start: Callable[[str], None] | None = None,
     on_done: Callable[[str, SimulationResult], None] | None = None,
 ) -> ExperimentRun:
@@ -262,6 +263,10 @@ def run_experiment(
         whole number of steps).
     controllers : list of str, optional
         Labels to run (default: all, in the file's order).
+    save_every : int
+        Record every ``save_every``-th step (default 1: every step). A run
+        at ``dt / k`` recorded every ``k`` steps has the samples of the run
+        at ``dt`` and reuses its compiled simulator.
     on_start, on_done : callable, optional
         Called with the label before, and with the label and result after,
         each run (for progress displays).
@@ -298,7 +303,7 @@ def run_experiment(
             result = simulate(
                 built.robot, built.controllers[name], built.reference, q0=np.asarray(init.q0),
                 qdot0=np.asarray(init.qdot0), t_final=sim.t_final, dt=sim.dt, interaction=built.interaction,
-                metrics_window=sim.metrics_window,
+                metrics_window=sim.metrics_window, save_every=save_every,
             )
         wall_s += time.perf_counter() - start
         compile_s += timer.seconds

@@ -26,6 +26,7 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from phrikit import _validation as v
 from phrikit.errors import ParameterError
@@ -133,7 +134,8 @@ class JointAdmittance(ReferenceGenerator):
         self.Gd = v.spd_matrix("Gd", Gd, n, semidefinite=True)
         self.desired_torque = v.vector("desired_torque", desired_torque, n)
         # Kept beside Md so the hot loop multiplies instead of solving.
-        self.Md_inv = jnp.linalg.inv(self.Md)
+        # In NumPy when concrete: an eager jnp.linalg.inv compiles a program (about 0.5 s) per process.
+        self.Md_inv = jnp.linalg.inv(self.Md) if v.is_traced(self.Md) else jnp.asarray(np.linalg.inv(self.Md))
 
     def check(self, robot):
         _check_dim("trajectory", self.trajectory, robot.n_joints)
@@ -191,7 +193,8 @@ class CartesianAdmittance(ReferenceGenerator):
         self.Cd = v.spd_matrix("Cd", Cd, m, semidefinite=True)
         self.Gd = v.spd_matrix("Gd", Gd, m, semidefinite=True)
         self.desired_force = v.vector("desired_force", desired_force, m)
-        self.Md_inv = jnp.linalg.inv(self.Md)
+        # In NumPy when concrete: an eager jnp.linalg.inv compiles a program (about 0.5 s) per process.
+        self.Md_inv = jnp.linalg.inv(self.Md) if v.is_traced(self.Md) else jnp.asarray(np.linalg.inv(self.Md))
 
     def check(self, robot):
         _check_dim("path", self.path, robot.task_dim)

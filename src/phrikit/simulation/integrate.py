@@ -117,13 +117,16 @@ def _replay_step(system: ClosedLoop, t, X: SimState, dt):
     return unravel(x_next), margin
 
 
-def check_interval(n_steps: int, save_every: int, target: int = 64) -> int:
-    """Steps per failure check: a multiple of ``save_every`` dividing ``n_steps``, near ``target``."""
-    n_saved = n_steps // save_every
-    d = max(1, target // save_every)
+def block_samples(n_saved: int, save_every: int, target: int = 64) -> int:
+    """Recorded samples per failure check: a divisor of ``n_saved`` near ``target`` steps.
+
+    It is the same for ``save_every`` from 1 to 4, so runs at ``dt`` and
+    ``dt / 2`` with the same number of samples share one compiled program.
+    """
+    d = min(n_saved, target if save_every <= 4 else max(1, target // save_every))
     while n_saved % d:
         d -= 1
-    return d * save_every
+    return d
 
 
 def run(
@@ -131,24 +134,27 @@ def run(
     X0: SimState,
     t0,
     dt,
-    n_steps: int,
-    save_every: int,
+    n_saved: int,
+    save_every,
     window_start,
+    block: int,
     unroll: int = 1,
     accumulate: bool = False,
 ) -> RunOutput:
-    """Integrate ``n_steps`` RK4 steps of ``dt`` from ``(t0, X0)``; pure JAX.
+    """Integrate ``n_saved * save_every`` RK4 steps of ``dt`` from ``(t0, X0)``; pure JAX.
 
-    The state is recorded every ``save_every`` steps. Failures (a bad
-    reference margin or a non-finite state) are checked once per block of
-    :func:`check_interval` steps; a failed block is undone, the state stays
-    frozen at its start (the last state known good) and ``fail_step`` is the
-    block's first step, for :func:`locate_failure` to replay. ``window_start``
-    (s) opens the ``Ema`` window of the online accumulators.
+    A sample is recorded every ``save_every`` steps. Only ``n_saved``,
+    ``block`` and ``unroll`` shape the program; ``t0``, ``dt`` (s),
+    ``save_every`` and ``window_start`` (s, opens the ``Ema`` window of the
+    online accumulators) may be traced, so one compiled program serves every
+    step size. Failures (a bad reference margin or a non-finite state) are
+    checked once per ``block`` samples (:func:`block_samples`); a failed block
+    is undone, the state stays frozen at its start (the last state known good)
+    and ``fail_step`` is the block's first step, for :func:`locate_failure` to
+    replay.
     """
     x0, unravel = ravel_pytree(X0)
     n = system.robot.n_joints
-    block_len = check_interval(n_steps, save_every)
 
     def step(carry, k):
         x, margin_min, acc = carry
@@ -158,36 +164,32 @@ def run(
             acc = _accumulate(acc, sample, t >= window_start - dt / 2)
         return (x_new, jnp.minimum(margin_min, margin), acc), sample
 
-    def saved(carry, k_first):
-        # One recorded state, then save_every steps.
-        if save_every == 1:
-            return step(carry, k_first)
-        sample = system.rhs(t0 + k_first * dt, unravel(carry[0]))[1]
-        carry_out, _ = lax.scan(step, carry, k_first + jnp.arange(save_every), unroll=min(unroll, save_every))
-        return carry_out, sample
+    def saved(carry, j):
+        # The step that starts at the sample records it; the others only integrate.
+        k_first = j * save_every
+        carry, sample = step(carry, k_first)
+        carry = lax.fori_loop(1, save_every, lambda i, c: step(c, k_first + i)[0], carry)
+        return carry, sample
 
-    def block(carry, kb):
+    def check_block(carry, b):
         x, code, fail_step, acc = carry
-        first = kb * block_len
+        first = b * block
         (x_end, margin_min, acc_end), rows = lax.scan(
-            saved,
-            (x, jnp.asarray(jnp.inf), acc),
-            first + save_every * jnp.arange(block_len // save_every),
-            unroll=unroll if save_every == 1 else 1,
+            saved, (x, jnp.asarray(jnp.inf), acc), first + jnp.arange(block), unroll=unroll
         )
         # A NaN or inf anywhere makes the sum non-finite: one reduction checks the block.
         now = jnp.where(margin_min > 0, jnp.where(jnp.isfinite(jnp.sum(x_end)), OK, NONFINITE), SINGULAR)
-        fail_step = jnp.where((code == OK) & (now != OK), first, fail_step)
+        fail_step = jnp.where((code == OK) & (now != OK), first * save_every, fail_step)
         code = jnp.where(code == OK, now, code)
         x = jnp.where(code == OK, x_end, x)
         return (x, code, fail_step, acc_end), rows
 
     acc0 = Accumulators(*(jnp.zeros(n) for _ in range(5))) if accumulate else None
     carry0 = (x0, jnp.asarray(OK), jnp.asarray(-1), acc0)
-    carry, rows = lax.scan(block, carry0, jnp.arange(n_steps // block_len))
+    carry, rows = lax.scan(check_block, carry0, jnp.arange(n_saved // block))
     x, code, fail_step, acc = carry
     X = unravel(x)
-    _, final_sample, _ = system.rhs(t0 + n_steps * dt, X)
+    _, final_sample, _ = system.rhs(t0 + n_saved * save_every * dt, X)
     if acc is not None:
         acc = _accumulate(acc, final_sample, True)
     samples = jax.tree.map(lambda r, f: jnp.concatenate([r.reshape(-1, *f.shape), f[None]]), rows, final_sample)

@@ -97,7 +97,7 @@ def simulate(
         robot, controller, reference, interaction, q0, qdot0, t_final, dt, t0, save_every,
         metrics_window, on_failure, unroll,
     )
-    out = jax.device_get(_run_single(system, q0, qdot0, *grid, unroll))
+    out = jax.device_get(_run_single(system, q0, qdot0, *_core_grid(grid), unroll))
     if int(out.code) == integrate.SINGULAR and int(out.fail_step) == 0:
         _check_initial_reference(system, grid[0], q0)
     result = _assemble(out, None, grid, lambda: system, _info(system, grid))
@@ -157,7 +157,7 @@ def simulate_batch(
     interaction = Interaction() if interaction is None else interaction
     system = ClosedLoop(robot, controller, reference, interaction)
     axes = ClosedLoop(ax_r, ax_c, ax_g, ax_i)
-    out = jax.device_get(_run_batch(system, jnp.asarray(q0), jnp.asarray(qdot0), *grid, unroll, axes))
+    out = jax.device_get(_run_batch(system, jnp.asarray(q0), jnp.asarray(qdot0), *_core_grid(grid), unroll, axes))
     samples = out.samples
     info = _info(system0, grid)
     # A run's own (unbatched) system is only needed to diagnose a failure.
@@ -185,15 +185,26 @@ def _sample_times(grid) -> np.ndarray:
     return t0 + dt * save_every * np.arange(n_steps // save_every + 1)
 
 
-@eqx.filter_jit
-def _run_single(system, q0, qdot0, t0, dt, window_start, n_steps, save_every, unroll):
-    return integrate.run(system, system.init(t0, q0, qdot0), t0, dt, n_steps, save_every, window_start, unroll)
+def _core_grid(grid):
+    """The grid as the compiled cores take it: times and ``save_every`` traced, so a new
+    ``dt`` with the same number of samples reuses the program; only the sizes are static."""
+    t0, dt, window_start, n_steps, save_every = grid
+    n_saved = n_steps // save_every
+    times = (jnp.asarray(t0), jnp.asarray(dt), jnp.asarray(window_start))
+    return (*times, n_saved, jnp.asarray(save_every), integrate.block_samples(n_saved, save_every))
 
 
 @eqx.filter_jit
-def _run_batch(system, q0, qdot0, t0, dt, window_start, n_steps, save_every, unroll, axes):
+def _run_single(system, q0, qdot0, t0, dt, window_start, n_saved, save_every, block, unroll):
+    X0 = system.init(t0, q0, qdot0)
+    return integrate.run(system, X0, t0, dt, n_saved, save_every, window_start, block, unroll)
+
+
+@eqx.filter_jit
+def _run_batch(system, q0, qdot0, t0, dt, window_start, n_saved, save_every, block, unroll, axes):
     def one(s, a, b):
-        return integrate.run(s, s.init(t0, a, b), t0, dt, n_steps, save_every, window_start, unroll, accumulate=True)
+        X0 = s.init(t0, a, b)
+        return integrate.run(s, X0, t0, dt, n_saved, save_every, window_start, block, unroll, accumulate=True)
 
     return jax.vmap(one, in_axes=(axes, 0, 0))(system, q0, qdot0)
 
@@ -336,7 +347,8 @@ def _assemble(out, i, grid, get_system, info, arrays: bool = True):
     if code != integrate.OK:
         k0 = int(np.asarray(out.fail_step if i is None else out.fail_step[i]))
         failure = integrate.locate_failure(
-            get_system(), _pick(out.final_state, i), k0, t0, dt, integrate.check_interval(n_steps, save_every)
+            get_system(), _pick(out.final_state, i), k0, t0, dt,
+            save_every * integrate.block_samples(n_steps // save_every, save_every),
         )
         k, leaf, X = failure.step, failure.leaf, jax.tree.map(np.asarray, failure.state)
         t_a, t_b = t0 + k * dt, t0 + (k + 1) * dt
