@@ -118,6 +118,23 @@ def test_batch_rejects_bad_input(robot, tracking_reference):
     with pytest.raises(ParameterError, match=r"^q0 = <array with NaN or inf> is invalid"):
         pk.simulate_batch(robot, pk.ARINNSE(), tracking_reference, q0=np.where(Q0S == 0.5, np.nan, Q0S),
                           t_final=T_SHORT)
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(ParameterError, match=rf"^workers = {bad} is invalid: an integer >= 1"):
+            pk.simulate_batch(robot, pk.ARINNSE(), tracking_reference, q0=Q0S, t_final=T_SHORT, workers=bad)
+
+
+def test_chunking_does_not_change_the_batch(robot, tracking_reference):
+    """workers=3 runs 4 runs as 3 chunks of 2 (two padded slots); results match a single chunk."""
+    gains = [pk.ARINNSE(ks=k) for k in (15.0, 20.0, 25.0, 30.0)]  # a batched controller is sliced per chunk too
+    one = pk.simulate_batch(robot, gains, tracking_reference, q0=Q0S, t_final=T_SHORT, save_every=1, workers=1)
+    three = pk.simulate_batch(robot, gains, tracking_reference, q0=Q0S, t_final=T_SHORT, save_every=1, workers=3)
+    assert list(three.status) == ["completed"] * 4
+    for name in CHANNELS:
+        np.testing.assert_allclose(three.series[name], one.series[name], rtol=1e-12, atol=1e-14, err_msg=name)
+    for key in METRIC_KEYS:
+        np.testing.assert_allclose(three.metrics[key], one.metrics[key], rtol=1e-12, atol=1e-14, err_msg=key)
+    # Each run kept its own gain: run 0 (ks = 15) is not run 3 (ks = 30).
+    assert not np.allclose(three.series["U"][0], three.series["U"][3])
 
 
 def test_batch_run_index_out_of_range(q0_batch):

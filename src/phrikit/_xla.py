@@ -31,9 +31,11 @@ import jax.numpy as jnp
 
 SMALL_LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold"
 # Bytes one loop iteration may touch and still be compiled as one function.
-# XLA's default (1 KiB) excludes any closed loop with a recorded trajectory;
-# measured: single runs ~2x faster, batches of 1,000-10,000 runs faster too.
-SMALL_LOOP_BYTES = 1 << 40
+# XLA's default (1 KiB) excludes any closed loop with a recorded trajectory.
+# Measured: single runs (200-node networks included) fall below 1 MiB and run
+# about 2x faster; a batch chunk of thousands of runs stays above it, where
+# XLA's runtime is faster (it splits the wide kernels across threads).
+SMALL_LOOP_BYTES = 1 << 20
 
 
 def _backend_started() -> bool:

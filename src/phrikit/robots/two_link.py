@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 
 from phrikit import _validation as v
+from phrikit._math import sincos
 from phrikit.errors import ParameterError
 from phrikit.robots.base import Robot
 
@@ -29,9 +30,8 @@ __all__ = ["TwoLinkArm"]
 
 
 def _trig(q):
-    """``(s1, c1, s2, c2, s12, c12)`` from two argument reductions."""
-    s1, c1 = jnp.sin(q[0]), jnp.cos(q[0])
-    s2, c2 = jnp.sin(q[1]), jnp.cos(q[1])
+    """``(s1, c1, s2, c2, s12, c12)`` from two argument reductions (:func:`phrikit._math.sincos`)."""
+    (s1, s2), (c1, c2) = sincos(q[:2])
     return s1, c1, s2, c2, s1 * c2 + c1 * s2, c1 * c2 - s1 * s2
 
 

@@ -8,8 +8,10 @@ Python, so the compiled code never sees a bad value.
 from __future__ import annotations
 
 import math
+import os
 import warnings
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Literal
 
 import equinox as eqx
@@ -120,6 +122,7 @@ def simulate_batch(
     save_every: int | None = None,
     metrics_window: float = 2.0,
     unroll: int = 1,
+    workers: int | None = None,
 ) -> BatchResult:
     """Simulate ``B`` runs in one vectorised call (``jax.vmap`` of :func:`simulate`'s core).
 
@@ -131,6 +134,11 @@ def simulate_batch(
 
     ``save_every`` defaults to the number of steps in 0.1 s, so memory stays
     ``O(B t_final / 0.1)``; the metrics are accumulated at full resolution.
+
+    The batch runs as ``workers`` equal chunks (default: two per CPU core)
+    of one compiled program, started together from threads; JAX releases
+    the GIL while they run. Results do not depend on ``workers`` beyond
+    rounding (about 1e-14).
     """
     q0 = np.asarray(q0, dtype=float)
     if q0.ndim != 2 or q0.shape[0] < 1:
@@ -154,10 +162,15 @@ def simulate_batch(
     for name, arr in (("q0", q0), ("qdot0", qdot0)):
         if not np.all(np.isfinite(arr)):
             raise ParameterError(name, "<array with NaN or inf>", "finite numbers")
+    if workers is None:
+        # Two per core: measured 10-20 % faster than one, as each fills the other's gaps between kernels.
+        workers = 2 * (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+    elif not isinstance(workers, int | np.integer) or isinstance(workers, bool) or workers < 1:
+        raise ParameterError("workers", workers, "an integer >= 1, or None for two per CPU core")
     interaction = Interaction() if interaction is None else interaction
     system = ClosedLoop(robot, controller, reference, interaction)
     axes = ClosedLoop(ax_r, ax_c, ax_g, ax_i)
-    out = jax.device_get(_run_batch(system, jnp.asarray(q0), jnp.asarray(qdot0), *_core_grid(grid), unroll, axes))
+    out = _run_chunks(system, axes, q0, qdot0, grid, unroll, int(workers))
     samples = out.samples
     info = _info(system0, grid)
     # A run's own (unbatched) system is only needed to diagnose a failure.
@@ -209,8 +222,31 @@ def _run_batch(system, q0, qdot0, t0, dt, window_start, n_saved, save_every, blo
     return jax.vmap(one, in_axes=(axes, 0, 0))(system, q0, qdot0)
 
 
-def _run_system(system: ClosedLoop, axes: ClosedLoop, i: int) -> ClosedLoop:
-    """The unbatched system of run ``i``."""
+def _run_chunks(system, axes, q0, qdot0, grid, unroll: int, workers: int):
+    """:func:`_run_batch` over ``workers`` equal chunks of the runs, concurrently; NumPy output.
+
+    The last chunk is padded with copies of the last run, so every chunk has
+    the same shape and they share one compiled program.
+    """
+    B = q0.shape[0]
+    k = min(workers, B)
+    size = -(-B // k)
+    index = np.minimum(np.arange(k * size), B - 1).reshape(k, size)
+    core = _core_grid(grid)
+
+    def chunk(rows):
+        part = _run_system(system, axes, rows)
+        return jax.device_get(_run_batch(part, jnp.asarray(q0[rows]), jnp.asarray(qdot0[rows]), *core, unroll, axes))
+
+    if k == 1:
+        return chunk(index[0])
+    with ThreadPoolExecutor(k) as pool:
+        outs = list(pool.map(chunk, index))
+    return jax.tree.map(lambda *xs: np.concatenate(xs)[:B], *outs)
+
+
+def _run_system(system: ClosedLoop, axes: ClosedLoop, i) -> ClosedLoop:
+    """The system of run ``i`` (an integer: unbatched), or of the runs ``i`` (an index array)."""
     parts = [
         part if ax is None else jax.tree.map(lambda x: x[i], part)
         for part, ax in zip(

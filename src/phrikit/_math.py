@@ -1,0 +1,54 @@
+"""``sincos``: float64 sine and cosine in plain arithmetic (internal).
+
+Why not ``jnp.sin``: XLA:CPU calls the C library's ``sin`` and ``cos`` one
+element at a time, and for the plant's four angles per RK4 stage those calls
+were the largest single cost of a simulated step (benchmarks/README.md,
+"Where the time goes"). The same function written as multiplies and adds
+is inlined into the step and vectorised by XLA across a batch.
+
+Method (Cody and Waite's reduction, as in fdlibm's ``__rem_pio2``): ``k =
+round(x * 2/pi)``, ``r = x - k pi/2`` with pi/2 split in three parts so the
+first two products are exact for ``|k| < 2**20``, then the Taylor series of
+``sin r`` and ``cos r`` on ``|r| <= pi/4``, truncated where the next term is
+below 1e-17, and the quadrant ``k mod 4``. Agreement with NumPy's ``sin``
+and ``cos``: within 2.3e-16 absolute for ``|x| <= 1e5`` rad (tests/test_math.py);
+beyond that the error grows like the rounding error ``x`` itself carries.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+
+__all__ = ["sincos"]
+
+_TWO_OVER_PI = 0.6366197723675814
+# pi/2 = _PIO2_1 + _PIO2_2 + _PIO2_3 + O(1e-37); the first two have 33 significant bits.
+_PIO2_1 = float.fromhex("0x1.921fb54400000p+0")
+_PIO2_2 = float.fromhex("0x1.0b4611a600000p-34")
+_PIO2_3 = float.fromhex("0x1.3198a2e037073p-69")
+# sin r = r (1 + r^2 S(r^2)), cos r = 1 - r^2/2 + r^4 C(r^2): Taylor coefficients, highest first.
+_S = tuple((-1) ** n / math.factorial(2 * n + 1) for n in range(8, 0, -1))
+_C = tuple((-1) ** n / math.factorial(2 * n) for n in range(8, 1, -1))
+
+
+def _horner(coeffs, z):
+    acc = coeffs[0]
+    for c in coeffs[1:]:
+        acc = acc * z + c
+    return acc
+
+
+def sincos(x):
+    """``(sin x, cos x)`` for a float64 array ``x`` (rad), element-wise."""
+    x = jnp.asarray(x)
+    k = jnp.round(x * _TWO_OVER_PI)
+    r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
+    z = r * r
+    s = r + r * z * _horner(_S, z)
+    c = 1.0 - 0.5 * z + z * z * _horner(_C, z)
+    quadrant = k - 4.0 * jnp.floor(k * 0.25)  # k mod 4, as a float in {0, 1, 2, 3}
+    sin = jnp.where(quadrant == 0, s, jnp.where(quadrant == 1, c, jnp.where(quadrant == 2, -s, -c)))
+    cos = jnp.where(quadrant == 0, c, jnp.where(quadrant == 1, -s, jnp.where(quadrant == 2, -c, s)))
+    return sin, cos
