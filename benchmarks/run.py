@@ -384,7 +384,9 @@ def _ms(seconds):
 
 
 def _split(t):
-    return ", ".join(f"{k[:-2]} {t[k]:.1f} s" for k in ("compile_s", "simulate_s", "plot_s") if t.get(k) is not None)
+    # plot_s is the wait for the figures after the runs; draw_s their drawing time, overlapping the runs.
+    names = {"compile_s": "compile", "simulate_s": "simulate", "plot_s": "plot wait", "draw_s": "drawing"}
+    return ", ".join(f"{label} {t[k]:.1f} s" for k, label in names.items() if t.get(k) is not None)
 
 
 def print_table(table_rows, title):
