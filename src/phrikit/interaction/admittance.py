@@ -21,7 +21,7 @@ variant applies the same law to ``q`` with the human's joint torque
 from __future__ import annotations
 
 import abc
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax
@@ -59,7 +59,14 @@ class ReferenceGenerator(eqx.Module):
     ``init`` builds the state from the initial configuration;
     ``__call__`` returns ``(reference, state_derivative, margin)`` where
     ``margin <= 0`` flags an unreachable or singular reference.
+
+    ``cartesian_from_joints`` is True for a generator whose ``x_r`` and
+    ``x_d`` are ``robot.forward_kinematics`` of ``q_r`` and ``q_d``: the
+    simulator then computes them after the loop from the recorded joint
+    references, for all samples at once, instead of at every step.
     """
+
+    cartesian_from_joints: ClassVar[bool] = False
 
     @abc.abstractmethod
     def init(self, t0, q0, robot: Robot):
@@ -83,6 +90,7 @@ class JointReference(ReferenceGenerator):
     """
 
     trajectory: Signal
+    cartesian_from_joints: ClassVar[bool] = True
 
     def __check_init__(self):
         if not isinstance(self.trajectory, Signal):
@@ -123,6 +131,7 @@ class JointAdmittance(ReferenceGenerator):
     Gd: jax.Array
     desired_torque: jax.Array
     Md_inv: jax.Array
+    cartesian_from_joints: ClassVar[bool] = True
 
     def __init__(self, trajectory: Signal, Md, Cd, Gd, desired_torque=0.0):
         if not isinstance(trajectory, Signal):

@@ -155,6 +155,12 @@ def run(
     """
     x0, unravel = ravel_pytree(X0)
     n = system.robot.n_joints
+    # Cartesian signals that are forward kinematics of recorded joint signals are computed after
+    # the loop, for all samples at once: in the loop they cost a third of a recorded RISE step.
+    derived = ("x", "x_r", "x_d") if system.reference.cartesian_from_joints else ("x",)
+
+    def recorded(sample: Sample) -> Sample:
+        return sample._replace(**dict.fromkeys(derived))
 
     def step(carry, k):
         x, margin_min, acc = carry
@@ -162,7 +168,7 @@ def run(
         x_new, sample, margin = rk4_step(system, unravel, t, x, dt)
         if acc is not None:
             acc = _accumulate(acc, sample, t >= window_start - dt / 2)
-        return (x_new, jnp.minimum(margin_min, margin), acc), sample
+        return (x_new, jnp.minimum(margin_min, margin), acc), recorded(sample)
 
     def saved(carry, j):
         # The step that starts at the sample records it; the others only integrate.
@@ -192,5 +198,10 @@ def run(
     _, final_sample, _ = system.rhs(t0 + n_saved * save_every * dt, X)
     if acc is not None:
         acc = _accumulate(acc, final_sample, True)
-    samples = jax.tree.map(lambda r, f: jnp.concatenate([r.reshape(-1, *f.shape), f[None]]), rows, final_sample)
+    samples = jax.tree.map(
+        lambda r, f: jnp.concatenate([r.reshape(-1, *f.shape), f[None]]), rows, recorded(final_sample)
+    )
+    fk = jax.vmap(system.robot.forward_kinematics)
+    joint_of = {"x": samples.q, "x_r": samples.q_r, "x_d": samples.q_d}
+    samples = samples._replace(**{name: fk(joint_of[name]) for name in derived})
     return RunOutput(samples, X, code, fail_step, acc)
