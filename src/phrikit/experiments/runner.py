@@ -304,6 +304,9 @@ def run_experiment(
                 built.robot, built.controllers[name], built.reference, q0=np.asarray(init.q0),
                 qdot0=np.asarray(init.qdot0), t_final=sim.t_final, dt=sim.dt, interaction=built.interaction,
                 metrics_window=sim.metrics_window, save_every=save_every,
+                # An experiment run is a few seconds of compilation (or cache reading) and well under a
+                # second of simulation: the unrolled loop halves neither, while it doubles the code.
+                unroll=1,
             )
         wall_s += time.perf_counter() - start
         compile_s += timer.seconds
