@@ -16,6 +16,7 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from phrikit import _validation as v
@@ -96,26 +97,34 @@ class RealtimeLoop(eqx.Module):
         """AOT-compiled flat-array ``(reset, step)``: the lowest call overhead from Python.
 
         ``reset(t0, q, qdot, F_h) -> x`` and ``step(x, q, qdot, F_h) -> (tau, x_next, margin)``
-        where ``x`` is the loop state raveled into one float64 vector (fewer
-        buffers cross the Python/XLA boundary per call); :meth:`unflatten`
-        turns it back into a :class:`LoopState`.
+        where ``x`` is the loop state raveled into one float64 vector;
+        :meth:`unflatten` turns it back into a :class:`LoopState`. ``step``
+        hands the compiled program one packed input ``[q, qdot, F_h]`` and
+        gets one packed output back, so a call moves two arrays across the
+        Python/XLA boundary instead of seven; ``tau`` and ``x_next`` are NumPy
+        views of that output.
         """
         q, qdot = jnp.asarray(q, jnp.float64), jnp.asarray(qdot, jnp.float64)
         F = self._force(human_force)
         _, unravel = ravel_pytree(self.reset(0.0, q, qdot, F))
+        n, m = self.robot.n_joints, self.robot.task_dim
 
         def reset(t0, a, b, f):
             return ravel_pytree(self.reset(t0, a, b, f))[0]
 
-        def step(x, a, b, f):
-            tau, nxt, margin = self.step(unravel(x), a, b, f)
-            return tau, ravel_pytree(nxt)[0], margin
+        def packed_step(x, meas):
+            tau, nxt, margin = self.step(unravel(x), meas[:n], meas[n : 2 * n], meas[2 * n :])
+            return jnp.concatenate([tau, ravel_pytree(nxt)[0], margin[None]])
 
         x0 = reset(0.0, q, qdot, F)
-        return (
-            jax.jit(reset).lower(0.0, q, qdot, F).compile(),
-            jax.jit(step).lower(x0, q, qdot, F).compile(),
-        )
+        compiled_reset = jax.jit(reset).lower(0.0, q, qdot, F).compile()
+        compiled_step = jax.jit(packed_step).lower(x0, jnp.zeros(2 * n + m)).compile()
+
+        def step(x, a, b, f):
+            out = np.asarray(compiled_step(x, np.concatenate([a, b, f], dtype=np.float64)))
+            return out[:n], out[n:-1], out[-1]
+
+        return compiled_reset, step
 
     def unflatten(self, x, q, qdot) -> LoopState:
         """The :class:`LoopState` held in a flat vector from :meth:`compile`'s callables."""
