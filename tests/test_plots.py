@@ -41,7 +41,7 @@ def test_decimate_matches_loop(n, kind):
 def test_decimate_short_series_untouched():
     t = np.arange(100.0)
     td, yd = decimate(t, t**2, 4000)
-    assert td is not None and np.array_equal(td, t) and np.array_equal(yd, t**2)
+    assert td is t and np.array_equal(yd, t**2)  # returned as is, not copied
 
 
 def test_decimate_nan_bucket_keeps_a_point():

@@ -231,7 +231,7 @@ def reproduce(
     import phrikit
     from phrikit.cli.figure_pool import FigurePool
     from phrikit.experiments import load_experiment, run_experiment, shipped_experiments
-    from phrikit.experiments.paper import EXPERIMENTS
+    from phrikit.experiments.paper import EXPERIMENTS, FIGURE_GROUPS
     from phrikit.experiments.report import results_document, tables_markdown
     from phrikit.experiments.runner import scaled_t_final
 
@@ -252,8 +252,6 @@ def reproduce(
 
     n_runs = sum(len(c.controllers) for c in configs.values()) * (2 if check else 1)
     runs, checks = {}, {}
-    figs = "phrikit.experiments.figures"
-    draw_groups = {"tracking": (f"{figs}:tracking_figures", 5), "hri": (f"{figs}:hri_figures", 11)}
     # Section 4.2 first: its one run is short and its 8 figures are the longest drawing job.
     order = sorted(configs, key=lambda section: section != "hri")
     with _Steps(console, n_runs + (1 if figures else 0) + 1) as steps, FigurePool(2 if figures else 0) as pool:
@@ -270,8 +268,8 @@ def reproduce(
                 )
                 if figures and store is runs:
                     # Drawn by a worker while the next runs simulate.
-                    fn, first = draw_groups[section]
-                    pool.submit(fn, runs[section], out, first_number=first)
+                    name, first = FIGURE_GROUPS[section]
+                    pool.submit(f"phrikit.experiments.figures:{name}", runs[section], out, first_number=first)
         runs = {sec: runs[sec] for sec in configs}  # the paper's order again, for the tables
         checks = {sec: checks[sec] for sec in checks_cfg}
         text = tables_markdown(runs, checks or None, version=phrikit.__version__, shortened=t_final_scale != 1.0)

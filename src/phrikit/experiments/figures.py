@@ -34,6 +34,7 @@ from phrikit.analysis.plots import (
     shade_window,
 )
 from phrikit.experiments import schema as s
+from phrikit.experiments.paper import FIGURE_GROUPS
 from phrikit.experiments.runner import ExperimentRun
 from phrikit.simulation import SimulationResult
 
@@ -295,9 +296,10 @@ def paper_figures(runs: Mapping[str, ExperimentRun], out_dir: Path) -> list[Path
     """Figures 5-18 from the ``"tracking"`` and ``"hri"`` runs of ``phrikit reproduce``."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    return tracking_figures(runs["tracking"], out_dir, first_number=5) + hri_figures(
-        runs["hri"], out_dir, first_number=11
-    )
+    paths: list[Path] = []
+    for section, (name, first) in FIGURE_GROUPS.items():
+        paths += globals()[name](runs[section], out_dir, first_number=first)
+    return paths
 
 
 def experiment_figures(run: ExperimentRun, out_dir: Path) -> list[Path]:

@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import dataclasses
 
-__all__ = ["CITATION", "DOI", "EXPERIMENTS", "METRICS", "TABLES", "PaperTable", "paper_text", "paper_values"]
+__all__ = [
+    "CITATION", "DOI", "EXPERIMENTS", "FIGURE_GROUPS", "METRICS", "TABLES", "PaperTable", "paper_text", "paper_values",
+]
 
 CITATION = (
     'Chen et al., "Human-Robot Interaction for a Manipulator Based on a Neural Adaptive RISE '
@@ -32,6 +34,9 @@ METRICS: tuple[tuple[str, str, str], ...] = (
 
 #: results.json section -> shipped experiment file (without .yaml).
 EXPERIMENTS: tuple[tuple[str, str], ...] = (("tracking", "paper_tracking"), ("hri", "paper_hri"))
+
+#: section -> (function of :mod:`phrikit.experiments.figures` that draws it, its first figure number).
+FIGURE_GROUPS: dict[str, tuple[str, int]] = {"tracking": ("tracking_figures", 5), "hri": ("hri_figures", 11)}
 
 # (section, controller, joint) -> (E2a_e, Ema, E2a_U), as printed (strings keep the printed digits).
 _VALUES: tuple[tuple[str, str, str, tuple[str, str, str]], ...] = (

@@ -143,8 +143,7 @@ class JointAdmittance(ReferenceGenerator):
         self.Gd = v.spd_matrix("Gd", Gd, n, semidefinite=True)
         self.desired_torque = v.vector("desired_torque", desired_torque, n)
         # Kept beside Md so the hot loop multiplies instead of solving.
-        # In NumPy when concrete: an eager jnp.linalg.inv compiles a program (about 0.5 s) per process.
-        self.Md_inv = jnp.linalg.inv(self.Md) if v.is_traced(self.Md) else jnp.asarray(np.linalg.inv(self.Md))
+        self.Md_inv = _inverse(self.Md)
 
     def check(self, robot):
         _check_dim("trajectory", self.trajectory, robot.n_joints)
@@ -202,8 +201,7 @@ class CartesianAdmittance(ReferenceGenerator):
         self.Cd = v.spd_matrix("Cd", Cd, m, semidefinite=True)
         self.Gd = v.spd_matrix("Gd", Gd, m, semidefinite=True)
         self.desired_force = v.vector("desired_force", desired_force, m)
-        # In NumPy when concrete: an eager jnp.linalg.inv compiles a program (about 0.5 s) per process.
-        self.Md_inv = jnp.linalg.inv(self.Md) if v.is_traced(self.Md) else jnp.asarray(np.linalg.inv(self.Md))
+        self.Md_inv = _inverse(self.Md)
 
     def check(self, robot):
         _check_dim("path", self.path, robot.task_dim)
@@ -223,6 +221,12 @@ class CartesianAdmittance(ReferenceGenerator):
         q_d, _ = robot.inverse_kinematics(x_d, branch)
         ref = Reference(q_r, qd_r, qdd_r, q_d, x_r, x_d)
         return ref, (dxdot, dxddot, jnp.zeros_like(branch)), margin
+
+
+def _inverse(M):
+    """``M^-1``, in NumPy when ``M`` is concrete: an eager ``jnp.linalg.inv`` compiles a program
+    (about 0.5 s) in every process that builds an admittance."""
+    return jnp.linalg.inv(M) if v.is_traced(M) else jnp.asarray(np.linalg.inv(M))
 
 
 def _check_dim(field: str, signal: Signal, n: int) -> None:

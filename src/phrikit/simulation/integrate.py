@@ -10,11 +10,12 @@ so the loop is laid out for that (measured in benchmarks/README.md):
 - phrikit asks XLA to compile the whole loop as one native function
   (``phrikit/_xla.py``), which removes the per-kernel dispatch of each step.
 
-Failures are checked once per block of about 64 steps (a check per step
-costs as much as the step); a failed block is undone and the state frozen
-at its start, and :func:`locate_failure` replays that block step by step to
-name the exact step and state. The caller cuts the record there. Online metric accumulators (for
-batches, which keep no full trajectory) are compiled in only when asked for.
+Failures are checked once per block of recorded samples (about 64 steps;
+a check per step costs as much as the step); a failed block is undone and
+the state frozen at its start, and :func:`locate_failure` replays that block
+step by step to name the exact step and state. The caller cuts the record
+there. Online metric accumulators (for batches, which keep no full
+trajectory) are compiled in only when asked for.
 """
 
 from __future__ import annotations

@@ -198,13 +198,18 @@ def _sample_times(grid) -> np.ndarray:
     return t0 + dt * save_every * np.arange(n_steps // save_every + 1)
 
 
+def _block(grid) -> int:
+    """Samples per failure check, for the compiled loop and for the replay of a failed block."""
+    _, _, _, n_steps, save_every = grid
+    return integrate.block_samples(n_steps // save_every, save_every)
+
+
 def _core_grid(grid):
     """The grid as the compiled cores take it: times and ``save_every`` traced, so a new
     ``dt`` with the same number of samples reuses the program; only the sizes are static."""
     t0, dt, window_start, n_steps, save_every = grid
-    n_saved = n_steps // save_every
     times = (jnp.asarray(t0), jnp.asarray(dt), jnp.asarray(window_start))
-    return (*times, n_saved, jnp.asarray(save_every), integrate.block_samples(n_saved, save_every))
+    return (*times, n_steps // save_every, jnp.asarray(save_every), _block(grid))
 
 
 @eqx.filter_jit
@@ -383,8 +388,7 @@ def _assemble(out, i, grid, get_system, info, arrays: bool = True):
     if code != integrate.OK:
         k0 = int(np.asarray(out.fail_step if i is None else out.fail_step[i]))
         failure = integrate.locate_failure(
-            get_system(), _pick(out.final_state, i), k0, t0, dt,
-            save_every * integrate.block_samples(n_steps // save_every, save_every),
+            get_system(), _pick(out.final_state, i), k0, t0, dt, save_every * _block(grid)
         )
         k, leaf, X = failure.step, failure.leaf, jax.tree.map(np.asarray, failure.state)
         t_a, t_b = t0 + k * dt, t0 + (k + 1) * dt
