@@ -194,7 +194,7 @@ def bench_tick(n_calls=10_000, n_warmup=100):
     lat = np.empty(n_calls, dtype=np.int64)
     for i in range(n_warmup + n_calls):
         start = time.perf_counter_ns()
-        tau, state, _ = step(state, q, qdot, force)
+        tau, state, _, _ = step(state, q, qdot, force)
         tau = np.asarray(tau)
         stop = time.perf_counter_ns()
         if i >= n_warmup:

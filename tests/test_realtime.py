@@ -7,6 +7,7 @@ a reset), torque = U + tau_f, and first-order convergence of the sampled loop
 """
 
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -31,8 +32,8 @@ def _run_sampled(arm, controller, reference, period, t_final, q0):
     sub = 4
     h = period / sub
     for _ in range(round(t_final / period)):
-        tau, state, margin = step(state, x[:2], x[2:], np.zeros(2))
-        assert float(margin) > 0
+        tau, state, margin, fault = step(state, x[:2], x[2:], np.zeros(2))
+        assert float(margin) > 0 and fault == pk.simulation.Fault.OK
         for _ in range(sub):
             k1 = f(x, tau)
             k2 = f(x + h / 2 * k1, tau)
@@ -49,15 +50,15 @@ def test_reset_and_step_are_deterministic(arm):
     a, b = reset(0.0, q, qd, F), reset(0.0, q, qd, F)
     np.testing.assert_array_equal(a, b)
     a_copy = np.array(a)
-    tau_a, next_a, _ = step(a, q, qd, F)
-    tau_b, next_b, _ = step(b, q, qd, F)
+    tau_a, next_a, _, _ = step(a, q, qd, F)
+    tau_b, next_b, _, _ = step(b, q, qd, F)
     np.testing.assert_array_equal(tau_a, tau_b)
     np.testing.assert_array_equal(next_a, next_b)
     assert float(loop.unflatten(next_a, q, qd).t) == pytest.approx(1e-3)
     # Stepping does not mutate the state it was given.
     np.testing.assert_array_equal(a, a_copy)
     # The compiled flat step is the same function as the pytree one.
-    tau_tree, next_tree, _ = loop.step(loop.unflatten(a, q, qd), q, qd, F)
+    tau_tree, next_tree, _, _ = loop.step(loop.unflatten(a, q, qd), q, qd, F)
     np.testing.assert_allclose(tau_a, tau_tree, rtol=1e-13)
     np.testing.assert_allclose(loop.unflatten(next_a, q, qd).controller.W_hat, next_tree.controller.W_hat, rtol=1e-13)
 
@@ -67,8 +68,8 @@ def test_torque_adds_interaction_feedforward(arm):
     loop = RealtimeLoop(arm, pk.RISE(), ref, 1e-3)
     q, qd, F = jnp.array([0.5, 0.9]), jnp.zeros(2), jnp.array([3.0, -1.0])
     state = loop.reset(0.0, q, qd, F)
-    tau, _, _ = loop.step(state, q, qd, F)
-    tau0, _, _ = loop.step(state, q, qd, jnp.zeros(2))
+    tau = loop.step(state, q, qd, F).tau
+    tau0 = loop.step(state, q, qd, jnp.zeros(2)).tau
     # The controller's U depends on F only through the admittance state, which
     # starts at rest, so the difference at the first tick is tau_f = -J^T F.
     np.testing.assert_allclose(tau - tau0, -arm.jacobian(q).T @ F, rtol=1e-12, atol=1e-12)
@@ -107,3 +108,177 @@ def test_default_arinnse_step_runs_in_the_calling_thread(arm):
     large = RealtimeLoop(arm, pk.ARINNSE(network=pk.RBFNetwork.grid(200, 2)), ref).estimated_flops(q, qd)
     assert 0 < default < 1000
     assert large > 1000
+
+
+# --- faults and input checks ------------------------------------------------------------------------------------
+#
+# A loop beside a real arm must never send a non-finite torque, and must refuse
+# a malformed first measurement with one ParameterError naming the argument.
+
+Fault = pk.simulation.Fault
+Q, QD, F = np.array([0.0, 1.0]), np.zeros(2), np.array([2.0, -1.0])
+
+
+@pytest.fixture(scope="module")
+def tracking(arm):
+    return RealtimeLoop(arm, pk.ARINNSE(), pk.JointReference(pk.paper_tracking_trajectory()), 1e-3)
+
+
+@pytest.fixture(scope="module")
+def compiled(tracking):
+    return tracking.compile(Q, QD, F)
+
+
+@pytest.fixture(params=["uncompiled", "compiled"])
+def loop_calls(request, tracking):
+    """``(reset, step)`` of the pytree form or of the compiled flat form."""
+    if request.param == "compiled":
+        return request.getfixturevalue("compiled")
+    return tracking.reset, tracking.step
+
+
+def _tree(loop, state):
+    return state if isinstance(state, pk.simulation.LoopState) else loop.unflatten(state, Q, QD)
+
+
+def _assert_held(loop, before, after):
+    """The controller and outer-loop states did not move; only the clock did."""
+    before, after = _tree(loop, before), _tree(loop, after)
+    leaves = jax.tree.leaves((before.controller, before.outer)), jax.tree.leaves((after.controller, after.outer))
+    for a, b in zip(*leaves, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert float(after.t) == pytest.approx(float(before.t) + 1e-3)
+
+
+def _with(index, value):
+    """The good measurement ``(Q, QD, F)`` with its ``index``-th argument's first entry set to ``value``."""
+    meas = [Q.copy(), QD.copy(), F.copy()]
+    meas[index][0] = value
+    return meas
+
+
+@pytest.mark.parametrize(
+    ("index", "value", "code"),
+    [(0, np.nan, Fault.Q_NOT_FINITE), (1, np.inf, Fault.QDOT_NOT_FINITE), (2, np.nan, Fault.FORCE_NOT_FINITE)],
+    ids=["nan-q", "inf-qdot", "nan-force"],
+)
+def test_non_finite_measurement_sends_zero_torque_until_reset(tracking, loop_calls, index, value, code):
+    reset, step = loop_calls
+    healthy = step(reset(0.0, Q, QD, F), Q, QD, F)
+    assert healthy.fault == Fault.OK
+    assert np.all(np.isfinite(healthy.tau)) and np.any(healthy.tau != 0)
+
+    faulted = step(healthy.state, *_with(index, value))
+    assert faulted.fault == code
+    assert ("F_h" if index == 2 else ("qdot" if index == 1 else "q")) in tracking.fault_reason(faulted.fault)
+    np.testing.assert_array_equal(faulted.tau, np.zeros(2))
+    _assert_held(tracking, healthy.state, faulted.state)
+
+    # Latched: good measurements (or another bad one) do not clear it, nor change its reason.
+    for meas in ([Q, QD, F], _with((index + 1) % 3, np.nan)):
+        later = step(faulted.state, *meas)
+        assert later.fault == code
+        np.testing.assert_array_equal(later.tau, np.zeros(2))
+        _assert_held(tracking, faulted.state, later.state)
+
+    # reset clears it: the first tick is the healthy one again, bit for bit.
+    again = step(reset(0.0, Q, QD, F), Q, QD, F)
+    assert again.fault == Fault.OK
+    np.testing.assert_array_equal(again.tau, healthy.tau)
+
+
+def test_hold_sends_the_last_torque_before_the_fault(arm):
+    loop = RealtimeLoop(arm, pk.ARINNSE(), pk.JointReference(pk.paper_tracking_trajectory()), 1e-3, on_fault="hold")
+    healthy = loop.step(loop.reset(0.0, Q, QD, F), Q, QD, F)
+    healthy = loop.step(healthy.state, Q, QD, F)
+    held = loop.step(healthy.state, *_with(0, np.nan))
+    assert held.fault == Fault.Q_NOT_FINITE
+    np.testing.assert_array_equal(held.tau, healthy.tau)
+    held = loop.step(held.state, Q, QD, F)
+    assert held.fault == Fault.Q_NOT_FINITE
+    np.testing.assert_array_equal(held.tau, healthy.tau)
+
+
+def test_non_finite_controller_output_faults(tracking, loop_calls):
+    """A controller state gone to inf gives a non-finite torque: the tick sends zero instead."""
+    reset, step = loop_calls
+    good = tracking.reset(0.0, Q, QD, F)
+    broken = good._replace(controller=good.controller._replace(W_hat=jnp.full_like(good.controller.W_hat, jnp.inf)))
+    if not isinstance(reset(0.0, Q, QD, F), pk.simulation.LoopState):
+        broken = np.asarray(jax.flatten_util.ravel_pytree(broken)[0])
+    tick = step(broken, Q, QD, F)
+    assert tick.fault == Fault.CONTROL_NOT_FINITE
+    np.testing.assert_array_equal(tick.tau, np.zeros(2))
+    _assert_held(tracking, broken, tick.state)
+
+
+def test_unreachable_reference_faults(arm):
+    """An admittance deviation that puts the reference outside the workspace (margin <= 0) faults the tick."""
+    ref = pk.CartesianAdmittance(pk.paper_hri_path(), Md=10, Cd=10, Gd=1)
+    loop = RealtimeLoop(arm, pk.RISE(), ref, 1e-3)
+    q = jnp.array([0.5, 0.9])
+    state = loop.reset(0.0, q, QD)
+    assert loop.step(state, q, QD).fault == Fault.OK
+    far = state._replace(outer=(jnp.array([10.0, 0.0]), *state.outer[1:]))
+    tick = loop.step(far, q, QD)
+    assert float(tick.margin) <= 0
+    assert tick.fault == Fault.REFERENCE_MARGIN
+    np.testing.assert_array_equal(tick.tau, np.zeros(2))
+
+
+@pytest.mark.parametrize(
+    ("args", "field"),
+    [
+        ((0.0, [np.nan, 0.9], QD, F), "q"),
+        ((0.0, Q, [0.0, np.inf], F), "qdot"),
+        ((0.0, [0.0, 1.0, 2.0], QD, F), "q"),
+        ((0.0, Q, ["a", "b"], F), "qdot"),
+        ((0.0, Q, QD, [1.0]), "human_force"),
+        ((0.0, Q, QD, [np.nan, 0.0]), "human_force"),
+        ((np.nan, Q, QD, F), "t0"),
+    ],
+    ids=["nan-q", "inf-qdot", "long-q", "text-qdot", "short-force", "nan-force", "nan-t0"],
+)
+def test_reset_refuses_a_bad_first_measurement(loop_calls, args, field):
+    reset, _ = loop_calls
+    with pytest.raises(pk.ParameterError) as err:
+        reset(*args)
+    assert err.value.field == field
+
+
+def test_reset_accepts_lists(loop_calls):
+    reset, step = loop_calls
+    from_lists = step(reset(0.0, [0.0, 1.0], [0.0, 0.0], [2.0, -1.0]), [0.0, 1.0], [0.0, 0.0], [2.0, -1.0])
+    from_arrays = step(reset(0.0, Q, QD, F), Q, QD, F)
+    np.testing.assert_array_equal(from_lists.tau, from_arrays.tau)
+    np.testing.assert_array_equal(
+        jax.flatten_util.ravel_pytree(from_lists.state)[0], jax.flatten_util.ravel_pytree(from_arrays.state)[0]
+    )
+
+
+@pytest.mark.parametrize(
+    ("meas", "field"),
+    [
+        (([0.0, 1.0, 2.0], QD, F), "q"),
+        ((Q, np.zeros(1), F), "qdot"),
+        ((Q, QD, np.zeros((2, 1))), "human_force"),
+        ((Q, ["a", "b"], F), "qdot"),
+    ],
+    ids=["long-q", "short-qdot", "2d-force", "text-qdot"],
+)
+def test_step_refuses_a_wrong_shape(loop_calls, meas, field):
+    reset, step = loop_calls
+    state = reset(0.0, Q, QD, F)
+    with pytest.raises(pk.ParameterError) as err:
+        step(state, *meas)
+    assert err.value.field == field
+
+
+def test_fault_options_and_reasons_are_checked(arm):
+    ref = pk.JointReference(pk.paper_tracking_trajectory())
+    with pytest.raises(pk.ParameterError, match="on_fault"):
+        RealtimeLoop(arm, pk.ARINNSE(), ref, on_fault="brake")
+    reasons = [RealtimeLoop.fault_reason(code) for code in Fault]
+    assert len(set(reasons)) == len(Fault)
+    with pytest.raises(pk.ParameterError, match="code"):
+        RealtimeLoop.fault_reason(99)

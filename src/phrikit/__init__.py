@@ -40,6 +40,7 @@ from phrikit.interaction import (  # noqa: E402
 from phrikit.robots import Robot, TwoLinkArm  # noqa: E402
 from phrikit.simulation import (  # noqa: E402
     BatchResult,
+    RealtimeLoop,
     SimulationResult,
     SimulationWarning,
     simulate,
@@ -76,6 +77,7 @@ __all__ = [
     "PhrikitError",
     "Polynomial",
     "RBFNetwork",
+    "RealtimeLoop",
     "ReferenceSingularityError",
     "Robot",
     "SimulationError",

@@ -2,9 +2,11 @@
 
 :func:`simulate` is the entry point for one run, :func:`simulate_batch` for
 many. Both are float64 JAX; the core is one code path for a single run, a
-``vmap`` batch and, later, a GPU.
+``vmap`` batch and, later, a GPU. :class:`RealtimeLoop` is the same control
+law one sampled period at a time, for a loop beside a real arm.
 """
 
+from phrikit.simulation.realtime import Fault, LoopState, RealtimeLoop, Tick
 from phrikit.simulation.result import CHANNELS, BatchResult, SimulationResult
 from phrikit.simulation.simulate import SimulationWarning, simulate, simulate_batch
 from phrikit.simulation.system import ClosedLoop, Sample, SimState
@@ -13,10 +15,14 @@ __all__ = [
     "CHANNELS",
     "BatchResult",
     "ClosedLoop",
+    "Fault",
+    "LoopState",
+    "RealtimeLoop",
     "Sample",
     "SimState",
     "SimulationResult",
     "SimulationWarning",
+    "Tick",
     "simulate",
     "simulate_batch",
 ]
