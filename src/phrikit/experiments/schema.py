@@ -562,10 +562,11 @@ def parse_experiment(text: str, source: str = "<string>", *, check_build: bool =
     except ValidationError as exc:
         # An unknown key usually is a typo of a missing one: name the typo, it carries the hint.
         errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
-        field, value, allowed = _explain(errors[0], Experiment)
-        if len(errors) > 1:
-            allowed += f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''} in this file)"
-        raise ExperimentFileError(source, field, value, allowed) from None
+        problems = [_explain(e, Experiment) for e in errors]
+        field, value, allowed = problems[0]
+        # Every problem in one line, so one edit fixes the file instead of one per attempt.
+        text = "; ".join(str(ParameterError(*p)) for p in problems)
+        raise ExperimentFileError(source, field, value, allowed, message=text) from None
     if check_build:
         from phrikit.experiments.runner import build  # the runner imports this module
 
@@ -597,6 +598,13 @@ class _Verbatim:
         return self.text
 
 
+def _closest(given: Any, allowed: list[str]) -> str | None:
+    """The allowed word closest to ``given``, case ignored (a typo's likely intent), or None."""
+    lowered = {str(a).lower(): str(a) for a in allowed}
+    close = difflib.get_close_matches(str(given).lower(), list(lowered), n=1)
+    return lowered[close[0]] if close else None
+
+
 def _explain(err: Mapping[str, Any], root: type[BaseModel]) -> tuple[str, Any, str]:
     """``(key path, value, what is allowed)`` for one pydantic error."""
     kind, ctx = err["type"], err.get("ctx") or {}
@@ -611,8 +619,8 @@ def _explain(err: Mapping[str, Any], root: type[BaseModel]) -> tuple[str, Any, s
         return join(ctx["field"]), _Verbatim(ctx["value"]), ctx["allowed"]
     if kind == "extra_forbidden":
         allowed = list(model.model_fields) if model is not None else []
-        close = difflib.get_close_matches(str(err["loc"][-1]), allowed, n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
+        close = _closest(err["loc"][-1], allowed)
+        hint = f"; did you mean {close!r}?" if close else ""
         return path, value, f"unknown key{hint} (allowed here: {', '.join(allowed)})"
     if kind == "missing":
         return path, _MISSING, f"this key is required{desc}"
@@ -620,7 +628,8 @@ def _explain(err: Mapping[str, Any], root: type[BaseModel]) -> tuple[str, Any, s
         tags = ", ".join(repr(t) for t in _tags(tail))
         if kind == "union_tag_not_found":
             return join("type"), _MISSING, f"a 'type' key is required, one of {tags}"
-        return join("type"), ctx.get("tag"), f"one of {tags}"
+        close = _closest(ctx.get("tag"), _tags(tail))
+        return join("type"), ctx.get("tag"), f"one of {tags}" + (f" (did you mean {close!r}?)" if close else "")
     if kind in ("model_type", "model_attributes_type", "dict_type"):
         keys = ", ".join(tail.model_fields) if isinstance(tail, type) and issubclass(tail, BaseModel) else ""
         return path, value, f"a mapping with the keys {keys}" if keys else "a mapping"
