@@ -82,8 +82,10 @@ def test_reproduce_figures_are_real_pngs(reproduced):
 def test_results_json_has_exactly_the_required_shape(reproduced):
     out, _ = reproduced
     doc = json.loads((out / "results.json").read_text())
-    assert list(doc) == ["settings", "tracking", "hri"]
+    assert list(doc) == ["settings", "tracking", "hri", "status"]
     assert doc["settings"] == {"dt": 0.001, "tracking_Tf": 2.0, "hri_Tf": 3.0}
+    assert doc["status"]["tracking"]["RISE"] == {"status": "completed", "message": "completed", "t_end": 2.0}
+    assert list(doc["status"]["hri"]) == ["ARINNSE"]
     assert list(doc["tracking"]) == ["SMC", "RISE", "ARINNSE"]
     assert list(doc["hri"]) == ["ARINNSE"]
     for section in ("tracking", "hri"):
@@ -105,6 +107,15 @@ def test_tables_md_has_the_three_tables_and_the_account(reproduced):
     assert "shortened" in text
 
 
+def test_tables_md_words_the_step_check_as_its_numbers_and_beta_in_its_unit(reproduced):
+    text = (reproduced[0] / "tables.md").read_text()
+    assert "means Ema scales with dt" not in text  # the old wording, contradicted by the ratios it listed
+    assert "a ratio near 1 means Ema is proportional to dt (first order)" in text  # --check-dt = dt here
+    # beta is a term of dU/dt: N m/s, set beside the rate of the disturbance, not its 10 N m amplitude.
+    assert "N m/s at Tf" in text and "10 N m amplitude" not in text
+    assert "|dd/dt| up to 10 N m/s" in text
+
+
 def test_timings_json(reproduced):
     timings = json.loads((reproduced[0] / "timings.json").read_text())
     assert list(timings) == ["compile_s", "simulate_s", "plot_s", "draw_s", "total_s"]
@@ -121,7 +132,9 @@ def test_run_one_file(tmp_path, cache_dir, reproduced):
     assert doc["settings"] == {"experiment": "paper_hri", "dt": 0.001, "t_final": 3.0}
     assert list(doc["paper_hri"]["ARINNSE"]["joint1"]) == ["E2a_e", "Ema", "E2a_U"]
     pngs = sorted(out.glob("paper_hri_*.png"))
-    assert len(pngs) == 8 and all(p.stat().st_size > 10_000 for p in pngs)
+    assert [p.stem.removeprefix("paper_hri_") for p in pngs] == [
+        "beta", "cartesian_x1", "cartesian_x2", "control", "errors", "joint1", "joint2", "nn_weights"]
+    assert all(p.stat().st_size > 10_000 for p in pngs)
     assert (out / "tables.md").read_text().startswith("# Section 4.2")
 
 
@@ -133,6 +146,26 @@ def test_run_a_file_by_path_with_check(tmp_path, cache_dir, reproduced):
     assert result.exit_code == 0, result.output
     assert not list((tmp_path / "o").glob("*.png"))
     assert "| ARINNSE | 2 |" in (tmp_path / "o" / "tables.md").read_text()
+
+
+def test_run_figures_follow_what_the_experiment_contains(tmp_path, cache_dir, reproduced):
+    """A joint-space tracking test: every controller in the comparison figures, no admittance or Cartesian
+    figures, and the adaptation figures only for the controller that adapts."""
+    out = tmp_path / "run"
+    result = invoke("run", "paper_tracking", "--out", out, "--t-final", "2", "--cache-dir", cache_dir)
+    assert result.exit_code == 0, result.output
+    stems = sorted(p.stem.removeprefix("paper_tracking_") for p in out.glob("*.png"))
+    assert stems == sorted([*(f"{kind}_joint{j}" for kind in ("tracking", "error", "control") for j in (1, 2)),
+                            "ARINNSE_nn_weights", "ARINNSE_beta"])
+    # The summary's count and the progress bar's: 3 runs + 8 figures + the tables = 12 steps.
+    assert "Wrote 8 figures" in result.stdout and "(3 runs;" in result.stdout
+    assert "12/12" in result.output
+
+
+def test_version():
+    result = invoke("--version")
+    assert result.exit_code == 0
+    assert result.output.strip() == "phrikit 0.1.0"
 
 
 def test_list_names_the_shipped_experiments():
@@ -200,6 +233,165 @@ def test_unwritable_output_folder(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
     assert_clean_failure(invoke("run", "paper_hri", "--out", blocker / "sub"), str(blocker))
+
+
+def test_check_dt_coarser_than_dt_is_refused(tmp_path):
+    assert_clean_failure(invoke("run", "paper_hri", "--out", tmp_path, "--check", "--check-dt", "0.002"),
+                         "--check-dt = 0.002", "no coarser than the run's dt = 0.001 s")
+
+
+def test_too_long_a_run_names_the_setting_the_user_gave(tmp_path):
+    long = tmp_path / "long.yaml"
+    long.write_text(shipped_experiments()["paper_hri"].read_text().replace("t_final: 30.0", "t_final: 1.0e9", 1))
+    assert_clean_failure(invoke("run", long, "--out", tmp_path / "o"), f"simulation.t_final in {long} = 1000000000.0",
+                         "1,000,000,000,000 steps")
+    assert_clean_failure(invoke("run", "paper_hri", "--out", tmp_path / "o", "--t-final", "1e9"),
+                         "--t-final = 1000000000.0")
+    assert_clean_failure(invoke("run", "paper_hri", "--out", tmp_path / "o", "--dt", "1e-7"), "--dt = 1e-07")
+
+
+def test_a_run_length_refused_by_the_simulator_names_the_setting_the_user_gave(tmp_path, monkeypatch):
+    """The simulator's own memory check (a ParameterError on t_final) is reported like the CLI's."""
+    import phrikit.experiments
+    from phrikit.errors import ParameterError
+
+    def refuse(config, **_):
+        raise ParameterError("t_final", config.simulation.t_final, "a run whose samples fit in memory")
+
+    monkeypatch.setattr(phrikit.experiments, "run_experiment", refuse)
+    path = shipped_experiments()["paper_hri"]
+    for flags, named in (([], f"simulation.t_final in {path} = 30.0"), (["--t-final", "3"], "--t-final = 3.0")):
+        result = invoke("run", "paper_hri", "--out", tmp_path, "--no-figures", *flags)
+        assert result.exit_code == 2 and "Traceback" not in result.output
+        errors = [line for line in result.output.splitlines() if line.startswith("error:")]  # after the progress bar
+        assert len(errors) == 1 and named in errors[0] and "fit in memory" in errors[0], result.output
+
+
+def _no_run(monkeypatch):
+    import phrikit.experiments
+
+    def run(*_, **__):
+        raise AssertionError("ran before checking --out")
+
+    monkeypatch.setattr(phrikit.experiments, "run_experiment", run)
+
+
+def test_out_pointing_at_a_file_is_refused_before_running(tmp_path, monkeypatch):
+    _no_run(monkeypatch)
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert_clean_failure(invoke("run", "paper_hri", "--out", blocker), f"--out = '{blocker}'", "this path is a file")
+    assert_clean_failure(invoke("reproduce", "--out", blocker), f"--out = '{blocker}'", "this path is a file")
+    assert_clean_failure(invoke("reproduce", "--out", blocker / "sub"), f"{blocker} is a file")
+
+
+@pytest.mark.skipif(not os.path.isdir("/sys"), reason="needs sysfs: a folder that refuses new files, even to root")
+def test_out_that_cannot_be_written_is_refused_before_running(monkeypatch):
+    _no_run(monkeypatch)
+    probe = Path("/sys") / "phrikit-probe"
+    try:
+        probe.write_bytes(b"")
+    except OSError:
+        pass
+    else:
+        probe.unlink()
+        pytest.skip("/sys is writable here")
+    assert_clean_failure(invoke("reproduce", "--out", "/sys", "--no-figures"), "--out = '/sys'",
+                         "a folder this user can write to")
+
+
+FAILING = """
+  - type: PD           # gains far beyond what RK4 at dt = 1e-3 s can integrate: diverges at once
+    name: PD
+    kp: [100.0, 100.0]
+    kd: [1.0e5, 1.0e5]
+
+"""
+
+
+def test_a_failed_run_writes_every_run_and_exits_2(tmp_path, cache_dir, reproduced):
+    """A controller that diverges does not lose the one that finished: both are written, the cut one marked."""
+    text = shipped_experiments()["paper_tracking"].read_text()
+    start, rise, arinnse = text.index("  - type: SMC"), text.index("  - type: RISE"), text.index("  - type: ARINNSE")
+    path = tmp_path / "failing.yaml"
+    path.write_text(text[:start] + FAILING + text[rise:arinnse])
+    out = tmp_path / "o"
+    result = invoke("run", path, "--out", out, "--t-final", "2", "--cache-dir", cache_dir)
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output
+    errors = [line for line in result.output.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "paper_tracking, PD" in errors[0] and "diverged" in errors[0], result.output
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["status"]["PD"]["status"] == "diverged" and doc["status"]["PD"]["t_end"] < 0.01
+    assert doc["status"]["RISE"] == {"status": "completed", "message": "completed", "t_end": 2.0}
+    assert all(isinstance(v, float) for v in doc["paper_tracking"]["RISE"]["joint1"].values())
+    tables = (out / "tables.md").read_text()
+    assert "‡ paper_tracking PD stopped early (diverged)" in tables
+    assert "| RISE | 1 | completed |" in tables and "| PD | 1 | diverged at t = " in tables
+    # The figures compare both; the cut run's curves just end early.
+    assert sorted(p.stem for p in out.glob("*.png")) == sorted(
+        f"paper_tracking_{kind}_joint{j}" for kind in ("tracking", "error", "control") for j in (1, 2))
+    assert (out / "timings.json").exists()
+
+
+def _descendants(pid: int) -> set[int]:
+    """Processes below ``pid`` (from /proc)."""
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(ppid, []).append(int(entry.name))
+    found, todo = set(), [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.add(child)
+            todo.append(child)
+    return found
+
+
+def _group_members(pgid: int) -> set[int]:
+    members = set()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except (OSError, IndexError):
+                continue
+            if int(fields[2]) == pgid and fields[0] != "Z":
+                members.add(int(entry.name))
+    return members
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process table from /proc")
+def test_ctrl_c_prints_one_line_and_leaves_no_process(tmp_path, cache_dir, reproduced):
+    """Ctrl-C goes to the whole process group (the figure workers included), as a terminal sends it."""
+    import signal
+    import time
+
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "from phrikit.cli.main import main; main()", "reproduce", "--out", str(tmp_path),
+         "--t-final-scale", "0.1", "--check-dt", "0.001", "--cache-dir", str(cache_dir)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        env={**os.environ, "MPLBACKEND": "Agg"},
+    )
+    # Interrupt once the figure workers exist (they start with the first simulation).
+    deadline = time.monotonic() + 120
+    while len(_descendants(proc.pid)) < 3 and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert proc.poll() is None, "finished before it could be interrupted"
+    time.sleep(1.0)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr and "Exception ignored" not in stderr, stderr
+    assert stderr.strip().splitlines()[-1].strip() == "interrupted", stderr
+    deadline = time.monotonic() + 10  # the forkserver leaves once it sees its parent gone
+    while _group_members(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _group_members(proc.pid)
 
 
 def test_the_installed_script_fails_cleanly(tmp_path):

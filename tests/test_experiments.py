@@ -27,11 +27,13 @@ from phrikit.experiments import (
     build,
     load_experiment,
     parse_experiment,
+    report,
     resolve_experiment,
     run_experiment,
     schema,
     shipped_experiments,
 )
+from phrikit.experiments.figure_plan import FigureGroup, figure_plan
 from phrikit.experiments.paper import TABLES, paper_text, paper_values
 from phrikit.experiments.report import (
     StepCheck,
@@ -151,6 +153,10 @@ BAD = [
      ["controllers[1].xi = <missing>", "required"]),
     ("unknown controller", TRACKING_TEXT.replace("- type: SMC", "- type: PID"),
      ["controllers[0].type = 'PID'", "'SMC', 'RISE', 'ARINNSE'"]),
+    ("type in the wrong case", TRACKING_TEXT.replace("- type: RISE", "- type: rise"),
+     ["controllers[1].type = 'rise'", "did you mean 'RISE'?"]),
+    ("several problems, all listed", TRACKING_TEXT.replace("lam: [5.0, 5.0]", "lam: [5.0, -5.0]")
+     .replace("b1: 3.473", "b1: yes"), ["robot.b1 = True is invalid: a number", "; controllers[0].lam[1] = -5.0"]),
     ("unknown signal", TRACKING_TEXT.replace("type: sinusoid", "type: sine"),
      ["reference.trajectory.type = 'sine'", "'sinusoid'"]),
     ("infinite", TRACKING_TEXT.replace("b2: 0.196", "b2: .inf"), ["robot.b2 = inf", "finite"]),
@@ -256,7 +262,8 @@ def test_run_experiment_can_pick_controllers_and_rejects_unknown_ones(runs):
 
 def test_results_document_has_exactly_the_required_shape(runs):
     doc = results_document(runs)
-    assert set(doc) == {"settings", "tracking", "hri"}
+    assert set(doc) == {"settings", "tracking", "hri", "status"}
+    assert doc["status"]["hri"] == {"ARINNSE": {"status": "completed", "message": "completed", "t_end": 3.0}}
     assert doc["settings"] == {"dt": 0.001, "tracking_Tf": 2.0, "hri_Tf": 3.0}
     assert set(doc["tracking"]) == {"SMC", "RISE", "ARINNSE"}
     assert set(doc["hri"]) == {"ARINNSE"}
@@ -305,6 +312,41 @@ def test_step_checks_classify_by_relative_change(runs):
     c = StepCheck("tracking", "SMC", "joint1", "Ema", 2e-5, 1e-5, 1e-3, 5e-4)
     assert not c.converged and c.ratio == pytest.approx(2.0) and c.rel_change == pytest.approx(0.5)
     assert StepCheck("t", "R", "joint1", "E2a_e", 1.0, 1.0 + 1e-5, 1e-3, 5e-4).converged
+
+
+@pytest.mark.parametrize(("ratio", "wording"), [
+    (2.0, "about proportional to dt (first order)"),
+    (3.1, "shrinking faster than dt (order 2 or more)"),
+    (0.22, "larger at the finer step (not converging at these steps)"),
+    (1.15, "nearly independent of dt"),
+])
+def test_the_step_check_words_each_ratio_as_what_it_means(runs, ratio, wording):
+    """A ratio near 2 for a halved step is first order; 0.22 and 3.1 are not "scaling with dt"."""
+    checks = {"tracking": _perturbed(runs["tracking"], 1 / ratio)}
+    text = tables_markdown({**runs}, checks)
+    section = text[text.index("## Step-size check"):text.index("## What differs")]
+    assert "a ratio near 2 means Ema is proportional to dt (first order)" in section
+    line = next(x for x in section.splitlines() if x.startswith("Step-limited Ema values"))
+    assert f"{wording}: tracking SMC joint1 ({ratio:.2g}, p = " in line
+    for _, _, other in report._ORDERS:
+        assert other == wording or other not in line
+
+
+def test_figure_plan_follows_what_the_experiment_contains():
+    tracking = figure_plan(load_experiment(SHIPPED["paper_tracking"]))
+    # Every controller in the comparison figures; only ARINNSE adapts; no admittance, so no yield figures.
+    assert tracking == [FigureGroup(None, (), 6), FigureGroup("ARINNSE", ("nn_weights", "beta"), 2)]
+    hri = figure_plan(load_experiment(SHIPPED["paper_hri"]))
+    assert hri == [FigureGroup("ARINNSE", ("joint", "cartesian", "errors", "control", "nn_weights", "beta"), 8,
+                               prefixed=False)]
+    joint_admittance = yaml.safe_load(HRI_TEXT)
+    joint_admittance["reference"] = {"type": "joint_admittance", "trajectory": yaml.safe_load(TRACKING_TEXT)[
+        "reference"]["trajectory"], "Md": [1.0, 1.0], "Cd": [10.0, 10.0], "Gd": [100.0, 100.0],
+        "tau_d": [0.0, 0.0]}
+    joint_admittance["controllers"].insert(0, yaml.safe_load(TRACKING_TEXT)["controllers"][1])  # RISE
+    plan = figure_plan(Experiment.model_validate(joint_admittance))
+    assert plan == [FigureGroup(None, (), 6), FigureGroup("RISE", ("joint",), 2),
+                    FigureGroup("ARINNSE", ("joint", "nn_weights", "beta"), 4)]
 
 
 def test_paper_values_are_the_papers_tables():

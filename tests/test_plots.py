@@ -77,3 +77,16 @@ def test_a_bad_figure_selection_is_rejected(tmp_path, bad):
     with pytest.raises(ParameterError, match=r"^only = .* is invalid: None or a collection of figure indices 0\.\.7"):
         figures.hri_figures(run, tmp_path, only=bad)
     assert not list(tmp_path.glob("*.png"))
+
+
+def test_a_figure_group_draws_only_the_kinds_asked_for(tmp_path):
+    """``parts`` (how ``phrikit run`` draws only what an experiment contains) picks figure kinds."""
+    from phrikit.errors import ParameterError
+    from phrikit.experiments import figures, load_experiment, run_experiment, shipped_experiments
+
+    run = run_experiment(load_experiment(shipped_experiments()["paper_hri"]).with_overrides(t_final=0.2))
+    paths = figures.hri_figures(run, tmp_path, controller="ARINNSE", first_number=None, parts=("joint", "beta"))
+    assert [p.stem for p in paths] == ["paper_hri_ARINNSE_joint1", "paper_hri_ARINNSE_joint2", "paper_hri_ARINNSE_beta"]
+    for bad in ({"first_number": 11, "parts": ("beta",)}, {"first_number": None, "parts": ("yield",)}):
+        with pytest.raises(ParameterError, match=r"^parts = "):
+            figures.hri_figures(run, tmp_path, **bad)

@@ -8,12 +8,19 @@ plotting code once, before JAX starts any thread, so starting one costs a
 fork, never a second JAX import, and no process is forked from a
 multithreaded one. Where ``forkserver`` does not exist (Windows) or
 ``workers=0``, the groups are drawn in this process, in order.
+
+Ctrl-C reaches every process of the terminal's process group. The
+forkserver is started with SIGINT ignored, so it and the workers it forks
+ignore it too (an ignored signal stays ignored across ``exec`` and
+``fork``); only the main process sees the interrupt, and leaving the pool
+with an exception cancels what is queued and ends the workers.
 """
 
 from __future__ import annotations
 
 import importlib
 import multiprocessing
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -30,6 +37,24 @@ def _timed(target: str, args: tuple, kwargs: dict) -> tuple[list[Path], float]:
     return getattr(importlib.import_module(module), name)(*args, **kwargs), time.perf_counter() - start
 
 
+def _ignore_sigint() -> None:
+    # Also set in each worker: the forkserver may have been started by someone else.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _start_forkserver(ctx) -> None:
+    """Start the forkserver now, with SIGINT ignored, so it and its children inherit that."""
+    from multiprocessing import forkserver
+
+    if threading.current_thread() is not threading.main_thread():
+        return  # signal handlers can only be changed here; the pool starts it later as usual
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        forkserver.ensure_running()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 class FigurePool:
     """``submit("module:function", *args)`` figure groups, then ``collect()`` their PNG paths in order.
 
@@ -38,26 +63,49 @@ class FigurePool:
 
     A context manager; ``draw_s`` is the drawing time summed over groups
     (CPU time in the workers, which mostly overlaps the simulations).
+    ``on_group`` (optional) is called with the PNG paths of each group as
+    :meth:`collect` gets them, for progress displays.
     """
 
     def __init__(self, workers: int = 2):
         self._pool: ProcessPoolExecutor | None = None
-        self._jobs: list[Future | tuple[list[Path], float] | None] = []
+        self._jobs: list[Future | tuple[list[Path], float] | BaseException | None] = []
         self._submitters: list[threading.Thread] = []
         if workers > 0 and "forkserver" in multiprocessing.get_all_start_methods():
             ctx = multiprocessing.get_context("forkserver")
             ctx.set_forkserver_preload(PRELOAD)
-            self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
-            # Start the forkserver now, so its imports overlap the first simulations.
-            self._in_background(self._pool.submit, int)
+            _start_forkserver(ctx)
+            self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_ignore_sigint)
+            # Start the workers now, so the forkserver's imports overlap the first simulations.
+            self._in_background(self._quiet(self._pool.submit), int)
         self.draw_s = 0.0
 
     def __enter__(self) -> FigurePool:
         return self
 
-    def __exit__(self, *exc: Any) -> None:
-        if self._pool is not None:
+    def __exit__(self, exc_type: Any, *exc: Any) -> None:
+        if self._pool is None:
+            return
+        if exc_type is None:
             self._pool.shutdown(wait=True, cancel_futures=True)
+            return
+        # Interrupted or failed: what the workers draw is not wanted any more.
+        processes = list((getattr(self._pool, "_processes", None) or {}).values())
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            process.terminate()
+        for process in processes:
+            process.join(timeout=5)
+
+    @staticmethod
+    def _quiet(fn: Callable[..., Any]) -> Callable[..., Any]:
+        def call(*args: Any) -> Any:
+            try:
+                return fn(*args)
+            except Exception:  # a pool shut down by an interrupt: nothing to start any more
+                return None
+
+        return call
 
     def _in_background(self, fn: Callable[..., Any], *args: Any) -> None:
         # Starting a worker waits for the forkserver's imports, and the pool's lock makes a
@@ -74,19 +122,26 @@ class FigurePool:
         self._jobs.append(None)
 
         def put() -> None:
-            self._jobs[slot] = self._pool.submit(_timed, target, args, kwargs)
+            try:
+                self._jobs[slot] = self._pool.submit(_timed, target, args, kwargs)
+            except Exception as exc:  # raised by collect(), in the main thread, not printed by this one
+                self._jobs[slot] = exc
 
         self._in_background(put)
 
-    def collect(self) -> list[Path]:
+    def collect(self, on_group: Callable[[list[Path]], None] | None = None) -> list[Path]:
         """Wait for every group; a worker's exception is raised here, as if drawn in this process."""
         for thread in self._submitters:
             thread.join()
         self._submitters.clear()
         paths: list[Path] = []
         for job in self._jobs:
+            if isinstance(job, BaseException):
+                raise job
             done, seconds = job.result() if isinstance(job, Future) else job
             paths += done
             self.draw_s += seconds
+            if on_group is not None:
+                on_group(done)
         self._jobs.clear()
         return paths

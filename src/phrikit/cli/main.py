@@ -24,9 +24,12 @@ start-up, including importing JAX.
 
 from __future__ import annotations
 
+import _thread
+import contextlib
 import functools
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -51,6 +54,23 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     rich_markup_mode=None,
 )
+
+
+def _version(value: bool) -> None:
+    if value:
+        import phrikit
+
+        typer.echo(f"phrikit {phrikit.__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _options(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")
+    ] = False,
+) -> None:
+    """Physical human-robot interaction control (Chen et al. 2025): reproduce the paper, run experiments."""
 
 
 def default_cache_dir() -> Path:
@@ -94,7 +114,8 @@ def _errors_to_exit(fn: Callable[..., Any]) -> Callable[..., Any]:
         from phrikit.errors import PhrikitError
 
         try:
-            return fn(*args, **kwargs)
+            with _interrupt_in_main_thread():
+                return fn(*args, **kwargs)
         except PhrikitError as exc:
             message = str(exc)
         except OSError as exc:
@@ -107,6 +128,28 @@ def _errors_to_exit(fn: Callable[..., Any]) -> Callable[..., Any]:
         raise typer.Exit(2)
 
     return wrapper
+
+
+@contextlib.contextmanager
+def _interrupt_in_main_thread():
+    """A Ctrl-C that lands inside a garbage-collector callback (JAX's ``_xla_gc_callback`` runs
+    Python on every collection) cannot propagate from there: Python prints it as "Exception
+    ignored" and goes on. Interrupt the main thread again instead, once the callback is over, so
+    the command ends cleanly. (From another thread: called here, the new interrupt would be
+    raised inside this hook and be lost the same way.)"""
+    previous = sys.unraisablehook
+
+    def hook(unraisable) -> None:
+        if isinstance(unraisable.exc_value, KeyboardInterrupt):
+            threading.Thread(target=_thread.interrupt_main, daemon=True).start()
+        else:
+            previous(unraisable)
+
+    sys.unraisablehook = hook
+    try:
+        yield
+    finally:
+        sys.unraisablehook = previous
 
 
 class _Steps:
@@ -129,12 +172,16 @@ class _Steps:
     def start(self, text: str) -> None:
         self.progress.update(self.task, description=text)
 
-    def done(self) -> None:
-        self.progress.advance(self.task)
+    def done(self, n: int = 1) -> None:
+        self.progress.advance(self.task, n)
 
 
-def _override(config, *, dt: float | None, t_final: float | None, flag: str):
-    """``config`` with a new step/run length, errors naming the command-line flag."""
+def _override(config, *, dt: float | None, t_final: float | None, names: dict[str, str]):
+    """``config`` with a new step/run length; errors name the setting the user gave.
+
+    ``names`` maps ``"dt"`` and ``"t_final"`` to how the user set each: a flag
+    (``"--dt"``) or the file's key (``"simulation.t_final in FILE"``).
+    """
     from phrikit.errors import ParameterError
 
     try:
@@ -143,21 +190,100 @@ def _override(config, *, dt: float | None, t_final: float | None, flag: str):
         if exc.field == "dt" and dt is None and t_final is not None:
             # Only the run length was given: it is the one that does not fit the file's step.
             step = config.simulation.dt
-            raise ParameterError("--t-final", t_final, f"a whole number of steps dt = {step:g} s") from None
-        name = {"dt": flag, "t_final": "--t-final"}.get(exc.field, exc.field)
-        raise ParameterError(name, exc.value, exc.allowed) from None
+            raise ParameterError(names["t_final"], t_final, f"a whole number of steps dt = {step:g} s") from None
+        raise ParameterError(names.get(exc.field, exc.field), exc.value, exc.allowed) from None
     n = round(new.simulation.t_final / new.simulation.dt)
     if n > MAX_STEPS:
-        raise ParameterError(
-            flag, new.simulation.dt,
-            f"a step giving at most {MAX_STEPS:,} steps per run (experiment {config.name} would take {n:,}; "
-            "every step is recorded)",
-        )
+        raise _too_long(new, names, f"at most {MAX_STEPS:,} steps per run (every step is recorded)")
     return new
 
 
+def _too_long(config, names: dict[str, str], allowed: str):
+    """The error of a run too long to record, naming what made it long: ``names["length"]``."""
+    from phrikit.errors import ParameterError
+
+    sim = config.simulation
+    n = round(sim.t_final / sim.dt)
+    field = names["length"]
+    value = sim.dt if field == names["dt"] else sim.t_final
+    return ParameterError(field, value, f"{allowed}; experiment {config.name} has t_final / dt = "
+                          f"{sim.t_final:g} s / {sim.dt:g} s = {n:,} steps")
+
+
+def _names(source: str, *, dt_flag: str | None, t_final_flag: str | None) -> dict[str, str]:
+    """How the user set the step and run length: the flag given, else the file's key.
+
+    ``"length"`` is the one to blame for a run too long to record: the run
+    length if the user set it by flag, else a step the user set by flag,
+    else the file's run length.
+    """
+    names = {
+        "dt": dt_flag or f"simulation.dt in {source}",
+        "t_final": t_final_flag or f"simulation.t_final in {source}",
+    }
+    names["length"] = names["t_final"] if t_final_flag or not dt_flag else names["dt"]
+    return names
+
+
 def _check_step(dt: float, check_dt: float | None) -> float:
-    return dt / 2 if check_dt is None else check_dt
+    from phrikit.errors import ParameterError
+
+    if check_dt is None:
+        return dt / 2
+    # Equal is allowed: a check that only repeats the run (the tests use it to share compiled programs).
+    if check_dt > dt * (1 + 1e-9):
+        raise ParameterError("--check-dt", check_dt, f"a step no coarser than the run's dt = {dt:g} s")
+    return check_dt
+
+
+def _check_out(out: Path) -> None:
+    """Create ``out`` if missing and make sure files can be written in it, before anything runs."""
+    from phrikit.errors import ParameterError
+
+    if out.exists() and not out.is_dir():
+        raise ParameterError("--out", str(out), "a folder to write into; this path is a file")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        parent = next((p for p in out.parents if p.exists()), None)
+        why = f"{parent} is a file" if parent is not None and not parent.is_dir() else (exc.strerror or str(exc))
+        raise ParameterError("--out", str(out), f"a folder that can be created ({why})") from None
+    probe = out / f".phrikit-write-test-{os.getpid()}"
+    try:
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ParameterError("--out", str(out), f"a folder this user can write to ({exc.strerror or exc})") from None
+
+
+def _check_names(names: dict[str, str], check_dt: float | None) -> dict[str, str]:
+    """The names of the step-check run's settings: ``--check-dt`` when given, else the main run's."""
+    return {**names, "dt": "--check-dt", "length": "--check-dt"} if check_dt is not None else names
+
+
+def _run(config, names: dict[str, str], **kwargs):
+    """``run_experiment``, with a run too long to record blamed on the setting the user gave."""
+    from phrikit.errors import ParameterError
+    from phrikit.experiments import run_experiment
+
+    try:
+        return run_experiment(config, **kwargs)
+    except ParameterError as exc:
+        if exc.field != "t_final":
+            raise
+        raise _too_long(config, names, exc.allowed) from None
+
+
+def _fail_if_cut(runs: dict, out: Path) -> None:
+    """After everything is written: one red line per run that stopped early, and exit status 2."""
+    lines = [
+        f"error: {where}, {name} {r.status.replace('_', ' ')}: {r.message} (written to {out}/ with the other runs)"
+        for where, run in runs.items() for name, r in run.failed.items()
+    ]
+    if lines:
+        for line in lines:
+            _stderr().print(Text(line, style="bold red"), soft_wrap=True)
+        raise typer.Exit(2)
 
 
 def _samples_per_step(dt: float, fine: float) -> int:
@@ -231,36 +357,39 @@ def reproduce(
 
     import phrikit
     from phrikit.cli.figure_pool import FigurePool
-    from phrikit.experiments import load_experiment, run_experiment, shipped_experiments
+    from phrikit.experiments import load_experiment, shipped_experiments
     from phrikit.experiments.paper import EXPERIMENTS, FIGURE_GROUPS
     from phrikit.experiments.report import results_document, tables_markdown
     from phrikit.experiments.runner import scaled_t_final
 
     shipped = shipped_experiments()
-    configs = {}
+    configs, names, checks_cfg, check_save = {}, {}, {}, {}
     for section, stem in EXPERIMENTS:
         config = load_experiment(shipped[stem])
+        # --t-final-scale only shortens a run: a run too long to record is the file's or --dt's doing.
+        names[section] = _names(str(shipped[stem]), dt_flag="--dt" if dt is not None else None, t_final_flag=None)
         step = config.simulation.dt if dt is None else dt
         t_final = scaled_t_final(config, t_final_scale, step) if t_final_scale != 1.0 else None
-        configs[section] = _override(config, dt=dt, t_final=t_final, flag="--dt")
-    checks_cfg, check_save = {}, {}
+        configs[section] = _override(config, dt=dt, t_final=t_final, names=names[section])
     if check:
         for section, config in configs.items():
             fine = _check_step(config.simulation.dt, check_dt)
-            checks_cfg[section] = _override(config, dt=fine, t_final=None, flag="--check-dt")
+            checks_cfg[section] = _override(config, dt=fine, t_final=None, names=_check_names(names[section], check_dt))
             check_save[section] = _samples_per_step(config.simulation.dt, checks_cfg[section].simulation.dt)
-    out.mkdir(parents=True, exist_ok=True)
+    _check_out(out)
 
     n_runs = sum(len(c.controllers) for c in configs.values()) * (2 if check else 1)
+    n_figures = sum(count for _, _, count in FIGURE_GROUPS.values()) if figures else 0
     runs, checks = {}, {}
     # Section 4.2 first: its one run is short and its 8 figures are the longest drawing job.
     order = sorted(configs, key=lambda section: section != "hri")
-    with _Steps(console, n_runs + (1 if figures else 0) + 1) as steps, FigurePool(2 if figures else 0) as pool:
+    with _Steps(console, n_runs + n_figures + 1) as steps, FigurePool(2 if figures else 0) as pool:
         for label, todo, store in (("", configs, runs), ("step check, ", checks_cfg, checks)):
             for section in (sec for sec in order if sec in todo):
                 config = todo[section]
-                store[section] = run_experiment(
+                store[section] = _run(
                     config,
+                    names[section] if store is runs else _check_names(names[section], check_dt),
                     save_every=check_save[section] if store is checks else 1,
                     on_start=lambda name, c=config, lab=label: steps.start(
                         f"{lab}{c.name}: {name} (dt = {c.simulation.dt:g} s, Tf = {c.simulation.t_final:g} s)"
@@ -284,6 +413,8 @@ def reproduce(
             ("drawing Figures 5-18", pool) if figures else None,
             [*runs.values(), *checks.values()], started,
         )
+    _fail_if_cut({**{f"{r.config.name}": r for r in runs.values()},
+                  **{f"step check, {r.config.name}": r for r in checks.values()}}, out)
 
 
 @app.command()
@@ -319,35 +450,44 @@ def run(
     _enable_cache(cache_dir, not no_cache)
 
     from phrikit.cli.figure_pool import FigurePool
-    from phrikit.experiments import load_experiment, resolve_experiment, run_experiment
+    from phrikit.experiments import load_experiment, resolve_experiment
+    from phrikit.experiments.figure_plan import figure_plan
     from phrikit.experiments.report import run_document, run_markdown
 
-    config = load_experiment(resolve_experiment(file))
-    config = _override(config, dt=dt, t_final=t_final, flag="--dt")
+    path = resolve_experiment(file)
+    config = load_experiment(path)
+    names = _names(str(path), dt_flag="--dt" if dt is not None else None,
+                   t_final_flag="--t-final" if t_final is not None else None)
+    config = _override(config, dt=dt, t_final=t_final, names=names)
     check_cfg = None
     if check:
-        check_cfg = _override(config, dt=_check_step(config.simulation.dt, check_dt), t_final=None, flag="--check-dt")
-    out.mkdir(parents=True, exist_ok=True)
+        check_cfg = _override(config, dt=_check_step(config.simulation.dt, check_dt), t_final=None,
+                              names=_check_names(names, check_dt))
+    _check_out(out)
     n = len(config.controllers) * (2 if check else 1)
-    with _Steps(console, n + (1 if figures else 0) + 1) as steps, FigurePool(1 if figures else 0) as pool:
+    plan = figure_plan(config) if figures else []
+    with _Steps(console, n + sum(g.count for g in plan) + 1) as steps, FigurePool(1 if plan else 0) as pool:
         results = []
         for c in (config, check_cfg):
             if c is None:
                 continue
-            results.append(run_experiment(
+            results.append(_run(
                 c,
+                names if c is config else _check_names(names, check_dt),
                 save_every=1 if c is config else _samples_per_step(config.simulation.dt, c.simulation.dt),
                 on_start=lambda name, c=c: steps.start(f"{c.name}: {name} (dt = {c.simulation.dt:g} s)"),
                 on_done=lambda *_: steps.done(),
             ))
-            if figures and c is config:
-                pool.submit("phrikit.experiments.figures:experiment_figures", results[0], out)
+            if c is config:
+                for group in plan:
+                    pool.submit("phrikit.experiments.figures:experiment_figures", results[0], out, group)
         main_run, fine = results[0], (results[1] if len(results) > 1 else None)
         _write_outputs(
             steps, out, run_document(main_run), run_markdown(main_run, fine),
-            ("drawing figures", pool) if figures else None,
+            ("drawing figures", pool) if plan else None,
             results, started,
         )
+    _fail_if_cut({config.name: main_run, **({f"step check, {config.name}": fine} if fine is not None else {})}, out)
 
 
 @app.command(name="list")
@@ -389,13 +529,13 @@ def _write_outputs(steps, out: Path, document: dict, tables: str, draw, runs: li
     pngs, draw_s = [], 0.0
     if draw is not None:
         steps.start(draw[0])
-        pngs = draw[1].collect()
+        pngs = draw[1].collect(on_group=lambda done: steps.done(len(done)))
         draw_s = draw[1].draw_s
-        steps.done()
     plot_s = time.perf_counter() - plot_start
     timings = _timings(runs, plot_s, draw_s, time.perf_counter() - started)
     write_json(timings, out / "timings.json")
-    typer.echo(_summary(out, pngs, ["tables.md", "results.json", "timings.json"], timings))
+    n_runs = sum(len(r.results) for r in runs)
+    typer.echo(_summary(out, pngs, ["tables.md", "results.json", "timings.json"], timings, n_runs))
 
 
 def _timings(runs, plot_s: float, draw_s: float, total_s: float) -> dict[str, float]:
@@ -410,11 +550,12 @@ def _timings(runs, plot_s: float, draw_s: float, total_s: float) -> dict[str, fl
     }
 
 
-def _summary(out: Path, pngs: list[Path], files: list[str], timings: dict[str, float]) -> str:
+def _summary(out: Path, pngs: list[Path], files: list[str], timings: dict[str, float], n_runs: int) -> str:
+    """The last line; its runs and figures, plus one step for the tables, are the progress bar's steps."""
     figs = f"{len(pngs)} figures, " if pngs else ""
     return (
         f"Wrote {figs}{', '.join(files)} to {out}/ in {timings['total_s']:.1f} s "
-        f"(compile {timings['compile_s']:.1f} s, simulate {timings['simulate_s']:.1f} s, "
+        f"({n_runs} runs; compile {timings['compile_s']:.1f} s, simulate {timings['simulate_s']:.1f} s, "
         f"plot {timings['plot_s']:.1f} s after the runs)."
     )
 
@@ -434,6 +575,9 @@ def main() -> None:
         code = 0
     except SystemExit as exc:
         code = exc.code
+    except KeyboardInterrupt:  # before or after a command (while importing, parsing flags)
+        _stderr().print(Text("interrupted", style="red"), soft_wrap=True)
+        code = 130
     if not isinstance(code, int):
         if code is not None:
             print(code, file=sys.stderr)

@@ -35,6 +35,7 @@ from phrikit.analysis.plots import (
 )
 from phrikit.errors import ParameterError
 from phrikit.experiments import schema as s
+from phrikit.experiments.figure_plan import PARTS, FigureGroup, figure_plan
 from phrikit.experiments.paper import FIGURE_GROUPS
 from phrikit.experiments.runner import ExperimentRun
 from phrikit.simulation import SimulationResult
@@ -93,7 +94,8 @@ def _comparison(
 ) -> Figure:
     """Full run (left), the first 2 s (right) and optionally ``|signal|`` on a log scale (below)."""
     results = run.results
-    first = next(iter(results.values()))
+    # The longest run gives the time axis and q_d: a run cut short (diverged) just ends early.
+    first = max(results.values(), key=lambda r: r.t.shape[0])
     t_end = float(first.t[-1])
     height = 6.4 if log_panel else 4.2
     fig = new_figure((11, height))
@@ -266,16 +268,25 @@ def hri_figures(
     controller: str | None = None,
     first_number: int | None = 11,
     only: Collection[int] | None = None,
+    parts: Collection[str] | None = None,
+    prefixed: bool = True,
 ) -> list[Path]:
     """Figures 11-18 (or their unnumbered equivalents) for one controller of ``run``.
 
     ``only`` draws just those figures of the group, as in :func:`tracking_figures`.
+    ``parts`` (unnumbered figures only) draws just those kinds, a subset of
+    ``"joint"``, ``"cartesian"``, ``"errors"``, ``"control"``, ``"nn_weights"``
+    and ``"beta"`` (see :mod:`phrikit.experiments.figure_plan`); their file
+    names carry the controller's label when ``controller`` is given and
+    ``prefixed`` is true.
     """
     out_dir = Path(out_dir)
     name = controller or next(iter(run.results))
     r = run.results[name]
     window = push_window(run.config)
-    prefix = run.config.name if controller is None else f"{run.config.name}_{name}"
+    prefix = run.config.name if controller is None or not prefixed else f"{run.config.name}_{name}"
+    if parts is not None and (first_number is not None or not set(parts) <= set(PARTS)):
+        raise ParameterError("parts", parts, f"None, or with first_number=None a subset of {', '.join(PARTS)}")
     push = f"; human push {window[0]:g}-{window[1]:g} s shaded" if window is not None else ""
     tag = f"{name}, {_setting(run)}{push}"
     number = first_number
@@ -285,18 +296,18 @@ def hri_figures(
         nonlocal number
         fig.suptitle(_title(number, text, prefix), fontsize=12)
         _subtitle(top, tag)
-        stem = f"figure{number:02d}_{slug}" if number is not None else f"{prefix}_{slug}"
+        stem = f"figure{number:02d}_hri_{slug}" if number is not None else f"{prefix}_{slug}"
         paths.append(_save(fig, out_dir, stem))
 
     def joint(j):
         fig = new_figure((11, 6))
         top = _deviation_pair(fig, r, r.q[:, j], r.q_r[:, j], r.q_d[:, j], "q", j + 1, "rad", "mrad", 1e3, window)
-        emit(fig, top, f"Tracking performance of joint {j + 1} in joint space", f"hri_joint{j + 1}")
+        emit(fig, top, f"Tracking performance of joint {j + 1} in joint space", f"joint{j + 1}")
 
     def cartesian(k):
         fig = new_figure((11, 6))
         top = _deviation_pair(fig, r, r.x[:, k], r.x_r[:, k], r.x_d[:, k], "x", k + 1, "m", "mm", 1e3, window)
-        emit(fig, top, f"Tracking performance in Cartesian space, coordinate x{k + 1}", f"hri_cartesian_x{k + 1}")
+        emit(fig, top, f"Tracking performance in Cartesian space, coordinate x{k + 1}", f"cartesian_x{k + 1}")
 
     def per_joint(y, symbol, unit, text, slug):
         fig = new_figure((11, 5.5))
@@ -314,20 +325,21 @@ def hri_figures(
         ax.legend(loc="best")
         emit(fig, ax, title, stem)
 
-    # One entry per figure, in the paper's order: built only when drawn.
+    # One entry per figure, in the paper's order: (kind, drawn only when called).
     figures = [
-        *(lambda j=j: joint(j) for j in range(r.q.shape[1])),
-        *(lambda k=k: cartesian(k) for k in range(r.x.shape[1])),
-        lambda: per_joint(r.q - r.q_r, "$e_{j}$", "rad", "Tracking error of joint 1 and joint 2", "hri_errors"),
-        lambda: per_joint(r.U, "$U_{j}$", "N m", "Control input of joint 1 and joint 2", "hri_control"),
-        lambda: adaptation(r.W_hat_norm, "actual", r"$\|\hat W\|_F$",
-                           "Norm of the NN weights of the designed controller", "hri_nn_weights"),
-        lambda: adaptation(r.beta, "reference", r"$\beta$", "Adaptive term β of the designed controller", "hri_beta"),
+        *(("joint", lambda j=j: joint(j)) for j in range(r.q.shape[1])),
+        *(("cartesian", lambda k=k: cartesian(k)) for k in range(r.x.shape[1])),
+        ("errors", lambda: per_joint(r.q - r.q_r, "$e_{j}$", "rad", "Tracking error of joint 1 and joint 2", "errors")),
+        ("control", lambda: per_joint(r.U, "$U_{j}$", "N m", "Control input of joint 1 and joint 2", "control")),
+        ("nn_weights", lambda: adaptation(r.W_hat_norm, "actual", r"$\|\hat W\|_F$",
+                                          "Norm of the NN weights of the designed controller", "nn_weights")),
+        ("beta", lambda: adaptation(r.beta, "reference", r"$\beta$",
+                                    "Adaptive term β of the designed controller", "beta")),
     ]
     only = _selection(only, len(figures))
     with mpl.rc_context(STYLE):
-        for index, draw in enumerate(figures):
-            if only is None or index in only:
+        for index, (kind, draw) in enumerate(figures):
+            if (only is None or index in only) and (parts is None or kind in parts):
                 draw()
             number = None if number is None else number + 1
     return paths
@@ -346,23 +358,19 @@ def paper_figures(runs: Mapping[str, ExperimentRun], out_dir: Path) -> list[Path
     return paths
 
 
-def experiment_figures(run: ExperimentRun, out_dir: Path) -> list[Path]:
-    """Unnumbered figures for any experiment (``phrikit run``).
+def experiment_figures(run: ExperimentRun, out_dir: Path, group: FigureGroup | None = None) -> list[Path]:
+    """Unnumbered figures for any experiment (``phrikit run``), as :func:`figure_plan` lists them.
 
-    Several controllers: the comparison figures of Section 4.1 (tracking,
-    error, control per joint). Any controller in an experiment with an
-    admittance reference or a network: the single-run figures of
-    Section 4.2 for each.
+    ``group`` draws one group of that plan (so the groups can be shared
+    between workers); default: all of them.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
-    if len(run.results) > 1:
-        paths += tracking_figures(run, out_dir, first_number=None)
-    interactive = not isinstance(run.config.reference, s.JointReferenceConfig)
-    configs = {c.label: c for c in run.config.controllers}
-    for name in run.results:
-        if len(run.results) == 1 or interactive or isinstance(configs[name], s.ARINNSEConfig):
-            paths += hri_figures(run, out_dir, controller=None if len(run.results) == 1 else name,
-                                 first_number=None)
+    for g in figure_plan(run.config) if group is None else [group]:
+        if g.controller is None:
+            paths += tracking_figures(run, out_dir, first_number=None)
+        else:
+            paths += hri_figures(run, out_dir, controller=g.controller, first_number=None, parts=g.parts,
+                                 prefixed=g.prefixed)
     return paths

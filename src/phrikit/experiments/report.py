@@ -5,7 +5,13 @@
     {"settings": {"dt": 0.001, "tracking_Tf": 20.0, "hri_Tf": 30.0},
      "tracking": {"SMC": {"joint1": {"E2a_e", "Ema", "E2a_U"}, "joint2": {...}},
                   "RISE": {...}, "ARINNSE": {...}},
-     "hri": {"ARINNSE": {"joint1": {...}, "joint2": {...}}}}
+     "hri": {"ARINNSE": {"joint1": {...}, "joint2": {...}}},
+     "status": {"tracking": {"SMC": {"status", "message", "t_end"}, ...}, "hri": {...}}}
+
+``status`` is ``"completed"``, ``"diverged"`` or ``"singular_reference"``;
+a run that stopped early keeps its samples up to ``t_end`` (s) and its
+metrics are over those samples only (marked ‡ in ``tables.md``; ``null``
+where they are not finite).
 
 ``tables.md`` sets the paper's Tables 1-3 beside ours, marks every value
 that is still moving with the step size (from a second run at a finer
@@ -50,10 +56,19 @@ CHATTER_REL = 0.1
 FACTOR = 2.0
 
 
-def _three(run: ExperimentRun) -> dict[str, dict[str, dict[str, float]]]:
+def _three(run: ExperimentRun) -> dict[str, dict[str, dict[str, float | None]]]:
+    # A run that diverged can carry inf or NaN in its last samples: JSON has no such numbers, so null.
     return {
-        name: {joint: {k: float(m[k]) for k in KEYS} for joint, m in joints.items()}
+        name: {joint: {k: float(m[k]) if math.isfinite(m[k]) else None for k in KEYS} for joint, m in joints.items()}
         for name, joints in run.metrics().items()
+    }
+
+
+def _status(run: ExperimentRun) -> dict[str, dict[str, Any]]:
+    """Controller -> how its run ended: ``{"status", "message", "t_end"}`` (``t_end``: last sample, s)."""
+    return {
+        name: {"status": r.status, "message": r.message or r.status, "t_end": float(r.t[-1])}
+        for name, r in run.results.items()
     }
 
 
@@ -64,14 +79,17 @@ def results_document(runs: Mapping[str, ExperimentRun]) -> dict[str, Any]:
         "settings": {"dt": float(tracking.dt), "tracking_Tf": float(tracking.t_final), "hri_Tf": float(hri.t_final)},
         "tracking": _three(tracking),
         "hri": _three(hri),
+        "status": {"tracking": _status(tracking), "hri": _status(hri)},
     }
 
 
 def run_document(run: ExperimentRun) -> dict[str, Any]:
-    """The ``results.json`` of ``phrikit run FILE``: settings plus the three metrics per controller and joint."""
+    """The ``results.json`` of ``phrikit run FILE``: settings, the three metrics per controller and joint,
+    and how each run ended (``"status"``: controller -> ``{"status", "message", "t_end"}``)."""
     return {
         "settings": {"experiment": run.config.name, "dt": float(run.dt), "t_final": float(run.t_final)},
         run.config.name: _three(run),
+        "status": _status(run),
     }
 
 
@@ -109,8 +127,15 @@ class StepCheck:
 
     @property
     def ratio(self) -> float:
-        """``value / check_value``: about ``dt / check_dt`` for an error that scales with the step."""
+        """``value / check_value``: about ``dt / check_dt`` for an error proportional to the step."""
         return self.value / self.check_value if self.check_value != 0 else math.inf
+
+    @property
+    def order(self) -> float:
+        """Observed order ``p`` of ``value ~ dt^p``: ``log(ratio) / log(dt / check_dt)`` (1: first order)."""
+        if not (self.ratio > 0 and math.isfinite(self.ratio)) or self.dt == self.check_dt:
+            return math.inf if self.ratio == math.inf else math.nan
+        return math.log(self.ratio) / math.log(self.dt / self.check_dt)
 
 
 def step_checks(runs: Mapping[str, ExperimentRun], checks: Mapping[str, ExperimentRun]) -> list[StepCheck]:
@@ -225,12 +250,14 @@ def tables_markdown(
             "so the comparison below is not like with like.**",
             "",
         ]
+    cut = {(section, name): r for section, run in runs.items() for name, r in run.failed.items()}
+    lines += _cut_notes(cut)
     if step:
         cdt = step[0].check_dt
         lines += [
             f"A dagger (†) marks a value of ours that changes by more than {CONVERGED_REL:.1%} when the step is "
             f"refined from dt = {tr.dt:g} s to {cdt:g} s, so it is not converged to about 3 significant digits; "
-            "the step-size check below says which of these are chattering-limited (set by how finely the step "
+            "the step-size check below says which of these are step-limited (set by how finely the step "
             "resolves the switching of a sign function, not by the continuous-time closed loop).",
             "",
         ]
@@ -247,6 +274,7 @@ def tables_markdown(
             for k in KEYS:
                 r = next(x for x in rows if (x.table, x.label, x.metric) == (table.number, label, k))
                 dagger = " †" if (r.section, controller, joint, k) in moving else ""
+                dagger += " ‡" if (r.section, controller) in cut else ""
                 printed = paper_text()[table.section][controller][joint][k]
                 cells += [printed, f"{_num(r.ours)}{dagger} ({_ratio(r.ratio)})"]
             lines.append("| " + " | ".join(cells) + " |")
@@ -257,6 +285,36 @@ def tables_markdown(
     return "\n".join(lines) + "\n"
 
 
+#: Observed orders p (Ema ~ dt^p) and how they are worded; the bounds sit halfway between integers.
+_ORDERS = (
+    (-math.inf, 0.0, "larger at the finer step (not converging at these steps)"),
+    (0.0, 0.5, "nearly independent of dt"),
+    (0.5, 1.5, "about proportional to dt (first order)"),
+    (1.5, math.inf, "shrinking faster than dt (order 2 or more)"),
+)
+
+
+def _by_order(checks: list[StepCheck]) -> list[tuple[str, list[StepCheck]]]:
+    """``checks`` grouped by their observed order, in the order of :data:`_ORDERS`."""
+    groups = [(text, [c for c in checks if lo < c.order <= hi or (lo == -math.inf and c.order <= hi)])
+              for lo, hi, text in _ORDERS]
+    return [(text, group) for text, group in groups if group]
+
+
+def _cut_notes(cut: Mapping[tuple[str, str], Any]) -> list[str]:
+    """A warning per run that stopped early: its values (marked ‡) cover only the samples it has."""
+    if not cut:
+        return []
+    lines = []
+    for (section, name), r in cut.items():
+        lines.append(
+            f"**‡ {section} {name} stopped early ({r.status}) at t = {float(r.t[-1]):g} s: {r.message}. Its "
+            f"values are computed over [0, {float(r.t[-1]):g} s] only (Ema over the last window of that).**"
+        )
+        lines.append("")
+    return lines
+
+
 def _step_section(step: list[StepCheck], runs: Mapping[str, ExperimentRun]) -> list[str]:
     dt, cdt = step[0].dt, step[0].check_dt
     lines = [
@@ -264,8 +322,9 @@ def _step_section(step: list[StepCheck], runs: Mapping[str, ExperimentRun]) -> l
         "",
         f"Every run repeated at dt = {cdt:g} s, with the metrics taken on the same {dt:g} s sample grid, "
         "so only the integration step differs. Each cell: relative change of the metric; for Ema also "
-        f"Ema(dt = {dt:g}) / Ema(dt = {cdt:g}) (a value near {dt / cdt:g} means Ema scales with dt). "
-        f"Changes below {CONVERGED_REL:.1%} count as converged.",
+        f"the ratio Ema(dt = {dt:g}) / Ema(dt = {cdt:g}): a ratio near {dt / cdt:g} means Ema is proportional "
+        f"to dt (first order), near {(dt / cdt) ** 2:g} proportional to dt^2, near 1 independent of dt, and "
+        f"below 1 that Ema grew when dt was refined. Changes below {CONVERGED_REL:.1%} count as converged.",
         "",
         "| Test | Controller | Joint | E2a[e] change | Ema change (ratio) | E2a[U] change |",
         "|---|---|---|---:|---:|---:|",
@@ -299,11 +358,17 @@ def _step_section(step: list[StepCheck], runs: Mapping[str, ExperimentRun]) -> l
     else:
         lines.append("Every E2a value agrees to about 3 significant digits between the two steps.")
     if ema_moving:
-        names = ", ".join(f"{c.section} {c.controller} {c.joint} ({c.ratio:.2g})" for c in ema_moving)
         lines.append(
-            f"Chattering-limited Ema values (they move by more than {CHATTER_REL:.0%} and scale with dt; "
-            f"ratio in brackets): {names}. "
-            "Their size says how finely the run resolves the sign switching, not how accurate the controller is."
+            f"Step-limited Ema values (they move by more than {CHATTER_REL:.0%} when dt is refined; ratio and "
+            "the observed order p = log(ratio) / log(dt ratio) in brackets), by how they move: "
+            + "; ".join(
+                f"{kind}: " + ", ".join(
+                    f"{c.section} {c.controller} {c.joint} ({c.ratio:.2g}, p = {c.order:.2g})" for c in group
+                )
+                for kind, group in _by_order(ema_moving)
+            )
+            + ". Their size says how finely the run resolves the sign switching, not how accurate the controller "
+            "is."
         )
     if ema_near:
         names = ", ".join(f"{c.section} {c.controller} {c.joint} ({c.rel_change:.1%})" for c in ema_near)
@@ -381,8 +446,8 @@ def _differences(rows: list[_Row], step: list[StepCheck], runs: Mapping[str, Exp
         "form or model. The switching term (±1.5 N m) also adds to the effort, visible on joint 2 whose smooth "
         "torque is only about 1.6 N m RMS.",
         "- Step size and integrator: the paper says only 'a sufficiently small fixed step'. We use RK4 at "
-        f"dt = {runs['tracking'].dt:g} s; values limited by sign switching scale with dt (†), so "
-        "chattering-limited Ema values cannot be compared across implementations at all.",
+        f"dt = {runs['tracking'].dt:g} s; values limited by sign switching move with dt (†; the step-size check "
+        "says how), so step-limited Ema values cannot be compared across implementations at all.",
         "- Link lengths (Section 4.2 only): not given; l1 = 0.26 m, l2 = 0.286 m are the pair that puts the "
         "arm at q(0) = [0.5, 0.9] on the path start x_d(0). They set the Jacobian and so the joint "
         "references and torques of Table 3.",
@@ -390,16 +455,26 @@ def _differences(rows: list[_Row], step: list[StepCheck], runs: Mapping[str, Exp
     arinnse = hri.results.get("ARINNSE")
     hri_ema = [c for c in step if c.section == "hri" and c.metric == "Ema"]
     converged_note = " (it does not move with dt)" if hri_ema and all(c.converged for c in hri_ema) else ""
-    if arinnse is not None and hri.config.interaction.disturbance is not None:
+    disturbance = hri.config.interaction.disturbance
+    if arinnse is not None and disturbance is not None:
         beta_end = float(arinnse.beta[-1])
-        d_amp = float(np.max(np.abs(getattr(hri.config.interaction.disturbance, "amplitude", [np.nan]))))
+        # beta multiplies sign(gamma) in dU/dt, so it is a torque rate and is set beside the rate of d(t).
+        amp = np.abs(np.asarray(getattr(disturbance, "amplitude", [np.nan]), dtype=float))
+        omega = np.abs(np.asarray(getattr(disturbance, "omega", [np.nan]), dtype=float))
+        d_rate = float(np.max(amp * omega))
         lines.append(
             f"- Interaction test accuracy: our adaptive gain grows only through the dead-zoned integral of "
-            f"||gamma||_1 and reaches beta(Tf) = {beta_end:.3g} at Tf, well below the {d_amp:g} N m amplitude "
-            "of the joint disturbance, so the sign term never dominates d(t): our Ema is the converged steady "
-            f"response to d(t){converged_note}, not a switching floor. The paper's Ema of 1.84e-6 rad "
-            "on joint 1, with an E2a[e] 6500 times larger, again suggests a large initial transient followed by "
-            "near-exact tracking, which our matched start (Psi(q(0)) = x_d(0)) does not have."
+            f"||gamma||_1 and reaches beta(Tf) = {beta_end:.3g} N m/s at Tf. beta multiplies sign(gamma) in "
+            "dU/dt (docs/model.md section 4), so it is a torque rate, in N m/s (ARINNSE builds it from "
+            "||gamma||_1, in rad/s, with the paper's implied gain of 1 N m/rad), and the like-for-like comparison "
+            f"is with the rate of the disturbance, |dd/dt| up to {d_rate:g} N m/s (amplitude {float(np.max(amp)):g} "
+            f"N m times {float(np.max(omega)):g} rad/s). "
+            + (f"beta stays below that, so the sign term never dominates d(t): our Ema is the converged steady "
+               f"response to d(t){converged_note}, not a switching floor. " if beta_end < d_rate else
+               "beta exceeds it, so the sign term can dominate d(t) and Ema may be set by its switching. ")
+            + "The paper's Ema "
+            "of 1.84e-6 rad on joint 1, with an E2a[e] 6500 times larger, again suggests a large initial transient "
+            "followed by near-exact tracking, which our matched start (Psi(q(0)) = x_d(0)) does not have."
         )
     if window is not None:
         amp = getattr(window, "amplitude", None)
@@ -442,11 +517,14 @@ def run_markdown(run: ExperimentRun, check: ExperimentRun | None = None) -> str:
     ]
     if step:
         lines += [f"† changes by more than {CONVERGED_REL:.1%} at dt = {check.dt:g} s (step-limited).", ""]
-    head = "| Controller | Joint |" + "".join(f" {sym} ({unit}) |" for _, sym, unit in METRICS)
-    lines += [head, "|---|---|" + "---:|" * len(METRICS)]
+    lines += _cut_notes({(run.config.name, name): r for name, r in run.failed.items()})
+    head = "| Controller | Joint | Status |" + "".join(f" {sym} ({unit}) |" for _, sym, unit in METRICS)
+    lines += [head, "|---|---|---|" + "---:|" * len(METRICS)]
     for name, joints in run.metrics().items():
+        result = run.results[name]
+        status = "completed" if result.status == "completed" else f"{result.status} at t = {float(result.t[-1]):g} s ‡"
         for joint, m in joints.items():
-            cells = [name, joint.replace("joint", "")]
+            cells = [name, joint.replace("joint", ""), status]
             cells += [_num(float(m[k])) + (" †" if (name, joint, k) in moving else "") for k in KEYS]
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

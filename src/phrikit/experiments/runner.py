@@ -227,8 +227,17 @@ class ExperimentRun:
     def t_final(self) -> float:
         return self.config.simulation.t_final
 
+    @property
+    def failed(self) -> dict[str, SimulationResult]:
+        """The runs that stopped early (status other than ``"completed"``), by label."""
+        return {name: r for name, r in self.results.items() if r.status != "completed"}
+
     def metrics(self) -> dict[str, dict[str, dict[str, float]]]:
-        """Controller -> joint -> ``{E2a_e, Ema, E2a_U, max_e, max_U}``."""
+        """Controller -> joint -> ``{E2a_e, Ema, E2a_U, max_e, max_U}``.
+
+        A run cut short has them over the samples it has (``Ema`` over the
+        last ``metrics_window`` of those).
+        """
         window = self.config.simulation.metrics_window
         return {name: r.metrics(window) for name, r in self.results.items()}
 
@@ -279,9 +288,12 @@ def run_experiment(
     ------
     ParameterError
         A bad override or controller label.
-    SimulationError
-        A run diverged or its reference became unreachable (the message says
-        when and where; the cut result is on the exception).
+
+    Notes
+    -----
+    A run that diverges or whose reference becomes unreachable does not stop
+    the others: its result is cut at its last valid sample, with ``status``
+    and ``message`` saying when and why (see :attr:`ExperimentRun.failed`).
     """
     if dt is not None or t_final is not None:
         config = config.with_overrides(dt=dt, t_final=t_final)
@@ -307,6 +319,8 @@ def run_experiment(
                 # An experiment run is a few seconds of compilation (or cache reading) and well under a
                 # second of simulation: the unrolled loop halves neither, while it doubles the code.
                 unroll=1,
+                # Keep going: the runs already finished, and the cut one, are all worth writing.
+                on_failure="ignore",
             )
         wall_s += time.perf_counter() - start
         compile_s += timer.seconds

@@ -1,0 +1,64 @@
+"""Which figures ``phrikit run`` draws for an experiment: they follow what the experiment contains.
+
+Kept apart from :mod:`phrikit.experiments.figures` so the CLI can count the
+figures (for its progress display) without importing matplotlib.
+
+- Every controller of the file appears in the comparison figures (joint
+  tracking, error and control input per joint), drawn for every file with
+  a fixed joint reference, and for every file with several controllers.
+- An admittance reference adds, per controller, the joint figures with the
+  reference ``q_r`` beside ``q_d`` (the admittance yield ``q_r - q_d``); a
+  Cartesian admittance also the task-space ones. With one controller, its
+  error and control figures replace the comparison figures.
+- Controllers that adapt (ARINNSE: network weights and gain ``beta``) add
+  the figures of ``||W_hat||_F`` and ``beta``; RISE's ``beta`` is a
+  constant and SMC has neither.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from phrikit.experiments import schema as s
+
+__all__ = ["FigureGroup", "figure_plan"]
+
+#: Per-controller figure kinds, in drawing order.
+PARTS = ("joint", "cartesian", "errors", "control", "nn_weights", "beta")
+
+
+@dataclasses.dataclass(frozen=True)
+class FigureGroup:
+    """One call of :mod:`phrikit.experiments.figures`.
+
+    ``controller`` is None for the comparison figures of every controller
+    (``parts`` empty), else the label of the controller whose ``parts`` are
+    drawn; ``prefixed`` says whether its file names carry the label.
+    ``count`` is the number of PNG files the group writes.
+    """
+
+    controller: str | None
+    parts: tuple[str, ...]
+    count: int
+    prefixed: bool = True
+
+
+def figure_plan(config: s.Experiment) -> list[FigureGroup]:
+    """The figure groups of ``config``, in drawing order (see the module docstring)."""
+    n_joints = len(config.initial_state.q0)
+    admittance = not isinstance(config.reference, s.JointReferenceConfig)
+    cartesian = isinstance(config.reference, s.CartesianAdmittanceConfig)
+    single = len(config.controllers) == 1
+    groups = []
+    if not admittance or not single:
+        groups.append(FigureGroup(None, (), 3 * n_joints))
+    sizes = {"joint": n_joints, "cartesian": s.N_JOINTS}
+    for c in config.controllers:
+        parts = []
+        if admittance:
+            parts += ["joint", *(["cartesian"] if cartesian else []), *(["errors", "control"] if single else [])]
+        if isinstance(c, s.ARINNSEConfig):
+            parts += ["nn_weights", "beta"]
+        if parts:
+            groups.append(FigureGroup(c.label, tuple(parts), sum(sizes.get(p, 1) for p in parts), not single))
+    return groups
