@@ -365,6 +365,40 @@ def _group_members(pgid: int) -> set[int]:
     return members
 
 
+def test_an_interrupt_inside_a_gc_callback_still_ends_the_command(capfd):
+    """JAX runs Python in a garbage-collector callback; a Ctrl-C landing there is not lost, nor printed."""
+    import gc
+    import time
+
+    import typer
+
+    from phrikit.cli.main import _errors_to_exit
+
+    fired = []
+
+    def callback(phase, info):
+        if not fired:
+            fired.append(phase)
+            raise KeyboardInterrupt
+
+    @_errors_to_exit
+    def command():
+        gc.callbacks.append(callback)
+        try:
+            gc.collect()
+            for _ in range(500):  # the interrupt is raised again here, in ordinary code
+                time.sleep(0.01)
+        finally:
+            gc.callbacks.remove(callback)
+        return "finished"
+
+    with pytest.raises(typer.Exit) as exc:
+        command()
+    assert fired and exc.value.exit_code == 130
+    err = capfd.readouterr().err
+    assert "interrupted" in err and "Exception ignored" not in err and "Traceback" not in err
+
+
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process table from /proc")
 def test_ctrl_c_prints_one_line_and_leaves_no_process(tmp_path, cache_dir, reproduced):
     """Ctrl-C goes to the whole process group (the figure workers included), as a terminal sends it."""
@@ -377,16 +411,16 @@ def test_ctrl_c_prints_one_line_and_leaves_no_process(tmp_path, cache_dir, repro
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
         env={**os.environ, "MPLBACKEND": "Agg"},
     )
-    # Interrupt once the figure workers exist (they start with the first simulation).
+    # Interrupt once the workers draw the first figures while the main process simulates on.
     deadline = time.monotonic() + 120
-    while len(_descendants(proc.pid)) < 3 and time.monotonic() < deadline and proc.poll() is None:
-        time.sleep(0.05)
+    while not list(tmp_path.glob("*.png")) and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.02)
     assert proc.poll() is None, "finished before it could be interrupted"
-    time.sleep(1.0)
+    assert _descendants(proc.pid), "no figure workers to interrupt"
     os.killpg(proc.pid, signal.SIGINT)
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr
-    assert "Traceback" not in stderr and "Exception ignored" not in stderr, stderr
+    assert "Traceback" not in stderr and "Exception ignored" not in stderr and "Warning" not in stderr, stderr
     assert stderr.strip().splitlines()[-1].strip() == "interrupted", stderr
     deadline = time.monotonic() + 10  # the forkserver leaves once it sees its parent gone
     while _group_members(proc.pid) and time.monotonic() < deadline:

@@ -63,8 +63,8 @@ class FigurePool:
 
     A context manager; ``draw_s`` is the drawing time summed over groups
     (CPU time in the workers, which mostly overlaps the simulations).
-    ``on_group`` (optional) is called with the PNG paths of each group as
-    :meth:`collect` gets them, for progress displays.
+    Leaving it with an exception (Ctrl-C included) cancels the queued groups
+    and terminates the workers.
     """
 
     def __init__(self, workers: int = 2):
@@ -91,11 +91,13 @@ class FigurePool:
             return
         # Interrupted or failed: what the workers draw is not wanted any more.
         processes = list((getattr(self._pool, "_processes", None) or {}).values())
-        self._pool.shutdown(wait=False, cancel_futures=True)
         for process in processes:
             process.terminate()
         for process in processes:
             process.join(timeout=5)
+        # The pool notices its workers gone and closes its queues, so no semaphore is left for
+        # multiprocessing's resource tracker to warn about when this process ends.
+        self._pool.shutdown(wait=True, cancel_futures=True)
 
     @staticmethod
     def _quiet(fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -130,7 +132,10 @@ class FigurePool:
         self._in_background(put)
 
     def collect(self, on_group: Callable[[list[Path]], None] | None = None) -> list[Path]:
-        """Wait for every group; a worker's exception is raised here, as if drawn in this process."""
+        """Wait for every group; a worker's exception is raised here, as if drawn in this process.
+
+        ``on_group`` (optional) is called with each group's PNG paths as they come, for progress displays.
+        """
         for thread in self._submitters:
             thread.join()
         self._submitters.clear()

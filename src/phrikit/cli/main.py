@@ -134,14 +134,16 @@ def _errors_to_exit(fn: Callable[..., Any]) -> Callable[..., Any]:
 def _interrupt_in_main_thread():
     """A Ctrl-C that lands inside a garbage-collector callback (JAX's ``_xla_gc_callback`` runs
     Python on every collection) cannot propagate from there: Python prints it as "Exception
-    ignored" and goes on. Interrupt the main thread again instead, once the callback is over, so
-    the command ends cleanly. (From another thread: called here, the new interrupt would be
-    raised inside this hook and be lost the same way.)"""
+    ignored" and goes on. Interrupt the main thread again instead, shortly after, once the
+    callback is over, so the command ends cleanly. (Not at once: raised inside this hook, the
+    new interrupt would be lost the same way.)"""
     previous = sys.unraisablehook
 
     def hook(unraisable) -> None:
         if isinstance(unraisable.exc_value, KeyboardInterrupt):
-            threading.Thread(target=_thread.interrupt_main, daemon=True).start()
+            timer = threading.Timer(0.05, _thread.interrupt_main)
+            timer.daemon = True
+            timer.start()
         else:
             previous(unraisable)
 

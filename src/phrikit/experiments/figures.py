@@ -110,19 +110,39 @@ def _comparison(
         for ax, rng in ((full, None), (zoom, zoom_range)):
             plot_series(ax, first.t, first.q_d[:, joint], t_range=rng, color="black", lw=1.6,
                         label=f"desired $q_{{d,{joint + 1}}}$")
+    completed = []  # (t, y) of the runs that reached Tf, whose range the axes show
     for i, (name, r) in enumerate(results.items()):
         y = {"q": r.q, "e": r.q - r.q_r, "U": r.U}[signal][:, joint]
-        style = {"color": controller_color(name, i), "lw": 1.4, "label": name}
+        cut = "" if r.status == "completed" else f", {r.status.replace('_', ' ')} at t = {float(r.t[-1]):.3g} s"
+        legend = name + (f" ({cut[2:]})" if cut else "")
+        style = {"color": controller_color(name, i), "lw": 1.4, "label": legend}
+        if not cut:
+            completed.append((r.t, y))
         if signal == "q":
             # Curves that coincide at this scale still differ: the legend says by how much.
-            style["label"] = f"{name} (max |e| = {np.max(np.abs(r.q[:, joint] - r.q_r[:, joint])):.2g} rad)"
+            style["label"] = f"{name} (max |e| = {np.max(np.abs(r.q[:, joint] - r.q_r[:, joint])):.2g} rad{cut})"
             # The paper's dashed lines; staggered dash offsets keep coinciding curves (RISE and
             # ARINNSE track almost identically) visible as alternating colours.
             style["ls"] = (4 * i, (4, 4 * max(len(results) - 1, 1)))
         for ax, rng in ((full, None), (zoom, zoom_range)):
             plot_series(ax, r.t, y, t_range=rng, **style)
         if low is not None:
-            plot_series(low, r.t, np.abs(y), color=style["color"], lw=1.0, label=name)
+            plot_series(low, r.t, np.abs(y), color=style["color"], lw=1.0, label=legend)
+    if completed and len(completed) < len(results):
+        # A diverged run's last samples are huge: keep the axes on the runs that finished.
+        for ax, (lo_t, hi_t) in ((full, (-np.inf, np.inf)), (zoom, zoom_range)):
+            parts = [y[(t >= lo_t) & (t <= hi_t)] for t, y in completed]
+            if signal == "q":
+                parts.append(first.q_d[:, joint][(first.t >= lo_t) & (first.t <= hi_t)])
+            values = np.concatenate(parts)
+            values = values[np.isfinite(values)]
+            if values.size:
+                pad = 0.05 * max(float(np.ptp(values)), 1e-12)
+                ax.set_ylim(float(values.min()) - pad, float(values.max()) + pad)
+        magnitudes = np.abs(np.concatenate([y for _, y in completed]))
+        magnitudes = magnitudes[np.isfinite(magnitudes) & (magnitudes > 0)]
+        if low is not None and magnitudes.size:
+            low.set_ylim(float(magnitudes.min()) / 3, float(magnitudes.max()) * 3)
     full.set_title(f"whole run, 0-{t_end:g} s", loc="left")
     zoom.set_title(f"zoom: first {zoom_range[1] - zoom_range[0]:g} s (transient)", loc="left")
     for ax in (full, zoom):
