@@ -5,9 +5,14 @@ the shipped experiment files and writes ``tables.md``, ``results.json``,
 ``timings.json`` and the PNG Figures 5-18. ``phrikit run FILE`` runs one
 experiment file; ``phrikit list`` lists the shipped ones.
 
-Every error a user can cause (a bad file, flag or value, a run that
-diverges, a folder that cannot be written) prints one red line and exits
-with status 2, without a traceback.
+Every error a user can cause (a bad file, flag or value, a folder that
+cannot be written) prints one red line and exits with status 2, without a
+traceback, before anything is simulated. A run that diverges or whose
+reference becomes unreachable does not stop the others: every run is
+written (the failed one cut at its last valid sample, its status in
+``results.json`` and ``tables.md``), then each failed run gets its red line
+and the status is 2. Ctrl-C prints "interrupted", ends the figure workers
+and exits with status 130.
 
 JAX's persistent compilation cache is switched on for every command (in
 ``$PHRIKIT_CACHE_DIR``, else ``$XDG_CACHE_HOME/phrikit/jax``, else
@@ -444,8 +449,9 @@ def run(
     """Run every controller of one experiment file.
 
     Writes into OUT: results.json ({"settings": {...}, NAME: {controller:
-    {joint: {E2a_e, Ema, E2a_U}}}}), tables.md (the metrics), timings.json
-    and NAME_*.png figures.
+    {joint: {E2a_e, Ema, E2a_U}}}, "status": {controller: {status, message,
+    t_end}}}), tables.md (the metrics), timings.json and NAME_*.png figures
+    (those that fit the experiment: see phrikit.experiments.figure_plan).
     """
     started = time.perf_counter()
     console = _stderr()
