@@ -167,6 +167,10 @@ def test_signals_are_traceable_under_jit():
     [
         (lambda: pk.Polynomial([1.0, 2.0]), "coefficients"),
         (lambda: pk.Polynomial([[1.0, np.nan]]), "coefficients"),
+        (lambda: pk.Polynomial([[1.0, 2.0], [1.0]]), "coefficients"),  # ragged rows
+        (lambda: pk.Polynomial([["0.2", 1.0]]), "coefficients"),
+        (lambda: pk.Sinusoid(amplitude="10"), "amplitude"),
+        (lambda: pk.Sinusoid(amplitude=[10.0, True]), "amplitude"),
         (lambda: pk.Sinusoid(amplitude=[1.0, 2.0], omega=-1.0), "omega"),
         (lambda: pk.Constant([[1.0]]), "level"),
         (lambda: pk.ConstantPulse([1.0, 0.0], 2.0, 1.0), "t_end"),

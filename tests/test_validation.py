@@ -99,6 +99,20 @@ CASES = [
     ("q0-matrix", lambda: sim(q0=[[0.0, 1.0]]), "q0", "[[0.0, 1.0]]", "length 2"),
     ("q0-nan", lambda: sim(q0=[NAN, 1.0]), "q0", "[nan, 1.0]", "finite"),
     ("qdot0-wrong-shape", lambda: sim(qdot0=[0.0]), "qdot0", "[0.0]", "length 2"),
+    # A per-call vector has exactly n entries: no scalar broadcast (gains keep theirs).
+    ("q0-scalar", lambda: sim(q0=0.5), "q0", "0.5", "length 2"),
+    ("qdot0-scalar", lambda: sim(qdot0=0.0), "qdot0", "0.0", "length 2"),
+    # Strings and booleans are never numbers, as in the experiment files.
+    ("q0-booleans", lambda: sim(q0=[True, False]), "q0", "[True, False]", "not a string or a boolean"),
+    ("dt-string", lambda: sim(dt="0.001"), "dt", "'0.001'", "not a string or a boolean"),
+    ("t-final-string", lambda: sim(t_final="1"), "t_final", "'1'", "not a string or a boolean"),
+    ("t0-boolean", lambda: sim(t0=False), "t0", "False", "not a string or a boolean"),
+    ("arinnse-ks-boolean", lambda: pk.ARINNSE(ks=True), "ks", "True", "not a string or a boolean"),
+    ("arinnse-eta-numpy-bool", lambda: pk.ARINNSE(eta=np.array([True, True])), "eta", "array([ True,  True])",
+     "not a string or a boolean"),
+    ("rise-beta-string", lambda: pk.RISE(beta="5.8"), "beta", "'5.8'", "not a string or a boolean"),
+    ("md-string", lambda: pk.CartesianAdmittance(PATH, "10", 10.0, 1.0), "Md", "'10'", "not a string or a boolean"),
+    ("l1-boolean", lambda: pk.TwoLinkArm(l1=True), "l1", "True", "not a string or a boolean"),
     ("save-every-not-dividing", lambda: sim(save_every=3), "save_every", "3", "dividing the 1000 steps"),
     ("save-every-zero", lambda: sim(save_every=0), "save_every", "0", "positive integer"),
     ("on-failure-unknown", lambda: sim(on_failure="explode"), "on_failure", "'explode'", "'raise', 'warn', 'ignore'"),
@@ -142,6 +156,15 @@ def test_bad_parameter_raises_one_clear_parameter_error(make, field, value, allo
     # One error, not a chain: no cause, and no visible context from an internal failure.
     assert err.__cause__ is None
     assert err.__context__ is None or err.__suppress_context__
+
+
+def test_gains_still_broadcast_a_scalar_and_accept_numpy_and_jax_numbers():
+    """The string/boolean refusal does not touch real numbers of any kind."""
+    import jax.numpy as jnp
+
+    ctrl = pk.ARINNSE(ks=np.float32(100), xi=jnp.asarray(100.0), eta=1.5, kn=1)
+    np.testing.assert_array_equal(np.asarray(ctrl.eta), [1.5, 1.5])
+    assert float(ctrl.ks) == 100.0 and float(ctrl.kn) == 1.0
 
 
 def test_parameter_error_truncates_huge_values():

@@ -20,14 +20,39 @@ def is_traced(value: Any) -> bool:
     return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(value))
 
 
+def _has_non_number(value: Any) -> bool:
+    """True if ``value`` holds a string or a boolean anywhere, or is an array of them.
+
+    NumPy reads ``"0.001"`` as 0.001 and ``True`` as 1.0; the experiment files
+    reject both, so the Python API does too: a quoted number or a flag passed
+    where a gain belongs is a mistake, not a value.
+    """
+    if isinstance(value, str | bytes | bool | np.bool_):
+        return True
+    if isinstance(value, list | tuple):
+        return any(_has_non_number(item) for item in value)
+    kind = np.dtype(value.dtype).kind if hasattr(value, "dtype") else ""
+    if kind == "O":
+        return any(_has_non_number(item) for item in np.asarray(value).ravel())
+    return kind in ("b", "U", "S")
+
+
 def _concrete(field: str, value: Any) -> np.ndarray:
+    allowed = "a real number or array of real numbers (not a string or a boolean)"
+    if _has_non_number(value):
+        raise ParameterError(field, value, allowed)
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise ParameterError(field, value, "a real number or array of real numbers") from None
+        raise ParameterError(field, value, allowed) from None
     if not np.all(np.isfinite(arr)):
         raise ParameterError(field, value, "finite numbers (no NaN or inf)")
     return arr
+
+
+def np_array(field: str, value: Any) -> np.ndarray:
+    """``value`` as a finite float64 NumPy array of any shape (ragged nesting is refused)."""
+    return _concrete(field, value)
 
 
 def _checked_scalar(field: str, value: Any, positive: bool, nonnegative: bool) -> np.ndarray:
@@ -53,9 +78,11 @@ def number(field: str, value: Any, *, positive: bool = False, nonnegative: bool 
     return float(_checked_scalar(field, value, positive, nonnegative))
 
 
-def _checked_vector(field: str, value: Any, n: int | None, positive: bool, nonnegative: bool) -> np.ndarray:
+def _checked_vector(
+    field: str, value: Any, n: int | None, positive: bool, nonnegative: bool, broadcast: bool = True
+) -> np.ndarray:
     arr = _concrete(field, value)
-    if arr.ndim == 0 and n is not None:
+    if arr.ndim == 0 and n is not None and broadcast:
         arr = np.full(n, float(arr))
     if arr.ndim != 1 or (n is not None and arr.shape[0] != n):
         want = f"a vector of length {n}" if n is not None else "a 1-D vector"
@@ -82,12 +109,15 @@ def vector(
 
 
 def np_vector(field: str, value: Any, n: int | None = None) -> np.ndarray:
-    """:func:`vector` as a NumPy float64 array, for per-call arguments such as ``q0``.
+    """A NumPy float64 vector of exactly ``n`` entries, for per-call arguments such as ``q0``.
 
-    A device array per argument costs tens of microseconds in the Python
-    dispatch of every call; ``jit`` moves NumPy arguments in C++.
+    Unlike :func:`vector` (gains, where ``eta=1.5`` means the same gain on
+    every joint) a scalar is not broadcast: ``q0=0.5`` for a two-joint arm
+    is more likely a slip than a wish for ``[0.5, 0.5]``. A device array per
+    argument costs tens of microseconds in the Python dispatch of every
+    call; ``jit`` moves NumPy arguments in C++.
     """
-    return _checked_vector(field, value, n, False, False)
+    return _checked_vector(field, value, n, False, False, broadcast=False)
 
 
 def spd_matrix(field: str, value: Any, n: int, *, semidefinite: bool = False):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -91,26 +92,55 @@ class SimulationResult:
         return plot_result(self, kind=kind, ax=ax)
 
     def save(self, path: str | Path) -> Path:
-        """Write the result to a ``.npz`` file (arrays plus JSON metadata)."""
+        """Write the result to a ``.npz`` file (arrays plus JSON metadata); return the file's path.
+
+        NumPy appends ``.npz`` when ``path`` lacks it. The folder must exist:
+        a missing one is far more often a mistyped path than a wish for a new
+        tree, so it is a :class:`~phrikit.errors.ParameterError` naming the
+        folder rather than a silently created directory.
+        """
         path = Path(path)
+        if not path.parent.is_dir():
+            raise ParameterError("path", str(path), f"a file in an existing folder ({path.parent} is not one)")
         arrays = {name: getattr(self, name) for name in ("t", *CHANNELS)}
         meta = {"status": self.status, "message": self.message, "info": self.info}
-        np.savez_compressed(path, **arrays, _meta=np.array(json.dumps(meta)))
+        try:
+            np.savez_compressed(path, **arrays, _meta=np.array(json.dumps(meta)))
+        except OSError as err:
+            raise ParameterError("path", str(path), f"a writable file ({err.strerror or err})") from None
         return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
 
     @classmethod
     def load(cls, path: str | Path) -> SimulationResult:
-        """Read a result written by :meth:`save`."""
+        """Read a result written by :meth:`save`.
+
+        Anything else at ``path`` (nothing, a folder, a file that is not an
+        ``.npz`` archive, an archive without phrikit's channels) is one
+        :class:`~phrikit.errors.ParameterError` naming the path.
+        """
         path = Path(path)
-        if not path.exists():
-            raise ParameterError("path", str(path), "an existing .npz file written by SimulationResult.save")
-        with np.load(path, allow_pickle=False) as data:
+        wanted = "an existing .npz file written by SimulationResult.save"
+        if not path.is_file():
+            what = "a folder" if path.is_dir() else "nothing"
+            raise ParameterError("path", str(path), f"{wanted} (found {what} there)")
+        try:
+            data = np.load(path, allow_pickle=False)
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile):
+            # A file NumPy cannot read (text, a pickle, a truncated archive).
+            raise ParameterError("path", str(path), f"{wanted} (it is not a NumPy archive)") from None
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            raise ParameterError("path", str(path), f"{wanted} (it holds a single .npy array)")
+        with data:
             missing = [k for k in ("t", *CHANNELS, "_meta") if k not in data]
             if missing:
                 raise ParameterError("path", str(path), f"a phrikit result file (missing {missing})")
-            arrays = {k: data[k] for k in ("t", *CHANNELS)}
-            meta = json.loads(str(data["_meta"]))
-        return cls(**arrays, status=meta["status"], message=meta["message"], info=meta["info"])
+            try:
+                arrays = {k: data[k] for k in ("t", *CHANNELS)}
+                meta = json.loads(str(data["_meta"]))
+                status, message, info = meta["status"], meta["message"], meta["info"]
+            except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile):
+                raise ParameterError("path", str(path), f"{wanted} (its contents are damaged)") from None
+        return cls(**arrays, status=status, message=message, info=info)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -94,13 +94,16 @@ class Polynomial(Signal):
     coefficients: jax.Array
 
     def __init__(self, coefficients):
-        arr = np.asarray(coefficients, dtype=float)
+        allowed = "a 2-D array of real numbers (dim, degree + 1), ascending powers, every row the same length"
+        try:
+            arr = v.np_array("coefficients", coefficients)
+        except ParameterError as err:
+            if "finite" in err.allowed:
+                raise
+            # Ragged rows: NumPy's own message speaks of an "inhomogeneous shape".
+            raise ParameterError("coefficients", coefficients, allowed) from None
         if arr.ndim != 2 or arr.shape[1] < 1:
-            raise ParameterError(
-                "coefficients", coefficients, "a 2-D array (dim, degree + 1) of ascending powers"
-            )
-        if not np.all(np.isfinite(arr)):
-            raise ParameterError("coefficients", coefficients, "finite numbers")
+            raise ParameterError("coefficients", coefficients, allowed)
         self.coefficients = jnp.asarray(arr)
 
     @property
