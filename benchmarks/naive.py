@@ -34,17 +34,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ARM", "Arm", "Network", "simulate_arinnse", "simulate_rise"]
+__all__ = ["ARM", "HRI_PATH", "Arm", "Network", "simulate_arinnse", "simulate_hri", "simulate_rise"]
 
 
 @dataclass(frozen=True)
 class Arm:
-    """Lumped parameters of the paper's two-link arm (kg m^2, m/s^2)."""
+    """Lumped parameters of the paper's two-link arm (kg m^2, m/s^2) and its link lengths (m)."""
 
     b1: float = 3.473
     b2: float = 0.196
     b3: float = 0.242
     g: float = 9.8
+    l1: float = 0.26
+    l2: float = 0.286
 
 
 ARM = Arm()
@@ -218,5 +220,172 @@ def simulate_arinnse(
         return np.concatenate([qdot, qddot, d_integral, d_W.ravel(), [d_B]])
 
     x0 = np.concatenate([q0, qdot0, np.zeros(2 + nw + 1)])
+    x = _rk4(f, x0, t0, dt, round(t_final / dt))
+    return x[0:2], x[2:4]
+
+
+# --- Section 4.2: the dual loop (Cartesian admittance + inverse kinematics + ARINNSE) ---
+
+#: ``x_d(t)`` of Section 4.2, ascending powers of t (m, s): the minimum-jerk path as printed.
+HRI_PATH = np.array(
+    [
+        [0.2768, 0.0, 0.0, -1.4795e-5, 7.3975e-7, -9.8634e-9],
+        [0.4065, 0.0, 0.0, 2.1242e-5, -1.0621e-6, 1.4162e-8],
+    ]
+)
+
+
+def path(t, coeffs=HRI_PATH):
+    """``x_d, xdot_d, xddot_d`` of the polynomial path at ``t``."""
+    k = np.arange(coeffs.shape[1], dtype=float)
+    powers = t ** k
+    pos = coeffs @ powers
+    vel = (coeffs[:, 1:] * k[1:]) @ powers[:-1]
+    acc = (coeffs[:, 2:] * (k[2:] * (k[2:] - 1))) @ powers[:-2]
+    return pos, vel, acc
+
+
+def jacobian(q, arm=ARM):
+    """``J(q)`` of the planar arm, m/rad."""
+    s1, c1, s12, c12 = np.sin(q[0]), np.cos(q[0]), np.sin(q[0] + q[1]), np.cos(q[0] + q[1])
+    return np.array([[-arm.l1 * s1 - arm.l2 * s12, -arm.l2 * s12], [arm.l1 * c1 + arm.l2 * c12, arm.l2 * c12]])
+
+
+def jacobian_dot(q, qdot, arm=ARM):
+    """``dJ/dt`` along ``qdot``, m/(rad s)."""
+    s1, c1, s12, c12 = np.sin(q[0]), np.cos(q[0]), np.sin(q[0] + q[1]), np.cos(q[0] + q[1])
+    w1, w12 = qdot[0], qdot[0] + qdot[1]
+    return np.array(
+        [
+            [-arm.l1 * c1 * w1 - arm.l2 * c12 * w12, -arm.l2 * c12 * w12],
+            [-arm.l1 * s1 * w1 - arm.l2 * s12 * w12, -arm.l2 * s12 * w12],
+        ]
+    )
+
+
+def inverse_kinematics(x, branch, arm=ARM):
+    """Closed-form ``q`` with ``Psi(q) = x`` on the elbow ``branch`` (+1: sin q2 >= 0)."""
+    c2 = (x[0] ** 2 + x[1] ** 2 - arm.l1**2 - arm.l2**2) / (2 * arm.l1 * arm.l2)
+    if not abs(c2) < 1:
+        raise FloatingPointError(f"x = {x} is outside the workspace or on its boundary")
+    s2 = branch * np.sqrt(1 - c2**2)
+    q2 = np.arctan2(s2, c2)
+    q1 = np.arctan2(x[1], x[0]) - np.arctan2(arm.l2 * s2, arm.l1 + arm.l2 * c2)
+    return np.array([q1, q2])
+
+
+def half_sine(t, amplitude=(0.05, 0.0), t_start=10.0, t_end=15.0):
+    """The Section 4.2 push ``F_h(t)``, N: a half sine on ``[t_start, t_end)``, zero elsewhere."""
+    if not t_start <= t < t_end:
+        return np.zeros(2)
+    return np.asarray(amplitude) * np.sin(np.pi * (t - t_start) / (t_end - t_start))
+
+
+def simulate_hri(
+    net,
+    q0=(0.5, 0.9),
+    qdot0=(0.0, 0.0),
+    t_final=30.0,
+    dt=1e-3,
+    Md=10.0,
+    Cd=10.0,
+    Gd=1.0,
+    ks=100.0,
+    kw=1.0,
+    kn=1.0,
+    xi=100.0,
+    eta=1.5,
+    epsilon=1e-3,
+    disturbance=10.0,
+    t0=0.0,
+    arm=ARM,
+    coeffs=HRI_PATH,
+):
+    """The Section 4.2 interaction run: admittance outer loop, ARINNSE inner loop.
+
+    Outer loop (diagonal ``Md, Cd, Gd``, scalars here), integrated as the
+    deviation ``dx = x_r - x_d`` from ``dx(0) = 0, dxdot(0) = 0``::
+
+        Md dxddot + Cd dxdot + Gd dx = F_h(t)
+        x_r = x_d + dx,  q_r = IK(x_r)  (elbow branch of q0)
+        qdot_r = J(q_r)^-1 xdot_r,  qddot_r = J(q_r)^-1 (xddot_r - Jdot(q_r, qdot_r) qdot_r)
+
+    Interaction: ``tau_f = -J(q)^T F_h``; the actuators apply ``tau = U + tau_f``
+    and the plant ``M qddot + C qdot + G + f_d = tau - tau_f`` with the joint
+    disturbance ``f_d = disturbance * sin(t) [1, 1]`` (N m). The plant thus
+    sees ``U - f_d``: the push reaches the arm only through the reference.
+    ``tau_f`` is still computed each stage, as in phrikit and as a user
+    following the paper would.
+
+    Parameters
+    ----------
+    net : Network
+        The RBF network (centres in scaled-input units, width, input scale).
+    q0, qdot0 : array_like, shape (2,)
+        Initial joint positions (rad) and velocities (rad/s).
+    t_final, dt, t0 : float
+        Run length, step and initial time, s.
+    Md, Cd, Gd : float
+        Admittance mass (kg), damping (N s/m), stiffness (N/m), same on both axes.
+    ks, kw, kn, xi, eta, epsilon : float
+        ARINNSE gains (paper Section 4.2: 100, 1, 1, 100, 1.5; dead zone 1e-3).
+    disturbance : float
+        Amplitude of the joint disturbance, N m.
+    arm : Arm
+        Plant parameters and link lengths.
+    coeffs : ndarray, shape (2, k)
+        The path ``x_d(t)``, ascending powers.
+
+    Returns
+    -------
+    q, qdot : ndarray, shape (2,)
+        Final joint state at ``t0 + t_final``.
+
+    Raises
+    ------
+    FloatingPointError
+        If ``x_r`` leaves the workspace (inverse kinematics has no solution).
+    """
+    q0, qdot0 = np.asarray(q0, dtype=float), np.asarray(qdot0, dtype=float)
+    p = net.centers.shape[0]
+    k = ks + 1
+    branch = 1.0 if np.sin(q0[1]) >= 0 else -1.0
+    nw = 2 * p
+
+    def reference(t, dx, dxdot):
+        x_d, xd_d, xdd_d = path(t, coeffs)
+        dxddot = (half_sine(t) - Cd * dxdot - Gd * dx) / Md
+        x_r, xd_r, xdd_r = x_d + dx, xd_d + dxdot, xdd_d + dxddot
+        q_r = inverse_kinematics(x_r, branch, arm)
+        J = jacobian(q_r, arm)
+        qd_r = np.linalg.solve(J, xd_r)
+        qdd_r = np.linalg.solve(J, xdd_r - jacobian_dot(q_r, qd_r, arm) @ qd_r)
+        return q_r, qd_r, qdd_r, dxddot
+
+    q_r0, qd_r0, _, _ = reference(t0, np.zeros(2), np.zeros(2))
+    gamma0 = qdot0 - qd_r0 + eta * (q0 - q_r0)
+    gamma0_l1 = np.sum(np.abs(gamma0))
+
+    def f(t, x):
+        q, qdot, integral = x[0:2], x[2:4], x[4:6]
+        W = x[6 : 6 + nw].reshape(p, 2)
+        B = x[6 + nw]
+        dx, dxdot = x[7 + nw : 9 + nw], x[9 + nw : 11 + nw]
+        q_r, qd_r, qdd_r, dxddot = reference(t, dx, dxdot)
+        tau_f = -jacobian(q, arm).T @ half_sine(t)
+        gamma = qdot - qd_r + eta * (q - q_r)
+        U = -k * (gamma - gamma0) - integral
+        Psi = rbf(np.concatenate([q, qdot, q_r, qd_r, qdd_r, U]), net)
+        gamma_l1 = np.sum(np.abs(gamma))
+        beta = gamma_l1 - gamma0_l1 + xi * B
+        tau = U + tau_f
+        f_d = disturbance * np.sin(t) * np.ones(2)
+        qddot = forward_dynamics(q, qdot, tau - tau_f - f_d, arm)
+        d_integral = W.T @ Psi + k * xi * gamma + beta * np.sign(gamma)
+        d_W = kn * (xi * np.outer(Psi, gamma) - kw * gamma_l1 * W)
+        d_B = gamma_l1 if gamma_l1 > epsilon else 0.0
+        return np.concatenate([qdot, qddot, d_integral, d_W.ravel(), [d_B], dxdot, dxddot])
+
+    x0 = np.concatenate([q0, qdot0, np.zeros(2 + nw + 1 + 4)])
     x = _rk4(f, x0, t0, dt, round(t_final / dt))
     return x[0:2], x[2:4]

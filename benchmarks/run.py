@@ -9,6 +9,15 @@ Prints a table of figures against their targets and writes
     tick         {p50_us, p99_us}                  one RealtimeLoop period called from Python
     rbf_scaling  {"9", "50", "200"}                us per RK4 step of ARINNSE with p RBF nodes
     reproduce    {cold_s, warm_s, compile_s, simulate_s, plot_s}   ``phrikit reproduce``
+    first_result {first_result_cold_s, naive_hri_s, ratio}   README example in a fresh process vs the
+                                                   naive Section 4.2 loop (same run, this process)
+    failure_cold {normal_s, singular_s, diverged_s, singular_ratio, diverged_ratio}
+                                                   fresh processes: a normal Section 4.2 run, one whose
+                                                   path leaves the workspace, one that diverges
+
+``--only KEY`` measures one key and merges it into the stored files
+(the other keys keep their figures; ``results_extra.json`` records the
+machine of that partial run under ``only_runs``).
 
 Everything else (individual repeats, first-call times, the cold split, the
 machine) goes to ``benchmarks/results_extra.json``. The naive NumPy reference
@@ -316,6 +325,179 @@ def bench_reproduce(quick):
     return figure, extra
 
 
+# The README example (README.md, "Quick start"), as a user runs it: a fresh interpreter.
+README_EXAMPLE = """
+import phrikit as pk
+result = pk.simulate(
+    pk.TwoLinkArm(),
+    pk.ARINNSE(ks=100, xi=100),
+    pk.CartesianAdmittance(pk.paper_hri_path(), Md=10, Cd=10, Gd=1),
+    q0=[0.5, 0.9],
+    t_final=30.0,
+    interaction=pk.Interaction(
+        disturbance=pk.Sinusoid(amplitude=10.0, omega=1.0, dim=2),
+        human_force=pk.HalfSinePulse([0.05, 0.0], t_start=10, t_end=15),
+    ),
+)
+print(result.metrics()["joint1"], flush=True)
+"""
+
+# The same Section 4.2 run, a variant chosen by argv[1]: "normal", "singular" (x_d1 + 1e-3 t^3 leaves the
+# workspace at about 4.4 s: ReferenceSingularityError) or "diverged" (ks = 600: RK4 at dt = 1e-3 is unstable
+# for the stiff gain, DivergenceError within the first 20 ms). Prints one line "<outcome> <failure time>".
+FAILURE_CASE = """
+import sys
+import numpy as np
+import phrikit as pk
+from phrikit.trajectories.signals import _PAPER_HRI_COEFFS
+case = sys.argv[1]
+coeffs = np.array(_PAPER_HRI_COEFFS)
+if case == "singular":
+    coeffs[0, 3] += 1e-3
+try:
+    result = pk.simulate(
+        pk.TwoLinkArm(),
+        pk.ARINNSE(ks=600 if case == "diverged" else 100, xi=100),
+        pk.CartesianAdmittance(pk.Polynomial(coeffs), Md=10, Cd=10, Gd=1),
+        q0=[0.5, 0.9],
+        t_final=30.0,
+        interaction=pk.Interaction(
+            disturbance=pk.Sinusoid(amplitude=10.0, omega=1.0, dim=2),
+            human_force=pk.HalfSinePulse([0.05, 0.0], t_start=10, t_end=15),
+        ),
+    )
+    print("completed", 30.0, flush=True)
+except pk.errors.SimulationError as err:
+    print(type(err).__name__, err.time, flush=True)
+"""
+
+FAILURE_EXPECTED = {"normal": "completed", "singular": "ReferenceSingularityError", "diverged": "DivergenceError"}
+
+
+def cold_env(tmp):
+    """Environment of a cold process: no persistent JAX cache anywhere (phrikit's API uses none; to be sure)."""
+    return {
+        **os.environ,
+        "JAX_ENABLE_COMPILATION_CACHE": "false",
+        "JAX_COMPILATION_CACHE_DIR": str(Path(tmp) / "jax-cache"),
+        "PHRIKIT_CACHE_DIR": str(Path(tmp) / "phrikit-cache"),
+    }
+
+
+def first_line_time(args, env, timeout=1800):
+    """Start ``args``; return ``(seconds from start to its first stdout line, that line, total wall, rc, stderr)``."""
+    start = time.perf_counter()
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    line = proc.stdout.readline()
+    first = time.perf_counter() - start
+    try:
+        _, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate()
+    return first, line.strip(), time.perf_counter() - start, proc.returncode, err
+
+
+def hri_naive_and_check():
+    """The naive Section 4.2 loop, timed once, and its agreement with phrikit (final state, 1e-9).
+
+    Exits with status 1 on disagreement, as :func:`bench_run` does.
+    """
+    ctrl = pk.ARINNSE(ks=100, xi=100)
+    reference = pk.CartesianAdmittance(pk.paper_hri_path(), Md=10, Cd=10, Gd=1)
+    interaction = pk.Interaction(
+        disturbance=pk.Sinusoid(amplitude=10.0, omega=1.0, dim=2),
+        human_force=pk.HalfSinePulse([0.05, 0.0], t_start=10, t_end=15),
+    )
+
+    def run_phrikit():
+        return pk.simulate(pk.TwoLinkArm(), ctrl, reference, q0=[0.5, 0.9], t_final=30.0, interaction=interaction)
+
+    first_s, res = timed(run_phrikit)
+    warm_s, _ = timed(run_phrikit)
+    log(f"hri: phrikit first call {first_s:.2f} s, warm {warm_s:.3f} s; running the naive Section 4.2 loop")
+    naive_s, (q, qdot) = timed(lambda: naive.simulate_hri(naive_network(ctrl.network)))
+    got = np.concatenate([res.q[-1], res.qdot[-1]])
+    want = np.concatenate([q, qdot])
+    err = float(np.max(np.abs(got - want)))
+    if not res.completed or not err <= AGREEMENT_TOL:
+        print(f"hri: naive and phrikit disagree (max |diff| = {err:.3e} > {AGREEMENT_TOL:g}, "
+              f"phrikit status {res.status!r})")
+        raise SystemExit(1)
+    log(f"hri: naive {naive_s:.2f} s; agreement {err:.2e}")
+    return naive_s, {
+        "naive_hri_s": naive_s,
+        "phrikit_hri_first_call_s": first_s,
+        "phrikit_hri_warm_s": warm_s,
+        "max_abs_final_state_diff": err,
+        "final_state_phrikit": got.tolist(),
+    }
+
+
+def bench_first_result(repeats=1):
+    """The README example's first printed metric in a fresh process, against the naive Section 4.2 loop.
+
+    The naive loop runs first, in this process; then ``repeats`` fresh
+    interpreters (``sys.executable -c``, cold environment, see
+    :func:`cold_env`) run the README example, each timed from ``Popen`` to
+    the first line on its stdout (the printed metric): interpreter start,
+    imports, building, compiling and the 30 s run. The ratio is cold
+    first result over naive loop (must <= 1, goal <= 1/3).
+    """
+    naive_s, extra = hri_naive_and_check()
+    colds, totals = [], []
+    with tempfile.TemporaryDirectory(prefix="phrikit-bench-") as tmp:
+        env = cold_env(tmp)
+        for _ in range(repeats):
+            first, line, total, rc, err = first_line_time([sys.executable, "-c", README_EXAMPLE], env)
+            if rc != 0 or not line.startswith("{"):
+                log(f"first_result: README example failed (rc {rc})")
+                return dict.fromkeys(("first_result_cold_s", "naive_hri_s", "ratio")), {
+                    **extra, "available": False, "reason": err[-2000:]}
+            colds.append(first)
+            totals.append(total)
+    cold = statistics.median(colds)
+    log(f"first_result: cold {cold:.2f} s (naive {naive_s:.2f} s, ratio {cold / naive_s:.2f})")
+    extra.update(cold_times_s=colds, process_wall_s=totals, printed=line, repeats=repeats)
+    return {"first_result_cold_s": cold, "naive_hri_s": naive_s, "ratio": cold / naive_s}, extra
+
+
+def bench_failure_cold():
+    """Cold cost of a failing run: fresh processes, a normal Section 4.2 run vs two failing ones.
+
+    Each case is one fresh interpreter (:data:`FAILURE_CASE`, cold
+    environment) timed from start to exit; the ratio is to the normal
+    run. A failing run should cost about what a normal one does.
+    """
+    walls, extra = {}, {}
+    with tempfile.TemporaryDirectory(prefix="phrikit-bench-") as tmp:
+        env = cold_env(tmp)
+        for case, want in FAILURE_EXPECTED.items():
+            log(f"failure_cold: {case} run in a fresh process")
+            _, line, total, rc, err = first_line_time([sys.executable, "-c", FAILURE_CASE, case], env)
+            outcome = line.split()[0] if line else ""
+            if rc != 0 or outcome != want:
+                log(f"failure_cold: {case} ended {line!r} (rc {rc}), expected {want}")
+                extra[case] = {"ok": False, "line": line, "reason": err[-2000:]}
+                walls[case] = None
+                continue
+            walls[case] = total
+            extra[case] = {"outcome": outcome, "failure_time_s": float(line.split()[1]), "wall_s": total}
+            log(f"failure_cold: {case} {total:.1f} s ({line})")
+
+    def ratio(case):
+        return None if walls[case] is None or walls["normal"] is None else walls[case] / walls["normal"]
+
+    figure = {
+        "normal_s": walls["normal"],
+        "singular_s": walls["singular"],
+        "diverged_s": walls["diverged"],
+        "singular_ratio": ratio("singular"),
+        "diverged_ratio": ratio("diverged"),
+    }
+    return figure, extra
+
+
 # --- report --------------------------------------------------------------------------
 
 
@@ -330,11 +512,14 @@ def verdict(value, must, goal, higher_is_better=True):
     return "meets goal" if ok(goal) else "meets must" if ok(must) else "BELOW TARGET"
 
 
-def rows(res, extra, quick):
-    """Table rows ``(figure, value, target, verdict)``."""
-    b, tk, rb, rp = (res[k] for k in ("batch", "tick", "rbf_scaling", "reproduce"))
+def rows(res, extra, quick, only=None):
+    """Table rows ``(figure, value, target, verdict)``; with ``only``, the rows of that key alone."""
+    if only in ("first_result", "failure_cold"):
+        return _cold_rows(res, extra, only)
     out = []
     for key, label in (("single_run", "RISE 20 s run"), ("arinnse_run", "ARINNSE 20 s run")):
+        if only not in (None, key):
+            continue
         r, e = res[key], extra[key]
         reps = e["naive_repeats"]
         out += [
@@ -344,6 +529,11 @@ def rows(res, extra, quick):
             (f"{label}: speedup", f"{r['speedup']:.1f}x", "must >= 100x, goal 300x", verdict(r["speedup"], 100, 300)),
             (f"{label}: final-state agreement", f"{e['max_abs_final_state_diff']:.1e}", "<= 1e-9", "ok"),
         ]
+    if only in ("single_run", "arinnse_run"):
+        return out
+    # batch, tick, rbf_scaling and reproduce print together (``--only`` one of them shows the other three
+    # as stored): the reproduce rows read the naive RISE time.
+    b, tk, rb, rp = (res[k] for k in ("batch", "tick", "rbf_scaling", "reproduce"))
     n_note = " (--quick)" if quick else ""
     out += [
         (f"batch: runs/s at N={b['N']:,}{n_note}", f"{b['runs_per_s']:.0f}/s",
@@ -376,7 +566,37 @@ def rows(res, extra, quick):
              target, warm_verdict),
             ("reproduce: warm split", _split(rp), "(info)", ""),
         ]
+    return out + (_cold_rows(res, extra, None) if only is None else [])
+
+
+def _cold_rows(res, extra, only):
+    """Rows of ``first_result`` and ``failure_cold`` (those present)."""
+    out = []
+    fr = res.get("first_result")
+    if only in (None, "first_result") and fr:
+        if fr["ratio"] is None:
+            out.append(("first result, cold (README example)", "failed", "", "n/a"))
+        else:
+            out += [
+                ("naive NumPy Section 4.2 run (30 s)", f"{fr['naive_hri_s']:.1f} s",
+                 f"agreement {extra['first_result']['max_abs_final_state_diff']:.1e} <= 1e-9", "ok"),
+                ("first result, cold (README example)", f"{fr['first_result_cold_s']:.1f} s",
+                 "fresh process to first printed metric", ""),
+                ("first result cold / naive", f"{fr['ratio']:.2f}", "must <= 1, goal <= 1/3",
+                 verdict(fr["ratio"], 1.0, 1 / 3, higher_is_better=False)),
+            ]
+    fc = res.get("failure_cold")
+    if only in (None, "failure_cold") and fc:
+        out.append(("cold normal Section 4.2 run", _s(fc["normal_s"]), "fresh process, start to exit", ""))
+        for case, label in (("singular", "ReferenceSingularityError"), ("diverged", "DivergenceError")):
+            r = fc[f"{case}_ratio"]
+            out.append((f"cold failing run: {label}", _s(fc[f"{case}_s"]),
+                        f"{r:.2f}x the normal run" if r is not None else "", ""))
     return out
+
+
+def _s(seconds):
+    return "failed" if seconds is None else f"{seconds:.1f} s"
 
 
 def _ms(seconds):
@@ -420,44 +640,82 @@ def machine_info():
     }
 
 
+KEYS = ("single_run", "arinnse_run", "batch", "tick", "rbf_scaling", "reproduce", "first_result", "failure_cold")
+
+
+def measure(key, quick):
+    """``(figure, extra)`` of one key of ``results.json``."""
+    if key == "single_run":
+        return bench_run("single_run", pk.RISE(), lambda: naive.simulate_rise(Q0, (0.0, 0.0), T_FINAL, DT), quick)
+    if key == "arinnse_run":
+        arinnse = pk.ARINNSE()
+        net = naive_network(arinnse.network)
+        return bench_run(
+            "arinnse_run", arinnse, lambda: naive.simulate_arinnse(net, Q0, (0.0, 0.0), T_FINAL, DT), quick
+        )
+    if key == "batch":
+        figure, extra = bench_batch(1_000 if quick else 10_000)
+        log(f"batch: {figure['runs_per_s']:.0f} runs/s")
+        return figure, extra
+    if key == "tick":
+        figure, extra = bench_tick()
+        log(f"tick: p50 {figure['p50_us']:.1f} us, p99 {figure['p99_us']:.1f} us")
+        return figure, extra
+    if key == "rbf_scaling":
+        return bench_rbf(5.0 if quick else T_FINAL, 3)
+    if key == "reproduce":
+        return bench_reproduce(quick)
+    if key == "first_result":
+        return bench_first_result()
+    return bench_failure_cold()
+
+
 def main(argv=None):
-    """Run every figure, print the table, write the JSON files; exit 0 unless the naive check fails."""
+    """Run every figure (or ``--only`` one), print the table, write the JSON files.
+
+    Exit status 0 unless a naive loop disagrees with phrikit.
+    """
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
         "--quick", action="store_true", help="N=1,000 batch, 5 s RBF runs, one naive repeat, shortened reproduce"
     )
+    parser.add_argument(
+        "--only", choices=KEYS, metavar="KEY",
+        help=f"measure one key ({', '.join(KEYS)}) and merge it into the stored files",
+    )
     args = parser.parse_args(argv)
     quick = args.quick
     t_start = time.perf_counter()
-    extra = {"machine": machine_info(), "quick": quick}
+    machine = machine_info()
+    extra = {"machine": machine, "quick": quick}
     res = {}
+    for key in (args.only,) if args.only else KEYS:
+        res[key], extra[key] = measure(key, quick)
+    wall = time.perf_counter() - t_start
+    machine["load_average_at_end"] = os.getloadavg()
 
-    res["single_run"], extra["single_run"] = bench_run(
-        "single_run", pk.RISE(), lambda: naive.simulate_rise(Q0, (0.0, 0.0), T_FINAL, DT), quick
-    )
-    arinnse = pk.ARINNSE()
-    net = naive_network(arinnse.network)
-    res["arinnse_run"], extra["arinnse_run"] = bench_run(
-        "arinnse_run", arinnse, lambda: naive.simulate_arinnse(net, Q0, (0.0, 0.0), T_FINAL, DT), quick
-    )
-    res["batch"], extra["batch"] = bench_batch(1_000 if quick else 10_000)
-    log(f"batch: {res['batch']['runs_per_s']:.0f} runs/s")
-    res["tick"], extra["tick"] = bench_tick()
-    log(f"tick: p50 {res['tick']['p50_us']:.1f} us, p99 {res['tick']['p99_us']:.1f} us")
-    res["rbf_scaling"], extra["rbf_scaling"] = bench_rbf(5.0 if quick else T_FINAL, 3)
-    res["reproduce"], extra["reproduce"] = bench_reproduce(quick)
-    extra["benchmark_wall_s"] = time.perf_counter() - t_start
-    extra["machine"]["load_average_at_end"] = os.getloadavg()
-
+    if args.only:
+        # A partial run keeps every other key's stored figures; its own machine goes beside them.
+        stored = _read_json(HERE / "results.json")
+        stored_extra = _read_json(HERE / "results_extra.json")
+        stored[args.only] = res[args.only]
+        stored_extra[args.only] = extra[args.only]
+        stored_extra.setdefault("only_runs", {})[args.only] = {**machine, "quick": quick, "benchmark_wall_s": wall}
+        res, extra = stored, stored_extra
+    else:
+        extra["benchmark_wall_s"] = wall
     (HERE / "results.json").write_text(json.dumps(res, indent=2) + "\n")
     (HERE / "results_extra.json").write_text(json.dumps(extra, indent=2) + "\n")
-    load = extra["machine"]["load_average_at_start"][0], extra["machine"]["load_average_at_end"][0]
-    title = (f"phrikit benchmarks{' (--quick)' if quick else ''}, {extra['machine']['date']}, "
-             f"{extra['machine']['cpu_count']} cores, load {load[0]:.1f} -> {load[1]:.1f}, "
-             f"{extra['benchmark_wall_s']:.0f} s")
-    print_table(rows(res, extra, quick), title)
+    load = machine["load_average_at_start"][0], machine["load_average_at_end"][0]
+    title = (f"phrikit benchmarks{' (--quick)' if quick else ''}{f' --only {args.only}' if args.only else ''}, "
+             f"{machine['date']}, {machine['cpu_count']} cores, load {load[0]:.1f} -> {load[1]:.1f}, {wall:.0f} s")
+    print_table(rows(res, extra, quick, only=args.only), title)
     print(f"wrote {HERE / 'results.json'} and {HERE / 'results_extra.json'}")
     return 0
+
+
+def _read_json(path):
+    return json.loads(path.read_text()) if path.exists() else {}
 
 
 if __name__ == "__main__":
