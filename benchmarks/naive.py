@@ -1,17 +1,17 @@
-"""The naive reference: the paper's Section 4.1 run written directly in NumPy.
+"""The naive reference: the paper's Section 4.1 and 4.2 runs written directly in NumPy.
 
-This is what a user writes from the paper (and ``/work/shared/SPEC.md``
+This is what a user writes from the paper (and ``docs/model.md``
 sections 2, 4, 5 and 8) without phrikit: small NumPy arrays, one Python
 loop over the steps, ``np.linalg.solve`` for the accelerations, and a
 classical RK4 over one flat state vector holding the plant and the
 controller states together.
 
-Plant (SPEC (3), no disturbance, no interaction: ``tau_f = f_d = 0``)::
+Plant ((3), no disturbance, no interaction: ``tau_f = f_d = 0``)::
 
     M(q) qddot + C(q, qdot) qdot + G(q) = U
 
 with ``C`` in Christoffel form ``[[h qd2, h (qd1 + qd2)], [-h qd1, 0]]``,
-``h = -b3 sin q2``. Controllers in integrated form (SPEC 4, 5)::
+``h = -b3 sin q2``. Controllers in integrated form (docs/model.md sections 4, 5)::
 
     U = -(ks + 1)(gamma - gamma(0)) - I
     RISE:     dI = (ks + 1) xi gamma + beta sign(gamma)
@@ -23,6 +23,9 @@ with ``gamma = qdot - qdot_r + eta (q - q_r)``, ``q_r = q_d = [sin t, cos t]``,
 ``alpha = [q, qdot, q_r, qdot_r, qddot_r, U]`` and the RBF network
 ``psi_i = exp(-||alpha / s - mu_i||^2 / (2 sigma^2))``. The RK4 stage times
 are ``t_k, t_k + dt/2, t_k + dt/2, t_k + dt`` with ``t_k = t0 + k dt``.
+
+``simulate_hri`` adds the Section 4.2 outer loop, the push and the joint
+disturbance; its docstring gives the equations.
 
 Nothing here imports JAX or phrikit: the network arrays are passed in, so
 the benchmark can hand over exactly the centres of phrikit's default network.
@@ -123,7 +126,7 @@ def simulate_rise(
     t0=0.0,
     arm=ARM,
 ):
-    """RISE on the Section 4.1 run (SPEC 5).
+    """RISE on the Section 4.1 run (docs/model.md section 5).
 
     Parameters
     ----------
@@ -175,7 +178,7 @@ def simulate_arinnse(
     t0=0.0,
     arm=ARM,
 ):
-    """ARINNSE on the Section 4.1 run (SPEC 4), ``W(0) = 0``, ``U(0) = 0``.
+    """ARINNSE on the Section 4.1 run (docs/model.md section 4), ``W(0) = 0``, ``U(0) = 0``.
 
     Parameters
     ----------
