@@ -37,6 +37,10 @@ __all__ = ["SimulationWarning", "simulate", "simulate_batch"]
 
 OnFailure = Literal["raise", "warn", "ignore"]
 
+#: Most steps one run may take: at about 1 us per RK4 step (benchmarks/README.md) that is over an hour,
+#: so a larger count is a mistyped ``t_final`` or ``dt`` rather than a run anyone waits for.
+MAX_STEPS = 2**32
+
 
 class SimulationWarning(RuntimeWarning):
     """Issued when a run stops early and ``on_failure="warn"``."""
@@ -72,7 +76,11 @@ def simulate(
     q0, qdot0 : array_like, shape (n,)
         Initial joint positions (rad) and velocities (rad/s, default 0).
     t_final : float
-        Final time, s; must be a whole number of steps ``dt``.
+        Final time, s; must be a whole number of steps ``dt``, at most
+        :data:`MAX_STEPS` of them, and the recorded samples (``sample_bytes``
+        each, 208 bytes for two joints) must fit in :func:`memory_limit`; a
+        longer run is refused before anything is compiled, with the longest
+        ``t_final`` and the smallest ``save_every`` that fit.
     dt : float
         Step, s (default 1e-3).
     interaction : Interaction, optional
@@ -80,7 +88,11 @@ def simulate(
     t0 : float
         Initial time, s.
     save_every : int
-        Record every ``save_every``-th step (must divide the step count).
+        Record every ``save_every``-th step (must divide the step count);
+        memory grows with the samples, not the steps. The result's
+        ``metrics()`` are computed from the recorded samples, so on a coarse
+        record they are those of the coarse grid; :func:`simulate_batch` with
+        one run accumulates them at full resolution while it runs.
     metrics_window : float
         Length of the final window of ``Ema`` (s) for the online metrics.
     on_failure : {"raise", "warn", "ignore"}
@@ -134,6 +146,8 @@ def simulate_batch(
 
     ``save_every`` defaults to the number of steps in 0.1 s, so memory stays
     ``O(B t_final / 0.1)``; the metrics are accumulated at full resolution.
+    The limits on ``t_final`` are those of :func:`simulate`, the memory of
+    the samples counted for all ``B`` runs.
 
     The batch runs as ``workers`` equal chunks (default: two per CPU core)
     of one compiled program, started together from threads; JAX releases
@@ -157,7 +171,7 @@ def simulate_batch(
         raise ParameterError("qdot0", f"<array of shape {qdot0.shape}>", f"shape {q0.shape} like q0")
     # Validate once on the first run's objects; stacking already forced equal structure.
     system0, _, _, grid = _prepare(
-        *single, inter0, q0[0], qdot0[0], t_final, dt, t0, save_every, metrics_window, "ignore", unroll
+        *single, inter0, q0[0], qdot0[0], t_final, dt, t0, save_every, metrics_window, "ignore", unroll, runs=B
     )
     for name, arr in (("q0", q0), ("qdot0", qdot0)):
         if not np.all(np.isfinite(arr)):
@@ -287,7 +301,7 @@ def _run_system(system: ClosedLoop, axes: ClosedLoop, i) -> ClosedLoop:
 
 def _prepare(
     robot, controller, reference, interaction, q0, qdot0, t_final, dt, t0, save_every,
-    metrics_window, on_failure, unroll,
+    metrics_window, on_failure, unroll, runs: int = 1,
 ):
     if not isinstance(robot, Robot):
         raise ParameterError("robot", robot, "a phrikit Robot (e.g. TwoLinkArm())")
@@ -320,8 +334,15 @@ def _prepare(
     n_steps = round(tf / dt_v)
     if n_steps < 1 or not math.isclose(n_steps * dt_v, tf, rel_tol=1e-9, abs_tol=1e-12):
         raise ParameterError("t_final", t_final, f"a whole number (>= 1) of steps dt = {dt_v} s")
+    if n_steps > MAX_STEPS:
+        raise ParameterError(
+            "t_final", t_final,
+            f"at most {MAX_STEPS:,} steps dt = {dt_v} s per run (t_final <= {MAX_STEPS * dt_v:.6g} s; this would be "
+            f"{n_steps:,} steps, and at about 1 us per step {MAX_STEPS:,} already take over an hour)",
+        )
     if not isinstance(save_every, int | np.integer) or save_every < 1 or n_steps % save_every:
         raise ParameterError("save_every", save_every, f"a positive integer dividing the {n_steps} steps")
+    _check_memory(t_final, dt_v, int(n_steps), int(save_every), n, m, runs)
     window = v.number("metrics_window", metrics_window, positive=True)
     v.choice("on_failure", on_failure, ("raise", "warn", "ignore"))
     if not isinstance(unroll, int | np.integer) or unroll < 1:
@@ -331,20 +352,80 @@ def _prepare(
     return system, q0, qdot0, grid
 
 
+def sample_bytes(n_joints: int, task_dim: int) -> int:
+    """Bytes of one recorded :class:`~phrikit.simulation.system.Sample` (float64).
+
+    Eight joint signals (``q, qdot, q_r, qdot_r, qddot_r, q_d, U, tau``), four
+    task-space ones (``x, x_r, x_d, F_h``) and two scalars (``W_hat_norm, beta``).
+    """
+    return 8 * (8 * n_joints + 4 * task_dim + 2)
+
+
+def memory_limit() -> int:
+    """Bytes the recorded samples of one call may take: a quarter of physical memory.
+
+    A run's memory peaks above its samples while the program assembles them
+    (the per-block rows, then the full record): measured 1.3 times the samples
+    for a 2000 s RISE run. A quarter leaves room for that and for the rest of
+    the process. 4 GiB where the size of physical memory is unknown.
+    """
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") // 4
+    except (AttributeError, ValueError, OSError):
+        return 4 << 30
+
+
+def _check_memory(t_final, dt: float, n_steps: int, save_every: int, n: int, m: int, runs: int) -> None:
+    """Refuse, before anything is compiled, a run whose recorded samples would not fit in memory."""
+    row = sample_bytes(n, m) * runs
+    need, limit = (n_steps // save_every + 1) * row, memory_limit()
+    if need <= limit:
+        return
+    rows = limit // row - 1  # samples that fit, the final one excluded
+    batch = f" for each of the {runs} runs" if runs > 1 else ""
+    allowed = (
+        f"a run whose recorded samples fit in memory: {n_steps // save_every + 1:,} samples of "
+        f"{sample_bytes(n, m)} bytes{batch} need {need / 2**30:.3g} GiB, above the limit of {limit / 2**30:.3g} GiB "
+        f"(a quarter of physical memory); "
+    )
+    if rows < 1:
+        raise ParameterError("t_final", t_final, allowed + "use fewer runs per call")
+    k = _smallest_divisor_at_least(n_steps, -(-n_steps // rows))
+    allowed += (
+        f"use t_final <= {rows * save_every * dt:.6g} s at save_every = {save_every}, or save_every = {k} "
+        f"(a sample every {k} steps; it must divide the {n_steps:,} steps)"
+    )
+    raise ParameterError("t_final", t_final, allowed)
+
+
+def _smallest_divisor_at_least(n: int, k_min: int) -> int:
+    """The smallest divisor of ``n`` that is ``>= k_min`` (``n`` itself at worst); trial division to sqrt(n)."""
+    best = n
+    for d in range(1, math.isqrt(n) + 1):
+        if n % d == 0:
+            best = min([best, *(c for c in (d, n // d) if c >= k_min)])
+    return best
+
+
 def _check_initial_reference(system: ClosedLoop, t0: float, q0) -> None:
     """Raise if the reference is already unusable at ``t0``: then there is no run to keep.
 
-    Evaluated op by op, so it runs only after the compiled run has flagged its first step.
+    Run only after the compiled run has flagged its first step; one small compiled program.
     """
-    robot, reference = system.robot, system.reference
-    force = system.interaction.force(t0, robot.task_dim)
-    _, _, margin = reference(t0, reference.init(t0, q0, robot), robot, force)
-    if not float(margin) > 0:
+    if not float(_initial_margin(system, np.float64(t0), np.asarray(q0, dtype=float))) > 0:
         raise ReferenceSingularityError(
             f"the reference at t0 = {t0} s is unreachable or singular for q0 = "
             f"{np.round(np.asarray(q0), 6).tolist()} rad",
             time=t0,
         )
+
+
+@eqx.filter_jit
+def _initial_margin(system: ClosedLoop, t0, q0):
+    # Jitted: op by op, each of the reference's operations would be compiled on its own.
+    robot, reference = system.robot, system.reference
+    force = system.interaction.force(t0, robot.task_dim)
+    return reference(t0, reference.init(t0, q0, robot), robot, force)[2]
 
 
 def _default_save_every(t_final, dt) -> int:
