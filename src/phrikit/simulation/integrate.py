@@ -94,28 +94,47 @@ def locate_failure(system: ClosedLoop, X: SimState, k0: int, t0: float, dt: floa
     """Replay up to ``n`` steps from the good state ``X`` at step ``k0`` to find the first bad one.
 
     The compiled loop checks only once per block; this replays the flagged
-    block step by step, with the same RK4 step, so the report names the exact
-    step and leaf.
+    block with the same RK4 step, checking after every step, so the report
+    names the exact step and leaf. The replay is one compiled loop that stops
+    at the first bad step, with times and counts traced: it is compiled once
+    per closed-loop structure, whatever the block, the step or the failure.
     """
-    for j in range(n):
-        k = k0 + j
-        X_next, margin = _replay_step(system, t0 + k * dt, X, dt)
-        if not float(margin) > 0:
-            return Failure(SINGULAR, k, "", X)
-        paths = jax.tree_util.tree_flatten_with_path(X_next)[0]
+    j, code, X_good, X_bad = jax.device_get(
+        _replay(system, X, np.int64(k0), np.float64(t0), np.float64(dt), np.int64(n))
+    )
+    j, code = int(j), int(code)
+    if code == SINGULAR:
+        return Failure(SINGULAR, k0 + j, "", X_good)
+    if code == NONFINITE:
+        paths = jax.tree_util.tree_flatten_with_path(X_bad)[0]
         bad = [jax.tree_util.keystr(p).lstrip(".") for p, v in paths if not np.all(np.isfinite(np.asarray(v)))]
-        if bad:
-            return Failure(NONFINITE, k, bad[0], X)
-        X = X_next
+        return Failure(NONFINITE, k0 + j, bad[0], X_good)
     # Not reproduced step by step (a NaN only the fused loop produced): report the block's end.
-    return Failure(NONFINITE, k0 + n - 1, "<not reproduced when replayed>", X)
+    return Failure(NONFINITE, k0 + n - 1, "<not reproduced when replayed>", X_good)
 
 
 @eqx.filter_jit
-def _replay_step(system: ClosedLoop, t, X: SimState, dt):
-    x, unravel = ravel_pytree(X)
-    x_next, _, margin = rk4_step(system, unravel, t, x, dt)
-    return unravel(x_next), margin
+def _replay(system: ClosedLoop, X: SimState, k0, t0, dt, n):
+    """``(j, code, last good state, state after step k0 + j)``: step until the first bad step or ``n`` steps.
+
+    ``code`` is :data:`OK` (with ``j == n``) when every step was good.
+    """
+    x0, unravel = ravel_pytree(X)
+
+    def going(carry):
+        j, code, _, _ = carry
+        return (j < n) & (code == OK)
+
+    def step(carry):
+        j, _, x, _ = carry
+        x_next, _, margin = rk4_step(system, unravel, t0 + (k0 + j) * dt, x, dt)
+        # The same order as the report: a bad reference first, then a non-finite state.
+        code = jnp.where(margin > 0, jnp.where(jnp.all(jnp.isfinite(x_next)), OK, NONFINITE), SINGULAR)
+        good = code == OK
+        return j + good, code, jnp.where(good, x_next, x), x_next
+
+    j, code, x, x_bad = lax.while_loop(going, step, (jnp.zeros_like(n), jnp.asarray(OK), x0, x0))
+    return j, code, unravel(x), unravel(x_bad)
 
 
 def block_samples(n_saved: int, save_every: int, target: int = 64) -> int:

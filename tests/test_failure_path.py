@@ -1,0 +1,127 @@
+"""The failure path: a run that stops early is reported at the exact step, without compiling much.
+
+- The compiled loop checks for failure once per block of steps; the replay
+  that finds the exact step is one small compiled program, compiled once per
+  closed-loop structure (not once per replayed step), so after the main
+  program is compiled a failing run adds at most a couple of compilations.
+- The reported step and leaf are those of an independent step-by-step
+  integration with the same RK4 step, checking after every step.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.flatten_util import ravel_pytree
+
+import phrikit as pk
+from conftest import L1, L2, T_SHORT
+from phrikit.simulation import ClosedLoop, integrate
+
+COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
+_compiles: list[float] = []
+
+
+def _listener(event: str, duration: float, **kwargs) -> None:
+    if event == COMPILE_EVENT:
+        _compiles.append(duration)
+
+
+jax.monitoring.register_event_duration_secs_listener(_listener)
+
+#: Backend compilations a failing run may add once its main program exists: the replay, and at most
+#: one or two small helpers (a step-by-step replay compiled about one program per step of its block).
+MAX_FAILURE_COMPILES = 3
+
+
+def _count(fn):
+    """``(compilations, outcome)`` of ``fn()``; the outcome is its result or the SimulationError raised."""
+    before = len(_compiles)
+    try:
+        out = fn()
+    except pk.SimulationError as exc:
+        out = exc
+    return len(_compiles) - before, out
+
+
+def _first_bad_step(system: ClosedLoop, q0, t0: float, dt: float, n_steps: int):
+    """``(k, code, leaf)`` of the first failing step, integrating step by step in Python from ``t0``."""
+    X = system.init(t0, jnp.asarray(q0, dtype=float), jnp.zeros(2))
+    x, unravel = ravel_pytree(X)
+    step = jax.jit(lambda s, t, xx: integrate.rk4_step(s, unravel, t, xx, dt))
+    for k in range(n_steps):
+        x_next, _, margin = step(system, np.float64(t0 + k * dt), x)
+        if not float(margin) > 0:
+            return k, integrate.SINGULAR, ""
+        if not np.all(np.isfinite(np.asarray(x_next))):
+            paths = jax.tree_util.tree_flatten_with_path(unravel(x_next))[0]
+            leaf = next(jax.tree_util.keystr(p).lstrip(".") for p, v in paths if not np.all(np.isfinite(v)))
+            return k, integrate.NONFINITE, leaf
+        x = x_next
+    return None
+
+
+def _outbound(robot, speed: float):
+    """SMC on x_d(t) = [0.3 + speed t, 0.3] m from rest on the path: leaves the reach l1 + l2 = 0.546 m."""
+    q0 = np.asarray(robot.inverse_kinematics(np.array([0.3, 0.3]), 1.0)[0])
+    path = pk.Polynomial([[0.3, speed, 0.0, 0.0, 0.0, 0.0], [0.3, 0.0, 0.0, 0.0, 0.0, 0.0]])
+    return pk.CartesianAdmittance(path, 10.0, 10.0, 1.0), q0
+
+
+def test_a_singular_reference_is_located_exactly_with_few_compilations(robot):
+    kw = dict(t_final=3.0)
+    inside, q0 = _outbound(robot, 0.0)
+    assert pk.simulate(robot, pk.SMC(), inside, q0=q0, **kw).completed  # compiles the main program
+    for speed in (0.1, 0.13):  # the first failure compiles the replay, the second reuses it
+        adm, q0 = _outbound(robot, speed)
+        n, err = _count(lambda adm=adm, q0=q0: pk.simulate(robot, pk.SMC(), adm, q0=q0, **kw))
+        assert isinstance(err, pk.ReferenceSingularityError), err
+        assert n <= MAX_FAILURE_COMPILES, f"the failing run compiled {n} programs"
+        k, code, _ = _first_bad_step(ClosedLoop(robot, pk.SMC(), adm, pk.Interaction()), q0, 0.0, 1e-3, 3000)
+        assert code == integrate.SINGULAR
+        assert err.time == k * 1e-3
+        assert err.result.t[-1] <= err.time
+        assert np.all(np.linalg.norm(err.result.x_r, axis=1) < L1 + L2)
+
+
+def test_a_divergence_is_located_exactly_with_few_compilations(robot, tracking_reference):
+    """kd / M ~ 5e4 1/s with dt = 1e-2: far outside RK4's stability region, so the state overflows."""
+    kw = dict(q0=[0.0, 1.0], t_final=T_SHORT, dt=1e-2)
+    assert pk.simulate(robot, pk.PDGravity(kp=1.0, kd=1.0), tracking_reference, **kw).completed
+    for kd in (1e4, 3e4):
+        controller = pk.PDGravity(kp=1e6, kd=kd)
+        n, err = _count(lambda c=controller: pk.simulate(robot, c, tracking_reference, **kw))
+        assert isinstance(err, pk.DivergenceError), err
+        assert n <= MAX_FAILURE_COMPILES, f"the failing run compiled {n} programs"
+        system = ClosedLoop(robot, controller, tracking_reference, pk.Interaction())
+        k, code, leaf = _first_bad_step(system, kw["q0"], 0.0, 1e-2, 200)
+        assert code == integrate.NONFINITE
+        assert err.time == pytest.approx(k * 1e-2, abs=1e-12)
+        assert f"state '{leaf}' became non-finite" in str(err)
+
+
+def test_failed_batch_runs_share_one_replay(robot, tracking_reference):
+    """Each failed run of a batch is replayed; all replays are one compiled program."""
+    controllers = [pk.PDGravity(kp=1e6, kd=kd) for kd in (1e4, 2e4, 3e4)] + [pk.PDGravity(kp=1.0, kd=1.0)]
+    kw = dict(q0=np.tile([0.0, 1.0], (4, 1)), t_final=T_SHORT, dt=1e-2, save_every=1, workers=1)
+    pk.simulate_batch(robot, controllers[::-1], tracking_reference, **kw)  # compiles the batch and the replay
+    n, out = _count(lambda: pk.simulate_batch(robot, controllers, tracking_reference, **kw))
+    assert n <= MAX_FAILURE_COMPILES, f"the batch compiled {n} programs"
+    assert list(out.status) == ["diverged"] * 3 + ["completed"]
+    for i, c in enumerate(controllers[:3]):
+        k, _, _ = _first_bad_step(ClosedLoop(robot, c, tracking_reference, pk.Interaction()), [0.0, 1.0], 0.0,
+                                  1e-2, 200)
+        assert out.run(i).t[-1] == pytest.approx(k * 1e-2, abs=1e-12)
+
+
+def test_an_unreachable_start_is_checked_by_one_small_program(robot):
+    """Evaluated op by op, the check compiled each operation of the reference on its own."""
+    q0 = np.asarray(robot.inverse_kinematics(np.array([0.3, 0.3]), 1.0)[0])
+    reachable = pk.CartesianAdmittance(pk.Constant([0.3, 0.3]), 10.0, 10.0, 1.0)
+    assert pk.simulate(robot, pk.SMC(), reachable, q0=q0, t_final=1.0).completed  # compiles the main program
+    adm = pk.CartesianAdmittance(pk.Constant([0.0, 0.7]), 10.0, 10.0, 1.0)
+    n, err = _count(lambda: pk.simulate(robot, pk.SMC(), adm, q0=[0.2, 0.4], t_final=1.0))
+    assert isinstance(err, pk.ReferenceSingularityError) and err.result is None and err.time == 0.0
+    assert n <= 1, f"the check compiled {n} programs"
