@@ -13,11 +13,11 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 from jax.flatten_util import ravel_pytree
 
 import phrikit as pk
 from conftest import L1, L2, T_SHORT
+from phrikit.controllers import ControlInfo, Controller
 from phrikit.simulation import ClosedLoop, integrate
 
 COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
@@ -74,46 +74,72 @@ def test_a_singular_reference_is_located_exactly_with_few_compilations(robot):
     kw = dict(t_final=3.0)
     inside, q0 = _outbound(robot, 0.0)
     assert pk.simulate(robot, pk.SMC(), inside, q0=q0, **kw).completed  # compiles the main program
-    for speed in (0.1, 0.13):  # the first failure compiles the replay, the second reuses it
+    # Failures 30 steps into a 60-step block: a replay compiled per step compiles about 30 programs.
+    # The first failure compiles the replay, the second reuses it.
+    for speed in (0.09818, 0.11564):
         adm, q0 = _outbound(robot, speed)
         n, err = _count(lambda adm=adm, q0=q0: pk.simulate(robot, pk.SMC(), adm, q0=q0, **kw))
         assert isinstance(err, pk.ReferenceSingularityError), err
         assert n <= MAX_FAILURE_COMPILES, f"the failing run compiled {n} programs"
         k, code, _ = _first_bad_step(ClosedLoop(robot, pk.SMC(), adm, pk.Interaction()), q0, 0.0, 1e-3, 3000)
-        assert code == integrate.SINGULAR
+        assert code == integrate.SINGULAR and k % integrate.block_samples(3000, 1) >= 10
         assert err.time == k * 1e-3
         assert err.result.t[-1] <= err.time
         assert np.all(np.linalg.norm(err.result.x_r, axis=1) < L1 + L2)
 
 
+class Blowup(Controller):
+    """No torque, and a state ``z`` with ``zdot = rate z^2`` from ``z = 1``: infinite at ``t = 1 / rate``."""
+
+    rate: jax.Array
+
+    def __init__(self, rate: float):
+        self.rate = jnp.asarray(rate, dtype=float)
+
+    @property
+    def n_joints(self) -> int:
+        return 2
+
+    def init(self, t0, measurement, reference):
+        return jnp.ones(())
+
+    def __call__(self, t, state, measurement, reference):
+        zero = jnp.zeros(())
+        return jnp.zeros(2), self.rate * state**2, ControlInfo(zero, zero)
+
+
+#: Blow-up times (s) whose overflow falls well inside a 60-step block of the 2 s run.
+BLOWUP_RATES = (1 / 1.53, 1 / 1.77, 1 / 1.29)
+
+
 def test_a_divergence_is_located_exactly_with_few_compilations(robot, tracking_reference):
-    """kd / M ~ 5e4 1/s with dt = 1e-2: far outside RK4's stability region, so the state overflows."""
-    kw = dict(q0=[0.0, 1.0], t_final=T_SHORT, dt=1e-2)
-    assert pk.simulate(robot, pk.PDGravity(kp=1.0, kd=1.0), tracking_reference, **kw).completed
-    for kd in (1e4, 3e4):
-        controller = pk.PDGravity(kp=1e6, kd=kd)
+    kw = dict(q0=[0.0, 1.0], t_final=T_SHORT)
+    assert pk.simulate(robot, Blowup(0.1), tracking_reference, **kw).completed  # compiles the main program
+    for rate in BLOWUP_RATES[:2]:
+        controller = Blowup(rate)
         n, err = _count(lambda c=controller: pk.simulate(robot, c, tracking_reference, **kw))
         assert isinstance(err, pk.DivergenceError), err
         assert n <= MAX_FAILURE_COMPILES, f"the failing run compiled {n} programs"
         system = ClosedLoop(robot, controller, tracking_reference, pk.Interaction())
-        k, code, leaf = _first_bad_step(system, kw["q0"], 0.0, 1e-2, 200)
-        assert code == integrate.NONFINITE
-        assert err.time == pytest.approx(k * 1e-2, abs=1e-12)
-        assert f"state '{leaf}' became non-finite" in str(err)
+        k, code, leaf = _first_bad_step(system, kw["q0"], 0.0, 1e-3, 2000)
+        assert code == integrate.NONFINITE and k % integrate.block_samples(2000, 1) >= 10
+        assert err.time == k * 1e-3
+        assert leaf == "controller" and f"state '{leaf}' became non-finite" in str(err)
 
 
 def test_failed_batch_runs_share_one_replay(robot, tracking_reference):
     """Each failed run of a batch is replayed; all replays are one compiled program."""
-    controllers = [pk.PDGravity(kp=1e6, kd=kd) for kd in (1e4, 2e4, 3e4)] + [pk.PDGravity(kp=1.0, kd=1.0)]
-    kw = dict(q0=np.tile([0.0, 1.0], (4, 1)), t_final=T_SHORT, dt=1e-2, save_every=1, workers=1)
+    controllers = [Blowup(rate) for rate in BLOWUP_RATES] + [Blowup(0.1)]
+    kw = dict(q0=np.tile([0.0, 1.0], (4, 1)), t_final=T_SHORT, save_every=1, workers=1)
     pk.simulate_batch(robot, controllers[::-1], tracking_reference, **kw)  # compiles the batch and the replay
-    n, out = _count(lambda: pk.simulate_batch(robot, controllers, tracking_reference, **kw))
+    n, out = _count(lambda: pk.simulate_batch(robot, controllers[1:] + controllers[:1], tracking_reference, **kw))
     assert n <= MAX_FAILURE_COMPILES, f"the batch compiled {n} programs"
-    assert list(out.status) == ["diverged"] * 3 + ["completed"]
-    for i, c in enumerate(controllers[:3]):
+    assert list(out.status) == ["diverged"] * 2 + ["completed", "diverged"]
+    for i in (0, 1, 3):
+        c = (controllers[1:] + controllers[:1])[i]
         k, _, _ = _first_bad_step(ClosedLoop(robot, c, tracking_reference, pk.Interaction()), [0.0, 1.0], 0.0,
-                                  1e-2, 200)
-        assert out.run(i).t[-1] == pytest.approx(k * 1e-2, abs=1e-12)
+                                  1e-3, 2000)
+        assert out.run(i).t[-1] == k * 1e-3
 
 
 def test_an_unreachable_start_is_checked_by_one_small_program(robot):
