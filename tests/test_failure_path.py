@@ -129,16 +129,17 @@ def test_a_divergence_is_located_exactly_with_few_compilations(robot, tracking_r
 
 def test_failed_batch_runs_share_one_replay(robot, tracking_reference):
     """Each failed run of a batch is replayed; all replays are one compiled program."""
-    controllers = [Blowup(rate) for rate in BLOWUP_RATES] + [Blowup(0.1)]
     kw = dict(q0=np.tile([0.0, 1.0], (4, 1)), t_final=T_SHORT, save_every=1, workers=1)
-    pk.simulate_batch(robot, controllers[::-1], tracking_reference, **kw)  # compiles the batch and the replay
-    n, out = _count(lambda: pk.simulate_batch(robot, controllers[1:] + controllers[:1], tracking_reference, **kw))
+    first = [Blowup(1 / 1.41)] + [Blowup(0.1)] * 3
+    pk.simulate_batch(robot, first, tracking_reference, **kw)  # compiles the batch and the replay
+    controllers = [Blowup(rate) for rate in BLOWUP_RATES[:2]] + [Blowup(0.1), Blowup(BLOWUP_RATES[2])]
+    n, out = _count(lambda: pk.simulate_batch(robot, controllers, tracking_reference, **kw))
     assert n <= MAX_FAILURE_COMPILES, f"the batch compiled {n} programs"
-    assert list(out.status) == ["diverged"] * 2 + ["completed", "diverged"]
+    assert list(out.status) == ["diverged", "diverged", "completed", "diverged"]
     for i in (0, 1, 3):
-        c = (controllers[1:] + controllers[:1])[i]
-        k, _, _ = _first_bad_step(ClosedLoop(robot, c, tracking_reference, pk.Interaction()), [0.0, 1.0], 0.0,
-                                  1e-3, 2000)
+        system = ClosedLoop(robot, controllers[i], tracking_reference, pk.Interaction())
+        k, _, _ = _first_bad_step(system, [0.0, 1.0], 0.0, 1e-3, 2000)
+        assert k % integrate.block_samples(2000, 1) >= 10
         assert out.run(i).t[-1] == k * 1e-3
 
 
