@@ -20,7 +20,16 @@ law (26) and adaptive gain (29)-(30):
     Z[gamma]  = 0 if ||gamma||_1 <= epsilon else gamma
 
 ``beta`` is not monotone (its first two terms move with ``gamma``); only its
-integral term is, as the paper's derivation implies.
+integral term is, as the paper's derivation implies. Units: ``beta sign(gamma)``
+is a term of ``Udot`` (``U`` in N m), so ``beta`` is in N m/s, while (29)
+builds it from ``||gamma||_1`` in rad/s: the paper's law carries an implicit
+unit gain of 1 N m/rad, which phrikit keeps.
+
+``sign(gamma)`` is re-evaluated at every RK4 stage, not held over the step,
+for the reason given in :mod:`phrikit.controllers.rise`: it enters ``U`` only
+through the integral (measured on the Section 4.1 run: re-evaluated, the
+metrics move by at most 6e-6 rad between dt = 2e-3 and 2.5e-4 s; held, they
+move by up to 3e-4 rad at dt = 2e-3 s, a first-order error).
 """
 
 from __future__ import annotations
@@ -47,7 +56,7 @@ class ARINNSEState(NamedTuple):
     ----------
     integral : (n,) the integral term of U, N m
     W_hat : (p, n) network weights
-    beta_integral : () integral of ``||Z[gamma]||_1``, rad
+    beta_integral : () integral of ``||Z[gamma]||_1``, rad (times the implicit 1 N m/rad of (29))
     gamma0 : (n,) ``gamma(0)``, rad/s (constant)
     """
 

@@ -30,7 +30,11 @@ class ControlInfo(NamedTuple):
     """Internal signals worth plotting: ``||W_hat||_F`` and the robust gain ``beta``.
 
     Controllers without a network report ``W_hat_norm = 0``; controllers with
-    a constant robust gain report that constant.
+    a constant robust gain report that constant. The unit of ``beta`` is the
+    law's: N m for SMC (``beta sign(s)`` is a term of ``U``), N m/s for RISE
+    and ARINNSE (``beta sign(gamma)`` is a term of ``Udot``; ARINNSE's
+    adaptive ``beta(t)`` is built from ``||gamma||_1`` in rad/s, so the
+    paper's law (29) carries an implicit unit gain of 1 N m/rad).
     """
 
     W_hat_norm: jax.Array
@@ -44,6 +48,17 @@ class Controller(eqx.Module):
     ``U, state_dot, info = controller(t, state, measurement, reference)``.
     ``U`` is the paper's control output ``U = tau - tau_f`` (N m); the
     simulator integrates ``state_dot`` with the plant.
+
+    A law with a discontinuous term that enters ``U`` directly (SMC's
+    ``sign(s)``) also overrides :meth:`switching` and accepts its value as
+    ``__call__``'s ``switching`` keyword. The simulator then evaluates it once
+    per integration step, at the step's start, and holds it over the RK4
+    stages (a sample-and-hold at rate ``1/dt``, as a digital controller
+    would): re-evaluated at every stage, a sign that flips within a step makes
+    RK4 average the two branches into a spurious equilibrium off the sliding
+    surface, and the results do not converge as ``dt`` shrinks. A
+    discontinuity that only enters through an integral (RISE, ARINNSE) needs
+    no hold; those laws keep the default.
     """
 
     @property
@@ -55,6 +70,15 @@ class Controller(eqx.Module):
     def init(self, t0, measurement: Measurement, reference: Reference):
         """Controller state at ``t0`` from the first measurement."""
 
+    def switching(self, t, state, measurement: Measurement, reference: Reference):
+        """The discontinuous part of the law to hold over a step (a pytree), or None (default: nothing held)."""
+        return None
+
     @abc.abstractmethod
-    def __call__(self, t, state, measurement: Measurement, reference: Reference):
-        """``(U, state_dot, info)`` at time ``t`` (s)."""
+    def __call__(self, t, state, measurement: Measurement, reference: Reference, switching=None):
+        """``(U, state_dot, info)`` at time ``t`` (s).
+
+        ``switching`` is a held value of :meth:`switching` (None: evaluate it
+        now). The simulator passes it only to a law whose :meth:`switching`
+        returns a value, so a law without one may omit the keyword.
+        """

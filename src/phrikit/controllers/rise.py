@@ -7,7 +7,17 @@ SPEC section 5, with ``e = q - q_r`` and ``gamma = edot + eta e`` (11)-(12):
 
 Implemented in this integrated form so no acceleration is needed; the state
 is the integral. Paper gains (Section 4.1): ``ks = 20, beta = 5.8, xi = 20,
-eta = diag(1.5, 1.5)``.
+eta = diag(1.5, 1.5)``. ``beta sign(gamma)`` is a term of ``Udot`` (``U`` in
+N m), so ``beta`` is in N m/s.
+
+``sign(gamma)`` is re-evaluated at every RK4 stage, not held over the step
+(:meth:`~phrikit.controllers.Controller.switching` is None): it enters ``U``
+only through the integral, so ``U`` is continuous and the switch has relative
+degree 2 to ``gamma``; no sliding mode forms and RK4 integrates the
+discontinuous integrand like any piecewise-smooth one. Measured on the
+Section 4.1 run (dt = 2e-3 ... 2.5e-4 s), the metrics then move by at most
+1.4e-5 rad with dt, where holding the sign over each step adds a first-order
+error up to 8e-5 rad.
 """
 
 from __future__ import annotations
@@ -45,7 +55,7 @@ class RISE(Controller):
     ks : float
         Proportional gain on the filtered error, > 0 (N m s/rad, paper ``ks1 = 20``).
     beta : float
-        Constant robust gain, >= 0 (N m, paper ``beta_c1 = 5.8``).
+        Constant robust gain, >= 0 (N m/s: ``beta sign(gamma)`` is a term of ``Udot``; paper ``beta_c1 = 5.8``).
     xi : float
         Integral rate, > 0 (1/s, paper ``xi1 = 20``).
     eta : array_like

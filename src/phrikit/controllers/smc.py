@@ -10,6 +10,17 @@ as the others, so the law must be model-based (SPEC sections 5 and 8):
 
 with an optional boundary layer ``sign(s) -> clip(s / phi, -1, 1)``. The
 model is the controller's own copy of the arm, not the plant.
+
+The switching term enters ``U`` directly, so :func:`phrikit.simulate` holds
+it over each integration step (:meth:`SMC.switching`, evaluated at the
+step's start). With the exact model the loop is ``M(q) sdot = -beta sign(s)``:
+a sign re-evaluated at every RK4 stage flips between stages once ``|s|`` is
+below about ``beta dt / (2 m)`` (``m`` the joint's effective inertia), and
+the stage weights ``(1, 2, 2, 1) / 6`` of the alternating signs
+``-, +, -, +`` cancel, so ``s`` freezes at a value of one sign off the
+surface and the metrics jump with ``dt``. Held, ``s`` crosses zero and
+chatters in a band ``O(beta dt / m)`` that shrinks with ``dt``, as the
+sampled implementation of the law does.
 """
 
 from __future__ import annotations
@@ -35,7 +46,7 @@ class SMC(Controller):
     lam : array_like
         Sliding-surface slope ``diag(lambda)``, > 0, 1/s (paper: 5).
     beta : float
-        Switching gain, >= 0, N m (paper: 1.5).
+        Switching gain, >= 0, N m (paper: 1.5): ``beta sign(s)`` is a term of ``U``.
     boundary_layer : float
         ``phi`` of the saturation, rad/s; 0 (default) is the pure sign.
     model : Robot, optional
@@ -65,13 +76,17 @@ class SMC(Controller):
     def init(self, t0, measurement, reference):
         return ()
 
-    def __call__(self, t, state, measurement, reference):
-        q, qdot = measurement.q, measurement.qdot
-        e = q - reference.q_r
-        edot = qdot - reference.qdot_r
-        s = edot + self.lam * e
+    def switching(self, t, state, measurement, reference):
+        """``sign(s)``, or ``clip(s / phi, -1, 1)`` with a boundary layer: the term a simulator holds over a step."""
+        e = measurement.q - reference.q_r
+        s = measurement.qdot - reference.qdot_r + self.lam * e
         phi = self.boundary_layer
-        switch = jnp.where(phi > 0, jnp.clip(s / jnp.where(phi > 0, phi, 1.0), -1, 1), jnp.sign(s))
+        return jnp.where(phi > 0, jnp.clip(s / jnp.where(phi > 0, phi, 1.0), -1, 1), jnp.sign(s))
+
+    def __call__(self, t, state, measurement, reference, switching=None):
+        q, qdot = measurement.q, measurement.qdot
+        edot = qdot - reference.qdot_r
+        switch = self.switching(t, state, measurement, reference) if switching is None else switching
         M = self.model.mass_matrix(q)
         U = (
             M @ (reference.qddot_r - self.lam * edot)

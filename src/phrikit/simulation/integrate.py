@@ -7,6 +7,11 @@ so the loop is laid out for that (measured in benchmarks/README.md):
   per leaf), and the failure check is a single reduction;
 - each recorded sample is the first RK4 stage's evaluation of the step that
   starts at that time, so recording costs stores, not a second evaluation;
+- the program holds one copy of the closed loop: the four RK4 stages are one
+  loop over it (:func:`rk4_stages`), and the final sample is one more turn of
+  that loop. XLA's compile time grows with the copies (the loop of four
+  inlined stages, recorded and not, unrolled twice, held 17), while a
+  stage-loop turn costs a few selects;
 - phrikit asks XLA to compile the whole loop as one native function
   (``phrikit/_xla.py``), which removes the per-kernel dispatch of each step.
 
@@ -63,22 +68,61 @@ def _accumulate(acc: Accumulators, s: Sample, in_window) -> Accumulators:
     )
 
 
+# Stage i of an RK4 step [t, t + dt] evaluates the closed loop at t + C[i] dt, at x + C[i] dt k_{i-1},
+# and adds W[i] k_i to the sum of slopes; (dt / 6) times the sum completes the step.
+_C = (0.0, 0.5, 0.5, 1.0)
+_W = (1.0, 2.0, 2.0, 1.0)
+
+
+def rk4_stages(system: ClosedLoop, unravel, t0, k0, x, dt, n_stages, acc=None, window_start=None):
+    """RK4 steps of ``dt`` from the flat state ``x`` at ``t0 + k0 dt``, as ``n_stages`` stage evaluations.
+
+    ``n_stages = 4 n`` takes ``n`` steps; ``n_stages = 1`` only evaluates the
+    closed loop at ``x``. Returns ``(x_next, sample at t0 + k0 dt, smallest
+    reference margin of all stages, acc)``; ``acc`` (:class:`Accumulators`,
+    or None) takes each step's first-stage sample.
+
+    The four stages are one loop over one evaluation of the closed loop, not
+    four copies of it: a copy is what XLA spends its compile time on, and the
+    stages depend on each other anyway. The arithmetic is the unrolled RK4's,
+    operation for operation. The controller's switching term (if any) is
+    evaluated at each step's first stage and held over the other three.
+    """
+    c_of, w_of = jnp.asarray(_C), jnp.asarray(_W)
+    # Shapes of the loop-carried sample and held switching value, from tracing alone.
+    _, sample0, _, held0 = jax.eval_shape(system.evaluate, t0, unravel(x))
+    sample0, held0 = (jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), z) for z in (sample0, held0))
+
+    def stage(i, carry):
+        x, k, ksum, held, sample, margin, acc = carry
+        st = i % 4
+        t = t0 + (k0 + i // 4) * dt
+        c = c_of[st]
+        xs = jnp.where(st == 0, x, x + (c * dt) * k)
+        dX, now, m, held = system.evaluate(t + c * dt, unravel(xs), held, st != 0)
+        k = ravel_pytree(dX)[0]
+        ksum = jnp.where(st == 0, k, ksum + w_of[st] * k)
+        x = jnp.where(st == 3, x + (dt / 6) * ksum, x)
+        sample = jax.tree.map(lambda a, b: jnp.where(i == 0, a, b), now, sample)
+        if acc is not None:
+            acc = jax.tree.map(
+                lambda a, b: jnp.where(st == 0, a, b), _accumulate(acc, now, t >= window_start - dt / 2), acc
+            )
+        return x, k, ksum, held, sample, jnp.minimum(margin, m), acc
+
+    zeros = jnp.zeros_like(x)
+    carry = (x, zeros, zeros, held0, sample0, jnp.asarray(jnp.inf), acc)
+    x, _, _, _, sample, margin, acc = lax.fori_loop(0, n_stages, stage, carry)
+    return x, sample, margin, acc
+
+
 def rk4_step(system: ClosedLoop, unravel, t, x, dt):
     """One classical RK4 step of the flat state ``x``.
 
     Returns ``(x_next, sample at t, smallest reference margin of the four stages)``.
     """
-
-    def f(tt, xx):
-        dX, sample, margin = system.rhs(tt, unravel(xx))
-        return ravel_pytree(dX)[0], sample, margin
-
-    k1, sample, m1 = f(t, x)
-    k2, _, m2 = f(t + dt / 2, x + (dt / 2) * k1)
-    k3, _, m3 = f(t + dt / 2, x + (dt / 2) * k2)
-    k4, _, m4 = f(t + dt, x + dt * k3)
-    x_next = x + (dt / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x_next, sample, jnp.minimum(jnp.minimum(m1, m2), jnp.minimum(m3, m4))
+    x_next, sample, margin, _ = rk4_stages(system, unravel, t, 0, x, dt, 4)
+    return x_next, sample, margin
 
 
 class Failure(NamedTuple):
@@ -163,24 +207,15 @@ def run(
     def recorded(sample: Sample) -> Sample:
         return sample._replace(**dict.fromkeys(derived))
 
-    # Traced once and called from both places below (the recording step and the others):
-    # tracing and lowering the closed loop is most of a warm start's time.
-    rk4 = jax.jit(lambda sys_, t, x, h: rk4_step(sys_, unravel, t, x, h))
-
-    def step(carry, k):
-        x, margin_min, acc = carry
-        t = t0 + k * dt
-        x_new, sample, margin = rk4(system, t, x, dt)
-        if acc is not None:
-            acc = _accumulate(acc, sample, t >= window_start - dt / 2)
-        return (x_new, jnp.minimum(margin_min, margin), acc), recorded(sample)
-
     def saved(carry, j):
-        # The step that starts at the sample records it; the others only integrate.
-        k_first = j * save_every
-        carry, sample = step(carry, k_first)
-        carry = lax.fori_loop(1, save_every, lambda i, c: step(c, k_first + i)[0], carry)
-        return carry, sample
+        # One sample per save_every steps: the first stage of the step that starts at it. The group
+        # j = n_saved takes no step: its one evaluation is the final sample (so the program holds one
+        # copy of the closed loop, not two); the groups after it, which fill its block, do nothing.
+        x, margin_min, acc = carry
+        n_stages = jnp.where(j < n_saved, 4 * save_every, jnp.where(j == n_saved, 1, 0))
+        x, sample, margin, acc = rk4_stages(system, unravel, t0, j * save_every, x, dt, n_stages, acc, window_start)
+        # The final sample's margin is not checked: no step starts there.
+        return (x, jnp.minimum(margin_min, jnp.where(j < n_saved, margin, jnp.inf)), acc), recorded(sample)
 
     def check_block(carry, b):
         x, code, fail_step, acc = carry
@@ -197,15 +232,10 @@ def run(
 
     acc0 = Accumulators(*(jnp.zeros(n) for _ in range(5))) if accumulate else None
     carry0 = (x0, jnp.asarray(OK), jnp.asarray(-1), acc0)
-    carry, rows = lax.scan(check_block, carry0, jnp.arange(n_saved // block))
+    carry, rows = lax.scan(check_block, carry0, jnp.arange(n_saved // block + 1))
     x, code, fail_step, acc = carry
     X = unravel(x)
-    _, final_sample, _ = system.rhs(t0 + n_saved * save_every * dt, X)
-    if acc is not None:
-        acc = _accumulate(acc, final_sample, True)
-    samples = jax.tree.map(
-        lambda r, f: jnp.concatenate([r.reshape(-1, *f.shape), f[None]]), rows, recorded(final_sample)
-    )
+    samples = jax.tree.map(lambda r: r.reshape(-1, *r.shape[2:])[: n_saved + 1], rows)
     fk = jax.vmap(system.robot.forward_kinematics)
     joint_of = {"x": samples.q, "x_r": samples.q_r, "x_d": samples.q_d}
     samples = samples._replace(**{name: fk(joint_of[name]) for name in derived})

@@ -56,7 +56,7 @@ def simulate(
     save_every: int = 1,
     metrics_window: float = 2.0,
     on_failure: OnFailure = "raise",
-    unroll: int = 2,
+    unroll: int = 1,
 ) -> SimulationResult:
     """Simulate the closed loop with fixed-step RK4 over all states together.
 

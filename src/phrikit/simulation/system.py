@@ -65,6 +65,7 @@ class Control(NamedTuple):
     d_outer: object
     margin: jax.Array
     info: ControlInfo
+    switching: object  # the controller's switching value used here (None: it has none)
 
 
 def interaction_torque(robot: Robot, q, F_h):
@@ -80,19 +81,29 @@ def initial_states(robot: Robot, controller: Controller, reference: ReferenceGen
 
 
 def dual_loop(
-    robot: Robot, controller: Controller, reference: ReferenceGenerator, t, ctrl_state, outer_state, q, qdot, F_h, tau_f
+    robot: Robot, controller: Controller, reference: ReferenceGenerator, t, ctrl_state, outer_state, q, qdot, F_h,
+    tau_f, held=None, use_held=True,
 ) -> Control:
     """Outer loop, then inner loop, at time ``t``; the actuators apply ``tau = U + tau_f``.
 
     Shared by the simulator (:meth:`ClosedLoop.rhs`) and the sampled-data
     :class:`~phrikit.simulation.realtime.RealtimeLoop`, so both run the same law.
+    ``held`` is a value of the controller's :meth:`~phrikit.controllers.Controller.switching`
+    to use instead of evaluating it now, where ``use_held`` (a bool, may be traced) is true.
     """
     # Computed once each: the controller's many outputs would otherwise each recompute them.
     ref, d_outer, margin = reference(t, outer_state, robot, F_h)
     ref = materialize(ref)
-    U, d_ctrl, info = controller(t, ctrl_state, Measurement(q, qdot, tau_f), ref)
+    meas = Measurement(q, qdot, tau_f)
+    switching = controller.switching(t, ctrl_state, meas, ref)
+    if switching is None:
+        U, d_ctrl, info = controller(t, ctrl_state, meas, ref)
+    else:
+        if held is not None:
+            switching = jax.tree.map(lambda h, now: jnp.where(use_held, h, now), held, switching)
+        U, d_ctrl, info = controller(t, ctrl_state, meas, ref, switching=switching)
     U = materialize(U)
-    return Control(U + tau_f, U, tau_f, ref, d_ctrl, d_outer, margin, info)
+    return Control(U + tau_f, U, tau_f, ref, d_ctrl, d_outer, margin, info, switching)
 
 
 class ClosedLoop(eqx.Module):
@@ -117,17 +128,28 @@ class ClosedLoop(eqx.Module):
             return jnp.zeros(self.robot.n_joints)
         return interaction_torque(self.robot, q, F_h)
 
-    def rhs(self, t, X: SimState):
+    def rhs(self, t, X: SimState, switching=None):
         """``(dX/dt, sample, margin)`` at time ``t``; ``margin <= 0`` flags a bad reference.
 
-        The sample's ``x`` is None: it is ``forward_kinematics(q)``, which
-        :func:`phrikit.simulation.integrate.run` computes for every sample at once.
+        ``switching``: a held value of the controller's switching term (None:
+        evaluated at ``(t, X)``). The sample's ``x`` is None: it is
+        ``forward_kinematics(q)``, which :func:`phrikit.simulation.integrate.run`
+        computes for every sample at once.
+        """
+        return self.evaluate(t, X, switching)[:3]
+
+    def evaluate(self, t, X: SimState, held=None, use_held=True):
+        """:meth:`rhs` and the switching value it used: ``(dX/dt, sample, margin, switching)``.
+
+        The integrator evaluates the switching term at a step's first stage
+        and hands it back as ``held`` to the others; ``use_held`` (may be
+        traced) selects between it and the value at ``(t, X)``.
         """
         robot = self.robot
         F_h = self.interaction.force(t, robot.task_dim)
         c = dual_loop(
             robot, self.controller, self.reference, t, X.controller, X.outer, X.q, X.qdot, F_h,
-            self.interaction_torque(X.q, F_h),
+            self.interaction_torque(X.q, F_h), held, use_held,
         )
         f_d = self.interaction.joint_disturbance(t, robot.n_joints)
         qddot = robot.forward_dynamics(X.q, X.qdot, c.tau - c.tau_f - f_d)
@@ -137,4 +159,4 @@ class ClosedLoop(eqx.Module):
             None, ref.x_r, ref.x_d, c.U, c.tau, F_h,
             c.info.W_hat_norm, c.info.beta,
         )
-        return SimState(X.qdot, qddot, c.d_controller, c.d_outer), sample, c.margin
+        return SimState(X.qdot, qddot, c.d_controller, c.d_outer), sample, c.margin, c.switching
