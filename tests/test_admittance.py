@@ -74,7 +74,9 @@ def q_home(robot):
 def run_cartesian(robot, q_home, force_signal, Md=MD_DIAG, Cd=CD_DIAG, Gd=GD_DIAG, path=None):
     adm = pk.CartesianAdmittance(pk.Constant(X_HOME) if path is None else path, Md, Cd, Gd)
     inter = pk.Interaction(human_force=force_signal) if force_signal is not None else None
-    return pk.simulate(robot, pk.SMC(), adm, q0=q_home, t_final=T_ADM, interaction=inter)
+    # A boundary layer keeps the exact-model SMC continuous, so the arm follows x_r to rounding; the pure
+    # sign, held over each step, would leave its O(dt) chatter (about 2e-4 m here) in the comparison.
+    return pk.simulate(robot, pk.SMC(boundary_layer=0.05), adm, q0=q_home, t_final=T_ADM, interaction=inter)
 
 
 @pytest.fixture(scope="module")

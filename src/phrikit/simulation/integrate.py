@@ -7,11 +7,12 @@ so the loop is laid out for that (measured in benchmarks/README.md):
   per leaf), and the failure check is a single reduction;
 - each recorded sample is the first RK4 stage's evaluation of the step that
   starts at that time, so recording costs stores, not a second evaluation;
-- the program holds one copy of the closed loop: the four RK4 stages are one
-  loop over it (:func:`rk4_stages`), and the final sample is one more turn of
-  that loop. XLA's compile time grows with the copies (the loop of four
-  inlined stages, recorded and not, unrolled twice, held 17), while a
-  stage-loop turn costs a few selects;
+- the program holds two copies of the closed loop (:func:`rk4_steps`): a
+  step's first stage, and its three later stages as one loop over the
+  other; the final sample is one more step that does not advance. XLA's
+  compile time grows with the copies (the earlier layout, four inlined
+  stages, recorded and not, unrolled twice, held 17: a cold first result
+  took 4x longer);
 - phrikit asks XLA to compile the whole loop as one native function
   (``phrikit/_xla.py``), which removes the per-kernel dispatch of each step.
 
@@ -74,46 +75,48 @@ _C = (0.0, 0.5, 0.5, 1.0)
 _W = (1.0, 2.0, 2.0, 1.0)
 
 
-def rk4_stages(system: ClosedLoop, unravel, t0, k0, x, dt, n_stages, acc=None, window_start=None):
-    """RK4 steps of ``dt`` from the flat state ``x`` at ``t0 + k0 dt``, as ``n_stages`` stage evaluations.
+def rk4_steps(system: ClosedLoop, unravel, t0, k0, x, dt, n_steps, advance=True, acc=None, window_start=None):
+    """``n_steps`` classical RK4 steps of ``dt`` from the flat state ``x`` at ``t0 + k0 dt``.
 
-    ``n_stages = 4 n`` takes ``n`` steps; ``n_stages = 1`` only evaluates the
-    closed loop at ``x``. Returns ``(x_next, sample at t0 + k0 dt, smallest
-    reference margin of all stages, acc)``; ``acc`` (:class:`Accumulators`,
-    or None) takes each step's first-stage sample.
+    Returns ``(x_next, sample at t0 + k0 dt, smallest reference margin of all
+    stages, acc)``; ``acc`` (:class:`Accumulators`, or None) takes each step's
+    first-stage sample. With ``advance`` false (it may be traced) the stages
+    are evaluated but ``x`` is kept: one such step is how the final sample is
+    recorded, with no copy of the closed loop of its own.
 
-    The four stages are one loop over one evaluation of the closed loop, not
-    four copies of it: a copy is what XLA spends its compile time on, and the
-    stages depend on each other anyway. The arithmetic is the unrolled RK4's,
-    operation for operation. The controller's switching term (if any) is
-    evaluated at each step's first stage and held over the other three.
+    Layout, for compile time: XLA's compile time grows with the copies of the
+    closed loop in a program, so a step holds two: the first stage (which
+    records the sample and evaluates the controller's switching term, held
+    over the step) and the three later stages as one loop over the other.
+    The arithmetic is the unrolled RK4's, operation for operation. (One copy
+    for all four stages compiles about a third faster again, but its
+    per-stage selects cost 30-60 % of a warm RISE run: benchmarks/README.md.)
     """
     c_of, w_of = jnp.asarray(_C), jnp.asarray(_W)
-    # Shapes of the loop-carried sample and held switching value, from tracing alone.
-    _, sample0, _, held0 = jax.eval_shape(system.evaluate, t0, unravel(x))
-    sample0, held0 = (jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), z) for z in (sample0, held0))
+    # The loop carries a sample: its zero of the right shapes, from tracing alone.
+    sample0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(system.rhs, t0, unravel(x))[1])
 
-    def stage(i, carry):
-        x, k, ksum, held, sample, margin, acc = carry
-        st = i % 4
-        t = t0 + (k0 + i // 4) * dt
-        c = c_of[st]
-        xs = jnp.where(st == 0, x, x + (c * dt) * k)
-        dX, now, m, held = system.evaluate(t + c * dt, unravel(xs), held, st != 0)
-        k = ravel_pytree(dX)[0]
-        ksum = jnp.where(st == 0, k, ksum + w_of[st] * k)
-        x = jnp.where(st == 3, x + (dt / 6) * ksum, x)
-        sample = jax.tree.map(lambda a, b: jnp.where(i == 0, a, b), now, sample)
+    def step(j, carry):
+        x, sample, margin, acc = carry
+        t = t0 + (k0 + j) * dt
+        dX, now, m1, held = system.evaluate(t, unravel(x))
+        k1 = ravel_pytree(dX)[0]
         if acc is not None:
-            acc = jax.tree.map(
-                lambda a, b: jnp.where(st == 0, a, b), _accumulate(acc, now, t >= window_start - dt / 2), acc
-            )
-        return x, k, ksum, held, sample, jnp.minimum(margin, m), acc
+            acc = _accumulate(acc, now, t >= window_start - dt / 2)
+        sample = jax.tree.map(lambda a, b: jnp.where(j == 0, a, b), now, sample)
 
-    zeros = jnp.zeros_like(x)
-    carry = (x, zeros, zeros, held0, sample0, jnp.asarray(jnp.inf), acc)
-    x, _, _, _, sample, margin, acc = lax.fori_loop(0, n_stages, stage, carry)
-    return x, sample, margin, acc
+        def later_stage(i, c):
+            k, ksum, m = c
+            h = c_of[i] * dt
+            dX, _, m_i, _ = system.evaluate(t + h, unravel(x + h * k), held)
+            k = ravel_pytree(dX)[0]
+            return k, ksum + w_of[i] * k, jnp.minimum(m, m_i)
+
+        _, ksum, m = lax.fori_loop(1, 4, later_stage, (k1, k1, m1))
+        x = jnp.where(advance, x + (dt / 6) * ksum, x)
+        return x, sample, jnp.minimum(margin, m), acc
+
+    return lax.fori_loop(0, n_steps, step, (x, sample0, jnp.asarray(jnp.inf), acc))
 
 
 def rk4_step(system: ClosedLoop, unravel, t, x, dt):
@@ -121,7 +124,7 @@ def rk4_step(system: ClosedLoop, unravel, t, x, dt):
 
     Returns ``(x_next, sample at t, smallest reference margin of the four stages)``.
     """
-    x_next, sample, margin, _ = rk4_stages(system, unravel, t, 0, x, dt, 4)
+    x_next, sample, margin, _ = rk4_steps(system, unravel, t, 0, x, dt, 1)
     return x_next, sample, margin
 
 
@@ -231,8 +234,10 @@ def run(
         # j = n_saved takes no step: its one evaluation is the final sample (so the program holds one
         # copy of the closed loop, not two); the groups after it, which fill its block, do nothing.
         x, margin_min, acc = carry
-        n_stages = jnp.where(j < n_saved, 4 * save_every, jnp.where(j == n_saved, 1, 0))
-        x, sample, margin, acc = rk4_stages(system, unravel, t0, j * save_every, x, dt, n_stages, acc, window_start)
+        n_steps = jnp.where(j < n_saved, save_every, jnp.where(j == n_saved, 1, 0))
+        x, sample, margin, acc = rk4_steps(
+            system, unravel, t0, j * save_every, x, dt, n_steps, j < n_saved, acc, window_start
+        )
         # The final sample's margin is not checked: no step starts there.
         return (x, jnp.minimum(margin_min, jnp.where(j < n_saved, margin, jnp.inf)), acc), recorded(sample)
 
