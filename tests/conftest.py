@@ -21,7 +21,7 @@ from phrikit.simulation import CHANNELS
 T_SHORT = 2.0
 DT = 1e-3
 
-#: SPEC section 2 parameters of the paper's arm.
+#: docs/model.md section 2 parameters of the paper's arm.
 B1, B2, B3, GRAV = 3.473, 0.196, 0.242, 9.8
 L1, L2 = 0.26, 0.286
 
@@ -66,5 +66,5 @@ def robot():
 
 @pytest.fixture(scope="session")
 def tracking_reference():
-    """SPEC section 7, test 1: ``q_r = q_d = [sin t, cos t]``."""
+    """docs/model.md section 7, test 1: ``q_r = q_d = [sin t, cos t]``."""
     return pk.JointReference(pk.paper_tracking_trajectory())

@@ -4,7 +4,7 @@ Step responses of the admittance law ``Md z'' + Cd z' + Gd z = F`` (z the
 deviation of the reference from the desired path) are compared with closed
 forms computed here (underdamped and overdamped axes, and a full-matrix case
 via the matrix exponential). The recorded joint reference is checked against
-SPEC (4): ``Psi(q_r) = x_r``, ``J qdot_r = xdot_r``, ``J qddot_r + Jdot qdot_r = xddot_r``.
+docs/model.md eq. (4): ``Psi(q_r) = x_r``, ``J qdot_r = xdot_r``, ``J qddot_r + Jdot qdot_r = xddot_r``.
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def diag_step_response(t, F=FORCE):
 
 
 def reference_rates(robot, res):
-    """``xdot_r, xddot_r`` rebuilt from the recorded joint reference by SPEC (4)."""
+    """``xdot_r, xddot_r`` rebuilt from the recorded joint reference by docs/model.md eq. (4)."""
     J = np.asarray(jax.vmap(robot.jacobian)(res.q_r))
     Jd = np.asarray(jax.vmap(robot.jacobian_dot)(res.q_r, res.qdot_r))
     xd = np.einsum("tij,tj->ti", J, res.qdot_r)
@@ -212,7 +212,7 @@ def test_joint_admittance_without_force_is_the_trajectory(robot):
 
 
 def test_joint_admittance_human_force_enters_through_jacobian_transpose(robot):
-    """Sample by sample: Md dq'' + Cd dq' + Gd dq = J(q_r)^T F_h - tau_d (sign fixed by SPEC 3)."""
+    """Sample by sample: Md dq'' + Cd dq' + Gd dq = J(q_r)^T F_h - tau_d (sign fixed by docs/model.md section 3)."""
     tau_d = np.array([0.1, -0.2])
     res = run_joint_admittance(robot, desired_torque=tau_d, force=pk.ConstantPulse([3.0, -2.0], 0.5, 2.0))
     t = res.t

@@ -115,9 +115,13 @@ def test_batch_rejects_bad_input(robot, tracking_reference):
         pk.simulate_batch(robot, pk.ARINNSE(), tracking_reference, q0=[0.0, 1.0], t_final=T_SHORT)
     with pytest.raises(ParameterError, match=r"^controller = <sequence of 2> is invalid: .* sequence of B = 4"):
         pk.simulate_batch(robot, [pk.ARINNSE()] * 2, tracking_reference, q0=Q0S, t_final=T_SHORT)
-    with pytest.raises(ParameterError, match=r"^q0 = <array with NaN or inf> is invalid"):
+    with pytest.raises(ParameterError, match=r"^q0 = <array of shape \(4, 2\) with NaN or inf> is invalid"):
         pk.simulate_batch(robot, pk.ARINNSE(), tracking_reference, q0=np.where(Q0S == 0.5, np.nan, Q0S),
                           t_final=T_SHORT)
+    with pytest.raises(ParameterError, match=r"^q0 = .* is invalid: .*not a string or a boolean"):
+        pk.simulate_batch(robot, pk.ARINNSE(), tracking_reference, q0=[[True, False]] * 4, t_final=T_SHORT)
+    with pytest.raises(ParameterError, match=r"^qdot0 = .* is invalid: .*not a string or a boolean"):
+        pk.simulate_batch(robot, pk.ARINNSE(), tracking_reference, q0=Q0S, qdot0=[["0", "0"]] * 4, t_final=T_SHORT)
     # The default grid network stores its centres as (9, 1), a general one as (9, 12): not stackable.
     general = pk.RBFNetwork(np.random.default_rng(0).normal(size=(9, 12)), 3.0, np.ones(12))
     mixed = [pk.ARINNSE(), pk.ARINNSE(network=general)] * 2

@@ -220,7 +220,7 @@ def test_missing_file(tmp_path):
 def test_bad_dt(tmp_path):
     assert_clean_failure(invoke("reproduce", "--out", tmp_path, "--dt", "0.003"), "--dt = 0.003", "whole steps")
     assert_clean_failure(invoke("reproduce", "--out", tmp_path, "--dt", "0"), "--dt = 0.0", "> 0")
-    assert_clean_failure(invoke("run", "paper_hri", "--out", tmp_path, "--dt", "1e-7"), "--dt", "steps per run")
+    assert_clean_failure(invoke("run", "paper_hri", "--out", tmp_path, "--dt", "1e-7"), "--dt", "fit in memory")
 
 
 def test_bad_scale_and_check_dt(tmp_path):

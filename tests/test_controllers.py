@@ -1,8 +1,8 @@
 """Inner-loop controllers: the control laws, closed-loop tracking, and what a controller may read.
 
 - Each law (ARINNSE, RISE, SMC, PD + gravity) is evaluated at random states
-  and compared with SPEC sections 4-5 written out again in NumPy.
-- Each controller tracks the SPEC section 7 test-1 trajectory; sign-flipped
+  and compared with docs/model.md sections 4-5 written out again in NumPy.
+- Each controller tracks the docs/model.md section 7 test-1 trajectory; sign-flipped
   ARINNSE feedback diverges; the network weights move, matter and stay bounded.
 - No acceleration reaches a controller: ``Measurement`` has no such field, and
   the controller output is bit-identical for two plants whose accelerations differ.
@@ -22,8 +22,8 @@ from phrikit.controllers import Measurement
 from phrikit.interaction import Reference
 from phrikit.simulation import ClosedLoop
 
-T_TRACK = 20.0  # SPEC 8: Section 4.1 run length
-Q0 = [0.0, 1.0]  # SPEC 7: q(0) = [0, 1], qdot(0) = 0
+T_TRACK = 20.0  # docs/model.md section 8: Section 4.1 run length
+Q0 = [0.0, 1.0]  # docs/model.md section 7: q(0) = [0, 1], qdot(0) = 0
 
 CONTROLLERS = {
     "SMC": pk.SMC,
@@ -42,7 +42,7 @@ def random_inputs(seed):
     return rng, meas, ref
 
 
-# --- the control laws, against SPEC written out in NumPy ------------------------------
+# --- the control laws, against docs/model.md written out in NumPy ------------------------------
 
 
 def np_M(q, b1=B1, b2=B2, b3=B3):
@@ -61,7 +61,7 @@ def np_G(q, b1=B1, b3=B3, g=GRAV):
 
 @pytest.mark.parametrize("seed", range(5))
 def test_arinnse_law_matches_spec(seed):
-    """SPEC 4: U, the weight law (26), the adaptive gain (29)-(30), with the default RBF grid."""
+    """docs/model.md section 4: U, the weight law (26), the adaptive gain (29)-(30), with the default RBF grid."""
     ks, kw, kn, xi, eta, eps = 20.0, 0.7, 1.3, 15.0, np.array([1.5, 2.0]), 1e-3
     ctrl = pk.ARINNSE(ks=ks, kw=kw, kn=kn, xi=xi, eta=eta, epsilon=eps)
     rng, meas, ref = random_inputs(seed)
@@ -151,7 +151,7 @@ def test_rise_law_matches_spec(seed):
 @pytest.mark.parametrize("boundary_layer", [0.0, 0.3])
 @pytest.mark.parametrize("seed", range(3))
 def test_smc_law_matches_spec(seed, boundary_layer):
-    """SPEC 5: U = M(q)(qddot_r - lambda edot) + C qdot + G - beta sign(s), s = edot + lambda e."""
+    """docs/model.md section 5: U = M(q)(qddot_r - lambda edot) + C qdot + G - beta sign(s), s = edot + lambda e."""
     lam, beta = np.array([5.0, 3.0]), 1.5
     model = dict(b1=3.0, b2=0.25, b3=0.2)  # the controller's own model, not the paper's arm
     ctrl = pk.SMC(lam=lam, beta=beta, boundary_layer=boundary_layer, model=pk.TwoLinkArm(**model))
@@ -180,7 +180,7 @@ def test_pd_gravity_law():
     np.testing.assert_allclose(np.asarray(U), expected, rtol=1e-13)
 
 
-# --- closed-loop tracking, SPEC section 7 test 1 ------------------------------------------
+# --- closed-loop tracking, docs/model.md section 7 test 1 ------------------------------------------
 
 
 @pytest.fixture(scope="module")
@@ -226,7 +226,7 @@ def test_arinnse_final_accuracy_beats_rise(tracking):
 
 @pytest.mark.parametrize("name", ["RISE", "ARINNSE"])
 def test_integral_controllers_start_from_zero(tracking, name):
-    """SPEC 8: U(0) = 0, gamma(0) from the initial state, so U[0] is exactly zero."""
+    """docs/model.md section 8: U(0) = 0, gamma(0) from the initial state, so U[0] is exactly zero."""
     res = tracking[name]
     np.testing.assert_array_equal(res.U[0], 0.0)
     assert np.max(np.abs(res.U[1:])) > 1.0

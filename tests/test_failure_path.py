@@ -18,7 +18,7 @@ from jax.flatten_util import ravel_pytree
 import phrikit as pk
 from conftest import L1, L2, T_SHORT
 from phrikit.controllers import ControlInfo, Controller
-from phrikit.simulation import ClosedLoop, integrate
+from phrikit.simulation import CHANNELS, ClosedLoop, integrate
 
 COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
 _compiles: list[float] = []
@@ -152,3 +152,14 @@ def test_an_unreachable_start_is_checked_by_one_small_program(robot):
     n, err = _count(lambda: pk.simulate(robot, pk.SMC(), adm, q0=[0.2, 0.4], t_final=1.0))
     assert isinstance(err, pk.ReferenceSingularityError) and err.result is None and err.time == 0.0
     assert n <= 1, f"the check compiled {n} programs"
+
+
+def test_a_diverged_run_keeps_only_finite_samples(robot, tracking_reference):
+    """A huge derivative gain makes RK4 at dt = 1e-3 blow up within a few steps; at the last step whose state
+    is still finite, the torque of that (huge) state has already overflowed, so the cut result ends before it."""
+    res = pk.simulate(robot, pk.PDGravity(kp=100.0, kd=1e5), tracking_reference, q0=[0.0, 1.0], t_final=T_SHORT,
+                      on_failure="ignore")
+    assert res.status == "diverged"
+    for name in ("t", *CHANNELS):
+        assert np.all(np.isfinite(getattr(res, name))), name
+    assert f"keeps the {res.t.size} samples" in res.message

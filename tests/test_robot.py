@@ -1,6 +1,6 @@
 """TwoLinkArm: dynamics identities, energy conservation, kinematics and inverse kinematics.
 
-Dynamics are checked against the SPEC section 2 formulas written out again
+Dynamics are checked against the docs/model.md section 2 formulas written out again
 here in NumPy, and against properties that any correct rigid-body model has
 (M symmetric positive definite, Mdot - 2C skew, C from the Christoffel
 symbols of M, G = dP/dq, energy conserved without torque). Kinematics are
@@ -68,7 +68,7 @@ def partials(fn, x, h):
     return np.stack([central_difference(fn, x, np.broadcast_to(e, x.shape), h) for e in np.eye(x.shape[-1])], -1)
 
 
-# --- NumPy restatement of SPEC section 2 (batched over leading axes) ---------------------
+# --- NumPy restatement of docs/model.md section 2 (batched over leading axes) ---------------------
 
 
 def np_mass(p, q):
@@ -106,7 +106,7 @@ def test_mass_matrix_matches_spec_and_is_spd(arm):
     assert np.array_equal(Ms, Ms.transpose(0, 2, 1)), "M(q) must be exactly symmetric"
     eig = np.linalg.eigvalsh(Ms)
     assert eig.min() > 0, f"M(q) not positive definite: smallest eigenvalue {eig.min()}"
-    # SPEC: det M = b1 b2 - b3^2 cos^2 q2.
+    # docs/model.md: det M = b1 b2 - b3^2 cos^2 q2.
     np.testing.assert_allclose(np.linalg.det(Ms), p["b1"] * p["b2"] - p["b3"] ** 2 * np.cos(q[:, 1]) ** 2, rtol=1e-12)
 
 

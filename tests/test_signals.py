@@ -108,7 +108,7 @@ def test_minimum_jerk_boundary_conditions():
 
 
 def test_paper_hri_path_starts_at_rest_on_the_arm():
-    """SPEC 8: with l1 = 0.26, l2 = 0.286, Psi([0.5, 0.9]) = x_d(0) to 2e-5 m."""
+    """docs/model.md section 8: with l1 = 0.26, l2 = 0.286, Psi([0.5, 0.9]) = x_d(0) to 2e-5 m."""
     s = pk.paper_hri_path()
     p0, v0, a0 = s.derivatives(0.0)
     np.testing.assert_array_equal(np.asarray(p0), [0.2768, 0.4065])
@@ -116,7 +116,7 @@ def test_paper_hri_path_starts_at_rest_on_the_arm():
     np.testing.assert_array_equal(np.asarray(a0), [0.0, 0.0])
     arm = pk.TwoLinkArm(l1=L1, l2=L2)
     assert np.max(np.abs(np.asarray(arm.forward_kinematics(jnp.array([0.5, 0.9]))) - p0)) < 2e-5
-    # SPEC 7: x_d1(t) = 0.2768 - 1.4795e-5 t^3 + 7.3975e-7 t^4 - 9.8634e-9 t^5.
+    # docs/model.md section 7: x_d1(t) = 0.2768 - 1.4795e-5 t^3 + 7.3975e-7 t^4 - 9.8634e-9 t^5.
     t = 30.0
     expected = 0.2768 - 1.4795e-5 * t**3 + 7.3975e-7 * t**4 - 9.8634e-9 * t**5
     np.testing.assert_allclose(float(s.value(t)[0]), expected, rtol=1e-13)

@@ -69,7 +69,7 @@ def test_unforced_energy_drift_is_fourth_order(robot):
 
 
 def test_joint_disturbance_enters_the_plant_with_spec_sign(robot):
-    """SPEC (3): M qdd + C qd + G + f_d = tau - tau_f. f_d = -G(q0) holds the unactuated arm at rest."""
+    """docs/model.md eq. (3): M qdd + C qd + G + f_d = tau - tau_f. f_d = -G(q0) holds the unactuated arm at rest."""
     hold = -np.asarray(robot.gravity(jnp.asarray(Q0)))
     ref = pk.JointReference(pk.Constant(Q0))
     rest = pk.simulate(robot, ZeroTorque(), ref, q0=Q0, t_final=1.0,
@@ -81,7 +81,7 @@ def test_joint_disturbance_enters_the_plant_with_spec_sign(robot):
 
 
 def test_rhs_plant_sees_control_output_minus_disturbance(robot, tracking_reference):
-    """tau = U + tau_f, tau_f = -J^T F_h: the actuators cancel the interaction torque (SPEC 1-3)."""
+    """tau = U + tau_f, tau_f = -J^T F_h: the actuators cancel the interaction torque (docs/model.md sections 1-3)."""
     inter = pk.Interaction(disturbance=pk.Constant([0.4, -0.3]), human_force=pk.Constant([2.0, -1.0]))
     system = ClosedLoop(robot, pk.SMC(), tracking_reference, inter)
     q, qd = jnp.array([0.3, 0.9]), jnp.array([0.2, -0.4])

@@ -46,7 +46,9 @@ def _concrete(field: str, value: Any) -> np.ndarray:
     except (TypeError, ValueError):
         raise ParameterError(field, value, allowed) from None
     if not np.all(np.isfinite(arr)):
-        raise ParameterError(field, value, "finite numbers (no NaN or inf)")
+        # A batch of initial states is too long to print: say where the bad entries are instead.
+        shown = value if arr.size <= 4 else f"<array of shape {arr.shape} with NaN or inf>"
+        raise ParameterError(field, shown, "finite numbers (no NaN or inf)")
     return arr
 
 

@@ -1,4 +1,4 @@
-"""Performance indices of the paper's Section 4.1 (SPEC section 6), per joint.
+"""Performance indices of the paper's Section 4.1 (docs/model.md section 6), per joint.
 
     E2a[e] = sqrt( (1/Tf) integral_0^Tf e(t)^2 dt )    RMS tracking error, rad
     Ema    = max over [Tf - 2, Tf] of |e(t)|           final accuracy, rad

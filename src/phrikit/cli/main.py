@@ -48,9 +48,6 @@ from rich.text import Text
 
 __all__ = ["app", "default_cache_dir", "main"]
 
-#: At most this many steps per run: every step is recorded, so memory grows with it.
-MAX_STEPS = 5_000_000
-
 app = typer.Typer(
     name="phrikit",
     help="Physical human-robot interaction control (Chen et al. 2025): reproduce the paper, run experiments.",
@@ -199,9 +196,14 @@ def _override(config, *, dt: float | None, t_final: float | None, names: dict[st
             step = config.simulation.dt
             raise ParameterError(names["t_final"], t_final, f"a whole number of steps dt = {step:g} s") from None
         raise ParameterError(names.get(exc.field, exc.field), exc.value, exc.allowed) from None
-    n = round(new.simulation.t_final / new.simulation.dt)
-    if n > MAX_STEPS:
-        raise _too_long(new, names, f"at most {MAX_STEPS:,} steps per run (every step is recorded)")
+    from phrikit.experiments.schema import N_JOINTS
+    from phrikit.simulation.simulate import check_record
+
+    # The simulator's own limits, checked for the whole study before its first run (every step is recorded).
+    try:
+        check_record(new.simulation.t_final, new.simulation.dt, n_joints=N_JOINTS, task_dim=N_JOINTS)
+    except ParameterError as exc:
+        raise _too_long(new, names, exc.allowed) from None
     return new
 
 

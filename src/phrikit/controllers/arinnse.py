@@ -5,7 +5,7 @@ The control law (24),
     Udot = -(ks + 1) gammadot - W_hat^T Psi(alpha) - (ks + 1) xi gamma - beta sign(gamma),
 
 needs ``gammadot`` and hence ``qddot``. It is implemented integrated once
-(SPEC section 4), so no acceleration is read anywhere:
+(docs/model.md section 4), so no acceleration is read anywhere:
 
     U(t) = U(0) - (ks + 1)(gamma(t) - gamma(0))
            - integral_0^t [W_hat^T Psi(alpha) + (ks + 1) xi gamma + beta sign(gamma)] ds

@@ -18,7 +18,7 @@ class Measurement(NamedTuple):
     ----------
     q : joint positions, rad
     qdot : joint velocities, rad/s
-    tau_f : joint-space interaction torque ``J^T F_r``, N m (SPEC (3))
+    tau_f : joint-space interaction torque ``J^T F_r``, N m (docs/model.md eq. (3))
     """
 
     q: jax.Array

@@ -2,7 +2,7 @@
 
     psi_i(alpha) = exp(-||z - mu_i||^2 / (2 sigma^2)),   z = alpha / input_scale   (10)
 
-The paper leaves centres, width and scaling open (SPEC 8). The default grid
+The paper leaves centres, width and scaling open (docs/model.md section 8). The default grid
 puts ``n_nodes`` centres on the diagonal of the scaled input cube,
 ``mu_i = c_i [1, ..., 1]`` with ``c_i`` evenly spaced in ``[low, high]`` (the
 layout of Liu's RBF-control textbook examples that the paper's benchmark

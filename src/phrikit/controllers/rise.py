@@ -1,6 +1,6 @@
 """Classical RISE, Xian et al. (2004), as the paper's Section 4.1 baseline.
 
-SPEC section 5, with ``e = q - q_r`` and ``gamma = edot + eta e`` (11)-(12):
+docs/model.md section 5, with ``e = q - q_r`` and ``gamma = edot + eta e`` (11)-(12):
 
     U(t) = U(0) - (ks + 1)(gamma(t) - gamma(0))
            - integral_0^t [(ks + 1) xi gamma + beta sign(gamma)] ds

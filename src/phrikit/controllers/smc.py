@@ -3,7 +3,7 @@
 The paper gives only ``lambda_smc = diag(5, 5)`` and ``beta_smc = 1.5``. A
 model-free law with a 1.5 N m switching gain cannot hold the arm against
 gravity (``b1 g = 34 N m``), and Table 1 shows SMC spending the same effort
-as the others, so the law must be model-based (SPEC sections 5 and 8):
+as the others, so the law must be model-based (docs/model.md sections 5 and 8):
 
     s = edot + lambda e
     U = M(q)(qddot_r - lambda edot) + C(q, qdot) qdot + G(q) - beta sign(s)

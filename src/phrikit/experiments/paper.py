@@ -3,7 +3,7 @@
 Source: Chen et al., "Human-Robot Interaction for a Manipulator Based on a Neural Adaptive RISE
 Controller Using Admittance Model", *Electronics* 2025, 14(24), 4862,
 https://doi.org/10.3390/electronics14244862 (Tables 1, 2 and 3, restated in
-SPEC section 7). The text dump of the paper lost the minus signs of the
+docs/model.md section 7). The text dump of the paper lost the minus signs of the
 exponents; ``2.9 x 10^3 rad`` over the last 2 s of a run whose error
 "remains below 0.01 rad" can only be ``2.9e-3``, and likewise for the others.
 

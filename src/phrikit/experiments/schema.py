@@ -123,7 +123,7 @@ def _field_problem(field: str, value: Any, allowed: str) -> PydanticCustomError:
 
 
 class RobotConfig(_Strict):
-    """The paper's planar two-link arm (SPEC section 2)."""
+    """The paper's planar two-link arm (docs/model.md section 2)."""
 
     type: Literal["two_link"]
     b1: _real(gt=0, description="lumped inertia, kg m^2")
@@ -317,7 +317,7 @@ class JointAdmittanceConfig(_Strict):
 
 
 class CartesianAdmittanceConfig(_Strict):
-    """Cartesian admittance plus inverse kinematics (Section 4.2, SPEC (1) and (4))."""
+    """Cartesian admittance plus inverse kinematics (Section 4.2, docs/model.md eqs. (1) and (4))."""
 
     type: Literal["cartesian_admittance"]
     path: SignalConfig
@@ -364,7 +364,7 @@ class _ControllerBase(_Strict):
 
 
 class SMCConfig(_ControllerBase):
-    """Model-based sliding-mode control (the law reconstructed in SPEC section 5)."""
+    """Model-based sliding-mode control (the law reconstructed in docs/model.md section 5)."""
 
     type: Literal["SMC"]
     lam: _vec(gt=0, description="sliding-surface slope diag(lambda), 1/s")

@@ -5,7 +5,7 @@
   :class:`Interaction`.
 - :mod:`~phrikit.interaction.admittance`: the reference generators (outer
   loop): no admittance (``q_r = q_d``), joint-space admittance and Cartesian
-  admittance with inverse kinematics (SPEC sections 2-3).
+  admittance with inverse kinematics (docs/model.md sections 2-3).
 """
 
 from phrikit.interaction.admittance import (

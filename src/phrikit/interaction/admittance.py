@@ -1,13 +1,13 @@
 """The outer loop: reference generators, with or without admittance.
 
-Cartesian admittance, SPEC section 3 (the paper's (1) with its sign fixed):
+Cartesian admittance, docs/model.md section 3 (the paper's (1) with its sign fixed):
 
     Md (xddot_r - xddot_d) + Cd (xdot_r - xdot_d) + Gd (x_r - x_d) = F_h - F_d
 
 integrated as the deviation ``dx = x_r - x_d`` and its rate, so the reference
 returns exactly to ``x_d`` when the push ends. Joint references follow from
 closed-form inverse kinematics on the elbow branch of the initial
-configuration and from SPEC (4):
+configuration and from docs/model.md eq. (4):
 
     qdot_r  = J^+(q_r) xdot_r
     qddot_r = J^+(q_r) (xddot_r - Jdot(q_r, qdot_r) qdot_r)
@@ -81,7 +81,7 @@ class ReferenceGenerator(eqx.Module):
 
 
 class JointReference(ReferenceGenerator):
-    """No admittance: ``q_r = q_d`` (SPEC section 7, test 1).
+    """No admittance: ``q_r = q_d`` (docs/model.md section 7, test 1).
 
     Parameters
     ----------
@@ -166,7 +166,7 @@ class JointAdmittance(ReferenceGenerator):
 
 
 class CartesianAdmittance(ReferenceGenerator):
-    """Cartesian admittance plus inverse kinematics (SPEC (1) and (4)).
+    """Cartesian admittance plus inverse kinematics (docs/model.md eqs. (1) and (4)).
 
     Parameters
     ----------
@@ -180,7 +180,7 @@ class CartesianAdmittance(ReferenceGenerator):
 
     Notes
     -----
-    Initial state: ``x_r(0) = x_d(0)``, ``xdot_r(0) = xdot_d(0)`` (SPEC 8;
+    Initial state: ``x_r(0) = x_d(0)``, ``xdot_r(0) = xdot_d(0)`` (docs/model.md section 8;
     the paper's path starts at rest so this is its ``xdot_r(0) = 0``). The
     elbow branch is the one of ``q(0)``.
     """

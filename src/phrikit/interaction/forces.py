@@ -1,6 +1,6 @@
-"""Human force profiles and joint disturbances (SPEC sections 2 and 8).
+"""Human force profiles and joint disturbances (docs/model.md sections 2 and 8).
 
-Sign convention (SPEC section 2): ``F_h`` is the force of the human on the
+Sign convention (docs/model.md section 2): ``F_h`` is the force of the human on the
 end-effector, N. The plant (3) sees ``tau_f = J^T F_r`` with ``F_r = -F_h``
 the force the robot exerts on the human, so a push adds ``J^T F_h`` to the
 joint torques. The disturbance ``f_d(t)`` (N m) enters (3) on the left-hand
@@ -57,7 +57,7 @@ class ConstantPulse(_Window):
 class HalfSinePulse(_Window):
     """``F(t) = amplitude sin(pi (t - t_start) / (t_end - t_start))`` on the window (N).
 
-    Continuous at both edges, which keeps RK4 at its order; the SPEC's
+    Continuous at both edges, which keeps RK4 at its order; docs/model.md's
     Section 4.2 push is ``HalfSinePulse([0.05, 0], 10, 15)``.
     """
 

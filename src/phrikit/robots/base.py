@@ -59,7 +59,7 @@ class Robot(eqx.Module):
 
     @abc.abstractmethod
     def solve_jacobian(self, q: jax.Array, rhs: jax.Array) -> jax.Array:
-        """``J^+(q) rhs``, the pseudo-inverse of the Jacobian applied to ``rhs`` (SPEC (4))."""
+        """``J^+(q) rhs``, the pseudo-inverse of the Jacobian applied to ``rhs`` (docs/model.md eq. (4))."""
 
     @abc.abstractmethod
     def inverse_kinematics(self, x: jax.Array, branch: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -1,6 +1,6 @@
 """The planar two-link arm of Chen et al. (2025), Section 4.
 
-Equations (SPEC section 2; the paper's (31)-(34)):
+Equations (docs/model.md section 2; the paper's (31)-(34)):
 
     M(q)      = [[b1 + b2 + 2 b3 cos q2,  b2 + b3 cos q2],
                  [b2 + b3 cos q2,          b2           ]]
@@ -8,9 +8,9 @@ Equations (SPEC section 2; the paper's (31)-(34)):
     G(q)      = [b1 g cos q1 + b3 g cos(q1 + q2),  b3 g cos(q1 + q2)]
 
 The paper prints ``A2 = b3 (2 qd1 + qd2^2) sin q2``; the form above, the
-one that makes ``C qd`` the Coriolis vector of ``M``, follows the SPEC. The
+one that makes ``C qd`` the Coriolis vector of ``M``, follows docs/model.md. The
 paper gives no link lengths; the defaults ``l1 = 0.26 m, l2 = 0.286 m`` are the
-only pair that puts ``Psi([0.5, 0.9])`` on the Section 4.2 path start (SPEC 8).
+only pair that puts ``Psi([0.5, 0.9])`` on the Section 4.2 path start (docs/model.md section 8).
 Every 2x2 solve is written out: a LAPACK call per step costs more than the
 whole model. ``sin(q1 + q2)`` and ``cos(q1 + q2)`` come from the
 angle-addition formulas, so one evaluation needs four transcendental calls.

@@ -47,7 +47,8 @@ class SimulationResult:
     tau : (T, n) actuator torque, N m
     F_h : (T, m) human force on the end-effector, N
     W_hat_norm : (T,) Frobenius norm of the network weights, N m/s (0 without a network)
-    beta : (T,) robust gain, N m/s (it multiplies sign(gamma) inside the integral of U)
+    beta : (T,) robust gain, N m/s for RISE and ARINNSE (it multiplies sign(gamma) inside the integral
+        of U); SMC reports its switching gain, which acts on U directly, in N m
     status : "completed", "diverged" or "singular_reference"
     message : human-readable account of how the run ended
     info : metadata (controller, dt, t_final, ...)
@@ -82,7 +83,7 @@ class SimulationResult:
         return self.q - self.q_r
 
     def metrics(self, window: float = 2.0) -> dict[str, dict[str, float]]:
-        """SPEC section 6 indices per joint; see :func:`phrikit.analysis.performance_indices`."""
+        """docs/model.md section 6 indices per joint; see :func:`phrikit.analysis.performance_indices`."""
         return _metrics.performance_indices(self, window)
 
     def plot(self, kind: str = "overview", ax=None):

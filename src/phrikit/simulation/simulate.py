@@ -154,7 +154,7 @@ def simulate_batch(
     the GIL while they run. Results do not depend on ``workers`` beyond
     rounding (about 1e-14).
     """
-    q0 = np.asarray(q0, dtype=float)
+    q0 = v.np_array("q0", q0)
     if q0.ndim != 2 or q0.shape[0] < 1:
         raise ParameterError("q0", f"<array of shape {q0.shape}>", "an array of shape (B, n_joints), B >= 1")
     B = q0.shape[0]
@@ -166,16 +166,13 @@ def simulate_batch(
         save_every = _default_save_every(t_final, dt)
     single = [_first(x, a) for x, a in ((robot, ax_r), (controller, ax_c), (reference, ax_g))]
     inter0 = _first(interaction, ax_i) if interaction is not None else None
-    qdot0 = np.zeros_like(q0) if qdot0 is None else np.asarray(qdot0, dtype=float)
+    qdot0 = np.zeros_like(q0) if qdot0 is None else v.np_array("qdot0", qdot0)
     if qdot0.shape != q0.shape:
         raise ParameterError("qdot0", f"<array of shape {qdot0.shape}>", f"shape {q0.shape} like q0")
     # Validate once on the first run's objects; stacking already forced equal structure.
     system0, _, _, grid = _prepare(
         *single, inter0, q0[0], qdot0[0], t_final, dt, t0, save_every, metrics_window, "ignore", unroll, runs=B
     )
-    for name, arr in (("q0", q0), ("qdot0", qdot0)):
-        if not np.all(np.isfinite(arr)):
-            raise ParameterError(name, "<array with NaN or inf>", "finite numbers")
     if workers is None:
         # Two per core: measured 10-20 % faster than one, as each fills the other's gaps between kernels.
         workers = 2 * (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
@@ -334,12 +331,7 @@ def _prepare(
     n_steps = round(tf / dt_v)
     if n_steps < 1 or not math.isclose(n_steps * dt_v, tf, rel_tol=1e-9, abs_tol=1e-12):
         raise ParameterError("t_final", t_final, f"a whole number (>= 1) of steps dt = {dt_v} s")
-    if n_steps > MAX_STEPS:
-        raise ParameterError(
-            "t_final", t_final,
-            f"at most {MAX_STEPS:,} steps dt = {dt_v} s per run (t_final <= {MAX_STEPS * dt_v:.6g} s; this would be "
-            f"{n_steps:,} steps, and at about 1 us per step {MAX_STEPS:,} already take over an hour)",
-        )
+    _check_steps(t_final, dt_v, n_steps)
     if not isinstance(save_every, int | np.integer) or save_every < 1 or n_steps % save_every:
         raise ParameterError("save_every", save_every, f"a positive integer dividing the {n_steps} steps")
     _check_memory(t_final, dt_v, int(n_steps), int(save_every), n, m, runs)
@@ -350,6 +342,30 @@ def _prepare(
     system = ClosedLoop(robot, controller, reference, interaction)
     grid = (t0_v, dt_v, t0_v + tf - window, int(n_steps), int(save_every))
     return system, q0, qdot0, grid
+
+
+def check_record(
+    t_final: float, dt: float, *, n_joints: int, task_dim: int, save_every: int = 1, runs: int = 1
+) -> None:
+    """Refuse a run too long to simulate or to record, as :func:`simulate` does before compiling.
+
+    Raises the :class:`ParameterError` (on ``t_final``) that :func:`simulate`
+    would: more than :data:`MAX_STEPS` steps of ``dt`` (s), or recorded samples
+    beyond :func:`memory_limit`. For callers (the CLI) that check a whole study
+    before its first run.
+    """
+    n_steps = round(t_final / dt)
+    _check_steps(t_final, dt, n_steps)
+    _check_memory(t_final, dt, n_steps, save_every, n_joints, task_dim, runs)
+
+
+def _check_steps(t_final, dt: float, n_steps: int) -> None:
+    if n_steps > MAX_STEPS:
+        raise ParameterError(
+            "t_final", t_final,
+            f"at most {MAX_STEPS:,} steps dt = {dt} s per run (t_final <= {MAX_STEPS * dt:.6g} s; this would be "
+            f"{n_steps:,} steps, and at about 1 us per step {MAX_STEPS:,} already take over an hour)",
+        )
 
 
 def sample_bytes(n_joints: int, task_dim: int) -> int:
@@ -495,6 +511,7 @@ def _assemble(out, i, grid, get_system, info, arrays: bool = True):
         t_a, t_b = t0 + k * dt, t0 + (k + 1) * dt
         n_valid = k // save_every + 1
         if failure.code == integrate.NONFINITE:
+            n_valid = _finite_rows(_pick(samples, i), n_valid)
             status = "diverged"
             message = (
                 f"{info['controller']}: state '{leaf}' became non-finite between "
@@ -519,6 +536,17 @@ def _assemble(out, i, grid, get_system, info, arrays: bool = True):
     return SimulationResult(
         t=_sample_times(grid)[:n_valid], **series, status=status, message=message, info=info
     )
+
+
+def _finite_rows(samples: Sample, n_valid: int) -> int:
+    """How many of the first ``n_valid`` samples to keep so that every kept signal is finite.
+
+    The state at the last kept sample is finite, but a signal computed from it
+    need not be: the torque of a huge but finite velocity can overflow.
+    """
+    while n_valid > 1 and not all(np.all(np.isfinite(np.asarray(x)[n_valid - 1])) for x in samples):
+        n_valid -= 1
+    return n_valid
 
 
 def _batch_metrics(out, series, grid, status):

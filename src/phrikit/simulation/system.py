@@ -1,11 +1,11 @@
 """The closed loop as one ODE: plant, inner loop and outer loop together.
 
 State ``X = (q, qdot, controller_state, outer_state)``. One right-hand-side
-evaluation at time ``t`` (SPEC section 1, Fig. 2 of the paper):
+evaluation at time ``t`` (docs/model.md section 1, Fig. 2 of the paper):
 
 1. outer loop: ``x_r, q_r, qdot_r, qddot_r`` from the admittance state and
    the measured human force ``F_h(t)``;
-2. interaction torque ``tau_f = J(q)^T F_r = -J(q)^T F_h`` (SPEC (3));
+2. interaction torque ``tau_f = J(q)^T F_r = -J(q)^T F_h`` (docs/model.md eq. (3));
 3. inner loop: ``U`` from ``(q, qdot, tau_f)`` and the reference, no
    acceleration; the actuators apply ``tau = U + tau_f``;
 4. plant (3): ``M qddot + C qdot + G + f_d = tau - tau_f``.
@@ -69,7 +69,7 @@ class Control(NamedTuple):
 
 
 def interaction_torque(robot: Robot, q, F_h):
-    """``tau_f = J(q)^T F_r = -J(q)^T F_h``, N m (SPEC (3))."""
+    """``tau_f = J(q)^T F_r = -J(q)^T F_h``, N m (docs/model.md eq. (3))."""
     return -robot.jacobian(q).T @ F_h
 
 

@@ -3,8 +3,8 @@
 # Human-robot interaction: Cartesian admittance outer loop + ARINNSE inner loop on the
 # minimum-jerk path, with the joint disturbance d(t) = 10 sin t [1, 1] and a human push
 # from 10 s to 15 s.
-# Every value is spelled out. "paper" marks a value the paper states; "SPEC 8" marks a
-# default for what the paper leaves open (see SPEC.md section 8 and docs).
+# Every value is spelled out. "paper" marks a value the paper states; "model.md sec. 8" marks a
+# default for what the paper leaves open (docs/model.md section 8).
 # Units: SI throughout (rad, m, N, N m, kg, s).
 
 name: paper_hri
@@ -20,25 +20,25 @@ robot:
   b2: 0.196            # kg m^2, paper
   b3: 0.242            # kg m^2, paper
   g: 9.8               # m/s^2, paper
-  l1: 0.26             # m, SPEC 8: the only pair with Psi([0.5, 0.9]) = x_d(0) to 2e-5 m
-  l2: 0.286            # m, SPEC 8
+  l1: 0.26             # m, model.md sec. 8: the only pair with Psi([0.5, 0.9]) = x_d(0) to 2e-5 m
+  l2: 0.286            # m, model.md sec. 8
   singularity_margin: 0.01   # smallest |sin q2| of an inverse-kinematics solution
 
 simulation:
   t_final: 30.0        # s, the minimum-jerk move lasts T = 30 s, paper
-  dt: 1.0e-3           # s, fixed-step RK4 over plant, admittance and controller states, SPEC 8
+  dt: 1.0e-3           # s, fixed-step RK4 over plant, admittance and controller states, model.md sec. 8
   metrics_window: 2.0  # s, Ema is the max |e| over the last 2 s, paper
 
 initial_state:
   q0: [0.5, 0.9]       # rad, paper
-  qdot0: [0.0, 0.0]    # rad/s, SPEC 8 (not stated; the path starts at rest)
+  qdot0: [0.0, 0.0]    # rad/s, model.md sec. 8 (not stated; the path starts at rest)
 
 reference:
   type: cartesian_admittance   # Md (xddot_r - xddot_d) + Cd (xdot_r - xdot_d) + Gd (x_r - x_d) = F_h - F_d
   Md: [10.0, 10.0]     # kg, diag(10, 10), paper
   Cd: [10.0, 10.0]     # N s/m, diag(10, 10), paper
   Gd: [1.0, 1.0]       # N/m, diag(1, 1), paper
-  F_d: [0.0, 0.0]      # N, desired contact force: free guidance, SPEC 8
+  F_d: [0.0, 0.0]      # N, desired contact force: free guidance, model.md sec. 8
   path:                # x_d(t), m: the paper's minimum-jerk polynomials, ascending powers of t (s)
     type: polynomial
     coefficients:
@@ -53,7 +53,7 @@ interaction:
     omega: [1.0, 1.0]          # rad/s
     phase: [0.0, 0.0]          # rad
     offset: [0.0, 0.0]         # N m
-  human_force:         # F_h on the end-effector, 10 s to 15 s (paper); shape and size SPEC 8
+  human_force:         # F_h on the end-effector, 10 s to 15 s (paper); shape and size model.md sec. 8
     type: half_sine_pulse      # amplitude sin(pi (t - t_start) / (t_end - t_start)) on [t_start, t_end)
     amplitude: [0.05, 0.0]     # N, along +x (Gd = 1 N/m is so soft that 0.05 N moves x_r about 1 cm)
     t_start: 10.0              # s, paper
@@ -67,8 +67,8 @@ controllers:
     kn: 1.0                  # paper
     xi: 100.0                # 1/s, paper
     eta: [1.5, 1.5]          # 1/s, paper
-    epsilon: 1.0e-3          # rad/s, dead zone of beta (30), SPEC 8 (not stated in the paper)
-    rbf:                     # SPEC 8: the paper gives no RBF design; phrikit's RBFNetwork.grid default
+    epsilon: 1.0e-3          # rad/s, dead zone of beta (30), model.md sec. 8 (not stated in the paper)
+    rbf:                     # model.md sec. 8: the paper gives no RBF design; phrikit's RBFNetwork.grid default
       n_nodes: 9             # Gaussian nodes, centres on the diagonal of the scaled input cube
       low: -2.0              # first centre level (scaled input units)
       high: 2.0              # last centre level

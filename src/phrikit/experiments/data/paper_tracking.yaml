@@ -1,8 +1,8 @@
 # Section 4.1 of Chen et al., "Human-Robot Interaction for a Manipulator Based on a
 # Neural Adaptive RISE Controller Using Admittance Model", Electronics 2025, 14(24), 4862.
 # Tracking without interaction: SMC, RISE and ARINNSE on q_d(t) = [sin t, cos t].
-# Every value is spelled out. "paper" marks a value the paper states; "SPEC 8" marks a
-# default for what the paper leaves open (see SPEC.md section 8 and docs).
+# Every value is spelled out. "paper" marks a value the paper states; "model.md sec. 8" marks a
+# default for what the paper leaves open (docs/model.md section 8).
 # Units: SI throughout (rad, rad/s, N m, kg m^2, s).
 
 name: paper_tracking
@@ -18,18 +18,18 @@ robot:
   b2: 0.196            # kg m^2, paper
   b3: 0.242            # kg m^2, paper
   g: 9.8               # m/s^2, paper
-  l1: 0.26             # m, SPEC 8 (paper gives no link lengths; unused without a Cartesian loop)
-  l2: 0.286            # m, SPEC 8
+  l1: 0.26             # m, model.md sec. 8 (paper gives no link lengths; unused without a Cartesian loop)
+  l2: 0.286            # m, model.md sec. 8
   singularity_margin: 0.01   # smallest |sin q2| of an inverse-kinematics solution (unused here)
 
 simulation:
-  t_final: 20.0        # s, SPEC 8 (the paper's run length is not stated; its plots span 20 s)
-  dt: 1.0e-3           # s, fixed-step RK4 over plant and controller states together, SPEC 8
+  t_final: 20.0        # s, model.md sec. 8 (the paper's run length is not stated; its plots span 20 s)
+  dt: 1.0e-3           # s, fixed-step RK4 over plant and controller states together, model.md sec. 8
   metrics_window: 2.0  # s, Ema is the max |e| over the last 2 s, paper
 
 initial_state:
   q0: [0.0, 1.0]       # rad, paper
-  qdot0: [0.0, 0.0]    # rad/s, SPEC 8 (not stated in the paper; note qdot_d(0) = [1, 0])
+  qdot0: [0.0, 0.0]    # rad/s, model.md sec. 8 (not stated in the paper; note qdot_d(0) = [1, 0])
 
 reference:
   type: joint          # no admittance: q_r = q_d
@@ -41,11 +41,11 @@ reference:
     offset: [0.0, 0.0]                   # rad
 
 interaction:
-  disturbance: null    # f_d = 0, "ideal conditions without external interaction", SPEC 8
+  disturbance: null    # f_d = 0, "ideal conditions without external interaction", model.md sec. 8
   human_force: null    # no human force in Section 4.1
 
 controllers:
-  - type: SMC          # model-based law reconstructed in SPEC 5 (the paper does not give it):
+  - type: SMC          # model-based law reconstructed in model.md sec. 5 (the paper does not give it):
                        # s = edot + lam e, U = M(q)(qddot_r - lam edot) + C qdot + G - beta sign(s);
                        # the model is the exact arm above
     name: SMC
@@ -67,8 +67,8 @@ controllers:
     kn: 1.0                  # paper
     xi: 20.0                 # 1/s, paper
     eta: [1.5, 1.5]          # 1/s, paper
-    epsilon: 1.0e-3          # rad/s, dead zone of beta (30), SPEC 8 (not stated in the paper)
-    rbf:                     # SPEC 8: the paper gives no RBF design; phrikit's RBFNetwork.grid default
+    epsilon: 1.0e-3          # rad/s, dead zone of beta (30), model.md sec. 8 (not stated in the paper)
+    rbf:                     # model.md sec. 8: the paper gives no RBF design; phrikit's RBFNetwork.grid default
       n_nodes: 9             # Gaussian nodes, centres on the diagonal of the scaled input cube
       low: -2.0              # first centre level (scaled input units)
       high: 2.0              # last centre level
