@@ -172,9 +172,26 @@ def _replay(system: ClosedLoop, X: SimState, k0, t0, dt, n):
         j, code, _, _ = carry
         return (j < n) & (code == OK)
 
+    c_of, w_of = jnp.asarray(_C), jnp.asarray(_W)
+    held0 = jax.eval_shape(system.evaluate, t0, unravel(x0))[3]
+    held0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), held0)
+
     def step(carry):
+        # rk4_step's arithmetic with its four stages as one loop over one copy of the closed loop: the
+        # replay runs at most a block of steps, so only its compile time matters (half of a two-copy step's).
         j, _, x, _ = carry
-        x_next, _, margin = rk4_step(system, unravel, t0 + (k0 + j) * dt, x, dt)
+        t = t0 + (k0 + j) * dt
+
+        def stage(i, c):
+            k, ksum, margin, held = c
+            h = c_of[i] * dt
+            dX, _, m, held = system.evaluate(t + h, unravel(jnp.where(i == 0, x, x + h * k)), held, i != 0)
+            k = ravel_pytree(dX)[0]
+            return k, jnp.where(i == 0, k, ksum + w_of[i] * k), jnp.minimum(margin, m), held
+
+        zeros = jnp.zeros_like(x)
+        _, ksum, margin, _ = lax.fori_loop(0, 4, stage, (zeros, zeros, jnp.asarray(jnp.inf), held0))
+        x_next = x + (dt / 6) * ksum
         # The same order as the report: a bad reference first, then a non-finite state.
         code = jnp.where(margin > 0, jnp.where(jnp.all(jnp.isfinite(x_next)), OK, NONFINITE), SINGULAR)
         good = code == OK
