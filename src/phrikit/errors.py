@@ -12,6 +12,7 @@ from typing import Any
 
 __all__ = [
     "DivergenceError",
+    "PacketLossError",
     "ParameterError",
     "PhrikitError",
     "ReferenceSingularityError",
@@ -66,6 +67,10 @@ class DivergenceError(SimulationError):
 
 class ReferenceSingularityError(SimulationError):
     """The reference left the reachable workspace or hit a kinematic singularity."""
+
+
+class PacketLossError(SimulationError):
+    """A digital loop lost too many consecutive command packets and the arm stopped."""
 
 
 def _short(value: Any) -> str:

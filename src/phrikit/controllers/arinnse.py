@@ -25,7 +25,7 @@ integral term is, as the paper's derivation implies.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax
@@ -88,6 +88,8 @@ class ARINNSE(Controller):
     epsilon: jax.Array
     network: RBFNetwork
     _n: int = eqx.field(static=True)
+    windup_integral: ClassVar[str] = "integral"
+    windup_adaptation: ClassVar[tuple[str, ...]] = ("W_hat", "beta_integral")
 
     def __init__(
         self,

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import abc
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax
@@ -44,7 +44,17 @@ class Controller(eqx.Module):
     ``U, state_dot, info = controller(t, state, measurement, reference)``.
     ``U`` is the paper's control output ``U = tau - tau_f`` (N m); the
     simulator integrates ``state_dot`` with the plant.
+
+    ``windup_integral`` names the state field that integrates into ``U``
+    with a minus sign (``U = ... - state.<windup_integral>``) and
+    ``windup_adaptation`` the adaptation states; the digital loop's
+    anti-windup (:class:`phrikit.digital.AntiWindup`) corrects their rates
+    while the torque command is limited. None and ``()`` for a controller
+    without them.
     """
+
+    windup_integral: ClassVar[str | None] = None
+    windup_adaptation: ClassVar[tuple[str, ...]] = ()
 
     @property
     @abc.abstractmethod

@@ -12,7 +12,7 @@ eta = diag(1.5, 1.5)``.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax
@@ -59,6 +59,7 @@ class RISE(Controller):
     xi: jax.Array
     eta: jax.Array
     _n: int = eqx.field(static=True)
+    windup_integral: ClassVar[str] = "integral"
 
     def __init__(self, ks=20.0, beta=5.8, xi=20.0, eta=1.5, *, n_joints: int = 2):
         self.ks = v.scalar("ks", ks, positive=True)

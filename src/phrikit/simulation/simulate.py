@@ -57,6 +57,8 @@ def simulate(
     metrics_window: float = 2.0,
     on_failure: OnFailure = "raise",
     unroll: int = 2,
+    digital=None,
+    key=None,
 ) -> SimulationResult:
     """Simulate the closed loop with fixed-step RK4 over all states together.
 
@@ -90,11 +92,30 @@ def simulate(
     unroll : int
         Steps per loop iteration of the scan (speed only; results are identical;
         2 measured fastest on a 2-core CPU, see benchmarks/README.md).
+    digital : phrikit.digital.DigitalLoop, optional
+        Run the controller as a digital loop (sampled, with its sensors,
+        delays and actuator) instead of in continuous time (the default).
+        ``t_final`` must then be a whole number of periods, the period a whole
+        number of ``dt`` (the plant's RK4 sub-step) and ``save_every`` counts
+        periods; the result is a :class:`phrikit.digital.DigitalResult`.
+    key : jax.Array or int, optional
+        ``jax.random.key(seed)`` (or the seed) for a digital loop's random
+        effects; required when it has any.
 
     Returns
     -------
     SimulationResult
     """
+    if digital is not None:
+        from phrikit.digital.run import simulate_digital
+
+        return simulate_digital(
+            robot, controller, reference, q0=q0, qdot0=qdot0, t_final=t_final, dt=dt, interaction=interaction,
+            t0=t0, save_every=save_every, metrics_window=metrics_window, on_failure=on_failure, unroll=unroll,
+            digital=digital, key=key,
+        )
+    if key is not None:
+        raise ParameterError("key", key, "None without digital= (the continuous loop has no randomness)")
     system, q0, qdot0, grid = _prepare(
         robot, controller, reference, interaction, q0, qdot0, t_final, dt, t0, save_every,
         metrics_window, on_failure, unroll,
@@ -123,6 +144,8 @@ def simulate_batch(
     metrics_window: float = 2.0,
     unroll: int = 1,
     workers: int | None = None,
+    digital=None,
+    keys=None,
 ) -> BatchResult:
     """Simulate ``B`` runs in one vectorised call (``jax.vmap`` of :func:`simulate`'s core).
 
@@ -139,7 +162,22 @@ def simulate_batch(
     of one compiled program, started together from threads; JAX releases
     the GIL while they run. Results do not depend on ``workers`` beyond
     rounding (about 1e-14).
+
+    ``digital`` (a :class:`phrikit.digital.DigitalLoop`, or one per run of
+    one structure) runs every run as a digital loop, as in :func:`simulate`;
+    ``keys`` then holds one key per run (``jax.random.split(key, B)`` or B
+    seeds), and ``save_every`` counts periods.
     """
+    if digital is not None:
+        from phrikit.digital.run import simulate_batch_digital
+
+        return simulate_batch_digital(
+            robot, controller, reference, q0=q0, qdot0=qdot0, t_final=t_final, dt=dt, interaction=interaction,
+            t0=t0, save_every=save_every, metrics_window=metrics_window, unroll=unroll, workers=workers,
+            digital=digital, keys=keys,
+        )
+    if keys is not None:
+        raise ParameterError("keys", "<keys>", "None without digital= (the continuous loop has no randomness)")
     q0 = np.asarray(q0, dtype=float)
     if q0.ndim != 2 or q0.shape[0] < 1:
         raise ParameterError("q0", f"<array of shape {q0.shape}>", "an array of shape (B, n_joints), B >= 1")

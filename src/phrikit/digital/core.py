@@ -1,0 +1,307 @@
+"""The simulation side of the digital loop and its compiled core, one ``lax.scan`` over periods.
+
+One period ``k`` (controller clock ``t_k = t0 + k T_s``, true time
+``tau_k = t_k + sum of the jitter so far``):
+
+1. the sensors read the plant at ``tau_k``: encoder counts, the force
+   sensor's ``F_h + bias + noise``, the true velocity;
+2. the readings wait ``sensing_delay`` periods (a ring buffer, first filled
+   with the reading at ``t0``);
+3. the :class:`~phrikit.digital.firmware.Firmware` step computes the command;
+4. the command waits ``actuation_delay`` periods (a ring buffer, first filled
+   with the command the controller would send at ``t0``);
+5. a lost packet leaves the plant holding the torque it last received;
+6. the plant is integrated by RK4 over the period's true length
+   ``T_s (1 + eps_k)`` in ``n_sub`` sub-steps under the held torque; the
+   human force and the joint disturbance act at the true time.
+
+Random draws use only the run's key, per effect and per period
+(``fold_in(fold_in(key, stream), k)`` with the streams of :data:`STREAMS`),
+so a run is reproducible, a batch equals its runs one by one, and a run is
+a prefix of a longer one with the same key.
+
+Failures are checked once per block of recorded samples, as in
+:func:`phrikit.simulation.integrate.run`: a failed block is undone (the state
+stays frozen at its start) and :func:`locate_failure` replays it period by
+period to name the exact period.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from phrikit.digital.firmware import Firmware, FirmwareState
+from phrikit.digital.loop import DigitalLoop
+from phrikit.simulation.integrate import NONFINITE, OK, SINGULAR, Accumulators, _accumulate
+from phrikit.simulation.system import ClosedLoop, Sample, interaction_torque
+
+__all__ = ["PACKET_LOSS", "STREAMS", "DigitalSignals", "DigitalSystem", "LoopState", "run"]
+
+PACKET_LOSS = 3
+
+#: ``fold_in`` streams of the run's key, one per random effect.
+STREAMS = {"force_noise": 1, "jitter": 2, "packet_loss": 3}
+
+
+class DigitalSignals(NamedTuple):
+    """What the digital loop records besides the :class:`Sample` (SI units)."""
+
+    t_true: jax.Array  # true time of the sample, s (the result's t is the controller's clock)
+    q_meas: jax.Array  # the positions the controller used, rad
+    qdot_meas: jax.Array  # the velocity the controller used, rad/s
+    F_meas: jax.Array  # the force the controller used (after its filter), N
+    tau_request: jax.Array  # U + tau_f before shaping, N m
+    tau_command: jax.Array  # the command the controller sent, N m
+    lost: jax.Array  # 1.0 if this period's command packet was lost
+
+
+#: Units of :class:`DigitalSignals`.
+SIGNALS: dict[str, str] = {
+    "t_true": "s", "q_meas": "rad", "qdot_meas": "rad/s", "F_meas": "N", "tau_request": "N m",
+    "tau_command": "N m", "lost": "1",
+}
+
+
+class LoopState(NamedTuple):
+    """The simulated digital loop between two periods."""
+
+    x: jax.Array  # plant state [q, qdot]
+    drift: jax.Array  # true time minus the controller's clock, s
+    firmware: FirmwareState
+    sensed: tuple  # (q, qdot, F) readings waiting, oldest first, each (sensing_delay, dim); () without delay
+    commands: jax.Array | tuple  # (actuation_delay, n) commands in flight, oldest first; () without delay
+    held: jax.Array  # the torque the plant last received, N m
+    lost_run: jax.Array  # consecutive lost packets up to now
+
+
+class DigitalSystem(eqx.Module):
+    """The closed loop plus its digital loop, as one pytree (batched like :class:`ClosedLoop`)."""
+
+    closed: ClosedLoop
+    loop: DigitalLoop
+
+    @property
+    def firmware(self) -> Firmware:
+        c = self.closed
+        force_input = c.interaction.human_force is not None or self.loop.force_sensor is not None
+        return Firmware(c.robot, c.controller, c.reference, self.loop, force_input)
+
+    def _keys(self, key, k):
+        L = self.loop
+        out = {}
+        for name, on in (
+            ("force_noise", L.force_sensor is not None), ("jitter", L.jitter is not None),
+            ("packet_loss", L.packet_loss is not None),
+        ):
+            out[name] = jax.random.fold_in(jax.random.fold_in(key, STREAMS[name]), k) if on else None
+        return out
+
+    def sense(self, key, k, tau_true, x):
+        """``(q, qdot, F)`` read at true time ``tau_true`` in period ``k``, and the true ``F_h``."""
+        c, L = self.closed, self.loop
+        n = c.robot.n_joints
+        q, qdot = x[:n], x[n:]
+        F_true = c.interaction.force(tau_true, c.robot.task_dim)
+        q_s = q if L.encoder is None else L.encoder.measure(q)
+        F_s = F_true
+        if L.force_sensor is not None:
+            F_s = L.force_sensor.measure(F_true, self._keys(key, k)["force_noise"])
+        return (q_s, qdot, F_s), F_true
+
+    def init(self, key, t0, q0, qdot0) -> LoopState:
+        L = self.loop
+        x = jnp.concatenate([q0, qdot0])
+        t0 = jnp.asarray(t0, dtype=jnp.float64)
+        reading, _ = self.sense(key, 0, t0, x)
+        fw = self.firmware
+        state = fw.init(t0, *reading)
+        d_s, d_a = L.sensing_delay, L.actuation_delay
+        sensed = tuple(jnp.broadcast_to(r, (d_s, *r.shape)) for r in reading) if d_s else ()
+        first, _, _ = fw.step(state, *reading)
+        commands = jnp.broadcast_to(first, (d_a, *first.shape)) if d_a else ()
+        return LoopState(x, jnp.zeros(()), state, sensed, commands, first, jnp.asarray(0))
+
+    def _plant(self, tau_true, x, tau, h, n_sub):
+        """``n_sub`` RK4 steps of ``h`` from true time ``tau_true`` under the held torque ``tau``."""
+        c = self.closed
+        n = c.robot.n_joints
+
+        def f(t, y):
+            q, qdot = y[:n], y[n:]
+            F = c.interaction.force(t, c.robot.task_dim)
+            tau_f = jnp.zeros(n) if c.interaction.human_force is None else interaction_torque(c.robot, q, F)
+            f_d = c.interaction.joint_disturbance(t, n)
+            return jnp.concatenate([qdot, c.robot.forward_dynamics(q, qdot, tau - tau_f - f_d)])
+
+        def rk4(i, y):
+            t = tau_true + i * h
+            k1 = f(t, y)
+            k2 = f(t + h / 2, y + (h / 2) * k1)
+            k3 = f(t + h / 2, y + (h / 2) * k2)
+            k4 = f(t + h, y + h * k3)
+            return y + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
+
+        return lax.fori_loop(0, n_sub, rk4, x)
+
+    def period(self, key, S: LoopState, n_sub):
+        """One period: ``(next state, (Sample, DigitalSignals), margin)``."""
+        L = self.loop
+        fw_state = S.firmware
+        k = fw_state.k
+        T = L.period
+        t = fw_state.t0 + k * T
+        tau_true = t + S.drift
+        keys = self._keys(key, k)
+        reading, F_true = self.sense(key, k, tau_true, S.x)
+        sensed = S.sensed
+        if L.sensing_delay:
+            used = tuple(b[0] for b in sensed)
+            sensed = tuple(jnp.concatenate([b[1:], r[None]]) for b, r in zip(sensed, reading, strict=True))
+            reading = used
+        command, fw_next, out = self.firmware.step(fw_state, *reading)
+        arriving, commands = command, S.commands
+        if L.actuation_delay:
+            arriving = commands[0]
+            commands = jnp.concatenate([commands[1:], command[None]])
+        lost = jnp.asarray(False)
+        if L.packet_loss is not None:
+            lost = L.packet_loss.lost(keys["packet_loss"])
+        applied = jnp.where(lost, S.held, arriving)
+        lost_run = jnp.where(lost, S.lost_run + 1, 0)
+        length = T if L.jitter is None else T * (1 + L.jitter.relative_error(keys["jitter"]))
+        x_next = self._plant(tau_true, S.x, applied, length / n_sub, n_sub)
+        drift = S.drift if L.jitter is None else S.drift + (length - T)
+        n = self.closed.robot.n_joints
+        ref = out.reference
+        sample = Sample(
+            S.x[:n], S.x[n:], ref.q_r, ref.qdot_r, ref.qddot_r, ref.q_d, None, ref.x_r, ref.x_d,
+            out.U, applied, F_true, out.info.W_hat_norm, out.info.beta,
+        )
+        signals = DigitalSignals(
+            tau_true, reading[0], out.qdot, out.F, out.request, command, lost.astype(jnp.float64)
+        )
+        nxt = LoopState(x_next, drift, fw_next, sensed, commands, applied, lost_run)
+        return nxt, (sample, signals), out.margin
+
+
+class RunOutput(NamedTuple):
+    samples: Sample  # leaves (n_saved + 1, ...)
+    signals: DigitalSignals  # leaves (n_saved + 1, ...)
+    final_state: LoopState
+    code: jax.Array
+    fail_step: jax.Array  # first period of the failed block (-1 if none)
+    acc: Accumulators | None
+
+
+def _finite(S: LoopState):
+    leaves = jax.tree.leaves((S.x, S.firmware.loop, S.firmware.rate, S.held))
+    return jnp.isfinite(sum(jnp.sum(leaf) for leaf in leaves))
+
+
+def _loss_limit(system: DigitalSystem):
+    pl = system.loop.packet_loss
+    return None if pl is None else pl.max_consecutive
+
+
+def run(
+    system: DigitalSystem, S0: LoopState, key, n_sub, n_saved: int, save_every, window_start, block: int,
+    unroll: int = 1, accumulate: bool = False,
+) -> RunOutput:
+    """``n_saved * save_every`` periods from ``S0``, recording every ``save_every``-th; pure JAX.
+
+    Only ``n_saved``, ``block`` and ``unroll`` shape the program; ``n_sub``,
+    ``save_every`` and ``window_start`` may be traced.
+    """
+    robot = system.closed.robot
+    n = robot.n_joints
+    derived = ("x", "x_r", "x_d") if system.closed.reference.cartesian_from_joints else ("x",)
+    limit = _loss_limit(system)
+    T = system.loop.period
+
+    def recorded(row):
+        sample, signals = row
+        return sample._replace(**dict.fromkeys(derived)), signals
+
+    def step(carry, _):
+        S, margin_min, lost_max, acc = carry
+        S_next, row, margin = system.period(key, S, n_sub)
+        if acc is not None:
+            t = S.firmware.t0 + S.firmware.k * T
+            acc = _accumulate(acc, row[0], t >= window_start - T / 2)
+        return (S_next, jnp.minimum(margin_min, margin), jnp.maximum(lost_max, S_next.lost_run), acc), recorded(row)
+
+    def saved(carry, _):
+        carry, row = step(carry, None)
+        carry = lax.fori_loop(1, save_every, lambda i, c: step(c, None)[0], carry)
+        return carry, row
+
+    def check_block(carry, b):
+        S, code, fail_step, acc = carry
+        (S_end, margin_min, lost_max, acc_end), rows = lax.scan(
+            saved, (S, jnp.asarray(jnp.inf), jnp.asarray(0), acc), None, length=block, unroll=unroll
+        )
+        now = jnp.where(jnp.isfinite(jnp.sum(S_end.x)) & _finite(S_end), OK, NONFINITE)
+        if limit is not None:
+            now = jnp.where(lost_max >= limit, PACKET_LOSS, now)
+        now = jnp.where(margin_min > 0, now, SINGULAR)
+        fail_step = jnp.where((code == OK) & (now != OK), S.firmware.k, fail_step)
+        code = jnp.where(code == OK, now, code)
+        S = jax.tree.map(lambda a, b_: jnp.where(code == OK, a, b_), S_end, S)
+        return (S, code, fail_step, acc_end), rows
+
+    acc0 = Accumulators(*(jnp.zeros(n) for _ in range(5))) if accumulate else None
+    carry, rows = lax.scan(check_block, (S0, jnp.asarray(OK), jnp.asarray(-1), acc0), jnp.arange(n_saved // block))
+    S, code, fail_step, acc = carry
+    _, final_row, _ = system.period(key, S, n_sub)
+    final_sample, final_signals = recorded(final_row)
+    if acc is not None:
+        acc = _accumulate(acc, final_sample, True)
+    rows_s, rows_d = rows
+    samples, signals = jax.tree.map(
+        lambda r, f: jnp.concatenate([r.reshape(-1, *f.shape), f[None]]),
+        (rows_s, rows_d), (final_sample, final_signals),
+    )
+    fk = jax.vmap(robot.forward_kinematics)
+    joint_of = {"x": samples.q, "x_r": samples.q_r, "x_d": samples.q_d}
+    samples = samples._replace(**{name: fk(joint_of[name]) for name in derived})
+    return RunOutput(samples, signals, S, code, fail_step, acc)
+
+
+class Failure(NamedTuple):
+    code: int  # SINGULAR, NONFINITE or PACKET_LOSS
+    step: int  # the period in which the run stopped
+    leaf: str  # the plant or controller leaf that became non-finite
+    state: LoopState  # the last good state, at the start of that period
+
+
+@eqx.filter_jit
+def _replay_period(system: DigitalSystem, key, S: LoopState, n_sub):
+    S_next, _, margin = system.period(key, S, n_sub)
+    return S_next, margin
+
+
+def locate_failure(system: DigitalSystem, key, S: LoopState, n_sub: int, n: int) -> Failure:
+    """Replay up to ``n`` periods from the good state ``S`` to find the one where the run stopped."""
+    limit = _loss_limit(system)
+    for _ in range(n):
+        k = int(np.asarray(S.firmware.k))
+        S_next, margin = _replay_period(system, key, S, n_sub)
+        if not float(margin) > 0:
+            return Failure(SINGULAR, k, "", S)
+        if limit is not None and int(S_next.lost_run) >= int(limit):
+            return Failure(PACKET_LOSS, k, "", S)
+        named = {"q": S_next.x[: system.closed.robot.n_joints], "qdot": S_next.x[system.closed.robot.n_joints:]}
+        paths = jax.tree_util.tree_flatten_with_path(
+            {**named, "controller": S_next.firmware.loop[0], "outer": S_next.firmware.loop[1]}
+        )[0]
+        bad = [jax.tree_util.keystr(p).strip("[]'") for p, val in paths if not np.all(np.isfinite(np.asarray(val)))]
+        if bad or not bool(_finite(S_next)):
+            return Failure(NONFINITE, k, bad[0] if bad else "<controller state>", S)
+        S = S_next
+    return Failure(NONFINITE, k, "<not reproduced when replayed>", S)
