@@ -68,15 +68,19 @@ def test_ideal_digital_loop_converges_to_the_continuous_loop_at_first_order(arm,
 
 
 def _numpy_rise_loop(T, n_sub, n_periods, q0, ks=20.0, beta=5.8, xi=20.0, eta=1.5):
-    """The paper's arm under RISE on a 1 kHz ZOH loop, forward-Euler integral, plain NumPy."""
+    """The paper's arm under RISE on a 1 kHz ZOH loop, forward-Euler integral, plain NumPy.
 
-    def plant(x, tau):
+    The joint disturbance ``f_d(t) = [10 sin(30 t), 2 sin(20 t)]`` acts at each RK4 stage's time.
+    """
+
+    def plant(t, x, tau):
+        f_d = np.array([10 * np.sin(30 * t), 2 * np.sin(20 * t)])
         q1, q2, qd1, qd2 = x
         c2, s2 = np.cos(q2), np.sin(q2)
         M = np.array([[B1 + B2 + 2 * B3 * c2, B2 + B3 * c2], [B2 + B3 * c2, B2]])
         Cqd = np.array([-B3 * (2 * qd1 * qd2 + qd2**2) * s2, B3 * qd1**2 * s2])
         G = np.array([B1 * GRAV * np.cos(q1) + B3 * GRAV * np.cos(q1 + q2), B3 * GRAV * np.cos(q1 + q2)])
-        return np.concatenate([x[2:], np.linalg.solve(M, tau - Cqd - G)])
+        return np.concatenate([x[2:], np.linalg.solve(M, tau - Cqd - G - f_d)])
 
     def gamma(t, x):
         q_d, qd_d = np.array([np.sin(t), np.cos(t)]), np.array([np.cos(t), -np.sin(t)])
@@ -94,18 +98,22 @@ def _numpy_rise_loop(T, n_sub, n_periods, q0, ks=20.0, beta=5.8, xi=20.0, eta=1.
         qds.append(x[2:].copy())
         Us.append(U)
         integral = integral + T * ((ks + 1) * xi * g + beta * np.sign(g))
-        for _ in range(n_sub):
-            k1 = plant(x, U)
-            k2 = plant(x + h / 2 * k1, U)
-            k3 = plant(x + h / 2 * k2, U)
-            k4 = plant(x + h * k3, U)
+        for i in range(n_sub):
+            s = t + i * h
+            k1 = plant(s, x, U)
+            k2 = plant(s + h / 2, x + h / 2 * k1, U)
+            k3 = plant(s + h / 2, x + h / 2 * k2, U)
+            k4 = plant(s + h, x + h * k3, U)
             x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     return np.array(qs), np.array(qds), np.array(Us)
 
 
 @pytest.fixture(scope="module")
 def rise_zoh(arm, tracking):
-    return pk.simulate(arm, pk.RISE(), tracking, q0=[0.1, 0.9], t_final=1.0, dt=5e-4, digital=DigitalLoop())
+    shake = pk.Interaction(disturbance=pk.Sinusoid([10.0, 2.0], [30.0, 20.0]))
+    return pk.simulate(
+        arm, pk.RISE(), tracking, q0=[0.1, 0.9], t_final=1.0, dt=5e-4, interaction=shake, digital=DigitalLoop()
+    )
 
 
 def test_zoh_euler_run_matches_an_independent_numpy_loop(rise_zoh):
@@ -131,8 +139,10 @@ def test_trapezoid_is_the_trapezoid_of_the_sampled_integrand_and_euler_the_left_
     T = 1e-3
     integral, rate = _rise_integral(rise_zoh)
     np.testing.assert_allclose(np.diff(integral, axis=0), T * rate[:-1], rtol=1e-9, atol=1e-9)
+    shake = pk.Interaction(disturbance=pk.Sinusoid([10.0, 2.0], [30.0, 20.0]))
     trap = pk.simulate(
-        arm, pk.RISE(), tracking, q0=[0.1, 0.9], t_final=1.0, dt=5e-4, digital=DigitalLoop(discretization="trapezoid")
+        arm, pk.RISE(), tracking, q0=[0.1, 0.9], t_final=1.0, dt=5e-4, interaction=shake,
+        digital=DigitalLoop(discretization="trapezoid"),
     )
     assert trap.info["discretization"] == "trapezoid"
     integral, rate = _rise_integral(trap)
