@@ -6,6 +6,7 @@ that share a structure share one compiled program (same horizon, sample
 count and components).
 """
 
+import equinox as eqx
 import jax
 import numpy as np
 import pytest
@@ -13,7 +14,6 @@ import pytest
 import phrikit as pk
 from conftest import B1, B2, B3, GRAV, assert_results_close
 from phrikit.digital import (
-    STREAMS,
     Actuator,
     AntiWindup,
     DigitalLoop,
@@ -150,6 +150,23 @@ def test_trapezoid_is_the_trapezoid_of_the_sampled_integrand_and_euler_the_left_
     assert np.max(np.abs(trap.q - rise_zoh.q)) > 1e-6  # a different rule, a different run
 
 
+def test_a_digital_result_saves_and_loads_with_its_signals(tmp_path, rise_zoh):
+    back = DigitalResult.load(rise_zoh.save(tmp_path / "run"))
+    assert_results_close(back, rise_zoh, rtol=0)
+    assert back.info == rise_zoh.info and set(back.signals) == set(rise_zoh.signals)
+    np.testing.assert_array_equal(back.signals["tau_command"], rise_zoh.signals["tau_command"])
+
+
+def test_divergence_is_located_to_its_period_and_the_result_cut(arm, tracking):
+    flipped = eqx.tree_at(lambda c: c.ks, pk.RISE(), -pk.RISE().ks - 2)
+    with pytest.raises(pk.DivergenceError) as info:
+        pk.simulate(arm, flipped, tracking, q0=Q0, t_final=0.5, digital=DigitalLoop())
+    res, k = info.value.result, info.value.result.info["failure_period"]
+    assert res.status == "diverged" and f"in period {k} " in res.message
+    assert len(res.t) == k + 1 and info.value.time == pytest.approx(k * 1e-3)
+    assert np.all(np.isfinite(res.q)) and np.all(np.isfinite(res.U))
+
+
 # --- sensing, delays, actuator ----------------------------------------------------
 
 
@@ -196,6 +213,10 @@ def test_actuator_limits_hold_and_are_reached(arm, tracking):
     assert np.all(rate <= R * (1 + 1e-12))
     assert np.any(np.abs(res.tau[:, 0]) == L[0]) and np.any(rate > R * (1 - 1e-9))
     assert np.max(np.abs(res.signals["tau_request"][:, 0])) > 1.5 * L[0]  # the request did exceed it
+    limited = np.any(res.signals["excess"] != 0, axis=1)
+    at_limit = np.any(np.abs(res.tau) == L, axis=1)
+    at_limit[1:] |= np.any(np.abs(np.diff(res.tau, axis=0)) >= R * T * (1 - 1e-9), axis=1)
+    np.testing.assert_array_equal(limited, at_limit)  # excess is nonzero exactly where a limit acts
 
 
 def _bilinear(num, den, T, fc):
@@ -281,8 +302,9 @@ def test_random_packet_loss_stops_at_the_first_run_of_n_losses(arm, tracking):
     key, p, N = jax.random.key(7), 0.3, 3
     loop = DigitalLoop(packet_loss=PacketLoss(p, max_consecutive=N))
     res = pk.simulate(arm, pk.RISE(), tracking, q0=Q0, t_final=0.5, digital=loop, key=key, on_failure="ignore")
-    stream = jax.random.fold_in(key, STREAMS["packet_loss"])
-    lost = np.array([bool(jax.random.uniform(jax.random.fold_in(stream, k), ()) < p) for k in range(500)])
+    # The documented draw: slot m + 1 of (bits(fold_in(key, k), (m + 2,), uint32) + 0.5) / 2^32, m = 2.
+    draws = jax.vmap(lambda k: jax.random.bits(jax.random.fold_in(key, k), (4,), dtype=np.uint32))(np.arange(500))
+    lost = (np.asarray(draws[:, 3], dtype=float) + 0.5) * 2.0**-32 < p
     run = np.convolve(lost, np.ones(N, dtype=int))[: len(lost)]
     stop = int(np.argmax(run >= N))
     assert run[stop] >= N and res.status == "packet_loss" and res.info["failure_period"] == stop

@@ -19,6 +19,7 @@ from typing import Any, ClassVar, NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import jax.scipy.special
 import numpy as np
 
 from phrikit import _validation as v
@@ -181,9 +182,9 @@ class ForceSensor(Component):
     def random(self) -> bool:
         return bool(np.any(np.asarray(self.noise_std) > 0))
 
-    def measure(self, F, key):
-        """The reading of the true force ``F`` (N); ``key`` draws this period's noise."""
-        noise = self.noise_std * jax.random.normal(key, F.shape, dtype=F.dtype)
+    def measure(self, F, u):
+        """The reading of the true force ``F`` (N); ``u`` holds this period's uniforms in (0, 1), one per axis."""
+        noise = self.noise_std * (jnp.sqrt(2.0) * jax.scipy.special.erfinv(2 * u - 1))
         return F + self.bias + noise
 
 
@@ -205,9 +206,9 @@ class Jitter(Component):
     def __init__(self, amplitude: float = 0.05):
         self.amplitude = _number(Jitter, "amplitude", amplitude, 0.0, 1.0, open_high=True)
 
-    def relative_error(self, key):
-        """This period's ``eps``."""
-        return self.amplitude * jax.random.uniform(key, (), minval=-1.0, maxval=1.0)
+    def relative_error(self, u):
+        """This period's ``eps`` from a uniform ``u`` in (0, 1)."""
+        return self.amplitude * (2 * u - 1)
 
 
 class PacketLoss(Component):
@@ -236,9 +237,9 @@ class PacketLoss(Component):
         self.probability = _number(PacketLoss, "probability", probability, 0.0, 1.0)
         self.max_consecutive = jnp.asarray(_integer(PacketLoss, "max_consecutive", max_consecutive, 1))
 
-    def lost(self, key):
-        """Whether this period's packet is lost (``uniform(key) < probability``)."""
-        return jax.random.uniform(key, ()) < self.probability
+    def lost(self, u):
+        """Whether this period's packet is lost, from a uniform ``u`` in (0, 1): ``u < probability``."""
+        return u < self.probability
 
 
 # --- controller side ---------------------------------------------------------------

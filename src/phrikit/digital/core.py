@@ -15,10 +15,14 @@ One period ``k`` (controller clock ``t_k = t0 + k T_s``, true time
    ``T_s (1 + eps_k)`` in ``n_sub`` sub-steps under the held torque; the
    human force and the joint disturbance act at the true time.
 
-Random draws use only the run's key, per effect and per period
-(``fold_in(fold_in(key, stream), k)`` with the streams of :data:`STREAMS`),
-so a run is reproducible, a batch equals its runs one by one, and a run is
-a prefix of a longer one with the same key.
+Random draws use only the run's key: one vector of uniforms per period,
+:func:`period_uniforms` (``bits(fold_in(key, k), (m + 2,))`` scaled into
+(0, 1)), with fixed slots (:data:`STREAMS`: the force noise's ``m`` axes,
+then the jitter, then the packet loss), drawn whole whenever any random
+effect is on.
+So a run is reproducible, a batch equals its runs one by one, a run is a
+prefix of a longer one with the same key, and turning one effect on or off
+leaves the others' draws as they were.
 
 Failures are checked once per block of recorded samples, as in
 :func:`phrikit.simulation.integrate.run`: a failed block is undone (the state
@@ -35,18 +39,29 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+from jax.flatten_util import ravel_pytree
 
 from phrikit.digital.firmware import Firmware, FirmwareState
 from phrikit.digital.loop import DigitalLoop
 from phrikit.simulation.integrate import NONFINITE, OK, SINGULAR, Accumulators, _accumulate
 from phrikit.simulation.system import ClosedLoop, Sample, interaction_torque
 
-__all__ = ["PACKET_LOSS", "STREAMS", "DigitalSignals", "DigitalSystem", "LoopState", "run"]
+__all__ = ["PACKET_LOSS", "STREAMS", "DigitalSignals", "DigitalSystem", "LoopState", "period_uniforms", "run"]
 
 PACKET_LOSS = 3
 
-#: ``fold_in`` streams of the run's key, one per random effect.
-STREAMS = {"force_noise": 1, "jitter": 2, "packet_loss": 3}
+#: Slots of :func:`period_uniforms` per effect, for a task dimension ``m``.
+STREAMS = {"force_noise": "0 .. m-1", "jitter": "m", "packet_loss": "m + 1"}
+
+
+def period_uniforms(key, k, m: int):
+    """Period ``k``'s uniforms in (0, 1), shape ``(m + 2,)``: force noise (``m``), jitter, packet loss.
+
+    ``(bits + 0.5) / 2^32`` of ``jax.random.bits(fold_in(key, k), (m + 2,), uint32)``: 32 random
+    bits each (half the hashing of float64 uniforms), never exactly 0 or 1.
+    """
+    bits = jax.random.bits(jax.random.fold_in(key, k), (m + 2,), dtype=jnp.uint32)
+    return (bits.astype(jnp.float64) + 0.5) * 2.0**-32
 
 
 class DigitalSignals(NamedTuple):
@@ -58,13 +73,14 @@ class DigitalSignals(NamedTuple):
     F_meas: jax.Array  # the force the controller used (after its filter), N
     tau_request: jax.Array  # U + tau_f before shaping, N m
     tau_command: jax.Array  # the command the controller sent, N m
+    excess: jax.Array  # what the actuator's limits removed from the request, N m (0 where none acts)
     lost: jax.Array  # 1.0 if this period's command packet was lost
 
 
 #: Units of :class:`DigitalSignals`.
 SIGNALS: dict[str, str] = {
     "t_true": "s", "q_meas": "rad", "qdot_meas": "rad/s", "F_meas": "N", "tau_request": "N m",
-    "tau_command": "N m", "lost": "1",
+    "tau_command": "N m", "excess": "N m", "lost": "1",
 }
 
 
@@ -92,18 +108,15 @@ class DigitalSystem(eqx.Module):
         force_input = c.interaction.human_force is not None or self.loop.force_sensor is not None
         return Firmware(c.robot, c.controller, c.reference, self.loop, force_input)
 
-    def _keys(self, key, k):
+    def _uniforms(self, key, k):
         L = self.loop
-        out = {}
-        for name, on in (
-            ("force_noise", L.force_sensor is not None), ("jitter", L.jitter is not None),
-            ("packet_loss", L.packet_loss is not None),
-        ):
-            out[name] = jax.random.fold_in(jax.random.fold_in(key, STREAMS[name]), k) if on else None
-        return out
+        # Decided at trace time, where the noise level is not known: a force sensor always draws.
+        if L.force_sensor is None and L.jitter is None and L.packet_loss is None:
+            return None
+        return period_uniforms(key, k, self.closed.robot.task_dim)
 
-    def sense(self, key, k, tau_true, x):
-        """``(q, qdot, F)`` read at true time ``tau_true`` in period ``k``, and the true ``F_h``."""
+    def sense(self, u, tau_true, x):
+        """``(q, qdot, F)`` read at true time ``tau_true`` with the period's uniforms ``u``, and the true ``F_h``."""
         c, L = self.closed, self.loop
         n = c.robot.n_joints
         q, qdot = x[:n], x[n:]
@@ -111,14 +124,15 @@ class DigitalSystem(eqx.Module):
         q_s = q if L.encoder is None else L.encoder.measure(q)
         F_s = F_true
         if L.force_sensor is not None:
-            F_s = L.force_sensor.measure(F_true, self._keys(key, k)["force_noise"])
+            m = c.robot.task_dim
+            F_s = L.force_sensor.measure(F_true, jnp.full(m, 0.5) if u is None else u[:m])
         return (q_s, qdot, F_s), F_true
 
     def init(self, key, t0, q0, qdot0) -> LoopState:
         L = self.loop
         x = jnp.concatenate([q0, qdot0])
         t0 = jnp.asarray(t0, dtype=jnp.float64)
-        reading, _ = self.sense(key, 0, t0, x)
+        reading, _ = self.sense(self._uniforms(key, 0), t0, x)
         fw = self.firmware
         state = fw.init(t0, *reading)
         d_s, d_a = L.sensing_delay, L.actuation_delay
@@ -147,6 +161,11 @@ class DigitalSystem(eqx.Module):
             k4 = f(t + h, y + h * k3)
             return y + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
 
+        if isinstance(n_sub, int) and n_sub <= 8:
+            # Unrolled: a loop per period costs a batch more than the sub-steps themselves.
+            for i in range(n_sub):
+                x = rk4(i, x)
+            return x
         return lax.fori_loop(0, n_sub, rk4, x)
 
     def period(self, key, S: LoopState, n_sub):
@@ -157,8 +176,9 @@ class DigitalSystem(eqx.Module):
         T = L.period
         t = fw_state.t0 + k * T
         tau_true = t + S.drift
-        keys = self._keys(key, k)
-        reading, F_true = self.sense(key, k, tau_true, S.x)
+        u = self._uniforms(key, k)
+        m = self.closed.robot.task_dim
+        reading, F_true = self.sense(u, tau_true, S.x)
         sensed = S.sensed
         if L.sensing_delay:
             used = tuple(b[0] for b in sensed)
@@ -171,10 +191,10 @@ class DigitalSystem(eqx.Module):
             commands = jnp.concatenate([commands[1:], command[None]])
         lost = jnp.asarray(False)
         if L.packet_loss is not None:
-            lost = L.packet_loss.lost(keys["packet_loss"])
+            lost = L.packet_loss.lost(u[m + 1])
         applied = jnp.where(lost, S.held, arriving)
         lost_run = jnp.where(lost, S.lost_run + 1, 0)
-        length = T if L.jitter is None else T * (1 + L.jitter.relative_error(keys["jitter"]))
+        length = T if L.jitter is None else T * (1 + L.jitter.relative_error(u[m]))
         x_next = self._plant(tau_true, S.x, applied, length / n_sub, n_sub)
         drift = S.drift if L.jitter is None else S.drift + (length - T)
         n = self.closed.robot.n_joints
@@ -184,7 +204,7 @@ class DigitalSystem(eqx.Module):
             out.U, applied, F_true, out.info.W_hat_norm, out.info.beta,
         )
         signals = DigitalSignals(
-            tau_true, reading[0], out.qdot, out.F, out.request, command, lost.astype(jnp.float64)
+            tau_true, reading[0], out.qdot, out.F, out.request, command, out.excess, lost.astype(jnp.float64)
         )
         nxt = LoopState(x_next, drift, fw_next, sensed, commands, applied, lost_run)
         return nxt, (sample, signals), out.margin
@@ -215,8 +235,10 @@ def run(
 ) -> RunOutput:
     """``n_saved * save_every`` periods from ``S0``, recording every ``save_every``-th; pure JAX.
 
-    Only ``n_saved``, ``block`` and ``unroll`` shape the program; ``n_sub``,
-    ``save_every`` and ``window_start`` may be traced.
+    Only ``n_sub`` (sub-steps per period, a Python int: unrolled up to 8),
+    ``n_saved``, ``block`` and ``unroll`` shape the program; ``save_every``
+    and ``window_start`` may be traced, so runs at ``T_s`` and ``T_s / 2``
+    recorded every 2 periods share one program.
     """
     robot = system.closed.robot
     n = robot.n_joints
@@ -228,13 +250,19 @@ def run(
         sample, signals = row
         return sample._replace(**dict.fromkeys(derived)), signals
 
+    # The state travels as one flat vector (one fused update and one reduction for the failure
+    # check instead of one per leaf; its integer leaves, k and the loss count, are exact in float64).
+    x0, unravel = ravel_pytree(S0)
+
     def step(carry, _):
-        S, margin_min, lost_max, acc = carry
+        x, margin_min, lost_max, acc = carry
+        S = unravel(x)
         S_next, row, margin = system.period(key, S, n_sub)
         if acc is not None:
             t = S.firmware.t0 + S.firmware.k * T
             acc = _accumulate(acc, row[0], t >= window_start - T / 2)
-        return (S_next, jnp.minimum(margin_min, margin), jnp.maximum(lost_max, S_next.lost_run), acc), recorded(row)
+        carry = (ravel_pytree(S_next)[0], jnp.minimum(margin_min, margin), jnp.maximum(lost_max, S_next.lost_run), acc)
+        return carry, recorded(row)
 
     def saved(carry, _):
         carry, row = step(carry, None)
@@ -242,22 +270,24 @@ def run(
         return carry, row
 
     def check_block(carry, b):
-        S, code, fail_step, acc = carry
-        (S_end, margin_min, lost_max, acc_end), rows = lax.scan(
-            saved, (S, jnp.asarray(jnp.inf), jnp.asarray(0), acc), None, length=block, unroll=unroll
+        x, code, fail_step, acc = carry
+        (x_end, margin_min, lost_max, acc_end), rows = lax.scan(
+            saved, (x, jnp.asarray(jnp.inf), jnp.asarray(0), acc), None, length=block, unroll=unroll
         )
-        now = jnp.where(jnp.isfinite(jnp.sum(S_end.x)) & _finite(S_end), OK, NONFINITE)
+        # A NaN or inf anywhere makes the sum non-finite: one reduction checks the block.
+        now = jnp.where(jnp.isfinite(jnp.sum(x_end)), OK, NONFINITE)
         if limit is not None:
             now = jnp.where(lost_max >= limit, PACKET_LOSS, now)
         now = jnp.where(margin_min > 0, now, SINGULAR)
-        fail_step = jnp.where((code == OK) & (now != OK), S.firmware.k, fail_step)
+        fail_step = jnp.where((code == OK) & (now != OK), unravel(x).firmware.k, fail_step)
         code = jnp.where(code == OK, now, code)
-        S = jax.tree.map(lambda a, b_: jnp.where(code == OK, a, b_), S_end, S)
-        return (S, code, fail_step, acc_end), rows
+        x = jnp.where(code == OK, x_end, x)
+        return (x, code, fail_step, acc_end), rows
 
     acc0 = Accumulators(*(jnp.zeros(n) for _ in range(5))) if accumulate else None
-    carry, rows = lax.scan(check_block, (S0, jnp.asarray(OK), jnp.asarray(-1), acc0), jnp.arange(n_saved // block))
-    S, code, fail_step, acc = carry
+    carry, rows = lax.scan(check_block, (x0, jnp.asarray(OK), jnp.asarray(-1), acc0), jnp.arange(n_saved // block))
+    x, code, fail_step, acc = carry
+    S = unravel(x)
     _, final_row, _ = system.period(key, S, n_sub)
     final_sample, final_signals = recorded(final_row)
     if acc is not None:

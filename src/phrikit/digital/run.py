@@ -45,7 +45,9 @@ class DigitalResult(SimulationResult):
     the torque the plant received during the period. ``signals`` holds the
     :class:`~phrikit.digital.core.DigitalSignals` channels (units in
     :data:`phrikit.digital.core.SIGNALS`): ``t_true``, ``q_meas``,
-    ``qdot_meas``, ``F_meas``, ``tau_request``, ``tau_command``, ``lost``.
+    ``qdot_meas``, ``F_meas``, ``tau_request``, ``tau_command``, ``excess``, ``lost``
+    (the time the command was limited is ``T_s`` times the number of
+    samples where ``excess`` is not 0).
     """
 
     signals: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
@@ -119,7 +121,7 @@ def _single(system, key, q0, qdot0, t0, window_start, n_sub, save_every, n_saved
     return core.run(system, S0, key, n_sub, n_saved, save_every, window_start, block, unroll)
 
 
-_single_arrays = jax.jit(_single, static_argnames=("n_saved", "block", "unroll"))
+_single_arrays = jax.jit(_single, static_argnames=("n_sub", "n_saved", "block", "unroll"))
 _single_filtered = eqx.filter_jit(_single)
 
 
@@ -129,7 +131,7 @@ def _all_arrays(tree) -> bool:
 
 def _core_args(grid, n_sub):
     t0, _, window_start, n_periods, save_every = grid
-    return (np.float64(t0), np.float64(window_start), np.int64(n_sub), np.int64(save_every),
+    return (np.float64(t0), np.float64(window_start), int(n_sub), np.int64(save_every),
             n_periods // save_every, S._block(grid))
 
 
@@ -151,7 +153,9 @@ def simulate_digital(
     system = core.DigitalSystem(closed, loop)
     fn = _single_arrays if _all_arrays(system) else _single_filtered
     c = _core_args(grid, n_sub)
-    out = jax.device_get(fn(system, key, q0, qdot0, c[0], c[1], c[2], c[3], n_saved=c[4], block=c[5], unroll=unroll))
+    out = jax.device_get(
+        fn(system, key, q0, qdot0, c[0], c[1], n_sub=c[2], save_every=c[3], n_saved=c[4], block=c[5], unroll=unroll)
+    )
     if int(out.code) == integrate.SINGULAR and int(out.fail_step) == 0:
         S._check_initial_reference(closed, grid[0], q0)
     info = _info(closed, loop, grid, dt_v, n_sub, np.asarray(jax.random.key_data(key)).tolist())
