@@ -22,8 +22,10 @@ _xla.configure_small_loops()
 
 from phrikit.analysis.metrics import performance_indices  # noqa: E402
 from phrikit.controllers import ARINNSE, RISE, SMC, PDGravity, RBFNetwork  # noqa: E402
+from phrikit.digital import DigitalLoop  # noqa: E402
 from phrikit.errors import (  # noqa: E402
     DivergenceError,
+    PacketLossError,
     ParameterError,
     PhrikitError,
     ReferenceSingularityError,
@@ -65,6 +67,7 @@ __all__ = [
     "CartesianAdmittance",
     "Constant",
     "ConstantPulse",
+    "DigitalLoop",
     "DivergenceError",
     "FunctionSignal",
     "HalfSinePulse",
@@ -72,6 +75,7 @@ __all__ = [
     "JointAdmittance",
     "JointReference",
     "PDGravity",
+    "PacketLossError",
     "ParameterError",
     "PhrikitError",
     "Polynomial",
