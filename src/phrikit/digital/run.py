@@ -185,7 +185,7 @@ def simulate_batch_digital(
     workers, digital, keys,
 ) -> BatchResult:
     """:func:`phrikit.simulate_batch` on a digital loop (see its docstring); ``digital`` may be one per run."""
-    q0 = np.asarray(q0, dtype=float)
+    q0 = v.np_array("q0", q0)
     if q0.ndim != 2 or q0.shape[0] < 1:
         raise ParameterError("q0", f"<array of shape {q0.shape}>", "an array of shape (B, n_joints), B >= 1")
     B = q0.shape[0]
@@ -206,16 +206,13 @@ def simulate_batch_digital(
         save_every = S._default_save_every(t_final, T)
     single = [S._first(x, a) for x, a in ((robot, ax_r), (controller, ax_c), (reference, ax_g))]
     inter0 = S._first(interaction, ax_i) if interaction is not None else None
-    qdot0 = np.zeros_like(q0) if qdot0 is None else np.asarray(qdot0, dtype=float)
+    qdot0 = np.zeros_like(q0) if qdot0 is None else v.np_array("qdot0", qdot0)
     if qdot0.shape != q0.shape:
         raise ParameterError("qdot0", f"<array of shape {qdot0.shape}>", f"shape {q0.shape} like q0")
     closed0, _, _, grid = S._prepare(
         *single, inter0, q0[0], qdot0[0], t_final, T, t0, save_every, metrics_window, "ignore", unroll
     )
     assert grid[3] == n_periods
-    for name, arr in (("q0", q0), ("qdot0", qdot0)):
-        if not np.all(np.isfinite(arr)):
-            raise ParameterError(name, "<array with NaN or inf>", "finite numbers")
     random = loop0.random if ax_d is None else any(d.random for d in digital)
     keys = _keys(keys, B, random)
     if workers is None:

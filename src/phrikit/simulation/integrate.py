@@ -7,6 +7,12 @@ so the loop is laid out for that (measured in benchmarks/README.md):
   per leaf), and the failure check is a single reduction;
 - each recorded sample is the first RK4 stage's evaluation of the step that
   starts at that time, so recording costs stores, not a second evaluation;
+- the program holds two copies of the closed loop (:func:`rk4_steps`): a
+  step's first stage, and its three later stages as one loop over the
+  other; the final sample is one more step that does not advance. XLA's
+  compile time grows with the copies (the earlier layout, four inlined
+  stages, recorded and not, unrolled twice, held 17: a cold first result
+  took 4x longer);
 - phrikit asks XLA to compile the whole loop as one native function
   (``phrikit/_xla.py``), which removes the per-kernel dispatch of each step.
 
@@ -63,22 +69,63 @@ def _accumulate(acc: Accumulators, s: Sample, in_window) -> Accumulators:
     )
 
 
+# Stage i of an RK4 step [t, t + dt] evaluates the closed loop at t + C[i] dt, at x + C[i] dt k_{i-1},
+# and adds W[i] k_i to the sum of slopes; (dt / 6) times the sum completes the step.
+_C = (0.0, 0.5, 0.5, 1.0)
+_W = (1.0, 2.0, 2.0, 1.0)
+
+
+def rk4_steps(system: ClosedLoop, unravel, t0, k0, x, dt, n_steps, advance=True, acc=None, window_start=None):
+    """``n_steps`` classical RK4 steps of ``dt`` from the flat state ``x`` at ``t0 + k0 dt``.
+
+    Returns ``(x_next, sample at t0 + k0 dt, smallest reference margin of all
+    stages, acc)``; ``acc`` (:class:`Accumulators`, or None) takes each step's
+    first-stage sample. With ``advance`` false (it may be traced) the stages
+    are evaluated but ``x`` is kept: one such step is how the final sample is
+    recorded, with no copy of the closed loop of its own.
+
+    Layout, for compile time: XLA's compile time grows with the copies of the
+    closed loop in a program, so a step holds two: the first stage (which
+    records the sample and evaluates the controller's switching term, held
+    over the step) and the three later stages as one loop over the other.
+    The arithmetic is the unrolled RK4's, operation for operation. (One copy
+    for all four stages compiles about a third faster again, but its
+    per-stage selects cost 30-60 % of a warm RISE run: benchmarks/README.md.)
+    """
+    c_of, w_of = jnp.asarray(_C), jnp.asarray(_W)
+    # The loop carries a sample: its zero of the right shapes, from tracing alone.
+    sample0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(system.rhs, t0, unravel(x))[1])
+
+    def step(j, carry):
+        x, sample, margin, acc = carry
+        t = t0 + (k0 + j) * dt
+        dX, now, m1, held = system.evaluate(t, unravel(x))
+        k1 = ravel_pytree(dX)[0]
+        if acc is not None:
+            acc = _accumulate(acc, now, t >= window_start - dt / 2)
+        sample = jax.tree.map(lambda a, b: jnp.where(j == 0, a, b), now, sample)
+
+        def later_stage(i, c):
+            k, ksum, m = c
+            h = c_of[i] * dt
+            dX, _, m_i, _ = system.evaluate(t + h, unravel(x + h * k), held)
+            k = ravel_pytree(dX)[0]
+            return k, ksum + w_of[i] * k, jnp.minimum(m, m_i)
+
+        _, ksum, m = lax.fori_loop(1, 4, later_stage, (k1, k1, m1))
+        x = jnp.where(advance, x + (dt / 6) * ksum, x)
+        return x, sample, jnp.minimum(margin, m), acc
+
+    return lax.fori_loop(0, n_steps, step, (x, sample0, jnp.asarray(jnp.inf), acc))
+
+
 def rk4_step(system: ClosedLoop, unravel, t, x, dt):
     """One classical RK4 step of the flat state ``x``.
 
     Returns ``(x_next, sample at t, smallest reference margin of the four stages)``.
     """
-
-    def f(tt, xx):
-        dX, sample, margin = system.rhs(tt, unravel(xx))
-        return ravel_pytree(dX)[0], sample, margin
-
-    k1, sample, m1 = f(t, x)
-    k2, _, m2 = f(t + dt / 2, x + (dt / 2) * k1)
-    k3, _, m3 = f(t + dt / 2, x + (dt / 2) * k2)
-    k4, _, m4 = f(t + dt, x + dt * k3)
-    x_next = x + (dt / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x_next, sample, jnp.minimum(jnp.minimum(m1, m2), jnp.minimum(m3, m4))
+    x_next, sample, margin, _ = rk4_steps(system, unravel, t, 0, x, dt, 1)
+    return x_next, sample, margin
 
 
 class Failure(NamedTuple):
@@ -94,28 +141,47 @@ def locate_failure(system: ClosedLoop, X: SimState, k0: int, t0: float, dt: floa
     """Replay up to ``n`` steps from the good state ``X`` at step ``k0`` to find the first bad one.
 
     The compiled loop checks only once per block; this replays the flagged
-    block step by step, with the same RK4 step, so the report names the exact
-    step and leaf.
+    block with the same RK4 step, checking after every step, so the report
+    names the exact step and leaf. The replay is one compiled loop that stops
+    at the first bad step, with times and counts traced: it is compiled once
+    per closed-loop structure, whatever the block, the step or the failure.
     """
-    for j in range(n):
-        k = k0 + j
-        X_next, margin = _replay_step(system, t0 + k * dt, X, dt)
-        if not float(margin) > 0:
-            return Failure(SINGULAR, k, "", X)
-        paths = jax.tree_util.tree_flatten_with_path(X_next)[0]
+    j, code, X_good, X_bad = jax.device_get(
+        _replay(system, X, np.int64(k0), np.float64(t0), np.float64(dt), np.int64(n))
+    )
+    j, code = int(j), int(code)
+    if code == SINGULAR:
+        return Failure(SINGULAR, k0 + j, "", X_good)
+    if code == NONFINITE:
+        paths = jax.tree_util.tree_flatten_with_path(X_bad)[0]
         bad = [jax.tree_util.keystr(p).lstrip(".") for p, v in paths if not np.all(np.isfinite(np.asarray(v)))]
-        if bad:
-            return Failure(NONFINITE, k, bad[0], X)
-        X = X_next
+        return Failure(NONFINITE, k0 + j, bad[0], X_good)
     # Not reproduced step by step (a NaN only the fused loop produced): report the block's end.
-    return Failure(NONFINITE, k0 + n - 1, "<not reproduced when replayed>", X)
+    return Failure(NONFINITE, k0 + n - 1, "<not reproduced when replayed>", X_good)
 
 
 @eqx.filter_jit
-def _replay_step(system: ClosedLoop, t, X: SimState, dt):
-    x, unravel = ravel_pytree(X)
-    x_next, _, margin = rk4_step(system, unravel, t, x, dt)
-    return unravel(x_next), margin
+def _replay(system: ClosedLoop, X: SimState, k0, t0, dt, n):
+    """``(j, code, last good state, state after step k0 + j)``: step until the first bad step or ``n`` steps.
+
+    ``code`` is :data:`OK` (with ``j == n``) when every step was good.
+    """
+    x0, unravel = ravel_pytree(X)
+
+    def going(carry):
+        j, code, _, _ = carry
+        return (j < n) & (code == OK)
+
+    def step(carry):
+        j, _, x, _ = carry
+        x_next, _, margin = rk4_step(system, unravel, t0 + (k0 + j) * dt, x, dt)
+        # The same order as the report: a bad reference first, then a non-finite state.
+        code = jnp.where(margin > 0, jnp.where(jnp.all(jnp.isfinite(x_next)), OK, NONFINITE), SINGULAR)
+        good = code == OK
+        return j + good, code, jnp.where(good, x_next, x), x_next
+
+    j, code, x, x_bad = lax.while_loop(going, step, (jnp.zeros_like(n), jnp.asarray(OK), x0, x0))
+    return j, code, unravel(x), unravel(x_bad)
 
 
 def block_samples(n_saved: int, save_every: int, target: int = 64) -> int:
@@ -163,24 +229,17 @@ def run(
     def recorded(sample: Sample) -> Sample:
         return sample._replace(**dict.fromkeys(derived))
 
-    # Traced once and called from both places below (the recording step and the others):
-    # tracing and lowering the closed loop is most of a warm start's time.
-    rk4 = jax.jit(lambda sys_, t, x, h: rk4_step(sys_, unravel, t, x, h))
-
-    def step(carry, k):
-        x, margin_min, acc = carry
-        t = t0 + k * dt
-        x_new, sample, margin = rk4(system, t, x, dt)
-        if acc is not None:
-            acc = _accumulate(acc, sample, t >= window_start - dt / 2)
-        return (x_new, jnp.minimum(margin_min, margin), acc), recorded(sample)
-
     def saved(carry, j):
-        # The step that starts at the sample records it; the others only integrate.
-        k_first = j * save_every
-        carry, sample = step(carry, k_first)
-        carry = lax.fori_loop(1, save_every, lambda i, c: step(c, k_first + i)[0], carry)
-        return carry, sample
+        # One sample per save_every steps: the first stage of the step that starts at it. The group
+        # j = n_saved takes no step: its one evaluation is the final sample (so the program holds one
+        # copy of the closed loop, not two); the groups after it, which fill its block, do nothing.
+        x, margin_min, acc = carry
+        n_steps = jnp.where(j < n_saved, save_every, jnp.where(j == n_saved, 1, 0))
+        x, sample, margin, acc = rk4_steps(
+            system, unravel, t0, j * save_every, x, dt, n_steps, j < n_saved, acc, window_start
+        )
+        # The final sample's margin is not checked: no step starts there.
+        return (x, jnp.minimum(margin_min, jnp.where(j < n_saved, margin, jnp.inf)), acc), recorded(sample)
 
     def check_block(carry, b):
         x, code, fail_step, acc = carry
@@ -197,15 +256,10 @@ def run(
 
     acc0 = Accumulators(*(jnp.zeros(n) for _ in range(5))) if accumulate else None
     carry0 = (x0, jnp.asarray(OK), jnp.asarray(-1), acc0)
-    carry, rows = lax.scan(check_block, carry0, jnp.arange(n_saved // block))
+    carry, rows = lax.scan(check_block, carry0, jnp.arange(n_saved // block + 1))
     x, code, fail_step, acc = carry
     X = unravel(x)
-    _, final_sample, _ = system.rhs(t0 + n_saved * save_every * dt, X)
-    if acc is not None:
-        acc = _accumulate(acc, final_sample, True)
-    samples = jax.tree.map(
-        lambda r, f: jnp.concatenate([r.reshape(-1, *f.shape), f[None]]), rows, recorded(final_sample)
-    )
+    samples = jax.tree.map(lambda r: r.reshape(-1, *r.shape[2:])[: n_saved + 1], rows)
     fk = jax.vmap(system.robot.forward_kinematics)
     joint_of = {"x": samples.q, "x_r": samples.q_r, "x_d": samples.q_d}
     samples = samples._replace(**{name: fk(joint_of[name]) for name in derived})

@@ -37,6 +37,10 @@ __all__ = ["SimulationWarning", "simulate", "simulate_batch"]
 
 OnFailure = Literal["raise", "warn", "ignore"]
 
+#: Most steps one run may take: at about 1 us per RK4 step (benchmarks/README.md) that is over an hour,
+#: so a larger count is a mistyped ``t_final`` or ``dt`` rather than a run anyone waits for.
+MAX_STEPS = 2**32
+
 
 class SimulationWarning(RuntimeWarning):
     """Issued when a run stops early and ``on_failure="warn"``."""
@@ -56,7 +60,7 @@ def simulate(
     save_every: int = 1,
     metrics_window: float = 2.0,
     on_failure: OnFailure = "raise",
-    unroll: int = 2,
+    unroll: int = 1,
     digital=None,
     key=None,
 ) -> SimulationResult:
@@ -74,7 +78,11 @@ def simulate(
     q0, qdot0 : array_like, shape (n,)
         Initial joint positions (rad) and velocities (rad/s, default 0).
     t_final : float
-        Final time, s; must be a whole number of steps ``dt``.
+        Final time, s; must be a whole number of steps ``dt``, at most
+        :data:`MAX_STEPS` of them, and the recorded samples (``sample_bytes``
+        each, 208 bytes for two joints) must fit in :func:`memory_limit`; a
+        longer run is refused before anything is compiled, with the longest
+        ``t_final`` and the smallest ``save_every`` that fit.
     dt : float
         Step, s (default 1e-3).
     interaction : Interaction, optional
@@ -82,7 +90,11 @@ def simulate(
     t0 : float
         Initial time, s.
     save_every : int
-        Record every ``save_every``-th step (must divide the step count).
+        Record every ``save_every``-th step (must divide the step count);
+        memory grows with the samples, not the steps. The result's
+        ``metrics()`` are computed from the recorded samples, so on a coarse
+        record they are those of the coarse grid; :func:`simulate_batch` with
+        one run accumulates them at full resolution while it runs.
     metrics_window : float
         Length of the final window of ``Ema`` (s) for the online metrics.
     on_failure : {"raise", "warn", "ignore"}
@@ -91,7 +103,8 @@ def simulate(
         warn and return the cut result, or return it silently.
     unroll : int
         Steps per loop iteration of the scan (speed only; results are identical;
-        2 measured fastest on a 2-core CPU, see benchmarks/README.md).
+        1, the default, compiles fastest, and larger values measured no faster,
+        see benchmarks/README.md).
     digital : phrikit.digital.DigitalLoop, optional
         Run the controller as a digital loop (sampled, with its sensors,
         delays and actuator) instead of in continuous time (the default).
@@ -157,6 +170,8 @@ def simulate_batch(
 
     ``save_every`` defaults to the number of steps in 0.1 s, so memory stays
     ``O(B t_final / 0.1)``; the metrics are accumulated at full resolution.
+    The limits on ``t_final`` are those of :func:`simulate`, the memory of
+    the samples counted for all ``B`` runs.
 
     The batch runs as ``workers`` equal chunks (default: two per CPU core)
     of one compiled program, started together from threads; JAX releases
@@ -178,7 +193,7 @@ def simulate_batch(
         )
     if keys is not None:
         raise ParameterError("keys", "<keys>", "None without digital= (the continuous loop has no randomness)")
-    q0 = np.asarray(q0, dtype=float)
+    q0 = v.np_array("q0", q0)
     if q0.ndim != 2 or q0.shape[0] < 1:
         raise ParameterError("q0", f"<array of shape {q0.shape}>", "an array of shape (B, n_joints), B >= 1")
     B = q0.shape[0]
@@ -190,16 +205,13 @@ def simulate_batch(
         save_every = _default_save_every(t_final, dt)
     single = [_first(x, a) for x, a in ((robot, ax_r), (controller, ax_c), (reference, ax_g))]
     inter0 = _first(interaction, ax_i) if interaction is not None else None
-    qdot0 = np.zeros_like(q0) if qdot0 is None else np.asarray(qdot0, dtype=float)
+    qdot0 = np.zeros_like(q0) if qdot0 is None else v.np_array("qdot0", qdot0)
     if qdot0.shape != q0.shape:
         raise ParameterError("qdot0", f"<array of shape {qdot0.shape}>", f"shape {q0.shape} like q0")
     # Validate once on the first run's objects; stacking already forced equal structure.
     system0, _, _, grid = _prepare(
-        *single, inter0, q0[0], qdot0[0], t_final, dt, t0, save_every, metrics_window, "ignore", unroll
+        *single, inter0, q0[0], qdot0[0], t_final, dt, t0, save_every, metrics_window, "ignore", unroll, runs=B
     )
-    for name, arr in (("q0", q0), ("qdot0", qdot0)):
-        if not np.all(np.isfinite(arr)):
-            raise ParameterError(name, "<array with NaN or inf>", "finite numbers")
     if workers is None:
         # Two per core: measured 10-20 % faster than one, as each fills the other's gaps between kernels.
         workers = 2 * (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
@@ -325,7 +337,7 @@ def _run_system(system: ClosedLoop, axes: ClosedLoop, i) -> ClosedLoop:
 
 def _prepare(
     robot, controller, reference, interaction, q0, qdot0, t_final, dt, t0, save_every,
-    metrics_window, on_failure, unroll,
+    metrics_window, on_failure, unroll, runs: int = 1,
 ):
     if not isinstance(robot, Robot):
         raise ParameterError("robot", robot, "a phrikit Robot (e.g. TwoLinkArm())")
@@ -358,8 +370,10 @@ def _prepare(
     n_steps = round(tf / dt_v)
     if n_steps < 1 or not math.isclose(n_steps * dt_v, tf, rel_tol=1e-9, abs_tol=1e-12):
         raise ParameterError("t_final", t_final, f"a whole number (>= 1) of steps dt = {dt_v} s")
+    _check_steps(t_final, dt_v, n_steps)
     if not isinstance(save_every, int | np.integer) or save_every < 1 or n_steps % save_every:
         raise ParameterError("save_every", save_every, f"a positive integer dividing the {n_steps} steps")
+    _check_memory(t_final, dt_v, int(n_steps), int(save_every), n, m, runs)
     window = v.number("metrics_window", metrics_window, positive=True)
     v.choice("on_failure", on_failure, ("raise", "warn", "ignore"))
     if not isinstance(unroll, int | np.integer) or unroll < 1:
@@ -369,20 +383,104 @@ def _prepare(
     return system, q0, qdot0, grid
 
 
+def check_record(
+    t_final: float, dt: float, *, n_joints: int, task_dim: int, save_every: int = 1, runs: int = 1
+) -> None:
+    """Refuse a run too long to simulate or to record, as :func:`simulate` does before compiling.
+
+    Raises the :class:`ParameterError` (on ``t_final``) that :func:`simulate`
+    would: more than :data:`MAX_STEPS` steps of ``dt`` (s), or recorded samples
+    beyond :func:`memory_limit`. For callers (the CLI) that check a whole study
+    before its first run.
+    """
+    n_steps = round(t_final / dt)
+    _check_steps(t_final, dt, n_steps)
+    _check_memory(t_final, dt, n_steps, save_every, n_joints, task_dim, runs)
+
+
+def _check_steps(t_final, dt: float, n_steps: int) -> None:
+    if n_steps > MAX_STEPS:
+        raise ParameterError(
+            "t_final", t_final,
+            f"at most {MAX_STEPS:,} steps dt = {dt} s per run (t_final <= {MAX_STEPS * dt:.6g} s; this would be "
+            f"{n_steps:,} steps, and at about 1 us per step {MAX_STEPS:,} already take over an hour)",
+        )
+
+
+def sample_bytes(n_joints: int, task_dim: int) -> int:
+    """Bytes of one recorded :class:`~phrikit.simulation.system.Sample` (float64).
+
+    Eight joint signals (``q, qdot, q_r, qdot_r, qddot_r, q_d, U, tau``), four
+    task-space ones (``x, x_r, x_d, F_h``) and two scalars (``W_hat_norm, beta``).
+    """
+    return 8 * (8 * n_joints + 4 * task_dim + 2)
+
+
+def memory_limit() -> int:
+    """Bytes the recorded samples of one call may take: a quarter of physical memory.
+
+    A run's memory peaks above its samples while the program assembles them
+    (the per-block rows, then the full record): measured 1.3 times the samples
+    for a 2000 s RISE run. A quarter leaves room for that and for the rest of
+    the process. 4 GiB where the size of physical memory is unknown.
+    """
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") // 4
+    except (AttributeError, ValueError, OSError):
+        return 4 << 30
+
+
+def _check_memory(t_final, dt: float, n_steps: int, save_every: int, n: int, m: int, runs: int) -> None:
+    """Refuse, before anything is compiled, a run whose recorded samples would not fit in memory."""
+    row = sample_bytes(n, m) * runs
+    need, limit = (n_steps // save_every + 1) * row, memory_limit()
+    if need <= limit:
+        return
+    rows = limit // row - 1  # samples that fit, the final one excluded
+    batch = f" for each of the {runs} runs" if runs > 1 else ""
+    allowed = (
+        f"a run whose recorded samples fit in memory: {n_steps // save_every + 1:,} samples of "
+        f"{sample_bytes(n, m)} bytes{batch} need {need / 2**30:.3g} GiB, above the limit of {limit / 2**30:.3g} GiB "
+        f"(a quarter of physical memory); "
+    )
+    if rows < 1:
+        raise ParameterError("t_final", t_final, allowed + "use fewer runs per call")
+    k = _smallest_divisor_at_least(n_steps, -(-n_steps // rows))
+    allowed += (
+        f"use t_final <= {rows * save_every * dt:.6g} s at save_every = {save_every}, or save_every = {k} "
+        f"(a sample every {k} steps; it must divide the {n_steps:,} steps)"
+    )
+    raise ParameterError("t_final", t_final, allowed)
+
+
+def _smallest_divisor_at_least(n: int, k_min: int) -> int:
+    """The smallest divisor of ``n`` that is ``>= k_min`` (``n`` itself at worst); trial division to sqrt(n)."""
+    best = n
+    for d in range(1, math.isqrt(n) + 1):
+        if n % d == 0:
+            best = min([best, *(c for c in (d, n // d) if c >= k_min)])
+    return best
+
+
 def _check_initial_reference(system: ClosedLoop, t0: float, q0) -> None:
     """Raise if the reference is already unusable at ``t0``: then there is no run to keep.
 
-    Evaluated op by op, so it runs only after the compiled run has flagged its first step.
+    Run only after the compiled run has flagged its first step; one small compiled program.
     """
-    robot, reference = system.robot, system.reference
-    force = system.interaction.force(t0, robot.task_dim)
-    _, _, margin = reference(t0, reference.init(t0, q0, robot), robot, force)
-    if not float(margin) > 0:
+    if not float(_initial_margin(system, np.float64(t0), np.asarray(q0, dtype=float))) > 0:
         raise ReferenceSingularityError(
             f"the reference at t0 = {t0} s is unreachable or singular for q0 = "
             f"{np.round(np.asarray(q0), 6).tolist()} rad",
             time=t0,
         )
+
+
+@eqx.filter_jit
+def _initial_margin(system: ClosedLoop, t0, q0):
+    # Jitted: op by op, each of the reference's operations would be compiled on its own.
+    robot, reference = system.robot, system.reference
+    force = system.interaction.force(t0, robot.task_dim)
+    return reference(t0, reference.init(t0, q0, robot), robot, force)[2]
 
 
 def _default_save_every(t_final, dt) -> int:
@@ -452,6 +550,7 @@ def _assemble(out, i, grid, get_system, info, arrays: bool = True):
         t_a, t_b = t0 + k * dt, t0 + (k + 1) * dt
         n_valid = k // save_every + 1
         if failure.code == integrate.NONFINITE:
+            n_valid = _finite_rows(_pick(samples, i), n_valid)
             status = "diverged"
             message = (
                 f"{info['controller']}: state '{leaf}' became non-finite between "
@@ -476,6 +575,17 @@ def _assemble(out, i, grid, get_system, info, arrays: bool = True):
     return SimulationResult(
         t=_sample_times(grid)[:n_valid], **series, status=status, message=message, info=info
     )
+
+
+def _finite_rows(samples: Sample, n_valid: int) -> int:
+    """How many of the first ``n_valid`` samples to keep so that every kept signal is finite.
+
+    The state at the last kept sample is finite, but a signal computed from it
+    need not be: the torque of a huge but finite velocity can overflow.
+    """
+    while n_valid > 1 and not all(np.all(np.isfinite(np.asarray(x)[n_valid - 1])) for x in samples):
+        n_valid -= 1
+    return n_valid
 
 
 def _batch_metrics(out, series, grid, status):
