@@ -84,6 +84,13 @@ def test_shipped_files_spell_out_every_value(name):
         assert set(model.model_fields) <= set(c)
         if c["type"] == "ARINNSE":
             assert set(schema.RBFConfig.model_fields) == set(c["rbf"])
+    impl = raw.get("implementation")
+    if impl is not None:
+        assert set(schema.ImplementationConfig.model_fields) == set(impl)
+        for key, section in impl.items():
+            if isinstance(section, dict):
+                model = schema.ImplementationConfig.model_fields[key].annotation.__args__[0]
+                assert set(model.model_fields) == set(section), key
 
 
 def test_paper_tracking_has_the_papers_values():

@@ -3,7 +3,9 @@
 ``phrikit reproduce`` runs Section 4.1 and 4.2 of Chen et al. (2025) from
 the shipped experiment files and writes ``tables.md``, ``results.json``,
 ``timings.json`` and the PNG Figures 5-18. ``phrikit run FILE`` runs one
-experiment file; ``phrikit list`` lists the shipped ones.
+experiment file; ``phrikit digital-study`` runs the paper's tests on a
+digital loop, one effect at a time ("Table 4"); ``phrikit list`` lists the
+shipped ones.
 
 Every error a user can cause (a bad file, flag or value, a folder that
 cannot be written) prints one red line and exits with status 2, without a
@@ -498,6 +500,86 @@ def run(
             results, started,
         )
     _fail_if_cut({config.name: main_run, **({f"step check, {config.name}": fine} if fine is not None else {})}, out)
+
+
+@app.command(name="digital-study")
+@_errors_to_exit
+def digital_study(
+    files: Annotated[
+        list[str] | None,
+        typer.Argument(help="Experiment files with a digital implementation: section (default: the shipped "
+                       "digital_loop and digital_loop_hri)."),
+    ] = None,
+    out: OutOption = Path("results-digital"),
+    t_final: Annotated[
+        float | None,
+        typer.Option("--t-final", help="Run length of every test, s (default: each file's); whole 0.01 s steps."),
+    ] = None,
+    rates: Annotated[
+        str, typer.Option("--rates", help="Sampling rates of the sweep, Hz, comma-separated (multiples of the "
+                          "smallest).")
+    ] = "100,200,500,1000,2000,5000,10000",
+    delays: Annotated[
+        str, typer.Option("--delays", help="Actuation delays of the delay sweep, periods, comma-separated.")
+    ] = "0,1,2,3,4,5,6,7,8,9,10",
+    controllers: Annotated[
+        str | None, typer.Option("--controllers", help="Comma-separated labels to run (default: all).")
+    ] = None,
+    figures: FiguresOption = True,
+    cache_dir: CacheDirOption = None,
+    no_cache: NoCacheOption = False,
+) -> None:
+    """Run the paper's tests on a digital loop, one effect at a time, and say what degrades them.
+
+    Writes into OUT: table4.md and table4.json (per test and controller:
+    continuous, ideal zero-order hold, each effect of the file alone, all
+    together; E2a[e], Ema, E2a[U], max |U|, saturation time), summary.md
+    (a paragraph computed from the numbers) and digital_rate.png,
+    digital_delay.png, digital_torque.png (E2a[e] and Ema against the
+    sampling rate and the delay; the torque with and without the limits and
+    anti-windup). A separate command from `phrikit run`, which runs a file
+    once as written: the study runs each file dozens of times, varied.
+    """
+    started = time.perf_counter()
+    console = _stderr()
+    _enable_cache(cache_dir, not no_cache)
+
+    from phrikit.errors import ParameterError
+    from phrikit.experiments import load_experiment, resolve_experiment
+    from phrikit.experiments.digital_study import planned_runs, run_study, write_study
+
+    def numbers(flag: str, text: str, kind):
+        try:
+            return [kind(x) for x in text.split(",") if x.strip()]
+        except ValueError:
+            raise ParameterError(flag, text, "comma-separated numbers") from None
+
+    rate_list = numbers("--rates", rates, float)
+    delay_list = numbers("--delays", delays, int)
+    names = None if controllers is None else [c.strip() for c in controllers.split(",") if c.strip()]
+    paths = [resolve_experiment(f) for f in (files or ["digital_loop", "digital_loop_hri"])]
+    configs = [load_experiment(p) for p in paths]
+    if t_final is not None:
+        configs = [_override(c, dt=None, t_final=t_final, names=_names(str(p), dt_flag=None, t_final_flag="--t-final"))
+                   for c, p in zip(configs, paths, strict=True)]
+    _check_out(out)
+    total = planned_runs(configs, rates=rate_list, delays=delay_list, controllers=names)
+    with _Steps(console, total + 1) as steps:
+        count = [0]
+
+        def on_run(text: str) -> None:
+            if count[0]:
+                steps.done()
+            count[0] += 1
+            steps.start(text)
+
+        result = run_study(configs, rates=rate_list, delays=delay_list, controllers=names, on_run=on_run)
+        steps.done()
+        steps.start("writing table4.md, table4.json, summary.md" + (" and figures" if figures else ""))
+        written = write_study(result, out, figures=figures)
+        steps.done()
+    typer.echo(f"Wrote {', '.join(p.name for p in written)} to {out}/ in {time.perf_counter() - started:.1f} s "
+               f"({count[0]} runs).")
 
 
 @app.command(name="list")

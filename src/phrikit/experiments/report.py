@@ -515,6 +515,17 @@ def run_markdown(run: ExperimentRun, check: ExperimentRun | None = None) -> str:
         f"E2a[e] and E2a[U]: RMS over [0, Tf]; Ema: max |e| over the last {sim.metrics_window:g} s.",
         "",
     ]
+    impl = run.config.implementation
+    if impl is not None and impl.mode == "digital":
+        on = [k for k in ("encoder", "velocity", "force_sensor", "force_filter", "jitter", "packet_loss", "actuator",
+                          "anti_windup") if getattr(impl, k) is not None]
+        delays = [f"{k.replace('_', ' ')} {getattr(impl, k)} periods" for k in ("sensing_delay", "actuation_delay")
+                  if getattr(impl, k)]
+        lines += [
+            f"Digital loop: period {impl.period:g} s ({impl.discretization}), dt is the plant's RK4 sub-step; "
+            f"effects: {', '.join(on + delays) or 'none (ideal sampling)'}; seed {impl.seed}.",
+            "",
+        ]
     if step:
         lines += [f"† changes by more than {CONVERGED_REL:.1%} at dt = {check.dt:g} s (step-limited).", ""]
     lines += _cut_notes({(run.config.name, name): r for name, r in run.failed.items()})

@@ -52,6 +52,7 @@ __all__ = [
     "build_reference",
     "build_robot",
     "build_signal",
+    "digital_without",
     "run_experiment",
     "scaled_t_final",
 ]
@@ -138,6 +139,30 @@ class BuiltExperiment:
     reference: ReferenceGenerator
     interaction: Interaction
     controllers: dict[str, Controller]
+    #: The digital loop of ``implementation:`` (mode digital), else None.
+    digital: Any = None
+    #: ``jax.random.key(implementation.seed)`` for a digital loop, else None.
+    key: Any = None
+
+    def loop_for(self, name: str):
+        """The digital loop for controller ``name``: without anti-windup when it has no integral (SMC, PD)."""
+        if self.digital is None or self.digital.anti_windup is None:
+            return self.digital
+        if getattr(self.controllers[name], "windup_integral", None) is None:
+            return digital_without(self.digital, "anti_windup")
+        return self.digital
+
+
+def digital_without(loop, *names: str):
+    """``loop`` with the effects ``names`` left out (a delay set to 0)."""
+    from phrikit.digital import DigitalLoop
+    from phrikit.digital.loop import COMPONENTS
+
+    args = {k: getattr(loop, k) for k in ("period", "sensing_delay", "actuation_delay", "discretization")}
+    args.update({k: getattr(loop, k) for k in COMPONENTS})
+    for n in names:
+        args[n] = 0 if n.endswith("_delay") else None
+    return DigitalLoop(**args)
 
 
 def build(config: s.Experiment) -> BuiltExperiment:
@@ -161,7 +186,30 @@ def build(config: s.Experiment) -> BuiltExperiment:
     for i, c in enumerate(config.controllers):
         with _section(f"controllers[{i}]"):
             controllers[c.label] = build_controller(c, robot)
-    return BuiltExperiment(robot, reference, interaction, controllers)
+    digital = key = None
+    impl = config.implementation
+    if impl is not None and impl.mode == "digital":
+        with _section("implementation"):
+            digital = impl.loop()
+            n_sub = round(float(digital.period) / config.simulation.dt)
+            if n_sub < 1 or not math.isclose(n_sub * config.simulation.dt, float(digital.period), rel_tol=1e-9):
+                raise ParameterError(
+                    "period", float(digital.period),
+                    f"a whole number (>= 1) of simulation.dt = {config.simulation.dt:g} s (the plant's RK4 sub-step)",
+                )
+            periods = config.simulation.t_final / float(digital.period)
+            if not math.isclose(periods, round(periods), rel_tol=1e-9):
+                raise ParameterError(
+                    "period", float(digital.period),
+                    f"a period that divides simulation.t_final = {config.simulation.t_final:g} s into whole periods",
+                )
+        key = jax.random.key(impl.seed)
+    built = BuiltExperiment(robot, reference, interaction, controllers, digital, key)
+    if digital is not None:
+        for name, c in controllers.items():
+            with _section("implementation"):
+                built.loop_for(name).check(robot, c)
+    return built
 
 
 @contextmanager
@@ -316,6 +364,7 @@ def run_experiment(
                 built.robot, built.controllers[name], built.reference, q0=np.asarray(init.q0),
                 qdot0=np.asarray(init.qdot0), t_final=sim.t_final, dt=sim.dt, interaction=built.interaction,
                 metrics_window=sim.metrics_window, save_every=save_every,
+                **({} if built.digital is None else {"digital": built.loop_for(name), "key": built.key}),
                 # An experiment run is a few seconds of compilation (or cache reading) and well under a
                 # second of simulation: the unrolled loop halves neither, while it doubles the code.
                 unroll=1,

@@ -18,6 +18,7 @@ keys instead of keeping the last one silently.
 """
 
 import difflib
+import inspect
 import math
 import re
 import types
@@ -28,7 +29,7 @@ from typing import Annotated, Any, Literal
 
 import annotated_types
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, model_validator
 from pydantic_core import PydanticCustomError
 
 from phrikit.errors import ParameterError
@@ -41,6 +42,7 @@ __all__ = [
     "Experiment",
     "ExperimentFileError",
     "HalfSinePulseConfig",
+    "ImplementationConfig",
     "InitialState",
     "InteractionConfig",
     "JointAdmittanceConfig",
@@ -424,6 +426,116 @@ ControllerConfig = Annotated[
 ]
 
 
+# --- implementation (the digital loop) ---------------------------------------------
+# One home for each parameter: the names, units, bounds and defaults of these sections are
+# those of the phrikit.digital component classes (their PARAMETERS tables and __init__
+# defaults). The models below are generated from the classes, so a key the class does not
+# have is rejected here with a "did you mean"; each value is then checked by calling the
+# class's own constructor, whose ParameterError is reported with the file's key path.
+# Writing the bounds a second time as pydantic constraints would let the two drift apart.
+
+
+def _component_model(cls: type, section: str) -> type[BaseModel]:
+    """A strict pydantic model with the constructor's keys and defaults, validated by ``cls(**values)``."""
+    units = {p.name: p.unit for p in cls.PARAMETERS}
+    allowed = {p.name: p.allowed for p in cls.PARAMETERS}
+    fields: dict[str, Any] = {}
+    for name, par in inspect.signature(cls.__init__).parameters.items():
+        if name == "self" or name not in units:
+            continue
+        unit = f", {units[name]}" if units[name] else ""
+        desc = f"{allowed[name]}{unit}; default {par.default!r}"
+        if isinstance(par.default, str):
+            ann: Any = Annotated[str, Field(strict=True, description=desc)]
+        elif isinstance(par.default, bool):
+            ann = Annotated[bool, Field(strict=True, description=desc)]
+        else:
+            ann = Annotated[Any, Field(description=desc)]
+        fields[name] = (ann, par.default)
+
+    def _construct(self):
+        values = {k: getattr(self, k) for k in type(self).model_fields}
+        for k, val in values.items():
+            # YAML's `true` or a quoted "20" is a mistake where the class wants a number.
+            if isinstance(fields[k][1], str | bool):
+                continue
+            items = val if isinstance(val, list) else [val]
+            if any(isinstance(x, bool | str) or isinstance(x, list) for x in items):
+                raise _field_problem(k, val, f"{allowed[k]}{', ' + units[k] if units[k] else ''}")
+        try:
+            cls(**values)
+        except ParameterError as exc:
+            raise _field_problem(exc.field, exc.value, exc.allowed) from None
+        return self
+
+    model = create_model(
+        f"{cls.__name__}Config", __base__=_Strict, __module__=__name__, __doc__=f"``{section}:``, the arguments of "
+        f"phrikit.digital.{cls.__name__}.", __validators__={"_construct": model_validator(mode="after")(_construct)},
+        **fields,
+    )
+    model.component = cls
+    # Module-level, so a run's config pickles (the figure workers receive it).
+    globals()[model.__name__] = model
+    return model
+
+
+def _implementation_model() -> type[BaseModel]:
+    from phrikit.digital import loop as digital_loop
+
+    sections = {name: _component_model(cls, name) for name, cls in digital_loop.COMPONENTS.items()}
+    top = _component_model(digital_loop.DigitalLoop, "implementation")
+    fields: dict[str, Any] = {
+        "mode": (Annotated[Literal["continuous", "digital"], Field(
+            description="continuous: the file's ODE as today; digital: the controller on the sampled loop below"
+        )], ...),
+        "seed": (Annotated[int, Field(strict=True, ge=0, description="seed of jax.random.key for the random effects")],
+                 0),
+    }
+    for name, info in top.model_fields.items():
+        fields[name] = (Annotated[info.annotation, *info.metadata, Field(description=info.description)],
+                        info.default)
+    for name, model in sections.items():
+        fields[name] = (model | None, Field(None, description=f"phrikit.digital.{model.component.__name__}; "
+                                            "leave out for none"))
+
+    def _construct(self):
+        for k in ("sensing_delay", "actuation_delay"):
+            value = getattr(self, k)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise _field_problem(k, value, top.model_fields[k].description)
+        if isinstance(self.period, bool | str | list):
+            raise _field_problem("period", self.period, top.model_fields["period"].description)
+        try:
+            self.loop()
+        except ParameterError as exc:
+            raise _field_problem(exc.field, exc.value, exc.allowed) from None
+        return self
+
+    return create_model(
+        "ImplementationConfig", __base__=_ImplementationBase, __module__=__name__,
+        __doc__="How the controller runs: continuous (the ODE) or on a digital loop (phrikit.digital.DigitalLoop).",
+        __validators__={"_construct": model_validator(mode="after")(_construct)}, **fields,
+    )
+
+
+class _ImplementationBase(_Strict):
+    def loop(self, **changes: Any):
+        """The :class:`phrikit.digital.DigitalLoop` of this section (``changes`` replace its arguments)."""
+        from phrikit.digital import DigitalLoop
+        from phrikit.digital import loop as digital_loop
+
+        args: dict[str, Any] = {k: getattr(self, k) for k in ("period", "sensing_delay", "actuation_delay",
+                                                               "discretization")}
+        for name, cls in digital_loop.COMPONENTS.items():
+            section = getattr(self, name)
+            args[name] = None if section is None else cls(**section.model_dump())
+        args.update(changes)
+        return DigitalLoop(**args)
+
+
+ImplementationConfig = _implementation_model()
+
+
 # --- the file ----------------------------------------------------------------------
 
 
@@ -439,6 +551,9 @@ class Experiment(_Strict):
     reference: ReferenceConfig
     interaction: InteractionConfig
     controllers: Annotated[list[ControllerConfig], Field(min_length=1, description="controllers to compare")]
+    implementation: ImplementationConfig | None = Field(
+        None, description="continuous or digital loop; leave out for the continuous loop"
+    )
 
     @model_validator(mode="after")
     def _unique_labels(self):
