@@ -116,8 +116,8 @@ def test_anti_windup_is_left_out_for_a_controller_without_an_integral():
 # --- the paragraph -----------------------------------------------------------------
 
 
-def _m(e2a, status="completed"):
-    return {"E2a_e": list(e2a), "Ema": list(e2a), "E2a_U": [1.0, 1.0], "max_U": [1.0, 1.0], "saturation_s": 0.0,
+def _m(e2a, ema=(0.1, 0.0), status="completed"):
+    return {"E2a_e": list(e2a), "Ema": list(ema), "E2a_U": [1.0, 1.0], "max_U": [1.0, 1.0], "saturation_s": 0.0,
             "status": status}
 
 
@@ -132,23 +132,34 @@ def synthetic(dominant: str, slow_bad: str, delay_bad: int) -> StudyNumbers:
 
 
 @pytest.mark.parametrize(("dominant", "slow_bad", "delay_bad"), [
-    ("jitter", "100", 2), ("actuator", "1000", 1), ("packet_loss", "100", 3),
+    ("jitter", "100", 2), ("actuator", "1000", 3), ("packet_loss", "100", 3),
 ])
 def test_the_paragraph_follows_the_numbers(dominant, slow_bad, delay_bad):
     text = summarise(synthetic(dominant, slow_bad, delay_bad))
-    assert f"the dominant effect is {dominant} (3.00x the ideal loop's E2a[e])" in text
-    assert f"degrades at {slow_bad} Hz and below" in text
-    assert f"tolerates {delay_bad - 1} period(s) of actuation delay but not {delay_bad}" in text
-    assert "all together give 3.50x" in text
+    assert f"the dominant effect is {dominant} (E2a[e] is 3.0x the ideal loop's)" in text
+    faster = {"100": "1000", "1000": "10000"}[slow_bad]
+    assert f"degrades at {slow_bad} Hz and below (there E2a[e] is 5.0x its 10000 Hz value" in text
+    assert f"so it needs {faster} Hz or faster" in text
+    assert f"tolerates {delay_bad - 1} periods of actuation delay but not {delay_bad}" in text
+    assert "all together E2a[e] is 3.5x" in text and "compound" not in text
 
 
-def test_the_paragraph_says_when_nothing_degrades_and_when_a_run_stops():
+def test_the_paragraph_on_a_final_error_a_stopped_run_and_compounding_effects():
     numbers = synthetic("jitter", "0", 99)
-    numbers.tests["test"]["X"]["packet_loss alone"] = _m([np.nan, 0.0], status="packet_loss")
+    row = numbers.tests["test"]["X"]
+    row["packet_loss alone"] = _m([np.nan, 0.0], status="packet_loss")
+    assert "the dominant effect is packet_loss (the run stops)" in summarise(numbers)
+    row["packet_loss alone"] = _m([0.1, 0.0], ema=[0.1, 0.004])  # joint 2's final error 40x, floored at 1e-4 rad
+    row["all together"] = _m([0.1, 0.0], ema=[0.1, 0.5])
+    numbers.delays["X"]["1"] = _m([0.1, 0.0], ema=[0.1, 0.01])
     text = summarise(numbers)
-    assert "keeps its tracking" in text and "down to 100 Hz" in text
-    assert "tolerates up to 3 periods of actuation delay" in text
-    assert "the dominant effect is packet_loss (stops the run)" in text
+    assert "keeps E2a[e] and Ema within 2x of their 10000 Hz values down to 100 Hz" in text
+    assert "tolerates no actuation delay (1 period: Ema is 100.0x that without delay)" in text
+    assert "the dominant effect is packet_loss (Ema is 40.0x the ideal loop's)" in text
+    assert "all together Ema is 5000.0x, so the effects compound" in text
+    # Below the floor (0.1 mrad) errors count as equal: micro-radian noise decides nothing.
+    row["packet_loss alone"] = _m([0.1, 0.0], ema=[0.1, 5e-5])
+    assert "the dominant effect is jitter" in summarise(numbers)
 
 
 # --- the study end to end ----------------------------------------------------------

@@ -65,6 +65,9 @@ EFFECTS = (
 )
 #: An error this many times the reference value counts as degraded (summary paragraph).
 DEGRADED = 2.0
+#: Errors below this count as equal in the paragraph's comparisons, rad: 0.1 mrad, about ten counts
+#: of a 614,400-count encoder, below which a real arm could not tell them apart.
+FLOOR = 1e-4
 
 
 @dataclasses.dataclass
@@ -302,17 +305,39 @@ def _total(metric: list[float] | None) -> float:
 
 
 def _ok(entry) -> bool:
-    return entry.get("status", "completed") == "completed" and math.isfinite(_total(entry.get("E2a_e")))
+    return entry.get("status", "completed") == "completed" and all(
+        math.isfinite(x) for k in ("E2a_e", "Ema") for x in entry.get(k, [])
+    )
+
+
+def _ratio(entry, base, metric: str) -> float:
+    """The largest per-joint ``entry / base`` of ``metric`` (inf for a run that stopped)."""
+    if not _ok(entry):
+        return math.inf
+    ratios = [max(a, FLOOR) / max(b, FLOOR) for a, b in zip(entry[metric], base[metric], strict=True)]
+    return max(ratios) if ratios else 1.0
+
+
+def _worse(entry, base) -> tuple[float, str]:
+    """``(ratio, metric)`` of whichever of E2a[e] and Ema grew more, per joint, against ``base``."""
+    pairs = [(_ratio(entry, base, k), label) for k, label in (("E2a_e", "E2a[e]"), ("Ema", "Ema"))]
+    return max(pairs)
+
+
+def _times(ratio: float, metric: str, what: str) -> str:
+    return "the run stops" if math.isinf(ratio) else f"{metric} is {ratio:.1f}x {what}"
 
 
 def summarise(numbers: StudyNumbers) -> str:
     """A paragraph, computed from ``numbers``, on where each controller degrades and which effect dominates.
 
-    Rules (``DEGRADED`` = 2): a sampling rate degrades a controller when its
-    E2a[e] (summed over the joints) is more than twice the value at the
-    fastest rate; a delay when it is more than twice the value without delay;
-    the dominant effect of a test is the one whose run alone has the largest
-    E2a[e] relative to the ideal loop (a run that stopped counts as infinite).
+    Each comparison takes, per joint, the ratio of E2a[e] and of Ema to a
+    reference run, each floored at ``FLOOR`` (0.1 mrad), and keeps the
+    largest (a run that stopped counts as infinite). Rules, with ``DEGRADED`` = 2: a sampling rate degrades a
+    controller when that ratio against the fastest rate exceeds 2; a delay
+    when it exceeds 2 against no delay; the dominant effect of a test is the
+    one whose run alone has the largest ratio against the ideal loop; the
+    effects compound when all together exceed twice the dominant one's ratio.
     """
     sentences = []
     for name in sorted(set(numbers.rates) | set(numbers.delays) | {c for t in numbers.tests.values() for c in t}):
@@ -321,54 +346,58 @@ def summarise(numbers: StudyNumbers) -> str:
         if rates:
             ordered = sorted(rates, key=float)
             best = rates[ordered[-1]]
-            bad = [r for r in ordered if not _ok(rates[r]) or _total(rates[r]["E2a_e"]) > DEGRADED * _total(
-                best["E2a_e"])]
+            bad = [r for r in ordered if _worse(rates[r], best)[0] > DEGRADED]
             if not bad:
-                parts.append(f"keeps its tracking (E2a[e] within {DEGRADED:g}x of the {ordered[-1]} Hz value) "
+                parts.append(f"keeps E2a[e] and Ema within {DEGRADED:g}x of their {ordered[-1]} Hz values "
                              f"down to {ordered[0]} Hz")
             else:
                 worst = max(bad, key=float)
                 above = [r for r in ordered if float(r) > float(worst)]
-                floor = f"; it needs {above[0]} Hz or faster" if above else ""
-                how = "stops" if not _ok(rates[worst]) else (
-                    f"reaches {_total(rates[worst]['E2a_e']) / _total(best['E2a_e']):.1f}x its "
-                    f"{ordered[-1]} Hz E2a[e]")
-                parts.append(f"degrades at {worst} Hz and below (at {worst} Hz it {how}){floor}")
+                ratio, metric = _worse(rates[worst], best)
+                floor = f", so it needs {above[0]} Hz or faster" if above else ""
+                parts.append(f"degrades at {worst} Hz and below (there {_times(ratio, metric, 'its')} "
+                             f"{ordered[-1]} Hz value on the worse joint){floor}")
         delays = numbers.delays.get(name, {})
         if delays:
             ordered = sorted(delays, key=int)
             base = delays[ordered[0]]
-            bad = [d for d in ordered if not _ok(delays[d]) or _total(delays[d]["E2a_e"]) > DEGRADED * _total(
-                base["E2a_e"])]
+            bad = [d for d in ordered if _worse(delays[d], base)[0] > DEGRADED]
             if bad:
                 first = bad[0]
-                how = "stops" if not _ok(delays[first]) else (
-                    f"E2a[e] is {_total(delays[first]['E2a_e']) / _total(base['E2a_e']):.1f}x that without delay")
-                parts.append(f"tolerates {int(first) - 1 if int(first) > 0 else 0} period(s) of actuation delay "
-                             f"but not {first} ({how})")
+                ratio, metric = _worse(delays[first], base)
+                if int(first) <= 1:
+                    parts.append(f"tolerates no actuation delay ({first} period: {_times(ratio, metric, 'that')} "
+                                 "without delay)")
+                else:
+                    parts.append(f"tolerates {int(first) - 1} periods of actuation delay but not {first} "
+                                 f"({_times(ratio, metric, 'that')} without delay)")
             else:
                 parts.append(f"tolerates up to {ordered[-1]} periods of actuation delay "
-                             f"(E2a[e] within {DEGRADED:g}x)")
+                             f"(E2a[e] and Ema within {DEGRADED:g}x)")
         for test, per in numbers.tests.items():
             row = per.get(name)
             if not row or "ideal ZOH" not in row:
                 continue
-            ideal = _total(row["ideal ZOH"]["E2a_e"])
+            ideal = row["ideal ZOH"]
             alone = {k[: -len(" alone")]: v for k, v in row.items() if k.endswith(" alone")}
-            if alone:
-                ratio = {e: (_total(v["E2a_e"]) / ideal if _ok(v) and ideal > 0 else math.inf)
-                         for e, v in alone.items()}
-                top = max(ratio, key=lambda e: ratio[e])
-                shown = "stops the run" if math.isinf(ratio[top]) else f"{ratio[top]:.2f}x the ideal loop's E2a[e]"
-                together = row.get("all together")
-                tail = ""
-                if together is not None:
-                    tail = ("; all effects together stop the run" if not _ok(together) else
-                            f"; all together give {_total(together['E2a_e']) / ideal:.2f}x")
-                cont = row.get("continuous")
-                zoh = "" if cont is None or not _ok(cont) or _total(cont["E2a_e"]) == 0 else (
-                    f" (the ideal 1/T_s loop itself is {ideal / _total(cont['E2a_e']):.2f}x the continuous run)")
-                parts.append(f"in {test} the dominant effect is {top} ({shown}){tail}{zoh}")
+            if not alone:
+                continue
+            ranked = {e: _worse(v, ideal) for e, v in alone.items()}
+            top = max(ranked, key=lambda e: ranked[e][0])
+            ratio, metric = ranked[top]
+            versus = _times(ratio, metric, "the ideal loop's")
+            text = f"in {test} the dominant effect is {top} ({versus})"
+            together = row.get("all together")
+            if together is not None:
+                t_ratio, t_metric = _worse(together, ideal)
+                text += f"; all together {_times(t_ratio, t_metric, '').rstrip()}"
+                if t_ratio > DEGRADED * max(ratio, 1.0):
+                    text += ", so the effects compound (none alone comes close)"
+            cont = row.get("continuous")
+            if cont is not None and _ok(cont):
+                z_ratio, z_metric = _worse(ideal, cont)
+                text += f"; the ideal sampled loop alone is {z_ratio:.1f}x the continuous run ({z_metric})"
+            parts.append(text)
         if parts:
             sentences.append(f"{name} " + "; ".join(parts) + ".")
     return " ".join(sentences) if sentences else "No runs."
@@ -466,12 +495,15 @@ def study_figures(numbers: StudyNumbers, out: Path) -> list[Path]:
                         d = numbers.torque[name][case]
                         ax.plot(d["t"], np.asarray(d["tau"])[:, j], style, lw=1.2, label=case)
                 ax.set_title(f"{name}, joint {j + 1}")
+                # The limits act in the start-up transient; the rest is the steady motion.
+                t_end = max(d["t"][-1] for d in numbers.torque[name].values())
+                ax.set_xlim(0, min(3.0, t_end))
                 ax.set_xlabel("t (s)")
                 ax.set_ylabel("torque sent (N m)")
                 ax.grid(True, alpha=0.3)
                 ax.legend(fontsize=8)
-        fig.suptitle(f"{numbers.settings.get('tests', ['?'])[0]}: torque with and without the actuator limits "
-                     "and anti-windup")
+        fig.suptitle(f"{numbers.settings.get('tests', ['?'])[0]}: the torque sent, with and without the actuator "
+                     "limits and anti-windup (first 3 s)")
         path = out / "digital_torque.png"
         fig.savefig(path, dpi=110)
         plt.close(fig)
