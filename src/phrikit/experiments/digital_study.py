@@ -369,7 +369,8 @@ def summarise(numbers: StudyNumbers) -> str:
                     parts.append(f"tolerates no actuation delay ({first} period: {_times(ratio, metric, 'that')} "
                                  "without delay)")
                 else:
-                    parts.append(f"tolerates {int(first) - 1} periods of actuation delay but not {first} "
+                    n = int(first) - 1
+                    parts.append(f"tolerates {n} period{'s' if n != 1 else ''} of actuation delay but not {first} "
                                  f"({_times(ratio, metric, 'that')} without delay)")
             else:
                 parts.append(f"tolerates up to {ordered[-1]} periods of actuation delay "
