@@ -140,7 +140,8 @@ def test_the_paragraph_follows_the_numbers(dominant, slow_bad, delay_bad):
     faster = {"100": "1000", "1000": "10000"}[slow_bad]
     assert f"degrades at {slow_bad} Hz and below (there E2a[e] is 5.0x its 10000 Hz value" in text
     assert f"so it needs {faster} Hz or faster" in text
-    assert f"tolerates {delay_bad - 1} periods of actuation delay but not {delay_bad}" in text
+    n = delay_bad - 1
+    assert f"tolerates {n} period{'s' if n != 1 else ''} of actuation delay but not {delay_bad}" in text
     assert "all together E2a[e] is 3.5x" in text and "compound" not in text
 
 
