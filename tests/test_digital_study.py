@@ -204,3 +204,24 @@ def test_the_study_refuses_a_file_without_a_digital_loop(tmp_path):
                                 catch_exceptions=False)
     assert result.exit_code == 2
     assert "implementation.mode" in result.output and "Traceback" not in result.output
+
+
+def test_a_digital_config_pickles():
+    # `phrikit run` sends the run (its config included) to the figure workers.
+    import pickle
+
+    config = load_experiment(SHIPPED["digital_loop"])
+    assert pickle.loads(pickle.dumps(config)) == config
+
+
+def test_phrikit_run_runs_a_digital_file_and_says_so(tmp_path, cache_dir):
+    out = tmp_path / "run"
+    result = CliRunner().invoke(app, [
+        "run", "digital_loop", "--out", str(out), "--t-final", "0.5", "--cache-dir", str(cache_dir),
+    ], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    tables = (out / "tables.md").read_text()
+    assert "Digital loop: period 0.001 s (euler)" in tables and "actuation delay 1 periods" in tables
+    assert (out / "digital_loop_control_joint1.png").stat().st_size > 0
+    document = json.loads((out / "results.json").read_text())
+    assert set(document["digital_loop"]) == {"SMC", "RISE", "ARINNSE"}
