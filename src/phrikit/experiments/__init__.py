@@ -8,9 +8,12 @@
 - :mod:`~phrikit.experiments.paper`: Tables 1-3 of Chen et al. (2025).
 - :mod:`~phrikit.experiments.report`: ``tables.md``, ``results.json``.
 - :mod:`~phrikit.experiments.figures`: the paper's Figures 5-18.
+- :mod:`~phrikit.experiments.digital_study`: the paper's tests on a digital
+  loop, one effect at a time ("Table 4", ``phrikit digital-study``).
 
 The shipped files (Section 4.1 ``paper_tracking`` and Section 4.2
-``paper_hri``) are listed by :func:`shipped_experiments`; in a source
+``paper_hri``, and the same tests on a 1 kHz digital loop, ``digital_loop``
+and ``digital_loop_hri``) are listed by :func:`shipped_experiments`; in a source
 checkout they are also under ``experiments/`` at the repository root.
 """
 
