@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import phrikit as pk
-from phrikit.simulation.realtime import RealtimeLoop
+from phrikit.simulation.realtime import FirmwareLoopState, RealtimeLoop
 
 
 @pytest.fixture(scope="module")
@@ -282,3 +282,112 @@ def test_fault_options_and_reasons_are_checked(arm):
     assert len(set(reasons)) == len(Fault)
     with pytest.raises(pk.ParameterError, match="code"):
         RealtimeLoop.fault_reason(99)
+
+
+# --- the digital loop's firmware: one code path for the simulated and the deployed loop ---------------------------
+
+D = pk.digital
+
+
+def _firmware_loop(discretization="euler"):
+    """Every controller-side effect, plus the encoder (its counts are in q_meas, so the tick sees them too)."""
+    return D.DigitalLoop(
+        encoder=D.Encoder(), velocity=D.VelocityEstimator("butterworth", 100.0),
+        force_filter=D.ForceFilter("exponential", 0.05), actuator=D.Actuator(torque_limit=20.0),
+        anti_windup=D.AntiWindup("clamping"), discretization=discretization,
+    )
+
+
+@pytest.mark.parametrize("discretization", ["euler", "trapezoid"])
+def test_digital_tick_sends_the_simulated_digital_loops_torques(arm, discretization):
+    """Fed what a simulated digital run's controller read, the deployed loop sends what that run sent.
+
+    The run has no sensor noise, delay, jitter or loss, so the controller read
+    the encoder's q (``q_meas``), the true qdot (ignored: the velocity is
+    estimated from q) and the true F_h. The torque limit acts (the run is
+    saturated at the start) and the force filter and anti-windup with it.
+    Both sides run Firmware.step, compiled into two different programs (a scan
+    body and a one-tick program) that XLA fuses differently, so they agree to
+    rounding (measured 3e-14 N m over 500 ticks), not bit for bit.
+    """
+    ref, ctrl = pk.JointReference(pk.paper_tracking_trajectory()), pk.ARINNSE()
+    loop = _firmware_loop(discretization)
+    inter = pk.Interaction(human_force=pk.HalfSinePulse([2.0, -1.0], t_start=0.1, t_end=0.4))
+    run = pk.simulate(arm, ctrl, ref, q0=[0.0, 1.0], t_final=0.5, dt=1e-3, save_every=1, interaction=inter,
+                      digital=loop)
+    assert run.completed and np.any(run.signals["excess"] != 0)
+    q, qdot, F = run.signals["q_meas"], run.qdot, run.F_h
+    reset, step = RealtimeLoop(arm, ctrl, ref, digital=loop).compile(q[0], qdot[0], F[0])
+    state, sent = reset(0.0, q[0], qdot[0], F[0]), []
+    for k in range(len(run.t)):
+        tau, state, margin, fault = step(state, q[k], qdot[k], F[k])
+        assert fault == Fault.OK and margin > 0
+        sent.append(np.array(tau))
+    np.testing.assert_allclose(np.array(sent), run.signals["tau_command"], rtol=0, atol=1e-11)
+    assert np.max(np.abs(np.array(sent))) == pytest.approx(20.0)
+
+
+@pytest.fixture(scope="module")
+def digital_tracking(arm):
+    return RealtimeLoop(arm, pk.ARINNSE(), pk.JointReference(pk.paper_tracking_trajectory()), digital=_firmware_loop())
+
+
+@pytest.fixture(params=["uncompiled", "compiled"])
+def digital_calls(request, digital_tracking):
+    if request.param == "compiled":
+        return digital_tracking.compile(Q, QD, F)
+    return digital_tracking.reset, digital_tracking.step
+
+
+def _firmware_leaves(loop, state):
+    if not isinstance(state, FirmwareLoopState):
+        state = loop.unflatten(state, Q, QD)
+    fw = state.firmware
+    return jax.tree.leaves((fw.loop, fw.rate, fw.velocity, fw.force, fw.command)), int(fw.k)
+
+
+@pytest.mark.parametrize("index", [0, 1, 2], ids=["nan-q", "nan-qdot", "nan-force"])
+def test_digital_non_finite_measurement_sends_zero_torque_until_reset(digital_tracking, digital_calls, index):
+    """The firmware tick faults and latches like the plain one; every firmware state is held."""
+    reset, step = digital_calls
+    healthy = step(step(reset(0.0, Q, QD, F), Q, QD, F).state, Q, QD, F)
+    assert healthy.fault == Fault.OK and np.any(healthy.tau != 0)
+    faulted = step(healthy.state, *_with(index, np.nan))
+    assert faulted.fault == (Fault.Q_NOT_FINITE, Fault.QDOT_NOT_FINITE, Fault.FORCE_NOT_FINITE)[index]
+    np.testing.assert_array_equal(faulted.tau, np.zeros(2))
+    later = step(faulted.state, Q, QD, F)
+    assert later.fault == faulted.fault
+    np.testing.assert_array_equal(later.tau, np.zeros(2))
+    before, k0 = _firmware_leaves(digital_tracking, healthy.state)
+    for state in (faulted.state, later.state):
+        after, k = _firmware_leaves(digital_tracking, state)
+        for a, b in zip(before, after, strict=True):
+            np.testing.assert_array_equal(a, b)
+        assert k > k0  # the clock runs on
+    again = step(step(reset(0.0, Q, QD, F), Q, QD, F).state, Q, QD, F)
+    assert again.fault == Fault.OK
+    np.testing.assert_array_equal(again.tau, healthy.tau)
+
+
+def test_digital_hold_sends_the_last_shaped_command(arm):
+    loop = RealtimeLoop(arm, pk.ARINNSE(), pk.JointReference(pk.paper_tracking_trajectory()), on_fault="hold",
+                        digital=_firmware_loop())
+    healthy = loop.step(loop.reset(0.0, Q, QD, F), Q, QD, F)
+    held = loop.step(healthy.state, *_with(2, np.inf))
+    assert held.fault == Fault.FORCE_NOT_FINITE
+    np.testing.assert_array_equal(held.tau, healthy.tau)
+
+
+def test_digital_loop_arguments_are_checked(arm):
+    ref = pk.JointReference(pk.paper_tracking_trajectory())
+    with pytest.raises(pk.ParameterError) as err:
+        RealtimeLoop(arm, pk.ARINNSE(), ref, digital="1 kHz")
+    assert err.value.field == "digital"
+    with pytest.raises(pk.ParameterError) as err:
+        RealtimeLoop(arm, pk.ARINNSE(), ref, dt=2e-3, digital=D.DigitalLoop())
+    assert err.value.field == "dt"
+    with pytest.raises(pk.ParameterError) as err:
+        RealtimeLoop(arm, pk.PDGravity(), ref, digital=D.DigitalLoop(anti_windup=D.AntiWindup()))
+    assert err.value.field == "anti_windup"
+    loop = RealtimeLoop(arm, pk.ARINNSE(), ref, dt=2e-3, digital=D.DigitalLoop(period=2e-3))
+    assert float(loop.dt) == 2e-3

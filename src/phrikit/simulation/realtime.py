@@ -8,17 +8,25 @@ step of the period ``dt``, the usual discrete implementation of a
 continuous-time law; as ``dt -> 0`` it converges to the law :func:`simulate`
 integrates with RK4.
 
+With ``digital=`` a :class:`~phrikit.digital.DigitalLoop`, a tick is
+instead :meth:`phrikit.digital.Firmware.step`, the controller side of the
+digital loop that :func:`phrikit.simulate` runs with ``digital=`` (velocity
+estimator, force filter, command shaping, anti-windup, Euler or trapezoidal
+update): fed the measurements a simulated run's controller saw, it sends the
+torques that run sent, so what is simulated is what runs on the arm.
+
 A measurement or controller output that is not finite never reaches the
 actuators: the tick *faults* (see :class:`Fault`). A faulted tick outputs the
 safe torque (zero, or the last torque sent, by ``on_fault``), does not advance
-the controller or outer-loop state, and the fault stays latched in the loop
-state until the next ``reset``.
+the controller or outer-loop state (nor, with ``digital=``, any firmware
+state), and the fault stays latched in the loop state until the next
+``reset``. Both forms share this fault logic (:func:`_guard`).
 """
 
 from __future__ import annotations
 
 from enum import IntEnum
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import equinox as eqx
 import jax
@@ -34,7 +42,11 @@ from phrikit.interaction.admittance import ReferenceGenerator
 from phrikit.robots.base import Robot
 from phrikit.simulation.system import dual_loop, initial_states, interaction_torque
 
-__all__ = ["Fault", "LoopState", "RealtimeLoop", "Tick"]
+if TYPE_CHECKING:  # imported lazily below: phrikit.digital imports phrikit.simulation
+    from phrikit.digital.firmware import FirmwareState
+    from phrikit.digital.loop import DigitalLoop
+
+__all__ = ["Fault", "FirmwareLoopState", "LoopState", "RealtimeLoop", "Tick"]
 
 
 class Fault(IntEnum):
@@ -85,11 +97,27 @@ class LoopState(NamedTuple):
     fault: jax.Array
 
 
+class FirmwareLoopState(NamedTuple):
+    """The loop between two ticks with ``digital=``.
+
+    ``firmware`` the :class:`~phrikit.digital.FirmwareState` (its clock
+    ``t0 + k T_s``, s; the controller and outer-loop states; the estimator,
+    filter and actuator states), ``tau`` the torque sent at the last tick
+    (N m; zero after ``reset``) and ``fault``, the latched :class:`Fault`
+    code (int32), as in :class:`LoopState`.
+    """
+
+    firmware: FirmwareState
+    tau: jax.Array
+    fault: jax.Array
+
+
 class Tick(NamedTuple):
     """What one :meth:`RealtimeLoop.step` returns.
 
     ``tau`` the torque to send (N m; the safe torque while faulted),
-    ``state`` the next :class:`LoopState` (a flat vector from
+    ``state`` the next :class:`LoopState` (:class:`FirmwareLoopState` with
+    ``digital=``; a flat vector from
     :meth:`RealtimeLoop.compile`'s step), ``margin`` the reference margin
     (``<= 0`` flags a bad reference) and ``fault`` the latched :class:`Fault`
     code, 0 when the loop is healthy.
@@ -110,8 +138,9 @@ class RealtimeLoop(eqx.Module):
         Used for kinematics only (inverse kinematics, ``J^T F``), never for dynamics.
     controller : Controller
     reference : ReferenceGenerator
-    dt : float
-        Control period, s (e.g. 1e-3 for 1 kHz).
+    dt : float, optional
+        Control period, s (default 1e-3, 1 kHz). With ``digital=`` the period
+        is the digital loop's: leave ``dt`` out or give that same value.
     on_fault : {"zero", "hold"}
         Torque sent while the loop is faulted (see :class:`Fault`): ``"zero"``
         (default) sends 0 N m, ``"hold"`` keeps sending the last torque sent
@@ -122,6 +151,20 @@ class RealtimeLoop(eqx.Module):
         torque only gravity and the person move it (holding the arm up is the
         job of its brakes and safe-torque-off). ``"hold"`` is for an arm
         without brakes whose gravity load would make it fall.
+    digital : DigitalLoop, optional
+        Run the digital loop's controller side, :class:`~phrikit.digital.Firmware`,
+        instead of the plain sampled loop (default None: the plain loop).
+        Its controller-side parts are used: ``velocity`` (the velocity is
+        then estimated from the ``q`` samples and the ``qdot`` argument is
+        only checked for finiteness), ``force_filter``, ``actuator``,
+        ``anti_windup`` and ``discretization``; the period is
+        ``digital.period``. Its simulation-side parts (``encoder``,
+        ``force_sensor``, ``sensing_delay``, ``actuation_delay``, ``jitter``,
+        ``packet_loss``) stand for what a rig does to its signals by itself
+        (its encoders count, its sensor is noisy, its bus delays and drops
+        packets), so they are not applied here: the loop takes the rig's
+        measurements as they come, and the ``DigitalLoop`` a study simulated
+        with can be passed as it is.
 
     Notes
     -----
@@ -132,7 +175,10 @@ class RealtimeLoop(eqx.Module):
     safe torque, leaves the controller and outer-loop states as they were (so
     no NaN enters them; the clock ``t`` still advances) and latches the fault
     code in the state; every later tick sends the safe torque too, whatever it
-    measures, until :meth:`reset` builds a new state. Shapes and types are
+    measures, until :meth:`reset` builds a new state. With ``digital=`` the
+    same holds for every firmware state (estimators, filters, actuator; the
+    clock, period index ``k``, still advances) and "the torque" is the
+    shaped command. Shapes and types are
     checked in Python by :meth:`reset`, :meth:`compile` and the callables it
     returns, each with one :class:`~phrikit.errors.ParameterError` naming the
     argument; non-finite values are the fault logic's job, inside the
@@ -144,14 +190,16 @@ class RealtimeLoop(eqx.Module):
     reference: ReferenceGenerator
     dt: jax.Array
     on_fault: str = eqx.field(static=True)
+    digital: DigitalLoop | None = None
 
     def __init__(
         self,
         robot: Robot,
         controller: Controller,
         reference: ReferenceGenerator,
-        dt: float = 1e-3,
+        dt: float | None = None,
         on_fault: str = "zero",
+        digital: DigitalLoop | None = None,
     ):
         if not isinstance(robot, Robot):
             raise ParameterError("robot", robot, "a phrikit Robot")
@@ -161,8 +209,29 @@ class RealtimeLoop(eqx.Module):
             raise ParameterError("reference", reference, "a phrikit ReferenceGenerator")
         reference.check(robot)
         self.robot, self.controller, self.reference = robot, controller, reference
-        self.dt = v.scalar("dt", dt, positive=True)
+        if digital is None:
+            self.dt = v.scalar("dt", 1e-3 if dt is None else dt, positive=True)
+        else:
+            from phrikit.digital.loop import DigitalLoop
+
+            if not isinstance(digital, DigitalLoop):
+                raise ParameterError("digital", digital, "a phrikit.digital.DigitalLoop or None")
+            digital.check(robot, controller)
+            period = float(digital.period)
+            if dt is not None and not np.isclose(v.number("dt", dt, positive=True), period, rtol=1e-12, atol=0.0):
+                raise ParameterError("dt", dt, f"None or the digital loop's period {period:g} s")
+            self.dt = digital.period
         self.on_fault = v.choice("on_fault", on_fault, ON_FAULT)
+        self.digital = digital
+
+    @property
+    def firmware(self):
+        """The :class:`~phrikit.digital.Firmware` a tick runs with ``digital=`` (None without)."""
+        if self.digital is None:
+            return None
+        from phrikit.digital.firmware import Firmware
+
+        return Firmware(self.robot, self.controller, self.reference, self.digital)
 
     @staticmethod
     def fault_reason(code) -> str:
@@ -173,12 +242,14 @@ class RealtimeLoop(eqx.Module):
             allowed = "a Fault code, one of " + ", ".join(str(int(f)) for f in Fault)
             raise ParameterError("code", code, allowed) from None
 
-    def reset(self, t0, q, qdot, human_force=None) -> LoopState:
+    def reset(self, t0, q, qdot, human_force=None) -> LoopState | FirmwareLoopState:
         """Loop state at ``t0`` (s) from the first measurement ``(q, qdot)`` (rad, rad/s) and ``F_h`` (N).
 
         Lists are accepted. A non-numeric, wrong-length or non-finite
         argument raises one :class:`~phrikit.errors.ParameterError` naming it:
-        a loop is never started from a bad measurement.
+        a loop is never started from a bad measurement. With ``digital=``
+        the state is :meth:`Firmware.init <phrikit.digital.Firmware.init>`'s
+        (estimators at rest at ``qdot`` and ``F_h``).
         """
         n = self.robot.n_joints
         t0 = t0 if v.is_traced(t0) else v.number("t0", t0)
@@ -186,13 +257,14 @@ class RealtimeLoop(eqx.Module):
         if human_force is not None:
             human_force = v.vector("human_force", human_force, self.robot.task_dim)
         F_h = self._force(human_force)
+        no_fault = jnp.asarray(Fault.OK, jnp.int32)
+        if self.digital is not None:
+            return FirmwareLoopState(self.firmware.init(t0, q, qdot, F_h), jnp.zeros(n), no_fault)
         tau_f = interaction_torque(self.robot, q, F_h)
         ctrl, outer = initial_states(self.robot, self.controller, self.reference, t0, q, qdot, F_h, tau_f)
-        return LoopState(
-            jnp.asarray(t0, dtype=jnp.float64), ctrl, outer, jnp.zeros(n), jnp.asarray(Fault.OK, jnp.int32)
-        )
+        return LoopState(jnp.asarray(t0, dtype=jnp.float64), ctrl, outer, jnp.zeros(n), no_fault)
 
-    def step(self, state: LoopState, q, qdot, human_force=None) -> Tick:
+    def step(self, state: LoopState | FirmwareLoopState, q, qdot, human_force=None) -> Tick:
         """:class:`Tick` ``(tau, next_state, margin, fault)`` for one period.
 
         ``q`` (rad), ``qdot`` (rad/s) and ``F_h`` (N) of the wrong shape or
@@ -201,6 +273,16 @@ class RealtimeLoop(eqx.Module):
         """
         q, qdot = self._tick_input("q", q, self.robot.n_joints), self._tick_input("qdot", qdot, self.robot.n_joints)
         F_h = self._force(None if human_force is None else self._tick_input("human_force", human_force, None))
+        if self.digital is not None:
+            fw = state.firmware
+            sent, nxt, out = self.firmware.step(fw, q, qdot, F_h)
+            # Every firmware state but the clock is held on a fault.
+            held, unravel = ravel_pytree((fw.loop, fw.rate, fw.velocity, fw.force, fw.command))
+            advanced = ravel_pytree((nxt.loop, nxt.rate, nxt.velocity, nxt.force, nxt.command))[0]
+            tau, kept, fault = self._guard(state, q, qdot, F_h, out.margin, sent, held, advanced)
+            loop, rate, velocity, force, command = unravel(kept)
+            firmware = nxt._replace(loop=loop, rate=rate, velocity=velocity, force=force, command=command)
+            return Tick(tau, FirmwareLoopState(firmware, tau, fault), out.margin, fault)
         c = dual_loop(
             self.robot, self.controller, self.reference, state.t, state.controller, state.outer, q, qdot, F_h,
             interaction_torque(self.robot, q, F_h),
@@ -210,14 +292,26 @@ class RealtimeLoop(eqx.Module):
         # which XLA fuses with the packed output; per-leaf selects cost a kernel each.
         held, unravel = ravel_pytree((state.controller, state.outer))
         advanced = held + dt * ravel_pytree((c.d_controller, c.d_outer))[0]
+        tau, kept, fault = self._guard(state, q, qdot, F_h, c.margin, c.tau, held, advanced)
+        ctrl, outer = unravel(kept)
+        nxt = LoopState(state.t + dt, ctrl, outer, tau, fault)
+        return Tick(tau, nxt, c.margin, fault)
+
+    def _guard(self, state, q, qdot, F_h, margin, tau, held, advanced):
+        """The latched fault logic around one tick: ``(torque to send, state vector to keep, fault code)``.
+
+        ``tau`` is the tick's torque and ``advanced`` its next state vector,
+        ``held`` the state vector it started from; ``state`` supplies the
+        latched fault and the last torque sent.
+        """
         # One finiteness test per signal: a sum is non-finite iff an entry is
         # (short of overflow); lean, as the tick must stay under XLA's inline limit.
         checks = (
             (Fault.Q_NOT_FINITE, ~jnp.isfinite(jnp.sum(q))),
             (Fault.QDOT_NOT_FINITE, ~jnp.isfinite(jnp.sum(qdot))),
             (Fault.FORCE_NOT_FINITE, ~jnp.isfinite(jnp.sum(F_h))),
-            (Fault.REFERENCE_MARGIN, ~(c.margin > 0)),
-            (Fault.CONTROL_NOT_FINITE, ~jnp.isfinite(jnp.sum(c.tau) + jnp.sum(advanced))),
+            (Fault.REFERENCE_MARGIN, ~(margin > 0)),
+            (Fault.CONTROL_NOT_FINITE, ~jnp.isfinite(jnp.sum(tau) + jnp.sum(advanced))),
         )
         code = jnp.int32(Fault.OK)
         for reason, failed in reversed(checks):  # the first failed check names the fault
@@ -226,11 +320,8 @@ class RealtimeLoop(eqx.Module):
         # Computed once: XLA would otherwise redo the checks in every selected element.
         fault = materialize(fault)
         bad = fault != Fault.OK
-        safe = state.tau if self.on_fault == "hold" else jnp.zeros_like(c.tau)
-        tau = jnp.where(bad, safe, c.tau)
-        ctrl, outer = unravel(jnp.where(bad, held, advanced))
-        nxt = LoopState(state.t + dt, ctrl, outer, tau, fault)
-        return Tick(tau, nxt, c.margin, fault)
+        safe = state.tau if self.on_fault == "hold" else jnp.zeros_like(tau)
+        return jnp.where(bad, safe, tau), jnp.where(bad, held, advanced), fault
 
     def _tick_input(self, field, value, n):
         """``value`` as a float64 vector of length ``n`` (task_dim when None); the shape test is all it costs."""
