@@ -14,6 +14,12 @@ Prints a table of figures against their targets and writes
     failure_cold {normal_s, singular_s, diverged_s, singular_ratio, diverged_ratio}
                                                    fresh processes: a normal Section 4.2 run, one whose
                                                    path leaves the workspace, one that diverges
+    digital_run  {continuous_s, digital_s, ratio}  the ARINNSE 20 s run on the 1 kHz digital loop, every
+                                                   effect on (:func:`every_effect_loop`), vs continuous
+    digital_batch {N, continuous_runs_per_s, digital_runs_per_s, ratio}
+                                                   the batch's RISE runs, digital (per-run keys) vs continuous
+    digital_tick {continuous_p99_us, digital_p99_us, ratio}
+                                                   RealtimeLoop tick with digital= (the firmware) vs without
 
 ``--only KEY`` measures one key and merges it into the stored files
 (the other keys keep their figures; ``results_extra.json`` records the
@@ -41,6 +47,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
 import naive  # benchmarks/naive.py: the script's own folder is first on sys.path
@@ -498,6 +505,171 @@ def bench_failure_cold():
     return figure, extra
 
 
+# --- the digital loop ------------------------------------------------------------
+
+
+def every_effect_loop(torque_limit):
+    """The 1 kHz :class:`~phrikit.digital.DigitalLoop` with every effect on (values in benchmarks/README.md)."""
+    D = pk.digital
+    return D.DigitalLoop(
+        period=DT,
+        encoder=D.Encoder(614_400),
+        velocity=D.VelocityEstimator("butterworth", 100.0),
+        force_sensor=D.ForceSensor(noise_std=0.1, bias=0.05),
+        force_filter=D.ForceFilter("exponential", 0.05),
+        sensing_delay=1,
+        actuation_delay=1,
+        jitter=D.Jitter(0.05),
+        packet_loss=D.PacketLoss(1e-3, 20),
+        actuator=D.Actuator(torque_limit=torque_limit, rate_limit=1000.0, cutoff=100.0),
+        anti_windup=D.AntiWindup("clamping"),
+    )
+
+
+#: Torque limits of the benchmark loops, N m: they act during the start-up transient of the Section 4.1 runs.
+DIGITAL_TORQUE_LIMIT = {"ARINNSE": 30.0, "RISE": 30.0}
+
+
+def bench_digital_run(repeats=5):
+    """The 20 s ARINNSE Section 4.1 run, continuous and on the every-effect 1 kHz digital loop, same process.
+
+    Each form is called once untimed (compilation); then ``repeats`` rounds
+    time one continuous and one digital call each, alternating, so both see
+    the same machine; the medians are compared. Both record every period
+    (``save_every=1``), ``dt = 1e-3`` (one RK4 sub-step per period).
+    """
+    arm, ref = paper_problem()
+    ctrl = pk.ARINNSE()
+    loop = every_effect_loop(DIGITAL_TORQUE_LIMIT["ARINNSE"])
+    key = jax.random.key(0)
+
+    def continuous():
+        return pk.simulate(arm, ctrl, ref, q0=list(Q0), t_final=T_FINAL, dt=DT)
+
+    def digital():
+        return pk.simulate(arm, ctrl, ref, q0=list(Q0), t_final=T_FINAL, dt=DT, digital=loop, key=key)
+
+    first_c, _ = timed(continuous)
+    first_d, res = timed(digital)
+    times = {"continuous": [], "digital": []}
+    for _ in range(repeats):
+        times["continuous"].append(timed(continuous)[0])
+        times["digital"].append(timed(digital)[0])
+    c, d = statistics.median(times["continuous"]), statistics.median(times["digital"])
+    saturated = float(np.mean(np.any(res.signals["excess"] != 0, axis=1)))
+    log(f"digital_run: continuous {c * 1e3:.1f} ms, digital {d * 1e3:.1f} ms ({d / c:.2f}x), {res.status}")
+    figure = {"continuous_s": c, "digital_s": d, "ratio": d / c}
+    extra = {
+        "continuous_times_s": times["continuous"], "digital_times_s": times["digital"],
+        "continuous_first_call_s": first_c, "digital_first_call_s": first_d, "status": res.status,
+        "limited_fraction": saturated, "lost_packets": int(np.sum(res.signals["lost"])),
+        "loop": loop.describe(),
+    }
+    return figure, extra
+
+
+def bench_digital_batch(n_runs, seed=0, save_every=1000):
+    """:func:`bench_batch`'s runs, continuous and on the every-effect digital loop (one key per run).
+
+    Each form gets one untimed warm-up call of the same shapes, then one
+    timed call each, continuous first, in this process.
+    """
+    arm, ref = paper_problem()
+    rng = np.random.default_rng(seed)
+    q0 = np.asarray(Q0) + 0.1 * rng.standard_normal((n_runs, 2))
+    qdot0 = 0.1 * rng.standard_normal((n_runs, 2))
+    loop = every_effect_loop(DIGITAL_TORQUE_LIMIT["RISE"])
+    keys = jax.random.split(jax.random.key(seed), n_runs)
+
+    def continuous():
+        return pk.simulate_batch(
+            arm, pk.RISE(), ref, q0=q0, qdot0=qdot0, t_final=T_FINAL, dt=DT, save_every=save_every
+        )
+
+    def digital():
+        return pk.simulate_batch(
+            arm, pk.RISE(), ref, q0=q0, qdot0=qdot0, t_final=T_FINAL, dt=DT, save_every=save_every,
+            digital=loop, keys=keys,
+        )
+
+    first_c, _ = timed(continuous)
+    first_d, _ = timed(digital)
+    log(f"digital_batch: warm-up calls {first_c:.1f} s (continuous), {first_d:.1f} s (digital); timing one of each")
+    wall_c, res_c = timed(continuous)
+    wall_d, res_d = timed(digital)
+    figure = {
+        "N": n_runs, "continuous_runs_per_s": n_runs / wall_c, "digital_runs_per_s": n_runs / wall_d,
+        "ratio": wall_c / wall_d,
+    }
+    log(f"digital_batch: {figure['continuous_runs_per_s']:.0f} vs {figure['digital_runs_per_s']:.0f} runs/s "
+        f"({figure['ratio']:.2f}x)")
+    extra = {
+        "continuous_wall_s": wall_c, "digital_wall_s": wall_d, "continuous_first_call_s": first_c,
+        "digital_first_call_s": first_d, "save_every": save_every, "seed": seed,
+        "continuous_completed": int(np.sum(res_c.status == "completed")),
+        "digital_completed": int(np.sum(res_d.status == "completed")),
+        "loop": loop.describe(),
+    }
+    return figure, extra
+
+
+def tick_runner(loop):
+    """``run(n) -> latencies (ns)``: :func:`bench_tick`'s timed loop on ``loop``, resumable (own plant and state)."""
+    q, qdot, force = np.asarray(Q0, dtype=float), np.zeros(2), np.zeros(2)
+    reset, step = loop.compile(q, qdot, force)
+    held = {"q": q, "qdot": qdot, "state": reset(0.0, q, qdot, force)}
+
+    def run(n):
+        q, qdot, state = held["q"], held["qdot"], held["state"]
+        lat = np.empty(n, dtype=np.int64)
+        for i in range(n):
+            start = time.perf_counter_ns()
+            tau, state, _, _ = step(state, q, qdot, force)
+            tau = np.asarray(tau)
+            lat[i] = time.perf_counter_ns() - start
+            qdot = qdot + DT * naive.forward_dynamics(q, qdot, tau)
+            q = q + DT * qdot
+        held.update(q=q, qdot=qdot, state=state)
+        return lat
+
+    return run
+
+
+def bench_digital_tick(n_calls=10_000, n_warmup=100, rounds=10):
+    """p99 of the compiled :class:`RealtimeLoop` tick with ``digital=`` (the firmware) against the plain tick.
+
+    As :func:`bench_tick` (ARINNSE, Section 4.1 reference, plant in NumPy
+    between ticks), for both loops in this process: ``n_warmup`` calls each,
+    then ``rounds`` alternating blocks of ``n_calls / rounds`` calls of each,
+    so load changes hit both alike. The digital loop is the every-effect
+    loop; only its controller side runs in a tick (see RealtimeLoop).
+    """
+    arm, ref = paper_problem()
+    q, qdot = np.asarray(Q0, dtype=float), np.zeros(2)
+    loops = {
+        "continuous": RealtimeLoop(arm, pk.ARINNSE(), ref, DT),
+        "digital": RealtimeLoop(arm, pk.ARINNSE(), ref, digital=every_effect_loop(DIGITAL_TORQUE_LIMIT["ARINNSE"])),
+    }
+    flops = {name: loop.estimated_flops(q, qdot, np.zeros(2)) for name, loop in loops.items()}
+    runners = {name: tick_runner(loop) for name, loop in loops.items()}
+    for run in runners.values():
+        run(n_warmup)
+    lat = {name: [] for name in runners}
+    for _ in range(rounds):
+        for name, run in runners.items():
+            lat[name].append(run(n_calls // rounds))
+    us = {name: np.concatenate(v) / 1e3 for name, v in lat.items()}
+    p99 = {name: float(np.percentile(v, 99)) for name, v in us.items()}
+    figure = {"continuous_p99_us": p99["continuous"], "digital_p99_us": p99["digital"],
+              "ratio": p99["digital"] / p99["continuous"]}
+    log(f"digital_tick: p99 {p99['continuous']:.1f} us vs {p99['digital']:.1f} us ({figure['ratio']:.2f}x)")
+    extra = {"calls": n_calls, "warmup_calls": n_warmup, "rounds": rounds, "estimated_flops": flops}
+    for name, v in us.items():
+        extra[name] = {f"p{p}_us": float(np.percentile(v, p)) for p in (50, 90, 99, 99.9)}
+        extra[name]["max_us"] = float(v.max())
+    return figure, extra
+
+
 # --- report --------------------------------------------------------------------------
 
 
@@ -516,6 +688,8 @@ def rows(res, extra, quick, only=None):
     """Table rows ``(figure, value, target, verdict)``; with ``only``, the rows of that key alone."""
     if only in ("first_result", "failure_cold"):
         return _cold_rows(res, extra, only)
+    if only in DIGITAL_KEYS:
+        return _digital_rows(res, extra, only)
     out = []
     for key, label in (("single_run", "RISE 20 s run"), ("arinnse_run", "ARINNSE 20 s run")):
         if only not in (None, key):
@@ -566,7 +740,47 @@ def rows(res, extra, quick, only=None):
              target, warm_verdict),
             ("reproduce: warm split", _split(rp), "(info)", ""),
         ]
-    return out + (_cold_rows(res, extra, None) if only is None else [])
+    return out + (_cold_rows(res, extra, None) + _digital_rows(res, extra, None) if only is None else [])
+
+
+def _digital_rows(res, extra, only):
+    """Rows of ``digital_run``, ``digital_batch`` and ``digital_tick`` (those present)."""
+    out = []
+    r = res.get("digital_run")
+    if only in (None, "digital_run") and r:
+        e = extra["digital_run"]
+        out += [
+            ("digital_run: continuous ARINNSE 20 s", f"{r['continuous_s'] * 1e3:.1f} ms", "median of 5", ""),
+            ("digital_run: every effect, 1 kHz", f"{r['digital_s'] * 1e3:.1f} ms",
+             f"median of 5, {e['status']}, limited {e['limited_fraction']:.1%} of periods", ""),
+            ("digital_run: ratio", f"{r['ratio']:.2f}x", "must <= 1.5x, goal 1.1x",
+             verdict(r["ratio"], 1.5, 1.1, higher_is_better=False)),
+        ]
+    b = res.get("digital_batch")
+    if only in (None, "digital_batch") and b:
+        e = extra["digital_batch"]
+        out += [
+            (f"digital_batch: continuous, N={b['N']:,}", f"{b['continuous_runs_per_s']:.0f}/s",
+             f"{e['continuous_completed']:,} completed", ""),
+            (f"digital_batch: every effect, N={b['N']:,}", f"{b['digital_runs_per_s']:.0f}/s",
+             f"{e['digital_completed']:,} completed", ""),
+            ("digital_batch: throughput ratio", f"{b['ratio']:.2f}x", "must >= 0.7x, goal 0.9x",
+             verdict(b["ratio"], 0.7, 0.9)),
+        ]
+    t = res.get("digital_tick")
+    if only in (None, "digital_tick") and t:
+        e = extra["digital_tick"]
+        fl = e["estimated_flops"]
+        out += [
+            ("digital_tick: continuous p99", f"{t['continuous_p99_us']:.1f} us",
+             f"p50 {e['continuous']['p50_us']:.1f} us, {fl['continuous']:.0f} flops", ""),
+            ("digital_tick: firmware p99", f"{t['digital_p99_us']:.1f} us",
+             f"p50 {e['digital']['p50_us']:.1f} us, {fl['digital']:.0f} flops; must < 300 us, goal 50 us",
+             verdict(t["digital_p99_us"], 300, 50, higher_is_better=False)),
+            ("digital_tick: p99 ratio", f"{t['ratio']:.2f}x", "must <= 1.2x",
+             "meets must" if t["ratio"] <= 1.2 else "BELOW TARGET"),
+        ]
+    return out
 
 
 def _cold_rows(res, extra, only):
@@ -640,7 +854,11 @@ def machine_info():
     }
 
 
-KEYS = ("single_run", "arinnse_run", "batch", "tick", "rbf_scaling", "reproduce", "first_result", "failure_cold")
+DIGITAL_KEYS = ("digital_run", "digital_batch", "digital_tick")
+KEYS = (
+    "single_run", "arinnse_run", "batch", "tick", "rbf_scaling", "reproduce", "first_result", "failure_cold",
+    *DIGITAL_KEYS,
+)
 
 
 def measure(key, quick):
@@ -667,6 +885,12 @@ def measure(key, quick):
         return bench_reproduce(quick)
     if key == "first_result":
         return bench_first_result()
+    if key == "digital_run":
+        return bench_digital_run()
+    if key == "digital_batch":
+        return bench_digital_batch(1_000 if quick else 10_000)
+    if key == "digital_tick":
+        return bench_digital_tick()
     return bench_failure_cold()
 
 
