@@ -635,7 +635,19 @@ def tick_runner(loop):
     return run
 
 
-def bench_digital_tick(n_calls=10_000, n_warmup=100, rounds=10):
+# bench_digital_tick in a fresh process whose CPU programs all run in the calling thread.
+INLINE_TICK = """
+import json, sys
+import jax
+jax.config.update("jax_cpu_enable_async_dispatch", False)
+sys.path.insert(0, sys.argv[1])
+import run
+figure, extra = run.bench_digital_tick(inline_check=False)
+print(json.dumps({"figure": figure, "extra": extra}))
+"""
+
+
+def bench_digital_tick(n_calls=10_000, n_warmup=100, rounds=10, inline_check=True):
     """p99 of the compiled :class:`RealtimeLoop` tick with ``digital=`` (the firmware) against the plain tick.
 
     As :func:`bench_tick` (ARINNSE, Section 4.1 reference, plant in NumPy
@@ -643,6 +655,10 @@ def bench_digital_tick(n_calls=10_000, n_warmup=100, rounds=10):
     then ``rounds`` alternating blocks of ``n_calls / rounds`` calls of each,
     so load changes hit both alike. The digital loop is the every-effect
     loop; only its controller side runs in a tick (see RealtimeLoop).
+    With ``inline_check`` the same measurement is repeated, for information,
+    in a fresh process with ``jax_cpu_enable_async_dispatch`` off (every
+    program inline, the remedy ``RealtimeLoop.compile`` documents for a tick
+    over 1000 estimated flops).
     """
     arm, ref = paper_problem()
     q, qdot = np.asarray(Q0, dtype=float), np.zeros(2)
@@ -667,6 +683,14 @@ def bench_digital_tick(n_calls=10_000, n_warmup=100, rounds=10):
     for name, v in us.items():
         extra[name] = {f"p{p}_us": float(np.percentile(v, p)) for p in (50, 90, 99, 99.9)}
         extra[name]["max_us"] = float(v.max())
+    if inline_check:
+        proc = subprocess.run(
+            [sys.executable, "-c", INLINE_TICK, str(HERE)], capture_output=True, text=True, timeout=600, check=False
+        )
+        lines = proc.stdout.strip().splitlines()
+        extra["inline_dispatch"] = json.loads(lines[-1]) if proc.returncode == 0 and lines else None
+        if extra["inline_dispatch"]:
+            log(f"digital_tick, async dispatch off: {extra['inline_dispatch']['figure']}")
     return figure, extra
 
 
@@ -780,6 +804,12 @@ def _digital_rows(res, extra, only):
             ("digital_tick: p99 ratio", f"{t['ratio']:.2f}x", "must <= 1.2x",
              "meets must" if t["ratio"] <= 1.2 else "BELOW TARGET"),
         ]
+        inline = e.get("inline_dispatch")
+        if inline:
+            f = inline["figure"]
+            out.append(("digital_tick: async dispatch off (info)",
+                        f"{f['continuous_p99_us']:.1f} / {f['digital_p99_us']:.1f} us = {f['ratio']:.2f}x",
+                        "fresh process, every program inline", ""))
     return out
 
 
