@@ -19,7 +19,9 @@ Random draws use only the run's key: one vector of uniforms per period,
 :func:`period_uniforms` (``bits(fold_in(key, k), (m + 2,))`` scaled into
 (0, 1)), with fixed slots (:data:`STREAMS`: the force noise's ``m`` axes,
 then the jitter, then the packet loss), drawn whole whenever any random
-effect is on.
+effect is on,
+one period ahead (the state carries the next period's uniforms), with the Threefry
+hash written out (:func:`_threefry2x32`; ``jax.random`` rolls it into a loop on the CPU).
 So a run is reproducible, a batch equals its runs one by one, a run is a
 prefix of a longer one with the same key, and turning one effect on or off
 leaves the others' draws as they were.
@@ -58,10 +60,40 @@ def period_uniforms(key, k, m: int):
     """Period ``k``'s uniforms in (0, 1), shape ``(m + 2,)``: force noise (``m``), jitter, packet loss.
 
     ``(bits + 0.5) / 2^32`` of ``jax.random.bits(fold_in(key, k), (m + 2,), uint32)``: 32 random
-    bits each (half the hashing of float64 uniforms), never exactly 0 or 1.
+    bits each (half the hashing of float64 uniforms), never exactly 0 or 1. The bits are computed
+    by :func:`_threefry2x32`, bit for bit those of ``jax.random`` with its default threefry key.
     """
-    bits = jax.random.bits(jax.random.fold_in(key, k), (m + 2,), dtype=jnp.uint32)
-    return (bits.astype(jnp.float64) + 0.5) * 2.0**-32
+    k1, k2 = _threefry2x32(*_key_words(key), jnp.zeros((1,), jnp.uint32), jnp.asarray(k, jnp.uint32)[None])
+    b1, b2 = _threefry2x32(k1[0], k2[0], jnp.zeros((m + 2,), jnp.uint32), jnp.arange(m + 2, dtype=jnp.uint32))
+    return ((b1 ^ b2).astype(jnp.float64) + 0.5) * 2.0**-32
+
+
+def _key_words(key):
+    data = jax.random.key_data(key)
+    return data[0], data[1]
+
+
+def _rotl(x, d: int):
+    return (x << np.uint32(d)) | (x >> np.uint32(32 - d))
+
+
+def _threefry2x32(k1, k2, x1, x2):
+    """The Threefry-2x32 hash (20 rounds) of the counters ``(x1, x2)`` under the key ``(k1, k2)``.
+
+    The algorithm of ``jax.random`` (Salmon et al. 2011), written out: on the CPU,
+    ``jax.random`` compiles it to a rolled loop, and two such loops per period
+    (``fold_in``, then ``bits``) cost a batch a third of its throughput, as
+    each is a chain of small kernels the period's fused arithmetic cannot absorb.
+    """
+    rotations = ((13, 15, 26, 6), (17, 29, 16, 24))
+    ks = (k1, k2, k1 ^ k2 ^ np.uint32(0x1BD11BDA))
+    x1, x2 = x1 + ks[0], x2 + ks[1]
+    for i in range(5):
+        for r in rotations[i % 2]:
+            x1 = x1 + x2
+            x2 = _rotl(x2, r) ^ x1
+        x1, x2 = x1 + ks[(i + 1) % 3], x2 + ks[(i + 2) % 3] + np.uint32(i + 1)
+    return x1, x2
 
 
 class DigitalSignals(NamedTuple):
@@ -94,6 +126,8 @@ class LoopState(NamedTuple):
     commands: jax.Array | tuple  # (actuation_delay, n) commands in flight, oldest first; () without delay
     held: jax.Array  # the torque the plant last received, N m
     lost_run: jax.Array  # consecutive lost packets up to now
+    # This period's uniforms (period_uniforms), drawn the period before; () without random effects.
+    uniforms: jax.Array | tuple = ()
 
 
 class DigitalSystem(eqx.Module):
@@ -132,14 +166,15 @@ class DigitalSystem(eqx.Module):
         L = self.loop
         x = jnp.concatenate([q0, qdot0])
         t0 = jnp.asarray(t0, dtype=jnp.float64)
-        reading, _ = self.sense(self._uniforms(key, 0), t0, x)
+        u = self._uniforms(key, 0)
+        reading, _ = self.sense(u, t0, x)
         fw = self.firmware
         state = fw.init(t0, *reading)
         d_s, d_a = L.sensing_delay, L.actuation_delay
         sensed = tuple(jnp.broadcast_to(r, (d_s, *r.shape)) for r in reading) if d_s else ()
         first, _, _ = fw.step(state, *reading)
         commands = jnp.broadcast_to(first, (d_a, *first.shape)) if d_a else ()
-        return LoopState(x, jnp.zeros(()), state, sensed, commands, first, jnp.asarray(0))
+        return LoopState(x, jnp.zeros(()), state, sensed, commands, first, jnp.asarray(0), () if u is None else u)
 
     def _plant(self, tau_true, x, tau, h, n_sub):
         """``n_sub`` RK4 steps of ``h`` from true time ``tau_true`` under the held torque ``tau``."""
@@ -176,7 +211,10 @@ class DigitalSystem(eqx.Module):
         T = L.period
         t = fw_state.t0 + k * T
         tau_true = t + S.drift
-        u = self._uniforms(key, k)
+        # Drawn one period ahead into the state: a hash computed in the period would be copied by XLA into
+        # every fusion that reads one of its slots (5 on the CPU), in the carry it is computed once.
+        u = None if isinstance(S.uniforms, tuple) else S.uniforms
+        u_next = self._uniforms(key, k + 1)
         m = self.closed.robot.task_dim
         reading, F_true = self.sense(u, tau_true, S.x)
         sensed = S.sensed
@@ -206,7 +244,7 @@ class DigitalSystem(eqx.Module):
         signals = DigitalSignals(
             tau_true, reading[0], out.qdot, out.F, out.request, command, out.excess, lost.astype(jnp.float64)
         )
-        nxt = LoopState(x_next, drift, fw_next, sensed, commands, applied, lost_run)
+        nxt = LoopState(x_next, drift, fw_next, sensed, commands, applied, lost_run, () if u_next is None else u_next)
         return nxt, (sample, signals), out.margin
 
 
@@ -251,8 +289,18 @@ def run(
         return sample._replace(**dict.fromkeys(derived)), signals
 
     # The state travels as one flat vector (one fused update and one reduction for the failure
-    # check instead of one per leaf; its integer leaves, k and the loss count, are exact in float64).
-    x0, unravel = ravel_pytree(S0)
+    # check instead of one per leaf; its integer leaves, k and the loss count, are exact in float64),
+    # the next period's uniforms beside it: inside the flat vector's fusion XLA hashes them once per
+    # element of the whole vector (a batch with packet loss alone ran at 0.57x the continuous batch).
+    _, unravel_flat = ravel_pytree(S0._replace(uniforms=()))
+
+    def ravel(S: LoopState):
+        return ravel_pytree(S._replace(uniforms=()))[0], S.uniforms
+
+    def unravel(x) -> LoopState:
+        return unravel_flat(x[0])._replace(uniforms=x[1])
+
+    x0 = ravel(S0)
 
     def step(carry, _):
         x, margin_min, lost_max, acc = carry
@@ -261,7 +309,7 @@ def run(
         if acc is not None:
             t = S.firmware.t0 + S.firmware.k * T
             acc = _accumulate(acc, row[0], t >= window_start - T / 2)
-        carry = (ravel_pytree(S_next)[0], jnp.minimum(margin_min, margin), jnp.maximum(lost_max, S_next.lost_run), acc)
+        carry = (ravel(S_next), jnp.minimum(margin_min, margin), jnp.maximum(lost_max, S_next.lost_run), acc)
         return carry, recorded(row)
 
     def saved(carry, _):
@@ -275,13 +323,13 @@ def run(
             saved, (x, jnp.asarray(jnp.inf), jnp.asarray(0), acc), None, length=block, unroll=unroll
         )
         # A NaN or inf anywhere makes the sum non-finite: one reduction checks the block.
-        now = jnp.where(jnp.isfinite(jnp.sum(x_end)), OK, NONFINITE)
+        now = jnp.where(jnp.isfinite(jnp.sum(x_end[0])), OK, NONFINITE)
         if limit is not None:
             now = jnp.where(lost_max >= limit, PACKET_LOSS, now)
         now = jnp.where(margin_min > 0, now, SINGULAR)
         fail_step = jnp.where((code == OK) & (now != OK), unravel(x).firmware.k, fail_step)
         code = jnp.where(code == OK, now, code)
-        x = jnp.where(code == OK, x_end, x)
+        x = jax.tree.map(lambda a, b: jnp.where(code == OK, a, b), x_end, x)
         return (x, code, fail_step, acc_end), rows
 
     acc0 = Accumulators(*(jnp.zeros(n) for _ in range(5))) if accumulate else None
