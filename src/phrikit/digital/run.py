@@ -11,9 +11,6 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import json
-import os
-import warnings
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import equinox as eqx
@@ -24,11 +21,9 @@ import numpy as np
 from phrikit import _validation as v
 from phrikit.digital import core
 from phrikit.digital.loop import DigitalLoop, substeps, whole_periods
-from phrikit.errors import DivergenceError, PacketLossError, ParameterError, ReferenceSingularityError
-from phrikit.interaction.forces import Interaction
+from phrikit.errors import ParameterError
 from phrikit.simulation import integrate
 from phrikit.simulation.result import CHANNELS, BatchResult, SimulationResult
-from phrikit.simulation.system import ClosedLoop, Sample
 
 __all__ = ["DigitalResult", "simulate_batch_digital", "simulate_digital"]
 
@@ -125,10 +120,6 @@ _single_arrays = jax.jit(_single, static_argnames=("n_sub", "n_saved", "block", 
 _single_filtered = eqx.filter_jit(_single)
 
 
-def _all_arrays(tree) -> bool:
-    return all(isinstance(x, jax.Array | np.ndarray) for x in jax.tree.leaves(tree))
-
-
 def _core_args(grid, n_sub):
     t0, _, window_start, n_periods, save_every = grid
     return (np.float64(t0), np.float64(window_start), int(n_sub), np.int64(save_every),
@@ -151,7 +142,7 @@ def simulate_digital(
     assert grid[3] == n_periods
     key = _key("key", key, loop.random)
     system = core.DigitalSystem(closed, loop)
-    fn = _single_arrays if _all_arrays(system) else _single_filtered
+    fn = _single_arrays if S.arrays_only(system) else _single_filtered
     c = _core_args(grid, n_sub)
     out = jax.device_get(
         fn(system, key, q0, qdot0, c[0], c[1], n_sub=c[2], save_every=c[3], n_saved=c[4], block=c[5], unroll=unroll)
@@ -161,7 +152,7 @@ def simulate_digital(
     info = _info(closed, loop, grid, dt_v, n_sub, np.asarray(jax.random.key_data(key)).tolist())
     result = _assemble(out, None, grid, n_sub, lambda: (system, key), info)
     if not result.completed:
-        _report(result, on_failure)
+        S._report(result, on_failure, stacklevel=4)
     return result
 
 
@@ -185,12 +176,10 @@ def simulate_batch_digital(
     workers, digital, keys,
 ) -> BatchResult:
     """:func:`phrikit.simulate_batch` on a digital loop (see its docstring); ``digital`` may be one per run."""
-    q0 = v.np_array("q0", q0)
-    if q0.ndim != 2 or q0.shape[0] < 1:
-        raise ParameterError("q0", f"<array of shape {q0.shape}>", "an array of shape (B, n_joints), B >= 1")
+    q0, qdot0, closed, ax_closed, first = S._batch_inputs(robot, controller, reference, interaction, q0, qdot0)
     B = q0.shape[0]
     loop0 = digital[0] if isinstance(digital, list | tuple) and digital else digital
-    loop0 = _check_loop(loop0, robot, controller)
+    loop0 = _check_loop(loop0, *first[:2])
     loops, ax_d = S._stack("digital", digital, B)
     n_periods = whole_periods(loop0, t_final)
     dt_v = v.number("dt", dt, positive=True)
@@ -198,55 +187,30 @@ def simulate_batch_digital(
     T = float(loop0.period)
     if ax_d is not None and not np.allclose(np.asarray(loops.period), T, rtol=0, atol=0):
         raise ParameterError("digital", "<loops of differing periods>", "digital loops of one period")
-    robot, ax_r = S._stack("robot", robot, B)
-    controller, ax_c = S._stack("controller", controller, B)
-    reference, ax_g = S._stack("reference", reference, B)
-    interaction, ax_i = S._stack("interaction", interaction, B)
     if save_every is None:
         save_every = S._default_save_every(t_final, T)
-    single = [S._first(x, a) for x, a in ((robot, ax_r), (controller, ax_c), (reference, ax_g))]
-    inter0 = S._first(interaction, ax_i) if interaction is not None else None
-    qdot0 = np.zeros_like(q0) if qdot0 is None else v.np_array("qdot0", qdot0)
-    if qdot0.shape != q0.shape:
-        raise ParameterError("qdot0", f"<array of shape {qdot0.shape}>", f"shape {q0.shape} like q0")
     closed0, _, _, grid = S._prepare(
-        *single, inter0, q0[0], qdot0[0], t_final, T, t0, save_every, metrics_window, "ignore", unroll
+        *first, q0[0], qdot0[0], t_final, T, t0, save_every, metrics_window, "ignore", unroll, runs=B
     )
     assert grid[3] == n_periods
     random = loop0.random if ax_d is None else any(d.random for d in digital)
     keys = _keys(keys, B, random)
-    if workers is None:
-        workers = 2 * (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
-    elif not isinstance(workers, int | np.integer) or isinstance(workers, bool) or workers < 1:
-        raise ParameterError("workers", workers, "an integer >= 1, or None for two per CPU core")
-    interaction = Interaction() if interaction is None else interaction
-    system = core.DigitalSystem(ClosedLoop(robot, controller, reference, interaction), loops)
-    axes = core.DigitalSystem(ClosedLoop(ax_r, ax_c, ax_g, ax_i), ax_d)
-    out = _run_chunks(system, axes, keys, q0, qdot0, grid, n_sub, unroll, int(workers))
+    workers = S._workers(workers)
+    system = core.DigitalSystem(closed, loops)
+    axes = core.DigitalSystem(ax_closed, ax_d)
+    out = _run_chunks(system, axes, keys, q0, qdot0, grid, n_sub, unroll, workers)
     key_data = np.asarray(jax.random.key_data(keys)).tolist()
     info = _info(closed0, loop0, grid, dt_v, n_sub, key_data)
     runs = [
         _assemble(out, i, grid, n_sub, lambda i=i: (_slice(system, axes, i), keys[i]), info, arrays=False)
         for i in range(B)
     ]
-    status = np.array([r[0] for r in runs])
-    n_valid = np.array([r[2] for r in runs])
-    series = {k: np.asarray(getattr(out.samples, k)) for k in Sample._fields}
-    metrics = S._batch_metrics(out, series, grid, status)
-    info = {**info, "n_valid": n_valid}
-    return BatchResult(
-        S._sample_times(grid), series, status, metrics, np.asarray(out.final_state.x[:, : closed0.robot.n_joints]),
-        np.asarray(out.final_state.x[:, closed0.robot.n_joints:]), tuple(r[1] for r in runs), info,
-    )
+    n = closed0.robot.n_joints
+    return S._batch_result(out, runs, grid, info, out.final_state.x[:, :n], out.final_state.x[:, n:])
 
 
 def _run_chunks(system, axes, keys, q0, qdot0, grid, n_sub, unroll: int, workers: int):
-    """:func:`_run_batch` over ``workers`` equal chunks (the last padded), concurrently, as
-    :func:`phrikit.simulation.simulate._run_chunks` does; NumPy output."""
-    B = q0.shape[0]
-    k = min(workers, B)
-    size = -(-B // k)
-    index = np.minimum(np.arange(k * size), B - 1).reshape(k, size)
+    """:func:`_run_batch` over ``workers`` equal chunks (:func:`phrikit.simulation.simulate.in_chunks`)."""
     c = _core_args(grid, n_sub)
 
     def chunk(rows):
@@ -255,11 +219,7 @@ def _run_chunks(system, axes, keys, q0, qdot0, grid, n_sub, unroll: int, workers
             part, keys[rows], jnp.asarray(q0[rows]), jnp.asarray(qdot0[rows]), *c, unroll, axes
         ))
 
-    if k == 1:
-        return chunk(index[0])
-    with ThreadPoolExecutor(k) as pool:
-        outs = list(pool.map(chunk, index))
-    return jax.tree.map(lambda *xs: np.concatenate(xs)[:B], *outs)
+    return S.in_chunks(chunk, q0.shape[0], workers)
 
 
 # --- results -----------------------------------------------------------------------
@@ -301,8 +261,7 @@ def _assemble(out, i, grid, n_sub, get_system, info, arrays: bool = True):
                 f"{limit} consecutive command packets lost, the last in period {k} (t = {t_a:.6g} s): "
                 f"the arm stops (as the Franka FCI does); arm at q = {S._fmt(q)} rad"
             )
-        t_keep = t0 + (n_valid - 1) * save_every * T
-        message += f"; the result keeps the {n_valid} samples up to t = {t_keep:.6g} s"
+        message += S.kept(n_valid, t0, save_every * T)
         info = {**info, "failure_time": t_a, "failure_period": k}
     if not arrays:
         return status, message, n_valid
@@ -311,12 +270,3 @@ def _assemble(out, i, grid, n_sub, get_system, info, arrays: bool = True):
     return DigitalResult(
         t=S._sample_times(grid)[:n_valid], **series, status=status, message=message, info=info, signals=signals
     )
-
-
-def _report(result, on_failure: str) -> None:
-    if on_failure == "ignore":
-        return
-    cls = {"diverged": DivergenceError, "packet_loss": PacketLossError}.get(result.status, ReferenceSingularityError)
-    if on_failure == "raise":
-        raise cls(result.message, time=float(result.info["failure_time"]), result=result)
-    warnings.warn(result.message, S.SimulationWarning, stacklevel=4)

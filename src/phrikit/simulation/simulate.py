@@ -23,6 +23,7 @@ from phrikit import _validation as v
 from phrikit.controllers.base import Controller
 from phrikit.errors import (
     DivergenceError,
+    PacketLossError,
     ParameterError,
     ReferenceSingularityError,
 )
@@ -193,6 +194,33 @@ def simulate_batch(
         )
     if keys is not None:
         raise ParameterError("keys", "<keys>", "None without digital= (the continuous loop has no randomness)")
+    q0, qdot0, system, axes, first = _batch_inputs(robot, controller, reference, interaction, q0, qdot0)
+    B = q0.shape[0]
+    if save_every is None:
+        save_every = _default_save_every(t_final, dt)
+    # Validate once on the first run's objects; stacking already forced equal structure.
+    system0, _, _, grid = _prepare(
+        *first, q0[0], qdot0[0], t_final, dt, t0, save_every, metrics_window, "ignore", unroll, runs=B
+    )
+    workers = _workers(workers)
+    out = _run_chunks(system, axes, q0, qdot0, grid, unroll, workers)
+    info = _info(system0, grid)
+    # A run's own (unbatched) system is only needed to diagnose a failure.
+    runs = [
+        _assemble(out, i, grid, lambda i=i: _run_system(system, axes, i), info, arrays=False)
+        for i in range(B)
+    ]
+    return _batch_result(out, runs, grid, info, out.final_state.q, out.final_state.qdot)
+
+
+def _batch_inputs(robot, controller, reference, interaction, q0, qdot0):
+    """A batch's inputs checked and stacked: ``(q0, qdot0, system, axes, first)``.
+
+    ``q0``, ``qdot0`` of shape ``(B, n)``; ``system`` the :class:`ClosedLoop`
+    of the stacked objects, ``axes`` its ``vmap`` axes (None where one object
+    is shared); ``first`` the first run's robot, controller, reference and
+    interaction (None if not given), to validate once with :func:`_prepare`.
+    """
     q0 = v.np_array("q0", q0)
     if q0.ndim != 2 or q0.shape[0] < 1:
         raise ParameterError("q0", f"<array of shape {q0.shape}>", "an array of shape (B, n_joints), B >= 1")
@@ -201,41 +229,33 @@ def simulate_batch(
     controller, ax_c = _stack("controller", controller, B)
     reference, ax_g = _stack("reference", reference, B)
     interaction, ax_i = _stack("interaction", interaction, B)
-    if save_every is None:
-        save_every = _default_save_every(t_final, dt)
-    single = [_first(x, a) for x, a in ((robot, ax_r), (controller, ax_c), (reference, ax_g))]
-    inter0 = _first(interaction, ax_i) if interaction is not None else None
+    first = [_first(x, a) for x, a in ((robot, ax_r), (controller, ax_c), (reference, ax_g))]
+    first.append(_first(interaction, ax_i) if interaction is not None else None)
     qdot0 = np.zeros_like(q0) if qdot0 is None else v.np_array("qdot0", qdot0)
     if qdot0.shape != q0.shape:
         raise ParameterError("qdot0", f"<array of shape {qdot0.shape}>", f"shape {q0.shape} like q0")
-    # Validate once on the first run's objects; stacking already forced equal structure.
-    system0, _, _, grid = _prepare(
-        *single, inter0, q0[0], qdot0[0], t_final, dt, t0, save_every, metrics_window, "ignore", unroll, runs=B
-    )
-    if workers is None:
-        # Two per core: measured 10-20 % faster than one, as each fills the other's gaps between kernels.
-        workers = 2 * (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
-    elif not isinstance(workers, int | np.integer) or isinstance(workers, bool) or workers < 1:
-        raise ParameterError("workers", workers, "an integer >= 1, or None for two per CPU core")
     interaction = Interaction() if interaction is None else interaction
     system = ClosedLoop(robot, controller, reference, interaction)
-    axes = ClosedLoop(ax_r, ax_c, ax_g, ax_i)
-    out = _run_chunks(system, axes, q0, qdot0, grid, unroll, int(workers))
-    samples = out.samples
-    info = _info(system0, grid)
-    # A run's own (unbatched) system is only needed to diagnose a failure.
-    runs = [
-        _assemble(out, i, grid, lambda i=i: _run_system(system, axes, i), info, arrays=False)
-        for i in range(B)
-    ]
+    return q0, qdot0, system, ClosedLoop(ax_r, ax_c, ax_g, ax_i), first
+
+
+def _workers(workers) -> int:
+    if workers is None:
+        # Two per core: measured 10-20 % faster than one, as each fills the other's gaps between kernels.
+        return 2 * (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+    if not isinstance(workers, int | np.integer) or isinstance(workers, bool) or workers < 1:
+        raise ParameterError("workers", workers, "an integer >= 1, or None for two per CPU core")
+    return int(workers)
+
+
+def _batch_result(out, runs, grid, info, q_final, qdot_final) -> BatchResult:
+    """The :class:`BatchResult` of a batch's output ``out`` and its runs' ``(status, message, n_valid)``."""
     status = np.array([r[0] for r in runs])
-    n_valid = np.array([r[2] for r in runs])
-    series = {k: np.asarray(getattr(samples, k)) for k in Sample._fields}
-    t = _sample_times(grid)
+    series = {k: np.asarray(getattr(out.samples, k)) for k in Sample._fields}
     metrics = _batch_metrics(out, series, grid, status)
-    info = {**info, "n_valid": n_valid}
+    info = {**info, "n_valid": np.array([r[2] for r in runs])}
     return BatchResult(
-        t, series, status, metrics, np.asarray(out.final_state.q), np.asarray(out.final_state.qdot),
+        _sample_times(grid), series, status, metrics, np.asarray(q_final), np.asarray(qdot_final),
         tuple(r[1] for r in runs), info,
     )
 
@@ -280,11 +300,14 @@ def _run_single(system, q0, qdot0, t0, dt, window_start, n_saved, save_every, bl
     sorting the leaves first. A user's module with other leaves (a Python
     number or function as a field) takes ``filter_jit``, which holds them static.
     """
-    core = _single_arrays if all(isinstance(x, jax.Array | np.ndarray) for x in jax.tree.leaves(system)) else (
-        _single_filtered
-    )
+    core = _single_arrays if arrays_only(system) else _single_filtered
     return core(system, q0, qdot0, t0, dt, window_start, n_saved=n_saved, save_every=save_every, block=block,
                 unroll=unroll)
+
+
+def arrays_only(tree) -> bool:
+    """Whether every leaf of ``tree`` is an array (then ``jax.jit`` can take it whole)."""
+    return all(isinstance(x, jax.Array | np.ndarray) for x in jax.tree.leaves(tree))
 
 
 @eqx.filter_jit
@@ -297,21 +320,25 @@ def _run_batch(system, q0, qdot0, t0, dt, window_start, n_saved, save_every, blo
 
 
 def _run_chunks(system, axes, q0, qdot0, grid, unroll: int, workers: int):
-    """:func:`_run_batch` over ``workers`` equal chunks of the runs, concurrently; NumPy output.
-
-    The last chunk is padded with copies of the last run, so every chunk has
-    the same shape and they share one compiled program.
-    """
-    B = q0.shape[0]
-    k = min(workers, B)
-    size = -(-B // k)
-    index = np.minimum(np.arange(k * size), B - 1).reshape(k, size)
+    """:func:`_run_batch` over ``workers`` equal chunks of the runs (:func:`in_chunks`); NumPy output."""
     core = _core_grid(grid)
 
     def chunk(rows):
         part = _run_system(system, axes, rows)
         return jax.device_get(_run_batch(part, jnp.asarray(q0[rows]), jnp.asarray(qdot0[rows]), *core, unroll, axes))
 
+    return in_chunks(chunk, q0.shape[0], workers)
+
+
+def in_chunks(chunk, B: int, workers: int):
+    """``chunk(rows)`` over ``workers`` equal chunks of the ``B`` runs' indices, concurrently; joined, NumPy output.
+
+    The last chunk is padded with copies of the last run, so every chunk has
+    the same shape and they share one compiled program.
+    """
+    k = min(workers, B)
+    size = -(-B // k)
+    index = np.minimum(np.arange(k * size), B - 1).reshape(k, size)
     if k == 1:
         return chunk(index[0])
     with ThreadPoolExecutor(k) as pool:
@@ -566,8 +593,7 @@ def _assemble(out, i, grid, get_system, info, arrays: bool = True):
                 f"x_r = {_fmt(last.x_r[n_valid - 1])} m, q_r = {_fmt(last.q_r[n_valid - 1])} rad, "
                 f"arm at q = {_fmt(X.q)} rad"
             )
-        t_keep = t0 + (n_valid - 1) * save_every * dt
-        message += f"; the result keeps the {n_valid} samples up to t = {t_keep:.6g} s"
+        message += kept(n_valid, t0, save_every * dt)
         info = {**info, "failure_time": t_a}
     if not arrays:
         return status, message, n_valid
@@ -575,6 +601,11 @@ def _assemble(out, i, grid, get_system, info, arrays: bool = True):
     return SimulationResult(
         t=_sample_times(grid)[:n_valid], **series, status=status, message=message, info=info
     )
+
+
+def kept(n_valid: int, t0: float, sample_period: float) -> str:
+    """The end of a failed run's message: what its cut result keeps."""
+    return f"; the result keeps the {n_valid} samples up to t = {t0 + (n_valid - 1) * sample_period:.6g} s"
 
 
 def _finite_rows(samples: Sample, n_valid: int) -> int:
@@ -610,10 +641,14 @@ def _fmt(x) -> str:
     return str(np.round(np.asarray(x, dtype=float), 6).tolist())
 
 
-def _report(result: SimulationResult, on_failure: str) -> None:
+#: The error a failed run raises, by its status.
+ERRORS = {"diverged": DivergenceError, "singular_reference": ReferenceSingularityError, "packet_loss": PacketLossError}
+
+
+def _report(result: SimulationResult, on_failure: str, stacklevel: int = 3) -> None:
+    """Raise or warn about a failed run as ``on_failure`` says; ``stacklevel`` points the warning at the caller."""
     if on_failure == "ignore":
         return
-    cls = DivergenceError if result.status == "diverged" else ReferenceSingularityError
     if on_failure == "raise":
-        raise cls(result.message, time=float(result.info["failure_time"]), result=result)
-    warnings.warn(result.message, SimulationWarning, stacklevel=3)
+        raise ERRORS[result.status](result.message, time=float(result.info["failure_time"]), result=result)
+    warnings.warn(result.message, SimulationWarning, stacklevel=stacklevel)
