@@ -23,3 +23,10 @@ def test_period_uniforms_are_the_bits_of_jax_random_fold_in(m):
     assert a.shape == (8, 7, m + 2)
     np.testing.assert_array_equal(a, b)
     assert np.all((a > 0) & (a < 1))
+
+
+def test_a_key_of_another_implementation_draws_through_jax_random():
+    key = jax.random.key(7, impl="rbg")
+    for k in (0, 5, 2**31):
+        ours, theirs = period_uniforms(key, k, 2), _jax_random_uniforms(key, k, 2)
+        np.testing.assert_array_equal(np.asarray(ours), np.asarray(theirs))

@@ -61,8 +61,12 @@ def period_uniforms(key, k, m: int):
 
     ``(bits + 0.5) / 2^32`` of ``jax.random.bits(fold_in(key, k), (m + 2,), uint32)``: 32 random
     bits each (half the hashing of float64 uniforms), never exactly 0 or 1. The bits are computed
-    by :func:`_threefry2x32`, bit for bit those of ``jax.random`` with its default threefry key.
+    by :func:`_threefry2x32`, bit for bit those of ``jax.random`` for a threefry key (the default); a
+    key of another implementation draws through ``jax.random`` itself.
     """
+    if str(jax.random.key_impl(key)) != "threefry2x32":
+        bits = jax.random.bits(jax.random.fold_in(key, k), (m + 2,), dtype=jnp.uint32)
+        return (bits.astype(jnp.float64) + 0.5) * 2.0**-32
     k1, k2 = _threefry2x32(*_key_words(key), jnp.zeros((1,), jnp.uint32), jnp.asarray(k, jnp.uint32)[None])
     b1, b2 = _threefry2x32(k1[0], k2[0], jnp.zeros((m + 2,), jnp.uint32), jnp.arange(m + 2, dtype=jnp.uint32))
     return ((b1 ^ b2).astype(jnp.float64) + 0.5) * 2.0**-32
