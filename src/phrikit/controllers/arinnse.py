@@ -34,7 +34,7 @@ move by up to 3e-4 rad at dt = 2e-3 s, a first-order error).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax
@@ -97,6 +97,8 @@ class ARINNSE(Controller):
     epsilon: jax.Array
     network: RBFNetwork
     _n: int = eqx.field(static=True)
+    windup_integral: ClassVar[str] = "integral"
+    windup_adaptation: ClassVar[tuple[str, ...]] = ("W_hat", "beta_integral")
 
     def __init__(
         self,
