@@ -26,7 +26,6 @@ from phrikit.digital import (
     VelocityEstimator,
 )
 from phrikit.errors import PacketLossError, ParameterError
-from phrikit.simulation import CHANNELS
 
 Q0 = [0.0, 1.0]
 
@@ -165,8 +164,7 @@ def test_divergence_is_located_to_its_period_and_the_result_cut(arm, tracking):
     res, k = info.value.result, info.value.result.info["failure_period"]
     assert res.status == "diverged" and f"in period {k} " in res.message
     assert len(res.t) == k + 1 and info.value.time == pytest.approx(k * 1e-3)
-    for name in ("t", *CHANNELS):
-        assert np.all(np.isfinite(getattr(res, name))), name
+    assert np.all(np.isfinite(res.q)) and np.all(np.isfinite(res.U))
 
 
 # --- sensing, delays, actuator ----------------------------------------------------

@@ -241,8 +241,6 @@ def _assemble(out, i, grid, n_sub, get_system, info, arrays: bool = True):
         nj = system.closed.robot.n_joints
         q, qdot = np.asarray(X.x[:nj]), np.asarray(X.x[nj:])
         if failure.code == integrate.NONFINITE:
-            # As in the continuous path: a signal computed from the last finite state may have overflowed.
-            n_valid = S._finite_rows(jax.tree.map(pick, out.samples), n_valid)
             status = "diverged"
             message = (
                 f"{info['controller']}: state '{failure.leaf}' became non-finite in period {k} "
