@@ -394,12 +394,7 @@ class RealtimeLoop(eqx.Module):
             if meas is None or meas.shape != meas_shape:
                 # Off the fast path: find which argument is wrong.
                 for field, value, size in (("q", a, n), ("qdot", b, n), ("human_force", f, d)):
-                    try:
-                        arr = np.asarray(value, dtype=np.float64)
-                    except (TypeError, ValueError):
-                        raise ParameterError(field, value, f"a real vector of length {size}") from None
-                    if arr.shape != (size,):
-                        raise ParameterError(field, value, f"a real vector of length {size} (got shape {arr.shape})")
+                    self._tick_input(field, value, size)
             try:
                 out = np.asarray(compiled_step(x, meas))
             except (TypeError, ValueError):
