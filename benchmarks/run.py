@@ -647,13 +647,16 @@ print(json.dumps({"figure": figure, "extra": extra}))
 """
 
 
-def bench_digital_tick(n_calls=10_000, n_warmup=100, rounds=10, inline_check=True):
+def bench_digital_tick(n_calls=20_000, n_warmup=100, rounds=4_000, inline_check=True):
     """p99 of the compiled :class:`RealtimeLoop` tick with ``digital=`` (the firmware) against the plain tick.
 
     As :func:`bench_tick` (ARINNSE, Section 4.1 reference, plant in NumPy
     between ticks), for both loops in this process: ``n_warmup`` calls each,
-    then ``rounds`` alternating blocks of ``n_calls / rounds`` calls of each,
-    so load changes hit both alike. The digital loop is the every-effect
+    then ``rounds`` alternating blocks of ``n_calls / rounds`` calls of each
+    (5 by default): this machine's latency spikes last milliseconds or more,
+    so blocks this short share them between the loops instead of handing
+    them to whichever block they fall in (with 10 blocks of 1,000 calls,
+    three runs of the same code gave p99 ratios of 0.97x, 1.16x and 1.34x). The digital loop is the every-effect
     loop; only its controller side runs in a tick (see RealtimeLoop).
     With ``inline_check`` the same measurement is repeated, for information,
     in a fresh process with ``jax_cpu_enable_async_dispatch`` off (every

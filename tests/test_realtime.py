@@ -110,6 +110,23 @@ def test_default_arinnse_step_runs_in_the_calling_thread(arm):
     assert large > 1000
 
 
+def test_every_effect_firmware_step_runs_in_the_calling_thread(arm):
+    """The digital loop's tick with every controller-side component on stays under the same 1000 flops.
+
+    benchmarks/run.py's ``digital_tick`` compares this tick with the continuous
+    one; over the limit it paid the thread hand-off (3.5x the continuous p99).
+    """
+    D = pk.digital
+    loop = D.DigitalLoop(
+        period=1e-3, velocity=D.VelocityEstimator("butterworth", 100.0),
+        force_filter=D.ForceFilter("exponential", 0.05),
+        actuator=D.Actuator(torque_limit=30.0, rate_limit=1000.0, cutoff=100.0), anti_windup=D.AntiWindup("clamping"),
+    )
+    ref = pk.JointReference(pk.paper_tracking_trajectory())
+    q, qd = np.array([0.0, 1.0]), np.zeros(2)
+    assert 0 < RealtimeLoop(arm, pk.ARINNSE(), ref, digital=loop).estimated_flops(q, qd, np.zeros(2)) < 1000
+
+
 # --- faults and input checks ------------------------------------------------------------------------------------
 #
 # A loop beside a real arm must never send a non-finite torque, and must refuse

@@ -26,8 +26,8 @@ from __future__ import annotations
 
 import os
 
-import jax
 import jax.numpy as jnp
+from jax.flatten_util import ravel_pytree
 
 SMALL_LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold"
 # Bytes one loop iteration may touch and still be compiled as one function.
@@ -59,7 +59,13 @@ def configure_small_loops() -> bool:
 def materialize(tree):
     """``tree`` unchanged in value, but computed once by XLA instead of once per consumer element.
 
-    A reduction is never fused into its consumers, so summing each leaf with
-    zeros over a new axis of length 2 stores it (``x + 0 == x`` exactly).
+    A reduction is never fused into its consumers, so summing the leaves,
+    raveled into one vector, with zeros over a new axis of length 2 stores
+    them (``x + 0 == x`` exactly). One reduction for the whole tree, not one
+    per leaf: leaves that share a computation (the sine and cosine of one
+    angle) would otherwise each recompute it in their own kernel.
     """
-    return jax.tree.map(lambda x: jnp.sum(jnp.stack([x, jnp.zeros_like(x)]), axis=0), tree)
+    flat, unravel = ravel_pytree(tree)
+    if flat.size == 0:
+        return tree
+    return unravel(jnp.sum(jnp.stack([flat, jnp.zeros_like(flat)]), axis=0))

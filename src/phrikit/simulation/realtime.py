@@ -280,7 +280,7 @@ class RealtimeLoop(eqx.Module):
             held, unravel = ravel_pytree((fw.loop, fw.rate, fw.velocity, fw.force, fw.command))
             advanced = ravel_pytree((nxt.loop, nxt.rate, nxt.velocity, nxt.force, nxt.command))[0]
             # Stored once: the checks and the select would each recompute the firmware's update
-            # (87 of XLA's estimated flops for the ideal loop, which keeps it under the inline limit).
+            # (87 of XLA's estimated flops for the ideal loop).
             advanced = materialize(advanced)
             tau, kept, fault = self._guard(state, q, qdot, F_h, out.margin, sent, held, advanced)
             loop, rate, velocity, force, command = unravel(kept)
@@ -369,10 +369,10 @@ class RealtimeLoop(eqx.Module):
         tests/test_realtime.py); for a larger one, start the process with
         ``jax.config.update("jax_cpu_enable_async_dispatch", False)`` before
         JAX's first use, which makes every CPU program run inline. With
-        ``digital=`` the ideal ARINNSE firmware (no estimator, filter or
-        actuator) is under it too; each controller-side component adds to it
-        (a Butterworth velocity estimate about 130 flops, the actuator with
-        anti-windup about 70), and with all of them on the tick is over it.
+        ``digital=`` the ARINNSE firmware is under it too, with every
+        controller-side component on (939 flops against 681 for the
+        continuous tick: a Butterworth velocity estimate adds about 120, the
+        actuator with anti-windup about 90, the force filter about 15).
         """
         arrays = self._arrays(q, qdot, human_force)
         x0, meas0, reset, packed_step = self._packed(*arrays)

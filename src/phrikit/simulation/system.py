@@ -93,7 +93,10 @@ def dual_loop(
     """
     # Computed once each: the controller's many outputs would otherwise each recompute them.
     ref, d_outer, margin = reference(t, outer_state, robot, F_h)
-    ref = materialize(ref)
+    # The joint references only: the Cartesian ones are for the record, and a
+    # stored value that nothing reads would still be computed.
+    q_r, qdot_r, qddot_r, q_d = materialize((ref.q_r, ref.qdot_r, ref.qddot_r, ref.q_d))
+    ref = ref._replace(q_r=q_r, qdot_r=qdot_r, qddot_r=qddot_r, q_d=q_d)
     meas = Measurement(q, qdot, tau_f)
     switching = controller.switching(t, ctrl_state, meas, ref)
     if switching is None:
