@@ -198,12 +198,12 @@ def _override(config, *, dt: float | None, t_final: float | None, names: dict[st
             step = config.simulation.dt
             raise ParameterError(names["t_final"], t_final, f"a whole number of steps dt = {step:g} s") from None
         raise ParameterError(names.get(exc.field, exc.field), exc.value, exc.allowed) from None
-    from phrikit.experiments.schema import N_JOINTS
     from phrikit.simulation.simulate import check_record
 
     # The simulator's own limits, checked for the whole study before its first run (every step is recorded).
+    n_joints, task_dim = new.robot.dims()
     try:
-        check_record(new.simulation.t_final, new.simulation.dt, n_joints=N_JOINTS, task_dim=N_JOINTS)
+        check_record(new.simulation.t_final, new.simulation.dt, n_joints=n_joints, task_dim=task_dim)
     except ParameterError as exc:
         raise _too_long(new, names, exc.allowed) from None
     return new

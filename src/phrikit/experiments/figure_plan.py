@@ -13,6 +13,9 @@ figures (for its progress display) without importing matplotlib.
 - Controllers that adapt (ARINNSE: network weights and gain ``beta``) add
   the figures of ``||W_hat||_F`` and ``beta``; RISE's ``beta`` is a
   constant and SMC has neither.
+- A real arm (any ``robot:`` but the two-link arm) replaces the per-joint
+  figures by the four of :mod:`phrikit.experiments.arm_figures` (3-D path,
+  joint errors, torques against limits, poses), every controller in each.
 """
 
 from __future__ import annotations
@@ -46,13 +49,19 @@ class FigureGroup:
 def figure_plan(config: s.Experiment) -> list[FigureGroup]:
     """The figure groups of ``config``, in drawing order (see the module docstring)."""
     n_joints = len(config.initial_state.q0)
+    if not isinstance(config.robot, s.TwoLinkConfig):
+        groups = [FigureGroup(None, ("arm",), 4)]
+        for c in config.controllers:
+            if isinstance(c, s.ARINNSEConfig):
+                groups.append(FigureGroup(c.label, ("nn_weights", "beta"), 2, len(config.controllers) > 1))
+        return groups
     admittance = not isinstance(config.reference, s.JointReferenceConfig)
     cartesian = isinstance(config.reference, s.CartesianAdmittanceConfig)
     single = len(config.controllers) == 1
     groups = []
     if not admittance or not single:
         groups.append(FigureGroup(None, (), 3 * n_joints))
-    sizes = {"joint": n_joints, "cartesian": s.N_JOINTS}
+    sizes = {"joint": n_joints, "cartesian": config.robot.dims()[1]}
     for c in config.controllers:
         parts = []
         if admittance:

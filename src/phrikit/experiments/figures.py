@@ -388,7 +388,11 @@ def experiment_figures(run: ExperimentRun, out_dir: Path, group: FigureGroup | N
     out_dir.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
     for g in figure_plan(run.config) if group is None else [group]:
-        if g.controller is None:
+        if g.parts == ("arm",):
+            from phrikit.experiments.arm_figures import arm_figures
+
+            paths += arm_figures(run, out_dir)
+        elif g.controller is None:
             paths += tracking_figures(run, out_dir, first_number=None)
         else:
             paths += hri_figures(run, out_dir, controller=g.controller, first_number=None, parts=g.parts,

@@ -38,6 +38,7 @@ from phrikit.interaction import (
 )
 from phrikit.interaction.admittance import ReferenceGenerator
 from phrikit.robots import TwoLinkArm
+from phrikit.robots.base import Robot
 from phrikit.simulation import SimulationResult, simulate
 from phrikit.trajectories import Constant, Polynomial, Sinusoid, minimum_jerk
 from phrikit.trajectories.signals import Signal
@@ -68,11 +69,13 @@ COMPILE_EVENTS = (
 # --- building ----------------------------------------------------------------------
 
 
-def build_robot(cfg: s.RobotConfig) -> TwoLinkArm:
+def build_robot(cfg: s.RobotConfig) -> Robot:
     """The arm of ``robot:``."""
-    return TwoLinkArm(
-        b1=cfg.b1, b2=cfg.b2, b3=cfg.b3, g=cfg.g, l1=cfg.l1, l2=cfg.l2, singularity_margin=cfg.singularity_margin
-    )
+    if isinstance(cfg, s.TwoLinkConfig):
+        return TwoLinkArm(
+            b1=cfg.b1, b2=cfg.b2, b3=cfg.b3, g=cfg.g, l1=cfg.l1, l2=cfg.l2, singularity_margin=cfg.singularity_margin
+        )
+    return cfg.build()
 
 
 def build_signal(cfg) -> Signal:
@@ -111,7 +114,7 @@ def build_interaction(cfg: s.InteractionConfig) -> Interaction:
     )
 
 
-def build_controller(cfg, robot: TwoLinkArm) -> Controller:
+def build_controller(cfg, robot: Robot) -> Controller:
     """One controller; model-based ones (SMC, PD) get the exact arm as their model."""
     if isinstance(cfg, s.SMCConfig):
         return SMC(lam=cfg.lam, beta=cfg.beta, boundary_layer=cfg.boundary_layer, model=robot)
@@ -135,7 +138,7 @@ def build_controller(cfg, robot: TwoLinkArm) -> Controller:
 class BuiltExperiment:
     """The phrikit objects of one experiment, ready for :func:`phrikit.simulate`."""
 
-    robot: TwoLinkArm
+    robot: Robot
     reference: ReferenceGenerator
     interaction: Interaction
     controllers: dict[str, Controller]

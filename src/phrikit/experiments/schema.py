@@ -29,7 +29,16 @@ from typing import Annotated, Any, Literal
 
 import annotated_types
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    create_model,
+    field_validator,
+    model_validator,
+)
 from pydantic_core import PydanticCustomError
 
 from phrikit.errors import ParameterError
@@ -47,6 +56,7 @@ __all__ = [
     "InteractionConfig",
     "JointAdmittanceConfig",
     "JointReferenceConfig",
+    "MJCFArmConfig",
     "MinimumJerkConfig",
     "PDConfig",
     "PolynomialConfig",
@@ -54,13 +64,15 @@ __all__ = [
     "RISEConfig",
     "RobotConfig",
     "SMCConfig",
+    "ShippedArmConfig",
     "SimulationConfig",
     "SinusoidConfig",
+    "TwoLinkConfig",
     "load_experiment",
     "parse_experiment",
 ]
 
-#: Joints (and task-space coordinates) of the only arm the files describe so far.
+#: Joints and task-space coordinates of the paper's two-link arm.
 N_JOINTS = 2
 
 
@@ -95,9 +107,10 @@ def _real(*, gt: float | None = None, ge: float | None = None, lt: float | None 
     ]
 
 
-def _vec(n: int = N_JOINTS, *, gt: float | None = None, ge: float | None = None, description: str = ""):
+def _vec(n: int | None = None, *, gt: float | None = None, ge: float | None = None, description: str = ""):
+    """A list of ``n`` numbers; ``n=None``: one per joint or task coordinate, checked by ``Experiment._dims``."""
     item = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=gt, ge=ge)]
-    return Annotated[list[item], Field(min_length=n, max_length=n, description=description or None)]
+    return Annotated[list[item], Field(min_length=n or 1, max_length=n, description=description or None)]
 
 
 Real = _real()
@@ -124,7 +137,7 @@ def _field_problem(field: str, value: Any, allowed: str) -> PydanticCustomError:
 # --- robot and run ------------------------------------------------------------------
 
 
-class RobotConfig(_Strict):
+class TwoLinkConfig(_Strict):
     """The paper's planar two-link arm (docs/model.md section 2)."""
 
     type: Literal["two_link"]
@@ -143,6 +156,66 @@ class RobotConfig(_Strict):
                 "b3", self.b3, f"b3^2 < b1*b2 = {self.b1 * self.b2:.6g} so that M(q) is positive definite"
             )
         return self
+
+    def dims(self) -> tuple[int, int]:
+        """``(n_joints, task_dim)``."""
+        return N_JOINTS, N_JOINTS
+
+
+class _ArmConfigBase(_Strict):
+    torque_limit: _vec(gt=0, description="per-joint torque limit, N m; default: the model file's") | None = None
+    velocity_limit: _vec(gt=0, description="per-joint velocity limit, rad/s; default: the model file's") | None = None
+
+    def dims(self) -> tuple[int, int]:
+        arm = self.build()
+        return arm.n_joints, arm.task_dim
+
+    def _limits(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in ("torque_limit", "velocity_limit") if getattr(self, k) is not None}
+
+    @model_validator(mode="after")
+    def _builds(self):
+        try:
+            self.build()
+        except ParameterError as exc:
+            # from_mjcf names its file argument "path"; here the key is "file".
+            raise _field_problem("file" if exc.field == "path" else exc.field, exc.value, exc.allowed) from None
+        return self
+
+
+class ShippedArmConfig(_ArmConfigBase):
+    """One of the arms shipped with phrikit (``phrikit.robots.ARMS``: MJCF files from MuJoCo Menagerie)."""
+
+    type: Literal["franka_panda", "ur5e", "kuka_iiwa14"]
+
+    def build(self):
+        from phrikit.robots import ARMS
+
+        return ARMS[self.type](**self._limits())
+
+
+class MJCFArmConfig(_ArmConfigBase):
+    """Your own fixed-base arm from an MJCF file (``phrikit.robots.from_mjcf``)."""
+
+    type: Literal["mjcf"]
+    file: Annotated[str, Field(strict=True, min_length=1,
+                               description="MJCF file, absolute or relative to the experiment file")]
+    end_effector: Annotated[str, Field(strict=True, min_length=1, description="name of the end-effector site or body")]
+
+    @field_validator("file")
+    @classmethod
+    def _relative_to_the_experiment(cls, value: str, info: ValidationInfo) -> str:
+        base = (info.context or {}).get("base_dir")
+        path = Path(value).expanduser()
+        return str(path if path.is_absolute() or base is None else Path(base) / path)
+
+    def build(self):
+        from phrikit.robots import from_mjcf
+
+        return from_mjcf(self.file, end_effector=self.end_effector, **self._limits())
+
+
+RobotConfig = Annotated[TwoLinkConfig | ShippedArmConfig | MJCFArmConfig, Field(discriminator="type")]
 
 
 class SimulationConfig(_Strict):
@@ -296,11 +369,6 @@ class JointReferenceConfig(_Strict):
     type: Literal["joint"]
     trajectory: SignalConfig
 
-    @model_validator(mode="after")
-    def _dims(self):
-        _check_dim("trajectory", self.trajectory, N_JOINTS, "one per joint, rad")
-        return self
-
 
 class JointAdmittanceConfig(_Strict):
     """Joint-space admittance, the paper's (1) read literally."""
@@ -311,11 +379,6 @@ class JointAdmittanceConfig(_Strict):
     Cd: _vec(ge=0, description="diagonal virtual damping, N m s/rad")
     Gd: _vec(ge=0, description="diagonal virtual stiffness, N m/rad")
     tau_d: _vec(description="desired joint torque, N m")
-
-    @model_validator(mode="after")
-    def _dims(self):
-        _check_dim("trajectory", self.trajectory, N_JOINTS, "one per joint, rad")
-        return self
 
 
 class CartesianAdmittanceConfig(_Strict):
@@ -328,11 +391,6 @@ class CartesianAdmittanceConfig(_Strict):
     Gd: _vec(ge=0, description="diagonal virtual stiffness, N/m")
     F_d: _vec(description="desired contact force, N")
 
-    @model_validator(mode="after")
-    def _dims(self):
-        _check_dim("path", self.path, N_JOINTS, "x and y of the end-effector, m")
-        return self
-
 
 ReferenceConfig = Annotated[
     JointReferenceConfig | JointAdmittanceConfig | CartesianAdmittanceConfig, Field(discriminator="type")
@@ -344,12 +402,6 @@ class InteractionConfig(_Strict):
 
     disturbance: ForceConfig | None = Field(description="joint disturbance f_d(t), N m")
     human_force: ForceConfig | None = Field(description="human force on the end-effector F_h(t), N")
-
-    @model_validator(mode="after")
-    def _dims(self):
-        _check_dim("disturbance", self.disturbance, N_JOINTS, "one torque per joint, N m")
-        _check_dim("human_force", self.human_force, N_JOINTS, "x and y force on the end-effector, N")
-        return self
 
 
 # --- inner loop --------------------------------------------------------------------
@@ -556,6 +608,37 @@ class Experiment(_Strict):
     )
 
     @model_validator(mode="after")
+    def _dims(self):
+        n, m = self.robot.dims()
+        arm = f"the {self.robot.type} arm"
+        joint, task = f"one per joint of {arm}", f"one per end-effector coordinate of {arm}"
+        vectors = [("initial_state.q0", self.initial_state.q0, n, joint),
+                   ("initial_state.qdot0", self.initial_state.qdot0, n, joint)]
+        signals = []
+        ref = self.reference
+        if isinstance(ref, JointReferenceConfig | JointAdmittanceConfig):
+            signals.append(("reference.trajectory", ref.trajectory, n, f"{joint}, rad"))
+        if isinstance(ref, JointAdmittanceConfig):
+            vectors += [(f"reference.{k}", getattr(ref, k), n, joint) for k in ("Md", "Cd", "Gd", "tau_d")]
+        if isinstance(ref, CartesianAdmittanceConfig):
+            signals.append(("reference.path", ref.path, m, f"{task}, m"))
+            vectors += [(f"reference.{k}", getattr(ref, k), m, task) for k in ("Md", "Cd", "Gd", "F_d")]
+        signals += [("interaction.disturbance", self.interaction.disturbance, n, f"{joint}, N m"),
+                    ("interaction.human_force", self.interaction.human_force, m, f"{task}, N")]
+        gains = {SMCConfig: ("lam",), RISEConfig: ("eta",), ARINNSEConfig: ("eta",), PDConfig: ("kp", "kd")}
+        for i, c in enumerate(self.controllers):
+            vectors += [(f"controllers[{i}].{k}", getattr(c, k), n, joint) for k in gains.get(type(c), ())]
+        if isinstance(self.robot, _ArmConfigBase):
+            vectors += [(f"robot.{k}", getattr(self.robot, k), n, joint) for k in ("torque_limit", "velocity_limit")
+                        if getattr(self.robot, k) is not None]
+        for key, value, size, what in vectors:
+            if len(value) != size:
+                raise _field_problem(key, value, f"a list of exactly {size} items ({what})")
+        for key, signal, size, what in signals:
+            _check_dim(key, signal, size, what)
+        return self
+
+    @model_validator(mode="after")
     def _unique_labels(self):
         seen: set[str] = set()
         for i, c in enumerate(self.controllers):
@@ -653,11 +736,16 @@ def load_experiment(path: str | Path, *, check_build: bool = True) -> Experiment
         raise ExperimentFileError(shown, "file", shown, "", message="is a directory, not an experiment file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ExperimentFileError(shown, "file", shown, "", message=f"cannot be read ({exc})") from None
-    return parse_experiment(text, source=shown, check_build=check_build)
+    return parse_experiment(text, source=shown, check_build=check_build, base_dir=path.resolve().parent)
 
 
-def parse_experiment(text: str, source: str = "<string>", *, check_build: bool = True) -> Experiment:
-    """Validate experiment YAML given as text; ``source`` names it in messages (see :func:`load_experiment`)."""
+def parse_experiment(
+    text: str, source: str = "<string>", *, check_build: bool = True, base_dir: str | Path | None = None
+) -> Experiment:
+    """Validate experiment YAML given as text; ``source`` names it in messages (see :func:`load_experiment`).
+
+    ``base_dir``: where relative paths in the file (``robot.file``) start; default the working directory.
+    """
     try:
         data = yaml.load(text, Loader=_Loader)  # _Loader is a SafeLoader
     except _DuplicateKey as exc:
@@ -673,7 +761,7 @@ def parse_experiment(text: str, source: str = "<string>", *, check_build: bool =
         keys = ", ".join(Experiment.model_fields)
         raise ExperimentFileError(source, "(top level)", data, f"a mapping with the keys {keys}")
     try:
-        experiment = Experiment.model_validate(data)
+        experiment = Experiment.model_validate(data, context={"base_dir": base_dir})
     except ValidationError as exc:
         # An unknown key usually is a typo of a missing one: name the typo, it carries the hint.
         errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
