@@ -40,6 +40,7 @@ from phrikit.interaction import (  # noqa: E402
     JointReference,
 )
 from phrikit.robots import Robot, TwoLinkArm  # noqa: E402
+from phrikit.safety import AuditResult, SafetyIndices, audit, safety_indices  # noqa: E402
 from phrikit.simulation import (  # noqa: E402
     BatchResult,
     RealtimeLoop,
@@ -64,6 +65,7 @@ __all__ = [
     "ARINNSE",
     "RISE",
     "SMC",
+    "AuditResult",
     "BatchResult",
     "CartesianAdmittance",
     "Constant",
@@ -84,15 +86,18 @@ __all__ = [
     "RealtimeLoop",
     "ReferenceSingularityError",
     "Robot",
+    "SafetyIndices",
     "SimulationError",
     "SimulationResult",
     "SimulationWarning",
     "Sinusoid",
     "TwoLinkArm",
+    "audit",
     "minimum_jerk",
     "paper_hri_path",
     "paper_tracking_trajectory",
     "performance_indices",
+    "safety_indices",
     "simulate",
     "simulate_batch",
 ]

@@ -3,7 +3,8 @@
 ``phrikit reproduce`` runs Section 4.1 and 4.2 of Chen et al. (2025) from
 the shipped experiment files and writes ``tables.md``, ``results.json``,
 ``timings.json`` and the PNG Figures 5-18. ``phrikit run FILE`` runs one
-experiment file; ``phrikit digital-study`` runs the paper's tests on a
+experiment file; ``phrikit audit FILE_OR_RESULT`` audits runs against the
+ISO/TS 15066 body-region limits; ``phrikit digital-study`` runs the paper's tests on a
 digital loop, one effect at a time ("Table 4"); ``phrikit list`` lists the
 shipped ones.
 
@@ -580,6 +581,149 @@ def digital_study(
         steps.done()
     typer.echo(f"Wrote {', '.join(p.name for p in written)} to {out}/ in {time.perf_counter() - started:.1f} s "
                f"({count[0]} runs).")
+
+
+@app.command()
+@_errors_to_exit
+def audit(
+    source: Annotated[
+        str,
+        typer.Argument(help="An experiment file or the name of a shipped one (run, then every controller's run "
+                       "is audited), or a result saved by SimulationResult.save (.npz)."),
+    ],
+    out: OutOption = Path("results-audit"),
+    payload: Annotated[
+        float, typer.Option("--payload", help="Payload mass added to the arm's effective mass, kg (default 0).")
+    ] = 0.0,
+    regions: Annotated[
+        str | None,
+        typer.Option("--regions", help="Comma-separated ISO/TS 15066 body regions (default: all 12): "
+                     "skull_forehead, face, neck, back_shoulders, chest, abdomen, pelvis, upper_arms_elbows, "
+                     "lower_arms_wrists, hands_fingers, thighs_knees, lower_legs."),
+    ] = None,
+    contact: Annotated[
+        str, typer.Option("--contact", help="Force limits of 'transient' (default) or 'quasi_static' contact.")
+    ] = "transient",
+    robot: Annotated[
+        str | None,
+        typer.Option("--robot", help="For a saved result: the experiment file whose arm made it (default: the "
+                     "paper's two-link arm, for a result made by a TwoLinkArm)."),
+    ] = None,
+    t_final: Annotated[
+        float | None, typer.Option("--t-final", help="Run length of an experiment file, s (default: the file's).")
+    ] = None,
+    figures: FiguresOption = True,
+    cache_dir: CacheDirOption = None,
+    no_cache: NoCacheOption = False,
+) -> None:
+    """Audit runs against the ISO/TS 15066 power-and-force limits of each body region.
+
+    Per region and sample: the permitted speed v_max = F_max / sqrt(mu k)
+    with mu = (1/m_H + 1/m_R)^-1 and m_R the arm's effective mass along the
+    end-effector velocity |J qdot| (plus --payload), and the margin
+    1 - v / v_max. Prints the table per run and writes into OUT: audit.json
+    (the tables and the safety indices) and audit_<run>.png (speed against
+    the permitted speed per region). The body-region table is a
+    transcription of ISO/TS 15066:2016 Annex A: check it against your copy.
+    """
+    started = time.perf_counter()
+    console = _stderr()
+    from phrikit import _validation as v
+    from phrikit.errors import ParameterError
+    from phrikit.experiments.report import write_json
+    from phrikit.safety import CONTACTS, safety_indices, select_regions
+    from phrikit.safety import audit as iso_audit
+
+    payload = v.number("--payload", payload, nonnegative=True)
+    chosen = select_regions(regions, field="--regions")
+    if contact not in CONTACTS:
+        raise ParameterError("--contact", contact, "one of " + ", ".join(CONTACTS))
+    results, arm, where = _audit_sources(source, robot, t_final, out, cache_dir, no_cache, console)
+    document: dict[str, Any] = {"source": where, "runs": {}}
+    written = []
+    stdout = Console(highlight=False)
+    for name, result in results.items():
+        found = iso_audit(result, arm, payload=payload, regions=chosen, contact=contact, label=name)
+        indices = safety_indices(result, arm, audit=found)
+        document["runs"][name] = {"status": result.status, "audit": found.as_dict(), "indices": indices.as_dict()}
+        stdout.print(_audit_table(found, result))
+        stdout.print(Text(_indices_line(indices)), soft_wrap=True)
+        if figures:
+            written.append(found.plot(out).name)
+    write_json(document, out / "audit.json")
+    written.append("audit.json")
+    typer.echo(f"Wrote {', '.join(written)} to {out}/ in {time.perf_counter() - started:.1f} s.")
+
+
+def _audit_sources(source: str, robot: str | None, t_final: float | None, out: Path, cache_dir, no_cache, console):
+    """``(results by name, the arm, what was audited)`` for ``phrikit audit``; every check before any run."""
+    from phrikit.errors import ParameterError
+    from phrikit.experiments import load_experiment, resolve_experiment
+    from phrikit.experiments.runner import build_robot
+    from phrikit.robots import TwoLinkArm
+    from phrikit.simulation import SimulationResult
+
+    if Path(source).suffix == ".npz":
+        if t_final is not None:
+            raise ParameterError("--t-final", t_final, "not given for a saved result (it is audited as saved)")
+        result = SimulationResult.load(source)
+        if robot is not None:
+            arm = build_robot(load_experiment(resolve_experiment(robot)).robot)
+        elif result.info.get("robot") == "TwoLinkArm":
+            arm = TwoLinkArm()
+        else:
+            raise ParameterError("--robot", None, f"the experiment file of the arm that made {source} "
+                                 f"(a {result.info.get('robot', 'robot not recorded')})")
+        _check_out(out)
+        label = str(result.info.get("controller", "")) or Path(source).stem
+        return {label: result}, arm, str(source)
+    if robot is not None:
+        raise ParameterError("--robot", robot, "not given for an experiment file (its own arm is used)")
+    _enable_cache(cache_dir, not no_cache)
+    path = resolve_experiment(source)
+    config = load_experiment(path)
+    names = _names(str(path), dt_flag=None, t_final_flag="--t-final" if t_final is not None else None)
+    config = _override(config, dt=None, t_final=t_final, names=names)
+    _check_out(out)
+    with _Steps(console, len(config.controllers)) as steps:
+        run = _run(config, names, on_start=lambda name: steps.start(f"{config.name}: {name}"),
+                   on_done=lambda *_: steps.done())
+    return dict(run.results), build_robot(config.robot), str(path)
+
+
+def _audit_table(found, result) -> Table:
+    """The rich table of one audit: one row per region."""
+    title = (f"ISO/TS 15066 {found.contact.replace('_', '-')} audit: {found.label} "
+             f"(payload {found.payload:g} kg, peak speed {float(found.speed.max()):.3g} m/s"
+             + ("" if result.completed else f", {result.status} at t = {float(result.t[-1]):g} s") + ")")
+    table = Table(title=title, title_justify="left")
+    # k and m_H are in audit.json and the data file: the table keeps to what the run did, in 80 columns.
+    for column in ("region", "F_max N", "E_max J", "min v_max m/s", "margin", "t s", "status"):
+        table.add_column(column, overflow="fold", no_wrap=column in ("region", "status"),
+                         justify="left" if column in ("region", "status") else "right")
+    for row in found.table():
+        flagged = row["status"].startswith("flagged")
+        cells = (row["region"], f"{row['F_max_N']:g}", f"{row['E_max_J']:.3g}", f"{row['min_v_max_m_s']:.3g}",
+                 "-" if flagged else f"{row['worst_margin']:.3f}", "-" if flagged else f"{row['t_worst_s']:g}",
+                 "flagged" if flagged else row["status"])
+        style = "red" if row["status"] != "ok" else None
+        table.add_row(*(Text(c) for c in cells), style=style)
+    notes = [f"worst margin {found.worst_margin:.3f} at t = {found.worst_time:g} s ({found.worst_region}); "
+             "margin = 1 - v / v_max, v = |J(q) qdot|."]
+    if found.flagged:
+        notes.append("flagged: no transient contact allowed, and the arm moves (from t = "
+                     f"{min(found.flagged.values()):g} s).")
+    table.caption = " ".join(notes)
+    table.caption_justify = "left"
+    return table
+
+
+def _indices_line(ix) -> str:
+    torque = "n/a (the arm has no torque limits)" if ix.torque_margin is None else (
+        f"{ix.torque_margin:.3f} (joint {ix.torque_joint}, t = {ix.t_torque_margin:g} s)")
+    return (f"peak |F_h| {ix.peak_force:.3g} N (t = {ix.t_peak_force:g} s), peak |F_h . xdot| {ix.peak_power:.3g} W, "
+            f"peak kinetic energy {ix.peak_kinetic_energy:.3g} J (t = {ix.t_peak_kinetic_energy:g} s), "
+            f"torque saturation margin {torque}")
 
 
 @app.command(name="list")
