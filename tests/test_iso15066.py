@@ -320,3 +320,11 @@ def test_cli_bad_input(tmp_path, hri_run):
     path = other.save(tmp_path / "arm.npz")
     assert_clean_failure(invoke("audit", path, "--out", out), "--robot", "experiment file")
     assert not out.exists()  # nothing was written before the checks
+
+
+def test_run_tables_include_the_worst_margin(hri_run, hri_audit):
+    from phrikit.experiments.report import run_markdown
+
+    text = run_markdown(hri_run)
+    row = f"| ARINNSE | {hri_audit.worst_margin:.3f} | {hri_audit.worst_time:g} | {hri_audit.worst_region} |"
+    assert row in text and "skull_forehead, face |" in text

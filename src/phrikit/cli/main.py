@@ -588,7 +588,8 @@ def digital_study(
 def audit(
     source: Annotated[
         str,
-        typer.Argument(help="An experiment file or the name of a shipped one (run, then every controller's run "
+        typer.Argument(metavar="FILE_OR_RESULT",
+                       help="An experiment file or the name of a shipped one (run, then every controller's run "
                        "is audited), or a result saved by SimulationResult.save (.npz)."),
     ],
     out: OutOption = Path("results-audit"),

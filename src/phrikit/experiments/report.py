@@ -538,4 +538,31 @@ def run_markdown(run: ExperimentRun, check: ExperimentRun | None = None) -> str:
             cells = [name, joint.replace("joint", ""), status]
             cells += [_num(float(m[k])) + (" †" if (name, joint, k) in moving else "") for k in KEYS]
             lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + _iso_lines(run)) + "\n"
+
+
+def _iso_lines(run: ExperimentRun) -> list[str]:
+    """The worst ISO/TS 15066 margin of each run (transient contact, no payload; ``phrikit audit`` for more)."""
+    from phrikit.errors import ParameterError
+    from phrikit.experiments.runner import build_robot
+    from phrikit.safety import audit
+
+    robot = build_robot(run.config.robot)
+    lines = [
+        "",
+        "ISO/TS 15066 power-and-force limits, transient contact, no payload: the worst margin 1 - v / v_max "
+        "(v = |J qdot|) over the body regions that allow transient contact; flagged: the regions that allow "
+        "none, when the arm moves. `phrikit audit` gives every region and a figure.",
+        "",
+        "| Controller | Worst ISO margin | t (s) | Region | Flagged |",
+        "|---|---:|---:|---|---|",
+    ]
+    for name, result in run.results.items():
+        try:
+            found = audit(result, robot, label=name)
+        except ParameterError:  # a run cut before its first sample has nothing to audit
+            lines.append(f"| {name} | n/a | | | |")
+            continue
+        lines.append(f"| {name} | {found.worst_margin:.3f} | {found.worst_time:g} | {found.worst_region} | "
+                     f"{', '.join(found.flagged) or 'none'} |")
+    return lines

@@ -177,19 +177,28 @@ def _check_contact(contact: str) -> str:
 
 
 def reduced_mass(m_H, m_R):
-    """``mu = (1/m_H + 1/m_R)^-1``, kg (an infinite ``m_R``, an arm that cannot yield, gives ``m_H``)."""
+    """``mu = (1/m_H + 1/m_R)^-1``, kg (an infinite ``m_R``, an arm that cannot yield, gives ``m_H``).
+
+    Scalars give a NumPy scalar; arrays broadcast.
+    """
     m_H, m_R = np.asarray(m_H, dtype=float), np.asarray(m_R, dtype=float)
-    return 1.0 / (1.0 / m_H + np.where(np.isinf(m_R), 0.0, 1.0 / np.where(np.isinf(m_R), 1.0, m_R)))
+    inv_R = np.divide(1.0, m_R, out=np.zeros(m_R.shape), where=~np.isinf(m_R))
+    return (1.0 / (1.0 / m_H + inv_R))[()]
 
 
 def permitted_speed(force, mu, k):
     """``v_max = F_max / sqrt(mu k)``, m/s, for force N, reduced mass kg and spring constant N/m."""
-    return np.asarray(force, dtype=float) / np.sqrt(np.asarray(mu, dtype=float) * np.asarray(k, dtype=float))
+    v_max = np.asarray(force, dtype=float) / np.sqrt(np.asarray(mu, dtype=float) * np.asarray(k, dtype=float))
+    return v_max[()]
 
 
 def transferred_energy(force, k):
-    """``E = F^2 / (2 k)``, J: the energy a spring ``k`` (N/m) stores at force ``F`` (N)."""
-    return np.asarray(force, dtype=float) ** 2 / (2.0 * np.asarray(k, dtype=float))
+    """``E = F^2 / (2 k)``, J: the energy a spring ``k`` (N/m) stores at force ``F`` (N).
+
+    At ``F = F_max`` it is the energy a body region may take in a transient contact, equal to the
+    relative kinetic energy ``mu v_max^2 / 2`` at the permitted speed.
+    """
+    return (np.asarray(force, dtype=float) ** 2 / (2.0 * np.asarray(k, dtype=float)))[()]
 
 
 @eqx.filter_jit
@@ -231,11 +240,12 @@ def effective_mass(robot, q, direction, payload: float = 0.0):
     direction : array_like, (m,) or (T, m)
         End-effector direction (normalised here; must not be zero).
     payload : float
-        Payload mass added to the arm's, kg (>= 0). Added as ISO/TS 15066
-        A.3.4 adds it (``m_R = M/2 + m_L``). A point mass rigidly at the
-        end-effector changes the inertia to ``(Lambda + m_L I)`` and its
-        inverse-projected value ``1/(u^T (Lambda + m_L I)^-1 u)`` is never less
-        than this sum, so the sum is the standard's, not an upper bound.
+        Payload mass, kg (>= 0), added to ``m_R`` as ISO/TS 15066 A.3.4 adds
+        it (``m_R = M/2 + m_L``). For a point mass rigidly at the end-effector
+        the exact value is ``1/(u^T (Lambda + m_L I)^-1 u)`` with
+        ``Lambda = (J M^-1 J^T)^-1`` (full-rank ``J``), which is never less
+        than the sum and equals it when ``u`` is a principal direction of
+        ``Lambda``: the sum follows the standard and may understate the mass.
 
     Returns
     -------
