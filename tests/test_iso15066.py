@@ -327,4 +327,4 @@ def test_run_tables_include_the_worst_margin(hri_run, hri_audit):
 
     text = run_markdown(hri_run)
     row = f"| ARINNSE | {hri_audit.worst_margin:.3f} | {hri_audit.worst_time:g} | {hri_audit.worst_region} |"
-    assert row in text and "skull_forehead, face |" in text
+    assert row in text and "Skull/forehead and face allow no transient contact" in text

@@ -551,18 +551,18 @@ def _iso_lines(run: ExperimentRun) -> list[str]:
     lines = [
         "",
         "ISO/TS 15066 power-and-force limits, transient contact, no payload: the worst margin 1 - v / v_max "
-        "(v = |J qdot|) over the body regions that allow transient contact; flagged: the regions that allow "
-        "none, when the arm moves. `phrikit audit` gives every region and a figure.",
+        "(v = |J qdot|) over the body regions that allow transient contact. Skull/forehead and face allow no "
+        "transient contact at all, so any moving arm is flagged for them; they are not repeated here. "
+        "`phrikit audit` gives every region and a figure.",
         "",
-        "| Controller | Worst ISO margin | t (s) | Region | Flagged |",
-        "|---|---:|---:|---|---|",
+        "| Controller | Worst ISO margin | t (s) | Region |",
+        "|---|---:|---:|---|",
     ]
     for name, result in run.results.items():
         try:
             found = audit(result, robot, label=name)
         except ParameterError:  # a run cut before its first sample has nothing to audit
-            lines.append(f"| {name} | n/a | | | |")
+            lines.append(f"| {name} | n/a | | |")
             continue
-        lines.append(f"| {name} | {found.worst_margin:.3f} | {found.worst_time:g} | {found.worst_region} | "
-                     f"{', '.join(found.flagged) or 'none'} |")
+        lines.append(f"| {name} | {found.worst_margin:.3f} | {found.worst_time:g} | {found.worst_region} |")
     return lines
