@@ -182,6 +182,8 @@ def test_list_names_the_shipped_experiments():
                        "--no-cache"]),
         ("run", ["--out", "--dt", "--t-final", "--check", "--check-dt", "--figures", "--cache-dir", "--no-cache"]),
         ("list", []),
+        ("audit", ["--out", "--payload", "--regions", "--contact", "--robot", "--t-final", "--figures", "--cache-dir",
+                   "--no-cache"]),
     ],
 )
 def test_help_explains_every_flag(command, flags):
