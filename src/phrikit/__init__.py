@@ -39,7 +39,7 @@ from phrikit.interaction import (  # noqa: E402
     JointAdmittance,
     JointReference,
 )
-from phrikit.robots import Robot, TwoLinkArm  # noqa: E402
+from phrikit.robots import ARMS, Arm, Robot, TwoLinkArm, franka_panda, from_mjcf, kuka_iiwa14, ur5e  # noqa: E402
 from phrikit.simulation import (  # noqa: E402
     BatchResult,
     RealtimeLoop,
@@ -62,8 +62,10 @@ __version__ = "0.1.0"
 
 __all__ = [
     "ARINNSE",
+    "ARMS",
     "RISE",
     "SMC",
+    "Arm",
     "BatchResult",
     "CartesianAdmittance",
     "Constant",
@@ -89,10 +91,14 @@ __all__ = [
     "SimulationWarning",
     "Sinusoid",
     "TwoLinkArm",
+    "franka_panda",
+    "from_mjcf",
+    "kuka_iiwa14",
     "minimum_jerk",
     "paper_hri_path",
     "paper_tracking_trajectory",
     "performance_indices",
     "simulate",
     "simulate_batch",
+    "ur5e",
 ]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import abc
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -13,7 +14,17 @@ class Robot(eqx.Module):
 
     Units: rad, rad/s, N m, m. All methods are pure JAX functions of their
     arguments and the model's parameters.
+
+    Attributes
+    ----------
+    closed_form_ik : bool
+        Class constant: True when :meth:`inverse_kinematics` has a closed
+        form (the outer loop then maps the reference path to joints directly);
+        False for arms that need differential inverse kinematics
+        (:class:`phrikit.interaction.DifferentialIK`).
     """
+
+    closed_form_ik: ClassVar[bool] = True
 
     @property
     @abc.abstractmethod
