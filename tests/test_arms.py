@@ -5,8 +5,9 @@ site_xmat, mj_jacSite, mj_jacDot) at 100 seeded random states, to 1e-12
 relative to each quantity's size at that state. MuJoCo is an independent
 implementation of the same rigid-body model (its own CRB, RNE and Jacobian
 code in C), so agreement there checks the parser and the algorithms at once.
-One compiled, vmapped function per arm evaluates everything (the compile is
-most of this file's time).
+One compiled, vmapped function per arm evaluates everything. The compile is
+most of this file's time, so test programs are compiled at LLVM optimisation
+level 0 (:func:`compiled`): half the compile time, the same arithmetic.
 """
 
 from __future__ import annotations
@@ -28,8 +29,21 @@ N_STATES = 100
 RTOL = 1e-12
 
 
-def evaluate(arm: Arm):
-    """Everything the tests compare, as one function of ``(q, qdot, tau)``."""
+#: XLA options for the test programs: they run once, so LLVM's optimisation passes only cost time.
+FAST_COMPILE = {"xla_backend_optimization_level": 0}
+
+
+def compiled(fn, *args):
+    """``jax.jit(fn)`` compiled for ``args`` with :data:`FAST_COMPILE`."""
+    return jax.jit(fn).lower(*args).compile(compiler_options=FAST_COMPILE)
+
+
+def evaluate(arm: Arm, q, qd, tau, kinematics_only=False):
+    """Everything the tests compare at the states ``(q, qdot, tau)`` (batched), as NumPy arrays."""
+
+    def kinematics(q, qd):
+        x, R = arm.pose(q)
+        return dict(x=x, R=R, J6=arm.spatial_jacobian(q), Jdqd=arm.spatial_jacobian_dot_qdot(q, qd))
 
     def one(q, qd, tau):
         x, R = arm.pose(q)
@@ -54,7 +68,11 @@ def evaluate(arm: Arm):
             frames=arm.frame_positions(q),
         )
 
-    return jax.jit(jax.vmap(one))
+    if kinematics_only:
+        out = compiled(jax.vmap(kinematics), q, qd)(q, qd)
+    else:
+        out = compiled(jax.vmap(one), q, qd, tau)(q, qd, tau)
+    return {k: np.asarray(v) for k, v in out.items()}
 
 
 def mujoco_reference(model, site: int, q, qd):
@@ -99,7 +117,7 @@ def shipped(request):
     model = mujoco.MjModel.from_xml_path(str(model_path(name)))
     site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, arm.end_effector)
     q, qd, tau = random_states(arm, seed=sum(map(ord, name)))
-    ours = {k: np.asarray(v) for k, v in evaluate(arm)(q, qd, tau).items()}
+    ours = evaluate(arm, q, qd, tau)
     return name, arm, (q, qd, tau), ours, mujoco_reference(model, site, q, qd)
 
 
@@ -193,19 +211,23 @@ def _rk4_energy_drift(arm: Arm, q0, qd0, t_final: float, dts):
         q, qd = jnp.split(x, 2)
         return jnp.concatenate([qd, arm.forward_dynamics(q, qd, jnp.zeros_like(q))])
 
-    @jax.jit
+    # Classical RK4 with its four stages as a loop, so the dynamics are compiled once, not four times.
+    nodes, weights = jnp.array([0.0, 0.5, 0.5, 1.0]), jnp.array([1.0, 2.0, 2.0, 1.0]) / 6
+
     def run(x0, dt, steps):
         def step(_, x):
-            k1 = f(x)
-            k2 = f(x + 0.5 * dt * k1)
-            k3 = f(x + 0.5 * dt * k2)
-            k4 = f(x + dt * k3)
-            return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            def stage(s, carry):
+                k, total = carry
+                k = f(x + nodes[s] * dt * k)
+                return k, total + weights[s] * k
+
+            return x + dt * jax.lax.fori_loop(0, 4, stage, (jnp.zeros_like(x), jnp.zeros_like(x)))[1]
 
         return jnp.abs(energy(jax.lax.fori_loop(0, steps, step, x0)) - energy(x0))
 
     x0 = jnp.concatenate([jnp.asarray(q0), jnp.asarray(qd0)])
-    return np.array([float(run(x0, dt, round(t_final / dt))) for dt in dts])
+    program = compiled(run, x0, 0.1, 1)
+    return np.array([float(program(x0, dt, round(t_final / dt))) for dt in dts])
 
 
 def test_energy_is_conserved_with_fourth_order_drift():
@@ -295,23 +317,26 @@ FEATURES_XML = """
 """
 
 
-@pytest.mark.parametrize("site", ["grip", "right_hand"])
-def test_tree_with_every_joint_feature_matches_mujoco(tmp_path, site):
+def test_tree_with_every_joint_feature_matches_mujoco(tmp_path):
+    """A branching tree; the end-effector on one branch (dynamics and kinematics), then on the other."""
     path = tmp_path / "features.xml"
     path.write_text(FEATURES_XML)
-    arm = from_mjcf(path, site)
-    assert arm.joint_names == ("yaw", "lift", "twist", "r1", "r2")
-    np.testing.assert_array_equal(arm.velocity_limit, [1, 2, 3, 4, 5])
     model = mujoco.MjModel.from_xml_path(str(path))
-    sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, site)
-    q, qd, tau = random_states(arm, seed=7, n_states=20)
-    ours = {k: np.asarray(v) for k, v in evaluate(arm)(q, qd, tau).items()}
-    theirs = mujoco_reference(model, sid, q, qd)
-    for key in ("M", "bias", "gravity", "x", "R", "J6"):
-        assert_rel(ours[key], theirs[key], what=f"{site} {key}")
-    assert_rel(ours["Jdqd"], np.einsum("bij,bj->bi", theirs["Jdot6"], qd), what=f"{site} Jdot qdot")
+    for site in ("grip", "right_hand"):
+        arm = from_mjcf(path, site)
+        assert arm.joint_names == ("yaw", "lift", "twist", "r1", "r2")
+        sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, site)
+        q, qd, tau = random_states(arm, seed=7, n_states=20)
+        ours = evaluate(arm, q, qd, tau, kinematics_only=site != "grip")
+        theirs = mujoco_reference(model, sid, q, qd)
+        for key in ("M", "bias", "gravity", "x", "R", "J6"):
+            if key in ours:
+                assert_rel(ours[key], theirs[key], what=f"{site} {key}")
+        assert_rel(ours["Jdqd"], np.einsum("bij,bj->bi", theirs["Jdot6"], qd), what=f"{site} Jdot qdot")
+    np.testing.assert_array_equal(arm.velocity_limit, [1, 2, 3, 4, 5])
     np.testing.assert_array_equal(arm.torque_limit, [np.inf, np.inf, 5.0, np.inf, np.inf])
     np.testing.assert_array_equal(arm.damping, [0.3, 0, 0, 0, 0])
+    np.testing.assert_array_equal(arm.armature, [0.02, 0.5, 0, 0, 0])
 
 
 # --- errors ---------------------------------------------------------------------------------------
@@ -357,7 +382,7 @@ def test_unknown_end_effector_lists_the_names(tmp_path):
 def test_end_effector_body_and_unmovable_end_effector(tmp_path):
     path = _write(tmp_path, ONE_LINK + '<body name="fixed"><geom size="0.1"/></body>')
     arm = from_mjcf(path, "b")
-    np.testing.assert_array_equal(arm.forward_kinematics(jnp.zeros(1)), [0, 0, 0])
+    np.testing.assert_array_equal(compiled(lambda q: arm.pose(q)[0], jnp.zeros(1))(jnp.zeros(1)), [0, 0, 0])
     with pytest.raises(ParameterError, match="welded to the world") as err:
         from_mjcf(path, "fixed")
     assert err.value.field == "end_effector"
