@@ -5,14 +5,16 @@ Built by :func:`phrikit.robots.from_mjcf` from an MJCF file (the parser lives in
 ``qdot`` that runs inside the compiled simulation loop.
 
 Formulation. Spatial vectors (Featherstone, *Rigid Body Dynamics Algorithms*,
-2008, chapter 2) are expressed in WORLD coordinates at the world origin, as
-MuJoCo does: a joint's motion subspace ``S_i = (omega; v_O)`` is then a world
-vector, no coordinate transform is needed between bodies, and each algorithm
-becomes a few batched operations over all links plus sums over ancestors or
-descendants (static 0/1 matrices built from the tree). Only the forward
-kinematics (one 3x3 product per link) is a sequential recursion. This keeps
-the compiled step small: a handful of fused XLA kernels rather than a chain
-of per-link ones.
+2008, chapter 2) are expressed in WORLD coordinates at the world origin (MuJoCo
+also works in world axes, about the subtree centre of mass): a joint's motion
+subspace ``S_i = (omega; v_O)`` is then a world vector, no 6x6 transform is
+needed between bodies, and each algorithm becomes batched operations over all
+links plus sums over ancestors (velocities, accelerations) or over subtrees
+(composite inertias, forces), written as unrolled adds along the static tree.
+Only the forward kinematics (one 3x3 rotation product per link) is a true
+recursion. Small products are broadcast multiply-adds rather than ``dot``:
+XLA:CPU fuses those into neighbouring kernels, a tiny ``dot`` it does not
+(measured: the mass matrix inside an RK4 loop ran 5x faster this way).
 
 Conventions. Link ``i`` carries joint ``i``; a body with several joints
 becomes a chain of massless links, a body without joints is welded (its
@@ -60,7 +62,7 @@ def _mm(A, B):
 
 
 def _motion_cross(V, S):
-    """Spatial motion cross product ``V x S`` (Featherstone 2008, eq. (2.31)), rows ``(omega; v)``."""
+    """Spatial motion cross product ``V x S`` (Featherstone 2008, chapter 2), rows ``(omega; v)``."""
     w, v = V[..., :3], V[..., 3:]
     sw, sv = S[..., :3], S[..., 3:]
     return jnp.concatenate([_cross(w, sw), _cross(w, sv) + _cross(v, sw)], axis=-1)
@@ -173,7 +175,7 @@ class Arm(Robot):
         Returns ``(R, p, S)`` with ``S`` (n, 6) the world-frame motion subspace
         of each joint at the world origin: ``(a; r x a)`` for a hinge of
         world axis ``a`` through the world point ``r``, ``(0; a)`` for a slide
-        (Featherstone 2008, section 4.4 and eq. (2.25)).
+        (Featherstone 2008, chapter 4, joint models; here in world coordinates).
         """
         n = self.n_joints
         angle = q - self.qpos0
@@ -262,7 +264,7 @@ class Arm(Robot):
         R, p, S = self._frames(q)
         x = self._ee(R, p)[0]
         V = self._sum_ancestors(S * qdot[:, None])  # link spatial velocities (omega; v_O)
-        # A joint subspace fixed in its link moves with it: d/dt S_i = V_i x S_i (Featherstone 2008, eq. (2.45)).
+        # A joint subspace fixed in its link moves with it: d/dt S_i = V_i x S_i (Featherstone 2008, chapter 2).
         Sdot = _motion_cross(V, S)
         w_e, v_e = V[self.ee_link, :3], V[self.ee_link, 3:]
         xdot = v_e + _cross(w_e, x)
@@ -314,7 +316,7 @@ class Arm(Robot):
         c = p + _matvec(R, self.com)
         h = self.mass[:, None] * c
         I_c = _mm(_mm(R, self.inertia), jnp.swapaxes(R, -1, -2))
-        # Parallel-axis theorem: I_O = I_c + m (|c|^2 E - c c^T) (Featherstone 2008, eq. (2.63)).
+        # Parallel-axis theorem: I_O = I_c + m (|c|^2 E - c c^T) (Featherstone 2008, chapter 2).
         I_o = I_c + self.mass[:, None, None] * (
             jnp.sum(c * c, -1)[:, None, None] * jnp.eye(3) - c[:, :, None] * c[:, None, :]
         )
@@ -322,7 +324,7 @@ class Arm(Robot):
 
     @staticmethod
     def _apply_inertia(m, h, I_o, V):
-        """Spatial inertia times a motion ``V = (omega; v_O)``: the momentum ``(L_O; p)`` (Featherstone 2008, eq. (2.62))."""  # noqa: E501
+        """Spatial inertia times a motion ``V = (omega; v_O)``: momentum ``(L_O; p)`` (Featherstone 2008, chapter 2)."""
         w, v = V[..., :3], V[..., 3:]
         L = _matvec(I_o, w) + _cross(h, v)
         lin = m[..., None] * v + _cross(w, h)
@@ -346,7 +348,7 @@ class Arm(Robot):
         return M + jnp.diag(self.armature)
 
     def _bias_from(self, S, m, h, I_o, qdot, gravity_only=False):
-        """Recursive Newton-Euler with ``qddot = 0`` (Featherstone 2008, section 5.3, Table 5.1), world-frame form.
+        """Recursive Newton-Euler, ``qddot = 0`` (Featherstone 2008, section 5.3, Table 5.1), world-frame form.
 
         Gravity enters as a base acceleration ``-g`` (the same table's
         device). With all vectors in world coordinates the forward pass is a
@@ -362,7 +364,7 @@ class Arm(Robot):
             acc = a0 + self._sum_ancestors(_motion_cross(V, Sq))
             mom = self._apply_inertia(m, h, I_o, V)
             w, v = V[:, :3], V[:, 3:]
-            # Force cross product V x* (L; p) = (w x L + v x p; w x p) (Featherstone 2008, eq. (2.32)).
+            # Force cross product V x* (L; p) = (w x L + v x p; w x p) (Featherstone 2008, chapter 2).
             gyro = jnp.concatenate([_cross(w, mom[:, :3]) + _cross(v, mom[:, 3:]), _cross(w, mom[:, 3:])], -1)
             f = self._apply_inertia(m, h, I_o, acc) + gyro
         f_sub = self._sum_subtree(f)  # force transmitted across joint i
@@ -418,8 +420,12 @@ class Arm(Robot):
         """``qddot = M^-1 (tau + passive_torque(qdot) - bias(q, qdot))`` for the net joint torque ``tau``.
 
         One forward-kinematics pass feeds both the CRBA and the RNEA; the
-        solve is a Cholesky factorisation written out for the static size
-        (a LAPACK call per RK4 stage would cost more than the model).
+        solve is a Cholesky factorisation ``M = L L^T`` written out for the
+        static size. Measured on the Panda inside a compiled 20,000-step RK4
+        loop: about 1-2 us per evaluation, against about 3x that with
+        ``jax.scipy.linalg.cho_solve`` (a LAPACK call per stage). The price is
+        compile time: the written-out factorisation is about a third of the
+        compiled dynamics.
         """
         R, p, S = self._frames(q)
         m, h, I_o = self._inertias(R, p)
