@@ -39,7 +39,7 @@ from phrikit.interaction import (  # noqa: E402
     JointAdmittance,
     JointReference,
 )
-from phrikit.robots import Robot, TwoLinkArm  # noqa: E402
+from phrikit.robots import ARMS, Arm, Robot, TwoLinkArm, franka_panda, from_mjcf, kuka_iiwa14, ur5e  # noqa: E402  # noqa: E402
 from phrikit.safety import AuditResult, SafetyIndices, audit, safety_indices  # noqa: E402
 from phrikit.simulation import (  # noqa: E402
     BatchResult,
@@ -63,8 +63,10 @@ __version__ = "0.1.0"
 
 __all__ = [
     "ARINNSE",
+    "ARMS",
     "RISE",
     "SMC",
+    "Arm",
     "AuditResult",
     "BatchResult",
     "CartesianAdmittance",
@@ -93,6 +95,9 @@ __all__ = [
     "Sinusoid",
     "TwoLinkArm",
     "audit",
+    "franka_panda",
+    "from_mjcf",
+    "kuka_iiwa14",
     "minimum_jerk",
     "paper_hri_path",
     "paper_tracking_trajectory",
@@ -100,4 +105,5 @@ __all__ = [
     "safety_indices",
     "simulate",
     "simulate_batch",
+    "ur5e",
 ]
