@@ -34,6 +34,7 @@ from phrikit.errors import (  # noqa: E402
 from phrikit.interaction import (  # noqa: E402
     CartesianAdmittance,
     ConstantPulse,
+    DifferentialIK,
     HalfSinePulse,
     Interaction,
     JointAdmittance,
@@ -68,6 +69,7 @@ __all__ = [
     "CartesianAdmittance",
     "Constant",
     "ConstantPulse",
+    "DifferentialIK",
     "DigitalLoop",
     "DivergenceError",
     "FunctionSignal",

@@ -6,6 +6,8 @@
 - :mod:`~phrikit.interaction.admittance`: the reference generators (outer
   loop): no admittance (``q_r = q_d``), joint-space admittance and Cartesian
   admittance with inverse kinematics (docs/model.md sections 2-3).
+- :mod:`~phrikit.interaction.diffik`: differential inverse kinematics, the
+  Cartesian admittance's joint references for an arm without a closed form.
 """
 
 from phrikit.interaction.admittance import (
@@ -15,11 +17,13 @@ from phrikit.interaction.admittance import (
     Reference,
     ReferenceGenerator,
 )
+from phrikit.interaction.diffik import DifferentialIK
 from phrikit.interaction.forces import ConstantPulse, HalfSinePulse, Interaction
 
 __all__ = [
     "CartesianAdmittance",
     "ConstantPulse",
+    "DifferentialIK",
     "HalfSinePulse",
     "Interaction",
     "JointAdmittance",

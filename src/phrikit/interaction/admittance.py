@@ -13,7 +13,10 @@ configuration and from docs/model.md eq. (4):
     qddot_r = J^+(q_r) (xddot_r - Jdot(q_r, qdot_r) qdot_r)
 
 Positions come from inverse kinematics, not from integrating ``qdot_r``, so
-``Psi(q_r) = x_r`` holds to rounding and cannot drift. The joint-space
+``Psi(q_r) = x_r`` holds to rounding and cannot drift. An arm without a
+closed form (``robot.closed_form_ik`` False) integrates ``q_r`` instead, by
+closed-loop differential inverse kinematics
+(:class:`~phrikit.interaction.diffik.DifferentialIK`). The joint-space
 variant applies the same law to ``q`` with the human's joint torque
 ``J(q)^T F_h``. The inner loop never sees ``Md, Cd, Gd``.
 """
@@ -30,6 +33,7 @@ import numpy as np
 
 from phrikit import _validation as v
 from phrikit.errors import ParameterError
+from phrikit.interaction.diffik import DifferentialIK
 from phrikit.robots.base import Robot
 from phrikit.trajectories.signals import Signal
 
@@ -177,12 +181,27 @@ class CartesianAdmittance(ReferenceGenerator):
         diagonal or full matrix (paper: ``diag(10, 10), diag(10, 10), diag(1, 1)``).
     desired_force : array_like
         ``F_d``, N (default 0: free guidance).
+    ik : DifferentialIK, optional
+        Joint references by differential inverse kinematics with these settings.
+        None (default): the robot's closed-form inverse kinematics where it has one
+        (``robot.closed_form_ik``, the two-link arm), ``DifferentialIK()`` otherwise.
 
     Notes
     -----
     Initial state: ``x_r(0) = x_d(0)``, ``xdot_r(0) = xdot_d(0)`` (docs/model.md section 8;
-    the paper's path starts at rest so this is its ``xdot_r(0) = 0``). The
-    elbow branch is the one of ``q(0)``.
+    the paper's path starts at rest so this is its ``xdot_r(0) = 0``).
+
+    Closed form: the elbow branch is the one of ``q(0)``; ``q_d`` is the inverse
+    kinematics of ``x_d``.
+
+    Differential IK: the state adds ``q_r`` and ``q_d``, integrated by the same law, ``q_r``
+    onto ``x_r`` and ``q_d`` onto ``x_d`` (so ``q_d = q_r`` exactly without a human force, and
+    ``q_r - q_d`` is the yield in joint space, as in the closed form; ``q_d`` costs one more
+    law evaluation, without derivative). ``q_r(0) = q_d(0)`` is ``q0`` corrected onto
+    ``x_d(0)`` by :attr:`DifferentialIK.iterations` damped Newton steps (exactly ``q0``
+    where ``FK(q0) = x_d(0)``), so ``FK(q_r(0)) = x_r(0)`` as in the closed form; a residual
+    left there is pulled in at the rate ``K`` and counts against the margin (``q_r``'s
+    only). The admittance stays 3-D in position also for a pose task.
     """
 
     path: Signal
@@ -191,10 +210,13 @@ class CartesianAdmittance(ReferenceGenerator):
     Gd: jax.Array
     desired_force: jax.Array
     Md_inv: jax.Array
+    ik: DifferentialIK | None
 
-    def __init__(self, path: Signal, Md, Cd, Gd, desired_force=0.0):
+    def __init__(self, path: Signal, Md, Cd, Gd, desired_force=0.0, ik: DifferentialIK | None = None):
         if not isinstance(path, Signal):
             raise ParameterError("path", path, "a phrikit Signal")
+        if ik is not None and not isinstance(ik, DifferentialIK):
+            raise ParameterError("ik", ik, "None or a DifferentialIK")
         m = path.dim
         self.path = path
         self.Md = v.spd_matrix("Md", Md, m)
@@ -202,15 +224,32 @@ class CartesianAdmittance(ReferenceGenerator):
         self.Gd = v.spd_matrix("Gd", Gd, m, semidefinite=True)
         self.desired_force = v.vector("desired_force", desired_force, m)
         self.Md_inv = _inverse(self.Md)
+        self.ik = ik
+
+    def differential_ik(self, robot: Robot) -> DifferentialIK | None:
+        """The differential IK used with ``robot``; None where its closed form is used."""
+        if self.ik is not None:
+            return self.ik
+        return None if getattr(robot, "closed_form_ik", True) else DifferentialIK()
 
     def check(self, robot):
         _check_dim("path", self.path, robot.task_dim)
+        ik = self.differential_ik(robot)
+        if ik is not None:
+            ik.check(robot)
 
     def init(self, t0, q0, robot):
         m = robot.task_dim
-        return (jnp.zeros(m), jnp.zeros(m), robot.branch_of(q0))
+        ik = self.differential_ik(robot)
+        if ik is None:
+            return (jnp.zeros(m), jnp.zeros(m), robot.branch_of(q0))
+        q_r, posture, R_target = ik.init(self.path.value(t0), q0, robot)
+        return (jnp.zeros(m), jnp.zeros(m), q_r, q_r, (posture, R_target))
 
     def __call__(self, t, state, robot, human_force):
+        ik = self.differential_ik(robot)
+        if ik is not None:
+            return self._differential(ik, t, state, robot, human_force)
         dx, dxdot, branch = state
         x_d, xd_d, xdd_d = self.path.derivatives(t)
         dxddot = self.Md_inv @ (human_force - self.desired_force - self.Cd @ dxdot - self.Gd @ dx)
@@ -221,6 +260,16 @@ class CartesianAdmittance(ReferenceGenerator):
         q_d, _ = robot.inverse_kinematics(x_d, branch)
         ref = Reference(q_r, qd_r, qdd_r, q_d, x_r, x_d)
         return ref, (dxdot, dxddot, jnp.zeros_like(branch)), margin
+
+    def _differential(self, ik: DifferentialIK, t, state, robot, human_force):
+        dx, dxdot, q_r, q_d, held = state
+        x_d, xd_d, xdd_d = self.path.derivatives(t)
+        dxddot = self.Md_inv @ (human_force - self.desired_force - self.Cd @ dxdot - self.Gd @ dx)
+        x_r, xd_r, xdd_r = x_d + dx, xd_d + dxdot, xdd_d + dxddot
+        qd_r, qdd_r, margin = ik.rates(q_r, x_r, xd_r, xdd_r, held, robot)
+        qd_d = ik.velocity(q_d, x_d, xd_d, held, robot)
+        ref = Reference(q_r, qd_r, qdd_r, q_d, x_r, x_d)
+        return ref, (dxdot, dxddot, qd_r, qd_d, jax.tree.map(jnp.zeros_like, held)), margin
 
 
 def _inverse(M):
