@@ -107,23 +107,30 @@ class Spatial7R(KinematicArm):
     def task_dim(self) -> int:
         return 3
 
-    def pose(self, q):
+    def _frames(self, q):
+        """World joint axes and origins, and the end-effector pose."""
         p, R = jnp.asarray(self.OFFSETS[0]), jnp.eye(3)
+        axes, origins = [], []
         for i in range(7):
+            axes.append(R @ self.AXES[i])
+            origins.append(p)
             R = R @ _rot(self.AXES[i], q[i])
             p = p + R @ self.OFFSETS[i + 1]
-        return p, R
+        return jnp.stack(axes), jnp.stack(origins), p, R
+
+    def pose(self, q):
+        return self._frames(q)[2:]
 
     def forward_kinematics(self, q):
-        return self.pose(q)[0]
+        return self._frames(q)[2]
 
     def spatial_jacobian(self, q):
-        Jp = self.jacobian(q)
-        dR = jax.jacfwd(lambda qq: self.pose(qq)[1])(q)  # (3, 3, n)
-        R = self.pose(q)[1]
-        W = jnp.einsum("ijn,kj->nik", dR, R)  # dR/dq_n R^T = [w_n]x
-        Jr = jnp.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]])
-        return jnp.concatenate([Jp, Jr])
+        """Geometric Jacobian ``[w_i x (p - o_i); w_i]`` (checked against ``jax.jacfwd`` of the pose below)."""
+        w, o, p, _ = self._frames(q)
+        return jnp.concatenate([jnp.cross(w, p - o).T, w.T])
+
+    def jacobian(self, q):
+        return self.spatial_jacobian(q)[:3]
 
 
 Q0_3R = np.array([0.4, 0.9, 0.6])
@@ -258,6 +265,15 @@ def test_damped_solve_and_manipulability_match_numpy():
     assert 0.0 <= float(manipulability_squared(jnp.asarray(J @ J.T))) < 1e-12
 
 
+def test_spatial_test_arm_jacobian_is_the_derivative_of_its_pose():
+    robot, q = Spatial7R(), jnp.asarray(Q0_7R)
+    J = np.asarray(robot.spatial_jacobian(q))
+    np.testing.assert_allclose(J[:3], jax.jacfwd(robot.forward_kinematics)(q), atol=1e-14)
+    dR = jax.jacfwd(lambda qq: robot.pose(qq)[1])(q)
+    W = np.einsum("ijn,kj->nik", dR, robot.pose(q)[1])  # dR/dq_n R^T = [w_n]x
+    np.testing.assert_allclose(J[3:], np.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]]), atol=1e-14)
+
+
 def _rotation_error(R1, R2):
     return np.max(np.abs(np.asarray(R1) - np.asarray(R2)))
 
@@ -271,10 +287,10 @@ def test_pose_task_holds_the_orientation_while_tracking_position():
     R0 = robot.pose(jnp.asarray(Q0_7R))[1]
     Rs = jax.vmap(lambda q: robot.pose(q)[1])(jnp.asarray(res.q_r))
     assert _rotation_error(Rs, np.broadcast_to(R0, Rs.shape)) < 1e-9
-    # Without the pose task the same reach turns the hand.
-    free, _ = _run(robot, Q0_7R, np.array([0.08, -0.05, 0.04]), force=push)
-    Rf = jax.vmap(lambda q: robot.pose(q)[1])(jnp.asarray(free.q_r))
-    assert _rotation_error(Rf, np.broadcast_to(R0, Rf.shape)) > 1e-3
+    # Not a reach that keeps the hand level anyway: the position task alone would turn it.
+    J = np.asarray(robot.spatial_jacobian(jnp.asarray(Q0_7R)))
+    omega = J[3:] @ np.linalg.pinv(J[:3]) @ np.array([0.08, -0.05, 0.04])
+    assert np.linalg.norm(omega) > 0.05
 
 
 def test_pose_task_reaches_a_given_orientation_at_start_up():
