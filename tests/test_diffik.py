@@ -164,7 +164,7 @@ def test_reachable_path_is_tracked_by_fk_of_q_r(planar_run):
     err = np.max(np.abs(_fk(Planar3R(), res.q_r) - res.x_r))
     assert err < TRACK_TOL, f"FK(q_r) misses x_r by {err:.3g} m"
     assert np.max(np.abs(_fk(Planar3R(), res.q_d) - res.x_d)) < TRACK_TOL
-    np.testing.assert_array_equal(res.q_r[0], Q0_3R)  # FK(q0) = x_d(0): the start-up correction is exactly 0
+    np.testing.assert_allclose(res.q_r[0], Q0_3R, atol=1e-14)  # FK(q0) = x_d(0): no start-up correction
 
 
 def test_qddot_r_is_the_time_derivative_of_qdot_r():
@@ -343,3 +343,69 @@ def test_settings_that_do_not_fit_the_robot_are_refused_before_running(robot):
         with pytest.raises(pk.ParameterError) as info:
             pk.simulate(arm, pk.PDGravity(model=arm), adm, q0=q0, t_final=0.01)
         assert info.value.field == field
+
+
+# --- the Panda (phrikit.robots.franka_panda) ---------------------------------------
+
+Q_PANDA = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])  # the ready pose: hand 0.31 m in front, 0.49 m up
+REACH = np.array([0.12, 0.15, -0.1])  # m, a minimum-jerk reach forward, left and down
+T_PANDA = 0.5
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return pk.robots.franka_panda()
+
+
+def _panda_run(arm, ik):
+    push = pk.HalfSinePulse([4.0, -3.0, 5.0], 0.1, 0.4)
+    return _run(arm, Q_PANDA, REACH, ik=ik, force=push, t_final=T_PANDA)
+
+
+def test_panda_reach_is_tracked_by_fk_of_q_r(panda):
+    res, adm = _panda_run(panda, None)
+    assert isinstance(adm.differential_ik(panda), DifferentialIK)  # no closed form: differential IK by default
+    assert res.completed
+    np.testing.assert_allclose(res.q_r[0], Q_PANDA, atol=1e-14)
+    assert np.max(np.abs(res.x_r - res.x_d)) > 5e-3
+    err = np.max(np.abs(_fk(panda, res.q_r) - res.x_r))
+    assert err < TRACK_TOL, f"FK(q_r) misses x_r by {err:.3g} m"
+    assert np.max(np.abs(_fk(panda, res.q_d) - res.x_d)) < TRACK_TOL
+    np.testing.assert_allclose(res.x_d[-1], res.x_d[0] + REACH, atol=1e-12)
+
+
+def _outer_loop_rk4(adm, robot, q0, force, t_final, dt=1e-3):
+    """The outer loop alone, RK4 at ``dt`` (its state does not depend on the plant): ``(q_r, x_r, x_d, margin)``."""
+    s0 = adm.init(0.0, jnp.asarray(q0), robot)
+
+    def f(t, s):
+        return adm(t, s, robot, force.value(t))
+
+    def step(s, k):
+        t = k * dt
+        ref, k1, margin = f(t, s)
+        k2 = f(t + dt / 2, jax.tree.map(lambda a, b: a + dt / 2 * b, s, k1))[1]
+        k3 = f(t + dt / 2, jax.tree.map(lambda a, b: a + dt / 2 * b, s, k2))[1]
+        k4 = f(t + dt, jax.tree.map(lambda a, b: a + dt * b, s, k3))[1]
+        nxt = jax.tree.map(lambda a, b1, b2, b3, b4: a + dt / 6 * (b1 + 2 * b2 + 2 * b3 + b4), s, k1, k2, k3, k4)
+        return nxt, (ref.q_r, ref.x_r, ref.x_d, margin)
+
+    n = round(t_final / dt)
+    return jax.device_get(jax.jit(lambda s: jax.lax.scan(step, s, jnp.arange(n))[1])(s0))
+
+
+def test_panda_pose_task_holds_the_hand_orientation(panda):
+    """The 6-D task on the Panda, outer loop alone (the closed loop with a pose task runs on the 7R test arm)."""
+    x0 = np.asarray(panda.forward_kinematics(jnp.asarray(Q_PANDA)))
+    adm = pk.CartesianAdmittance(pk.minimum_jerk(x0, x0 + REACH, T_PANDA), 2.0, 10.0, 20.0,
+                                 ik=DifferentialIK(orientation=True))
+    push = pk.HalfSinePulse([4.0, -3.0, 5.0], 0.1, 0.4)
+    q_r, x_r, x_d, margin = _outer_loop_rk4(adm, panda, Q_PANDA, push, T_PANDA)
+    assert np.all(margin > 0)
+    assert np.max(np.abs(x_r - x_d)) > 5e-3
+    assert np.max(np.abs(_fk(panda, q_r) - x_r)) < TRACK_TOL
+    R0 = panda.pose(jnp.asarray(Q_PANDA))[1]
+    Rs = jax.vmap(lambda q: panda.pose(q)[1])(jnp.asarray(q_r))
+    assert _rotation_error(Rs, np.broadcast_to(R0, Rs.shape)) < 1e-9
+    J = np.asarray(panda.spatial_jacobian(jnp.asarray(Q_PANDA)))
+    assert np.linalg.norm(J[3:] @ np.linalg.pinv(J[:3]) @ REACH) > 0.05  # position alone would turn the hand

@@ -230,7 +230,7 @@ class CartesianAdmittance(ReferenceGenerator):
         """The differential IK used with ``robot``; None where its closed form is used."""
         if self.ik is not None:
             return self.ik
-        return None if getattr(robot, "closed_form_ik", True) else DifferentialIK()
+        return None if robot.closed_form_ik else DifferentialIK()
 
     def check(self, robot):
         _check_dim("path", self.path, robot.task_dim)
