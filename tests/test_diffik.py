@@ -278,19 +278,42 @@ def _rotation_error(R1, R2):
     return np.max(np.abs(np.asarray(R1) - np.asarray(R2)))
 
 
+def _outer_loop_rk4(adm, robot, q0, force, t_final, dt=1e-3):
+    """The outer loop alone, RK4 at ``dt`` (its state does not depend on the plant): ``(q_r, x_r, x_d, margin)``."""
+    s0 = adm.init(0.0, jnp.asarray(q0), robot)
+
+    def f(t, s):
+        return adm(t, s, robot, force.value(t))
+
+    def step(s, k):
+        t = k * dt
+        ref, k1, margin = f(t, s)
+        k2 = f(t + dt / 2, jax.tree.map(lambda a, b: a + dt / 2 * b, s, k1))[1]
+        k3 = f(t + dt / 2, jax.tree.map(lambda a, b: a + dt / 2 * b, s, k2))[1]
+        k4 = f(t + dt, jax.tree.map(lambda a, b: a + dt * b, s, k3))[1]
+        nxt = jax.tree.map(lambda a, b1, b2, b3, b4: a + dt / 6 * (b1 + 2 * b2 + 2 * b3 + b4), s, k1, k2, k3, k4)
+        return nxt, (ref.q_r, ref.x_r, ref.x_d, margin)
+
+    n = round(t_final / dt)
+    return jax.device_get(jax.jit(lambda s: jax.lax.scan(step, s, jnp.arange(n))[1])(s0))
+
+
 def test_pose_task_holds_the_orientation_while_tracking_position():
+    """The outer loop alone (RK4, as the simulator integrates it; the closed loop runs the Panda below)."""
     robot = Spatial7R()
-    push = pk.HalfSinePulse([2.0, -1.0, 1.0], 0.2, 0.7)
-    res, _ = _run(robot, Q0_7R, np.array([0.08, -0.05, 0.04]), ik=DifferentialIK(orientation=True), force=push)
-    assert res.completed
-    assert np.max(np.abs(_fk(robot, res.q_r) - res.x_r)) < TRACK_TOL
+    reach = np.array([0.08, -0.05, 0.04])
+    x0 = np.asarray(robot.forward_kinematics(jnp.asarray(Q0_7R)))
+    adm = pk.CartesianAdmittance(pk.minimum_jerk(x0, x0 + reach, T_IK), 2.0, 10.0, 20.0,
+                                 ik=DifferentialIK(orientation=True))
+    q_r, x_r, x_d, margin = _outer_loop_rk4(adm, robot, Q0_7R, pk.HalfSinePulse([2.0, -1.0, 1.0], 0.2, 0.7), T_IK)
+    assert np.all(margin > 0) and np.max(np.abs(x_r - x_d)) > 1e-2
+    assert np.max(np.abs(_fk(robot, q_r) - x_r)) < TRACK_TOL
     R0 = robot.pose(jnp.asarray(Q0_7R))[1]
-    Rs = jax.vmap(lambda q: robot.pose(q)[1])(jnp.asarray(res.q_r))
+    Rs = jax.vmap(lambda q: robot.pose(q)[1])(jnp.asarray(q_r))
     assert _rotation_error(Rs, np.broadcast_to(R0, Rs.shape)) < 1e-9
     # Not a reach that keeps the hand level anyway: the position task alone would turn it.
     J = np.asarray(robot.spatial_jacobian(jnp.asarray(Q0_7R)))
-    omega = J[3:] @ np.linalg.pinv(J[:3]) @ np.array([0.08, -0.05, 0.04])
-    assert np.linalg.norm(omega) > 0.05
+    assert np.linalg.norm(J[3:] @ np.linalg.pinv(J[:3]) @ reach) > 0.05
 
 
 def test_pose_task_reaches_a_given_orientation_at_start_up():
@@ -372,26 +395,6 @@ def test_panda_reach_is_tracked_by_fk_of_q_r(panda):
     assert err < TRACK_TOL, f"FK(q_r) misses x_r by {err:.3g} m"
     assert np.max(np.abs(_fk(panda, res.q_d) - res.x_d)) < TRACK_TOL
     np.testing.assert_allclose(res.x_d[-1], res.x_d[0] + REACH, atol=1e-12)
-
-
-def _outer_loop_rk4(adm, robot, q0, force, t_final, dt=1e-3):
-    """The outer loop alone, RK4 at ``dt`` (its state does not depend on the plant): ``(q_r, x_r, x_d, margin)``."""
-    s0 = adm.init(0.0, jnp.asarray(q0), robot)
-
-    def f(t, s):
-        return adm(t, s, robot, force.value(t))
-
-    def step(s, k):
-        t = k * dt
-        ref, k1, margin = f(t, s)
-        k2 = f(t + dt / 2, jax.tree.map(lambda a, b: a + dt / 2 * b, s, k1))[1]
-        k3 = f(t + dt / 2, jax.tree.map(lambda a, b: a + dt / 2 * b, s, k2))[1]
-        k4 = f(t + dt, jax.tree.map(lambda a, b: a + dt * b, s, k3))[1]
-        nxt = jax.tree.map(lambda a, b1, b2, b3, b4: a + dt / 6 * (b1 + 2 * b2 + 2 * b3 + b4), s, k1, k2, k3, k4)
-        return nxt, (ref.q_r, ref.x_r, ref.x_d, margin)
-
-    n = round(t_final / dt)
-    return jax.device_get(jax.jit(lambda s: jax.lax.scan(step, s, jnp.arange(n))[1])(s0))
 
 
 def test_panda_pose_task_holds_the_hand_orientation(panda):
