@@ -260,6 +260,12 @@ def test_interface_of_shipped_arms():
     assert (ur.n_joints, iiwa.n_joints) == (6, 7)
     np.testing.assert_array_equal(ur.torque_limit, [150, 150, 150, 28, 28, 28])
     np.testing.assert_array_equal(iiwa.torque_limit, [320, 320, 176, 176, 110, 40, 40])
+    np.testing.assert_allclose(ur.velocity_limit, np.full(6, np.pi), rtol=1e-6)  # 180 deg/s
+    np.testing.assert_allclose(iiwa.velocity_limit, np.radians([85, 85, 100, 75, 130, 135, 135]), rtol=1e-5)
+    np.testing.assert_array_equal(ur.home, [-1.5708, -1.5708, 1.5708, -1.5708, -1.5708, 0])
+    np.testing.assert_array_equal(iiwa.home, [0, 0.785398, 0, -1.5708, 0, 0, 0])
+    np.testing.assert_array_equal(iiwa.position_limit[6], [-3.05433, 3.05433])
+    assert (ur.end_effector, iiwa.end_effector, panda.end_effector) == ("flange", "flange", "tcp")
     assert set(pk.robots.ARMS) == {"franka_panda", "ur5e", "kuka_iiwa14"}
     assert pk.robots.ARMS is pk.ARMS and pk.from_mjcf is from_mjcf
 

@@ -92,6 +92,17 @@ class Arm(Robot):
         A sensible initial configuration (the file's ``home`` keyframe, else ``qpos0``).
     gravity_vector : (3,) array
         Gravity acceleration in the world frame, m/s^2.
+    name, end_effector, source : str
+        Model name, the site or body used as end-effector, and the MJCF file
+        read (static; ``source`` lets a MuJoCo plant load the same file).
+
+    Notes
+    -----
+    Only the forward dynamics runs in every RK4 stage; measured on one core
+    (Panda, 20,000 RK4 steps of the dynamics alone in one ``lax.scan``) it
+    costs about 1.0-1.7 us per evaluation, the two-link arm 0.03 us.
+    Compiling that loop takes about 4-5 s of CPU against 0.1 s for the
+    two-link arm; the written-out 7x7 Cholesky solve is about a third of it.
     """
 
     closed_form_ik: ClassVar[bool] = False

@@ -27,7 +27,7 @@
   </default>
 
   <custom>
-    <numeric name="velocity_limit" data="3.14159 3.14159 3.14159 3.14159 3.14159 3.14159"/>
+    <numeric name="velocity_limit" data="3.141593 3.141593 3.141593 3.141593 3.141593 3.141593"/>
   </custom>
 
   <worldbody>
