@@ -139,6 +139,24 @@ def test_unroll_does_not_change_results(robot, tracking_reference, arinnse_run):
     assert_results_close(res, arinnse_run, rtol=1e-12)
 
 
+def test_one_copy_layout_is_the_same_arithmetic(robot, tracking_reference, monkeypatch):
+    """Large closed loops (a 7-joint arm) step their four RK4 stages as one loop: same numbers, bit for bit.
+
+    SMC holds its switching term over a step, the part of the layout most easily got wrong.
+    """
+    import phrikit.simulation.integrate as integrate
+
+    class SameSMC(pk.SMC):
+        """A new pytree type, so the simulator traces (and takes the layout) again instead of reusing a program."""
+
+    run = dict(t_final=0.3, dt=DT, q0=[0.0, 1.0])
+    two = pk.simulate(robot, pk.SMC(), tracking_reference, **run)
+    monkeypatch.setattr(integrate, "ONE_COPY_EQUATIONS", 0)
+    one = pk.simulate(robot, SameSMC(), tracking_reference, **run)
+    for name in ("q", "qdot", "U", "tau"):
+        np.testing.assert_array_equal(getattr(one, name), getattr(two, name), err_msg=name)
+
+
 def test_determinism_bit_identical(robot, tracking_reference, arinnse_run):
     again = pk.simulate(robot, pk.ARINNSE(), tracking_reference, q0=Q0, t_final=T_SHORT)
     for name in ("t", *CHANNELS):

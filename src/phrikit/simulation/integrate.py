@@ -91,10 +91,20 @@ def rk4_steps(system: ClosedLoop, unravel, t0, k0, x, dt, n_steps, advance=True,
     The arithmetic is the unrolled RK4's, operation for operation. (One copy
     for all four stages compiles about a third faster again, but its
     per-stage selects cost 30-60 % of a warm RISE run: benchmarks/README.md.)
+    A closed loop of more than :data:`ONE_COPY_EQUATIONS` operations (a
+    7-joint arm with differential IK is about 4,000; the paper's loops are
+    300-930) takes the one-copy layout: there compile time dominates (50 s
+    against about 1 s for a warm 20 s Panda run), and the selects are small
+    beside the stage.
     """
     c_of, w_of = jnp.asarray(_C), jnp.asarray(_W)
-    # The loop carries a sample: its zero of the right shapes, from tracing alone.
-    sample0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(system.rhs, t0, unravel(x))[1])
+    # The loop carries a sample: its zero of the right shapes, from tracing alone (the same trace
+    # counts the closed loop's operations).
+    closed, shapes = jax.make_jaxpr(system.evaluate, return_shape=True)(t0, unravel(x))
+    sample0, held0 = (jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes[i]) for i in (1, 3))
+    if len(closed.jaxpr.eqns) > ONE_COPY_EQUATIONS:
+        return _rk4_steps_one_copy(system, unravel, t0, k0, x, dt, n_steps, advance, acc, window_start,
+                                   sample0, held0)
 
     def step(j, carry):
         x, sample, margin, acc = carry
@@ -113,6 +123,37 @@ def rk4_steps(system: ClosedLoop, unravel, t0, k0, x, dt, n_steps, advance=True,
             return k, ksum + w_of[i] * k, jnp.minimum(m, m_i)
 
         _, ksum, m = lax.fori_loop(1, 4, later_stage, (k1, k1, m1))
+        x = jnp.where(advance, x + (dt / 6) * ksum, x)
+        return x, sample, jnp.minimum(margin, m), acc
+
+    return lax.fori_loop(0, n_steps, step, (x, sample0, jnp.asarray(jnp.inf), acc))
+
+
+#: Operations of one closed-loop evaluation (its jaxpr) above which :func:`rk4_steps` holds one copy.
+ONE_COPY_EQUATIONS = 1200
+
+
+def _rk4_steps_one_copy(system, unravel, t0, k0, x, dt, n_steps, advance, acc, window_start, sample0, held0):
+    """:func:`rk4_steps` with its four stages as one loop over one copy of the closed loop (same arithmetic)."""
+    c_of, w_of = jnp.asarray(_C), jnp.asarray(_W)
+
+    def step(j, carry):
+        x, sample, margin, acc = carry
+        t = t0 + (k0 + j) * dt
+
+        def stage(i, c):
+            k, ksum, m, held, first = c
+            h = c_of[i] * dt
+            dX, now, m_i, held = system.evaluate(t + h, unravel(jnp.where(i == 0, x, x + h * k)), held, i != 0)
+            k = ravel_pytree(dX)[0]
+            first = jax.tree.map(lambda a, b: jnp.where(i == 0, a, b), now, first)
+            return k, jnp.where(i == 0, k, ksum + w_of[i] * k), jnp.minimum(m, m_i), held, first
+
+        zeros = jnp.zeros_like(x)
+        _, ksum, m, _, now = lax.fori_loop(0, 4, stage, (zeros, zeros, jnp.asarray(jnp.inf), held0, sample0))
+        if acc is not None:
+            acc = _accumulate(acc, now, t >= window_start - dt / 2)
+        sample = jax.tree.map(lambda a, b: jnp.where(j == 0, a, b), now, sample)
         x = jnp.where(advance, x + (dt / 6) * ksum, x)
         return x, sample, jnp.minimum(margin, m), acc
 
