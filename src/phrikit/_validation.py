@@ -7,13 +7,26 @@ was checked when the user built it.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from phrikit.errors import ParameterError
+
+
+class Parameter(NamedTuple):
+    """One parameter of a component: its name, SI unit and what values are allowed.
+
+    A class lists its own in a ``PARAMETERS`` table; the experiment-file
+    schema is generated from it (``phrikit.experiments.schema``), so a
+    parameter's name, unit, bounds and default are stated once.
+    """
+
+    name: str
+    unit: str
+    allowed: str
 
 
 def is_traced(value: Any) -> bool:

@@ -23,6 +23,7 @@ import jax.scipy.special
 import numpy as np
 
 from phrikit import _validation as v
+from phrikit._validation import Parameter
 from phrikit.errors import ParameterError
 
 __all__ = [
@@ -36,14 +37,6 @@ __all__ = [
     "Parameter",
     "VelocityEstimator",
 ]
-
-
-class Parameter(NamedTuple):
-    """One parameter of a component: its name, SI unit and what values are allowed."""
-
-    name: str
-    unit: str
-    allowed: str
 
 
 def _allowed(cls, name: str) -> str:

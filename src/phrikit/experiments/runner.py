@@ -31,6 +31,7 @@ from phrikit.experiments import schema as s
 from phrikit.interaction import (
     CartesianAdmittance,
     ConstantPulse,
+    DifferentialIK,
     HalfSinePulse,
     Interaction,
     JointAdmittance,
@@ -102,7 +103,8 @@ def build_reference(cfg) -> ReferenceGenerator:
     if isinstance(cfg, s.JointAdmittanceConfig):
         return JointAdmittance(build_signal(cfg.trajectory), cfg.Md, cfg.Cd, cfg.Gd, desired_torque=cfg.tau_d)
     if isinstance(cfg, s.CartesianAdmittanceConfig):
-        return CartesianAdmittance(build_signal(cfg.path), cfg.Md, cfg.Cd, cfg.Gd, desired_force=cfg.F_d)
+        ik = None if cfg.ik is None else DifferentialIK(**cfg.ik.model_dump())
+        return CartesianAdmittance(build_signal(cfg.path), cfg.Md, cfg.Cd, cfg.Gd, desired_force=cfg.F_d, ik=ik)
     raise ParameterError("reference", cfg, "a reference section of an experiment file")
 
 

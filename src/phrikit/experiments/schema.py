@@ -363,6 +363,60 @@ def _check_dim(key: str, signal, n: int, what: str) -> None:
 # --- outer loop --------------------------------------------------------------------
 
 
+def _component_model(cls: type, section: str) -> type[BaseModel]:
+    """A strict pydantic model with the constructor's keys and defaults, validated by ``cls(**values)``."""
+    units = {p.name: p.unit for p in cls.PARAMETERS}
+    allowed = {p.name: p.allowed for p in cls.PARAMETERS}
+    fields: dict[str, Any] = {}
+    for name, par in inspect.signature(cls.__init__).parameters.items():
+        if name == "self" or name not in units:
+            continue
+        unit = f", {units[name]}" if units[name] else ""
+        desc = f"{allowed[name]}{unit}; default {par.default!r}"
+        if isinstance(par.default, str):
+            ann: Any = Annotated[str, Field(strict=True, description=desc)]
+        elif isinstance(par.default, bool):
+            ann = Annotated[bool, Field(strict=True, description=desc)]
+        else:
+            ann = Annotated[Any, Field(description=desc)]
+        fields[name] = (ann, par.default)
+
+    def _construct(self):
+        values = {k: getattr(self, k) for k in type(self).model_fields}
+        for k, val in values.items():
+            # YAML's `true` or a quoted "20" is a mistake where the class wants a number.
+            if isinstance(fields[k][1], str | bool):
+                continue
+            items = val if isinstance(val, list) else [val]
+            if any(isinstance(x, bool | str) or isinstance(x, list) for x in items):
+                raise _field_problem(k, val, f"{allowed[k]}{', ' + units[k] if units[k] else ''}")
+        try:
+            cls(**values)
+        except ParameterError as exc:
+            raise _field_problem(exc.field, exc.value, exc.allowed) from None
+        return self
+
+    home = cls.__module__.rsplit(".", 1)[0]  # phrikit.digital, phrikit.interaction
+    model = create_model(
+        f"{cls.__name__}Config", __base__=_Strict, __module__=__name__,
+        __doc__=f"``{section}:``, the arguments of {home}.{cls.__name__}.",
+        __validators__={"_construct": model_validator(mode="after")(_construct)}, **fields,
+    )
+    model.component = cls
+    # Module-level, so a run's config pickles (the figure workers receive it).
+    globals()[model.__name__] = model
+    return model
+
+
+def _differential_ik_section() -> type[BaseModel]:
+    from phrikit.interaction.diffik import DifferentialIK
+
+    return _component_model(DifferentialIK, "reference.ik")
+
+
+_DifferentialIKSection = _differential_ik_section()
+
+
 class JointReferenceConfig(_Strict):
     """No admittance: ``q_r = q_d`` (Section 4.1)."""
 
@@ -390,6 +444,10 @@ class CartesianAdmittanceConfig(_Strict):
     Cd: _vec(ge=0, description="diagonal virtual damping, N s/m")
     Gd: _vec(ge=0, description="diagonal virtual stiffness, N/m")
     F_d: _vec(description="desired contact force, N")
+    ik: _DifferentialIKSection | None = Field(
+        None, description="phrikit.interaction.DifferentialIK; leave out for the arm's default (closed form on "
+        "the two-link arm, differential IK with its defaults on the others)"
+    )
 
 
 ReferenceConfig = Annotated[
@@ -485,50 +543,6 @@ ControllerConfig = Annotated[
 # have is rejected here with a "did you mean"; each value is then checked by calling the
 # class's own constructor, whose ParameterError is reported with the file's key path.
 # Writing the bounds a second time as pydantic constraints would let the two drift apart.
-
-
-def _component_model(cls: type, section: str) -> type[BaseModel]:
-    """A strict pydantic model with the constructor's keys and defaults, validated by ``cls(**values)``."""
-    units = {p.name: p.unit for p in cls.PARAMETERS}
-    allowed = {p.name: p.allowed for p in cls.PARAMETERS}
-    fields: dict[str, Any] = {}
-    for name, par in inspect.signature(cls.__init__).parameters.items():
-        if name == "self" or name not in units:
-            continue
-        unit = f", {units[name]}" if units[name] else ""
-        desc = f"{allowed[name]}{unit}; default {par.default!r}"
-        if isinstance(par.default, str):
-            ann: Any = Annotated[str, Field(strict=True, description=desc)]
-        elif isinstance(par.default, bool):
-            ann = Annotated[bool, Field(strict=True, description=desc)]
-        else:
-            ann = Annotated[Any, Field(description=desc)]
-        fields[name] = (ann, par.default)
-
-    def _construct(self):
-        values = {k: getattr(self, k) for k in type(self).model_fields}
-        for k, val in values.items():
-            # YAML's `true` or a quoted "20" is a mistake where the class wants a number.
-            if isinstance(fields[k][1], str | bool):
-                continue
-            items = val if isinstance(val, list) else [val]
-            if any(isinstance(x, bool | str) or isinstance(x, list) for x in items):
-                raise _field_problem(k, val, f"{allowed[k]}{', ' + units[k] if units[k] else ''}")
-        try:
-            cls(**values)
-        except ParameterError as exc:
-            raise _field_problem(exc.field, exc.value, exc.allowed) from None
-        return self
-
-    model = create_model(
-        f"{cls.__name__}Config", __base__=_Strict, __module__=__name__, __doc__=f"``{section}:``, the arguments of "
-        f"phrikit.digital.{cls.__name__}.", __validators__={"_construct": model_validator(mode="after")(_construct)},
-        **fields,
-    )
-    model.component = cls
-    # Module-level, so a run's config pickles (the figure workers receive it).
-    globals()[model.__name__] = model
-    return model
 
 
 def _implementation_model() -> type[BaseModel]:

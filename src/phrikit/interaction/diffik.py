@@ -19,12 +19,15 @@ manipulability) and one of ``J J^T + lambda^2 I``, each unrolled for ``m <= 6`` 
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from phrikit import _validation as v
+from phrikit._validation import Parameter
 from phrikit.errors import ParameterError
 from phrikit.robots.base import Robot
 
@@ -95,6 +98,18 @@ class DifferentialIK(eqx.Module):
     ``omega = K eps`` converges for every ``|theta| < pi`` (Siciliano et al. 2009, section 3.7.3;
     Yuan 1988), not only for ``|theta| < pi/2``.
     """
+
+    PARAMETERS: ClassVar = (
+        Parameter("gain", "1/s", "a number > 0"),
+        Parameter("damping", "m", "a number > 0"),
+        Parameter("threshold", "m^task_dim", "a number > 0"),
+        Parameter("stop", "m^task_dim", "a number > 0, below threshold"),
+        Parameter("tolerance", "m", "a number > 0"),
+        Parameter("posture", "rad", "null (the initial configuration) or one number per joint"),
+        Parameter("posture_gain", "1/s", "a number >= 0"),
+        Parameter("orientation", "", "false (position only) or true (hold the initial orientation)"),
+        Parameter("iterations", "", "an integer >= 0"),
+    )
 
     gain: jax.Array
     damping: jax.Array
