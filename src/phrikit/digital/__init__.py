@@ -9,7 +9,9 @@ or :func:`phrikit.simulate_batch` as ``digital=``.
 
 The controller side (:class:`Firmware`, a pure ``init``/``step``) is kept
 apart from what the simulation adds (:mod:`phrikit.digital.core`), so the
-same step can run beside a real arm.
+same step can run beside a real arm. :class:`MujocoPlant` (``plant=`` of
+:func:`phrikit.simulate`) steps the arm in MuJoCo instead of the JAX plant,
+with optional contact planes (:class:`ContactPlane`).
 """
 
 from phrikit.digital.components import (
@@ -26,6 +28,7 @@ from phrikit.digital.components import (
 from phrikit.digital.core import SIGNALS, STREAMS, DigitalSignals
 from phrikit.digital.firmware import Firmware, FirmwareOutput, FirmwareState
 from phrikit.digital.loop import DigitalLoop
+from phrikit.digital.mujoco_plant import ContactPlane, MujocoPlant
 from phrikit.digital.run import DigitalResult
 
 __all__ = [
@@ -33,6 +36,7 @@ __all__ = [
     "STREAMS",
     "Actuator",
     "AntiWindup",
+    "ContactPlane",
     "DigitalLoop",
     "DigitalResult",
     "DigitalSignals",
@@ -43,6 +47,7 @@ __all__ = [
     "ForceFilter",
     "ForceSensor",
     "Jitter",
+    "MujocoPlant",
     "PacketLoss",
     "Parameter",
     "VelocityEstimator",

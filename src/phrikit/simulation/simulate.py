@@ -64,6 +64,7 @@ def simulate(
     unroll: int = 1,
     digital=None,
     key=None,
+    plant=None,
 ) -> SimulationResult:
     """Simulate the closed loop with fixed-step RK4 over all states together.
 
@@ -115,11 +116,24 @@ def simulate(
     key : jax.Array or int, optional
         ``jax.random.key(seed)`` (or the seed) for a digital loop's random
         effects; required when it has any.
+    plant : phrikit.digital.MujocoPlant, optional
+        Step the arm's physics in MuJoCo (its MJCF file, RK4 at ``dt``, an
+        optional environment of contact planes) instead of the JAX plant
+        (None, the default); needs ``digital=``. Same result type and signals
+        (see :mod:`phrikit.digital.mujoco_plant`).
 
     Returns
     -------
     SimulationResult
     """
+    if plant is not None:
+        from phrikit.digital.mujoco_plant import simulate_mujoco
+
+        return simulate_mujoco(
+            robot, controller, reference, q0=q0, qdot0=qdot0, t_final=t_final, dt=dt, interaction=interaction,
+            t0=t0, save_every=save_every, metrics_window=metrics_window, on_failure=on_failure, unroll=unroll,
+            digital=digital, key=key, plant=plant,
+        )
     if digital is not None:
         from phrikit.digital.run import simulate_digital
 
@@ -160,6 +174,7 @@ def simulate_batch(
     workers: int | None = None,
     digital=None,
     keys=None,
+    plant=None,
 ) -> BatchResult:
     """Simulate ``B`` runs in one vectorised call (``jax.vmap`` of :func:`simulate`'s core).
 

@@ -1,0 +1,648 @@
+"""MuJoCo as the plant of the digital loop: the arm's physics stepped by MuJoCo's C library.
+
+``phrikit.simulate(robot, controller, reference, ..., digital=DigitalLoop(...),
+plant=MujocoPlant(path, environment=ContactPlane(...)))`` runs the same
+digital loop as the JAX plant (:mod:`phrikit.digital.core`), period by
+period, with one difference: the plant. The controller side is
+:meth:`phrikit.digital.Firmware.step`, the code that
+:class:`~phrikit.simulation.realtime.RealtimeLoop` runs beside a real arm, and
+the simulation side (encoder, force-sensor noise, sensing and actuation
+delays, jitter, packet loss) is :meth:`phrikit.digital.core.DigitalSystem.period`
+itself, with its plant integration left out; then MuJoCo integrates the arm
+over the period's true length with its RK4 integrator, ``T_s / dt`` steps of
+``dt`` under the held torque. So every effect of the digital loop applies
+exactly as on the JAX plant, and the result is the same
+:class:`~phrikit.digital.DigitalResult` with the same signals (its metrics and
+plots work unchanged).
+
+Why a ``plant=`` argument of :func:`phrikit.simulate`, and not a separate
+function or a field of :class:`~phrikit.digital.DigitalLoop`: the plant is
+neither the controller nor its loop (a study compares the same
+``DigitalLoop`` on both plants, and the firmware beside a real arm never sees
+it), and a user who has a digital run adds one argument to the call they
+already have. ``robot`` stays what the controller knows (kinematics for
+``J^T F``, the model SMC uses); the plant's dynamics are the MJCF file's.
+
+What MuJoCo adds: the file's joint limits act (MuJoCo's limit constraints)
+and an optional environment, planes the end-effector touches through a
+contact sphere (:class:`ContactPlane`). In free space and away from the
+limits the two plants integrate the same equations with the same RK4, and
+agree to rounding (tests/test_mujoco_plant.py: 1e-9 over 10 s).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from phrikit import _validation as v
+from phrikit.digital import core
+from phrikit.digital.loop import substeps, whole_periods
+from phrikit.errors import ParameterError
+from phrikit.simulation import integrate
+
+__all__ = ["ContactPlane", "MujocoPlant", "simulate_mujoco"]
+
+#: The contacts' constant impedance (MuJoCo's ``solimp`` d0 = d_width); see :class:`ContactPlane`.
+IMPEDANCE = 0.01
+
+
+class ContactPlane(eqx.Module):
+    """A flat, frictionless environment surface (a table or a wall) with a stated stiffness and damping.
+
+    Parameters
+    ----------
+    point : array_like, shape (3,)
+        A point of the plane, m, in the world frame.
+    normal : array_like, shape (3,)
+        Its normal, pointing to the free side (where the arm is); any
+        non-zero length, normalised here.
+    stiffness : float
+        ``k``, N/m, > 0: the normal force per metre of penetration of the
+        end-effector's contact sphere.
+    damping : float
+        ``b``, N s/m, >= 0: the normal force per m/s of penetration rate.
+
+    Notes
+    -----
+    The plane is a MuJoCo plane geom; the end-effector carries a massless
+    sphere of radius ``MujocoPlant(contact_radius=...)`` (m) centred on the
+    end-effector point, and one explicit contact pair (``condim`` 1,
+    frictionless) joins the two, so nothing else in the file touches the
+    plane. MuJoCo's soft contact is set in its direct form:
+    ``solimp = (d, d, 0.001, 0.5, 2)`` with the constant impedance
+    ``d = IMPEDANCE`` (0.01) and ``solref = (-k (1 - d) w, -b (1 - d) w)``,
+    where ``w`` is MuJoCo's approximate inverse inertia of the contact
+    (``body_invweight0`` of the end-effector's body, translation, 1/kg).
+    MuJoCo's contact force along the normal is then
+    ``f = R/(A + R) (k p - b pdot) - a0/(A + R)`` with the penetration ``p``
+    (m), ``R = (1 - d) w / d = 99 w`` its regularizer, ``A`` the true
+    inverse inertia of the contact and ``a0`` the unconstrained approach
+    acceleration: exactly ``k p`` at rest (the penetration under a force
+    ``F`` is ``F / k``), and within about ``A / R``, 1 %, of the
+    spring-damper ``k p - b pdot`` in motion. The force never pulls
+    (a unilateral contact).
+    """
+
+    point: np.ndarray
+    normal: np.ndarray
+    stiffness: float
+    damping: float
+
+    def __init__(self, point=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0), stiffness: float = 1e4, damping: float = 100.0):
+        self.point = v.np_vector("point", point, 3)
+        normal = v.np_vector("normal", normal, 3)
+        length = float(np.linalg.norm(normal))
+        if not length > 0:
+            raise ParameterError("normal", normal.tolist(), "a non-zero vector of length 3 (the side the arm is on)")
+        self.normal = normal / length
+        self.stiffness = v.number("stiffness", stiffness, positive=True)
+        self.damping = v.number("damping", damping, nonnegative=True)
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "point": self.point.tolist(), "normal": self.normal.tolist(), "stiffness": self.stiffness,
+            "damping": self.damping,
+        }
+
+
+class MujocoPlant:
+    """The arm's physics stepped by MuJoCo (RK4 at ``dt``), for ``phrikit.simulate(..., plant=...)``.
+
+    Parameters
+    ----------
+    model : str, Path, mujoco.MjSpec or mujoco.MjModel
+        The arm's MJCF file (or its parsed spec, or a compiled model): a
+        fixed-base arm whose joints (hinge or slide) are those of ``robot``,
+        in the same order. The file's integrator and timestep are replaced
+        (RK4 at ``dt``), its actuators switched off (the command enters as
+        ``qfrc_applied``, limited by the digital loop's
+        :class:`~phrikit.digital.Actuator` if any) and MuJoCo's automatic
+        reset on instability disabled (a diverging run stops with status
+        ``"diverged"`` as on the JAX plant). Its joint limits, damping,
+        armature and gravity act as MuJoCo defines them.
+    environment : ContactPlane or sequence of ContactPlane, optional
+        Surfaces the end-effector touches (default: free space). Needs the
+        file or spec, not a compiled model (they are added to it).
+    end_effector : str, optional
+        The site or body whose point takes the human force and carries the
+        contact sphere (default: ``robot.end_effector`` where the robot has
+        one, else ``"tcp"``).
+    contact_radius : float
+        Radius of the contact sphere, m, > 0 (default 0.01): the
+        end-effector point stops ``contact_radius`` in front of a plane.
+
+    Notes
+    -----
+    Forces: in each MuJoCo step of ``dt`` the joints receive
+    ``qfrc_applied = tau + J(q)^T F_h - f_d``, the held command, the human
+    force at the end-effector point (MuJoCo's site Jacobian, world frame;
+    so ``robot.task_dim`` must be 3 when there is a human force) and the
+    joint disturbance, ``F_h`` and ``f_d`` taken at the step's start. MuJoCo's
+    RK4 holds ``qfrc_applied`` over its four stages, where the JAX plant
+    evaluates ``F_h(t)``, ``f_d(t)`` and ``J(q)`` at every stage: with a
+    human force or a disturbance the two plants differ by ``O(dt)`` in those
+    inputs (about 1e-6 rad over a 10 s run on a smooth push), without them
+    by rounding.
+
+    With an environment the result's ``signals`` hold one more channel,
+    ``F_env`` (N, world frame): the planes' total force on the end-effector
+    at each recorded sample. This object never enters a compiled program
+    (it holds MuJoCo's C structures), so it is a plain class, not a pytree.
+    """
+
+    def __init__(self, model, *, environment=None, end_effector: str | None = None, contact_radius: float = 0.01):
+        import mujoco
+
+        if isinstance(model, str | Path):
+            path = Path(model)
+            if not path.is_file():
+                raise ParameterError("model", str(model), "an existing MJCF file (no file there)")
+            try:
+                model = mujoco.MjSpec.from_file(str(path))
+            except ValueError as err:
+                raise ParameterError("model", str(model), f"an MJCF file MuJoCo can read ({err})") from None
+            self.source = str(path)
+        elif isinstance(model, mujoco.MjSpec | mujoco.MjModel):
+            self.source = f"<{type(model).__name__}>"
+        else:
+            raise ParameterError("model", model, "an MJCF file's path, a mujoco.MjSpec or a mujoco.MjModel")
+        self.model = model
+        if environment is None:
+            planes = ()
+        elif isinstance(environment, ContactPlane):
+            planes = (environment,)
+        elif isinstance(environment, list | tuple) and all(isinstance(p, ContactPlane) for p in environment):
+            planes = tuple(environment)
+        else:
+            raise ParameterError("environment", environment, "a ContactPlane, a sequence of them, or None")
+        if planes and isinstance(model, mujoco.MjModel):
+            raise ParameterError(
+                "environment", "<ContactPlane>",
+                "None with a compiled MjModel: give the MJCF file (or its MjSpec) so the planes can be added",
+            )
+        self.environment = planes
+        if end_effector is not None and not isinstance(end_effector, str):
+            raise ParameterError("end_effector", end_effector, "a site or body name, or None")
+        self.end_effector = end_effector
+        self.contact_radius = v.number("contact_radius", contact_radius, positive=True)
+
+    def describe(self) -> dict[str, Any]:
+        """The plant as plain JSON data (for the result's ``info``)."""
+        return {
+            "kind": "mujoco", "model": self.source, "end_effector": self.end_effector,
+            "contact_radius": self.contact_radius, "environment": [p.describe() for p in self.environment],
+            "impedance": IMPEDANCE,
+        }
+
+    def build(self, robot, dt: float) -> _World:
+        """The compiled model and data for ``robot`` at step ``dt``; a :class:`ParameterError` if they do not fit."""
+        import mujoco
+
+        name = self.end_effector or getattr(robot, "end_effector", None) or "tcp"
+        if not isinstance(name, str):
+            name = "tcp"
+        if isinstance(self.model, mujoco.MjModel):
+            m = _copy_model(self.model)
+        else:
+            spec = self.model.copy()
+            if self.environment:
+                _add_environment(spec, name, self.environment, self.contact_radius)
+            try:
+                m = spec.compile()
+            except ValueError as err:
+                raise ParameterError("plant.model", self.source, f"a model MuJoCo can compile ({err})") from None
+        _check_joints(m, robot, self.source)
+        site, body = _end_effector(m, name)
+        m.opt.timestep = dt
+        m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+        m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ACTUATION | mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+        if self.environment:
+            # Direct solref from the stated stiffness and damping (ContactPlane's Notes).
+            w = float(m.body_invweight0[body, 0])
+            for i, plane in enumerate(self.environment):
+                m.pair_solref[i] = (-plane.stiffness * (1 - IMPEDANCE) * w, -plane.damping * (1 - IMPEDANCE) * w)
+        return _World(m, mujoco.MjData(m), site, body)
+
+
+class _World:
+    """A compiled model, its data and the end-effector's ids (site id -1 when it is a body)."""
+
+    def __init__(self, m, d, site: int, body: int):
+        self.m, self.d, self.site, self.body = m, d, site, body
+        self.jacp = np.zeros((3, m.nv))
+
+    def jacobian(self):
+        """The end-effector's position Jacobian at the data's state, (3, nv)."""
+        import mujoco
+
+        mujoco.mj_kinematics(self.m, self.d)
+        mujoco.mj_comPos(self.m, self.d)
+        if self.site >= 0:
+            mujoco.mj_jacSite(self.m, self.d, self.jacp, None, self.site)
+        else:
+            mujoco.mj_jacBody(self.m, self.d, self.jacp, None, self.body)
+        return self.jacp
+
+    def environment_force(self):
+        """The planes' total force on the end-effector at the data's state, N (world frame)."""
+        import mujoco
+
+        mujoco.mj_forward(self.m, self.d)
+        total, f = np.zeros(3), np.zeros(6)
+        for i in range(self.d.ncon):
+            mujoco.mj_contactForce(self.m, self.d, i, f)
+            # The normal (the frame's first row) points from the plane (geom1) to the sphere.
+            total += f[:3] @ self.d.contact[i].frame.reshape(3, 3)
+        return total
+
+
+def _copy_model(m):
+    import copy
+
+    return copy.copy(m)
+
+
+def _add_environment(spec, name: str, planes, radius: float) -> None:
+    import mujoco
+
+    site = spec.site(name)
+    body = spec.body(name) if site is None else site.parent
+    if body is None:
+        return  # _end_effector names the problem after compiling
+    sphere = body.add_geom()
+    sphere.name = "phrikit_contact_sphere"
+    sphere.type = mujoco.mjtGeom.mjGEOM_SPHERE
+    sphere.size = [radius, 0.0, 0.0]
+    sphere.pos = site.pos if site is not None else [0.0, 0.0, 0.0]
+    # Massless and out of the default collisions: the explicit pairs below are its only contacts.
+    sphere.mass, sphere.density, sphere.contype, sphere.conaffinity = 0.0, 0.0, 0, 0
+    solimp = [IMPEDANCE, IMPEDANCE, 0.001, 0.5, 2.0]
+    for i, plane in enumerate(planes):
+        geom = spec.worldbody.add_geom()
+        geom.name = f"phrikit_plane_{i}"
+        geom.type = mujoco.mjtGeom.mjGEOM_PLANE
+        geom.size = [0.0, 0.0, 1.0]
+        geom.pos = plane.point
+        quat = np.zeros(4)
+        mujoco.mju_quatZ2Vec(quat, plane.normal)
+        geom.quat = quat
+        geom.contype, geom.conaffinity = 0, 0
+        # solref is set from the compiled model's inverse inertia in MujocoPlant.build.
+        spec.add_pair(
+            name=f"phrikit_pair_{i}", geomname1=geom.name, geomname2=sphere.name, condim=1, solref=[-1.0, 0.0],
+            solimp=solimp,
+        )
+
+
+def _check_joints(m, robot, source: str) -> None:
+    import mujoco
+
+    n = robot.n_joints
+    allowed = (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)
+    kinds = [int(t) for t in m.jnt_type]
+    if m.nq != m.nv or any(t not in [int(a) for a in allowed] for t in kinds):
+        raise ParameterError(
+            "plant.model", source, "a fixed-base arm: hinge and slide joints only (no free or ball joint)"
+        )
+    if m.nv != n:
+        raise ParameterError("plant.model", source, f"a model with the robot's {n} joints (it has {m.nv})")
+    names = getattr(robot, "joint_names", None)
+    if names is not None:
+        theirs = tuple(m.joint(i).name for i in range(m.njnt))
+        if tuple(names) != theirs:
+            raise ParameterError("plant.model", source, f"the robot's joints {tuple(names)} in order (it has {theirs})")
+
+
+def _end_effector(m, name: str) -> tuple[int, int]:
+    import mujoco
+
+    site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, name)
+    if site >= 0:
+        return site, int(m.site_bodyid[site])
+    body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
+    if body > 0:
+        return -1, body
+    sites = [m.site(i).name for i in range(m.nsite)]
+    bodies = [m.body(i).name for i in range(1, m.nbody)]
+    raise ParameterError("plant.end_effector", name, f"a site {sites} or body {bodies} of the model")
+
+
+def check_plant(plant) -> MujocoPlant:
+    """``plant`` if it is a :class:`MujocoPlant`; one :class:`ParameterError` otherwise."""
+    if isinstance(plant, MujocoPlant):
+        return plant
+    if isinstance(plant, ContactPlane) or (
+        isinstance(plant, list | tuple) and plant and all(isinstance(p, ContactPlane) for p in plant)
+    ):
+        raise ParameterError(
+            "plant", "<ContactPlane>",
+            "a phrikit.digital.MujocoPlant: environment contact needs the MuJoCo plant "
+            "(plant=MujocoPlant(path, environment=ContactPlane(...))); the JAX plant has no environment",
+        )
+    raise ParameterError("plant", plant, "a phrikit.digital.MujocoPlant, or None for the JAX plant")
+
+
+# --- the compiled period -----------------------------------------------------------
+
+
+class _NoPlant(core.DigitalSystem):
+    """:class:`~phrikit.digital.core.DigitalSystem` whose period leaves the plant where it was: MuJoCo moves it."""
+
+    def _plant(self, tau_true, x, tau, h, n_sub):
+        return x
+
+
+class _Layout:
+    """Where each leaf of a pytree of arrays sits in its raveled vector (row-major, leaf order)."""
+
+    def __init__(self, tree):
+        leaves, self.treedef = jax.tree.flatten(tree)
+        self.shapes = [tuple(leaf.shape) for leaf in leaves]
+        self.dtypes = [leaf.dtype for leaf in leaves]
+        sizes = [math.prod(s) for s in self.shapes]
+        self.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        self.size = int(self.offsets[-1])
+
+    def stacked(self, rows: np.ndarray):
+        """The tree of ``(N, ...)`` arrays held in ``rows`` of shape ``(N, size)``."""
+        N = rows.shape[0]
+        leaves = [
+            rows[:, a:b].reshape(N, *shape).astype(dtype)
+            for a, b, shape, dtype in zip(self.offsets[:-1], self.offsets[1:], self.shapes, self.dtypes, strict=True)
+        ]
+        return jax.tree.unflatten(self.treedef, leaves)
+
+
+def _tick(system: _NoPlant, key, S: core.LoopState, n_sub: int):
+    """One period without the plant: ``(next state, (sample, signals), margin, h, F per step, f_d per step)``."""
+    c = system.closed
+    S_next, row, margin = system.period(key, S, n_sub)
+    T = system.loop.period
+    h = (T + S_next.drift - S.drift) / n_sub
+    tau_true = row[1].t_true
+    times = tau_true + h * jnp.arange(n_sub)
+    F = ()
+    if c.interaction.human_force is not None:
+        F = jax.vmap(lambda t: c.interaction.force(t, c.robot.task_dim))(times)
+    f_d = ()
+    if c.interaction.disturbance is not None:
+        f_d = jax.vmap(lambda t: c.interaction.joint_disturbance(t, c.robot.n_joints))(times)
+    return S_next, row, margin, h, F, f_d
+
+
+#: Compiled periods by problem structure (see :func:`_compile`); cleared when it reaches this many.
+_CACHE_SIZE = 32
+_compiled: dict = {}
+
+
+def _signature(tree):
+    leaves, treedef = jax.tree.flatten(tree)
+    return treedef, tuple((tuple(np.shape(x)), str(np.asarray(x).dtype)) for x in leaves)
+
+
+def _compile(system: _NoPlant, S0: core.LoopState, key, n_sub: int):
+    """``(tick, output shapes, unravel_state, (system vector, state vector, key data))``.
+
+    ``tick(system vector, state vector, key data) -> packed output`` is the
+    AOT-compiled period on flat vectors. It is compiled once per problem
+    structure, not per run: the system's values (gains, masses, reference
+    parameters) and the key enter as vectors, so a second run of the same
+    kind (other gains, another seed) reuses the program, and a call moves
+    three arrays in and one out (no pytree flattening in Python per period).
+    """
+    sys_flat, unravel_system = ravel_pytree(system)
+    state_flat, unravel_state = ravel_pytree(S0)
+    key_data = np.asarray(jax.random.key_data(key))
+    impl = jax.random.key_impl(key)
+    try:
+        signature = (_signature(system), _signature(S0), str(impl), n_sub)
+        hit = _compiled.get(signature)
+    except TypeError:  # a static field that cannot be hashed: compile for this run only
+        signature, hit = None, None
+    if hit is not None:
+        return (*hit, unravel_state, (sys_flat, state_flat, key_data))
+
+    def packed(sys_vec, x, kd):
+        s = unravel_system(sys_vec)
+        S_next, row, margin, h, F, f_d = _tick(s, jax.random.wrap_key_data(kd, impl=impl), unravel_state(x), n_sub)
+        parts = [ravel_pytree(S_next)[0], margin[None], jnp.asarray(h)[None], jnp.ravel(jnp.asarray(F)),
+                 jnp.ravel(jnp.asarray(f_d)), ravel_pytree(row)[0]]
+        return jnp.concatenate([jnp.asarray(p, jnp.float64).ravel() for p in parts])
+
+    shapes = jax.eval_shape(lambda: _tick(system, key, S0, n_sub))
+    tick = jax.jit(packed).lower(sys_flat, state_flat, key_data).compile()
+    if signature is not None:
+        if len(_compiled) >= _CACHE_SIZE:
+            _compiled.clear()
+        _compiled[signature] = (tick, shapes)
+    return tick, shapes, unravel_state, (sys_flat, state_flat, key_data)
+
+
+# --- the run -------------------------------------------------------------------------
+
+
+def simulate_mujoco(
+    robot, controller, reference, *, q0, qdot0, t_final, dt, interaction, t0, save_every, metrics_window,
+    on_failure, unroll, digital, key, plant,
+):
+    """:func:`phrikit.simulate` with ``plant=`` a :class:`MujocoPlant` (see the module docstring)."""
+    from phrikit.digital import run as drun
+
+    S = drun.S
+    plant = check_plant(plant)
+    if digital is None:
+        raise ParameterError(
+            "digital", None,
+            "a phrikit.digital.DigitalLoop: the MuJoCo plant runs the controller as a digital loop "
+            "(DigitalLoop(period=dt) is an ideal zero-order hold at dt)",
+        )
+    loop = drun._check_loop(digital, robot, controller)
+    n_periods = whole_periods(loop, t_final)
+    dt_v = v.number("dt", dt, positive=True)
+    n_sub = substeps(loop, dt_v)
+    closed, q0, qdot0, grid = S._prepare(
+        robot, controller, reference, interaction, q0, qdot0, t_final, float(loop.period), t0, save_every,
+        metrics_window, on_failure, unroll,
+    )
+    assert grid[3] == n_periods
+    human = closed.interaction.human_force is not None
+    if human and robot.task_dim != 3:
+        raise ParameterError(
+            "interaction.human_force", "<signal>",
+            f"None with the MuJoCo plant for a robot of task dimension {robot.task_dim}: the plant applies "
+            "the human force at its end-effector point in 3-D",
+        )
+    key = drun._key("key", key, loop.random)
+    world = plant.build(robot, dt_v)
+    system = _NoPlant(closed, loop)
+    S0 = _init(system, key, np.float64(grid[0]), q0, qdot0)
+    info = drun._info(closed, loop, grid, dt_v, n_sub, np.asarray(jax.random.key_data(key)).tolist())
+    info["plant"] = plant.describe()
+    return _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human, bool(plant.environment))
+
+
+@eqx.filter_jit
+def _init(system, key, t0, q0, qdot0):
+    return system.init(key, t0, q0, qdot0)
+
+
+def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human, environment):
+    import mujoco
+
+    from phrikit.digital import run as drun
+    from phrikit.digital.run import DigitalResult
+
+    S = drun.S
+    t0, T, _, n_periods, save_every = grid
+    n = system.closed.robot.n_joints
+    tick, shapes, unravel_state, (sys_flat, state, key_data) = _compile(system, S0, key, n_sub)
+    state = np.array(state)
+    L_state = _Layout(shapes[0])
+    L_row = _Layout(shapes[1])
+    size_F = math.prod(shapes[4].shape) if human else 0
+    size_fd = math.prod(shapes[5].shape) if system.closed.interaction.disturbance is not None else 0
+    i_margin = L_state.size
+    i_h = i_margin + 1
+    o_F = i_h + 1
+    o_fd = o_F + size_F
+    o_row = o_fd + size_fd
+    # The torque the plant receives (LoopState.held) and the count of lost packets, in the flat state.
+    leaf = {name: k for k, name in enumerate(core.LoopState._fields)}
+    i_held = L_state.offsets[_leaf_index(shapes[0], "held", leaf)]
+    i_lost = L_state.offsets[_leaf_index(shapes[0], "lost_run", leaf)]
+    limit = core._loss_limit(system)
+    limit = None if limit is None else int(np.asarray(limit))
+    jitter = system.loop.jitter is not None
+
+    m, d = world.m, world.d
+    d.qpos[:], d.qvel[:], d.time = q0, qdot0, t0
+    mujoco.mj_forward(m, d)
+    n_saved = n_periods // save_every
+    rows = np.empty((n_saved + 1, L_row.size))
+    f_env = np.zeros((n_saved + 1, 3)) if environment else None
+    code, k_fail = integrate.OK, -1
+    for k in range(n_periods):
+        out = np.asarray(tick(sys_flat, state, key_data))
+        if not out[i_margin] > 0:
+            code, k_fail = integrate.SINGULAR, k
+            break
+        if k % save_every == 0:
+            rows[k // save_every] = out[o_row:]
+            if environment:
+                f_env[k // save_every] = world.environment_force()
+        applied = out[i_held : i_held + n]
+        if jitter:
+            m.opt.timestep = out[i_h]
+        if human or size_fd:
+            F = out[o_F : o_F + size_F].reshape(n_sub, -1) if human else None
+            f_d = out[o_fd : o_fd + size_fd].reshape(n_sub, n) if size_fd else None
+            for i in range(n_sub):
+                force = applied if f_d is None else applied - f_d[i]
+                if human:
+                    force = force + world.jacobian().T @ F[i]
+                d.qfrc_applied[:] = force
+                mujoco.mj_step(m, d)
+        else:
+            d.qfrc_applied[:] = applied
+            mujoco.mj_step(m, d, n_sub)
+        nxt = out[:i_margin].copy()
+        nxt[:n], nxt[n : 2 * n] = d.qpos, d.qvel
+        if not np.isfinite(np.sum(nxt)):
+            code, k_fail = integrate.NONFINITE, k
+            break
+        if limit is not None and nxt[i_lost] >= limit:
+            code, k_fail = core.PACKET_LOSS, k
+            break
+        state = nxt
+    status, message, n_valid = "completed", "completed", n_saved + 1
+    if code == integrate.OK:
+        out = np.asarray(tick(sys_flat, state, key_data))
+        rows[n_saved] = out[o_row:]
+        if environment:
+            f_env[n_saved] = world.environment_force()
+    else:
+        if code == integrate.SINGULAR and k_fail == 0:
+            S._check_initial_reference(system.closed, t0, q0)
+        n_valid = k_fail // save_every + 1
+        status, message = _failure(code, k_fail, state, nxt if code == integrate.NONFINITE else None, rows, L_row,
+                                   n_valid, unravel_state, system, grid, info)
+        info = {**info, "failure_time": t0 + k_fail * T, "failure_period": k_fail}
+    sample, signals = L_row.stacked(rows[:n_valid])
+    sample = _derive(system, sample)
+    signals = {name: np.asarray(val) for name, val in signals._asdict().items()}
+    if environment:
+        signals["F_env"] = f_env[:n_valid]
+    series = {name: np.asarray(val) for name, val in sample._asdict().items()}
+    result = DigitalResult(
+        t=S._sample_times(grid)[:n_valid], **series, status=status, message=message, info=info, signals=signals
+    )
+    if not result.completed:
+        S._report(result, on_failure, stacklevel=4)
+    return result
+
+
+def _leaf_index(tree, field: str, fields: dict) -> int:
+    """Index among the leaves of a LoopState-shaped tree of the (single) leaf of ``field``."""
+    before = sum(len(jax.tree.leaves(getattr(tree, f))) for f in list(fields)[: fields[field]])
+    return before
+
+
+def _derive(system, sample):
+    """The sample's Cartesian signals from its joint ones, as :func:`phrikit.digital.core.run` records them."""
+    robot = system.closed.robot
+    derived = ("x", "x_r", "x_d") if system.closed.reference.cartesian_from_joints else ("x",)
+    joint_of = {"x": sample.q, "x_r": sample.q_r, "x_d": sample.q_d}
+    return sample._replace(**{name: np.asarray(_vmapped_fk(robot, jnp.asarray(joint_of[name]))) for name in derived})
+
+
+@eqx.filter_jit
+def _vmapped_fk(robot, q):
+    return jax.vmap(robot.forward_kinematics)(q)
+
+
+def _failure(code, k, good, bad, rows, L_row, n_valid, unravel_state, system, grid, info):
+    """``(status, message)`` of a run stopped in period ``k``, in the words of :mod:`phrikit.digital.run`."""
+    from phrikit.digital import run as drun
+
+    S = drun.S
+    t0, T = grid[0], grid[1]
+    t_a, t_b = t0 + k * T, t0 + (k + 1) * T
+    nj = system.closed.robot.n_joints
+    q, qdot = good[:nj], good[nj : 2 * nj]
+    if code == integrate.NONFINITE:
+        X = unravel_state(jnp.asarray(bad))
+        named = {"q": bad[:nj], "qdot": bad[nj : 2 * nj], "controller": X.firmware.loop[0],
+                 "outer": X.firmware.loop[1]}
+        paths = jax.tree_util.tree_flatten_with_path(named)[0]
+        names = [jax.tree_util.keystr(p).strip("[]'") for p, val in paths if not np.all(np.isfinite(np.asarray(val)))]
+        leaf = names[0] if names else "<controller state>"
+        message = (
+            f"{info['controller']}: state '{leaf}' became non-finite in period {k} "
+            f"(t = {t_a:.6g} s to {t_b:.6g} s); last finite state q = {S._fmt(q)} rad, qdot = {S._fmt(qdot)} rad/s"
+        )
+        status = "diverged"
+    elif code == integrate.SINGULAR:
+        last, _ = L_row.stacked(rows[n_valid - 1 : n_valid])
+        last = _derive(system, last)
+        message = (
+            f"the reference left the reachable workspace or reached a singularity in period {k} "
+            f"(t = {t_a:.6g} s); last valid reference x_r = {S._fmt(np.asarray(last.x_r)[0])} m, "
+            f"q_r = {S._fmt(np.asarray(last.q_r)[0])} rad, arm at q = {S._fmt(q)} rad"
+        )
+        status = "singular_reference"
+    else:
+        limit = int(np.asarray(system.loop.packet_loss.max_consecutive))
+        message = (
+            f"{limit} consecutive command packets lost, the last in period {k} (t = {t_a:.6g} s): "
+            f"the arm stops (as the Franka FCI does); arm at q = {S._fmt(q)} rad"
+        )
+        status = "packet_loss"
+    return status, message + S.kept(n_valid, t0, grid[4] * T)
