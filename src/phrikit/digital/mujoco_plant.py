@@ -168,7 +168,7 @@ class MujocoPlant:
             try:
                 model = mujoco.MjSpec.from_file(str(path))
             except ValueError as err:
-                raise ParameterError("model", str(model), f"an MJCF file MuJoCo can read ({err})") from None
+                raise ParameterError("model", str(model), f"an MJCF file MuJoCo can read ({_one_line(err)})") from None
             self.source = str(path)
         elif isinstance(model, mujoco.MjSpec | mujoco.MjModel):
             self.source = f"<{type(model).__name__}>"
@@ -218,7 +218,8 @@ class MujocoPlant:
             try:
                 m = spec.compile()
             except ValueError as err:
-                raise ParameterError("plant.model", self.source, f"a model MuJoCo can compile ({err})") from None
+                allowed = f"a model MuJoCo can compile ({_one_line(err)})"
+                raise ParameterError("plant.model", self.source, allowed) from None
         _check_joints(m, robot, self.source)
         site, body = _end_effector(m, name)
         m.opt.timestep = dt
@@ -230,6 +231,10 @@ class MujocoPlant:
             for i, plane in enumerate(self.environment):
                 m.pair_solref[i] = (-plane.stiffness * (1 - IMPEDANCE) * w, -plane.damping * (1 - IMPEDANCE) * w)
         return _World(m, mujoco.MjData(m), site, body)
+
+
+def _one_line(err) -> str:
+    return " ".join(str(err).split())
 
 
 class _World:
@@ -382,19 +387,29 @@ class _Layout:
 
 
 def _tick(system: _NoPlant, key, S: core.LoopState, n_sub: int):
-    """One period without the plant: ``(next state, (sample, signals), margin, h, F per step, f_d per step)``."""
+    """One period without the plant: ``(next state, (sample, signals), margin, h, F, f_d)``.
+
+    ``F`` (N) and ``f_d`` (N m) are the human force and the joint disturbance
+    averaged over each of the period's MuJoCo steps, ``(n_sub, dim)`` (``()``
+    where the interaction has none).
+    """
     c = system.closed
     S_next, row, margin = system.period(key, S, n_sub)
     T = system.loop.period
     h = (T + S_next.drift - S.drift) / n_sub
     tau_true = row[1].t_true
     times = tau_true + h * jnp.arange(n_sub)
-    F = ()
+
+    def step_mean(fn):
+        # Simpson's rule over each step, RK4's own weights at its stage times: MuJoCo holds the force
+        # over the step, and its mean loses only O(dt^4) of the impulse where the start value loses O(dt).
+        return jax.vmap(lambda t: (fn(t) + 4 * fn(t + h / 2) + fn(t + h)) / 6)(times)
+
+    F, f_d = (), ()
     if c.interaction.human_force is not None:
-        F = jax.vmap(lambda t: c.interaction.force(t, c.robot.task_dim))(times)
-    f_d = ()
+        F = step_mean(lambda t: c.interaction.force(t, c.robot.task_dim))
     if c.interaction.disturbance is not None:
-        f_d = jax.vmap(lambda t: c.interaction.joint_disturbance(t, c.robot.n_joints))(times)
+        f_d = step_mean(lambda t: c.interaction.joint_disturbance(t, c.robot.n_joints))
     return S_next, row, margin, h, F, f_d
 
 

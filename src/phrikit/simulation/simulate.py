@@ -197,8 +197,13 @@ def simulate_batch(
     ``digital`` (a :class:`phrikit.digital.DigitalLoop`, or one per run of
     one structure) runs every run as a digital loop, as in :func:`simulate`;
     ``keys`` then holds one key per run (``jax.random.split(key, B)`` or B
-    seeds), and ``save_every`` counts periods.
+    seeds), and ``save_every`` counts periods. ``plant`` must be None (the
+    JAX plant): a MuJoCo plant runs one run per :func:`simulate` call.
     """
+    if plant is not None:
+        raise ParameterError(
+            "plant", plant, "None: simulate_batch runs the JAX plant (run a MuJoCo plant with simulate, one run a call)"
+        )
     if digital is not None:
         from phrikit.digital.run import simulate_batch_digital
 
