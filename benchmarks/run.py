@@ -20,6 +20,11 @@ Prints a table of figures against their targets and writes
                                                    the batch's RISE runs, digital (per-run keys) vs continuous
     digital_tick {continuous_p99_us, digital_p99_us, ratio}
                                                    RealtimeLoop tick with digital= (the firmware) vs without
+    panda_run    {jax_s, mujoco_s, ratio, compile_s}   the 20 s Panda ARINNSE run on the 1 kHz loop: JAX
+                                                   plant vs MuJoCo's C library stepping under RealtimeLoop
+    panda_batch  {N, jax_runs_per_s, mujoco_runs_per_s, ratio}
+                                                   256 perturbed Panda runs: simulate_batch vs the MuJoCo
+                                                   loop one run after another
 
 ``--only KEY`` measures one key and merges it into the stored files
 (the other keys keep their figures; ``results_extra.json`` records the
@@ -697,6 +702,150 @@ def bench_digital_tick(n_calls=20_000, n_warmup=100, rounds=4_000, inline_check=
     return figure, extra
 
 
+# --- the Panda: JAX plant against the MuJoCo C plant --------------------------------
+
+#: The Panda's "home" keyframe (robots/models/franka_panda.xml), rad.
+PANDA_HOME = (0.0, 0.0, 0.0, -1.57079, 0.0, 1.57079, -0.7853)
+PANDA_BATCH_T = 5.0  # s, each run of panda_batch (1 s with --quick)
+
+
+def panda_problem():
+    """The Panda ARINNSE tracking run: ``q_d = home + 0.1 sin(t + 0.3 i)`` rad per joint i, on the ideal 1 kHz loop.
+
+    ``ARINNSE(n_joints=7)`` with its defaults (``ks = 20``, ``eta = 1.5``, the
+    9-node-per-axis RBF layout); :class:`~phrikit.digital.DigitalLoop`
+    ``()``: a zero-order hold at 1 kHz with forward-Euler controller states,
+    the form :class:`RealtimeLoop` runs beside an arm, so both plants see the
+    same discrete controller.
+    """
+    arm = pk.robots.franka_panda()
+    home = np.asarray(PANDA_HOME)
+    ref = pk.JointReference(pk.Sinusoid(amplitude=0.1, omega=1.0, phase=0.3 * np.arange(7), offset=home))
+    q0 = home + 0.1 * np.sin(0.3 * np.arange(7))  # on the reference at t = 0
+    return arm, pk.ARINNSE(n_joints=7), ref, pk.digital.DigitalLoop(period=DT), q0
+
+
+def mujoco_loop(arm, controller, reference, loop, q0):
+    """``run(q0, qdot0, t_final) -> (q, qdot, tau history)``: MuJoCo's C library stepping, RealtimeLoop deciding.
+
+    The loop a MuJoCo user writes: the arm's own MJCF file (``arm.source``)
+    with RK4 at ``dt = 1e-3`` and its actuators off, one compiled
+    :meth:`RealtimeLoop.compile` tick per period (the digital loop's
+    firmware) and one ``mj_step`` under the torque it returns
+    (``qfrc_applied``), ``q``, ``qdot`` and ``tau`` recorded every period.
+    """
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_path(arm.source)
+    m.opt.timestep, m.opt.integrator = DT, mujoco.mjtIntegrator.mjINT_RK4
+    m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ACTUATION)
+    d = mujoco.MjData(m)
+    reset, step = RealtimeLoop(arm, controller, reference, digital=loop).compile(q0, np.zeros(arm.n_joints))
+
+    def run(q0, qdot0, t_final):
+        n_steps = round(t_final / DT)
+        mujoco.mj_resetData(m, d)
+        d.qpos[:], d.qvel[:] = q0, qdot0
+        x = reset(0.0, q0, qdot0)
+        Q, Qd, tau = (np.empty((n_steps + 1, arm.n_joints)) for _ in range(3))
+        for k in range(n_steps):
+            Q[k], Qd[k] = d.qpos, d.qvel
+            tick = step(x, d.qpos, d.qvel)
+            d.qfrc_applied[:] = tau[k] = tick.tau
+            mujoco.mj_step(m, d)
+            x = tick.state
+        Q[n_steps], Qd[n_steps] = d.qpos, d.qvel
+        if tick.fault:
+            raise RuntimeError(f"the MuJoCo loop faulted: {RealtimeLoop.fault_reason(tick.fault)}")
+        return Q, Qd, tau
+
+    return run
+
+
+def bench_panda_run(repeats=3):
+    """The 20 s Panda ARINNSE run: JAX plant (``simulate(digital=...)``) against the MuJoCo C loop, same process.
+
+    Each is called once untimed (the JAX one compiles; ``compile_s`` is that
+    first call minus the median), then ``repeats`` rounds time one JAX run
+    and one MuJoCo run each, alternating; medians compared. The final states
+    must agree (1e-9): the same discrete controller on the same dynamics.
+    Also timed once each, for information: the continuous-time JAX run and
+    ``simulate(..., plant=MujocoPlant())`` (the MuJoCo plant through
+    phrikit's API, which records every signal).
+    """
+    arm, ctrl, ref, loop, q0 = panda_problem()
+    qdot0 = np.zeros(7)
+    mj = mujoco_loop(arm, ctrl, ref, loop, q0)
+
+    def jax_run():
+        return pk.simulate(arm, ctrl, ref, q0=q0, t_final=T_FINAL, dt=DT, digital=loop)
+
+    first_j, res = timed(jax_run)
+    first_m, (Q, Qd, _) = timed(lambda: mj(q0, qdot0, T_FINAL))
+    times = {"jax": [], "mujoco": []}
+    for _ in range(repeats):
+        times["jax"].append(timed(jax_run)[0])
+        times["mujoco"].append(timed(lambda: mj(q0, qdot0, T_FINAL))[0])
+    j, m = statistics.median(times["jax"]), statistics.median(times["mujoco"])
+    gap = float(max(np.max(np.abs(res.q[-1] - Q[-1])), np.max(np.abs(res.qdot[-1] - Qd[-1]))))
+    load = os.getloadavg()[0]
+    cont_first, _ = timed(lambda: pk.simulate(arm, ctrl, ref, q0=q0, t_final=T_FINAL, dt=DT))
+    cont_s, _ = timed(lambda: pk.simulate(arm, ctrl, ref, q0=q0, t_final=T_FINAL, dt=DT))
+    plant = pk.digital.MujocoPlant()
+    api_first, _ = timed(lambda: pk.simulate(arm, ctrl, ref, q0=q0, t_final=T_FINAL, dt=DT, digital=loop, plant=plant))
+    api_s, _ = timed(lambda: pk.simulate(arm, ctrl, ref, q0=q0, t_final=T_FINAL, dt=DT, digital=loop, plant=plant))
+    log(f"panda_run: JAX {j:.2f} s, MuJoCo loop {m:.2f} s ({m / j:.2f}x), agreement {gap:.1e}, load {load:.2f}")
+    figure = {"jax_s": j, "mujoco_s": m, "ratio": m / j, "compile_s": first_j - j}
+    extra = {
+        "jax_times_s": times["jax"], "mujoco_times_s": times["mujoco"], "jax_first_call_s": first_j,
+        "mujoco_first_call_s": first_m, "max_abs_final_state_diff": gap, "status": res.status,
+        "load_average_1min": load, "continuous_jax_s": cont_s, "continuous_jax_first_call_s": cont_first,
+        "mujoco_plant_api_s": api_s, "mujoco_plant_api_first_call_s": api_first,
+        "max_abs_error_rad": float(np.max(np.abs(res.error))),
+    }
+    return figure, extra
+
+
+def bench_panda_batch(n_runs=256, t_final=PANDA_BATCH_T, seed=0, save_every=100):
+    """``n_runs`` perturbed Panda runs: one ``simulate_batch`` call against the same runs one by one in the MuJoCo loop.
+
+    ``q0 = home-run start + 0.05 N(0, 1)`` rad, ``qdot0 = 0.05 N(0, 1)`` rad/s
+    per joint (``numpy.random.default_rng(seed)``), each ``t_final`` long on
+    the ideal 1 kHz loop. The batch gets one untimed warm-up call of the same
+    shapes, then one timed call; the MuJoCo loop runs all ``n_runs`` once,
+    timed as a whole. Three runs' final states are checked against the batch's
+    (1e-9).
+    """
+    arm, ctrl, ref, loop, q_start = panda_problem()
+    rng = np.random.default_rng(seed)
+    q0 = q_start + 0.05 * rng.standard_normal((n_runs, 7))
+    qdot0 = 0.05 * rng.standard_normal((n_runs, 7))
+    mj = mujoco_loop(arm, ctrl, ref, loop, q_start)
+
+    def batch():
+        return pk.simulate_batch(arm, ctrl, ref, q0=q0, qdot0=qdot0, t_final=t_final, dt=DT, save_every=save_every,
+                                 digital=loop)
+
+    first_b, _ = timed(batch)
+    wall_b, res = timed(batch)
+    load_b = os.getloadavg()[0]
+    start = time.perf_counter()
+    finals = [mj(q0[i], qdot0[i], t_final)[0][-1] for i in range(n_runs)]
+    wall_m = time.perf_counter() - start
+    load_m = os.getloadavg()[0]
+    gap = float(max(np.max(np.abs(res.final_q[i] - finals[i])) for i in (0, n_runs // 2, n_runs - 1)))
+    figure = {"N": n_runs, "jax_runs_per_s": n_runs / wall_b, "mujoco_runs_per_s": n_runs / wall_m,
+              "ratio": wall_m / wall_b}
+    log(f"panda_batch: {figure['jax_runs_per_s']:.1f} vs {figure['mujoco_runs_per_s']:.1f} runs/s "
+        f"({figure['ratio']:.2f}x), agreement {gap:.1e}, load {load_b:.2f} / {load_m:.2f}")
+    extra = {
+        "t_final_s": t_final, "jax_wall_s": wall_b, "jax_first_call_s": first_b, "mujoco_wall_s": wall_m,
+        "completed": int(np.sum(res.status == "completed")), "max_abs_final_state_diff": gap, "seed": seed,
+        "save_every": save_every, "load_average_1min": {"batch": load_b, "mujoco": load_m},
+    }
+    return figure, extra
+
+
 # --- report --------------------------------------------------------------------------
 
 
@@ -717,6 +866,8 @@ def rows(res, extra, quick, only=None):
         return _cold_rows(res, extra, only)
     if only in DIGITAL_KEYS:
         return _digital_rows(res, extra, only)
+    if only in PANDA_KEYS:
+        return _panda_rows(res, extra, only)
     out = []
     for key, label in (("single_run", "RISE 20 s run"), ("arinnse_run", "ARINNSE 20 s run")):
         if only not in (None, key):
@@ -767,7 +918,8 @@ def rows(res, extra, quick, only=None):
              target, warm_verdict),
             ("reproduce: warm split", _split(rp), "(info)", ""),
         ]
-    return out + (_cold_rows(res, extra, None) + _digital_rows(res, extra, None) if only is None else [])
+    tail = _cold_rows(res, extra, None) + _digital_rows(res, extra, None) + _panda_rows(res, extra, None)
+    return out + (tail if only is None else [])
 
 
 def _digital_rows(res, extra, only):
@@ -813,6 +965,37 @@ def _digital_rows(res, extra, only):
             out.append(("digital_tick: async dispatch off (info)",
                         f"{f['continuous_p99_us']:.1f} / {f['digital_p99_us']:.1f} us = {f['ratio']:.2f}x",
                         "fresh process, every program inline", ""))
+    return out
+
+
+def _panda_rows(res, extra, only):
+    """Rows of ``panda_run`` and ``panda_batch`` (those present), each ratio with the load it was measured at."""
+    out = []
+    r = res.get("panda_run")
+    if only in (None, "panda_run") and r:
+        e = extra["panda_run"]
+        out += [
+            ("panda_run: JAX plant, ARINNSE 20 s, 1 kHz", f"{r['jax_s']:.2f} s",
+             f"median of {len(e['jax_times_s'])}, compile {r['compile_s']:.1f} s, {e['status']}", ""),
+            ("panda_run: MuJoCo C loop (RealtimeLoop)", f"{r['mujoco_s']:.2f} s",
+             f"median of {len(e['mujoco_times_s'])}; final states agree to {e['max_abs_final_state_diff']:.0e}", ""),
+            ("panda_run: JAX continuous / plant=MujocoPlant", f"{e['continuous_jax_s']:.2f} / "
+             f"{e['mujoco_plant_api_s']:.2f} s", "(info)", ""),
+            ("panda_run: ratio MuJoCo / JAX", f"{r['ratio']:.2f}x (load {e['load_average_1min']:.1f})",
+             "must >= 1x, goal 3x", verdict(r["ratio"], 1.0, 3.0)),
+        ]
+    b = res.get("panda_batch")
+    if only in (None, "panda_batch") and b:
+        e = extra["panda_batch"]
+        load = e["load_average_1min"]
+        out += [
+            (f"panda_batch: simulate_batch, N={b['N']}, {e['t_final_s']:g} s", f"{b['jax_runs_per_s']:.1f}/s",
+             f"{e['completed']}/{b['N']} completed, first call {e['jax_first_call_s']:.1f} s", ""),
+            ("panda_batch: MuJoCo loop, one by one", f"{b['mujoco_runs_per_s']:.1f}/s",
+             f"final states agree to {e['max_abs_final_state_diff']:.0e}", ""),
+            ("panda_batch: throughput ratio", f"{b['ratio']:.2f}x (load {load['batch']:.1f} / {load['mujoco']:.1f})",
+             "must >= 1x, goal 5x", verdict(b["ratio"], 1.0, 5.0)),
+        ]
     return out
 
 
@@ -888,9 +1071,10 @@ def machine_info():
 
 
 DIGITAL_KEYS = ("digital_run", "digital_batch", "digital_tick")
+PANDA_KEYS = ("panda_run", "panda_batch")
 KEYS = (
     "single_run", "arinnse_run", "batch", "tick", "rbf_scaling", "reproduce", "first_result", "failure_cold",
-    *DIGITAL_KEYS,
+    *DIGITAL_KEYS, *PANDA_KEYS,
 )
 
 
@@ -924,6 +1108,10 @@ def measure(key, quick):
         return bench_digital_batch(1_000 if quick else 10_000)
     if key == "digital_tick":
         return bench_digital_tick()
+    if key == "panda_run":
+        return bench_panda_run(1 if quick else 3)
+    if key == "panda_batch":
+        return bench_panda_batch(256, 1.0 if quick else PANDA_BATCH_T)
     return bench_failure_cold()
 
 
