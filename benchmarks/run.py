@@ -706,7 +706,7 @@ def bench_digital_tick(n_calls=20_000, n_warmup=100, rounds=4_000, inline_check=
 
 #: The Panda's "home" keyframe (robots/models/franka_panda.xml), rad.
 PANDA_HOME = (0.0, 0.0, 0.0, -1.57079, 0.0, 1.57079, -0.7853)
-PANDA_BATCH_T = 5.0  # s, each run of panda_batch (1 s with --quick)
+PANDA_BATCH_T = 2.0  # s, each run of panda_batch (0.5 s with --quick)
 
 
 def panda_problem():
@@ -1111,7 +1111,7 @@ def measure(key, quick):
     if key == "panda_run":
         return bench_panda_run(1 if quick else 3)
     if key == "panda_batch":
-        return bench_panda_batch(256, 1.0 if quick else PANDA_BATCH_T)
+        return bench_panda_batch(256, 0.5 if quick else PANDA_BATCH_T)
     return bench_failure_cold()
 
 

@@ -271,3 +271,61 @@ def test_an_environment_without_the_mujoco_plant_is_refused_clearly(arm, trackin
     with pytest.raises(ParameterError) as info:
         pk.simulate_batch(arm, pk.RISE(), tracking, q0=[Q0], t_final=0.01, plant=MujocoPlant)
     assert info.value.field == "plant"
+
+
+# --- the Franka Panda (phrikit.robots.franka_panda, its shipped MJCF file) --------------------
+
+PANDA_HOME = np.array([0.0, 0.0, 0.0, -1.57079, 0.0, 1.57079, -0.7853])
+
+
+@pytest.fixture(scope="module")
+def panda():
+    make = getattr(pk.robots, "franka_panda", None)
+    if make is None:
+        pytest.skip("phrikit.robots.franka_panda is not available")
+    arm = make()
+    ref = pk.JointReference(pk.Sinusoid(amplitude=0.1, omega=1.0, phase=0.3 * np.arange(7), offset=PANDA_HOME))
+    q0 = PANDA_HOME + 0.1 * np.sin(0.3 * np.arange(7))
+    return arm, pk.PDGravity(400.0, 40.0, model=arm), ref, q0
+
+
+def panda_push(amplitude) -> pk.Interaction:
+    """A half-sine push on the Panda's end-effector from 2 s to 4 s, N (zero amplitude: free space)."""
+    return pk.Interaction(human_force=pk.HalfSinePulse(np.asarray(amplitude, dtype=float), 2.0, 4.0))
+
+
+def test_the_panda_agrees_with_the_jax_plant_to_1e9_over_10_s_and_feels_a_push_alike(panda):
+    # PD + gravity keeps the 10 s runs cheap; the free run is a push of zero amplitude, so the pushed
+    # run reuses its programs. With JointReference the actuators cancel the measured push
+    # (tau = U + tau_f); what moves the arm is the push's change within each period, a response
+    # that exercises the plant's J^T F and that the two plants must share to about 1 %.
+    arm, ctrl, ref, q0 = panda
+    kw = dict(q0=q0, t_final=10.0, digital=DigitalLoop())
+    runs = {
+        (plant, name): pk.simulate(arm, ctrl, ref, **kw, interaction=panda_push(F), **extra)
+        for plant, extra in (("jax", {}), ("mujoco", {"plant": MujocoPlant()}))
+        for name, F in (("free", [0.0, 0.0, 0.0]), ("pushed", [15.0, -10.0, 20.0]))
+    }
+    free = runs["mujoco", "free"]
+    assert free.completed and free.info["plant"]["model"] is None
+    assert_same_run(free, runs["jax", "free"], 1e-9)
+    response = {p: runs[p, "pushed"].x - runs[p, "free"].x for p in ("jax", "mujoco")}
+    size = np.max(np.abs(response["jax"]))
+    assert size > 1e-5 and np.max(np.abs(response["mujoco"] - response["jax"])) < 0.01 * size
+
+
+def test_a_table_stops_the_panda_at_the_stated_stiffness(panda):
+    arm, ctrl, _, q0 = panda
+    p0 = np.asarray(arm.forward_kinematics(q0))
+    k, radius = 3e4, 0.01
+    table = ContactPlane(point=p0 - [0.0, 0.0, 0.05], normal=(0.0, 0.0, 1.0), stiffness=k, damping=300.0)
+    target = q0 + np.array([0.0, 0.25, 0.0, 0.0, 0.0, 0.0, 0.0])  # would put the tcp 15 cm lower, 10 cm under the table
+    res = pk.simulate(arm, ctrl, pk.JointReference(pk.Constant(target)), q0=q0, t_final=2.0, digital=DigitalLoop(),
+                      plant=MujocoPlant(environment=table, contact_radius=radius))
+    assert res.completed and np.max(np.abs(res.qdot[-1])) < 1e-4  # at rest, but for a slow slide
+    q, tau = res.q[-1], res.tau[-1]
+    J = np.asarray(arm.jacobian(q))
+    F, *_ = np.linalg.lstsq(J.T, np.asarray(arm.gravity(q)) - tau, rcond=None)
+    penetration = radius - (res.x[-1][2] - table.point[2])
+    assert F[2] > 5.0 and penetration == pytest.approx(F[2] / k, rel=1e-3)
+    np.testing.assert_allclose(res.signals["F_env"][-1], F, atol=1e-3 * F[2])

@@ -118,8 +118,10 @@ class MujocoPlant:
 
     Parameters
     ----------
-    model : str, Path, mujoco.MjSpec or mujoco.MjModel
-        The arm's MJCF file (or its parsed spec, or a compiled model): a
+    model : str, Path, mujoco.MjSpec or mujoco.MjModel, optional
+        The arm's MJCF file (or its parsed spec, or a compiled model;
+        default: the file the robot was read from, ``robot.source`` of a
+        :func:`phrikit.robots.from_mjcf` arm): a
         fixed-base arm whose joints (hinge or slide) are those of ``robot``,
         in the same order. The file's integrator and timestep are replaced
         (RK4 at ``dt``), its actuators switched off (the command enters as
@@ -142,15 +144,17 @@ class MujocoPlant:
     Notes
     -----
     Forces: in each MuJoCo step of ``dt`` the joints receive
-    ``qfrc_applied = tau + J(q)^T F_h - f_d``, the held command, the human
-    force at the end-effector point (MuJoCo's site Jacobian, world frame;
-    so ``robot.task_dim`` must be 3 when there is a human force) and the
-    joint disturbance, ``F_h`` and ``f_d`` taken at the step's start. MuJoCo's
-    RK4 holds ``qfrc_applied`` over its four stages, where the JAX plant
-    evaluates ``F_h(t)``, ``f_d(t)`` and ``J(q)`` at every stage: with a
-    human force or a disturbance the two plants differ by ``O(dt)`` in those
-    inputs (about 1e-6 rad over a 10 s run on a smooth push), without them
-    by rounding.
+    ``qfrc_applied = tau + J(q)^T F_h - f_d``: the held command, the human
+    force at the end-effector point (MuJoCo's Jacobian of the end-effector,
+    world frame, at the step's start; so ``robot.task_dim`` must be 3 when
+    there is a human force) and the joint disturbance. MuJoCo's RK4 holds
+    ``qfrc_applied`` over its four stages, where the JAX plant evaluates
+    ``F_h(t)``, ``f_d(t)`` and ``J(q)`` at each stage; ``F_h`` and ``f_d``
+    are therefore the step's mean by Simpson's rule (RK4's own weights at its
+    stage times), so the two plants differ by ``O(dt^2)`` with a disturbance
+    (2.5e-6 rad over 10 s of the Section 4.2 disturbance at ``dt = 1e-3``)
+    and by ``O(dt)`` through the held ``J`` with a human force; without
+    either they agree to rounding.
 
     With an environment the result's ``signals`` hold one more channel,
     ``F_env`` (N, world frame): the planes' total force on the end-effector
@@ -158,22 +162,20 @@ class MujocoPlant:
     (it holds MuJoCo's C structures), so it is a plain class, not a pytree.
     """
 
-    def __init__(self, model, *, environment=None, end_effector: str | None = None, contact_radius: float = 0.01):
+    def __init__(
+        self, model=None, *, environment=None, end_effector: str | None = None, contact_radius: float = 0.01
+    ):
         import mujoco
 
-        if isinstance(model, str | Path):
-            path = Path(model)
-            if not path.is_file():
-                raise ParameterError("model", str(model), "an existing MJCF file (no file there)")
-            try:
-                model = mujoco.MjSpec.from_file(str(path))
-            except ValueError as err:
-                raise ParameterError("model", str(model), f"an MJCF file MuJoCo can read ({_one_line(err)})") from None
-            self.source = str(path)
+        if model is None:
+            self.source = None  # the robot's own file, found by build
+        elif isinstance(model, str | Path):
+            self.source = str(model)
+            model = _parse(model, "model")
         elif isinstance(model, mujoco.MjSpec | mujoco.MjModel):
             self.source = f"<{type(model).__name__}>"
         else:
-            raise ParameterError("model", model, "an MJCF file's path, a mujoco.MjSpec or a mujoco.MjModel")
+            raise ParameterError("model", model, "an MJCF file's path, a mujoco.MjSpec, a mujoco.MjModel or None")
         self.model = model
         if environment is None:
             planes = ()
@@ -209,18 +211,26 @@ class MujocoPlant:
         name = self.end_effector or getattr(robot, "end_effector", None) or "tcp"
         if not isinstance(name, str):
             name = "tcp"
-        if isinstance(self.model, mujoco.MjModel):
-            m = _copy_model(self.model)
+        model, source = self.model, self.source
+        if model is None:
+            source = getattr(robot, "source", None) or None
+            if not isinstance(source, str):
+                raise ParameterError(
+                    "plant.model", None, f"an MJCF file: {type(robot).__name__} has none (give MujocoPlant(path))"
+                )
+            model = _parse(source, "plant.model")
+        if isinstance(model, mujoco.MjModel):
+            m = _copy_model(model)
         else:
-            spec = self.model.copy()
+            spec = model.copy()
             if self.environment:
                 _add_environment(spec, name, self.environment, self.contact_radius)
             try:
                 m = spec.compile()
             except ValueError as err:
                 allowed = f"a model MuJoCo can compile ({_one_line(err)})"
-                raise ParameterError("plant.model", self.source, allowed) from None
-        _check_joints(m, robot, self.source)
+                raise ParameterError("plant.model", source, allowed) from None
+        _check_joints(m, robot, source)
         site, body = _end_effector(m, name)
         m.opt.timestep = dt
         m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
@@ -231,6 +241,18 @@ class MujocoPlant:
             for i, plane in enumerate(self.environment):
                 m.pair_solref[i] = (-plane.stiffness * (1 - IMPEDANCE) * w, -plane.damping * (1 - IMPEDANCE) * w)
         return _World(m, mujoco.MjData(m), site, body)
+
+
+def _parse(path, field: str):
+    """The MjSpec of the MJCF file at ``path``; one :class:`ParameterError` on ``field`` if there is none."""
+    import mujoco
+
+    if not Path(path).is_file():
+        raise ParameterError(field, str(path), "an existing MJCF file (no file there)")
+    try:
+        return mujoco.MjSpec.from_file(str(path))
+    except ValueError as err:
+        raise ParameterError(field, str(path), f"an MJCF file MuJoCo can read ({_one_line(err)})") from None
 
 
 def _one_line(err) -> str:
@@ -244,16 +266,23 @@ class _World:
         self.m, self.d, self.site, self.body = m, d, site, body
         self.jacp = np.zeros((3, m.nv))
 
-    def jacobian(self):
-        """The end-effector's position Jacobian at the data's state, (3, nv)."""
+    def jacobian(self, h: float):
+        """The end-effector's position Jacobian at the middle of the coming step of ``h`` s, (3, nv).
+
+        At ``q + (h/2) qdot``: the held Jacobian then misses RK4's stage-wise
+        ones by ``O(h^2)`` (at ``q`` it would be ``O(h)``).
+        """
         import mujoco
 
+        q = self.d.qpos.copy()
+        self.d.qpos[:] = q + (h / 2) * self.d.qvel
         mujoco.mj_kinematics(self.m, self.d)
         mujoco.mj_comPos(self.m, self.d)
         if self.site >= 0:
             mujoco.mj_jacSite(self.m, self.d, self.jacp, None, self.site)
         else:
             mujoco.mj_jacBody(self.m, self.d, self.jacp, None, self.body)
+        self.d.qpos[:] = q  # mj_step recomputes everything from the state
         return self.jacp
 
     def environment_force(self):
@@ -562,7 +591,7 @@ def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human
             for i in range(n_sub):
                 force = applied if f_d is None else applied - f_d[i]
                 if human:
-                    force = force + world.jacobian().T @ F[i]
+                    force = force + world.jacobian(m.opt.timestep).T @ F[i]
                 d.qfrc_applied[:] = force
                 mujoco.mj_step(m, d)
         else:
