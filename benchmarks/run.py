@@ -762,16 +762,34 @@ def mujoco_loop(arm, controller, reference, loop, q0):
     return run
 
 
-def bench_panda_run(repeats=3):
+# bench_panda_run in a fresh process whose CPU programs all run in the calling thread.
+INLINE_PANDA = """
+import json, sys
+import jax
+jax.config.update("jax_cpu_enable_async_dispatch", False)
+sys.path.insert(0, sys.argv[1])
+import run
+figure, extra = run.bench_panda_run(repeats=1, inline_check=False, extras=False)
+print(json.dumps({"figure": figure, "extra": extra}))
+"""
+
+
+def bench_panda_run(repeats=3, inline_check=True, extras=True):
     """The 20 s Panda ARINNSE run: JAX plant (``simulate(digital=...)``) against the MuJoCo C loop, same process.
 
     Each is called once untimed (the JAX one compiles; ``compile_s`` is that
     first call minus the median), then ``repeats`` rounds time one JAX run
     and one MuJoCo run each, alternating; medians compared. The final states
     must agree (1e-9): the same discrete controller on the same dynamics.
-    Also timed once each, for information: the continuous-time JAX run and
-    ``simulate(..., plant=MujocoPlant())`` (the MuJoCo plant through
-    phrikit's API, which records every signal).
+    With ``extras``, also timed once each after a first call, for
+    information: the continuous-time JAX run and ``simulate(...,
+    plant=MujocoPlant())`` (the MuJoCo plant through phrikit's API, which
+    records every signal). With ``inline_check`` the comparison is repeated,
+    for information, in a fresh process with ``jax_cpu_enable_async_dispatch``
+    off: the 7-joint ARINNSE tick is over the 1000 estimated flops under
+    which JAX runs a program in the calling thread, so by default every
+    tick of the MuJoCo loop pays a thread hand-off; inline is that loop at
+    its fastest (the remedy ``RealtimeLoop.compile`` documents).
     """
     arm, ctrl, ref, loop, q0 = panda_problem()
     qdot0 = np.zeros(7)
@@ -789,20 +807,29 @@ def bench_panda_run(repeats=3):
     j, m = statistics.median(times["jax"]), statistics.median(times["mujoco"])
     gap = float(max(np.max(np.abs(res.q[-1] - Q[-1])), np.max(np.abs(res.qdot[-1] - Qd[-1]))))
     load = os.getloadavg()[0]
-    cont_first, _ = timed(lambda: pk.simulate(arm, ctrl, ref, q0=q0, t_final=T_FINAL, dt=DT))
-    cont_s, _ = timed(lambda: pk.simulate(arm, ctrl, ref, q0=q0, t_final=T_FINAL, dt=DT))
-    plant = pk.digital.MujocoPlant()
-    api_first, _ = timed(lambda: pk.simulate(arm, ctrl, ref, q0=q0, t_final=T_FINAL, dt=DT, digital=loop, plant=plant))
-    api_s, _ = timed(lambda: pk.simulate(arm, ctrl, ref, q0=q0, t_final=T_FINAL, dt=DT, digital=loop, plant=plant))
     log(f"panda_run: JAX {j:.2f} s, MuJoCo loop {m:.2f} s ({m / j:.2f}x), agreement {gap:.1e}, load {load:.2f}")
     figure = {"jax_s": j, "mujoco_s": m, "ratio": m / j, "compile_s": first_j - j}
     extra = {
         "jax_times_s": times["jax"], "mujoco_times_s": times["mujoco"], "jax_first_call_s": first_j,
         "mujoco_first_call_s": first_m, "max_abs_final_state_diff": gap, "status": res.status,
-        "load_average_1min": load, "continuous_jax_s": cont_s, "continuous_jax_first_call_s": cont_first,
-        "mujoco_plant_api_s": api_s, "mujoco_plant_api_first_call_s": api_first,
-        "max_abs_error_rad": float(np.max(np.abs(res.error))),
+        "load_average_1min": load, "max_abs_error_rad": float(np.max(np.abs(res.error))),
     }
+    if extras:
+        api = {"digital": loop, "plant": pk.digital.MujocoPlant()}
+        for name, kw in (("continuous_jax", {}), ("mujoco_plant_api", api)):
+            def call(kw=kw):
+                return pk.simulate(arm, ctrl, ref, q0=q0, t_final=T_FINAL, dt=DT, **kw)
+
+            extra[f"{name}_first_call_s"] = timed(call)[0]
+            extra[f"{name}_s"] = timed(call)[0]
+    if inline_check:
+        proc = subprocess.run(
+            [sys.executable, "-c", INLINE_PANDA, str(HERE)], capture_output=True, text=True, timeout=900, check=False
+        )
+        lines = proc.stdout.strip().splitlines()
+        extra["inline_dispatch"] = json.loads(lines[-1]) if proc.returncode == 0 and lines else None
+        if extra["inline_dispatch"]:
+            log(f"panda_run, async dispatch off: {extra['inline_dispatch']['figure']}")
     return figure, extra
 
 
@@ -984,6 +1011,13 @@ def _panda_rows(res, extra, only):
             ("panda_run: ratio MuJoCo / JAX", f"{r['ratio']:.2f}x (load {e['load_average_1min']:.1f})",
              "must >= 1x, goal 3x", verdict(r["ratio"], 1.0, 3.0)),
         ]
+        inline = e.get("inline_dispatch")
+        if inline:
+            f = inline["figure"]
+            out.append(("panda_run: async dispatch off (info)",
+                        f"{f['mujoco_s']:.2f} / {f['jax_s']:.2f} s = {f['ratio']:.2f}x "
+                        f"(load {inline['extra']['load_average_1min']:.1f})",
+                        "fresh process, every program inline", ""))
     b = res.get("panda_batch")
     if only in (None, "panda_batch") and b:
         e = extra["panda_batch"]
