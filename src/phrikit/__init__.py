@@ -22,7 +22,7 @@ _xla.configure_small_loops()
 
 from phrikit.analysis.metrics import performance_indices  # noqa: E402
 from phrikit.controllers import ARINNSE, RISE, SMC, PDGravity, RBFNetwork  # noqa: E402
-from phrikit.digital import DigitalLoop  # noqa: E402
+from phrikit.digital import ContactPlane, DigitalLoop, MujocoPlant  # noqa: E402
 from phrikit.errors import (  # noqa: E402
     DivergenceError,
     PacketLossError,
@@ -70,6 +70,7 @@ __all__ = [
     "CartesianAdmittance",
     "Constant",
     "ConstantPulse",
+    "ContactPlane",
     "DigitalLoop",
     "DivergenceError",
     "FunctionSignal",
@@ -77,6 +78,7 @@ __all__ = [
     "Interaction",
     "JointAdmittance",
     "JointReference",
+    "MujocoPlant",
     "PDGravity",
     "PacketLossError",
     "ParameterError",
