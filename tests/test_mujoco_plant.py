@@ -185,15 +185,17 @@ def test_a_packet_loss_stop_is_the_jax_plants_stop(arm, tracking, model_file):
     assert b.info["failure_period"] == a.info["failure_period"] and len(b.t) == len(a.t)
 
 
-def test_divergence_is_reported_as_on_the_jax_plant(arm, tracking, model_file):
+def test_divergence_is_reported_as_on_the_jax_plant(arm, tracking, model_file, tmp_path, monkeypatch):
     import equinox as eqx
 
+    monkeypatch.chdir(tmp_path)  # where MuJoCo's default handler would write MUJOCO_LOG.TXT
     flipped = eqx.tree_at(lambda c: c.ks, pk.RISE(), -pk.RISE().ks - 2)
     with pytest.raises(pk.DivergenceError) as info:
         pk.simulate(arm, flipped, tracking, q0=Q0, t_final=0.5, digital=DigitalLoop(), plant=MujocoPlant(model_file))
     res, k = info.value.result, info.value.result.info["failure_period"]
     assert res.status == "diverged" and f"in period {k} " in res.message and "became non-finite" in res.message
     assert len(res.t) == k + 1 and np.all(np.isfinite(res.q))
+    assert "unstable" in res.info["mujoco_warnings"][0] and not (tmp_path / "MUJOCO_LOG.TXT").exists()
 
 
 # --- bad input ---------------------------------------------------------------------------

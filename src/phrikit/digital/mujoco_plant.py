@@ -156,6 +156,10 @@ class MujocoPlant:
     and by ``O(dt)`` through the held ``J`` with a human force; without
     either they agree to rounding.
 
+    MuJoCo's own warnings during a run (a diverging run's "Nan, Inf or huge
+    value in QACC") are kept in the result's ``info["mujoco_warnings"]``
+    instead of being printed and written to ``MUJOCO_LOG.TXT``.
+
     With an environment the result's ``signals`` hold one more channel,
     ``F_env`` (N, world frame): the planes' total force on the end-effector
     at each recorded sample. This object never enters a compiled program
@@ -573,39 +577,50 @@ def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human
     rows = np.empty((n_saved + 1, L_row.size))
     f_env = np.zeros((n_saved + 1, 3)) if environment else None
     code, k_fail = integrate.OK, -1
-    for k in range(n_periods):
-        out = np.asarray(tick(sys_flat, state, key_data))
-        if not out[i_margin] > 0:
-            code, k_fail = integrate.SINGULAR, k
-            break
-        if k % save_every == 0:
-            rows[k // save_every] = out[o_row:]
-            if environment:
-                f_env[k // save_every] = world.environment_force()
-        applied = out[i_held : i_held + n]
-        if jitter:
-            m.opt.timestep = out[i_h]
-        if human or size_fd:
-            F = out[o_F : o_F + size_F].reshape(n_sub, -1) if human else None
-            f_d = out[o_fd : o_fd + size_fd].reshape(n_sub, n) if size_fd else None
-            for i in range(n_sub):
-                force = applied if f_d is None else applied - f_d[i]
-                if human:
-                    force = force + world.jacobian(m.opt.timestep).T @ F[i]
-                d.qfrc_applied[:] = force
-                mujoco.mj_step(m, d)
-        else:
-            d.qfrc_applied[:] = applied
-            mujoco.mj_step(m, d, n_sub)
-        nxt = out[:i_margin].copy()
-        nxt[:n], nxt[n : 2 * n] = d.qpos, d.qvel
-        if not np.isfinite(np.sum(nxt)):
-            code, k_fail = integrate.NONFINITE, k
-            break
-        if limit is not None and nxt[i_lost] >= limit:
-            code, k_fail = core.PACKET_LOSS, k
-            break
-        state = nxt
+    warnings: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    # MuJoCo's warnings (a diverging run's "Nan, Inf or huge value") go to the result's info,
+    # not to stdout and a MUJOCO_LOG.TXT in the working folder; the handler is MuJoCo's global,
+    # so it is restored however the loop ends.
+    mujoco.set_mju_user_warning(lambda text: warnings.append(" ".join(str(text).split())))
+    try:
+        for k in range(n_periods):
+            out = np.asarray(tick(sys_flat, state, key_data))
+            if not out[i_margin] > 0:
+                code, k_fail = integrate.SINGULAR, k
+                break
+            if k % save_every == 0:
+                rows[k // save_every] = out[o_row:]
+                if environment:
+                    f_env[k // save_every] = world.environment_force()
+            applied = out[i_held : i_held + n]
+            if jitter:
+                m.opt.timestep = out[i_h]
+            if human or size_fd:
+                F = out[o_F : o_F + size_F].reshape(n_sub, -1) if human else None
+                f_d = out[o_fd : o_fd + size_fd].reshape(n_sub, n) if size_fd else None
+                for i in range(n_sub):
+                    force = applied if f_d is None else applied - f_d[i]
+                    if human:
+                        force = force + world.jacobian(m.opt.timestep).T @ F[i]
+                    d.qfrc_applied[:] = force
+                    mujoco.mj_step(m, d)
+            else:
+                d.qfrc_applied[:] = applied
+                mujoco.mj_step(m, d, n_sub)
+            nxt = out[:i_margin].copy()
+            nxt[:n], nxt[n : 2 * n] = d.qpos, d.qvel
+            if not np.isfinite(np.sum(nxt)):
+                code, k_fail = integrate.NONFINITE, k
+                break
+            if limit is not None and nxt[i_lost] >= limit:
+                code, k_fail = core.PACKET_LOSS, k
+                break
+            state = nxt
+    finally:
+        mujoco.set_mju_user_warning(previous)
+    if warnings:
+        info = {**info, "mujoco_warnings": warnings[:10]}
     status, message, n_valid = "completed", "completed", n_saved + 1
     if code == integrate.OK:
         out = np.asarray(tick(sys_flat, state, key_data))
