@@ -769,9 +769,20 @@ import jax
 jax.config.update("jax_cpu_enable_async_dispatch", False)
 sys.path.insert(0, sys.argv[1])
 import run
-figure, extra = run.bench_panda_run(repeats=1, inline_check=False, extras=False)
+figure, extra = (run.bench_panda_run(repeats=1, inline_check=False, extras=False) if sys.argv[2] == "run"
+                 else run.bench_panda_batch(int(sys.argv[3]), float(sys.argv[4]), inline_check=False))
 print(json.dumps({"figure": figure, "extra": extra}))
 """
+
+
+def inline_dispatch(*args):
+    """:data:`INLINE_PANDA` with ``args`` in a fresh process: ``{figure, extra}``, or None if it failed."""
+    proc = subprocess.run(
+        [sys.executable, "-c", INLINE_PANDA, str(HERE), *map(str, args)], capture_output=True, text=True,
+        timeout=1200, check=False,
+    )
+    lines = proc.stdout.strip().splitlines()
+    return json.loads(lines[-1]) if proc.returncode == 0 and lines else None
 
 
 def bench_panda_run(repeats=3, inline_check=True, extras=True):
@@ -823,17 +834,13 @@ def bench_panda_run(repeats=3, inline_check=True, extras=True):
             extra[f"{name}_first_call_s"] = timed(call)[0]
             extra[f"{name}_s"] = timed(call)[0]
     if inline_check:
-        proc = subprocess.run(
-            [sys.executable, "-c", INLINE_PANDA, str(HERE)], capture_output=True, text=True, timeout=900, check=False
-        )
-        lines = proc.stdout.strip().splitlines()
-        extra["inline_dispatch"] = json.loads(lines[-1]) if proc.returncode == 0 and lines else None
+        extra["inline_dispatch"] = inline_dispatch("run")
         if extra["inline_dispatch"]:
             log(f"panda_run, async dispatch off: {extra['inline_dispatch']['figure']}")
     return figure, extra
 
 
-def bench_panda_batch(n_runs=256, t_final=PANDA_BATCH_T, seed=0, save_every=100):
+def bench_panda_batch(n_runs=256, t_final=PANDA_BATCH_T, seed=0, save_every=100, inline_check=True):
     """``n_runs`` perturbed Panda runs: one ``simulate_batch`` call against the same runs one by one in the MuJoCo loop.
 
     ``q0 = home-run start + 0.05 N(0, 1)`` rad, ``qdot0 = 0.05 N(0, 1)`` rad/s
@@ -841,7 +848,9 @@ def bench_panda_batch(n_runs=256, t_final=PANDA_BATCH_T, seed=0, save_every=100)
     the ideal 1 kHz loop. The batch gets one untimed warm-up call of the same
     shapes, then one timed call; the MuJoCo loop runs all ``n_runs`` once,
     timed as a whole. Three runs' final states are checked against the batch's
-    (1e-9).
+    (1e-9). With ``inline_check`` the comparison is repeated, for
+    information, in a fresh process with async dispatch off (as in
+    :func:`bench_panda_run`).
     """
     arm, ctrl, ref, loop, q_start = panda_problem()
     rng = np.random.default_rng(seed)
@@ -870,6 +879,10 @@ def bench_panda_batch(n_runs=256, t_final=PANDA_BATCH_T, seed=0, save_every=100)
         "completed": int(np.sum(res.status == "completed")), "max_abs_final_state_diff": gap, "seed": seed,
         "save_every": save_every, "load_average_1min": {"batch": load_b, "mujoco": load_m},
     }
+    if inline_check:
+        extra["inline_dispatch"] = inline_dispatch("batch", n_runs, t_final)
+        if extra["inline_dispatch"]:
+            log(f"panda_batch, async dispatch off: {extra['inline_dispatch']['figure']}")
     return figure, extra
 
 
@@ -1030,6 +1043,12 @@ def _panda_rows(res, extra, only):
             ("panda_batch: throughput ratio", f"{b['ratio']:.2f}x (load {load['batch']:.1f} / {load['mujoco']:.1f})",
              "must >= 1x, goal 5x", verdict(b["ratio"], 1.0, 5.0)),
         ]
+        inline = e.get("inline_dispatch")
+        if inline:
+            f, il = inline["figure"], inline["extra"]["load_average_1min"]
+            out.append(("panda_batch: async dispatch off (info)",
+                        f"{f['jax_runs_per_s']:.1f} / {f['mujoco_runs_per_s']:.1f} runs/s = {f['ratio']:.2f}x "
+                        f"(load {il['batch']:.1f} / {il['mujoco']:.1f})", "fresh process, every program inline", ""))
     return out
 
 

@@ -254,6 +254,9 @@ def test_plants_that_do_not_fit_the_problem_give_one_parameter_error(arm, tracki
         (dict(plant=MujocoPlant(tmp_path / "free.xml"), digital=DigitalLoop()), "plant.model"),
         (dict(plant=MujocoPlant(tmp_path / "one.xml"), digital=DigitalLoop()), "plant.model"),
         (dict(plant=MujocoPlant(model_file, end_effector="flange"), digital=DigitalLoop()), "plant.end_effector"),
+        (dict(plant=MujocoPlant(model_file, end_effector="flange", environment=ContactPlane()), digital=DigitalLoop()),
+         "plant.end_effector"),
+        (dict(plant=MujocoPlant(), digital=DigitalLoop()), "plant.model"),  # TwoLinkArm has no MJCF file
         (dict(plant=MujocoPlant(model_file)), "digital"),
         (dict(plant=MujocoPlant(model_file), digital=DigitalLoop(), interaction=push), "interaction.human_force"),
         (dict(plant="mujoco", digital=DigitalLoop()), "plant"),
@@ -309,7 +312,7 @@ def test_the_panda_agrees_with_the_jax_plant_to_1e9_over_10_s_and_feels_a_push_a
         for name, F in (("free", [0.0, 0.0, 0.0]), ("pushed", [15.0, -10.0, 20.0]))
     }
     free = runs["mujoco", "free"]
-    assert free.completed and free.info["plant"]["model"] is None
+    assert free.completed and free.info["plant"]["model"] == arm.source  # the arm's own file
     assert_same_run(free, runs["jax", "free"], 1e-9)
     response = {p: runs[p, "pushed"].x - runs[p, "free"].x for p in ("jax", "mujoco")}
     size = np.max(np.abs(response["jax"]))

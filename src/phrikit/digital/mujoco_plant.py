@@ -244,7 +244,7 @@ class MujocoPlant:
             w = float(m.body_invweight0[body, 0])
             for i, plane in enumerate(self.environment):
                 m.pair_solref[i] = (-plane.stiffness * (1 - IMPEDANCE) * w, -plane.damping * (1 - IMPEDANCE) * w)
-        return _World(m, mujoco.MjData(m), site, body)
+        return _World(m, mujoco.MjData(m), site, body, source)
 
 
 def _parse(path, field: str):
@@ -264,10 +264,10 @@ def _one_line(err) -> str:
 
 
 class _World:
-    """A compiled model, its data and the end-effector's ids (site id -1 when it is a body)."""
+    """A compiled model, its data, the end-effector's ids (site id -1 when it is a body) and the model's source."""
 
-    def __init__(self, m, d, site: int, body: int):
-        self.m, self.d, self.site, self.body = m, d, site, body
+    def __init__(self, m, d, site: int, body: int, source: str):
+        self.m, self.d, self.site, self.body, self.source = m, d, site, body, source
         self.jacp = np.zeros((3, m.nv))
 
     def jacobian(self, h: float):
@@ -533,7 +533,7 @@ def simulate_mujoco(
     system = _NoPlant(closed, loop)
     S0 = _init(system, key, np.float64(grid[0]), q0, qdot0)
     info = drun._info(closed, loop, grid, dt_v, n_sub, np.asarray(jax.random.key_data(key)).tolist())
-    info["plant"] = plant.describe()
+    info["plant"] = {**plant.describe(), "model": world.source}
     return _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human, bool(plant.environment))
 
 
