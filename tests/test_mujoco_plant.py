@@ -130,6 +130,15 @@ def test_a_disturbance_is_averaged_over_each_step_second_order_in_dt(arm, tracki
     assert 3.0 < gaps[0] / gaps[1] < 5.0  # O(dt^2): MuJoCo holds the step's mean force over its RK4 stages
 
 
+def test_a_compiled_model_is_used_as_a_copy(arm, tracking):
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_string(TWO_LINK)
+    res = pk.simulate(arm, pk.RISE(), tracking, q0=Q0, t_final=0.1, digital=DigitalLoop(), plant=MujocoPlant(m))
+    assert res.completed and res.info["plant"]["model"] == "<MjModel>"
+    assert m.opt.timestep == 0.002 and m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER  # the user's, untouched
+
+
 # --- environment contact -----------------------------------------------------------------
 
 
