@@ -34,6 +34,7 @@ from phrikit.experiments import (
     shipped_experiments,
 )
 from phrikit.experiments.figure_plan import FigureGroup, figure_plan
+from phrikit.experiments.figures import experiment_figures
 from phrikit.experiments.paper import TABLES, paper_text, paper_values
 from phrikit.experiments.report import (
     StepCheck,
@@ -78,9 +79,15 @@ def test_repo_root_experiments_folder_holds_the_same_files(name):
 def test_shipped_files_spell_out_every_value(name):
     # Optional keys have defaults in the schema; the shipped files must not lean on them.
     raw = yaml.safe_load(SHIPPED[name].read_text())
-    assert "singularity_margin" in raw["robot"]
+    if raw["robot"]["type"] == "two_link":
+        assert "singularity_margin" in raw["robot"]
+    if raw["reference"]["type"] == "cartesian_admittance" and raw["robot"]["type"] != "two_link":
+        assert set(schema.CartesianAdmittanceConfig.model_fields["ik"].annotation.__args__[0].model_fields) == set(
+            raw["reference"]["ik"]
+        )
     for c in raw["controllers"]:
-        model = {"SMC": schema.SMCConfig, "RISE": schema.RISEConfig, "ARINNSE": schema.ARINNSEConfig}[c["type"]]
+        model = {"SMC": schema.SMCConfig, "RISE": schema.RISEConfig, "ARINNSE": schema.ARINNSEConfig,
+                 "PD": schema.PDConfig}[c["type"]]
         assert set(model.model_fields) <= set(c)
         if c["type"] == "ARINNSE":
             assert set(schema.RBFConfig.model_fields) == set(c["rbf"])
@@ -388,3 +395,31 @@ def test_plot_result_into_given_axes_and_bad_arguments(runs):
             result.plot("overview", ax=ax)
     finally:
         plt.close(fig)
+
+
+# --- real arms ------------------------------------------------------------------------
+
+ARM_EXPERIMENTS = sorted(n for n in SHIPPED if yaml.safe_load(SHIPPED[n].read_text())["robot"]["type"] != "two_link")
+
+
+def test_the_arm_experiments_are_shipped():
+    assert {"panda_hri", "ur5e_tracking"} <= set(ARM_EXPERIMENTS)
+
+
+@pytest.mark.parametrize("name", ARM_EXPERIMENTS)
+def test_arm_experiments_run_on_a_short_horizon_and_draw_their_figures(name, tmp_path):
+    from phrikit.experiments.arm_figures import ARM_FIGURES
+
+    config = load_experiment(SHIPPED[name])
+    run = run_experiment(config, t_final=0.02)
+    robot = build(config).robot
+    for label, r in run.results.items():
+        assert r.status == "completed", label
+        # Both files start the arm on its path: the desired end-effector point is where the arm is.
+        np.testing.assert_allclose(r.x[0], r.x_d[0], atol=1e-5, err_msg=label)
+        np.testing.assert_allclose(r.q[0], config.initial_state.q0, atol=0, err_msg=label)
+        assert np.all(np.abs(r.tau) <= np.asarray(robot.torque_limit)), label
+    paths = experiment_figures(run, tmp_path)
+    assert set(ARM_FIGURES) <= {p.stem for p in paths}
+    assert all(p.stat().st_size > 10_000 for p in paths)
+    assert len(paths) == sum(g.count for g in figure_plan(config))

@@ -61,7 +61,7 @@ def arm_figures(run: ExperimentRun, out_dir: Path) -> list[Path]:
     results = run.results
     colors = {name: controller_color(name, i) for i, name in enumerate(results)}
     window = _window(run)
-    title = run.config.title
+    title = run.config.name  # the file's title is a sentence: too long above a 3-D axes
     paths = []
     with mpl.rc_context(STYLE):
         paths.append(_path_figure(results, colors, window, title, out_dir))
