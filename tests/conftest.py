@@ -68,3 +68,22 @@ def robot():
 def tracking_reference():
     """docs/model.md section 7, test 1: ``q_r = q_d = [sin t, cos t]``."""
     return pk.JointReference(pk.paper_tracking_trajectory())
+
+
+def invoke(*args):
+    """The ``phrikit`` command in-process (typer's test runner), exceptions not caught."""
+    from typer.testing import CliRunner
+
+    from phrikit.cli.main import app
+
+    return CliRunner().invoke(app, [str(a) for a in args], catch_exceptions=False)
+
+
+def assert_clean_failure(result, *expected: str) -> None:
+    """Exit status 2, one red line naming the problem, no traceback."""
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1, result.output
+    for part in expected:
+        assert part in lines[0], lines[0]

@@ -18,9 +18,8 @@ from pathlib import Path
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 import pytest
-from typer.testing import CliRunner
 
-from phrikit.cli.main import app
+from conftest import assert_clean_failure, invoke
 from phrikit.experiments import shipped_experiments
 
 FIGURES = [
@@ -40,18 +39,8 @@ def cache_dir(request, tmp_path_factory) -> Path:
     return Path(cache.mkdir("phrikit-jax-cache"))
 
 
-def invoke(*args: str):
-    return CliRunner().invoke(app, [str(a) for a in args], catch_exceptions=False)
 
 
-def assert_clean_failure(result, *expected: str) -> None:
-    """Exit status 2, one red line naming the problem, no traceback."""
-    assert result.exit_code == 2, result.output
-    assert "Traceback" not in result.output
-    lines = [line for line in result.output.splitlines() if line.strip()]
-    assert len(lines) == 1, result.output
-    for part in expected:
-        assert part in lines[0], lines[0]
 
 
 @pytest.fixture(scope="module")

@@ -16,11 +16,9 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
 
 import phrikit as pk
-from conftest import B1, B2, B3, L1, L2
-from phrikit.cli.main import app
+from conftest import B1, B2, B3, L1, L2, assert_clean_failure, invoke
 from phrikit.errors import ParameterError
 from phrikit.experiments import load_experiment, run_experiment, shipped_experiments
 from phrikit.safety import (
@@ -269,17 +267,8 @@ def test_bad_effective_mass_arguments(robot):
 # --- the command --------------------------------------------------------------------------
 
 
-def invoke(*args):
-    return CliRunner().invoke(app, [str(a) for a in args], catch_exceptions=False)
 
 
-def assert_clean_failure(result, *expected: str) -> None:
-    assert result.exit_code == 2, result.output
-    assert "Traceback" not in result.output
-    lines = [line for line in result.output.splitlines() if line.strip()]
-    assert len(lines) == 1, result.output
-    for part in expected:
-        assert part in lines[0], lines[0]
 
 
 def test_cli_audits_an_experiment_file(tmp_path, hri_run, hri_audit):

@@ -44,7 +44,6 @@ from jax.flatten_util import ravel_pytree
 
 from phrikit import _validation as v
 from phrikit.digital import core
-from phrikit.digital.loop import substeps, whole_periods
 from phrikit.errors import ParameterError
 from phrikit.simulation import integrate
 
@@ -504,7 +503,6 @@ def simulate_mujoco(
     """:func:`phrikit.simulate` with ``plant=`` a :class:`MujocoPlant` (see the module docstring)."""
     from phrikit.digital import run as drun
 
-    S = drun.S
     plant = check_plant(plant)
     if digital is None:
         raise ParameterError(
@@ -512,15 +510,10 @@ def simulate_mujoco(
             "a phrikit.digital.DigitalLoop: the MuJoCo plant runs the controller as a digital loop "
             "(DigitalLoop(period=dt) is an ideal zero-order hold at dt)",
         )
-    loop = drun._check_loop(digital, robot, controller)
-    n_periods = whole_periods(loop, t_final)
-    dt_v = v.number("dt", dt, positive=True)
-    n_sub = substeps(loop, dt_v)
-    closed, q0, qdot0, grid = S._prepare(
-        robot, controller, reference, interaction, q0, qdot0, t_final, float(loop.period), t0, save_every,
-        metrics_window, on_failure, unroll,
+    loop, dt_v, n_sub, closed, q0, qdot0, grid = drun.prepare_single(
+        robot, controller, reference, q0=q0, qdot0=qdot0, t_final=t_final, dt=dt, interaction=interaction, t0=t0,
+        save_every=save_every, metrics_window=metrics_window, on_failure=on_failure, unroll=unroll, digital=digital,
     )
-    assert grid[3] == n_periods
     human = closed.interaction.human_force is not None
     if human and robot.task_dim != 3:
         raise ParameterError(

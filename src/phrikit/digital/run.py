@@ -126,11 +126,14 @@ def _core_args(grid, n_sub):
             n_periods // save_every, S._block(grid))
 
 
-def simulate_digital(
+def prepare_single(
     robot, controller, reference, *, q0, qdot0, t_final, dt, interaction, t0, save_every, metrics_window,
-    on_failure, unroll, digital, key,
-) -> DigitalResult:
-    """:func:`phrikit.simulate` on a digital loop (see its docstring)."""
+    on_failure, unroll, digital,
+):
+    """The checks of one digital run, for either plant: ``(loop, dt, sub-steps, closed loop, q0, qdot0, grid)``.
+
+    The grid counts periods (``grid[3]`` is their number).
+    """
     loop = _check_loop(digital, robot, controller)
     n_periods = whole_periods(loop, t_final)
     dt_v = v.number("dt", dt, positive=True)
@@ -140,6 +143,18 @@ def simulate_digital(
         metrics_window, on_failure, unroll,
     )
     assert grid[3] == n_periods
+    return loop, dt_v, n_sub, closed, q0, qdot0, grid
+
+
+def simulate_digital(
+    robot, controller, reference, *, q0, qdot0, t_final, dt, interaction, t0, save_every, metrics_window,
+    on_failure, unroll, digital, key,
+) -> DigitalResult:
+    """:func:`phrikit.simulate` on a digital loop (see its docstring)."""
+    loop, dt_v, n_sub, closed, q0, qdot0, grid = prepare_single(
+        robot, controller, reference, q0=q0, qdot0=qdot0, t_final=t_final, dt=dt, interaction=interaction, t0=t0,
+        save_every=save_every, metrics_window=metrics_window, on_failure=on_failure, unroll=unroll, digital=digital,
+    )
     key = _key("key", key, loop.random)
     system = core.DigitalSystem(closed, loop)
     fn = _single_arrays if S.arrays_only(system) else _single_filtered
