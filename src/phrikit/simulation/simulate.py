@@ -126,22 +126,19 @@ def simulate(
     -------
     SimulationResult
     """
-    if plant is not None:
-        from phrikit.digital.mujoco_plant import simulate_mujoco
-
-        return simulate_mujoco(
-            robot, controller, reference, q0=q0, qdot0=qdot0, t_final=t_final, dt=dt, interaction=interaction,
-            t0=t0, save_every=save_every, metrics_window=metrics_window, on_failure=on_failure, unroll=unroll,
-            digital=digital, key=key, plant=plant,
+    if digital is not None or plant is not None:
+        # A digital run, on the JAX plant or on MuJoCo's (which checks that digital= is given).
+        args = dict(
+            q0=q0, qdot0=qdot0, t_final=t_final, dt=dt, interaction=interaction, t0=t0, save_every=save_every,
+            metrics_window=metrics_window, on_failure=on_failure, unroll=unroll, digital=digital, key=key,
         )
-    if digital is not None:
+        if plant is not None:
+            from phrikit.digital.mujoco_plant import simulate_mujoco
+
+            return simulate_mujoco(robot, controller, reference, **args, plant=plant)
         from phrikit.digital.run import simulate_digital
 
-        return simulate_digital(
-            robot, controller, reference, q0=q0, qdot0=qdot0, t_final=t_final, dt=dt, interaction=interaction,
-            t0=t0, save_every=save_every, metrics_window=metrics_window, on_failure=on_failure, unroll=unroll,
-            digital=digital, key=key,
-        )
+        return simulate_digital(robot, controller, reference, **args)
     if key is not None:
         raise ParameterError("key", key, "None without digital= (the continuous loop has no randomness)")
     system, q0, qdot0, grid = _prepare(
