@@ -423,3 +423,28 @@ def test_arm_experiments_run_on_a_short_horizon_and_draw_their_figures(name, tmp
     assert set(ARM_FIGURES) <= {p.stem for p in paths}
     assert all(p.stat().st_size > 10_000 for p in paths)
     assert len(paths) == sum(g.count for g in figure_plan(config))
+
+
+PANDA_TEXT = SHIPPED["panda_hri"].read_text()
+
+
+@pytest.mark.parametrize(("old", "new", "expected"), [
+    ("type: franka_panda", "type: franka_pand", ["robot.type = 'franka_pand'", "did you mean 'franka_panda'?"]),
+    ("type: franka_panda           #", "type: mjcf\n  file: nope.xml\n  end_effector: tcp\n  #",
+     ["robot.file = ", "nope.xml", "an existing MJCF file"]),
+    ("  Md: [5.0, 5.0, 5.0]", "  Md: [5.0, 5.0]",
+     ["reference.Md = [5.0, 5.0]", "exactly 3 items", "end-effector coordinate of the franka_panda arm"]),
+    ("  q0: [0.0, 0.0, 0.0, -1.57079, 0.0, 1.57079, -0.7853]", "  q0: [0.0, 0.0]",
+     ["initial_state.q0 = [0.0, 0.0]", "exactly 7 items", "one per joint"]),
+    ("    gain: 50.0", "    gain: -50.0", ["reference.ik.gain = -50.0", "a number > 0"]),
+    ("    gain: 50.0", "    gainn: 50.0", ["reference.ik.gainn = 50.0", "did you mean 'gain'?"]),
+    ("    stop: 1.0e-4", "    stop: 0.1", ["reference.ik.stop = 0.1", "below threshold"]),
+])
+def test_bad_arm_files_name_the_key(old, new, expected):
+    assert old in PANDA_TEXT
+    with pytest.raises(ExperimentFileError) as info:
+        parse_experiment(PANDA_TEXT.replace(old, new, 1), "panda_hri.yaml")
+    message = str(info.value)
+    assert "\n" not in message
+    for part in expected:
+        assert part in message, message
