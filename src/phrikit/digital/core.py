@@ -243,7 +243,7 @@ class DigitalSystem(eqx.Module):
         ref = out.reference
         sample = Sample(
             S.x[:n], S.x[n:], ref.q_r, ref.qdot_r, ref.qddot_r, ref.q_d, None, ref.x_r, ref.x_d,
-            out.U, applied, F_true, out.info.W_hat_norm, out.info.beta,
+            out.U, applied, F_true, out.info.W_hat_norm, out.info.beta, ref.signals,
         )
         signals = DigitalSignals(
             tau_true, reading[0], out.qdot, out.F, out.request, command, out.excess, lost.astype(jnp.float64)

@@ -46,6 +46,7 @@ from phrikit import _validation as v
 from phrikit.digital import core
 from phrikit.errors import ParameterError
 from phrikit.simulation import integrate
+from phrikit.simulation.result import CHANNELS, outer_series
 
 __all__ = ["ContactPlane", "MujocoPlant", "simulate_mujoco"]
 
@@ -632,9 +633,10 @@ def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human
     signals = {name: np.asarray(val) for name, val in signals._asdict().items()}
     if environment:
         signals["F_env"] = f_env[:n_valid]
-    series = {name: np.asarray(val) for name, val in sample._asdict().items()}
+    series = {name: np.asarray(getattr(sample, name)) for name in CHANNELS}
     result = DigitalResult(
-        t=S._sample_times(grid)[:n_valid], **series, status=status, message=message, info=info, signals=signals
+        t=S._sample_times(grid)[:n_valid], **series, status=status, message=message, info=info, signals=signals,
+        outer=outer_series(sample),
     )
     if not result.completed:
         S._report(result, on_failure, stacklevel=4)

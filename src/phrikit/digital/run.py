@@ -23,7 +23,7 @@ from phrikit.digital import core
 from phrikit.digital.loop import DigitalLoop, substeps, whole_periods
 from phrikit.errors import ParameterError
 from phrikit.simulation import integrate
-from phrikit.simulation.result import CHANNELS, BatchResult, SimulationResult
+from phrikit.simulation.result import CHANNELS, BatchResult, SimulationResult, outer_series
 
 __all__ = ["DigitalResult", "simulate_batch_digital", "simulate_digital"]
 
@@ -49,10 +49,9 @@ class DigitalResult(SimulationResult):
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
-        arrays = {name: getattr(self, name) for name in ("t", *CHANNELS)}
+        arrays = self._arrays()
         arrays.update({f"digital_{k}": val for k, val in self.signals.items()})
-        meta = {"status": self.status, "message": self.message, "info": self.info}
-        np.savez_compressed(path, **arrays, _meta=np.array(json.dumps(meta)))
+        np.savez_compressed(path, **arrays, _meta=np.array(json.dumps(self._meta())))
         return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
 
     @classmethod
@@ -280,8 +279,9 @@ def _assemble(out, i, grid, n_sub, get_system, info, arrays: bool = True):
         info = {**info, "failure_time": t_a, "failure_period": k}
     if not arrays:
         return status, message, n_valid
-    series = {k_: pick(v_)[:n_valid] for k_, v_ in out.samples._asdict().items()}
+    series = {k_: pick(getattr(out.samples, k_))[:n_valid] for k_ in CHANNELS}
     signals = {k_: pick(v_)[:n_valid] for k_, v_ in out.signals._asdict().items()}
     return DigitalResult(
-        t=S._sample_times(grid)[:n_valid], **series, status=status, message=message, info=info, signals=signals
+        t=S._sample_times(grid)[:n_valid], **series, status=status, message=message, info=info, signals=signals,
+        outer=outer_series(out.samples, n_valid, pick),
     )

@@ -8,6 +8,8 @@
   admittance with inverse kinematics (docs/model.md sections 2-3).
 - :mod:`~phrikit.interaction.diffik`: differential inverse kinematics, the
   Cartesian admittance's joint references for an arm without a closed form.
+- :mod:`~phrikit.interaction.shaping`: the interface of the stages (modes, the
+  safety layer) that act on the admittance's reference acceleration.
 """
 
 from phrikit.interaction.admittance import (
@@ -19,6 +21,7 @@ from phrikit.interaction.admittance import (
 )
 from phrikit.interaction.diffik import DifferentialIK
 from phrikit.interaction.forces import ConstantPulse, HalfSinePulse, Interaction
+from phrikit.interaction.shaping import ReferenceShaper, ShapingContext
 
 __all__ = [
     "CartesianAdmittance",
@@ -30,4 +33,6 @@ __all__ = [
     "JointReference",
     "Reference",
     "ReferenceGenerator",
+    "ReferenceShaper",
+    "ShapingContext",
 ]

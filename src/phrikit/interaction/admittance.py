@@ -24,6 +24,7 @@ variant applies the same law to ``q`` with the human's joint torque
 from __future__ import annotations
 
 import abc
+from collections.abc import Sequence
 from typing import ClassVar, NamedTuple
 
 import equinox as eqx
@@ -34,6 +35,7 @@ import numpy as np
 from phrikit import _validation as v
 from phrikit.errors import ParameterError
 from phrikit.interaction.diffik import DifferentialIK
+from phrikit.interaction.shaping import ReferenceShaper, ShapingContext
 from phrikit.robots.base import Robot
 from phrikit.trajectories.signals import Signal
 
@@ -47,7 +49,12 @@ __all__ = [
 
 
 class Reference(NamedTuple):
-    """What the outer loop hands the inner loop at one instant (rad, rad/s, rad/s^2, m)."""
+    """What the outer loop hands the inner loop at one instant (rad, rad/s, rad/s^2, m).
+
+    ``signals`` is what the outer loop records besides the reference: a dict of
+    arrays from its :class:`~phrikit.interaction.shaping.ReferenceShaper` chain (the
+    active mode, a constraint's factor, ...), None where it records nothing.
+    """
 
     q_r: jax.Array
     qdot_r: jax.Array
@@ -55,6 +62,7 @@ class Reference(NamedTuple):
     q_d: jax.Array
     x_r: jax.Array
     x_d: jax.Array
+    signals: dict | None = None
 
 
 class ReferenceGenerator(eqx.Module):
@@ -185,6 +193,10 @@ class CartesianAdmittance(ReferenceGenerator):
         Joint references by differential inverse kinematics with these settings.
         None (default): the robot's closed-form inverse kinematics where it has one
         (``robot.closed_form_ik``, the two-link arm), ``DifferentialIK()`` otherwise.
+    shapers : sequence of ReferenceShaper, optional
+        Stages applied in order to the reference acceleration ``xddot_r`` between
+        the admittance law and the inverse kinematics (cooperation modes, the safety
+        layer: :mod:`phrikit.interaction.shaping`). Default none: the law as above.
 
     Notes
     -----
@@ -211,12 +223,22 @@ class CartesianAdmittance(ReferenceGenerator):
     desired_force: jax.Array
     Md_inv: jax.Array
     ik: DifferentialIK | None
+    shapers: tuple[ReferenceShaper, ...]
 
-    def __init__(self, path: Signal, Md, Cd, Gd, desired_force=0.0, ik: DifferentialIK | None = None):
+    def __init__(
+        self, path: Signal, Md, Cd, Gd, desired_force=0.0, ik: DifferentialIK | None = None,
+        shapers: Sequence[ReferenceShaper] = (),
+    ):
         if not isinstance(path, Signal):
             raise ParameterError("path", path, "a phrikit Signal")
         if ik is not None and not isinstance(ik, DifferentialIK):
             raise ParameterError("ik", ik, "None or a DifferentialIK")
+        if isinstance(shapers, ReferenceShaper) or not isinstance(shapers, Sequence):
+            raise ParameterError("shapers", shapers, "a sequence of ReferenceShaper (e.g. a list)")
+        for i, s in enumerate(shapers):
+            if not isinstance(s, ReferenceShaper):
+                raise ParameterError(f"shapers[{i}]", s, "a ReferenceShaper")
+        self.shapers = tuple(shapers)
         m = path.dim
         self.path = path
         self.Md = v.spd_matrix("Md", Md, m)
@@ -237,39 +259,60 @@ class CartesianAdmittance(ReferenceGenerator):
         ik = self.differential_ik(robot)
         if ik is not None:
             ik.check(robot)
+        for s in self.shapers:
+            s.check(robot, self)
 
     def init(self, t0, q0, robot):
         m = robot.task_dim
         ik = self.differential_ik(robot)
         if ik is None:
-            return (jnp.zeros(m), jnp.zeros(m), robot.branch_of(q0))
-        q_r, posture, R_target = ik.init(self.path.value(t0), q0, robot)
-        return (jnp.zeros(m), jnp.zeros(m), q_r, q_r, (posture, R_target))
+            state = (jnp.zeros(m), jnp.zeros(m), robot.branch_of(q0))
+        else:
+            q_r, posture, R_target = ik.init(self.path.value(t0), q0, robot)
+            state = (jnp.zeros(m), jnp.zeros(m), q_r, q_r, (posture, R_target))
+        if not self.shapers:
+            return state
+        return (*state, tuple(s.init(t0, robot, self) for s in self.shapers))
 
     def __call__(self, t, state, robot, human_force):
         ik = self.differential_ik(robot)
         if ik is not None:
             return self._differential(ik, t, state, robot, human_force)
-        dx, dxdot, branch = state
+        dx, dxdot, branch = state[:3]
         x_d, xd_d, xdd_d = self.path.derivatives(t)
-        dxddot = self.Md_inv @ (human_force - self.desired_force - self.Cd @ dxdot - self.Gd @ dx)
-        x_r, xd_r, xdd_r = x_d + dx, xd_d + dxdot, xdd_d + dxddot
+        x_r, xd_r = x_d + dx, xd_d + dxdot
         q_r, margin = robot.inverse_kinematics(x_r, branch)
+        dxddot, d_shapers, signals = self._acceleration(t, state, robot, human_force, x_d, xd_d, xdd_d, q_r)
+        xdd_r = xdd_d + dxddot
         qd_r = robot.solve_jacobian(q_r, xd_r)
         qdd_r = robot.solve_jacobian(q_r, xdd_r - robot.jacobian_dot(q_r, qd_r) @ qd_r)
         q_d, _ = robot.inverse_kinematics(x_d, branch)
-        ref = Reference(q_r, qd_r, qdd_r, q_d, x_r, x_d)
-        return ref, (dxdot, dxddot, jnp.zeros_like(branch)), margin
+        ref = Reference(q_r, qd_r, qdd_r, q_d, x_r, x_d, signals)
+        return ref, (dxdot, dxddot, jnp.zeros_like(branch), *d_shapers), margin
 
     def _differential(self, ik: DifferentialIK, t, state, robot, human_force):
-        dx, dxdot, q_r, q_d, held = state
+        dx, dxdot, q_r, q_d, held = state[:5]
         x_d, xd_d, xdd_d = self.path.derivatives(t)
-        dxddot = self.Md_inv @ (human_force - self.desired_force - self.Cd @ dxdot - self.Gd @ dx)
+        dxddot, d_shapers, signals = self._acceleration(t, state, robot, human_force, x_d, xd_d, xdd_d, q_r)
         x_r, xd_r, xdd_r = x_d + dx, xd_d + dxdot, xdd_d + dxddot
         qd_r, qdd_r, margin = ik.rates(q_r, x_r, xd_r, xdd_r, held, robot)
         qd_d = ik.velocity(q_d, x_d, xd_d, held, robot)
-        ref = Reference(q_r, qd_r, qdd_r, q_d, x_r, x_d)
-        return ref, (dxdot, dxddot, qd_r, qd_d, jax.tree.map(jnp.zeros_like, held)), margin
+        ref = Reference(q_r, qd_r, qdd_r, q_d, x_r, x_d, signals)
+        return ref, (dxdot, dxddot, qd_r, qd_d, jax.tree.map(jnp.zeros_like, held), *d_shapers), margin
+
+    def _acceleration(self, t, state, robot, human_force, x_d, xd_d, xdd_d, q_r):
+        """``(dxddot, (d shaper states,) or (), signals or None)``: the law (1), then the shapers in order."""
+        dx, dxdot = state[0], state[1]
+        dxddot = self.Md_inv @ (human_force - self.desired_force - self.Cd @ dxdot - self.Gd @ dx)
+        if not self.shapers:
+            return dxddot, (), None
+        ctx = ShapingContext(t, x_d, xd_d, xdd_d, x_d + dx, xd_d + dxdot, dx, dxdot, human_force, q_r, robot, self)
+        xdd_r, d_states, signals = xdd_d + dxddot, [], {}
+        for shaper, s in zip(self.shapers, state[-1], strict=True):
+            xdd_r, d_s, recorded = shaper(ctx, s, xdd_r)
+            d_states.append(d_s)
+            signals.update(recorded)
+        return xdd_r - xdd_d, (tuple(d_states),), signals
 
 
 def _inverse(M):

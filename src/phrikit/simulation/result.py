@@ -33,6 +33,16 @@ CHANNELS: dict[str, str] = {
     "beta": "N m/s",
 }
 
+#: Prefix of the outer loop's recorded signals (:attr:`SimulationResult.outer`) in a saved file and in
+#: :attr:`BatchResult.series`.
+OUTER_PREFIX = "outer."
+
+
+def outer_series(samples, n_valid: int | None = None, pick=np.asarray) -> dict[str, np.ndarray]:
+    """The outer loop's recorded signals of a recorded :class:`~phrikit.simulation.system.Sample`,
+    as NumPy arrays cut to ``n_valid`` rows (``pick`` selects a run of a batch)."""
+    return {k: pick(val)[:n_valid] for k, val in (samples.outer or {}).items()}
+
 
 @dataclasses.dataclass(frozen=True)
 class SimulationResult:
@@ -52,6 +62,9 @@ class SimulationResult:
     status : "completed", "diverged" or "singular_reference"
     message : human-readable account of how the run ended
     info : metadata (controller, dt, t_final, ...)
+    outer : dict of (T, ...) arrays the outer loop recorded besides the reference (the
+        cooperation mode, the safety layer's factors, ...: each stage documents its own; empty
+        for an outer loop without such stages)
     """
 
     t: np.ndarray
@@ -72,6 +85,7 @@ class SimulationResult:
     status: str = "completed"
     message: str = ""
     info: dict[str, Any] = dataclasses.field(default_factory=dict)
+    outer: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
     @property
     def completed(self) -> bool:
@@ -92,6 +106,15 @@ class SimulationResult:
 
         return plot_result(self, kind=kind, ax=ax)
 
+    def _arrays(self) -> dict[str, np.ndarray]:
+        """The arrays :meth:`save` writes, by their names in the file."""
+        arrays = {name: getattr(self, name) for name in ("t", *CHANNELS)}
+        arrays.update({OUTER_PREFIX + k: val for k, val in self.outer.items()})
+        return arrays
+
+    def _meta(self) -> dict[str, Any]:
+        return {"status": self.status, "message": self.message, "info": self.info}
+
     def save(self, path: str | Path) -> Path:
         """Write the result to a ``.npz`` file (arrays plus JSON metadata); return the file's path.
 
@@ -103,10 +126,8 @@ class SimulationResult:
         path = Path(path)
         if not path.parent.is_dir():
             raise ParameterError("path", str(path), f"a file in an existing folder ({path.parent} is not one)")
-        arrays = {name: getattr(self, name) for name in ("t", *CHANNELS)}
-        meta = {"status": self.status, "message": self.message, "info": self.info}
         try:
-            np.savez_compressed(path, **arrays, _meta=np.array(json.dumps(meta)))
+            np.savez_compressed(path, **self._arrays(), _meta=np.array(json.dumps(self._meta())))
         except OSError as err:
             raise ParameterError("path", str(path), f"a writable file ({err.strerror or err})") from None
         return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
@@ -137,11 +158,12 @@ class SimulationResult:
                 raise ParameterError("path", str(path), f"a phrikit result file (missing {missing})")
             try:
                 arrays = {k: data[k] for k in ("t", *CHANNELS)}
+                outer = {k[len(OUTER_PREFIX):]: data[k] for k in data.files if k.startswith(OUTER_PREFIX)}
                 meta = json.loads(str(data["_meta"]))
                 status, message, info = meta["status"], meta["message"], meta["info"]
             except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile):
                 raise ParameterError("path", str(path), f"{wanted} (its contents are damaged)") from None
-        return cls(**arrays, status=status, message=message, info=info)
+        return cls(**arrays, status=status, message=message, info=info, outer=outer)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,7 +173,8 @@ class BatchResult:
     Attributes
     ----------
     t : (T,) saved sample times, s (shared by all runs)
-    series : dict of (B, T, ...) arrays, the channels of :data:`CHANNELS`
+    series : dict of (B, T, ...) arrays, the channels of :data:`CHANNELS`, and the outer loop's
+        signals (:attr:`SimulationResult.outer`) under ``"outer." + name``
     status : (B,) status string per run
     metrics : dict of (B, n) arrays ``E2a_e, Ema, E2a_U, max_e, max_U``
         from full-resolution online accumulators (NaN for runs that stopped)
@@ -180,8 +203,9 @@ class BatchResult:
         if not -len(self) <= i < len(self):
             raise ParameterError("i", i, f"an index in [0, {len(self)})")
         keep = int(self.info["n_valid"][i])
-        arrays = {k: v[i, :keep] for k, v in self.series.items()}
+        arrays = {k: v[i, :keep] for k, v in self.series.items() if not k.startswith(OUTER_PREFIX)}
+        outer = {k[len(OUTER_PREFIX):]: v[i, :keep] for k, v in self.series.items() if k.startswith(OUTER_PREFIX)}
         return SimulationResult(
             t=self.t[:keep], **arrays, status=str(self.status[i]), message=self.messages[i],
-            info={k: val for k, val in self.info.items() if k != "n_valid"},
+            info={k: val for k, val in self.info.items() if k != "n_valid"}, outer=outer,
         )

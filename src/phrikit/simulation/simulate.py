@@ -31,7 +31,7 @@ from phrikit.interaction.admittance import ReferenceGenerator
 from phrikit.interaction.forces import Interaction
 from phrikit.robots.base import Robot
 from phrikit.simulation import integrate
-from phrikit.simulation.result import BatchResult, SimulationResult
+from phrikit.simulation.result import CHANNELS, OUTER_PREFIX, BatchResult, SimulationResult, outer_series
 from phrikit.simulation.system import ClosedLoop, Sample
 
 __all__ = ["SimulationWarning", "simulate", "simulate_batch"]
@@ -268,7 +268,8 @@ def _workers(workers) -> int:
 def _batch_result(out, runs, grid, info, q_final, qdot_final) -> BatchResult:
     """The :class:`BatchResult` of a batch's output ``out`` and its runs' ``(status, message, n_valid)``."""
     status = np.array([r[0] for r in runs])
-    series = {k: np.asarray(getattr(out.samples, k)) for k in Sample._fields}
+    series = {k: np.asarray(getattr(out.samples, k)) for k in CHANNELS}
+    series.update({OUTER_PREFIX + k: val for k, val in outer_series(out.samples).items()})
     metrics = _batch_metrics(out, series, grid, status)
     info = {**info, "n_valid": np.array([r[2] for r in runs])}
     return BatchResult(
@@ -614,9 +615,10 @@ def _assemble(out, i, grid, get_system, info, arrays: bool = True):
         info = {**info, "failure_time": t_a}
     if not arrays:
         return status, message, n_valid
-    series = {k: np.asarray(v)[:n_valid] for k, v in samples._asdict().items()}
+    series = {k: np.asarray(getattr(samples, k))[:n_valid] for k in CHANNELS}
     return SimulationResult(
-        t=_sample_times(grid)[:n_valid], **series, status=status, message=message, info=info
+        t=_sample_times(grid)[:n_valid], **series, status=status, message=message, info=info,
+        outer=outer_series(samples, n_valid),
     )
 
 
@@ -631,7 +633,7 @@ def _finite_rows(samples: Sample, n_valid: int) -> int:
     The state at the last kept sample is finite, but a signal computed from it
     need not be: the torque of a huge but finite velocity can overflow.
     """
-    while n_valid > 1 and not all(np.all(np.isfinite(np.asarray(x)[n_valid - 1])) for x in samples):
+    while n_valid > 1 and not all(np.all(np.isfinite(np.asarray(x)[n_valid - 1])) for x in jax.tree.leaves(samples)):
         n_valid -= 1
     return n_valid
 

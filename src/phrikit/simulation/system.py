@@ -52,6 +52,7 @@ class Sample(NamedTuple):
     F_h: jax.Array
     W_hat_norm: jax.Array
     beta: jax.Array
+    outer: dict | None = None  # the outer loop's recorded signals (Reference.signals), None for none
 
 
 class Control(NamedTuple):
@@ -160,6 +161,6 @@ class ClosedLoop(eqx.Module):
         sample = Sample(
             X.q, X.qdot, ref.q_r, ref.qdot_r, ref.qddot_r, ref.q_d,
             None, ref.x_r, ref.x_d, c.U, c.tau, F_h,
-            c.info.W_hat_norm, c.info.beta,
+            c.info.W_hat_norm, c.info.beta, ref.signals,
         )
         return SimState(X.qdot, qddot, c.d_controller, c.d_outer), sample, c.margin, c.switching

@@ -1,0 +1,70 @@
+"""Reference shaping: what acts on the admittance's reference acceleration before the inner loop sees it.
+
+This room of :mod:`phrikit.interaction` holds the interface only. The
+cooperation modes and the safety layer (:mod:`phrikit.safety`) implement it;
+:class:`~phrikit.interaction.admittance.CartesianAdmittance` applies its
+``shapers`` in order, between the admittance law and the inverse kinematics.
+
+Why the acceleration: the admittance integrates its reference ``(x_r, xdot_r)``
+from an acceleration, so a shaper that only ever changes ``xddot_r`` cannot
+make ``x_r`` or ``xdot_r`` jump when it engages or releases; the reference the
+inner loop tracks stays continuous in position and velocity by construction.
+Units: SI (m, m/s, m/s^2, N).
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Any, NamedTuple
+
+import equinox as eqx
+import jax
+
+__all__ = ["ReferenceShaper", "ShapingContext"]
+
+
+class ShapingContext(NamedTuple):
+    """The outer loop at one instant, as a shaper sees it (m, m/s, m/s^2, N, rad).
+
+    ``x_r = x_d + dx`` and ``xdot_r = xdot_d + dxdot`` are the admittance's
+    reference before this instant's acceleration is applied; ``q_r`` its joint
+    reference (closed-form inverse kinematics of ``x_r``, or the differential-IK
+    state); ``admittance`` the :class:`~phrikit.interaction.CartesianAdmittance`
+    itself (its ``Md, Cd, Gd, Md_inv, desired_force``).
+    """
+
+    t: jax.Array
+    x_d: jax.Array
+    xdot_d: jax.Array
+    xddot_d: jax.Array
+    x_r: jax.Array
+    xdot_r: jax.Array
+    dx: jax.Array
+    dxdot: jax.Array
+    F_h: jax.Array
+    q_r: jax.Array
+    robot: Any
+    admittance: Any
+
+
+class ReferenceShaper(eqx.Module):
+    """Interface of one stage between the admittance law and the inner loop.
+
+    A shaper has explicit state, integrated with the closed loop: ``init``
+    builds it, ``__call__`` maps the reference acceleration ``xddot_r`` (m/s^2)
+    it receives to the one it passes on and returns its state's derivative and
+    the signals it records (a dict of arrays, merged into
+    :attr:`~phrikit.interaction.admittance.Reference.signals`; names must be
+    unique across a chain).
+    """
+
+    @abc.abstractmethod
+    def init(self, t0, robot, admittance):
+        """The shaper's state at ``t0`` (a pytree; ``()`` for none)."""
+
+    @abc.abstractmethod
+    def __call__(self, ctx: ShapingContext, state, xddot_r) -> tuple[jax.Array, Any, dict]:
+        """``(xddot_r passed on, d state / dt, recorded signals)``."""
+
+    def check(self, robot, admittance) -> None:
+        """Raise :class:`~phrikit.errors.ParameterError` if this shaper does not fit ``robot``."""
