@@ -829,3 +829,5 @@ def main() -> None:
 
 if __name__ == "__main__":  # pragma: no cover
     main()
+
+from phrikit.cli import operator_study as _operator_study  # noqa: E402,F401  (registers `phrikit operator-study`)

@@ -108,12 +108,26 @@ def build_reference(cfg) -> ReferenceGenerator:
     raise ParameterError("reference", cfg, "a reference section of an experiment file")
 
 
-def build_interaction(cfg: s.InteractionConfig) -> Interaction:
-    """Disturbance and human force of ``interaction:``."""
+def build_interaction(cfg: s.InteractionConfig, path: Signal | None = None) -> Interaction:
+    """Disturbance, human force and simulated operator of ``interaction:``; ``path``: the reference's
+    ``x_d(t)``, the operator's intent where ``intent`` is null."""
     return Interaction(
         disturbance=None if cfg.disturbance is None else build_signal(cfg.disturbance),
         human_force=None if cfg.human_force is None else build_signal(cfg.human_force),
+        operator=None if cfg.operator is None else build_operator(cfg.operator, path),
     )
+
+
+def build_operator(cfg, path: Signal | None = None):
+    """The :class:`~phrikit.interaction.ImpedanceOperator` of ``interaction.operator:``."""
+    from phrikit.interaction.operators import ImpedanceOperator
+
+    intent = path if cfg.intent is None else build_signal(cfg.intent)
+    if intent is None:
+        raise ParameterError("intent", None, "an intended path (null means reference.path, which is missing)")
+    gains = {p.name: getattr(cfg, p.name) for p in ImpedanceOperator.PARAMETERS}
+    offset = None if cfg.intent_offset is None else build_signal(cfg.intent_offset)
+    return ImpedanceOperator(intent, **gains, intent_offset=offset)
 
 
 def build_controller(cfg, robot: Robot) -> Controller:
@@ -186,7 +200,7 @@ def build(config: s.Experiment) -> BuiltExperiment:
         reference = build_reference(config.reference)
         reference.check(robot)
     with _section("interaction"):
-        interaction = build_interaction(config.interaction)
+        interaction = build_interaction(config.interaction, getattr(reference, "path", None))
     controllers = {}
     for i, c in enumerate(config.controllers):
         with _section(f"controllers[{i}]"):

@@ -51,6 +51,7 @@ __all__ = [
     "Experiment",
     "ExperimentFileError",
     "HalfSinePulseConfig",
+    "ImpedanceOperatorConfig",
     "ImplementationConfig",
     "InitialState",
     "InteractionConfig",
@@ -455,11 +456,71 @@ ReferenceConfig = Annotated[
 ]
 
 
+def _operator_model() -> type[BaseModel]:
+    """``interaction.operator:``, generated from :attr:`ImpedanceOperator.PARAMETERS` (name, unit, bound and
+    default stated there once), validated by building the operator."""
+    from phrikit.interaction.operators import ImpedanceOperator
+    from phrikit.trajectories.signals import Constant
+
+    cls = ImpedanceOperator
+    defaults = {k: p.default for k, p in inspect.signature(cls.__init__).parameters.items()}
+    gain = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+    fields: dict[str, Any] = {
+        "type": (Literal["impedance"], ...),
+        "intent": (SignalConfig | None, Field(
+            description="the operator's intended path x_i(t), m; null: the reference path x_d(t)")),
+        "intent_offset": (ForceConfig | None, Field(
+            description="added to the intent, x_i(t) = intent(t) + intent_offset(t), m; null: none")),
+    }
+    for p in cls.PARAMETERS:
+        desc = f"{p.allowed}, {p.unit}; typical {defaults[p.name]!r} (docs/model.md section 11)"
+        fields[p.name] = (gain | Annotated[list[gain], Field(min_length=1)], Field(description=desc))
+
+    def _construct(self):
+        gains = {p.name: getattr(self, p.name) for p in cls.PARAMETERS}
+        sizes = {len(g) for g in gains.values() if isinstance(g, list)}
+        dim = self.intent.dim if self.intent is not None else max(sizes, default=1)
+        for name, g in gains.items():
+            if isinstance(g, list) and len(g) != dim:
+                raise _field_problem(name, g, f"a number, or a list of {dim} numbers (one per task axis)")
+        try:
+            cls(Constant([0.0] * dim), **gains)
+        except ParameterError as exc:
+            raise _field_problem(exc.field, exc.value, exc.allowed) from None
+        return self
+
+    model = create_model(
+        "ImpedanceOperatorConfig", __base__=_Strict, __module__=__name__,
+        __doc__="``interaction.operator:``, the arguments of phrikit.interaction.ImpedanceOperator.",
+        __validators__={"_construct": model_validator(mode="after")(_construct)}, **fields,
+    )
+    model.component = cls
+    globals()[model.__name__] = model
+    return model
+
+
+ImpedanceOperatorConfig = _operator_model()
+_OPERATOR_GAINS = tuple(p.name for p in ImpedanceOperatorConfig.component.PARAMETERS)
+
+
 class InteractionConfig(_Strict):
     """What acts on the arm besides its actuators (``null`` for nothing)."""
 
     disturbance: ForceConfig | None = Field(description="joint disturbance f_d(t), N m")
     human_force: ForceConfig | None = Field(description="human force on the end-effector F_h(t), N")
+    operator: ImpedanceOperatorConfig | None = Field(
+        None, description="a simulated operator whose force comes out of the coupled state (instead of "
+        "human_force); leave out for none"
+    )
+
+    @model_validator(mode="after")
+    def _one_human(self):
+        if self.operator is not None and self.human_force is not None:
+            raise _field_problem(
+                "operator", f"<{self.operator.type} operator>",
+                "null when human_force is given (the operator's force replaces the scripted one: give one)",
+            )
+        return self
 
 
 # --- inner loop --------------------------------------------------------------------
@@ -639,6 +700,15 @@ class Experiment(_Strict):
             vectors += [(f"reference.{k}", getattr(ref, k), m, task) for k in ("Md", "Cd", "Gd", "F_d")]
         signals += [("interaction.disturbance", self.interaction.disturbance, n, f"{joint}, N m"),
                     ("interaction.human_force", self.interaction.human_force, m, f"{task}, N")]
+        op = self.interaction.operator
+        if op is not None:
+            signals += [("interaction.operator.intent", op.intent, m, f"{task}, m"),
+                        ("interaction.operator.intent_offset", op.intent_offset, m, f"{task}, m")]
+            vectors += [(f"interaction.operator.{p}", getattr(op, p), m, task) for p in _OPERATOR_GAINS
+                        if isinstance(getattr(op, p), list)]
+            if op.intent is None and not isinstance(ref, CartesianAdmittanceConfig):
+                raise _field_problem("interaction.operator.intent", None,
+                                     "an intended path (null means reference.path, which a joint reference lacks)")
         gains = {SMCConfig: ("lam",), RISEConfig: ("eta",), ARINNSEConfig: ("eta",), PDConfig: ("kp", "kd")}
         for i, c in enumerate(self.controllers):
             vectors += [(f"controllers[{i}].{k}", getattr(c, k), n, joint) for k in gains.get(type(c), ())]

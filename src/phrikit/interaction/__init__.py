@@ -3,6 +3,9 @@
 - :mod:`~phrikit.interaction.forces`: force profiles of the human on the
   end-effector and the joint disturbance ``f_d(t)``, bundled in
   :class:`Interaction`.
+- :mod:`~phrikit.interaction.operators`: simulated operators (an impedance
+  hand pulling toward its own intended path) whose force on the end-effector
+  comes out of the coupled state (docs/model.md section 11).
 - :mod:`~phrikit.interaction.admittance`: the reference generators (outer
   loop): no admittance (``q_r = q_d``), joint-space admittance and Cartesian
   admittance with inverse kinematics (docs/model.md sections 2-3).
@@ -19,15 +22,19 @@ from phrikit.interaction.admittance import (
 )
 from phrikit.interaction.diffik import DifferentialIK
 from phrikit.interaction.forces import ConstantPulse, HalfSinePulse, Interaction
+from phrikit.interaction.operators import ImpedanceOperator, Operator, OperatorState
 
 __all__ = [
     "CartesianAdmittance",
     "ConstantPulse",
     "DifferentialIK",
     "HalfSinePulse",
+    "ImpedanceOperator",
     "Interaction",
     "JointAdmittance",
     "JointReference",
+    "Operator",
+    "OperatorState",
     "Reference",
     "ReferenceGenerator",
 ]

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 from phrikit import _validation as v
 from phrikit._math import sincos
 from phrikit.errors import ParameterError
+from phrikit.interaction.operators import Operator
 from phrikit.trajectories.signals import Signal
 
 __all__ = ["ConstantPulse", "HalfSinePulse", "Interaction"]
@@ -87,16 +88,34 @@ class Interaction(eqx.Module):
     human_force : Signal, optional
         Human force on the end-effector ``F_h(t)`` (N), shape ``(task_dim,)``;
         default none.
+    operator : Operator, optional
+        A simulated operator (:class:`~phrikit.interaction.operators.ImpedanceOperator`)
+        whose force comes out of the coupled state instead of a scripted
+        ``human_force``; the two exclude each other. Default none.
     """
 
     disturbance: Signal | None = None
     human_force: Signal | None = None
+    operator: Operator | None = None
 
     def __check_init__(self):
         for name in ("disturbance", "human_force"):
             value = getattr(self, name)
             if value is not None and not isinstance(value, Signal):
                 raise ParameterError(name, value, "a phrikit Signal (e.g. Sinusoid, HalfSinePulse) or None")
+        if self.operator is not None:
+            if not isinstance(self.operator, Operator):
+                raise ParameterError("operator", self.operator, "a phrikit Operator (e.g. ImpedanceOperator) or None")
+            if self.human_force is not None:
+                raise ParameterError(
+                    "operator", type(self.operator).__name__,
+                    "None when human_force is given (the operator's force replaces the scripted one: give one)",
+                )
+
+    @property
+    def has_force(self) -> bool:
+        """Whether anything pushes on the end-effector (a scripted force or an operator)."""
+        return self.human_force is not None or self.operator is not None
 
     def joint_disturbance(self, t, n: int):
         if self.disturbance is None:

@@ -127,6 +127,7 @@ def simulate(
     SimulationResult
     """
     if digital is not None or plant is not None:
+        _no_operator(interaction)
         # A digital run, on the JAX plant or on MuJoCo's (which checks that digital= is given).
         args = dict(
             q0=q0, qdot0=qdot0, t_final=t_final, dt=dt, interaction=interaction, t0=t0, save_every=save_every,
@@ -202,6 +203,7 @@ def simulate_batch(
             "plant", plant, "None: simulate_batch runs the JAX plant (run a MuJoCo plant with simulate, one run a call)"
         )
     if digital is not None:
+        _no_operator(interaction)
         from phrikit.digital.run import simulate_batch_digital
 
         return simulate_batch_digital(
@@ -215,6 +217,11 @@ def simulate_batch(
     B = q0.shape[0]
     if save_every is None:
         save_every = _default_save_every(t_final, dt)
+    if isinstance(interaction, list | tuple) and not isinstance(dt, bool) and isinstance(dt, int | float):
+        # _prepare checks the first run's operator; each run's own grasp must fit the step too.
+        for i, item in enumerate(interaction[1:], 1):
+            if isinstance(item, Interaction) and item.operator is not None:
+                item.operator.check_step(float(dt), f"interaction[{i}].operator")
     # Validate once on the first run's objects; stacking already forced equal structure.
     system0, _, _, grid = _prepare(
         *first, q0[0], qdot0[0], t_final, dt, t0, save_every, metrics_window, "ignore", unroll, runs=B
@@ -254,6 +261,17 @@ def _batch_inputs(robot, controller, reference, interaction, q0, qdot0):
     interaction = Interaction() if interaction is None else interaction
     system = ClosedLoop(robot, controller, reference, interaction)
     return q0, qdot0, system, ClosedLoop(ax_r, ax_c, ax_g, ax_i), first
+
+
+def _no_operator(interaction) -> None:
+    """Refuse a simulated operator in a digital loop or on the MuJoCo plant (continuous loop only)."""
+    for item in interaction if isinstance(interaction, list | tuple) else [interaction]:
+        if isinstance(item, Interaction) and item.operator is not None:
+            raise ParameterError(
+                "interaction.operator", type(item.operator).__name__,
+                "None with digital= or plant= (a simulated operator runs in the continuous loop only; "
+                "script the force with human_force there)",
+            )
 
 
 def _workers(workers) -> int:
@@ -409,6 +427,13 @@ def _prepare(
     q0 = v.np_vector("q0", q0, n)
     qdot0 = np.zeros(n) if qdot0 is None else v.np_vector("qdot0", qdot0, n)
     dt_v = v.number("dt", dt, positive=True)
+    if interaction.operator is not None:
+        if interaction.operator.dim != m:
+            raise ParameterError(
+                "interaction.operator", f"<{type(interaction.operator).__name__} of dimension "
+                f"{interaction.operator.dim}>", f"dimension {m} (the arm's task space)",
+            )
+        interaction.operator.check_step(dt_v, "interaction.operator")
     tf = v.number("t_final", t_final, positive=True)
     t0_v = v.number("t0", t0)
     n_steps = round(tf / dt_v)

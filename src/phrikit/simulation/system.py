@@ -1,8 +1,10 @@
 """The closed loop as one ODE: plant, inner loop and outer loop together.
 
-State ``X = (q, qdot, controller_state, outer_state)``. One right-hand-side
-evaluation at time ``t`` (docs/model.md section 1, Fig. 2 of the paper):
+State ``X = (q, qdot, controller_state, outer_state, operator_state)``. One
+right-hand-side evaluation at time ``t`` (docs/model.md section 1, Fig. 2 of the paper):
 
+0. the human force: a scripted ``F_h(t)``, or a simulated operator's
+   ``F_h(t, operator_state, FK(q), J(q) qdot)`` (docs/model.md section 11);
 1. outer loop: ``x_r, q_r, qdot_r, qddot_r`` from the admittance state and
    the measured human force ``F_h(t)``;
 2. interaction torque ``tau_f = J(q)^T F_r = -J(q)^T F_h`` (docs/model.md eq. (3));
@@ -33,6 +35,7 @@ class SimState(NamedTuple):
     qdot: jax.Array
     controller: object
     outer: object
+    operator: object = ()  # a simulated operator's state; () without one, so nothing else changes
 
 
 class Sample(NamedTuple):
@@ -118,15 +121,36 @@ class ClosedLoop(eqx.Module):
     interaction: Interaction
 
     def init(self, t0, q0, qdot0) -> SimState:
-        F_h = self.interaction.force(t0, self.robot.task_dim)
+        operator = self.interaction.operator
+        if operator is None:
+            F_h, op = self.interaction.force(t0, self.robot.task_dim), ()
+        else:
+            x, xdot = self.end_effector(q0, qdot0)
+            op = operator.init(t0, x, xdot)
+            F_h = operator.force(t0, op, x, xdot)
         ctrl, outer = initial_states(
             self.robot, self.controller, self.reference, t0, q0, qdot0, F_h, self.interaction_torque(q0, F_h)
         )
-        return SimState(q0, qdot0, ctrl, outer)
+        if operator is None:
+            return SimState(q0, qdot0, ctrl, outer)
+        return SimState(q0, qdot0, ctrl, outer, op)
+
+    def end_effector(self, q, qdot):
+        """``(FK(q), J(q) qdot)``: m, m/s."""
+        return self.robot.forward_kinematics(q), self.robot.jacobian(q) @ qdot
+
+    def human_force(self, t, X: SimState):
+        """``(F_h, d operator_state / dt)`` at ``t``: scripted, or out of the operator's coupled state."""
+        operator = self.interaction.operator
+        if operator is None:
+            return self.interaction.force(t, self.robot.task_dim), ()
+        x, xdot = self.end_effector(X.q, X.qdot)
+        F_h = operator.force(t, X.operator, x, xdot)
+        return F_h, operator.derivative(t, X.operator, x, xdot, F_h)
 
     def interaction_torque(self, q, F_h):
         """:func:`interaction_torque`, exactly 0 when the interaction has no human force."""
-        if self.interaction.human_force is None:
+        if not self.interaction.has_force:
             # Known zero at trace time: skip the Jacobian instead of multiplying it by 0.
             return jnp.zeros(self.robot.n_joints)
         return interaction_torque(self.robot, q, F_h)
@@ -149,7 +173,7 @@ class ClosedLoop(eqx.Module):
         traced) selects between it and the value at ``(t, X)``.
         """
         robot = self.robot
-        F_h = self.interaction.force(t, robot.task_dim)
+        F_h, d_operator = self.human_force(t, X)
         c = dual_loop(
             robot, self.controller, self.reference, t, X.controller, X.outer, X.q, X.qdot, F_h,
             self.interaction_torque(X.q, F_h), held, use_held,
@@ -162,4 +186,4 @@ class ClosedLoop(eqx.Module):
             None, ref.x_r, ref.x_d, c.U, c.tau, F_h,
             c.info.W_hat_norm, c.info.beta,
         )
-        return SimState(X.qdot, qddot, c.d_controller, c.d_outer), sample, c.margin, c.switching
+        return SimState(X.qdot, qddot, c.d_controller, c.d_outer, d_operator), sample, c.margin, c.switching

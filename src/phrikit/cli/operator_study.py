@@ -1,0 +1,52 @@
+"""``phrikit operator-study``: the coupled-stability map of the admittance loop with an impedance operator.
+
+Registered on :data:`phrikit.cli.main.app` by the one import at the end of ``cli/main.py``.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from phrikit.cli.main import CacheDirOption, NoCacheOption, OutOption, _check_out, _enable_cache, _errors_to_exit, app
+
+
+@app.command(name="operator-study")
+@_errors_to_exit
+def operator_study(
+    out: OutOption = Path("results-operator"),
+    grid: Annotated[
+        int, typer.Option("--grid", help="Grid points per axis: Md from 0.1 to 20 kg, K_h from 100 to 30,000 N/m "
+                          "(log-spaced; N x N runs in one batch).", min=2, max=32)
+    ] = 8,
+    t_final: Annotated[
+        float, typer.Option("--t-final", help="Run length, s (at least twice the push's end, 1.2 s).")
+    ] = 6.0,
+    cache_dir: CacheDirOption = None,
+    no_cache: NoCacheOption = False,
+) -> None:
+    """Map where the admittance + ARINNSE loop held by an impedance operator goes unstable.
+
+    Runs the paper's HRI task (paper_hri) with its push replaced by an impedance
+    operator whose intent leaves x_d by 2 cm for 1 s, over a grid of virtual
+    mass Md and operator arm stiffness K_h, and classifies each run (see
+    phrikit.experiments.operator_study). Writes operator_stability.png (the
+    map, its boundary, the paper's setting marked) and operator_stability.md
+    (the classification table) into OUT.
+    """
+    import numpy as np
+
+    from phrikit.experiments.operator_study import stability_map, write_stability_map
+
+    started = time.perf_counter()
+    _enable_cache(cache_dir, not no_cache)
+    _check_out(out)
+    smap = stability_map(np.geomspace(0.1, 20.0, grid), np.geomspace(100.0, 3.0e4, grid), t_final=t_final)
+    written = write_stability_map(smap, out)
+    n_bad = int(np.sum(smap.unstable))
+    typer.echo(f"Wrote {', '.join(p.name for p in written)} to {out}/ in {time.perf_counter() - started:.1f} s "
+               f"({smap.unstable.size} runs, {n_bad} unstable; paper setting Md = 10 kg, K_h = 300 N/m: "
+               f"{'unstable' if smap.is_unstable(10.0, 300.0) else 'stable'}).")

@@ -1,0 +1,271 @@
+"""The coupled-stability boundary of the admittance loop with a simulated operator (docs/model.md section 11).
+
+:func:`stability_map` runs one batch over a grid of (virtual mass ``Md``,
+human arm stiffness ``K_h``): the paper's HRI task (``paper_hri``: the
+two-link arm, its minimum-jerk path, the joint disturbance, ARINNSE with the
+paper's gains, ``Cd`` and ``Gd`` of the paper), the scripted push replaced by
+an :class:`~phrikit.interaction.ImpedanceOperator` of stiffness ``K_h``
+whose intent leaves ``x_d`` by ``offset`` along x for ``push`` seconds
+(a half-sine, so the intent is smooth), then returns to it.
+
+Criterion (stated once, here): after the push the intent is ``x_d`` again,
+so a stable loop lets ``F_h`` decay to what the disturbance-driven tracking
+error leaves (a few hundredths of a newton). A run is **unstable** when
+
+- it stops early: the state diverged, or the reference left the reachable
+  workspace (the arm is thrown out by a growing oscillation), or
+- ``F_h`` grows over the final half of the window: the peak ``|F_h|`` over
+  the last quarter exceeds ``growth`` (default 1.25) times the peak over the
+  quarter before it, and is above ``floor`` (default 0.05 N, the level the
+  disturbance alone leaves), so a run that has settled to its noise is not
+  called unstable for a ratio of two tiny numbers.
+
+The figure colours ``log10`` of the peak ``|F_h|`` over the last quarter
+(failed runs at the top of the scale), draws the boundary of the unstable
+set and marks the paper's setting.
+
+What the model shows (continuous loop, dt = 1e-3 s, reported in README and
+docs/model.md section 11): with the paper's ``Md = 10 kg`` the loop is stable
+for a relaxed or moderately stiff arm (100 to about 6,000 N/m) and goes
+unstable above about 10 kN/m; at ``Md`` of 1-2 kg the boundary drops to
+about 3-6 kN/m, the stiffness of a co-contracted arm. Below ``Md`` of
+about 0.3 kg the virtual mass is lighter than the hand (1.5 kg), and the
+grasp mode couples to the inner loop's tracking lag. The inner loop's lag
+alone does it: no sampling or sensing delay is needed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from phrikit import _validation as v
+from phrikit.errors import ParameterError
+
+__all__ = ["PAPER_MD", "TYPICAL_STIFFNESS", "StabilityMap", "plot_stability_map", "stability_map"]
+
+#: The paper's virtual mass, kg (docs/model.md section 8).
+PAPER_MD = 10.0
+#: A typical relaxed-to-moderate human arm endpoint stiffness, N/m (docs/model.md section 11).
+TYPICAL_STIFFNESS = 300.0
+
+DEFAULT_MD = tuple(float(x) for x in np.geomspace(0.1, 20.0, 8))
+DEFAULT_STIFFNESS = tuple(float(x) for x in np.geomspace(100.0, 3.0e4, 8))
+
+
+@dataclasses.dataclass(frozen=True)
+class StabilityMap:
+    """The result of :func:`stability_map`, arrays of shape ``(len(Md), len(stiffness))``.
+
+    Attributes
+    ----------
+    Md, stiffness : np.ndarray
+        The grid's virtual masses (kg) and operator stiffnesses (N/m).
+    status : np.ndarray of str
+        Each run's status (``completed``, ``diverged``, ``singular_reference``).
+    peak_late, peak_before : np.ndarray
+        Peak ``|F_h|`` (N) over the window's last quarter and the quarter before (NaN for a failed run).
+    growth : np.ndarray
+        ``log10(peak_late / peak_before)``; ``+inf`` for a failed run.
+    unstable : np.ndarray of bool
+        The criterion of the module docstring.
+    settings : dict
+        ``t_final``, ``dt``, ``offset``, ``push``, ``growth``, ``floor``.
+    """
+
+    Md: np.ndarray
+    stiffness: np.ndarray
+    status: np.ndarray
+    peak_late: np.ndarray
+    peak_before: np.ndarray
+    growth: np.ndarray
+    unstable: np.ndarray
+    settings: dict
+
+    def is_unstable(self, Md: float, stiffness: float) -> bool:
+        """The classification of the grid point nearest (in log scale) to ``(Md, stiffness)``."""
+        i = int(np.argmin(np.abs(np.log(self.Md) - np.log(Md))))
+        j = int(np.argmin(np.abs(np.log(self.stiffness) - np.log(stiffness))))
+        return bool(self.unstable[i, j])
+
+    def table_markdown(self) -> str:
+        """The classification as a Markdown table (rows ``Md``, columns ``K_h``; U unstable, s stable)."""
+        head = "| Md (kg) \\ K_h (N/m) | " + " | ".join(f"{k:.3g}" for k in self.stiffness) + " |"
+        rule = "|" + "---|" * (len(self.stiffness) + 1)
+        rows = [
+            f"| {m:.3g} | " + " | ".join("U" if u else "s" for u in row) + " |"
+            for m, row in zip(self.Md, self.unstable, strict=True)
+        ]
+        return "\n".join([head, rule, *rows])
+
+
+def _grid(name: str, values) -> np.ndarray:
+    arr = v.np_array(name, values)
+    if arr.ndim != 1 or arr.size < 1 or not np.all(arr > 0):
+        raise ParameterError(name, values, "a non-empty list of numbers > 0")
+    return arr
+
+
+def stability_map(
+    Md: Sequence[float] = DEFAULT_MD,
+    stiffness: Sequence[float] = DEFAULT_STIFFNESS,
+    *,
+    t_final: float = 6.0,
+    dt: float = 1e-3,
+    offset: float = 0.02,
+    push: tuple[float, float] = (0.2, 1.2),
+    growth: float = 1.25,
+    floor: float = 0.05,
+    experiment=None,
+    workers: int | None = None,
+) -> StabilityMap:
+    """Classify the coupled loop over the grid ``Md x stiffness`` (one batch; see the module docstring).
+
+    Parameters
+    ----------
+    Md : sequence of float
+        Virtual masses, kg (both axes; ``Cd``, ``Gd`` stay the experiment's).
+    stiffness : sequence of float
+        Operator arm stiffnesses ``K_h``, N/m (both axes; the other operator
+        values are :class:`~phrikit.interaction.ImpedanceOperator`'s typical defaults).
+    t_final, dt : float
+        Run length and step, s (``t_final`` must leave time after the push: at least ``2 push[1]``).
+    offset : float
+        Peak offset of the intent from ``x_d`` along x, m.
+    push : (float, float)
+        Start and end of the offset (a half-sine), s.
+    growth, floor : float
+        The criterion's growth ratio (> 0) and force floor (N, >= 0).
+    experiment : phrikit.experiments.Experiment, optional
+        The task (default: the shipped ``paper_hri``); its first ARINNSE controller runs, or its first controller.
+    workers : int, optional
+        As in :func:`phrikit.simulate_batch`.
+    """
+    import phrikit as pk
+    from phrikit.experiments import load_experiment, shipped_experiments
+    from phrikit.experiments.runner import build
+    from phrikit.interaction import CartesianAdmittance, HalfSinePulse, ImpedanceOperator, Interaction
+
+    Md_arr, K_arr = _grid("Md", Md), _grid("stiffness", stiffness)
+    t_final = v.number("t_final", t_final, positive=True)
+    v.number("dt", dt, positive=True)
+    offset = v.number("offset", offset)
+    growth = v.number("growth", growth, positive=True)
+    floor = v.number("floor", floor, nonnegative=True)
+    if not (isinstance(push, Sequence) and len(push) == 2):
+        raise ParameterError("push", push, "a pair (t_start, t_end) of times, s")
+    t0, t1 = (v.number("push", p, nonnegative=True) for p in push)
+    if not t1 > t0:
+        raise ParameterError("push", push, "t_end > t_start")
+    if not t_final >= 2 * t1:
+        raise ParameterError("t_final", t_final, f"a run at least twice as long as the push's end, >= {2 * t1} s")
+    if experiment is None:
+        experiment = load_experiment(shipped_experiments()["paper_hri"])
+    built = build(experiment)
+    if not isinstance(built.reference, CartesianAdmittance):
+        raise ParameterError("experiment", experiment.name, "an experiment with a Cartesian admittance reference")
+    names = [c.label for c in experiment.controllers if c.type == "ARINNSE"] or [experiment.controllers[0].label]
+    controller = built.controllers[names[0]]
+    ref0, robot = built.reference, built.robot
+    m = robot.task_dim
+    direction = np.zeros(m)
+    direction[0] = 1.0
+    refs, interactions = [], []
+    intent_offset = HalfSinePulse(offset * direction, t0, t1)
+    for md in Md_arr:
+        for k in K_arr:
+            refs.append(CartesianAdmittance(ref0.path, float(md), ref0.Cd, ref0.Gd, desired_force=ref0.desired_force))
+            op = ImpedanceOperator(ref0.path, stiffness=float(k), intent_offset=intent_offset)
+            interactions.append(Interaction(disturbance=built.interaction.disturbance, operator=op))
+    B = len(refs)
+    q0 = np.tile(np.asarray(experiment.initial_state.q0), (B, 1))
+    qdot0 = np.tile(np.asarray(experiment.initial_state.qdot0), (B, 1))
+    result = pk.simulate_batch(
+        robot, controller, refs, q0=q0, qdot0=qdot0, t_final=t_final, dt=dt, interaction=interactions,
+        save_every=_save_every(t_final, dt), workers=workers,
+    )
+    with np.errstate(over="ignore", invalid="ignore"):  # a failed run's record ends in huge values
+        F = np.linalg.norm(result.series["F_h"], axis=-1)  # (B, samples)
+    n = F.shape[1]
+    late = np.max(F[:, 3 * n // 4:], axis=1)
+    before = np.max(F[:, n // 2: 3 * n // 4], axis=1)
+    failed = result.status != "completed"
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.log10(late / np.maximum(before, 1e-300))
+    ratio = np.where(failed, np.inf, ratio)
+    unstable = failed | ((late > growth * before) & (late > floor))
+    shape = (len(Md_arr), len(K_arr))
+    return StabilityMap(
+        Md_arr, K_arr, result.status.reshape(shape), np.where(failed, np.nan, late).reshape(shape),
+        np.where(failed, np.nan, before).reshape(shape), ratio.reshape(shape), unstable.reshape(shape),
+        {"t_final": t_final, "dt": dt, "offset": offset, "push": (t0, t1), "growth": growth, "floor": floor,
+         "controller": names[0], "experiment": experiment.name},
+    )
+
+
+def _save_every(t_final: float, dt: float) -> int:
+    """A sample every 5 ms (the peaks of a growing oscillation at tens of Hz), dividing the steps."""
+    n = round(t_final / dt)
+    k = max(1, round(5e-3 / dt))
+    while k > 1 and n % k:
+        k -= 1
+    return k
+
+
+def plot_stability_map(smap: StabilityMap, path: str | Path) -> Path:
+    """Draw the map: the growth of ``|F_h|`` over (``Md``, ``K_h``), the boundary, the paper's setting marked."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    # Colour: the force left over the last quarter (a settled loop leaves hundredths of a newton);
+    # failed runs at the top of the scale.
+    with np.errstate(divide="ignore"):
+        level = np.log10(np.maximum(smap.peak_late, 1e-4))
+    top = max(2.0, float(np.nanmax(level)) if np.any(np.isfinite(level)) else 2.0)
+    shown = np.where(np.isnan(level), top, level)
+    fig, ax = plt.subplots(figsize=(6.4, 4.8))
+    K, M = smap.stiffness, smap.Md
+    mesh = ax.pcolormesh(K, M, shown, shading="nearest", cmap="magma_r", vmin=-3.0, vmax=top)
+    fig.colorbar(mesh, ax=ax, label="log10 peak |F_h| over the last quarter (N); failed runs at the top")
+    if len(K) > 1 and len(M) > 1:
+        ax.contour(K, M, smap.unstable.astype(float), levels=[0.5], colors="tab:cyan", linewidths=2.0)
+    ii, jj = np.nonzero(smap.unstable)
+    ax.plot(K[jj], M[ii], "x", color="tab:cyan", mew=2, ms=7, ls="none", label="unstable")
+    ax.plot([TYPICAL_STIFFNESS], [PAPER_MD], marker="*", color="gold", mec="k", ms=16, ls="none",
+            label=f"paper: Md = {PAPER_MD:g} kg, K_h = {TYPICAL_STIFFNESS:g} N/m")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("operator arm stiffness K_h (N/m)")
+    ax.set_ylabel("virtual mass Md (kg)")
+    s = smap.settings
+    ax.set_title(f"Coupled stability, {s['controller']} (continuous loop, {s['t_final']:g} s)", fontsize=10)
+    ax.legend(loc="lower left", fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def write_stability_map(smap: StabilityMap, out: str | Path) -> list[Path]:
+    """``operator_stability.png`` and ``operator_stability.md`` (the classification table) into ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    fig = plot_stability_map(smap, out / "operator_stability.png")
+    s = smap.settings
+    text = (
+        f"# Coupled stability: admittance + {s['controller']} with an impedance operator\n\n"
+        f"Task {s['experiment']}; intent offset {s['offset']} m along x on {s['push'][0]:g}-{s['push'][1]:g} s; "
+        f"{s['t_final']:g} s at dt = {s['dt']:g} s. U: unstable (failed, or peak |F_h| over the last quarter "
+        f"> {s['growth']:g} x the quarter before and > {s['floor']:g} N), s: stable.\n\n"
+        + smap.table_markdown() + "\n"
+    )
+    table = out / "operator_stability.md"
+    table.write_text(text)
+    return [fig, table]
