@@ -1,0 +1,86 @@
+# The paper's Section 4.2 task (Chen et al., "Human-Robot Interaction for a Manipulator Based on a
+# Neural Adaptive RISE Controller Using Admittance Model", Electronics 2025, 14(24), 4862) with a
+# simulated operator instead of the scripted push: an impedance hand (docs/model.md section 11)
+# holds the end-effector and pulls toward its own intended path, which leaves x_d by 2.5 cm along
+# +x between 10 s and 20 s. F_h comes out of the coupled state. Controllers and settings as in
+# paper_hri.yaml ("paper" marks a value the paper states; "model.md sec. N" a documented choice).
+# Units: SI throughout (rad, m, N, N m, kg, s).
+
+name: hri_operator
+title: "Admittance + ARINNSE held by an impedance operator whose intent leaves x_d by 2.5 cm (10-20 s)"
+description: >
+  The paper's HRI task (minimum-jerk path, joint disturbance, Cartesian admittance Md = 10 kg,
+  ARINNSE with the paper's gains) with the scripted 0.05 N push replaced by an impedance operator:
+  a 1.5 kg hand with a relaxed arm (300 N/m, 25 N s/m) gripping the end-effector, whose intended
+  path is x_d plus a half-sine offset of 2.5 cm along x from 10 s to 20 s. The admittance yields
+  (Gd = 1 N/m is soft), so x_r follows the intent and F_h stays small.
+
+robot:
+  type: two_link
+  b1: 3.473            # kg m^2, paper
+  b2: 0.196            # kg m^2, paper
+  b3: 0.242            # kg m^2, paper
+  g: 9.8               # m/s^2, paper
+  l1: 0.26             # m, model.md sec. 8: the only pair with Psi([0.5, 0.9]) = x_d(0) to 2e-5 m
+  l2: 0.286            # m, model.md sec. 8
+  singularity_margin: 0.01   # smallest |sin q2| of an inverse-kinematics solution
+
+simulation:
+  t_final: 30.0        # s, the minimum-jerk move lasts T = 30 s, paper
+  dt: 1.0e-3           # s, fixed-step RK4 over plant, admittance and controller states, model.md sec. 8
+  metrics_window: 2.0  # s, Ema is the max |e| over the last 2 s, paper
+
+initial_state:
+  q0: [0.5, 0.9]       # rad, paper
+  qdot0: [0.0, 0.0]    # rad/s, model.md sec. 8 (not stated; the path starts at rest)
+
+reference:
+  type: cartesian_admittance   # Md (xddot_r - xddot_d) + Cd (xdot_r - xdot_d) + Gd (x_r - x_d) = F_h - F_d
+  Md: [10.0, 10.0]     # kg, diag(10, 10), paper
+  Cd: [10.0, 10.0]     # N s/m, diag(10, 10), paper
+  Gd: [1.0, 1.0]       # N/m, diag(1, 1), paper
+  F_d: [0.0, 0.0]      # N, desired contact force: free guidance, model.md sec. 8
+  path:                # x_d(t), m: the paper's minimum-jerk polynomials, ascending powers of t (s)
+    type: polynomial
+    coefficients:
+      #   t^0      t^1  t^2  t^3          t^4          t^5
+      - [0.2768,   0.0, 0.0, -1.4795e-5,  7.3975e-7,  -9.8634e-9]   # x_d1, paper
+      - [0.4065,   0.0, 0.0,  2.1242e-5, -1.0621e-6,   1.4162e-8]   # x_d2, paper
+
+interaction:
+  disturbance:         # f_d(t) = d(t) = [10 sin t, 10 sin t] N m on the joints, whole run, paper
+    type: sinusoid
+    amplitude: [10.0, 10.0]    # N m
+    omega: [1.0, 1.0]          # rad/s
+    phase: [0.0, 0.0]          # rad
+    offset: [0.0, 0.0]         # N m
+  human_force: null     # no scripted force: the operator's force comes out of the coupled state
+  operator:             # docs/model.md section 11; typical values, not a standard
+    type: impedance
+    mass: 1.5                  # kg, effective hand/arm mass (1-3 kg typical)
+    damping: 25.0              # N s/m, arm endpoint damping (10-60 typical)
+    stiffness: 300.0           # N/m, relaxed arm endpoint stiffness (100-1000 relaxed, kN/m stiffened)
+    grasp_stiffness: 2.0e4     # N/m, grip; |lambda| dt = 0.12 at dt = 1e-3 (limit 0.3)
+    grasp_damping: 150.0       # N s/m, grip
+    intent: null               # the intended path is reference.path (x_d) ...
+    intent_offset:             # ... plus this offset, m
+      type: half_sine_pulse
+      amplitude: [0.025, 0.0]  # m, 2.5 cm along +x at the peak
+      t_start: 10.0            # s
+      t_end: 20.0              # s
+
+controllers:
+  - type: ARINNSE      # the paper's controller, Section 3, Section 4.2 gains
+    name: ARINNSE
+    ks: 100.0                # paper
+    kw: 1.0                  # paper
+    kn: 1.0                  # paper
+    xi: 100.0                # 1/s, paper
+    eta: [1.5, 1.5]          # 1/s, paper
+    epsilon: 1.0e-3          # rad/s, dead zone of beta (30), model.md sec. 8 (not stated in the paper)
+    rbf:                     # model.md sec. 8: the paper gives no RBF design; phrikit's RBFNetwork.grid default
+      n_nodes: 9             # Gaussian nodes, centres on the diagonal of the scaled input cube
+      low: -2.0              # first centre level (scaled input units)
+      high: 2.0              # last centre level
+      sigma: 3.0             # common width (scaled input units)
+      u_scale: 20.0          # N m, divisor of the U entries of alpha = [q, qdot, q_r, qdot_r, qddot_r, U]
