@@ -45,7 +45,10 @@ import numpy as np
 from phrikit import _validation as v
 from phrikit.errors import ParameterError
 
-__all__ = ["PAPER_MD", "TYPICAL_STIFFNESS", "StabilityMap", "plot_stability_map", "stability_map"]
+__all__ = [
+    "PAPER_MD", "TYPICAL_STIFFNESS", "StabilityMap", "plot_operator_run", "plot_stability_map", "stability_map",
+    "write_stability_map",
+]
 
 #: The paper's virtual mass, kg (docs/model.md section 8).
 PAPER_MD = 10.0
@@ -269,3 +272,36 @@ def write_stability_map(smap: StabilityMap, out: str | Path) -> list[Path]:
     table = out / "operator_stability.md"
     table.write_text(text)
     return [fig, table]
+
+
+def plot_operator_run(result, operator, path: str | Path, axis: int = 0) -> Path:
+    """One run with an operator: its intent ``x_i``, the reference ``x_r``, the arm ``x`` and ``x_d`` along
+    ``axis`` (top, mm from ``x_d``), and ``F_h`` (bottom, N)."""
+    import jax
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    t = np.asarray(result.t)
+    x_i = np.asarray(jax.vmap(lambda s: operator.intended(s)[0])(t))
+    x_d = np.asarray(result.x_d)
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8.0, 5.2), sharex=True)
+    for y, style, label in ((x_i, "k--", "operator's intent x_i"), (np.asarray(result.x_r), "C3-", "reference x_r"),
+                            (np.asarray(result.x), "C0:", "arm x")):
+        top.plot(t, 1e3 * (y[:, axis] - x_d[:, axis]), style, label=label)
+    top.axhline(0.0, color="0.5", lw=0.8)
+    top.set_ylabel(f"deviation from x_d,{axis + 1} (mm)")
+    top.legend(fontsize=8)
+    for j in range(result.F_h.shape[1]):
+        bottom.plot(t, result.F_h[:, j], label=f"F_h,{j + 1}")
+    bottom.set_ylabel("F_h (N)")
+    bottom.set_xlabel("time t (s)")
+    bottom.legend(fontsize=8)
+    top.set_title("Impedance operator: intent, reference and arm; the force it exerts", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
