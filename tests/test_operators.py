@@ -144,10 +144,18 @@ def test_the_result_records_the_operators_force_and_the_arm_follows_the_intent()
 # --- stability ------------------------------------------------------------------------------
 
 
-def test_a_stiff_operator_with_a_small_virtual_mass_is_unstable_and_the_papers_setting_is_stable():
+@pytest.fixture(scope="module")
+def stiff_map():
+    """The map on a 2 x 2 grid: Md in {1, 10} kg, K_h in {300, 1e4} N/m, 3 s."""
     from phrikit.experiments.operator_study import PAPER_MD, TYPICAL_STIFFNESS, stability_map
 
-    smap = stability_map([1.0, PAPER_MD], [TYPICAL_STIFFNESS, 1.0e4], t_final=3.0, workers=1)
+    return stability_map([1.0, PAPER_MD], [TYPICAL_STIFFNESS, 1.0e4], t_final=3.0, workers=1)
+
+
+def test_a_stiff_operator_with_a_small_virtual_mass_is_unstable_and_the_papers_setting_is_stable(stiff_map):
+    from phrikit.experiments.operator_study import PAPER_MD, TYPICAL_STIFFNESS
+
+    smap = stiff_map
     # The stiff operator (10 kN/m, a co-contracted arm) on Md = 1 kg throws the arm out.
     assert smap.status[0, 1] != "completed"
     assert smap.is_unstable(1.0, 1.0e4)
@@ -226,3 +234,18 @@ def test_a_file_with_both_an_operator_and_a_scripted_force_is_refused():
                                          "t_end": 2.0}
     with pytest.raises(ExperimentFileError, match=r"^bad.yaml: interaction.operator = .*null when human_force"):
         parse_experiment(yaml.safe_dump(raw), "bad.yaml")
+
+
+def test_operator_study_writes_the_map_and_the_command_refuses_bad_flags(stiff_map, tmp_path):
+    from conftest import invoke
+    from phrikit.experiments.operator_study import write_stability_map
+
+    png, md = write_stability_map(stiff_map, tmp_path)
+    assert png.stat().st_size > 10_000
+    assert "| 1 | s | U |" in md.read_text()
+    res = invoke("operator-study", "--out", tmp_path, "--grid", 1)
+    assert res.exit_code == 2 and "--grid" in res.output
+    res = invoke("operator-study", "--out", tmp_path, "--t-final", 1.0)
+    assert res.exit_code == 2
+    assert res.output.strip().splitlines() == ["error: t_final = 1.0 is invalid: a run at least twice as long as the "
+                                               "push's end, >= 2.4 s"]
