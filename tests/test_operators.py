@@ -132,8 +132,11 @@ def test_the_result_records_the_operators_force_and_the_arm_follows_the_intent()
     from phrikit.experiments.runner import build
 
     b = build(parse_experiment(yaml.safe_dump(raw), "hri_operator_short"))
-    r = pk.simulate(b.robot, b.controllers["ARINNSE"], b.reference, q0=[0.5, 0.9], t_final=1.5,
-                    interaction=b.interaction)
+    c = b.controllers["ARINNSE"]
+    # A batch of two like the gain study's below (same structure and grid), so the two share one program.
+    batch = pk.simulate_batch(b.robot, [c, c], b.reference, q0=np.tile([0.5, 0.9], (2, 1)), t_final=1.5,
+                              interaction=b.interaction, save_every=5, workers=1)
+    r = batch.run(0)
     assert r.status == "completed"
     assert np.all(r.F_h[0] == 0.0)  # the hand starts on the end-effector, at its velocity
     k = int(np.argmin(np.abs(r.t - 0.6)))  # the offset's peak, 2.5 cm along +x
@@ -249,3 +252,18 @@ def test_operator_study_writes_the_map_and_the_command_refuses_bad_flags(stiff_m
     assert res.exit_code == 2
     assert res.output.strip().splitlines() == ["error: t_final = 1.0 is invalid: a run at least twice as long as the "
                                                "push's end, >= 2.4 s"]
+
+
+def test_gain_study_gives_the_safety_indices_of_each_run_and_refuses_bad_gains():
+    from phrikit.experiments.operator_study import gain_study
+
+    study = gain_study([1.0], [50.0, 200.0], t_final=1.5, workers=1)
+    assert np.all(study.status == "completed")
+    # The operator holds the arm: the hand's reaction to the start-up transient falls as ks stiffens tracking.
+    assert study.peak_force[0, 1] < study.peak_force[0, 0]
+    assert np.all((study.torque_margin > 0) & (study.torque_margin < 1))
+    assert np.all(study.t_peak_force < 0.1)
+    with pytest.raises(ParameterError, match=r"^kn = "):
+        gain_study([0.0], [100.0])
+    with pytest.raises(ParameterError, match=r"^torque_limit = "):
+        gain_study([1.0], [100.0], torque_limit=[60.0, -1.0])

@@ -1,6 +1,7 @@
-"""``phrikit operator-study``: the coupled-stability map of the admittance loop with an impedance operator.
+"""``phrikit operator-study`` (the coupled-stability map with an impedance operator) and ``phrikit kn-ks-study``
+(ARINNSE's adaptation gains against safety indices).
 
-Registered on :data:`phrikit.cli.main.app` by the one import at the end of ``cli/main.py``.
+Both are registered on :data:`phrikit.cli.main.app` by the one import at the end of ``cli/main.py``.
 """
 
 from __future__ import annotations
@@ -50,3 +51,40 @@ def operator_study(
     typer.echo(f"Wrote {', '.join(p.name for p in written)} to {out}/ in {time.perf_counter() - started:.1f} s "
                f"({smap.unstable.size} runs, {n_bad} unstable; paper setting Md = 10 kg, K_h = 300 N/m: "
                f"{'unstable' if smap.is_unstable(10.0, 300.0) else 'stable'}).")
+
+
+@app.command(name="kn-ks-study")
+@_errors_to_exit
+def kn_ks_study(
+    out: OutOption = Path("results-gains"),
+    kn: Annotated[str, typer.Option("--kn", help="ARINNSE network gains kn, comma-separated.")] = "0.1,0.3,1,3,10",
+    ks: Annotated[str, typer.Option("--ks", help="ARINNSE robust gains ks, comma-separated.")] = "25,50,100,200,400",
+    t_final: Annotated[
+        float | None, typer.Option("--t-final", help="Run length, s (default: hri_operator's 30 s).")
+    ] = None,
+    cache_dir: CacheDirOption = None,
+    no_cache: NoCacheOption = False,
+) -> None:
+    """Peak interaction force and torque saturation margin against ARINNSE's adaptation gains kn and ks.
+
+    One batch over the grid on hri_operator (an impedance operator in the loop, so F_h depends on the
+    controller); the indices of phrikit.safety.safety_indices per run, the torque margin against the
+    limits [60, 16] N m of digital_loop_hri. Writes gain_safety.png and gain_safety.md into OUT.
+    """
+    from phrikit.errors import ParameterError
+    from phrikit.experiments.operator_study import gain_study, write_gain_study
+
+    def numbers(flag: str, text: str) -> list[float]:
+        try:
+            return [float(x) for x in text.split(",") if x.strip()]
+        except ValueError:
+            raise ParameterError(flag, text, "comma-separated numbers > 0") from None
+
+    started = time.perf_counter()
+    kn_list, ks_list = numbers("--kn", kn), numbers("--ks", ks)
+    _enable_cache(cache_dir, not no_cache)
+    _check_out(out)
+    study = gain_study(kn_list, ks_list, t_final=t_final)
+    written = write_gain_study(study, out)
+    typer.echo(f"Wrote {', '.join(p.name for p in written)} to {out}/ in {time.perf_counter() - started:.1f} s "
+               f"({study.status.size} runs).")

@@ -46,8 +46,8 @@ from phrikit import _validation as v
 from phrikit.errors import ParameterError
 
 __all__ = [
-    "PAPER_MD", "TYPICAL_STIFFNESS", "StabilityMap", "plot_operator_run", "plot_stability_map", "stability_map",
-    "write_stability_map",
+    "PAPER_MD", "TYPICAL_STIFFNESS", "GainStudy", "StabilityMap", "gain_study", "plot_gain_study",
+    "plot_operator_run", "plot_stability_map", "stability_map", "write_gain_study", "write_stability_map",
 ]
 
 #: The paper's virtual mass, kg (docs/model.md section 8).
@@ -305,3 +305,199 @@ def plot_operator_run(result, operator, path: str | Path, axis: int = 0) -> Path
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+# --- adaptation gains against safety indices ---------------------------------------------------------
+
+#: Per-joint torque limit of the gain study, N m: the shipped digital_loop_hri.yaml's actuator limits
+#: (1.5 x the largest |U| of the paper's HRI run; the paper states none).
+GAIN_STUDY_TORQUE_LIMIT = (60.0, 16.0)
+DEFAULT_KN = (0.1, 0.3, 1.0, 3.0, 10.0)
+DEFAULT_KS = (25.0, 50.0, 100.0, 200.0, 400.0)
+#: Where :attr:`GainStudy.peak_force_after_start` starts, s.
+START_S = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class GainStudy:
+    """The result of :func:`gain_study`, arrays of shape ``(len(kn), len(ks))``.
+
+    Attributes
+    ----------
+    kn, ks : np.ndarray
+        ARINNSE's network gain ``kn`` and robust gain ``ks`` of each row and column.
+    status : np.ndarray of str
+        Each run's status.
+    peak_force : np.ndarray
+        Peak ``|F_h|`` over the run, N (NaN for a failed run).
+    t_peak_force : np.ndarray
+        When it happens, s.
+    peak_force_after_start : np.ndarray
+        Peak ``|F_h|`` from ``START_S`` on, N: past the hand's reaction to the arm's start-up transient
+        (NaN for a run shorter than that).
+    torque_margin : np.ndarray
+        Smallest ``1 - |tau_i| / tau_max,i`` over the run and joints (1 idle, 0 at the limit, < 0 beyond).
+    peak_power : np.ndarray
+        Peak ``|F_h . xdot|``, W.
+    settings : dict
+        ``experiment``, ``t_final``, ``torque_limit``.
+    """
+
+    kn: np.ndarray
+    ks: np.ndarray
+    status: np.ndarray
+    peak_force: np.ndarray
+    t_peak_force: np.ndarray
+    peak_force_after_start: np.ndarray
+    torque_margin: np.ndarray
+    peak_power: np.ndarray
+    settings: dict
+
+    def table_markdown(self) -> str:
+        """Peak force (N), peak force after the start (N) and torque margin per ``(kn, ks)``, as Markdown."""
+        head = "| kn \\ ks | " + " | ".join(f"{k:.3g}" for k in self.ks) + " |"
+        rule = "|" + "---|" * (len(self.ks) + 1)
+        rows = [
+            f"| {kn:.3g} | " + " | ".join(
+                f"{f:.3g} N / {a:.3g} N / {m:.3f}" if s == "completed" else s
+                for f, a, m, s in zip(fr, ar, mr, sr, strict=True)
+            ) + " |"
+            for kn, fr, ar, mr, sr in zip(self.kn, self.peak_force, self.peak_force_after_start, self.torque_margin,
+                                          self.status, strict=True)
+        ]
+        return "\n".join([head, rule, *rows])
+
+
+def gain_study(
+    kn: Sequence[float] = DEFAULT_KN,
+    ks: Sequence[float] = DEFAULT_KS,
+    *,
+    experiment=None,
+    t_final: float | None = None,
+    torque_limit=GAIN_STUDY_TORQUE_LIMIT,
+    workers: int | None = None,
+) -> GainStudy:
+    """Peak interaction force and torque saturation margin against ARINNSE's ``kn`` and ``ks`` (one batch).
+
+    The paper's conclusion asks how the adaptation gains relate to safety indices. With a scripted
+    force ``F_h`` would be the same in every run; here the operator of the shipped ``hri_operator``
+    (default ``experiment``) holds the arm, so ``F_h`` depends on how the controller tracks. Each run is
+    the experiment's first ARINNSE controller with ``kn`` and ``ks`` replaced; the indices come from
+    :func:`phrikit.safety.safety_indices` on the run's record (a sample every 5 ms).
+
+    Parameters
+    ----------
+    kn, ks : sequence of float
+        The gains of the grid (> 0).
+    experiment : phrikit.experiments.Experiment, optional
+        A task with an ARINNSE controller (default: the shipped ``hri_operator``).
+    t_final : float, optional
+        Run length, s (default: the experiment's).
+    torque_limit : array_like
+        Per-joint limit for the torque margin, N m (default :data:`GAIN_STUDY_TORQUE_LIMIT`).
+    workers : int, optional
+        As in :func:`phrikit.simulate_batch`.
+    """
+    import phrikit as pk
+    from phrikit.experiments import load_experiment, shipped_experiments
+    from phrikit.experiments import schema as s
+    from phrikit.experiments.runner import build, build_controller
+    from phrikit.safety import safety_indices
+
+    kn_arr, ks_arr = _grid("kn", kn), _grid("ks", ks)
+    if experiment is None:
+        experiment = load_experiment(shipped_experiments()["hri_operator"])
+    if t_final is not None:
+        experiment = experiment.with_overrides(t_final=t_final)
+    base = next((c for c in experiment.controllers if isinstance(c, s.ARINNSEConfig)), None)
+    if base is None:
+        raise ParameterError("experiment", experiment.name, "an experiment with an ARINNSE controller")
+    built = build(experiment)
+    robot = built.robot
+    limit = v.np_vector("torque_limit", torque_limit, robot.n_joints)
+    if not np.all(limit > 0):
+        raise ParameterError("torque_limit", torque_limit, f"{robot.n_joints} numbers > 0, N m")
+    controllers = [build_controller(base.model_copy(update={"kn": float(a), "ks": float(b)}), robot)
+                   for a in kn_arr for b in ks_arr]
+    B = len(controllers)
+    sim = experiment.simulation
+    q0 = np.tile(np.asarray(experiment.initial_state.q0), (B, 1))
+    qdot0 = np.tile(np.asarray(experiment.initial_state.qdot0), (B, 1))
+    batch = pk.simulate_batch(
+        robot, controllers, built.reference, q0=q0, qdot0=qdot0, t_final=sim.t_final, dt=sim.dt,
+        interaction=built.interaction, save_every=_save_every(sim.t_final, sim.dt), workers=workers,
+    )
+    force, t_force, after, margin, power = (np.full(B, np.nan) for _ in range(5))
+    late = batch.t >= START_S
+    for i in range(B):
+        if batch.status[i] != "completed":
+            continue
+        run = batch.run(i)
+        ind = safety_indices(run, robot, torque_limit=limit)
+        force[i], t_force[i], margin[i], power[i] = ind.peak_force, ind.t_peak_force, ind.torque_margin, ind.peak_power
+        if np.any(late[: len(run.t)]):
+            after[i] = float(np.max(np.linalg.norm(run.F_h[late[: len(run.t)]], axis=1)))
+    shape = (len(kn_arr), len(ks_arr))
+    return GainStudy(
+        kn_arr, ks_arr, batch.status.reshape(shape), force.reshape(shape), t_force.reshape(shape),
+        after.reshape(shape), margin.reshape(shape), power.reshape(shape),
+        {"experiment": experiment.name, "t_final": sim.t_final, "torque_limit": limit.tolist(),
+         "paper": (float(base.kn), float(base.ks))},
+    )
+
+
+def plot_gain_study(study: GainStudy, path: str | Path) -> Path:
+    """Peak ``|F_h|`` and the torque margin over (``kn``, ``ks``), side by side, the file's gains marked."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    fig, axes = plt.subplots(1, 2, figsize=(10.0, 4.2))
+    kn0, ks0 = study.settings["paper"]
+    panels = ((study.peak_force, "peak |F_h| (N)", "viridis"), (study.torque_margin, "torque margin 1 - |tau|/tau_max",
+                                                               "RdYlGn"))
+    # Cells on index coordinates, labelled with the gains: the grids need not be evenly spaced.
+    jx, iy = np.arange(len(study.ks)), np.arange(len(study.kn))
+
+    def at(values, x):
+        return float(np.interp(np.log(x), np.log(values), np.arange(len(values))))
+
+    for ax, (z, label, cmap) in zip(axes, panels, strict=True):
+        mesh = ax.pcolormesh(jx, iy, z, shading="nearest", cmap=cmap)
+        fig.colorbar(mesh, ax=ax, label=label)
+        for i, j in zip(*np.nonzero(study.status != "completed"), strict=True):
+            ax.plot(j, i, "kx", ms=8)
+        ax.plot([at(study.ks, ks0)], [at(study.kn, kn0)], marker="*", color="gold", mec="k", ms=15, ls="none",
+                label=f"file: kn = {kn0:g}, ks = {ks0:g}")
+        ax.set_xticks(jx, [f"{k:g}" for k in study.ks])
+        ax.set_yticks(iy, [f"{k:g}" for k in study.kn])
+        ax.set_xlabel("ks (robust gain)")
+        ax.set_ylabel("kn (network gain)")
+        ax.legend(loc="lower left", fontsize=8)
+    fig.suptitle(f"ARINNSE gains against safety indices ({study.settings['experiment']}, "
+                 f"{study.settings['t_final']:g} s, operator in the loop)", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_gain_study(study: GainStudy, out: str | Path) -> list[Path]:
+    """``gain_safety.png`` and ``gain_safety.md`` into ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    fig = plot_gain_study(study, out / "gain_safety.png")
+    s = study.settings
+    text = (
+        f"# ARINNSE's adaptation gains against safety indices\n\n"
+        f"Task {s['experiment']} ({s['t_final']:g} s, impedance operator in the loop); torque limit "
+        f"{s['torque_limit']} N m. Each cell: peak |F_h| over the run / peak |F_h| from {START_S:g} s on (past the "
+        f"hand's reaction to the arm's start-up transient) / smallest torque margin 1 - |tau| / tau_max.\n\n"
+        + study.table_markdown() + "\n"
+    )
+    table = out / "gain_safety.md"
+    table.write_text(text)
+    return [fig, table]
