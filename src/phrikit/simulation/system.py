@@ -131,8 +131,6 @@ class ClosedLoop(eqx.Module):
         ctrl, outer = initial_states(
             self.robot, self.controller, self.reference, t0, q0, qdot0, F_h, self.interaction_torque(q0, F_h)
         )
-        if operator is None:
-            return SimState(q0, qdot0, ctrl, outer)
         return SimState(q0, qdot0, ctrl, outer, op)
 
     def end_effector(self, q, qdot):
