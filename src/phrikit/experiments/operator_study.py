@@ -28,10 +28,11 @@ What the model shows (continuous loop, dt = 1e-3 s, reported in README and
 docs/model.md section 11): with the paper's ``Md = 10 kg`` the loop is stable
 for a relaxed or moderately stiff arm (100 to about 6,000 N/m) and goes
 unstable above about 10 kN/m; at ``Md`` of 1-2 kg the boundary drops to
-about 3-6 kN/m, the stiffness of a co-contracted arm. Below ``Md`` of
-about 0.3 kg the virtual mass is lighter than the hand (1.5 kg), and the
-grasp mode couples to the inner loop's tracking lag. The inner loop's lag
-alone does it: no sampling or sensing delay is needed.
+about 3-6 kN/m, the stiffness of a co-contracted arm. Near ``Md = 0.2 kg``
+(a virtual mass lighter than the 1.5 kg hand) a slow growing oscillation
+appears even with a relaxed arm; its mechanism was not analysed. The inner
+loop's tracking lag alone destabilises the loop: no sampling or sensing
+delay is needed.
 """
 
 from __future__ import annotations
