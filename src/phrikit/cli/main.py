@@ -749,6 +749,11 @@ def list_experiments() -> None:
     console.print(Text(f"{len(shipped)} experiments in {folder}"), soft_wrap=True)
 
 
+from phrikit.cli.sandbox import sandbox as _sandbox  # noqa: E402 (the command lives in its own module)
+
+app.command(name="sandbox")(_errors_to_exit(_sandbox))
+
+
 def _write_outputs(steps, out: Path, document: dict, tables: str, draw, runs: list, started: float) -> None:
     """Write results.json and tables.md, draw the figures, then timings.json and the summary line.
 

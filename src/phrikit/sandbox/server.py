@@ -1,0 +1,277 @@
+"""The sandbox's web server: the page, one WebSocket per person, one simulation per WebSocket.
+
+:func:`create_app` builds a Starlette application:
+
+- ``GET /`` the page and ``/static/*`` its script and style (shipped in the
+  package; nothing is fetched from elsewhere);
+- ``WS /ws`` a session: the server sends ``hello`` (the settings and limits),
+  then a ``state`` message at about ``frame_rate`` Hz; the page sends the
+  messages of :mod:`phrikit.sandbox.messages`;
+- ``GET /records/NAME`` a recording saved by ``{"type": "record", "action": "stop"}``;
+- ``GET /health`` the number of sessions and the cap, as JSON.
+
+Robustness: every client message is parsed by :func:`~phrikit.sandbox.messages.parse`
+(size, JSON, schema, bounds); a refused one gets ``{"type": "error", ...}``
+back and the session goes on. At most ``max_sessions`` sessions run at once
+(the next connection gets an error and is closed with code 1013, "try again
+later"); each connection may send ``rate_limit`` messages per second on
+average (bursts of ``burst``), the excess is dropped with an error at most
+once a second; a connection that closes frees its session.
+
+The page has no authentication: anyone who can reach the port can drive a
+simulation. ``phrikit sandbox`` binds to 127.0.0.1 unless told otherwise.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import itertools
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from starlette.applications import Starlette
+from starlette.requests import Request
+from starlette.responses import FileResponse, JSONResponse, Response
+from starlette.routing import Mount, Route, WebSocketRoute
+from starlette.staticfiles import StaticFiles
+from starlette.websockets import WebSocket, WebSocketDisconnect
+
+from phrikit.errors import PhrikitError
+from phrikit.sandbox import messages as msg
+from phrikit.sandbox.session import SandboxConfig, Session
+
+__all__ = ["MAX_SESSIONS", "RATE_LIMIT", "create_app"]
+
+STATIC = Path(__file__).parent / "static"
+#: Default cap on concurrent sessions.
+MAX_SESSIONS = 16
+#: Default messages per second a connection may send (the page sends pointer moves at up to 60 Hz).
+RATE_LIMIT = 120.0
+#: Default burst of messages above the rate.
+BURST = 240
+
+#: Loop structures (controller type, digital on/off) whose program this process has compiled: a first
+#: frame of another structure compiles (1-4 s), which runs in a worker thread so other sessions keep going.
+_COMPILED: set[tuple[str, bool]] = set()
+
+
+class _Bucket:
+    """Token bucket: ``rate`` tokens per second, at most ``burst`` saved."""
+
+    def __init__(self, rate: float, burst: int):
+        self.rate, self.burst = float(rate), float(burst)
+        self.tokens, self.stamp = float(burst), time.monotonic()
+
+    def take(self) -> bool:
+        now = time.monotonic()
+        self.tokens = min(self.burst, self.tokens + (now - self.stamp) * self.rate)
+        self.stamp = now
+        if self.tokens >= 1.0:
+            self.tokens -= 1.0
+            return True
+        return False
+
+
+def _key(session: Session) -> tuple[str, bool]:
+    d = session.config.digital
+    return session.config.controller, bool(d and d.get("enabled"))
+
+
+def apply(session: Session, m, record_dir: Path) -> dict[str, Any] | None:
+    """Carry out one parsed message; the reply to send (None for none). Raises :class:`PhrikitError` if refused."""
+    c = session.config
+    if isinstance(m, msg.Pointer):
+        session.cursor = np.array([m.x, m.y])
+        session.grab = m.down
+        return None
+    if isinstance(m, msg.ControllerARINNSE | msg.ControllerRISE | msg.ControllerSMC | msg.ControllerPD):
+        gains = {k: dict(g) for k, g in c.gains.items()}
+        if m.gains is not None:
+            gains[m.name] = m.gains.model_dump()
+        session.configure(dataclasses.replace(c, controller=m.name, gains=gains), reset_loop=m.name != c.controller)
+    elif isinstance(m, msg.Admittance):
+        session.configure(dataclasses.replace(c, Md=np.array(m.Md), Cd=np.array(m.Cd), Gd=np.array(m.Gd)), False)
+    elif isinstance(m, msg.Disturbance):
+        session.configure(dataclasses.replace(c, amplitude=np.array(m.amplitude), omega=m.omega), False)
+    elif isinstance(m, msg.Spring):
+        session.configure(dataclasses.replace(c, stiffness=m.stiffness, max_force=m.max_force), False)
+    elif isinstance(m, msg.Digital):
+        digital = m.model_dump(exclude={"type"})
+        was = bool(c.digital and c.digital.get("enabled"))
+        session.configure(dataclasses.replace(c, digital=digital), reset_loop=was or m.enabled)
+    elif isinstance(m, msg.Pause | msg.Resume):
+        session.paused = isinstance(m, msg.Pause)
+    elif isinstance(m, msg.Reset):
+        session.reset()
+    elif isinstance(m, msg.Speed):
+        session.speed = float(m.value)
+    elif isinstance(m, msg.Record):
+        return _record(session, m.action, record_dir)
+    elif isinstance(m, msg.Ping):
+        return {"type": "pong"}
+    return {"type": "config", "config": session.config.describe(), "paused": session.paused, "speed": session.speed}
+
+
+_NAMES = itertools.count(1)
+
+
+def _record(session: Session, action: str, record_dir: Path) -> dict[str, Any]:
+    if action == "start":
+        session.start_recording()
+        return {"type": "recording", "started_at_t": float(session.t)}
+    result = session.stop_recording()
+    if result is None:
+        return {"type": "error", "message": "record: nothing recorded (send action 'start' first)"}
+    record_dir.mkdir(parents=True, exist_ok=True)
+    name = f"sandbox-{time.strftime('%Y%m%d-%H%M%S')}-{next(_NAMES)}.npz"
+    path = result.save(record_dir / name)
+    return {"type": "recorded", "file": name, "url": f"/records/{name}", "path": str(path.resolve()),
+            "samples": len(result.t), "status": result.status, "t": [float(result.t[0]), float(result.t[-1])]}
+
+
+def create_app(
+    config: SandboxConfig | None = None,
+    *,
+    experiment: str | Path = "paper_hri",
+    max_sessions: int = MAX_SESSIONS,
+    rate_limit: float = RATE_LIMIT,
+    burst: int = BURST,
+    frame_rate: float = 60.0,
+    record_dir: str | Path = "sandbox-records",
+) -> Starlette:
+    """The sandbox application (see the module docstring).
+
+    Parameters
+    ----------
+    config : SandboxConfig, optional
+        The settings every new session starts from (default: built from ``experiment``).
+    experiment : str or Path
+        Name of a shipped experiment or an experiment file (two-link arm, Cartesian admittance).
+    max_sessions : int
+        Cap on concurrent sessions (default :data:`MAX_SESSIONS`).
+    rate_limit, burst : float, int
+        Messages per second per connection, and the burst above it.
+    frame_rate : float
+        State messages per second, Hz (default 60).
+    record_dir : str or Path
+        Folder of the saved recordings (made on the first save).
+    """
+    base = SandboxConfig.from_experiment(experiment) if config is None else config
+    record_dir = Path(record_dir)
+    sessions: dict[int, Session] = {}
+    ids = itertools.count(1)
+    period = 1.0 / float(frame_rate)
+
+    async def index(request: Request) -> Response:
+        return FileResponse(STATIC / "index.html", media_type="text/html")
+
+    async def health(request: Request) -> Response:
+        return JSONResponse({"sessions": len(sessions), "max_sessions": max_sessions})
+
+    async def record_file(request: Request) -> Response:
+        name = request.path_params["name"]
+        path = record_dir / name
+        # Only the names this server writes: no path separators, no way out of the folder.
+        if not (name.startswith("sandbox-") and name.endswith(".npz") and "/" not in name and path.is_file()):
+            return JSONResponse({"error": "no such recording"}, status_code=404)
+        return FileResponse(path, media_type="application/octet-stream", filename=name)
+
+    async def ws(websocket: WebSocket) -> None:
+        await websocket.accept()
+        if len(sessions) >= max_sessions:
+            await websocket.send_json({"type": "error", "fatal": True,
+                                       "message": f"the server is full: at most {max_sessions} sessions at once"})
+            await websocket.close(code=1013)
+            return
+        sid = next(ids)
+        session = Session(base)
+        sessions[sid] = session
+        lock = asyncio.Lock()  # one of: a frame, a message's change, a send
+        bucket = _Bucket(rate_limit, burst)
+
+        async def send(data: dict[str, Any]) -> None:
+            async with lock:
+                await websocket.send_json(data)
+
+        async def stream() -> None:
+            loop = asyncio.get_running_loop()
+            due = loop.time()
+            late_frames: list[float] = []
+            while True:
+                now = loop.time()
+                late = max(now - due, 0.0)
+                async with lock:
+                    key = _key(session)
+                    if key in _COMPILED:
+                        data = session.frame()
+                    else:
+                        data = await asyncio.to_thread(session.frame)
+                        _COMPILED.add(key)
+                    if late > period:
+                        late_frames.append(now)
+                    while late_frames and late_frames[0] < now - 1.0:
+                        late_frames.pop(0)
+                    data["late_ms"] = round(1e3 * late, 2)
+                    data["late_frames"] = len(late_frames)
+                    data["behind"] = bool(data["behind"] or late_frames)
+                    await websocket.send_json(data)
+                due += period
+                if due < loop.time():  # more than a frame behind: start again from now, counted as late
+                    due = loop.time()
+                await asyncio.sleep(max(due - loop.time(), 0.0))
+
+        streamer = None
+        try:
+            await send({"type": "hello", "session": sid, "config": session.config.describe(),
+                        "limits": {"max_sessions": max_sessions, "rate_limit": rate_limit, "burst": burst,
+                                   "max_message_bytes": msg.MAX_MESSAGE_BYTES, "frame_rate": frame_rate},
+                        "types": list(msg.TYPES)})
+            streamer = asyncio.create_task(stream())
+            warned = 0.0
+            while True:
+                event = await websocket.receive()
+                if event["type"] == "websocket.disconnect":
+                    break
+                if not bucket.take():
+                    if time.monotonic() - warned > 1.0:
+                        warned = time.monotonic()
+                        await send({"type": "error", "message": f"rate limit: at most {rate_limit:g} messages per "
+                                    f"second (bursts of {burst}); messages dropped"})
+                    continue
+                text = event.get("text")
+                if text is None:
+                    await send({"type": "error", "message": "binary message: send JSON text"})
+                    continue
+                try:
+                    m = msg.parse(text)
+                    async with lock:
+                        reply = apply(session, m, record_dir)
+                except ValueError as err:
+                    reply = {"type": "error", "message": str(err)}
+                except PhrikitError as err:
+                    reply = {"type": "error", "message": str(err)}
+                if reply is not None:
+                    await send(reply)
+        except WebSocketDisconnect:
+            pass
+        finally:
+            if streamer is not None:
+                streamer.cancel()
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await streamer
+            sessions.pop(sid, None)
+
+    app = Starlette(routes=[
+        Route("/", index),
+        Route("/health", health),
+        Route("/records/{name}", record_file),
+        WebSocketRoute("/ws", ws),
+        Mount("/static", StaticFiles(directory=STATIC), name="static"),
+    ])
+    app.state.sessions = sessions
+    app.state.base = base
+    return app
