@@ -55,4 +55,4 @@ def sandbox(
                       soft_wrap=True)
     shown = f"[{host}]" if ":" in host else host
     typer.echo(f"phrikit sandbox: open http://{shown}:{port}/ (Ctrl-C stops)")
-    uvicorn.run(app, host=host, port=port, log_level="warning", ws_max_size=WS_MAX_SIZE, ws="websockets")
+    uvicorn.run(app, host=host, port=port, log_level="warning", ws_max_size=WS_MAX_SIZE)
