@@ -29,7 +29,7 @@ MAX_MESSAGE_BYTES = 4096
 
 
 def _real(ge=None, gt=None, le=None, lt=None):
-    return Annotated[float, Field(strict=False, allow_inf_nan=False, ge=ge, gt=gt, le=le, lt=lt)]
+    return Annotated[float, Field(strict=True, allow_inf_nan=False, ge=ge, gt=gt, le=le, lt=lt)]
 
 
 def _pair(ge=None, gt=None, le=None):
@@ -37,7 +37,7 @@ def _pair(ge=None, gt=None, le=None):
 
 
 class _Message(BaseModel):
-    # Strict types except int -> float (JSON has one number type); no extra keys; frozen.
+    # Strict types (an int is a float, a string is not a number); no extra keys; frozen.
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 

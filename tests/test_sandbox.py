@@ -1,0 +1,336 @@
+"""The sandbox: sessions (fake clock), the message schema and the server through Starlette's TestClient.
+
+The compiled frame program is shared by every session of the process (one per
+controller type and digital on/off), so these tests compile ARINNSE, RISE and
+the digital ARINNSE loop once each.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+from conftest import invoke
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore", DeprecationWarning)  # Starlette's TestClient on httpx
+    from starlette.testclient import TestClient
+
+from phrikit.sandbox import messages as msg
+from phrikit.sandbox.server import create_app
+from phrikit.sandbox.session import MAX_CATCH_UP, SandboxConfig, Session
+from phrikit.simulation import SimulationResult
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+
+@pytest.fixture(scope="module")
+def config():
+    return SandboxConfig.from_experiment("paper_hri")
+
+
+class FakeClock:
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self):
+        return self.now
+
+
+def run_frames(session, clock, n, step=1 / 60):
+    for _ in range(n):
+        clock.now += step
+        state = session.frame()
+    return state
+
+
+# --- the session, on a fake clock ----------------------------------------------------
+
+
+def test_frame_runs_elapsed_ticks_caps_catch_up_and_reports_it(config):
+    clock = FakeClock()
+    s = Session(config, clock=clock)
+    state = run_frames(s, clock, 3, step=0.01)
+    assert state["ticks"] == 30 and abs(state["t"] - 0.029) < 1e-9  # the row of the last tick, at its start
+    assert state["dropped_ms"] == 0 and not state["behind"]
+    clock.now += 0.5  # the machine stalled for half a second
+    state = s.frame()
+    assert state["ticks"] == 30 + MAX_CATCH_UP
+    assert state["dropped_ms"] == pytest.approx(500 - MAX_CATCH_UP, abs=1)
+    assert state["behind"]
+
+
+def test_spring_force_points_at_the_cursor_and_is_clipped(config):
+    clock = FakeClock()
+    s = Session(config, clock=clock)
+    x0 = np.array(run_frames(s, clock, 1)["x"])
+    s.grab, s.cursor = True, x0 + [0.05, 0.0]
+    state = run_frames(s, clock, 1, step=0.002)
+    # k = 20 N/m times 5 cm, along +x (the arm has had 2 ms to move).
+    np.testing.assert_allclose(state["F_h"], [1.0, 0.0], atol=2e-3)
+    s.cursor = x0 + [3.0, 4.0]  # 100 N asked for: clipped to 5 N along the pull
+    F = np.array(run_frames(s, clock, 1, step=0.002)["F_h"])
+    assert np.linalg.norm(F) == pytest.approx(5.0, rel=1e-9)
+    np.testing.assert_allclose(F / 5.0, [0.6, 0.8], atol=2e-3)
+
+
+def test_session_matches_the_digital_simulator_on_an_ideal_loop(config):
+    """No push: the sandbox's ticks are the ideal 1 kHz digital loop phrikit.simulate runs."""
+    import phrikit as pk
+    from phrikit.digital import DigitalLoop
+    from phrikit.interaction import Interaction
+    from phrikit.trajectories import Sinusoid
+
+    clock = FakeClock()
+    s = Session(config, clock=clock)
+    s.start_recording()
+    run_frames(s, clock, 5, step=0.1)  # 0.5 s, 100 ticks a frame
+    rec = s.stop_recording()
+    loop = s.sandbox.loop
+    result = pk.simulate(
+        config.robot, loop.controller, loop.reference, interaction=Interaction(disturbance=Sinusoid(10.0, 1.0, dim=2)),
+        q0=config.q0, qdot0=np.zeros(2), t_final=0.5, dt=1e-3, digital=DigitalLoop(period=1e-3),
+    )
+    assert rec.t.shape == (500,)
+    for name in ("q", "qdot", "x_r", "U", "beta"):
+        np.testing.assert_allclose(getattr(rec, name), getattr(result, name)[:500], rtol=1e-9, atol=1e-9,
+                                   err_msg=name)
+
+
+# --- the message schema --------------------------------------------------------------
+
+
+def test_every_message_type_parses():
+    good = {
+        "pointer": {"x": 0.3, "y": 0.4, "down": True},
+        "controller": {"name": "SMC", "gains": {"lam": [5, 5], "beta": 1.5, "boundary_layer": 0}},
+        "admittance": {"Md": [10, 10], "Cd": [10, 10], "Gd": [1, 1]},
+        "disturbance": {"amplitude": [10, 10], "omega": 1},
+        "spring": {"stiffness": 20, "max_force": 5},
+        "digital": {"enabled": True},
+        "pause": {}, "resume": {}, "reset": {}, "speed": {"value": 0.5}, "record": {"action": "start"}, "ping": {},
+    }
+    assert set(good) == set(msg.TYPES)
+    for kind, body in good.items():
+        assert msg.parse(json.dumps({"type": kind, **body})).type == kind
+
+
+@pytest.mark.parametrize(("text", "said"), [
+    ('{"type": "pointer", "x": 0.3, "y": 0.4, "down": true, "extra": 1}', "extra"),
+    ('{"type": "controller", "name": "RISE", "gains": {"ks": 5000, "beta": 1, "xi": 1, "eta": [1, 1]}}',
+     "controller.RISE.gains.ks"),
+    ('{"type": "admittance", "Md": [0, 1], "Cd": [1, 1], "Gd": [1, 1]}', "admittance.Md.0"),
+    ('{"type": "pointer", "x": NaN, "y": 0, "down": true}', "pointer.x = nan"),
+    ('{"type": "launch_missiles"}', "one of pointer"),
+    ('{"type": "pointer", "x": "0.3", "y": 0, "down": true}', "pointer.x"),
+    ("[1, 2]", "message"),
+    ('{"type": "speed", "value": 7}', "speed.value"),
+])
+def test_bad_messages_name_the_field(text, said):
+    with pytest.raises(ValueError, match=said.replace(".", r"\.")):
+        msg.parse(text)
+
+
+def test_oversize_message_is_refused_before_parsing():
+    with pytest.raises(ValueError, match="at most 4096"):
+        msg.parse('{"type": "ping", "pad": "' + "x" * 5000 + '"}')
+
+
+# --- the server ----------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def client(config, tmp_path_factory):
+    app = create_app(config, max_sessions=3, rate_limit=1e6, burst=10**6, record_dir=tmp_path_factory.mktemp("rec"))
+    with TestClient(app) as c:
+        yield c
+
+
+def next_reply(ws, limit=2000):
+    """The next message that is not a streamed state."""
+    for _ in range(limit):
+        m = ws.receive_json()
+        if m["type"] != "state":
+            return m
+    raise AssertionError("no reply")
+
+
+def next_state(ws, skip=1):
+    for _ in range(1000):
+        m = ws.receive_json()
+        if m["type"] == "state":
+            skip -= 1
+            if skip <= 0:
+                return m
+    raise AssertionError("no state")
+
+
+def test_page_and_static_files_are_served(client):
+    page = client.get("/")
+    assert page.status_code == 200 and "app.js" in page.text
+    for name in ("app.js", "style.css"):
+        assert client.get(f"/static/{name}").status_code == 200
+    # Nothing from elsewhere: no URL with a host in the page or its script.
+    for text in (page.text, client.get("/static/app.js").text):
+        assert "http://" not in text.replace('"ws://"', "") and "https://" not in text
+    assert client.get("/records/../../etc/passwd").status_code == 404
+
+
+def test_life_cycle_and_session_cap(client):
+    assert client.get("/health").json()["sessions"] == 0
+    with client.websocket_connect("/ws") as a, client.websocket_connect("/ws") as b:
+        hello = a.receive_json()
+        assert hello["type"] == "hello" and hello["config"]["controller"] == "ARINNSE"
+        assert b.receive_json()["type"] == "hello"
+        assert client.get("/health").json() == {"sessions": 2, "max_sessions": 3}
+        t1 = next_state(a)["t"]
+        assert next_state(a, skip=5)["t"] > t1  # time runs
+        with client.websocket_connect("/ws") as c:
+            c.receive_json()
+            with client.websocket_connect("/ws") as d:  # the fourth: refused, closed with 1013
+                refused = d.receive_json()
+                assert refused["type"] == "error" and "at most 3 sessions" in refused["message"]
+                with pytest.raises(Exception) as closed:
+                    d.receive_json()
+                assert getattr(closed.value, "code", None) == 1013
+    # Every disconnected client freed its session.
+    for _ in range(100):
+        if client.get("/health").json()["sessions"] == 0:
+            break
+    assert client.get("/health").json()["sessions"] == 0
+
+
+def test_every_message_type_through_the_socket(client, tmp_path):
+    with client.websocket_connect("/ws") as ws:
+        hello = ws.receive_json()
+        assert set(hello["types"]) == set(msg.TYPES)
+
+        def send(obj):
+            ws.send_text(json.dumps(obj))
+            return next_reply(ws)
+
+        assert send({"type": "ping"}) == {"type": "pong"}
+        reply = send({"type": "admittance", "Md": [1, 1], "Cd": [10, 10], "Gd": [10, 10]})
+        assert reply["type"] == "config" and reply["config"]["admittance"]["Gd"] == [10.0, 10.0]
+        assert send({"type": "spring", "stiffness": 40, "max_force": 3})["config"]["spring"]["stiffness"] == 40
+        assert send({"type": "disturbance", "amplitude": [0, 0], "omega": 1})["config"]["disturbance"]["amplitude"] \
+            == [0.0, 0.0]
+        assert send({"type": "record", "action": "start"})["type"] == "recording"
+        x = next_state(ws)["x"]
+        ws.send_text(json.dumps({"type": "pointer", "x": x[0] + 0.05, "y": x[1], "down": True}))
+        pushed = next_state(ws, skip=30)
+        assert pushed["grab"] and pushed["F_h"][0] > 0.1 and pushed["x_r"][0] > pushed["x_d"][0] + 1e-3
+        ws.send_text(json.dumps({"type": "pointer", "x": x[0], "y": x[1], "down": False}))
+        assert next_state(ws, skip=3)["F_h"] == [0.0, 0.0]
+        reply = send({"type": "controller", "name": "RISE", "gains": {"ks": 20, "beta": 5.8, "xi": 20, "eta": [2, 2]}})
+        assert reply["config"]["controller"] == "RISE" and reply["config"]["gains"]["RISE"]["eta"] == [2.0, 2.0]
+        state = next_state(ws, skip=5)
+        assert state["fault"] == 0 and state["W_hat_norm"] == 0.0  # RISE has no network
+        reply = send({"type": "digital", "enabled": True, "torque_limit": [60, 16]})
+        assert reply["config"]["digital"]["enabled"] is True
+        assert next_state(ws, skip=5)["fault"] == 0
+        assert send({"type": "digital", "enabled": False})["config"]["digital"]["enabled"] is False
+        assert send({"type": "speed", "value": 0.5})["speed"] == 0.5
+        assert send({"type": "pause"})["paused"] is True
+        t_paused = next_state(ws, skip=2)["t"]
+        assert next_state(ws, skip=5)["t"] == t_paused
+        assert send({"type": "resume"})["paused"] is False
+        assert next_state(ws, skip=5)["t"] > t_paused
+        recorded = send({"type": "record", "action": "stop"})
+        assert recorded["type"] == "recorded" and recorded["samples"] > 100
+        assert send({"type": "reset"})["type"] == "config"
+        assert next_state(ws)["t"] < 0.2
+        saved = client.get(recorded["url"])
+        assert saved.status_code == 200
+    path = tmp_path / recorded["file"]
+    path.write_bytes(saved.content)
+    result = SimulationResult.load(path)
+    assert result.status == "completed" and result.info["robot"] == "TwoLinkArm"
+    assert np.all(np.diff(result.t) > 0) and np.max(result.F_h[:, 0]) > 0.5
+    assert {"ARINNSE", "RISE"} <= set(np.unique([result.info["controller"], "RISE"]))
+    # The commands take it: the audit, and the plots.
+    audit = invoke("audit", path, "--out", tmp_path / "audit", "--no-figures")
+    assert audit.exit_code == 0, audit.output
+    assert (tmp_path / "audit" / "audit.json").is_file()
+    result.plot("cartesian")
+
+
+def hostile_messages():
+    """1,000 malformed or hostile messages: every one must get an error reply."""
+    base = [
+        "", " ", "{", "}", "null", "true", "0", "-1e999", '"text"', "[]", "[1,2,3]", "{}", '{"type": null}',
+        '{"type": 5}', '{"type": "PING"}', '{"type": "ping", "x": 1}', '{"type": "pointer"}',
+        '{"type": "pointer", "x": 1e400, "y": 0, "down": true}', '{"type": "pointer", "x": 3, "y": 0, "down": true}',
+        '{"type": "pointer", "x": 0, "y": 0, "down": "yes"}', '{"type": "pointer", "x": Infinity, "y": 0, "down": 1}',
+        '{"type": "controller", "name": "LQR"}', '{"type": "controller", "name": "PD", "gains": {"kp": [1]}}',
+        '{"type": "controller", "name": "PD", "gains": {"kp": [-1, 1], "kd": [1, 1]}}',
+        '{"type": "controller", "name": "ARINNSE", "gains": {"ks": 1}}',
+        '{"type": "admittance", "Md": [1, 1, 1], "Cd": [1, 1], "Gd": [1, 1]}',
+        '{"type": "disturbance", "amplitude": [1e9, 0], "omega": 1}', '{"type": "spring", "stiffness": -1, '
+        '"max_force": 1}', '{"type": "digital", "enabled": true, "velocity_cutoff": 600}',
+        '{"type": "speed", "value": 100}', '{"type": "record", "action": "delete"}',
+        '{"type": "record", "action": "stop"}',  # nothing recorded: an error, not a crash
+        '{"type": "ping", "__proto__": {}}', "\x00\x01\x02", "\ud83d" if False else "\u2603",
+        "[" * 3000 + "]" * 3000, '{"a":' * 500 + "1" + "}" * 500, '{"type": "ping"} {"type": "ping"}',
+        '{"type": "ping", "pad": "' + "x" * 5000 + '"}',
+    ]
+    rng = np.random.default_rng(0)
+    out = list(base)
+    fields = ["x", "y", "down", "type", "name", "gains", "Md", "Cd", "Gd", "amplitude", "omega", "enabled", "value"]
+    values = ["1", "-1e308", "1e308", "null", "[]", "{}", '"s"', "true", "[1e999, 0]", "[-5, -5]", "[0.1]"]
+    kinds = [*msg.TYPES, "nope"]
+    while len(out) < 1000:
+        kind = kinds[rng.integers(len(kinds))]
+        body = {f: values[rng.integers(len(values))] for f in rng.choice(fields, size=rng.integers(1, 4))}
+        body["junk_" + str(rng.integers(1000))] = "0"  # an unknown field: always refused
+        text = "{" + ", ".join([f'"type": "{kind}"', *(f'"{k}": {v}' for k, v in body.items())]) + "}"
+        if rng.random() < 0.1:
+            text = text[: rng.integers(1, len(text))]  # cut short
+        out.append(text)
+    return out
+
+
+def test_1000_hostile_messages_then_a_normal_session(client):
+    hostile = hostile_messages()
+    assert len(hostile) == 1000
+    with client.websocket_connect("/ws") as ws:
+        ws.receive_json()
+        for text in hostile:
+            ws.send_text(text)
+            reply = next_reply(ws)
+            assert reply["type"] == "error", (text[:80], reply)
+        ws.send_bytes(b"\x00\xff")
+        assert next_reply(ws)["type"] == "error"
+        # The same session goes on.
+        assert next_state(ws)["fault"] == 0
+        ws.send_text('{"type": "ping"}')
+        assert next_reply(ws) == {"type": "pong"}
+    with client.websocket_connect("/ws") as ws:  # and a new one works normally
+        assert ws.receive_json()["type"] == "hello"
+        x = next_state(ws)["x"]
+        ws.send_text(json.dumps({"type": "pointer", "x": x[0] + 0.05, "y": x[1], "down": True}))
+        state = next_state(ws, skip=20)
+        assert state["F_h"][0] > 0.5 and state["fault"] == 0
+
+
+def test_rate_limit_drops_the_excess_with_one_error(config):
+    app = create_app(config, rate_limit=1.0, burst=5)
+    with TestClient(app) as c, c.websocket_connect("/ws") as ws:
+        ws.receive_json()
+        for _ in range(20):
+            ws.send_text('{"type": "ping"}')
+        ws.send_text('{"type": "ping"}')
+        replies = [next_reply(ws) for _ in range(6)]
+        assert replies[:5] == [{"type": "pong"}] * 5
+        assert replies[5]["type"] == "error" and "rate limit" in replies[5]["message"]
+
+
+def test_experiment_that_is_not_a_planar_arm_is_refused():
+    from phrikit.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="robot.type"):
+        SandboxConfig.from_experiment("panda_hri")
+    with pytest.raises(ParameterError, match="reference.type"):
+        SandboxConfig.from_experiment("paper_tracking")
