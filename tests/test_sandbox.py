@@ -12,6 +12,7 @@ import warnings
 
 import numpy as np
 import pytest
+
 from conftest import invoke
 
 with warnings.catch_warnings():
@@ -66,11 +67,11 @@ def test_spring_force_points_at_the_cursor_and_is_clipped(config):
     clock = FakeClock()
     s = Session(config, clock=clock)
     x0 = np.array(run_frames(s, clock, 1)["x"])
-    s.grab, s.cursor = True, x0 + [0.05, 0.0]
+    s.grab, s.cursor = True, x0 + np.array([0.05, 0.0])
     state = run_frames(s, clock, 1, step=0.002)
     # k = 20 N/m times 5 cm, along +x (the arm has had 2 ms to move).
     np.testing.assert_allclose(state["F_h"], [1.0, 0.0], atol=2e-3)
-    s.cursor = x0 + [3.0, 4.0]  # 100 N asked for: clipped to 5 N along the pull
+    s.cursor = x0 + np.array([3.0, 4.0])  # 100 N asked for: clipped to 5 N along the pull
     F = np.array(run_frames(s, clock, 1, step=0.002)["F_h"])
     assert np.linalg.norm(F) == pytest.approx(5.0, rel=1e-9)
     np.testing.assert_allclose(F / 5.0, [0.6, 0.8], atol=2e-3)
@@ -330,7 +331,7 @@ def test_rate_limit_drops_the_excess_with_one_error(config):
 def test_experiment_that_is_not_a_planar_arm_is_refused():
     from phrikit.errors import ParameterError
 
-    with pytest.raises(ParameterError, match="robot.type"):
+    with pytest.raises(ParameterError, match=r"robot\.type"):
         SandboxConfig.from_experiment("panda_hri")
-    with pytest.raises(ParameterError, match="reference.type"):
+    with pytest.raises(ParameterError, match=r"reference\.type"):
         SandboxConfig.from_experiment("paper_tracking")

@@ -43,6 +43,11 @@ def sandbox(
     One real-time simulation (1 kHz loop) per browser tab; "Record" saves a
     result file that `phrikit audit` and SimulationResult.load read.
     """
+    import jax
+
+    # Before JAX's first use: every frame program then runs in the calling thread, without the
+    # thread hand-off that JAX's CPU runtime adds to a program over 1000 flops (RealtimeLoop.compile).
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
     import uvicorn
 
     from phrikit.sandbox.server import create_app

@@ -54,11 +54,6 @@ RATE_LIMIT = 120.0
 #: Default burst of messages above the rate.
 BURST = 240
 
-#: Loop structures (controller type, digital on/off) whose program this process has compiled: a first
-#: frame of another structure compiles (1-4 s), which runs in a worker thread so other sessions keep going.
-_COMPILED: set[tuple[str, bool]] = set()
-
-
 class _Bucket:
     """Token bucket: ``rate`` tokens per second, at most ``burst`` saved."""
 
@@ -74,11 +69,6 @@ class _Bucket:
             self.tokens -= 1.0
             return True
         return False
-
-
-def _key(session: Session) -> tuple[str, bool]:
-    d = session.config.digital
-    return session.config.controller, bool(d and d.get("enabled"))
 
 
 def apply(session: Session, m, record_dir: Path) -> dict[str, Any] | None:
@@ -122,7 +112,7 @@ _NAMES = itertools.count(1)
 def _record(session: Session, action: str, record_dir: Path) -> dict[str, Any]:
     if action == "start":
         session.start_recording()
-        return {"type": "recording", "started_at_t": float(session.t)}
+        return {"type": "recording", "started_at_t": session.t}
     result = session.stop_recording()
     if result is None:
         return {"type": "error", "message": "record: nothing recorded (send action 'start' first)"}
@@ -205,12 +195,11 @@ def create_app(
                 now = loop.time()
                 late = max(now - due, 0.0)
                 async with lock:
-                    key = _key(session)
-                    if key in _COMPILED:
-                        data = session.frame()
-                    else:
-                        data = await asyncio.to_thread(session.frame)
-                        _COMPILED.add(key)
+                    if session.needs_compile:
+                        # A loop structure this process has not compiled yet (1-4 s): in a worker
+                        # thread, so the other sessions' frames go on meanwhile.
+                        await asyncio.to_thread(session.program.compile)
+                    data = session.frame()
                     if late > period:
                         late_frames.append(now)
                     while late_frames and late_frames[0] < now - 1.0:

@@ -27,6 +27,7 @@ disturbance are arrays of the pytree, so changing them recompiles nothing.
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -36,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+from jax.flatten_util import ravel_pytree
 
 from phrikit.controllers import ARINNSE, RISE, SMC, PDGravity, RBFNetwork
 from phrikit.controllers.base import Controller
@@ -158,7 +160,6 @@ class Sandbox(eqx.Module):
         return out.reference, out.U, out.info
 
 
-@eqx.filter_jit
 def advance(sb: Sandbox, t, x, state, cursor, grab, n):
     """``n`` ticks (``n <= MAX_CATCH_UP``) from plant time ``t`` (s) and plant state ``x = [q, qdot]``.
 
@@ -190,6 +191,67 @@ def advance(sb: Sandbox, t, x, state, cursor, grab, n):
 
     rows = jnp.zeros((MAX_CATCH_UP, ROW))
     return lax.fori_loop(0, jnp.minimum(n, MAX_CATCH_UP), tick, (t, x, state, rows))
+
+
+class Program:
+    """:func:`advance` compiled for one loop structure, on flat vectors: the least call overhead from Python.
+
+    ``program(p, c, inputs) -> (c_next, rows)`` where ``p`` is the sandbox's
+    arrays raveled into one vector (gains, admittance, spring, disturbance),
+    ``c`` the carry ``(t, x, loop state)`` raveled, and ``inputs`` the packed
+    ``[cursor_x, cursor_y, grab, n]``. A pytree call through ``eqx.filter_jit``
+    costs about 0.2 ms of flattening and dispatch per frame; this call a few
+    tens of microseconds. Compiled on the first call (1-4 s), then shared by
+    every session with the same structure (:func:`program_for`).
+    """
+
+    def __init__(self, sb: Sandbox, carry):
+        dynamic, self.static = eqx.partition(sb, eqx.is_array)
+        _, self.unravel_params = ravel_pytree(dynamic)
+        flat, self.unravel_carry = ravel_pytree(carry)
+        self.n_carry = flat.shape[0]
+        self.compiled = None
+        self._lock = threading.Lock()
+        self._templates = (self.params(sb), np.asarray(flat), np.zeros(4))
+
+    def params(self, sb: Sandbox) -> np.ndarray:
+        return np.asarray(ravel_pytree(eqx.filter(sb, eqx.is_array))[0])
+
+    def ravel(self, carry) -> np.ndarray:
+        return np.asarray(ravel_pytree(carry)[0])
+
+    def _run(self, p, c, inputs):
+        sb = eqx.combine(self.unravel_params(p), self.static)
+        t, x, state = self.unravel_carry(c)
+        t, x, state, rows = advance(sb, t, x, state, inputs[:2], inputs[2] > 0.5, inputs[3].astype(jnp.int32))
+        return jnp.concatenate([ravel_pytree((t, x, state))[0], rows.ravel()])
+
+    def compile(self) -> None:
+        with self._lock:  # two sessions may ask at once (the server compiles in worker threads)
+            if self.compiled is None:
+                self.compiled = jax.jit(self._run).lower(*self._templates).compile()
+
+    def __call__(self, p, c, inputs):
+        if self.compiled is None:
+            self.compile()
+        out = np.asarray(self.compiled(p, c, inputs))
+        return out[: self.n_carry], out[self.n_carry :].reshape(MAX_CATCH_UP, ROW)
+
+
+_PROGRAMS: dict[Any, Program] = {}
+_PROGRAMS_LOCK = threading.Lock()
+
+
+def program_for(sb: Sandbox, carry) -> Program:
+    """The :class:`Program` for the structure of ``(sb, carry)``, made once per process."""
+    leaves = jax.tree.leaves((sb, carry))
+    key = (jax.tree.structure((sb, carry)),
+           # Non-array leaves are constants of the program (eqx.partition puts them in its static part).
+           tuple((np.shape(a), str(a.dtype)) if eqx.is_array(a) else ("value", a) for a in leaves))
+    with _PROGRAMS_LOCK:
+        if key not in _PROGRAMS:
+            _PROGRAMS[key] = Program(sb, carry)
+        return _PROGRAMS[key]
 
 
 # --- configuration -----------------------------------------------------------------
@@ -392,31 +454,53 @@ class Session:
         left it. Otherwise the loop state carries on under the new values.
         """
         sandbox = config.build()  # raises ParameterError before anything is changed
+        t, x, state = self.carry_tree()
         if reset_loop:
-            outer = _outer(self.state)
-            q, qdot = self.x[:2], self.x[2:]
-            self.state = _with_outer(sandbox.loop.reset(self.t, q, qdot), outer)
-        self.config, self.sandbox = config, sandbox
+            state = _with_outer(sandbox.loop.reset(t, x[:2], x[2:]), _outer(state))
+        self.config = config
+        self._use(sandbox, (t, x, state))
+
+    def _use(self, sandbox: Sandbox, carry) -> None:
+        self.sandbox = sandbox
+        self.program = program_for(sandbox, carry)
+        self.params = self.program.params(sandbox)
+        self.carry = self.program.ravel(carry)
         self.last = None
+
+    def carry_tree(self):
+        """``(t, x, loop state)``: plant time (s), plant state ``[q, qdot]`` and the loop state, as pytrees."""
+        return self.program.unravel_carry(jnp.asarray(self.carry))
+
+    @property
+    def t(self) -> float:
+        """Plant time, s."""
+        return float(self.carry[0])
+
+    @property
+    def needs_compile(self) -> bool:
+        """Whether the next frame compiles this session's program (1-4 s)."""
+        return self.program.compiled is None
 
     def reset(self) -> None:
         """The arm back at ``q0`` at rest, at time 0; loop state and clock restarted; settings kept."""
-        self.t = jnp.asarray(0.0)
-        self.x = jnp.concatenate([jnp.asarray(self.config.q0), jnp.zeros(2)])
-        self.sandbox = self.config.build()
-        self.state = self.sandbox.loop.reset(0.0, self.config.q0, np.zeros(2))
-        self.cursor = self._fk(self.config.q0)
+        q0 = np.asarray(self.config.q0, dtype=float)
+        sandbox = self.config.build()
+        state = sandbox.loop.reset(0.0, q0, np.zeros(2))
+        self._use(sandbox, (jnp.asarray(0.0), jnp.asarray(np.concatenate([q0, np.zeros(2)])), state))
+        self.cursor = self._fk(q0)
         self.grab = False
         self._debt = 0.0
         self._wall = self.clock()
         self.ticks = 0
         self.dropped = 0
-        self.last: np.ndarray | None = None
         self.tick_us = 0.0
         if self.recording is not None:
             self.recording = []
 
     # running ----------------------------------------------------------------------
+
+    def _inputs(self, n: int) -> np.ndarray:
+        return np.array([self.cursor[0], self.cursor[1], 1.0 if self.grab else 0.0, float(n)])
 
     def frame(self, now: float | None = None) -> dict[str, Any]:
         """Run the ticks due since the last frame; the state to stream (SI units; times in ms or us as named)."""
@@ -429,22 +513,18 @@ class Session:
             n = min(due, MAX_CATCH_UP)
             dropped = due - n
             self._debt -= due * self.config.dt
-        if n or self.last is None:
+        if self.needs_compile:
+            self.program.compile()  # not counted in the tick time
+        if n:
             started = time.perf_counter()
-            self.t, self.x, self.state, rows = advance(
-                self.sandbox, self.t, self.x, self.state, jnp.asarray(self.cursor), jnp.asarray(self.grab),
-                jnp.asarray(n, jnp.int32),
-            )
-            rows = np.asarray(rows)
-            spent = time.perf_counter() - started
-            if n:
-                self.tick_us = 1e6 * spent / n
-                self.last = rows[n - 1]
-                self.ticks += n
-                if self.recording is not None:
-                    self._record(rows[:n])
-            elif self.last is None:
-                self.last = self._snapshot()
+            self.carry, rows = self.program(self.params, self.carry, self._inputs(n))
+            self.tick_us = 1e6 * (time.perf_counter() - started) / n
+            self.last = rows[n - 1]
+            self.ticks += n
+            if self.recording is not None:
+                self._record(rows[:n])
+        elif self.last is None:
+            self.last = self._snapshot()
         self.dropped += dropped
         self._history.append((now, n, dropped))
         while self._history and self._history[0][0] < now - 1.0:
@@ -453,9 +533,8 @@ class Session:
 
     def _snapshot(self) -> np.ndarray:
         # The sample at the current state without advancing: one tick run on a copy, its row kept.
-        *_, rows = advance(self.sandbox, self.t, self.x, self.state, jnp.asarray(self.cursor),
-                           jnp.asarray(self.grab), jnp.asarray(1, jnp.int32))
-        return np.asarray(rows)[0]
+        _, rows = self.program(self.params, self.carry, self._inputs(1))
+        return rows[0]
 
     def message(self) -> dict[str, Any]:
         """The streamed state: the last tick's signals, the clock and how well the machine keeps up."""
@@ -482,7 +561,7 @@ class Session:
 
     def start_recording(self) -> None:
         self.recording = []
-        self.record_info = {"controller": self.config.controller, "started_at_t": float(self.t)}
+        self.record_info = {"controller": self.config.controller, "started_at_t": self.t}
 
     def _record(self, rows: np.ndarray) -> None:
         room = int(MAX_RECORD_S / self.config.dt) - len(self.recording)
