@@ -25,6 +25,9 @@ Prints a table of figures against their targets and writes
     panda_batch  {N, jax_runs_per_s, mujoco_runs_per_s, ratio}
                                                    256 perturbed Panda runs: simulate_batch vs the MuJoCo
                                                    loop one run after another
+    sandbox      {ms_per_frame_1, ms_per_frame_10, ms_per_frame_50, ratio_10_vs_1}
+                                                   phrikit sandbox sessions per 60 Hz frame (ticks + JSON);
+                                                   extra: 50 WebSocket clients for 10 s (bench_sandbox)
 
 ``--only KEY`` measures one key and merges it into the stored files
 (the other keys keep their figures; ``results_extra.json`` records the
@@ -889,6 +892,164 @@ def bench_panda_batch(n_runs=256, t_final=PANDA_BATCH_T, seed=0, save_every=100,
 # --- report --------------------------------------------------------------------------
 
 
+# --- the sandbox: sessions per 60 Hz frame, and 50 WebSocket clients -----------------
+
+SANDBOX_FRAME_S = 1 / 60
+SANDBOX_SESSIONS = (1, 10, 50)
+
+
+def bench_sandbox(frames=300, warmup=30, clients=50, seconds=10.0):
+    """Server-side ms per 60 Hz frame for 1, 10 and 50 sessions, then ``clients`` WebSocket clients.
+
+    Part 1, in this process: N :class:`~phrikit.sandbox.Session` objects on
+    one fake clock that advances 1/60 s a frame, so each frame runs the 16 or
+    17 ticks of its 16.7 ms; one frame is, for every session in turn,
+    ``Session.frame()`` (the compiled ticks) plus ``json.dumps`` of the
+    streamed state, timed together by ``time.perf_counter``. ``warmup``
+    untimed frames (the compile is in the first), then ``frames`` timed ones.
+    The ratio is the 10-session frame over 10 times the 1-session frame.
+    Part 2: ``phrikit sandbox`` in its own process on 127.0.0.1 and
+    ``clients`` WebSocket clients in this one; once every client has had its
+    first state, ``seconds`` of frames per client are recorded: the interval
+    between state messages (p50, p99), the server's tick time and frame
+    lateness as the messages report them, and how many frames said "behind".
+    """
+    import phrikit.sandbox.session as sb
+
+    config = sb.SandboxConfig.from_experiment("paper_hri")
+    per_frame, extra = {}, {"frames": frames, "warmup_frames": warmup}
+    for n in SANDBOX_SESSIONS:
+        clock = [0.0]
+        sessions = [sb.Session(config, clock=lambda c=clock: c[0]) for _ in range(n)]
+        times, ticks = [], 0
+        for i in range(warmup + frames):
+            clock[0] += SANDBOX_FRAME_S
+            t0 = time.perf_counter()
+            for s in sessions:
+                json.dumps(s.frame())
+            if i >= warmup:
+                times.append(time.perf_counter() - t0)
+        ticks = sum(s.ticks for s in sessions)
+        ms = np.asarray(times) * 1e3
+        per_frame[n] = float(np.median(ms))
+        extra[f"sessions_{n}"] = {"median_ms": per_frame[n], "p99_ms": float(np.percentile(ms, 99)),
+                                  "max_ms": float(ms.max()), "ticks_per_session": ticks / n,
+                                  "load_average_1min": os.getloadavg()[0]}
+        log(f"sandbox: {n} sessions, {per_frame[n]:.2f} ms per frame (p99 {extra[f'sessions_{n}']['p99_ms']:.2f})")
+    figure = {"ms_per_frame_1": per_frame[1], "ms_per_frame_10": per_frame[10], "ms_per_frame_50": per_frame[50],
+              "ratio_10_vs_1": per_frame[10] / (10 * per_frame[1])}
+    extra["concurrency"] = sandbox_clients(clients, seconds)
+    return figure, extra
+
+
+def sandbox_clients(clients, seconds):
+    """``clients`` WebSocket clients against a ``phrikit sandbox`` process for ``seconds`` (see bench_sandbox)."""
+    import asyncio
+    import socket
+    import urllib.request
+
+    import websockets
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    with tempfile.TemporaryDirectory() as tmp:
+        server = subprocess.Popen(
+            [sys.executable, "-c", "from phrikit.cli.main import main; main()", "sandbox", "--port", str(port),
+             "--max-sessions", str(clients + 5), "--record-dir", tmp],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )
+        try:
+            deadline = time.monotonic() + 120
+            while True:
+                try:
+                    urllib.request.urlopen(f"http://127.0.0.1:{port}/health", timeout=1).read()
+                    break
+                except OSError:
+                    if time.monotonic() > deadline or server.poll() is not None:
+                        raise RuntimeError("phrikit sandbox did not start") from None
+                    time.sleep(0.2)
+            started = time.monotonic()
+            records = asyncio.run(_clients(f"ws://127.0.0.1:{port}/ws", clients, seconds, websockets))
+            wall = time.monotonic() - started
+        finally:
+            server.terminate()
+            server.wait(30)
+    intervals = np.concatenate([np.diff(r["arrivals"]) for r in records]) * 1e3
+    tick = np.concatenate([r["tick_us"] for r in records])
+    late = np.concatenate([r["late_ms"] for r in records])
+    frames = [len(r["arrivals"]) for r in records]
+    out = {
+        "clients": clients, "seconds": seconds, "wall_s": wall, "frames_min": int(min(frames)),
+        "frames_median": float(np.median(frames)), "every_client_got_frames": bool(min(frames) > 0),
+        "interval_p50_ms": float(np.percentile(intervals, 50)), "interval_p99_ms": float(np.percentile(intervals, 99)),
+        "tick_p50_us": float(np.percentile(tick, 50)), "tick_p99_us": float(np.percentile(tick, 99)),
+        "late_p99_ms": float(np.percentile(late, 99)),
+        "behind_fraction": float(np.mean(np.concatenate([r["behind"] for r in records]))),
+        "load_average_1min": os.getloadavg()[0],
+    }
+    log(f"sandbox: {clients} clients, frames per client min {out['frames_min']}, interval p99 "
+        f"{out['interval_p99_ms']:.1f} ms, tick p99 {out['tick_p99_us']:.1f} us, behind {out['behind_fraction']:.0%}")
+    return out
+
+
+async def _clients(url, n, seconds, websockets):
+    import asyncio
+
+    ready = asyncio.Event()
+    first = [0]
+
+    async def client():
+        rec = {"arrivals": [], "tick_us": [], "late_ms": [], "behind": []}
+        async with websockets.connect(url, max_size=2**20, open_timeout=120) as ws:
+            got_first = False
+            while True:
+                m = json.loads(await ws.recv())
+                if m["type"] != "state":
+                    continue
+                if not got_first:
+                    got_first = True
+                    first[0] += 1
+                    if first[0] == n:
+                        ready.set()
+                    await ready.wait()
+                    stop = time.monotonic() + seconds
+                    continue
+                now = time.monotonic()
+                if now > stop:
+                    return rec
+                rec["arrivals"].append(now)
+                rec["tick_us"].append(m["tick_us"])
+                rec["late_ms"].append(m["late_ms"])
+                rec["behind"].append(m["behind"])
+
+    results = await asyncio.gather(*(client() for _ in range(n)))
+    return [{k: np.asarray(v, dtype=float) for k, v in r.items()} for r in results]
+
+
+def _sandbox_rows(res, extra, only):
+    r = res.get("sandbox")
+    if only not in (None, "sandbox") or not r:
+        return []
+    e = extra["sandbox"]
+    out = [(f"sandbox: {n} session{'s' if n > 1 else ''}, ms per 60 Hz frame", f"{r[f'ms_per_frame_{n}']:.2f} ms",
+            f"median of {e['frames']}, p99 {e[f'sessions_{n}']['p99_ms']:.2f} ms", "") for n in SANDBOX_SESSIONS]
+    out += [
+        ("sandbox: 10 sessions within one frame", f"{r['ms_per_frame_10']:.2f} ms", "must < 16.7 ms",
+         "meets must" if r["ms_per_frame_10"] < 16.7 else "BELOW TARGET"),
+        ("sandbox: 50 sessions within one frame", f"{r['ms_per_frame_50']:.2f} ms", "goal < 16.7 ms",
+         "meets goal" if r["ms_per_frame_50"] < 16.7 else "BELOW TARGET"),
+        ("sandbox: 10 sessions / (10 x 1 session)", f"{r['ratio_10_vs_1']:.2f}x", "(info)", ""),
+    ]
+    c = e.get("concurrency")
+    if c:
+        out.append((f"sandbox: {c['clients']} WebSocket clients, {c['seconds']:g} s",
+                    f"interval p99 {c['interval_p99_ms']:.1f} ms, tick p99 {c['tick_p99_us']:.1f} us",
+                    f"min {c['frames_min']} frames/client, behind {c['behind_fraction']:.0%}, "
+                    f"load {c['load_average_1min']:.1f}", "(report)"))
+    return out
+
+
 def verdict(value, must, goal, higher_is_better=True):
     """``meets goal``, ``meets must`` or ``BELOW TARGET`` (``n/a`` for a missing value)."""
     if value is None:
@@ -908,6 +1069,8 @@ def rows(res, extra, quick, only=None):
         return _digital_rows(res, extra, only)
     if only in PANDA_KEYS:
         return _panda_rows(res, extra, only)
+    if only == "sandbox":
+        return _sandbox_rows(res, extra, only)
     out = []
     for key, label in (("single_run", "RISE 20 s run"), ("arinnse_run", "ARINNSE 20 s run")):
         if only not in (None, key):
@@ -958,7 +1121,8 @@ def rows(res, extra, quick, only=None):
              target, warm_verdict),
             ("reproduce: warm split", _split(rp), "(info)", ""),
         ]
-    tail = _cold_rows(res, extra, None) + _digital_rows(res, extra, None) + _panda_rows(res, extra, None)
+    tail = (_cold_rows(res, extra, None) + _digital_rows(res, extra, None) + _panda_rows(res, extra, None)
+            + _sandbox_rows(res, extra, None))
     return out + (tail if only is None else [])
 
 
@@ -1127,7 +1291,7 @@ DIGITAL_KEYS = ("digital_run", "digital_batch", "digital_tick")
 PANDA_KEYS = ("panda_run", "panda_batch")
 KEYS = (
     "single_run", "arinnse_run", "batch", "tick", "rbf_scaling", "reproduce", "first_result", "failure_cold",
-    *DIGITAL_KEYS, *PANDA_KEYS,
+    *DIGITAL_KEYS, *PANDA_KEYS, "sandbox",
 )
 
 
@@ -1165,6 +1329,8 @@ def measure(key, quick):
         return bench_panda_run(1 if quick else 3)
     if key == "panda_batch":
         return bench_panda_batch(256, 0.5 if quick else PANDA_BATCH_T)
+    if key == "sandbox":
+        return bench_sandbox(frames=120 if quick else 300, seconds=5.0 if quick else 10.0)
     return bench_failure_cold()
 
 

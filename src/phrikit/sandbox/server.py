@@ -132,6 +132,7 @@ def create_app(
     burst: int = BURST,
     frame_rate: float = 60.0,
     record_dir: str | Path = "sandbox-records",
+    warm: bool = True,
 ) -> Starlette:
     """The sandbox application (see the module docstring).
 
@@ -149,8 +150,13 @@ def create_app(
         State messages per second, Hz (default 60).
     record_dir : str or Path
         Folder of the saved recordings (made on the first save).
+    warm : bool
+        Build one session and compile its program now (a few seconds), so that the
+        first page does not wait for them (default True).
     """
     base = SandboxConfig.from_experiment(experiment) if config is None else config
+    if warm:
+        Session(base).program.compile()
     record_dir = Path(record_dir)
     sessions: dict[int, Session] = {}
     ids = itertools.count(1)
@@ -178,7 +184,12 @@ def create_app(
             await websocket.close(code=1013)
             return
         sid = next(ids)
-        session = Session(base)
+        sessions[sid] = None  # counted against the cap while it is built
+        try:
+            session = await asyncio.to_thread(Session, base)  # about 30 ms of eager JAX: off the event loop
+        except BaseException:
+            sessions.pop(sid, None)
+            raise
         sessions[sid] = session
         lock = asyncio.Lock()  # one of: a frame, a message's change, a send
         bucket = _Bucket(rate_limit, burst)
