@@ -157,7 +157,7 @@ function drawArm() {
   const f = s.F_h;
   const size = Math.hypot(f[0], f[1]);
   if (size > 1e-6) {
-    const scale = 0.05; // m per N
+    const scale = 0.1; // m per N: 1 N is drawn 10 cm long
     const tip = [s.x[0] + scale * f[0], s.x[1] + scale * f[1]];
     line([s.x, tip], "#d32f2f", 3);
     const [tx, ty] = toPixels(tip[0], tip[1]);
