@@ -320,8 +320,18 @@ class SandboxConfig:
         if isinstance(d, s.SinusoidConfig) and len(set(d.omega)) == 1:
             amplitude, omega = np.array(d.amplitude, dtype=float), float(d.omega[0])
         digital = None
-        if config.implementation is not None and config.implementation.mode == "digital":
+        impl = config.implementation
+        if impl is not None and impl.mode == "digital":
+            # The file's values where the page's loop has the same part (off until the page turns it on).
             digital = dict(DEFAULT_DIGITAL, enabled=False)
+            if impl.velocity is not None and impl.velocity.filter == "lowpass":
+                digital["velocity_cutoff"] = float(impl.velocity.cutoff)
+            if impl.force_filter is not None and impl.force_filter.kind == "exponential":
+                digital["force_coefficient"] = float(impl.force_filter.coefficient)
+            a = impl.actuator
+            if a is not None and a.torque_limit is not None and a.rate_limit is not None and a.cutoff is not None:
+                digital.update(torque_limit=[float(x) for x in a.torque_limit], rate_limit=float(a.rate_limit),
+                               actuator_cutoff=float(a.cutoff))
         ref = config.reference
         return cls(
             robot=robot, path=Held(signal, jnp.asarray(t_end)), q0=np.array(config.initial_state.q0, dtype=float),
