@@ -206,11 +206,16 @@ def create_app(
                 now = loop.time()
                 late = max(now - due, 0.0)
                 async with lock:
-                    if session.needs_compile:
-                        # A loop structure this process has not compiled yet (1-4 s): in a worker
-                        # thread, so the other sessions' frames go on meanwhile.
-                        await asyncio.to_thread(session.program.compile)
-                    data = session.frame()
+                    try:
+                        if session.needs_compile:
+                            # A loop structure this process has not compiled yet (1-4 s): in a worker
+                            # thread, so the other sessions' frames go on meanwhile.
+                            await asyncio.to_thread(session.program.compile)
+                        data = session.frame()
+                    except Exception as err:  # a bug, not the page's doing: say so rather than go quiet
+                        await websocket.send_json({"type": "error", "fatal": True,
+                                                   "message": f"the simulation stopped: {type(err).__name__}: {err}"})
+                        return
                     if late > period:
                         late_frames.append(now)
                     while late_frames and late_frames[0] < now - 1.0:
