@@ -335,3 +335,14 @@ def test_experiment_that_is_not_a_planar_arm_is_refused():
         SandboxConfig.from_experiment("panda_hri")
     with pytest.raises(ParameterError, match=r"reference\.type"):
         SandboxConfig.from_experiment("paper_tracking")
+
+
+def test_a_frame_that_raises_is_reported_not_silent(client, monkeypatch):
+    def broken(self, now=None):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(Session, "frame", broken)
+    with client.websocket_connect("/ws") as ws:
+        assert ws.receive_json()["type"] == "hello"
+        m = ws.receive_json()
+        assert m["type"] == "error" and m["fatal"] and "RuntimeError: boom" in m["message"]
