@@ -6,7 +6,8 @@ the shipped experiment files and writes ``tables.md``, ``results.json``,
 experiment file; ``phrikit audit FILE_OR_RESULT`` audits runs against the
 ISO/TS 15066 body-region limits; ``phrikit digital-study`` runs the paper's tests on a
 digital loop, one effect at a time ("Table 4"); ``phrikit list`` lists the
-shipped ones.
+shipped ones; ``phrikit sandbox`` serves a page where you push the arm with
+the mouse (``cli/sandbox.py``).
 
 Every error a user can cause (a bad file, flag or value, a folder that
 cannot be written) prints one red line and exits with status 2, without a
