@@ -6,7 +6,8 @@ the shipped experiment files and writes ``tables.md``, ``results.json``,
 experiment file; ``phrikit audit FILE_OR_RESULT`` audits runs against the
 ISO/TS 15066 body-region limits; ``phrikit digital-study`` runs the paper's tests on a
 digital loop, one effect at a time ("Table 4"); ``phrikit list`` lists the
-shipped ones.
+shipped ones; ``phrikit sandbox`` serves a page where you push the arm with
+the mouse (``cli/sandbox.py``).
 
 Every error a user can cause (a bad file, flag or value, a folder that
 cannot be written) prints one red line and exits with status 2, without a
@@ -747,6 +748,11 @@ def list_experiments() -> None:
     console.print(table)
     folder = next(iter(shipped.values())).parent if shipped else None
     console.print(Text(f"{len(shipped)} experiments in {folder}"), soft_wrap=True)
+
+
+from phrikit.cli.sandbox import sandbox as _sandbox  # noqa: E402 (the command lives in its own module)
+
+app.command(name="sandbox")(_errors_to_exit(_sandbox))
 
 
 def _write_outputs(steps, out: Path, document: dict, tables: str, draw, runs: list, started: float) -> None:
