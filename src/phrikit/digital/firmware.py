@@ -116,6 +116,7 @@ class Firmware(eqx.Module):
         t0 = jnp.asarray(t0, dtype=jnp.float64)
         tau_f = self._force_torque(q, F)
         outer = self.reference.init(t0, q, self.robot)
+        outer = self.reference.latch(outer, self.reference.decide(t0, outer, self.robot, F))
         ref, _, _ = self.reference(t0, outer, self.robot, F)
         ctrl = self.controller.init(t0, Measurement(q, qdot, tau_f), ref)
         x0 = (ctrl, outer)
@@ -163,6 +164,9 @@ class Firmware(eqx.Module):
             c, f, sent, excess, command = evaluate(x)
             margin = jnp.minimum(c1.margin, c.margin)
             loop, rate = x, f
+        if c.decision is not None:
+            # The outer loop's latch, decided at this tick, is the state of the next (its derivative is 0).
+            loop = (loop[0], self.reference.latch(loop[1], c.decision))
         nxt = FirmwareState(state.t0, state.k + 1, loop, rate, velocity, force, command)
         out = FirmwareOutput(c.U, c.tau, excess, c.reference, c.info, margin, qdot, F)
         return sent, nxt, out

@@ -91,6 +91,17 @@ class ReferenceGenerator(eqx.Module):
     def check(self, robot: Robot) -> None:
         """Raise :class:`ParameterError` if this generator does not fit ``robot``."""
 
+    def decide(self, t, state, robot: Robot, human_force):
+        """The latched values of the state at a decision instant (:mod:`phrikit.interaction.latch`).
+
+        None (the default) for a generator without a latch; the loop then runs exactly as before.
+        """
+        return None
+
+    def latch(self, state, decision):
+        """``state`` with the values :meth:`decide` returned put in (default: ``state``)."""
+        return state
+
 
 class JointReference(ReferenceGenerator):
     """No admittance: ``q_r = q_d`` (docs/model.md section 7, test 1).
@@ -273,6 +284,27 @@ class CartesianAdmittance(ReferenceGenerator):
         if not self.shapers:
             return state
         return (*state, tuple(s.init(t0, robot, self) for s in self.shapers))
+
+    def decide(self, t, state, robot, human_force):
+        """Each shaper's :meth:`~phrikit.interaction.shaping.ReferenceShaper.decide`; None where none latches."""
+        if not self.shapers:
+            return None
+        ik = self.differential_ik(robot)
+        dx, dxdot = state[0], state[1]
+        x_d, xd_d, xdd_d = self.path.derivatives(t)
+        q_r = robot.inverse_kinematics(x_d + dx, state[2])[0] if ik is None else state[2]
+        ctx = ShapingContext(t, x_d, xd_d, xdd_d, x_d + dx, xd_d + dxdot, dx, dxdot, human_force, q_r, robot, self)
+        decision = tuple(shaper.decide(ctx, s) for shaper, s in zip(self.shapers, state[-1], strict=True))
+        return None if all(d is None for d in decision) else decision
+
+    def latch(self, state, decision):
+        if decision is None:
+            return state
+        shaped = tuple(
+            s if d is None else shaper.latch(s, d)
+            for shaper, s, d in zip(self.shapers, state[-1], decision, strict=True)
+        )
+        return (*state[:-1], shaped)
 
     def __call__(self, t, state, robot, human_force):
         ik = self.differential_ik(robot)

@@ -18,7 +18,7 @@ from phrikit._math import sincos
 from phrikit.errors import ParameterError
 from phrikit.trajectories.signals import Signal
 
-__all__ = ["ConstantPulse", "HalfSinePulse", "Interaction"]
+__all__ = ["ConstantPulse", "HalfSinePulse", "HalfSinePulses", "Interaction"]
 
 
 class _Window(Signal):
@@ -75,6 +75,53 @@ class HalfSinePulse(_Window):
             jnp.where(on, a * w * c, 0.0),
             jnp.where(on, -a * w**2 * s, 0.0),
         )
+
+
+class HalfSinePulses(Signal):
+    """A sequence of half-sine pulses: the sum of ``HalfSinePulse(amplitudes[i], t_starts[i], t_ends[i])`` (N).
+
+    A scripted push that rises above and falls below thresholds several times (the
+    takeover experiment, docs/model.md section 13). Each pulse is continuous at its
+    edges; windows may touch or overlap (the pulses then add).
+
+    Parameters
+    ----------
+    amplitudes : array_like
+        Peak force of each pulse, N, shape ``(k, dim)``.
+    t_starts, t_ends : array_like
+        Start and end of each pulse's window, s, length ``k``; ``t_ends[i] > t_starts[i] >= 0``.
+    """
+
+    amplitudes: jax.Array
+    t_starts: jax.Array
+    t_ends: jax.Array
+
+    def __init__(self, amplitudes, t_starts, t_ends):
+        a = v.np_array("amplitudes", amplitudes)
+        if a.ndim != 2 or a.shape[0] < 1 or a.shape[1] < 1:
+            raise ParameterError("amplitudes", amplitudes, "a non-empty list of force vectors (one per pulse), N")
+        k = a.shape[0]
+        starts = v.np_vector("t_starts", t_starts, k)
+        ends = v.np_vector("t_ends", t_ends, k)
+        if not (starts >= 0).all():
+            raise ParameterError("t_starts", t_starts, "times >= 0 s")
+        if not (ends > starts).all():
+            raise ParameterError("t_ends", t_ends, "times each > its pulse's t_start")
+        self.amplitudes, self.t_starts, self.t_ends = (jnp.asarray(x) for x in (a, starts, ends))
+
+    @property
+    def dim(self) -> int:
+        return self.amplitudes.shape[-1]
+
+    def value(self, t):
+        return self.derivatives(t)[0]
+
+    def derivatives(self, t):
+        w = jnp.pi / (self.t_ends - self.t_starts)
+        on = (t >= self.t_starts) & (t < self.t_ends)
+        s, c = sincos(w * (t - self.t_starts))
+        gains = (jnp.where(on, s, 0.0), jnp.where(on, w * c, 0.0), jnp.where(on, -(w**2) * s, 0.0))
+        return tuple(g @ self.amplitudes for g in gains)
 
 
 class Interaction(eqx.Module):

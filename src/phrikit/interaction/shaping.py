@@ -68,3 +68,17 @@ class ReferenceShaper(eqx.Module):
 
     def check(self, robot, admittance) -> None:
         """Raise :class:`~phrikit.errors.ParameterError` if this shaper does not fit ``robot``."""
+
+    # A latch: a discrete part of the state (a mode, a stop flag) that changes only at a decision instant
+    # (phrikit.interaction.latch). ``decide`` runs once per integration step, at its first stage (or once
+    # per tick of a sampled loop); the value it returns is held over the step's other stages, ``latch``
+    # puts it into the state that ``__call__`` sees at every stage and, after the step, into the state the
+    # next step starts from. The latched leaves' derivatives must be zero.
+
+    def decide(self, ctx: ShapingContext, state) -> Any:
+        """The latched values at this decision instant (a pytree of float arrays); None: no latch (default)."""
+        return None
+
+    def latch(self, state, decision):
+        """``state`` with its latched part replaced by ``decision`` (default: no latch, ``state``)."""
+        return state

@@ -123,10 +123,24 @@ def rk4_steps(system: ClosedLoop, unravel, t0, k0, x, dt, n_steps, advance=True,
             return k, ksum + w_of[i] * k, jnp.minimum(m, m_i)
 
         _, ksum, m = lax.fori_loop(1, 4, later_stage, (k1, k1, m1))
-        x = jnp.where(advance, x + (dt / 6) * ksum, x)
+        x = jnp.where(advance, _latched(system, unravel, x + (dt / 6) * ksum, held), x)
         return x, sample, jnp.minimum(margin, m), acc
 
     return lax.fori_loop(0, n_steps, step, (x, sample0, jnp.asarray(jnp.inf), acc))
+
+
+def _latched(system: ClosedLoop, unravel, x, held):
+    """The flat state ``x`` after a step with the first stage's latch decision written in.
+
+    The outer loop's latched leaves have zero derivative, so RK4 leaves them
+    as they were; the decision taken at the step's first stage (and held over
+    its stages) becomes the state the next step starts from. Without a latch
+    (``held.decision`` None: every run without shapers) ``x`` itself, so the
+    program is unchanged.
+    """
+    if held.decision is None:
+        return x
+    return ravel_pytree(system.latch(unravel(x), held))[0]
 
 
 #: Operations of one closed-loop evaluation (its jaxpr) above which :func:`rk4_steps` holds one copy.
@@ -150,11 +164,11 @@ def _rk4_steps_one_copy(system, unravel, t0, k0, x, dt, n_steps, advance, acc, w
             return k, jnp.where(i == 0, k, ksum + w_of[i] * k), jnp.minimum(m, m_i), held, first
 
         zeros = jnp.zeros_like(x)
-        _, ksum, m, _, now = lax.fori_loop(0, 4, stage, (zeros, zeros, jnp.asarray(jnp.inf), held0, sample0))
+        _, ksum, m, held, now = lax.fori_loop(0, 4, stage, (zeros, zeros, jnp.asarray(jnp.inf), held0, sample0))
         if acc is not None:
             acc = _accumulate(acc, now, t >= window_start - dt / 2)
         sample = jax.tree.map(lambda a, b: jnp.where(j == 0, a, b), now, sample)
-        x = jnp.where(advance, x + (dt / 6) * ksum, x)
+        x = jnp.where(advance, _latched(system, unravel, x + (dt / 6) * ksum, held), x)
         return x, sample, jnp.minimum(margin, m), acc
 
     return lax.fori_loop(0, n_steps, step, (x, sample0, jnp.asarray(jnp.inf), acc))
@@ -231,8 +245,8 @@ def _replay(system: ClosedLoop, X: SimState, k0, t0, dt, n):
             return k, jnp.where(i == 0, k, ksum + w_of[i] * k), jnp.minimum(margin, m), held
 
         zeros = jnp.zeros_like(x)
-        _, ksum, margin, _ = lax.fori_loop(0, 4, stage, (zeros, zeros, jnp.asarray(jnp.inf), held0))
-        x_next = x + (dt / 6) * ksum
+        _, ksum, margin, held = lax.fori_loop(0, 4, stage, (zeros, zeros, jnp.asarray(jnp.inf), held0))
+        x_next = _latched(system, unravel, x + (dt / 6) * ksum, held)
         # The same order as the report: a bad reference first, then a non-finite state.
         code = jnp.where(margin > 0, jnp.where(jnp.all(jnp.isfinite(x_next)), OK, NONFINITE), SINGULAR)
         good = code == OK

@@ -295,6 +295,10 @@ class RealtimeLoop(eqx.Module):
         # which XLA fuses with the packed output; per-leaf selects cost a kernel each.
         held, unravel = ravel_pytree((state.controller, state.outer))
         advanced = held + dt * ravel_pytree((c.d_controller, c.d_outer))[0]
+        if c.decision is not None:
+            # The outer loop's latch, decided at this tick, is the state of the next (its derivative is 0).
+            ctrl, outer = unravel(advanced)
+            advanced = ravel_pytree((ctrl, self.reference.latch(outer, c.decision)))[0]
         tau, kept, fault = self._guard(state, q, qdot, F_h, c.margin, c.tau, held, advanced)
         ctrl, outer = unravel(kept)
         nxt = LoopState(state.t + dt, ctrl, outer, tau, fault)

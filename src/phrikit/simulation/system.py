@@ -67,6 +67,21 @@ class Control(NamedTuple):
     margin: jax.Array
     info: ControlInfo
     switching: object  # the controller's switching value used here (None: it has none)
+    decision: object = None  # the outer loop's latched values used here (None: it has no latch)
+
+
+class Held(NamedTuple):
+    """What a step's first stage decides and its other stages reuse (:meth:`ClosedLoop.evaluate`).
+
+    ``switching`` is the controller's switching value, ``decision`` the outer
+    loop's latch (:meth:`~phrikit.interaction.admittance.ReferenceGenerator.decide`);
+    either is None where there is none. After the step the decision is written
+    into the state (:meth:`ClosedLoop.latch`), so a latch changes exactly at a
+    step's start.
+    """
+
+    switching: object
+    decision: object = None
 
 
 def interaction_torque(robot: Robot, q, F_h):
@@ -77,21 +92,31 @@ def interaction_torque(robot: Robot, q, F_h):
 def initial_states(robot: Robot, controller: Controller, reference: ReferenceGenerator, t0, q0, qdot0, F_h, tau_f):
     """``(controller_state, outer_state)`` at ``t0`` from the first measurement."""
     outer = reference.init(t0, q0, robot)
+    outer = reference.latch(outer, reference.decide(t0, outer, robot, F_h))
     ref, _, _ = reference(t0, outer, robot, F_h)
     return controller.init(t0, Measurement(q0, qdot0, tau_f), ref), outer
 
 
 def dual_loop(
     robot: Robot, controller: Controller, reference: ReferenceGenerator, t, ctrl_state, outer_state, q, qdot, F_h,
-    tau_f, held=None, use_held=True,
+    tau_f, held=None, use_held=True, held_decision=None,
 ) -> Control:
     """Outer loop, then inner loop, at time ``t``; the actuators apply ``tau = U + tau_f``.
 
     Shared by the simulator (:meth:`ClosedLoop.rhs`) and the sampled-data
     :class:`~phrikit.simulation.realtime.RealtimeLoop`, so both run the same law.
     ``held`` is a value of the controller's :meth:`~phrikit.controllers.Controller.switching`
-    to use instead of evaluating it now, where ``use_held`` (a bool, may be traced) is true.
+    to use instead of evaluating it now, where ``use_held`` (a bool, may be traced) is true;
+    ``held_decision`` likewise for the outer loop's latch
+    (:meth:`~phrikit.interaction.admittance.ReferenceGenerator.decide`), which the outer
+    loop then sees in its state. Writing the decision into the state after a step or
+    tick is the caller's (``Control.decision``).
     """
+    decision = reference.decide(t, outer_state, robot, F_h)
+    if decision is not None:
+        if held_decision is not None:
+            decision = jax.tree.map(lambda h, now: jnp.where(use_held, h, now), held_decision, decision)
+        outer_state = reference.latch(outer_state, decision)
     # Computed once each: the controller's many outputs would otherwise each recompute them.
     ref, d_outer, margin = reference(t, outer_state, robot, F_h)
     # The joint references only: the Cartesian ones are for the record, and a
@@ -107,7 +132,7 @@ def dual_loop(
             switching = jax.tree.map(lambda h, now: jnp.where(use_held, h, now), held, switching)
         U, d_ctrl, info = controller(t, ctrl_state, meas, ref, switching=switching)
     U = materialize(U)
-    return Control(U + tau_f, U, tau_f, ref, d_ctrl, d_outer, margin, info, switching)
+    return Control(U + tau_f, U, tau_f, ref, d_ctrl, d_outer, margin, info, switching, decision)
 
 
 class ClosedLoop(eqx.Module):
@@ -140,20 +165,28 @@ class ClosedLoop(eqx.Module):
         ``forward_kinematics(q)``, which :func:`phrikit.simulation.integrate.run`
         computes for every sample at once.
         """
-        return self.evaluate(t, X, switching)[:3]
+        return self.evaluate(t, X, None if switching is None else Held(switching))[:3]
+
+    def latch(self, X: SimState, held: Held) -> SimState:
+        """``X`` with the outer loop's decision ``held.decision`` written in (``X`` where there is none)."""
+        if held.decision is None:
+            return X
+        return X._replace(outer=self.reference.latch(X.outer, held.decision))
 
     def evaluate(self, t, X: SimState, held=None, use_held=True):
         """:meth:`rhs` and the switching value it used: ``(dX/dt, sample, margin, switching)``.
 
-        The integrator evaluates the switching term at a step's first stage
-        and hands it back as ``held`` to the others; ``use_held`` (may be
-        traced) selects between it and the value at ``(t, X)``.
+        The integrator evaluates the switching term (and the outer loop's
+        latch) at a step's first stage and hands it back as ``held``
+        (:class:`Held`) to the others; ``use_held`` (may be traced) selects
+        between it and the value at ``(t, X)``.
         """
+        switching, decision = (None, None) if held is None else held
         robot = self.robot
         F_h = self.interaction.force(t, robot.task_dim)
         c = dual_loop(
             robot, self.controller, self.reference, t, X.controller, X.outer, X.q, X.qdot, F_h,
-            self.interaction_torque(X.q, F_h), held, use_held,
+            self.interaction_torque(X.q, F_h), switching, use_held, decision,
         )
         f_d = self.interaction.joint_disturbance(t, robot.n_joints)
         qddot = robot.forward_dynamics(X.q, X.qdot, c.tau - c.tau_f - f_d)
@@ -163,4 +196,4 @@ class ClosedLoop(eqx.Module):
             None, ref.x_r, ref.x_d, c.U, c.tau, F_h,
             c.info.W_hat_norm, c.info.beta, ref.signals,
         )
-        return SimState(X.qdot, qddot, c.d_controller, c.d_outer), sample, c.margin, c.switching
+        return SimState(X.qdot, qddot, c.d_controller, c.d_outer), sample, c.margin, Held(c.switching, c.decision)
