@@ -18,7 +18,11 @@ import numpy as np
 import pytest
 
 import phrikit as pk
+from conftest import assert_clean_failure, invoke
 from phrikit.errors import ParameterError
+from phrikit.experiments import load_experiment, shipped_experiments
+from phrikit.experiments.figure_plan import figure_plan
+from phrikit.experiments.runner import build
 from phrikit.interaction.forces import HalfSinePulse, HalfSinePulses
 from phrikit.interaction.latch import DWELL_TOLERANCE
 from phrikit.interaction.modes import ASSISTIVE, AUTONOMOUS, MANUAL, CooperationModes
@@ -157,24 +161,28 @@ def test_emergency_stop_brakes_the_reference_to_rest(run, xdot_r):
 
 @pytest.mark.parametrize("digital", [False, True], ids=["realtime", "firmware"])
 def test_realtime_loop_latches_at_the_first_tick(robot, q_home, digital):
-    """A tick sequence: the stop engages at the first tick at F_stop, holds while the force hovers, releases.
+    """A tick sequence through every mode and the stop, with forces hovering between thresholds.
 
     With ``digital`` the same through the digital firmware (:mod:`phrikit.digital.firmware`).
     """
-    adm = pk.CartesianAdmittance(pk.Constant(X_HOME), MD, CD, GD, shapers=[EmergencyStop(**STOP)])
+    modes = dict(MODES, T_dwell=2 * DT)
+    adm = pk.CartesianAdmittance(pk.Constant(X_HOME), MD, CD, GD,
+                                 shapers=[CooperationModes(**modes), EmergencyStop(**STOP)])
     loop = RealtimeLoop(robot, pk.SMC(boundary_layer=0.05), adm, digital=pk.DigitalLoop() if digital else None)
     zero = np.zeros(2)
     reset, step = loop.compile(q_home, zero, zero)
-    # 2 ticks quiet, 1 at the threshold, 3 hovering between the thresholds, 1 at release, 1 quiet.
-    levels = [0.0, 5.9, 6.0, 3.0, 5.0, 1.01, 1.0, 0.0]
+    levels = [0.0, 0.49, 0.5, 0.3, 1.9, 2.0, 1.0, 5.9, 6.0, 3.0, 5.0, 1.01, 1.0, 0.2, 0.1, 0.0, 0.0, 0.3, 0.0]
     x = reset(0.0, q_home, zero, zero)
-    seen = []
+    mode, estop = [], []
     for f in levels:
         x = step(x, q_home, zero, np.array([f, 0.0])).state
         state = loop.unflatten(x, q_home, zero)
         outer = state.firmware.loop[1] if digital else state.outer
-        seen.append(float(outer[-1][0].on))
-    assert seen == [0, 0, 1, 1, 1, 1, 0, 0]
+        mode.append(float(outer[-1][0].mode))
+        estop.append(float(outer[-1][1].on))
+    want_mode, want_stop = policy(levels, DT, modes=modes)
+    assert mode == list(want_mode) and estop == list(want_stop)
+    assert set(mode) == {MANUAL, ASSISTIVE, AUTONOMOUS} and max(estop) == 1.0 and estop[-1] == 0.0
 
 
 def test_pulse_sequence_is_the_sum_of_its_pulses():
@@ -214,6 +222,50 @@ def test_pulse_sequence_is_the_sum_of_its_pulses():
 def test_bad_values_name_the_parameter(make, field):
     with pytest.raises(ParameterError, match="^" + re.escape(field) + " "):
         make()
+
+
+def test_modes_figure_draws_force_thresholds_mode_and_path(run):
+    from phrikit.analysis.plots import new_figure
+    from phrikit.experiments.modes_figure import draw_modes
+
+    fig = new_figure((11, 8))
+    top = draw_modes(fig, run, MODES, STOP)
+    axes = fig.get_axes()
+    assert len(axes) == 3 and top is axes[0]
+    levels = sorted(line.get_ydata()[0] for line in top.get_lines()[1:])
+    assert levels == sorted([MODES["F_assist"], MODES["F_manual"], MODES["F_release"], STOP["F_stop"],
+                             STOP["F_release"]])
+    np.testing.assert_array_equal(axes[1].get_lines()[0].get_ydata(), run.outer["mode"])
+
+
+def test_the_takeover_experiment_is_shipped_with_its_figure():
+    config = load_experiment(shipped_experiments()["hri_takeover"])
+    chain = build(config).reference.shapers
+    assert [type(c) for c in chain] == [CooperationModes, EmergencyStop]
+    groups = figure_plan(config)
+    assert any("modes" in g.parts for g in groups)
+    assert not any("modes" in g.parts for g in figure_plan(load_experiment(shipped_experiments()["paper_hri"])))
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "expected"),
+    [
+        ("F_manual: 0.06 ", "F_manual: 0.01 ", "reference.modes.F_manual"),
+        ("T_dwell: 1.0 ", "T_dwell: -1.0 ", "reference.modes.T_dwell"),
+        ("omega: 5.0 ", "omega: true ", "reference.modes.omega"),
+        ("  modes:", "  modes:\n    F_asist: 1.0", "reference.modes.F_asist"),
+        ("F_stop: 0.2 ", "F_stop: 0.04 ", "reference.emergency_stop.F_stop"),
+        ("T_stop: 0.2 ", "T_stop: 0.0 ", "reference.emergency_stop.T_stop"),
+        ("t_ends: [6.0,", "t_ends: [2.0,", "interaction.human_force.t_ends[0]"),
+        ("t_starts: [3.0, 9.0, 16.0, 24.0]", "t_starts: [3.0, 9.0]", "interaction.human_force.t_starts"),
+    ],
+)
+def test_bad_values_in_the_experiment_file_name_the_key(tmp_path, old, new, expected):
+    text = shipped_experiments()["hri_takeover"].read_text()
+    assert old in text
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text.replace(old, new, 1))
+    assert_clean_failure(invoke("run", bad, "--out", tmp_path / "out"), expected)
 
 
 def test_dwell_tolerance_is_far_below_a_sample():

@@ -16,6 +16,8 @@ figures (for its progress display) without importing matplotlib.
 - A real arm (any ``robot:`` but the two-link arm) replaces the per-joint
   figures by the four of :mod:`phrikit.experiments.arm_figures` (3-D path,
   joint errors, torques against limits, poses), every controller in each.
+- Cooperation modes or an emergency stop (two-link arm) add, per controller,
+  the ``"modes"`` figure (:mod:`phrikit.experiments.modes_figure`).
 """
 
 from __future__ import annotations
@@ -24,10 +26,10 @@ import dataclasses
 
 from phrikit.experiments import schema as s
 
-__all__ = ["FigureGroup", "figure_plan"]
+__all__ = ["FigureGroup", "figure_plan", "has_modes"]
 
 #: Per-controller figure kinds, in drawing order.
-PARTS = ("joint", "cartesian", "errors", "control", "nn_weights", "beta")
+PARTS = ("joint", "cartesian", "errors", "control", "nn_weights", "beta", "modes")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,6 +46,12 @@ class FigureGroup:
     parts: tuple[str, ...]
     count: int
     prefixed: bool = True
+
+
+def has_modes(config: s.Experiment) -> bool:
+    """True where the reference has cooperation modes or an emergency stop (the ``"modes"`` figure)."""
+    ref = config.reference
+    return isinstance(ref, s.CartesianAdmittanceConfig) and (ref.modes is not None or ref.emergency_stop is not None)
 
 
 def figure_plan(config: s.Experiment) -> list[FigureGroup]:
@@ -68,6 +76,8 @@ def figure_plan(config: s.Experiment) -> list[FigureGroup]:
             parts += ["joint", *(["cartesian"] if cartesian else []), *(["errors", "control"] if single else [])]
         if isinstance(c, s.ARINNSEConfig):
             parts += ["nn_weights", "beta"]
+        if has_modes(config):
+            parts.append("modes")
         if parts:
             groups.append(FigureGroup(c.label, tuple(parts), sum(sizes.get(p, 1) for p in parts), not single))
     return groups

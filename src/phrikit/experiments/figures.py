@@ -35,7 +35,7 @@ from phrikit.analysis.plots import (
 )
 from phrikit.errors import ParameterError
 from phrikit.experiments import schema as s
-from phrikit.experiments.figure_plan import PARTS, FigureGroup, figure_plan
+from phrikit.experiments.figure_plan import PARTS, FigureGroup, figure_plan, has_modes
 from phrikit.experiments.paper import FIGURE_GROUPS
 from phrikit.experiments.runner import ExperimentRun
 from phrikit.simulation import SimulationResult
@@ -295,8 +295,8 @@ def hri_figures(
 
     ``only`` draws just those figures of the group, as in :func:`tracking_figures`.
     ``parts`` (unnumbered figures only) draws just those kinds, a subset of
-    ``"joint"``, ``"cartesian"``, ``"errors"``, ``"control"``, ``"nn_weights"``
-    and ``"beta"`` (see :mod:`phrikit.experiments.figure_plan`); their file
+    ``"joint"``, ``"cartesian"``, ``"errors"``, ``"control"``, ``"nn_weights"``,
+    ``"beta"`` and ``"modes"`` (see :mod:`phrikit.experiments.figure_plan`); their file
     names carry the controller's label when ``controller`` is given and
     ``prefixed`` is true.
     """
@@ -345,6 +345,14 @@ def hri_figures(
         ax.legend(loc="best")
         emit(fig, ax, title, stem)
 
+    def modes():
+        from phrikit.experiments.modes_figure import draw_modes
+
+        ref = run.config.reference
+        fig = new_figure((11, 8))
+        top = draw_modes(fig, r, *(None if c is None else c.model_dump() for c in (ref.modes, ref.emergency_stop)))
+        emit(fig, top, "Cooperation mode and emergency stop on the measured force", "modes")
+
     # One entry per figure, in the paper's order: (kind, drawn only when called).
     figures = [
         *(("joint", lambda j=j: joint(j)) for j in range(r.q.shape[1])),
@@ -355,6 +363,7 @@ def hri_figures(
                                           "Norm of the NN weights of the designed controller", "nn_weights")),
         ("beta", lambda: adaptation(r.beta, "reference", r"$\beta$",
                                     "Adaptive term β of the designed controller", "beta")),
+        *((("modes", modes),) if has_modes(run.config) else ()),
     ]
     only = _selection(only, len(figures))
     with mpl.rc_context(STYLE):

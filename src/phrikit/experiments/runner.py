@@ -33,6 +33,7 @@ from phrikit.interaction import (
     ConstantPulse,
     DifferentialIK,
     HalfSinePulse,
+    HalfSinePulses,
     Interaction,
     JointAdmittance,
     JointReference,
@@ -93,6 +94,8 @@ def build_signal(cfg) -> Signal:
         return HalfSinePulse(cfg.amplitude, cfg.t_start, cfg.t_end)
     if isinstance(cfg, s.ConstantPulseConfig):
         return ConstantPulse(cfg.amplitude, cfg.t_start, cfg.t_end)
+    if isinstance(cfg, s.HalfSinePulsesConfig):
+        return HalfSinePulses(cfg.amplitudes, cfg.t_starts, cfg.t_ends)
     raise ParameterError("signal", cfg, "a signal section of an experiment file")
 
 
@@ -104,8 +107,23 @@ def build_reference(cfg) -> ReferenceGenerator:
         return JointAdmittance(build_signal(cfg.trajectory), cfg.Md, cfg.Cd, cfg.Gd, desired_torque=cfg.tau_d)
     if isinstance(cfg, s.CartesianAdmittanceConfig):
         ik = None if cfg.ik is None else DifferentialIK(**cfg.ik.model_dump())
-        return CartesianAdmittance(build_signal(cfg.path), cfg.Md, cfg.Cd, cfg.Gd, desired_force=cfg.F_d, ik=ik)
+        return CartesianAdmittance(build_signal(cfg.path), cfg.Md, cfg.Cd, cfg.Gd, desired_force=cfg.F_d, ik=ik,
+                                   shapers=build_shapers(cfg))
     raise ParameterError("reference", cfg, "a reference section of an experiment file")
+
+
+def build_shapers(cfg: s.CartesianAdmittanceConfig) -> list:
+    """The shaper chain of a Cartesian admittance: modes, then the safety layer, then the emergency stop."""
+    from phrikit.interaction.modes import CooperationModes
+    from phrikit.safety.estop import EmergencyStop
+
+    chain = []
+    if cfg.modes is not None:
+        chain.append(CooperationModes(**cfg.modes.model_dump()))
+    # The safety layer's constraints go here, between the modes and the stop.
+    if cfg.emergency_stop is not None:
+        chain.append(EmergencyStop(**cfg.emergency_stop.model_dump()))
+    return chain
 
 
 def build_interaction(cfg: s.InteractionConfig) -> Interaction:

@@ -347,11 +347,38 @@ class ConstantPulseConfig(_PulseConfig):
     type: Literal["constant_pulse"]
 
 
+class HalfSinePulsesConfig(_Strict):
+    """A sequence of half-sine pulses, their sum (phrikit.interaction.HalfSinePulses), N."""
+
+    type: Literal["half_sine_pulses"]
+    amplitudes: Annotated[list[AnyVector], Field(min_length=1, description="peak force of each pulse, N")]
+    t_starts: Annotated[list[_real(ge=0)], Field(min_length=1, description="start of each pulse, s")]
+    t_ends: Annotated[list[_real(ge=0)], Field(min_length=1, description="end of each pulse, s")]
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        k = len(self.amplitudes)
+        for key in ("t_starts", "t_ends"):
+            if len(getattr(self, key)) != k:
+                raise _field_problem(key, getattr(self, key), f"a list of {k} times, one per pulse")
+        if any(len(a) != len(self.amplitudes[0]) for a in self.amplitudes):
+            raise _field_problem("amplitudes", self.amplitudes, "force vectors of one length")
+        for i, (a, b) in enumerate(zip(self.t_starts, self.t_ends, strict=True)):
+            if not b > a:
+                raise _field_problem(f"t_ends[{i}]", b, f"a time > t_starts[{i}] = {a} s")
+        return self
+
+    @property
+    def dim(self) -> int:
+        return len(self.amplitudes[0])
+
+
 SignalConfig = Annotated[
     SinusoidConfig | PolynomialConfig | MinimumJerkConfig | ConstantConfig, Field(discriminator="type")
 ]
 ForceConfig = Annotated[
-    HalfSinePulseConfig | ConstantPulseConfig | SinusoidConfig | ConstantConfig, Field(discriminator="type")
+    HalfSinePulseConfig | ConstantPulseConfig | HalfSinePulsesConfig | SinusoidConfig | ConstantConfig,
+    Field(discriminator="type"),
 ]
 
 
@@ -417,6 +444,17 @@ def _differential_ik_section() -> type[BaseModel]:
 _DifferentialIKSection = _differential_ik_section()
 
 
+def _modes_sections() -> tuple[type[BaseModel], type[BaseModel]]:
+    from phrikit.interaction.modes import CooperationModes
+    from phrikit.safety.estop import EmergencyStop
+
+    return (_component_model(CooperationModes, "reference.modes"),
+            _component_model(EmergencyStop, "reference.emergency_stop"))
+
+
+_ModesSection, _EmergencyStopSection = _modes_sections()
+
+
 class JointReferenceConfig(_Strict):
     """No admittance: ``q_r = q_d`` (Section 4.1)."""
 
@@ -447,6 +485,14 @@ class CartesianAdmittanceConfig(_Strict):
     ik: _DifferentialIKSection | None = Field(
         None, description="phrikit.interaction.DifferentialIK; leave out for the arm's default (closed form on "
         "the two-link arm, differential IK with its defaults on the others)"
+    )
+    modes: _ModesSection | None = Field(
+        None, description="phrikit.interaction.CooperationModes (manual / assistive / autonomous with takeover on "
+        "|F_h|, docs/model.md section 13); leave out for the paper's admittance alone"
+    )
+    emergency_stop: _EmergencyStopSection | None = Field(
+        None, description="phrikit.safety.EmergencyStop (brake the reference to rest on |F_h| >= F_stop, "
+        "docs/model.md section 13); leave out for none"
     )
 
 

@@ -9,7 +9,9 @@
 - :mod:`~phrikit.interaction.diffik`: differential inverse kinematics, the
   Cartesian admittance's joint references for an arm without a closed form.
 - :mod:`~phrikit.interaction.shaping`: the interface of the stages (modes, the
-  safety layer) that act on the admittance's reference acceleration.
+  safety layer) that act on the admittance's reference acceleration;
+  :mod:`~phrikit.interaction.latch` their discrete states (exact hysteresis) and
+  :mod:`~phrikit.interaction.modes` the cooperation modes with takeover.
 """
 
 from phrikit.interaction.admittance import (
@@ -20,14 +22,17 @@ from phrikit.interaction.admittance import (
     ReferenceGenerator,
 )
 from phrikit.interaction.diffik import DifferentialIK
-from phrikit.interaction.forces import ConstantPulse, HalfSinePulse, Interaction
+from phrikit.interaction.forces import ConstantPulse, HalfSinePulse, HalfSinePulses, Interaction
+from phrikit.interaction.modes import CooperationModes
 from phrikit.interaction.shaping import ReferenceShaper, ShapingContext
 
 __all__ = [
     "CartesianAdmittance",
     "ConstantPulse",
+    "CooperationModes",
     "DifferentialIK",
     "HalfSinePulse",
+    "HalfSinePulses",
     "Interaction",
     "JointAdmittance",
     "JointReference",

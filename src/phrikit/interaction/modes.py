@@ -145,7 +145,7 @@ class CooperationModes(ReferenceShaper):
         """``w`` of the blend from ``state.previous`` to ``state.mode`` at ``t`` (s)."""
         positive = self.T_blend > 0
         u = jnp.clip((t - state.t_switch) / jnp.where(positive, self.T_blend, 1.0), 0.0, 1.0)
-        u = jnp.where(positive, u, 1.0)
+        u = jnp.where(positive & ~is_level(state.previous, state.mode), u, 1.0)
         return u * u * (3.0 - 2.0 * u)
 
     def __call__(self, ctx: ShapingContext, state: ModesState, xddot_r):
