@@ -20,6 +20,7 @@ numbers in code, and keep :func:`audit` free of controller or simulator
 imports so it can read any saved result.
 """
 
+from phrikit.safety.estop import EmergencyStop
 from phrikit.safety.indices import SafetyIndices, safety_indices
 from phrikit.safety.iso15066 import (
     CONTACTS,
@@ -38,6 +39,7 @@ __all__ = [
     "CONTACTS",
     "AuditResult",
     "BodyRegion",
+    "EmergencyStop",
     "SafetyIndices",
     "audit",
     "body_regions",
