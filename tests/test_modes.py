@@ -100,6 +100,21 @@ def test_switches_follow_the_hysteresis_sample_for_sample(run):
     assert force[k] >= STOP["F_stop"] > force[k - 1]
 
 
+def test_one_copy_layout_latches_the_same(robot, q_home, run, monkeypatch):
+    """The integrator's other layout (one copy of the loop for all four stages, used for large loops)."""
+    from phrikit.simulation import integrate
+
+    monkeypatch.setattr(integrate, "ONE_COPY_EQUATIONS", 0)
+    adm = pk.CartesianAdmittance(pk.Constant(X_HOME), MD, CD, GD, shapers=_shapers())
+    # One more sample: a new program (the compiled one of `run` is cached by its shapes).
+    one = pk.simulate(robot, pk.SMC(boundary_layer=0.05), adm, q0=q_home, t_final=T + DT, dt=DT,
+                      interaction=pk.Interaction(human_force=PUSHES))
+    n = len(run.t)
+    for name in ("mode", "estop", "blend"):
+        np.testing.assert_array_equal(one.outer[name][:n], run.outer[name])
+    np.testing.assert_allclose(one.x_r[:n], run.x_r, rtol=0, atol=1e-12)
+
+
 def test_blend_weight_is_recorded_and_runs_over_T_blend(run):
     w, mode = run.outer["blend"], run.outer["mode"]
     k = int(np.argmax(mode == ASSISTIVE))
