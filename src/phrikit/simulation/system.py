@@ -174,7 +174,7 @@ class ClosedLoop(eqx.Module):
         return X._replace(outer=self.reference.latch(X.outer, held.decision))
 
     def evaluate(self, t, X: SimState, held=None, use_held=True):
-        """:meth:`rhs` and the switching value it used: ``(dX/dt, sample, margin, switching)``.
+        """:meth:`rhs` and the held values it used: ``(dX/dt, sample, margin, Held(switching, decision))``.
 
         The integrator evaluates the switching term (and the outer loop's
         latch) at a step's first stage and hands it back as ``held``
