@@ -1,0 +1,434 @@
+"""The safety layer: limits on the admittance's reference, enforced on its acceleration (docs/model.md section 12).
+
+:class:`SafetyLayer` is a :class:`~phrikit.interaction.shaping.ReferenceShaper`:
+it sits between the admittance law and the inverse kinematics and replaces
+the nominal reference acceleration ``a_nom = xddot_r`` (m/s^2) by the closest
+acceleration that keeps every configured limit, so ``x_r`` and ``xdot_r`` stay
+continuous when a limit engages or releases. Every limit is optional:
+
+- velocity type (a relative-degree-1 barrier ``h = limit - g(v) >= 0`` with
+  ``dh/dt >= -alpha_velocity h``, ``v = xdot_r``): Cartesian speed ``|v|``,
+  exchanged power ``|F_h . v|``, kinetic energy (through ``sqrt(E)``) with the
+  arm's effective mass along the motion ``m_u = (u^T J M^-1 J^T u)^-1`` at
+  ``q_r`` plus a payload, joint velocities ``|qdot_r,j|``;
+- position type (a relative-degree-2 barrier: ``h >= 0``,
+  ``h2 = hdot + alpha1 h >= 0``, ``h2dot + alpha2 h2 >= 0``): joint positions of
+  ``q_r`` and a workspace box on ``x_r``.
+
+Each limit is one or more linear rows ``g_i . a <= b_i``; the acceleration is
+the solution of ``min |a - a_nom|^2`` subject to the rows, found exactly by
+enumerating the active sets of at most ``task_dim`` rows (the closed-form
+projection where one row is active). Units: SI (m, s, kg, N, W, J, rad).
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import Any, ClassVar
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from phrikit import _validation as v
+from phrikit._validation import Parameter
+from phrikit.errors import ParameterError
+from phrikit.interaction.shaping import ReferenceShaper, ShapingContext
+
+__all__ = ["GROUPS", "SafetyLayer", "project"]
+
+#: The constraint groups, in the order their rows are stacked; ``safety_active_<group>`` and
+#: ``safety_h_<group>`` are recorded for each configured one.
+GROUPS = ("speed", "power", "energy", "joint_velocity", "joint_position", "box")
+_VELOCITY_GROUPS = ("speed", "power", "energy", "joint_velocity")
+
+#: Below this norm (m/s) the velocity is treated as zero: the direction ``u = v / |v|`` is undefined there
+#: and the velocity-type rows are inert (each limit holds with margin at rest).
+_V_FLOOR = 1e-12
+#: A row whose coefficient norm is below this cannot act on the acceleration and is left out.
+_ROW_FLOOR = 1e-12
+#: Feasibility and sign tolerances of the active-set solution (rows are normalised to unit length).
+_TOL = 1e-9
+#: Smallest Gram determinant of an active set of unit rows (rows closer to parallel are one constraint).
+_GRAM_FLOOR = 1e-10
+
+
+def _optional(field: str, value, **kw):
+    return None if value is None else v.scalar(field, value, **kw)
+
+
+def _optional_vector(field: str, value):
+    return None if value is None else v.vector(field, value)
+
+
+class SafetyLayer(ReferenceShaper):
+    """Safety limits on the Cartesian admittance's reference (every one optional; docs/model.md section 12).
+
+    Parameters
+    ----------
+    speed_limit : float, optional
+        Largest Cartesian reference speed ``|xdot_r|``, m/s (> 0).
+    power_limit : float, optional
+        Largest exchanged power ``|F_h . xdot_r|``, W (> 0).
+    energy_limit : float, optional
+        Largest kinetic energy ``E = (m_u + payload) |xdot_r|^2 / 2`` along the motion, J (> 0).
+    payload : float
+        Mass carried at the end-effector, kg (>= 0, default 0), added to ``m_u``.
+    joint_velocity_limit : float or array_like, optional
+        Largest ``|qdot_r,j|`` per joint, rad/s (> 0; a scalar applies to every joint). Default: the
+        arm's own ``velocity_limit`` where it has one (finite entries only) and ``use_arm_limits`` is
+        True; the two-link arm has none.
+    joint_position_lower, joint_position_upper : array_like, optional
+        Joint range of ``q_r``, rad, one number per joint (lower < upper where both are given).
+        Default: the arm's own ``position_limit`` where it has one (finite entries only) and
+        ``use_arm_limits`` is True; the two-link arm has none.
+    box_lower, box_upper : array_like, optional
+        Workspace box on ``x_r``, m, one number per task coordinate (lower < upper).
+    use_arm_limits : bool
+        Take the joint limits the arm itself states where none are given here (default True).
+    alpha_velocity : float
+        ``alpha_v``, 1/s (> 0, default 20): the rate at which a velocity-type limit may be
+        approached, ``dh/dt >= -alpha_v h``.
+    alpha1, alpha2 : float
+        1/s (> 0, default 10 each): the position barrier's rates, ``h2 = hdot + alpha1 h``,
+        ``h2dot >= -alpha2 h2``. A position limit is approached no faster than
+        ``hdot >= -alpha1 h``.
+
+    Notes
+    -----
+    Recorded per sample (:attr:`~phrikit.simulation.SimulationResult.outer`):
+    ``factor_speed``, ``factor_power``, ``factor_energy``, ``factor_joint_velocity`` (those configured):
+    OpenPHRI's scaling factor ``min(1, limit / g(v_nom))`` of ``v_nom``, the velocity the
+    admittance would give without this layer (an unshaped copy of its law (1), the layer's state;
+    a shaper earlier in the chain is not in it), and ``safety_factor``, their minimum (1 where
+    none is configured), for comparison with OpenPHRI's velocity scaling;
+    ``safety_h_<group>`` the smallest barrier value ``h`` of a group (its
+    unit: m/s, W, J, rad/s, rad, m); ``safety_active_<group>`` 1 where a row of that group is in
+    the active set; ``safety_rows`` the number of active rows (0 nothing acts, 1 the closed-form
+    projection, 2 or more the QP); ``safety_fallback`` 0 when every row holds, 1 when the rows
+    conflict and the velocity-type rows were dropped (position rows kept), 2 when even the
+    position rows conflict and the reference brakes, ``a = -alpha_velocity xdot_r``.
+    """
+
+    PARAMETERS: ClassVar = (
+        Parameter("speed_limit", "m/s", "null (off) or a number > 0"),
+        Parameter("power_limit", "W", "null (off) or a number > 0"),
+        Parameter("energy_limit", "J", "null (off) or a number > 0"),
+        Parameter("payload", "kg", "a number >= 0"),
+        Parameter("joint_velocity_limit", "rad/s", "null (the arm's own) or numbers > 0, one per joint"),
+        Parameter("joint_position_lower", "rad", "null (the arm's own) or one number per joint"),
+        Parameter("joint_position_upper", "rad", "null (the arm's own) or one number per joint"),
+        Parameter("box_lower", "m", "null (off) or one number per task coordinate"),
+        Parameter("box_upper", "m", "null (off) or one number per task coordinate"),
+        Parameter("use_arm_limits", "", "true (the arm's own joint limits where none are given) or false"),
+        Parameter("alpha_velocity", "1/s", "a number > 0"),
+        Parameter("alpha1", "1/s", "a number > 0"),
+        Parameter("alpha2", "1/s", "a number > 0"),
+    )
+
+    speed_limit: jax.Array | None
+    power_limit: jax.Array | None
+    energy_limit: jax.Array | None
+    payload: jax.Array
+    joint_velocity_limit: jax.Array | None
+    joint_position_lower: jax.Array | None
+    joint_position_upper: jax.Array | None
+    box_lower: jax.Array | None
+    box_upper: jax.Array | None
+    use_arm_limits: bool
+    alpha_velocity: jax.Array
+    alpha1: jax.Array
+    alpha2: jax.Array
+
+    def __init__(
+        self,
+        speed_limit: float | None = None,
+        power_limit: float | None = None,
+        energy_limit: float | None = None,
+        payload: float = 0.0,
+        joint_velocity_limit=None,
+        joint_position_lower=None,
+        joint_position_upper=None,
+        box_lower=None,
+        box_upper=None,
+        use_arm_limits: bool = True,
+        alpha_velocity: float = 20.0,
+        alpha1: float = 10.0,
+        alpha2: float = 10.0,
+    ):
+        self.speed_limit = _optional("speed_limit", speed_limit, positive=True)
+        self.power_limit = _optional("power_limit", power_limit, positive=True)
+        self.energy_limit = _optional("energy_limit", energy_limit, positive=True)
+        self.payload = v.scalar("payload", payload, nonnegative=True)
+        if joint_velocity_limit is not None and not v.is_traced(joint_velocity_limit):
+            arr = v.np_array("joint_velocity_limit", joint_velocity_limit)
+            if arr.ndim > 1 or not np.all(arr > 0):
+                raise ParameterError("joint_velocity_limit", joint_velocity_limit, "numbers > 0, one per joint")
+        self.joint_velocity_limit = None if joint_velocity_limit is None else jnp.asarray(
+            joint_velocity_limit, dtype=jnp.float64)
+        self.joint_position_lower = _optional_vector("joint_position_lower", joint_position_lower)
+        self.joint_position_upper = _optional_vector("joint_position_upper", joint_position_upper)
+        self.box_lower = _optional_vector("box_lower", box_lower)
+        self.box_upper = _optional_vector("box_upper", box_upper)
+        for lo, hi, name in ((self.joint_position_lower, self.joint_position_upper, "joint_position_upper"),
+                             (self.box_lower, self.box_upper, "box_upper")):
+            if lo is None or hi is None or v.is_traced((lo, hi)):
+                continue
+            if lo.shape != hi.shape:
+                raise ParameterError(name, np.asarray(hi).tolist(), f"as many numbers as the lower bound ({lo.size})")
+            if not np.all(np.asarray(hi) > np.asarray(lo)):
+                raise ParameterError(name, np.asarray(hi).tolist(), "numbers above the lower bound, entry by entry")
+        if not isinstance(use_arm_limits, bool):
+            raise ParameterError("use_arm_limits", use_arm_limits, "true or false")
+        self.use_arm_limits = use_arm_limits
+        self.alpha_velocity = v.scalar("alpha_velocity", alpha_velocity, positive=True)
+        self.alpha1 = v.scalar("alpha1", alpha1, positive=True)
+        self.alpha2 = v.scalar("alpha2", alpha2, positive=True)
+
+    # --- what is configured (static: decided from which leaves are None and the arm's type) ----
+
+    def _joint_limits(self, robot):
+        """``(velocity limit, lower, upper)`` per joint (inf where none), or None for each absent one."""
+        n = robot.n_joints
+        vel, lo, hi = self.joint_velocity_limit, self.joint_position_lower, self.joint_position_upper
+        if self.use_arm_limits:
+            if vel is None and hasattr(robot, "velocity_limit"):
+                vel = robot.velocity_limit
+            if lo is None and hi is None and hasattr(robot, "position_limit"):
+                lo, hi = robot.position_limit[:, 0], robot.position_limit[:, 1]
+        if vel is not None:
+            vel = jnp.broadcast_to(vel, (n,))
+        if lo is not None or hi is not None:
+            lo = jnp.full(n, -jnp.inf) if lo is None else lo
+            hi = jnp.full(n, jnp.inf) if hi is None else hi
+        return vel, lo, hi
+
+    def check(self, robot, admittance) -> None:
+        n, m = robot.n_joints, robot.task_dim
+        if m > 3:
+            raise ParameterError("safety", f"<a task of dimension {m}>", "a 2-D or 3-D Cartesian position task")
+        for name in ("box_lower", "box_upper"):
+            value = getattr(self, name)
+            if value is not None and value.shape != (m,):
+                raise ParameterError(name, np.asarray(value).tolist(), f"a list of exactly {m} numbers (m)")
+        for name in ("joint_position_lower", "joint_position_upper"):
+            value = getattr(self, name)
+            if value is not None and value.shape != (n,):
+                raise ParameterError(name, np.asarray(value).tolist(), f"a list of exactly {n} numbers (rad)")
+        vel = self.joint_velocity_limit
+        if vel is not None and vel.shape not in ((), (n,)):
+            raise ParameterError("joint_velocity_limit", np.asarray(vel).tolist(), f"a number or {n} numbers > 0")
+
+    def init(self, t0, robot, admittance):
+        # The deviation of an unshaped copy of the admittance, whose velocity the OpenPHRI factors scale.
+        m = robot.task_dim
+        return (jnp.zeros(m), jnp.zeros(m))
+
+    def _nominal(self, ctx: ShapingContext, state):
+        """``(xdot_r of the admittance without this layer, d state / dt)``: the law (1) on its own deviation."""
+        dx, dxdot = state
+        adm = ctx.admittance
+        dxddot = adm.Md_inv @ (ctx.F_h - adm.desired_force - adm.Cd @ dxdot - adm.Gd @ dx)
+        return ctx.xdot_d + dxdot, (dxdot, dxddot)
+
+    # --- the rows --------------------------------------------------------------------------
+
+    def _rows(self, ctx: ShapingContext, v_nom):
+        """Group -> ``(G, b, h, factor)``: rows ``G a <= b``, barrier values, OpenPHRI factor (None: none).
+
+        The factor is OpenPHRI's ``min(1, limit / g(v_nom))`` of the velocity ``v_nom`` the
+        admittance would have without the layer; the rows act on the reference itself.
+        """
+        robot, q, x, vel_r, F = ctx.robot, ctx.q_r, ctx.x_r, ctx.xdot_r, ctx.F_h
+        m = vel_r.shape[0]
+        av, a1, a2 = self.alpha_velocity, self.alpha1, self.alpha2
+        speed = jnp.sqrt(jnp.sum(vel_r**2))
+        moving = speed > _V_FLOOR
+        v_safe = jnp.where(moving, vel_r, jnp.ones(m))
+        rows: dict[str, tuple] = {}  # group -> (G (k, m), b (k,), h (k,), factor or None)
+        vel_lim, lo, hi = self._joint_limits(robot)
+        joints = vel_lim is not None or lo is not None
+        if joints or self.energy_limit is not None:
+            qdot = robot.solve_jacobian(q, vel_r)
+        if joints:
+            # P = J^+(q_r): qdot_r = P xdot_r, qddot_r = P (a - Jdot qdot_r), as the admittance computes it.
+            P = jax.vmap(lambda e: robot.solve_jacobian(q, e), out_axes=1)(jnp.eye(m))
+            c = P @ (robot.jacobian_dot(q, qdot) @ qdot)
+        if self.speed_limit is not None:
+            u = jnp.where(moving, vel_r / jnp.where(moving, speed, 1.0), 0.0)
+            h = self.speed_limit - speed
+            rows["speed"] = (u[None], (av * h)[None], h[None], _factor(self.speed_limit, jnp.linalg.norm(v_nom)))
+        if self.power_limit is not None:
+            power = jnp.dot(F, vel_r)
+            # F_h is taken as constant over the instant: dh/dt = -sign(P) F . a (see docs/model.md 12.2).
+            h = self.power_limit - jnp.abs(power)
+            rows["power"] = ((jnp.sign(power) * F)[None], (av * h)[None], h[None],
+                             _factor(self.power_limit, jnp.abs(jnp.dot(F, v_nom))))
+        if self.energy_limit is not None:
+            payload = self.payload
+
+            def root_energy(qq, vv):
+                J = robot.jacobian(qq)
+                lam_inv = J @ jnp.linalg.solve(robot.mass_matrix(qq), J.T)
+                v2 = jnp.sum(vv**2)
+                return jnp.sqrt(0.5 * (v2 * v2 / (vv @ lam_inv @ vv) + payload * v2))
+
+            g_val, dg_q = jax.jvp(lambda qq: root_energy(qq, v_safe), (q,), (qdot,))
+            grad_v = jax.grad(root_energy, argnums=1)(q, v_safe)
+            g_val, dg_q, grad_v = jnp.where(moving, g_val, 0.0), jnp.where(moving, dg_q, 0.0), jnp.where(
+                moving, grad_v, 0.0)
+            root_lim = jnp.sqrt(self.energy_limit)
+            nom_speed = jnp.linalg.norm(v_nom)
+            g_nom = jnp.where(nom_speed > _V_FLOOR, root_energy(q, jnp.where(nom_speed > _V_FLOOR, v_nom, 1.0)), 0.0)
+            rows["energy"] = (grad_v[None], (av * (root_lim - g_val) - dg_q)[None],
+                              (self.energy_limit - g_val**2)[None], _factor(root_lim, g_nom))
+        if vel_lim is not None:
+            finite = jnp.isfinite(vel_lim)
+            lim = jnp.where(finite, vel_lim, 1.0)
+            s = jnp.sign(qdot)
+            h = jnp.where(finite, lim - jnp.abs(qdot), jnp.inf)
+            G = jnp.where(finite[:, None], s[:, None] * P, 0.0)
+            b = jnp.where(finite, av * h + s * c, 1.0)
+            fac = jnp.min(jnp.where(finite, _factor(lim, jnp.abs(P @ v_nom)), 1.0))
+            rows["joint_velocity"] = (G, b, h, fac)
+        if lo is not None:
+            k1, k0 = a1 + a2, a1 * a2
+            G, b, h = [], [], []
+            for bound, sign in ((lo, 1.0), (hi, -1.0)):
+                finite = jnp.isfinite(bound)
+                hj = jnp.where(finite, sign * (q - jnp.where(finite, bound, 0.0)), jnp.inf)
+                # sign (P a - c) + k1 sign qdot + k0 h >= 0  ->  -sign P a <= -sign c + k1 sign qdot + k0 h
+                G.append(jnp.where(finite[:, None], -sign * P, 0.0))
+                b.append(jnp.where(finite, -sign * c + k1 * sign * qdot + k0 * jnp.where(finite, hj, 0.0), 1.0))
+                h.append(hj)
+            rows["joint_position"] = (jnp.concatenate(G), jnp.concatenate(b), jnp.concatenate(h), None)
+        if self.box_lower is not None or self.box_upper is not None:
+            k1, k0 = a1 + a2, a1 * a2
+            G, b, h = [], [], []
+            eye = jnp.eye(m)
+            for bound, sign in ((self.box_lower, 1.0), (self.box_upper, -1.0)):
+                if bound is None:
+                    continue
+                hk = sign * (x - bound)
+                G.append(-sign * eye)
+                b.append(k1 * sign * vel_r + k0 * hk)
+                h.append(hk)
+            rows["box"] = (jnp.concatenate(G), jnp.concatenate(b), jnp.concatenate(h), None)
+        return rows
+
+    def __call__(self, ctx: ShapingContext, state, xddot_r) -> tuple[jax.Array, Any, dict]:
+        v_nom, d_state = self._nominal(ctx, state)
+        rows = self._rows(ctx, v_nom)
+        if not rows:
+            return xddot_r, d_state, {"safety_factor": jnp.ones(()), "safety_rows": jnp.zeros(()),
+                                      "safety_fallback": jnp.zeros(())}
+        names = [g for g in GROUPS if g in rows]
+        G = jnp.concatenate([rows[g][0] for g in names])
+        b = jnp.concatenate([rows[g][1] for g in names])
+        hard = np.concatenate([np.full(rows[g][1].shape[0], g not in _VELOCITY_GROUPS) for g in names])
+        brake = -self.alpha_velocity * ctx.xdot_r
+        a, active, fallback = project(xddot_r, G, b, hard, brake)
+        signals: dict[str, jax.Array] = {}
+        start = 0
+        factors = []
+        for g in names:
+            k = rows[g][1].shape[0]
+            signals[f"safety_h_{g}"] = jnp.min(rows[g][2])
+            signals[f"safety_active_{g}"] = jnp.any(active[start:start + k]).astype(jnp.float64)
+            if rows[g][3] is not None:
+                signals[f"factor_{g}"] = rows[g][3]
+                factors.append(rows[g][3])
+            start += k
+        signals["safety_factor"] = jnp.min(jnp.stack(factors)) if factors else jnp.ones(())
+        signals["safety_rows"] = jnp.sum(active).astype(jnp.float64)
+        signals["safety_fallback"] = fallback
+        return a, d_state, signals
+
+
+def _factor(limit, value):
+    """OpenPHRI's velocity-scaling factor ``min(1, limit / value)`` (1 at rest)."""
+    return jnp.where(value > limit, limit / jnp.where(value > limit, value, 1.0), 1.0)
+
+
+def _subsets(r: int, m: int) -> list[np.ndarray]:
+    """Index arrays of every set of 1 .. min(m, r) rows out of ``r``, one array per set size."""
+    return [np.array(list(itertools.combinations(range(r), k)), dtype=np.int32) for k in range(1, min(m, r) + 1)]
+
+
+def project(a_nom, G, b, hard=None, fallback=None):
+    """``argmin |a - a_nom|^2`` subject to ``G a <= b``: the exact solution by active-set enumeration.
+
+    Parameters
+    ----------
+    a_nom : (m,) array
+        The nominal acceleration, m/s^2 (any unit: the problem is scale-free).
+    G, b : (r, m) and (r,) arrays
+        The rows. A row with ``|G_i| < 1e-12`` cannot act and is ignored.
+    hard : (r,) bool array, optional
+        Rows kept when the rows conflict (static; default: every row). Where no
+        acceleration satisfies all rows, the problem is solved again with the hard rows only.
+    fallback : (m,) array, optional
+        The acceleration used where even the hard rows conflict (default ``a_nom``).
+
+    Returns
+    -------
+    a : (m,) array
+    active : (r,) bool array
+        The rows of the chosen active set (none: ``a = a_nom``; one: the closed-form projection
+        ``a = a_nom - max(0, g . a_nom - b) g / |g|^2``).
+    flag : scalar
+        0 all rows hold, 1 the soft rows were dropped, 2 the hard rows conflict too (``fallback``).
+
+    Notes
+    -----
+    For a strictly convex QP with ``m`` unknowns the optimum has an active set of at most ``m``
+    linearly independent rows (where more touch, a subset of ``m`` gives the same point); every
+    subset ``S`` of at most ``m`` rows gives the candidate ``a_S = a_nom - G_S^T lam_S`` with
+    ``G_S G_S^T lam_S = G_S a_nom - b_S``. The candidate with ``lam_S >= 0`` that satisfies every
+    row is the KKT point, the unique optimum; the closest feasible candidate is taken, which is
+    it. Fixed cost: ``sum_k C(r, k)`` small solves, ``k <= m``.
+    """
+    r, m = G.shape
+    hard = np.ones(r, dtype=bool) if hard is None else np.asarray(hard, dtype=bool)
+    norms = jnp.sqrt(jnp.sum(G**2, axis=1))
+    live = norms > _ROW_FLOOR
+    scale = jnp.where(live, norms, 1.0)
+    Gn = jnp.where(live[:, None], G / scale[:, None], 0.0)
+    bn = jnp.where(live, b / scale, 1.0)
+    cands, costs, sets_live, members = [a_nom[None]], [jnp.zeros(1)], [jnp.ones(1, dtype=bool)], [
+        np.zeros((1, r), dtype=bool)]
+    for idx in _subsets(r, m):
+        k = idx.shape[1]
+        GS, bS = Gn[idx], bn[idx]  # (C, k, m), (C, k)
+        gram = jnp.einsum("ckm,cjm->ckj", GS, GS)
+        det = jnp.linalg.det(gram) if k > 1 else gram[:, 0, 0]
+        ok = (det > _GRAM_FLOOR) & jnp.all(live[idx], axis=1)
+        gram = jnp.where(ok[:, None, None], gram, jnp.eye(k))
+        rhs = jnp.einsum("ckm,m->ck", GS, a_nom) - bS
+        lam = rhs / gram[:, 0, 0][:, None] if k == 1 else jnp.linalg.solve(gram, rhs[..., None])[..., 0]
+        cand = a_nom - jnp.einsum("ckm,ck->cm", GS, lam)
+        cands.append(cand)
+        costs.append(jnp.sum((cand - a_nom) ** 2, axis=1))
+        sets_live.append(ok & jnp.all(lam >= -_TOL, axis=1))
+        mem = np.zeros((idx.shape[0], r), dtype=bool)
+        mem[np.arange(idx.shape[0])[:, None], idx] = True
+        members.append(mem)
+    cand = jnp.concatenate(cands)
+    cost = jnp.concatenate(costs)
+    valid = jnp.concatenate(sets_live)
+    member = np.concatenate(members)
+    slack = cand @ Gn.T - bn  # (C, r): > 0 violates
+    tol = _TOL * (1.0 + jnp.abs(bn))
+    holds = (slack <= tol) | ~live
+    all_ok = valid & jnp.all(holds, axis=1)
+    hard_ok = valid & jnp.all(holds | ~hard, axis=1) & ~np.any(member & ~hard, axis=1)
+    inf = jnp.inf
+    best_all = jnp.argmin(jnp.where(all_ok, cost, inf))
+    best_hard = jnp.argmin(jnp.where(hard_ok, cost, inf))
+    any_all, any_hard = jnp.any(all_ok), jnp.any(hard_ok)
+    pick = jnp.where(any_all, best_all, best_hard)
+    fallback = a_nom if fallback is None else fallback
+    a = jnp.where(any_all | any_hard, cand[pick], fallback)
+    active = jnp.where(any_all | any_hard, jnp.asarray(member)[pick], False)
+    flag = jnp.where(any_all, 0.0, jnp.where(any_hard, 1.0, 2.0))
+    return a, active, flag
