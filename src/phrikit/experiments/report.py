@@ -538,7 +538,27 @@ def run_markdown(run: ExperimentRun, check: ExperimentRun | None = None) -> str:
             cells = [name, joint.replace("joint", ""), status]
             cells += [_num(float(m[k])) + (" †" if (name, joint, k) in moving else "") for k in KEYS]
             lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines + _iso_lines(run)) + "\n"
+    return "\n".join(lines + _iso_lines(run) + _constraint_lines(run)) + "\n"
+
+
+def _constraint_lines(run: ExperimentRun) -> list[str]:
+    """Time on each safety-layer constraint of each run (none without ``reference.safety``)."""
+    from phrikit.safety import constraint_time
+
+    times = {name: constraint_time(r) for name, r in run.results.items()}
+    groups = sorted({g for t in times.values() for g in t})
+    if not groups:
+        return []
+    lines = [
+        "",
+        "Safety layer (reference.safety, docs/model.md section 12): time with a row of each constraint active, s.",
+        "",
+        "| Controller | " + " | ".join(groups) + " |",
+        "|---|" + "---:|" * len(groups),
+    ]
+    for name, t in times.items():
+        lines.append(f"| {name} | " + " | ".join(f"{t.get(g, 0.0):.3g}" for g in groups) + " |")
+    return lines
 
 
 def _iso_lines(run: ExperimentRun) -> list[str]:

@@ -104,7 +104,14 @@ def build_reference(cfg) -> ReferenceGenerator:
         return JointAdmittance(build_signal(cfg.trajectory), cfg.Md, cfg.Cd, cfg.Gd, desired_torque=cfg.tau_d)
     if isinstance(cfg, s.CartesianAdmittanceConfig):
         ik = None if cfg.ik is None else DifferentialIK(**cfg.ik.model_dump())
-        return CartesianAdmittance(build_signal(cfg.path), cfg.Md, cfg.Cd, cfg.Gd, desired_force=cfg.F_d, ik=ik)
+        shapers = []
+        if cfg.safety is not None:
+            from phrikit.safety.layer import SafetyLayer
+
+            shapers.append(SafetyLayer(**cfg.safety.model_dump()))
+        return CartesianAdmittance(
+            build_signal(cfg.path), cfg.Md, cfg.Cd, cfg.Gd, desired_force=cfg.F_d, ik=ik, shapers=shapers
+        )
     raise ParameterError("reference", cfg, "a reference section of an experiment file")
 
 

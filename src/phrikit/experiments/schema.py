@@ -417,6 +417,15 @@ def _differential_ik_section() -> type[BaseModel]:
 _DifferentialIKSection = _differential_ik_section()
 
 
+def _safety_section() -> type[BaseModel]:
+    from phrikit.safety.layer import SafetyLayer
+
+    return _component_model(SafetyLayer, "reference.safety")
+
+
+_SafetySection = _safety_section()
+
+
 class JointReferenceConfig(_Strict):
     """No admittance: ``q_r = q_d`` (Section 4.1)."""
 
@@ -447,6 +456,10 @@ class CartesianAdmittanceConfig(_Strict):
     ik: _DifferentialIKSection | None = Field(
         None, description="phrikit.interaction.DifferentialIK; leave out for the arm's default (closed form on "
         "the two-link arm, differential IK with its defaults on the others)"
+    )
+    safety: _SafetySection | None = Field(
+        None, description="phrikit.safety.SafetyLayer: speed, power, kinetic-energy, joint and workspace-box limits "
+        "on the reference (docs/model.md section 12); leave out for none"
     )
 
 

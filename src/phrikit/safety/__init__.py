@@ -13,14 +13,18 @@ nothing here runs inside the compiled loop):
   indices (peak human force, exchanged power, kinetic energy, worst ISO
   margin, torque saturation margin).
 
-What may be touched: add new result-level checks as new modules here, and a
-safety layer for the outer loop (speed, power, energy and position limits,
-barrier filters) beside them; keep the shipped table a data file, never
+- :mod:`~phrikit.safety.layer`: :class:`SafetyLayer`, the outer loop's
+  safety layer (speed, power, kinetic-energy, joint and workspace-box limits
+  as barrier rows on the reference acceleration, docs/model.md section 12);
+  unlike the rest of this room it runs inside the compiled loop, as a
+  :class:`~phrikit.interaction.shaping.ReferenceShaper`.
+
+What may be touched: add new result-level checks as new modules here; keep the shipped table a data file, never
 numbers in code, and keep :func:`audit` free of controller or simulator
 imports so it can read any saved result.
 """
 
-from phrikit.safety.indices import SafetyIndices, safety_indices
+from phrikit.safety.indices import SafetyIndices, constraint_time, safety_indices
 from phrikit.safety.iso15066 import (
     CONTACTS,
     AuditResult,
@@ -33,14 +37,17 @@ from phrikit.safety.iso15066 import (
     select_regions,
     transferred_energy,
 )
+from phrikit.safety.layer import SafetyLayer
 
 __all__ = [
     "CONTACTS",
     "AuditResult",
     "BodyRegion",
     "SafetyIndices",
+    "SafetyLayer",
     "audit",
     "body_regions",
+    "constraint_time",
     "effective_mass",
     "permitted_speed",
     "reduced_mass",

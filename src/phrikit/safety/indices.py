@@ -3,8 +3,10 @@
 :func:`safety_indices` reads a :class:`~phrikit.simulation.SimulationResult`
 and the arm that made it: the peak human force, the peak power exchanged
 with the human, the peak kinetic energy of the arm, the smallest ISO/TS
-15066 margin (:func:`~phrikit.safety.iso15066.audit`) and the torque
-saturation margin. Units: SI (N, W, J, s).
+15066 margin (:func:`~phrikit.safety.iso15066.audit`), the torque
+saturation margin and, for a run with a :class:`~phrikit.safety.SafetyLayer`,
+the time spent on each of its constraints (:func:`constraint_time`, read from
+the recorded ``result.outer``). Units: SI (N, W, J, s).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from phrikit import _validation as v
 from phrikit.errors import ParameterError
 from phrikit.safety import iso15066 as iso
 
-__all__ = ["SafetyIndices", "safety_indices"]
+__all__ = ["SafetyIndices", "constraint_time", "safety_indices"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,6 +39,8 @@ class SafetyIndices:
     torque_margin, t_torque_margin, torque_joint : min over samples and joints of
         ``1 - |tau| / torque_limit`` (actuator torque ``tau``; 1 = idle, 0 = at the limit, < 0 beyond),
         its time and joint (1-based); all None when the arm has no torque limits
+    time_on_constraint : safety-layer group -> time with one of its rows active, s
+        (:func:`constraint_time`; empty for a run without a safety layer)
     """
 
     peak_force: float
@@ -52,6 +56,7 @@ class SafetyIndices:
     torque_margin: float | None
     t_torque_margin: float | None
     torque_joint: int | None
+    time_on_constraint: dict[str, float] = dataclasses.field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         """The indices as a JSON-ready dict (``None`` where not applicable; infinities as strings)."""
@@ -62,6 +67,27 @@ class SafetyIndices:
                 value = str(value)
             out[f.name] = list(value) if isinstance(value, tuple) else value
         return out
+
+
+#: Prefix of the safety layer's recorded activity signals (:mod:`phrikit.safety.layer`).
+ACTIVE_PREFIX = "safety_active_"
+
+
+def constraint_time(result) -> dict[str, float]:
+    """Time each safety-layer constraint group was active in ``result``, s (empty without a safety layer).
+
+    Reads the recorded ``safety_active_<group>`` signals of ``result.outer`` (1 where a row of
+    the group is in the layer's active set) and integrates them over the recorded samples
+    (each sample holds until the next one, so a run saved every ``k`` steps counts at that resolution).
+    """
+    t = np.asarray(result.t, dtype=float)
+    dt = np.diff(t)
+    out = {}
+    for key in sorted(result.outer):
+        if key.startswith(ACTIVE_PREFIX):
+            active = np.asarray(result.outer[key], dtype=float)[: t.size]
+            out[key[len(ACTIVE_PREFIX):]] = float(np.sum(active[:-1] * dt))
+    return out
 
 
 def _peak(t: np.ndarray, y: np.ndarray) -> tuple[float, float]:
@@ -124,4 +150,5 @@ def safety_indices(
         *force, *power, *energy,
         iso_margin=audit.worst_margin, iso_time=audit.worst_time, iso_region=audit.worst_region,
         iso_flagged=tuple(audit.flagged), torque_margin=torque[0], t_torque_margin=torque[1], torque_joint=torque[2],
+        time_on_constraint=constraint_time(result),
     )
