@@ -210,14 +210,16 @@ class SafetyLayer(ReferenceShaper):
         for name in ("box_lower", "box_upper"):
             value = getattr(self, name)
             if value is not None and value.shape != (m,):
-                raise ParameterError(name, np.asarray(value).tolist(), f"a list of exactly {m} numbers (m)")
+                raise ParameterError(f"safety.{name}", np.asarray(value).tolist(), f"a list of exactly {m} numbers (m)")
         for name in ("joint_position_lower", "joint_position_upper"):
             value = getattr(self, name)
             if value is not None and value.shape != (n,):
-                raise ParameterError(name, np.asarray(value).tolist(), f"a list of exactly {n} numbers (rad)")
+                raise ParameterError(f"safety.{name}", np.asarray(value).tolist(),
+                                     f"a list of exactly {n} numbers (rad)")
         vel = self.joint_velocity_limit
         if vel is not None and vel.shape not in ((), (n,)):
-            raise ParameterError("joint_velocity_limit", np.asarray(vel).tolist(), f"a number or {n} numbers > 0")
+            raise ParameterError("safety.joint_velocity_limit", np.asarray(vel).tolist(),
+                                 f"a number or {n} numbers > 0")
 
     def init(self, t0, robot, admittance):
         # The deviation of an unshaped copy of the admittance, whose velocity the OpenPHRI factors scale.
@@ -355,6 +357,34 @@ def _subsets(r: int, m: int) -> list[np.ndarray]:
     return [np.array(list(itertools.combinations(range(r), k)), dtype=np.int32) for k in range(1, min(m, r) + 1)]
 
 
+def _adjugate(A):
+    """``(adj A, det A)`` of a batch of 1x1, 2x2 or 3x3 matrices, written out.
+
+    A batched LAPACK solve of thousands of tiny systems costs far more than these products on
+    CPU, and the formulas fuse with the rest of the step.
+    """
+    k = A.shape[-1]
+    if k == 1:
+        return jnp.ones_like(A), A[:, 0, 0]
+    if k == 2:
+        a, b, c, d = A[:, 0, 0], A[:, 0, 1], A[:, 1, 0], A[:, 1, 1]
+        adj = jnp.stack([jnp.stack([d, -b], -1), jnp.stack([-c, a], -1)], -2)
+        return adj, a * d - b * c
+    rows = []
+    for i in range(3):
+        row = []
+        for j in range(3):
+            # adj[i, j] = cofactor[j, i]
+            r0, r1 = [x for x in range(3) if x != j]
+            c0, c1 = [x for x in range(3) if x != i]
+            sign = 1.0 if (i + j) % 2 == 0 else -1.0
+            row.append(sign * (A[:, r0, c0] * A[:, r1, c1] - A[:, r0, c1] * A[:, r1, c0]))
+        rows.append(jnp.stack(row, -1))
+    adj = jnp.stack(rows, -2)
+    det = jnp.sum(A[:, 0, :] * adj[:, :, 0], axis=-1)
+    return adj, det
+
+
 def project(a_nom, G, b, hard=None, fallback=None):
     """``argmin |a - a_nom|^2`` subject to ``G a <= b``: the exact solution by active-set enumeration.
 
@@ -365,7 +395,7 @@ def project(a_nom, G, b, hard=None, fallback=None):
     G, b : (r, m) and (r,) arrays
         The rows. A row with ``|G_i| < 1e-12`` cannot act and is ignored.
     hard : (r,) bool array, optional
-        Rows kept when the rows conflict (static; default: every row). Where no
+        Rows kept when the rows conflict (default: every row). Where no
         acceleration satisfies all rows, the problem is solved again with the hard rows only.
     fallback : (m,) array, optional
         The acceleration used where even the hard rows conflict (default ``a_nom``).
@@ -389,7 +419,7 @@ def project(a_nom, G, b, hard=None, fallback=None):
     it. Fixed cost: ``sum_k C(r, k)`` small solves, ``k <= m``.
     """
     r, m = G.shape
-    hard = np.ones(r, dtype=bool) if hard is None else np.asarray(hard, dtype=bool)
+    hard = jnp.ones(r, dtype=bool) if hard is None else jnp.asarray(hard, dtype=bool)
     norms = jnp.sqrt(jnp.sum(G**2, axis=1))
     live = norms > _ROW_FLOOR
     scale = jnp.where(live, norms, 1.0)
@@ -398,15 +428,13 @@ def project(a_nom, G, b, hard=None, fallback=None):
     cands, costs, sets_live, members = [a_nom[None]], [jnp.zeros(1)], [jnp.ones(1, dtype=bool)], [
         np.zeros((1, r), dtype=bool)]
     for idx in _subsets(r, m):
-        k = idx.shape[1]
         GS, bS = Gn[idx], bn[idx]  # (C, k, m), (C, k)
-        gram = jnp.einsum("ckm,cjm->ckj", GS, GS)
-        det = jnp.linalg.det(gram) if k > 1 else gram[:, 0, 0]
+        gram = jnp.sum(GS[:, :, None, :] * GS[:, None, :, :], axis=-1)
+        rhs = jnp.sum(GS * a_nom, axis=-1) - bS
+        adj, det = _adjugate(gram)
         ok = (det > _GRAM_FLOOR) & jnp.all(live[idx], axis=1)
-        gram = jnp.where(ok[:, None, None], gram, jnp.eye(k))
-        rhs = jnp.einsum("ckm,m->ck", GS, a_nom) - bS
-        lam = rhs / gram[:, 0, 0][:, None] if k == 1 else jnp.linalg.solve(gram, rhs[..., None])[..., 0]
-        cand = a_nom - jnp.einsum("ckm,ck->cm", GS, lam)
+        lam = jnp.sum(adj * rhs[:, None, :], axis=-1) / jnp.where(ok, det, 1.0)[:, None]
+        cand = a_nom - jnp.sum(GS * lam[..., None], axis=1)
         cands.append(cand)
         costs.append(jnp.sum((cand - a_nom) ** 2, axis=1))
         sets_live.append(ok & jnp.all(lam >= -_TOL, axis=1))
@@ -421,7 +449,7 @@ def project(a_nom, G, b, hard=None, fallback=None):
     tol = _TOL * (1.0 + jnp.abs(bn))
     holds = (slack <= tol) | ~live
     all_ok = valid & jnp.all(holds, axis=1)
-    hard_ok = valid & jnp.all(holds | ~hard, axis=1) & ~np.any(member & ~hard, axis=1)
+    hard_ok = valid & jnp.all(holds | ~hard, axis=1) & ~jnp.any(member & ~hard, axis=1)
     inf = jnp.inf
     best_all = jnp.argmin(jnp.where(all_ok, cost, inf))
     best_hard = jnp.argmin(jnp.where(hard_ok, cost, inf))
