@@ -25,6 +25,8 @@ Prints a table of figures against their targets and writes
     panda_batch  {N, jax_runs_per_s, mujoco_runs_per_s, ratio}
                                                    256 perturbed Panda runs: simulate_batch vs the MuJoCo
                                                    loop one run after another
+    safe_hri_run {plain_s, safe_s, ratio}          the 30 s Section 4.2 HRI run (ARINNSE) with the safety
+                                                   layer (barriers on) and the ISO/TS 15066 audit vs plain
 
 ``--only KEY`` measures one key and merges it into the stored files
 (the other keys keep their figures; ``results_extra.json`` records the
@@ -573,6 +575,63 @@ def bench_digital_run(repeats=5):
     return figure, extra
 
 
+def safe_hri_problem(interaction=None):
+    """``(robot, controller, plain reference, safe reference, interaction, q0)`` of ``safe_hri_run``.
+
+    experiments/paper_hri.yaml's ARINNSE setting; the safe reference is the same admittance with a
+    :class:`phrikit.safety.SafetyLayer`: a workspace box 5 mm beyond the path in x (the 0.05 N push moves
+    ``x_r`` about 1 cm, so the barrier engages) and 2 cm elsewhere, and a 3 mm/s speed limit (the
+    path peaks at 2.5 mm/s). ``interaction`` replaces the file's scripted push (an operator model).
+    """
+    from phrikit.experiments import build, load_experiment, resolve_experiment
+
+    config = load_experiment(resolve_experiment("paper_hri"))
+    built = build(config)
+    plain = built.reference
+    t = np.linspace(0.0, config.simulation.t_final, 301)
+    path = np.asarray(jax.vmap(plain.path.value)(t))
+    from phrikit.safety import SafetyLayer
+
+    layer = SafetyLayer(speed_limit=3e-3, box_lower=path.min(0) - 0.02,
+                           box_upper=path.max(0) + np.array([0.005, 0.02]))
+    safe = pk.CartesianAdmittance(plain.path, plain.Md, plain.Cd, plain.Gd, desired_force=plain.desired_force,
+                                  shapers=[layer])
+    inter = built.interaction if interaction is None else interaction
+    return built.robot, built.controllers["ARINNSE"], plain, safe, inter, np.asarray(config.initial_state.q0)
+
+
+def bench_safe_hri_run(repeats=5, interaction=None):
+    """The 30 s HRI run with the safety layer and the audit against the plain run, same process.
+
+    Each form is called once untimed (compilation); then ``repeats`` rounds time one plain and one
+    safe call each, alternating; the medians are compared. Both record every step (``dt = 1e-3``);
+    the safe call includes :func:`phrikit.safety.audit` of its result (all 12 regions, transient).
+    """
+    robot, ctrl, plain, safe, inter, q0 = safe_hri_problem(interaction)
+
+    def run_plain():
+        return pk.simulate(robot, ctrl, plain, q0=q0, t_final=30.0, dt=DT, interaction=inter)
+
+    def run_safe():
+        res = pk.simulate(robot, ctrl, safe, q0=q0, t_final=30.0, dt=DT, interaction=inter)
+        return res, pk.audit(res, robot)
+
+    first_p, _ = timed(run_plain)
+    first_s, (res, found) = timed(run_safe)
+    times = {"plain": [], "safe": []}
+    for _ in range(repeats):
+        times["plain"].append(timed(run_plain)[0])
+        times["safe"].append(timed(run_safe)[0])
+    p, q = statistics.median(times["plain"]), statistics.median(times["safe"])
+    on = {k[len("safety_active_"):]: float(np.mean(v)) for k, v in res.outer.items() if k.startswith("safety_active_")}
+    log(f"safe_hri_run: plain {p * 1e3:.1f} ms, safe + audit {q * 1e3:.1f} ms ({q / p:.2f}x), {res.status}")
+    figure = {"plain_s": p, "safe_s": q, "ratio": q / p}
+    extra = {"plain_times_s": times["plain"], "safe_times_s": times["safe"], "plain_first_call_s": first_p,
+             "safe_first_call_s": first_s, "status": res.status, "fraction_active": on,
+             "worst_iso_margin": found.worst_margin, "load_average_1min": os.getloadavg()[0]}
+    return figure, extra
+
+
 def bench_digital_batch(n_runs, seed=0, save_every=1000):
     """:func:`bench_batch`'s runs, continuous and on the every-effect digital loop (one key per run).
 
@@ -908,6 +967,8 @@ def rows(res, extra, quick, only=None):
         return _digital_rows(res, extra, only)
     if only in PANDA_KEYS:
         return _panda_rows(res, extra, only)
+    if only == "safe_hri_run":
+        return _safe_rows(res, extra)
     out = []
     for key, label in (("single_run", "RISE 20 s run"), ("arinnse_run", "ARINNSE 20 s run")):
         if only not in (None, key):
@@ -959,7 +1020,23 @@ def rows(res, extra, quick, only=None):
             ("reproduce: warm split", _split(rp), "(info)", ""),
         ]
     tail = _cold_rows(res, extra, None) + _digital_rows(res, extra, None) + _panda_rows(res, extra, None)
+    tail += _safe_rows(res, extra)
     return out + (tail if only is None else [])
+
+
+def _safe_rows(res, extra):
+    """Rows of ``safe_hri_run`` (if present)."""
+    r = res.get("safe_hri_run")
+    if not r:
+        return []
+    e = extra["safe_hri_run"]
+    active = ", ".join(f"{k} {v:.0%}" for k, v in e["fraction_active"].items())
+    return [
+        ("safe_hri_run: plain HRI 30 s", f"{r['plain_s'] * 1e3:.1f} ms", "median of 5", ""),
+        ("safe_hri_run: safety layer + audit", f"{r['safe_s'] * 1e3:.1f} ms", f"{e['status']}, active: {active}", ""),
+        ("safe_hri_run: ratio", f"{r['ratio']:.2f}x (load {e['load_average_1min']:.1f})", "must <= 1.5x, goal 1.2x",
+         verdict(r["ratio"], 1.5, 1.2, higher_is_better=False)),
+    ]
 
 
 def _digital_rows(res, extra, only):
@@ -1127,7 +1204,7 @@ DIGITAL_KEYS = ("digital_run", "digital_batch", "digital_tick")
 PANDA_KEYS = ("panda_run", "panda_batch")
 KEYS = (
     "single_run", "arinnse_run", "batch", "tick", "rbf_scaling", "reproduce", "first_result", "failure_cold",
-    *DIGITAL_KEYS, *PANDA_KEYS,
+    *DIGITAL_KEYS, *PANDA_KEYS, "safe_hri_run",
 )
 
 
@@ -1165,6 +1242,8 @@ def measure(key, quick):
         return bench_panda_run(1 if quick else 3)
     if key == "panda_batch":
         return bench_panda_batch(256, 0.5 if quick else PANDA_BATCH_T)
+    if key == "safe_hri_run":
+        return bench_safe_hri_run(3 if quick else 5)
     return bench_failure_cold()
 
 

@@ -420,6 +420,113 @@ def project(a_nom, G, b, hard=None, fallback=None):
     """
     r, m = G.shape
     hard = jnp.ones(r, dtype=bool) if hard is None else jnp.asarray(hard, dtype=bool)
+    fallback = a_nom if fallback is None else fallback
+    sizes = [len(c) for c in _subsets(r, m)]
+    if sum(sizes) * r <= _UNROLL_LIMIT:
+        return _project_unrolled(a_nom, G, b, hard, fallback)
+    return _project_vectorised(a_nom, G, b, hard, fallback)
+
+
+#: Largest (candidates x rows) written out as scalar arithmetic; beyond it the enumeration runs as
+#: batched array operations (fewer, larger operations; slower per row but a bounded program size).
+_UNROLL_LIMIT = 2000
+
+
+def _project_unrolled(a_nom, G, b, hard, fallback):
+    """:func:`project` as scalar arithmetic, which XLA fuses into a few loops (about 10x faster in the
+    compiled loop than the batched form, whose gathers and reductions each cost a kernel launch)."""
+    r, m = G.shape
+    g = [[G[i, k] for k in range(m)] for i in range(r)]
+    norm = [jnp.sqrt(sum(x * x for x in row)) for row in g]
+    live = [n > _ROW_FLOOR for n in norm]
+    scale = [jnp.where(ok, n, 1.0) for ok, n in zip(live, norm, strict=True)]
+    gn = [[jnp.where(ok, x / sc, 0.0) for x in row] for row, ok, sc in zip(g, live, scale, strict=True)]
+    bn = [jnp.where(ok, b[i] / sc, 1.0) for i, (ok, sc) in enumerate(zip(live, scale, strict=True))]
+    tol = [_TOL * (1.0 + jnp.abs(x)) for x in bn]
+    a0 = [a_nom[k] for k in range(m)]
+    hard_i = [hard[i] for i in range(r)]
+
+    def dot(u, w):
+        return sum(x * y for x, y in zip(u, w, strict=True))
+
+    rhs = [dot(gn[i], a0) - bn[i] for i in range(r)]
+
+    def assess(a, valid, members):
+        holds = [(dot(gn[i], a) - bn[i] <= tol[i]) | ~live[i] for i in range(r)]
+        all_ok, hard_ok = valid, valid
+        for i in range(r):
+            all_ok = all_ok & holds[i]
+            hard_ok = hard_ok & (holds[i] | ~hard_i[i])
+        for i in members:
+            hard_ok = hard_ok & hard_i[i]
+        return all_ok, hard_ok
+
+    true = jnp.ones((), dtype=bool)
+    best = {"all": (jnp.inf, a0, -1), "hard": (jnp.inf, a0, -1)}
+    index = 0
+    subsets = [()] + [tuple(int(x) for x in c) for sets in _subsets(r, m) for c in sets]
+    chosen_sets = []
+    for members in subsets:
+        k = len(members)
+        if k == 0:
+            a, valid = a0, true
+        else:
+            gram = [[dot(gn[i], gn[j]) for j in members] for i in members]
+            adj, det = _adjugate_scalars(gram)
+            valid = det > (_GRAM_FLOOR if k > 1 else 0.5)
+            for i in members:
+                valid = valid & live[i]
+            inv_det = 1.0 / jnp.where(valid, det, 1.0)
+            lam = [sum(adj[p][q] * rhs[members[q]] for q in range(k)) * inv_det for p in range(k)]
+            for x in lam:
+                valid = valid & (x >= -_TOL)
+            a = [a0[c] - sum(lam[p] * gn[members[p]][c] for p in range(k)) for c in range(m)]
+        cost = sum((x - y) ** 2 for x, y in zip(a, a0, strict=True))
+        all_ok, hard_ok = assess(a, valid, members)
+        for key, ok in (("all", all_ok), ("hard", hard_ok)):
+            c0, a_best, i_best = best[key]
+            take = ok & (cost < c0)
+            best[key] = (jnp.where(take, cost, c0), [jnp.where(take, x, y) for x, y in zip(a, a_best, strict=True)],
+                         jnp.where(take, index, i_best))
+        chosen_sets.append(members)
+        index += 1
+    any_all = best["all"][2] >= 0
+    any_hard = best["hard"][2] >= 0
+    pick = jnp.where(any_all, best["all"][2], best["hard"][2])
+    a_pick = [jnp.where(any_all, x, y) for x, y in zip(best["all"][1], best["hard"][1], strict=True)]
+    a = jnp.where(any_all | any_hard, jnp.stack(a_pick), fallback)
+    active = []
+    for i in range(r):
+        hit = jnp.zeros((), dtype=bool)
+        for c, members in enumerate(chosen_sets):
+            if i in members:
+                hit = hit | (pick == c)
+        active.append(hit)
+    flag = jnp.where(any_all, 0.0, jnp.where(any_hard, 1.0, 2.0))
+    return a, jnp.stack(active), flag
+
+
+def _adjugate_scalars(A):
+    """``(adj A, det A)`` of a 1x1, 2x2 or 3x3 matrix given as nested lists of scalars."""
+    k = len(A)
+    if k == 1:
+        return [[1.0]], A[0][0]
+    if k == 2:
+        return [[A[1][1], -A[0][1]], [-A[1][0], A[0][0]]], A[0][0] * A[1][1] - A[0][1] * A[1][0]
+    adj = [[None] * 3 for _ in range(3)]
+    for i in range(3):
+        for j in range(3):
+            r0, r1 = [x for x in range(3) if x != j]
+            c0, c1 = [x for x in range(3) if x != i]
+            sign = 1.0 if (i + j) % 2 == 0 else -1.0
+            adj[i][j] = sign * (A[r0][c0] * A[r1][c1] - A[r0][c1] * A[r1][c0])
+    det = sum(A[0][q] * adj[q][0] for q in range(3))
+    return adj, det
+
+
+def _project_vectorised(a_nom, G, b, hard, fallback):
+    """:func:`project` as batched array operations over the candidate sets."""
+    r, m = G.shape
     norms = jnp.sqrt(jnp.sum(G**2, axis=1))
     live = norms > _ROW_FLOOR
     scale = jnp.where(live, norms, 1.0)
@@ -455,7 +562,6 @@ def project(a_nom, G, b, hard=None, fallback=None):
     best_hard = jnp.argmin(jnp.where(hard_ok, cost, inf))
     any_all, any_hard = jnp.any(all_ok), jnp.any(hard_ok)
     pick = jnp.where(any_all, best_all, best_hard)
-    fallback = a_nom if fallback is None else fallback
     a = jnp.where(any_all | any_hard, cand[pick], fallback)
     active = jnp.where(any_all | any_hard, jnp.asarray(member)[pick], False)
     flag = jnp.where(any_all, 0.0, jnp.where(any_hard, 1.0, 2.0))
