@@ -579,9 +579,11 @@ def safe_hri_problem(interaction=None):
     """``(robot, controller, plain reference, safe reference, interaction, q0)`` of ``safe_hri_run``.
 
     experiments/paper_hri.yaml's ARINNSE setting; the safe reference is the same admittance with a
-    :class:`phrikit.safety.SafetyLayer`: a workspace box 5 mm beyond the path in x (the 0.05 N push moves
-    ``x_r`` about 1 cm, so the barrier engages) and 2 cm elsewhere, and a 3 mm/s speed limit (the
-    path peaks at 2.5 mm/s). ``interaction`` replaces the file's scripted push (an operator model).
+    :class:`phrikit.safety.SafetyLayer`: a workspace box around the whole path (5 mm beyond it in +x,
+    2 cm elsewhere; the barrier rows are evaluated at every step, and the enumeration costs the same
+    whether they engage or not: with the scripted push they do not, the push acts mid-path) and a
+    3 mm/s speed limit (the path peaks at 2.5 mm/s; it engages about half the run). ``interaction``
+    replaces the file's scripted push (an operator model, once it exists).
     """
     from phrikit.experiments import build, load_experiment, resolve_experiment
 
