@@ -427,9 +427,10 @@ def project(a_nom, G, b, hard=None, fallback=None):
     return _project_vectorised(a_nom, G, b, hard, fallback)
 
 
-#: Largest (candidates x rows) written out as scalar arithmetic; beyond it the enumeration runs as
-#: batched array operations (fewer, larger operations; slower per row but a bounded program size).
-_UNROLL_LIMIT = 2000
+#: Largest (candidates x rows) written out as scalar arithmetic (7 rows on a 2-D task); beyond it the
+#: enumeration runs as batched array operations: slower per row, but XLA's compile time of the written-out
+#: form grows with it much faster than the program's run time falls.
+_UNROLL_LIMIT = 200
 
 
 def _project_unrolled(a_nom, G, b, hard, fallback):
