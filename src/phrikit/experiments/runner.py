@@ -116,11 +116,13 @@ def build_shapers(cfg: s.CartesianAdmittanceConfig) -> list:
     """The shaper chain of a Cartesian admittance: modes, then the safety layer, then the emergency stop."""
     from phrikit.interaction.modes import CooperationModes
     from phrikit.safety.estop import EmergencyStop
+    from phrikit.safety.layer import SafetyLayer
 
     chain = []
     if cfg.modes is not None:
         chain.append(CooperationModes(**cfg.modes.model_dump()))
-    # The safety layer's constraints go here, between the modes and the stop.
+    if cfg.safety is not None:
+        chain.append(SafetyLayer(**cfg.safety.model_dump()))
     if cfg.emergency_stop is not None:
         chain.append(EmergencyStop(**cfg.emergency_stop.model_dump()))
     return chain

@@ -456,6 +456,15 @@ def _modes_sections() -> tuple[type[BaseModel], type[BaseModel]]:
 _ModesSection, _EmergencyStopSection = _modes_sections()
 
 
+def _safety_section() -> type[BaseModel]:
+    from phrikit.safety.layer import SafetyLayer
+
+    return _component_model(SafetyLayer, "reference.safety")
+
+
+_SafetySection = _safety_section()
+
+
 class JointReferenceConfig(_Strict):
     """No admittance: ``q_r = q_d`` (Section 4.1)."""
 
@@ -494,6 +503,10 @@ class CartesianAdmittanceConfig(_Strict):
     emergency_stop: _EmergencyStopSection | None = Field(
         None, description="phrikit.safety.EmergencyStop (brake the reference to rest on |F_h| >= F_stop, "
         "docs/model.md section 13); leave out for none"
+    )
+    safety: _SafetySection | None = Field(
+        None, description="phrikit.safety.SafetyLayer: speed, power, kinetic-energy, joint and workspace-box limits "
+        "on the reference (docs/model.md section 12); leave out for none"
     )
 
 
