@@ -578,48 +578,41 @@ def bench_digital_run(repeats=5):
     return figure, extra
 
 
-def safe_hri_problem(interaction=None):
-    """``(robot, controller, plain reference, safe reference, interaction, q0)`` of ``safe_hri_run``.
+def safe_hri_problem():
+    """``(plain, safe)``: each ``(robot, controller, reference, interaction, q0)`` of ``safe_hri_run``.
 
-    experiments/paper_hri.yaml's ARINNSE setting; the safe reference is the same admittance with a
-    :class:`phrikit.safety.SafetyLayer`: a workspace box around the whole path (5 mm beyond it in +x,
-    2 cm elsewhere; the barrier rows are evaluated at every step, and the enumeration costs the same
-    whether they engage or not: with the scripted push they do not, the push acts mid-path) and a
-    3 mm/s speed limit (the path peaks at 2.5 mm/s; it engages about half the run). ``interaction``
-    replaces the file's scripted push (an operator model, once it exists).
+    ``plain`` is experiments/paper_hri.yaml's ARINNSE run (the scripted push, no safety layer);
+    ``safe`` is experiments/hri_operator.yaml's: the same task held by the impedance operator
+    (docs/model.md section 11, its state integrated with the loop) with the safety layer on (speed,
+    power and kinetic-energy barriers and the workspace box, which engages for about 4 s while the
+    operator's intent leaves it; docs/model.md section 12).
     """
     from phrikit.experiments import build, load_experiment, resolve_experiment
 
-    config = load_experiment(resolve_experiment("paper_hri"))
-    built = build(config)
-    plain = built.reference
-    t = np.linspace(0.0, config.simulation.t_final, 301)
-    path = np.asarray(jax.vmap(plain.path.value)(t))
-    from phrikit.safety import SafetyLayer
-
-    layer = SafetyLayer(speed_limit=3e-3, box_lower=path.min(0) - 0.02,
-                           box_upper=path.max(0) + np.array([0.005, 0.02]))
-    safe = pk.CartesianAdmittance(plain.path, plain.Md, plain.Cd, plain.Gd, desired_force=plain.desired_force,
-                                  shapers=[layer])
-    inter = built.interaction if interaction is None else interaction
-    return built.robot, built.controllers["ARINNSE"], plain, safe, inter, np.asarray(config.initial_state.q0)
+    out = []
+    for name in ("paper_hri", "hri_operator"):
+        config = load_experiment(resolve_experiment(name))
+        built = build(config)
+        out.append((built.robot, built.controllers["ARINNSE"], built.reference, built.interaction,
+                    np.asarray(config.initial_state.q0)))
+    return tuple(out)
 
 
-def bench_safe_hri_run(repeats=5, interaction=None):
-    """The 30 s HRI run with the safety layer and the audit against the plain run, same process.
+def bench_safe_hri_run(repeats=5):
+    """The 30 s HRI run with the operator model, the safety layer and the audit against the plain run, same process.
 
     Each form is called once untimed (compilation); then ``repeats`` rounds time one plain and one
     safe call each, alternating; the medians are compared. Both record every step (``dt = 1e-3``);
     the safe call includes :func:`phrikit.safety.audit` of its result (all 12 regions, transient).
     """
-    robot, ctrl, plain, safe, inter, q0 = safe_hri_problem(interaction)
+    (robot, ctrl, plain, inter, q0), (robot_s, ctrl_s, safe, inter_s, q0_s) = safe_hri_problem()
 
     def run_plain():
         return pk.simulate(robot, ctrl, plain, q0=q0, t_final=30.0, dt=DT, interaction=inter)
 
     def run_safe():
-        res = pk.simulate(robot, ctrl, safe, q0=q0, t_final=30.0, dt=DT, interaction=inter)
-        return res, pk.audit(res, robot)
+        res = pk.simulate(robot_s, ctrl_s, safe, q0=q0_s, t_final=30.0, dt=DT, interaction=inter_s)
+        return res, pk.audit(res, robot_s)
 
     first_p, _ = timed(run_plain)
     first_s, (res, found) = timed(run_safe)
@@ -629,7 +622,8 @@ def bench_safe_hri_run(repeats=5, interaction=None):
         times["safe"].append(timed(run_safe)[0])
     p, q = statistics.median(times["plain"]), statistics.median(times["safe"])
     on = {k[len("safety_active_"):]: float(np.mean(v)) for k, v in res.outer.items() if k.startswith("safety_active_")}
-    log(f"safe_hri_run: plain {p * 1e3:.1f} ms, safe + audit {q * 1e3:.1f} ms ({q / p:.2f}x), {res.status}")
+    log(f"safe_hri_run: plain {p * 1e3:.1f} ms, operator + safety layer + audit {q * 1e3:.1f} ms ({q / p:.2f}x), "
+        f"{res.status}")
     figure = {"plain_s": p, "safe_s": q, "ratio": q / p}
     extra = {"plain_times_s": times["plain"], "safe_times_s": times["safe"], "plain_first_call_s": first_p,
              "safe_first_call_s": first_s, "status": res.status, "fraction_active": on,

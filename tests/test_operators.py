@@ -125,9 +125,10 @@ def test_a_passive_operator_on_a_locked_arm_dissipates_and_the_arm_feels_only_th
 def test_the_result_records_the_operators_force_and_the_arm_follows_the_intent():
     cfg = load_experiment(shipped_experiments()["hri_operator"])
     assert cfg.interaction.operator is not None and cfg.interaction.human_force is None
-    # The intent leaves x_d at t = 0.1 s here (the file's offset moved earlier, the run cut to 1.5 s).
+    # The intent leaves x_d at t = 0.1 s here (the file's offset moved earlier and turned to -x, away from
+    # the safety layer's box face 1.2 mm beyond x_d(0) in +x; the run cut to 1.5 s).
     raw = yaml.safe_load(shipped_experiments()["hri_operator"].read_text())
-    raw["interaction"]["operator"]["intent_offset"].update(t_start=0.1, t_end=1.1)
+    raw["interaction"]["operator"]["intent_offset"].update(t_start=0.1, t_end=1.1, amplitude=[-0.025, 0.0])
     raw["simulation"].update(t_final=1.5, metrics_window=1.0)
     from phrikit.experiments.runner import build
 
@@ -139,9 +140,11 @@ def test_the_result_records_the_operators_force_and_the_arm_follows_the_intent()
     r = batch.run(0)
     assert r.status == "completed"
     assert np.all(r.F_h[0] == 0.0)  # the hand starts on the end-effector, at its velocity
-    k = int(np.argmin(np.abs(r.t - 0.6)))  # the offset's peak, 2.5 cm along +x
-    assert 0.005 < r.x_r[k, 0] - r.x_d[k, 0] < 0.025  # the admittance yields toward the intent
-    assert np.max(r.F_h[:k, 0]) > 0.1 and np.max(np.abs(r.F_h)) < 10.0  # it pulls toward +x, gently
+    k = int(np.argmin(np.abs(r.t - 0.6)))  # the offset's peak, 2.5 cm along -x
+    # The admittance yields toward the intent (2.5 cm, plus the start-up dip of about 1.5 mm in -x and the
+    # virtual mass's lag behind the hand).
+    assert 0.005 < r.x_d[k, 0] - r.x_r[k, 0] < 0.03
+    assert np.min(r.F_h[:k, 0]) < -0.1 and np.max(np.abs(r.F_h)) < 10.0  # it pulls toward -x, gently
 
 
 # --- stability ------------------------------------------------------------------------------

@@ -18,6 +18,9 @@ figures (for its progress display) without importing matplotlib.
   joint errors, torques against limits, poses), every controller in each.
 - Cooperation modes or an emergency stop (two-link arm) add, per controller,
   the ``"modes"`` figure (:mod:`phrikit.experiments.modes_figure`).
+- A simulated operator (two-link arm) adds, per controller, the ``"operator"``
+  figure: its intent against the reference and the arm, the safety layer's
+  workspace box where there is one, and the force the operator exerts.
 """
 
 from __future__ import annotations
@@ -26,10 +29,10 @@ import dataclasses
 
 from phrikit.experiments import schema as s
 
-__all__ = ["FigureGroup", "figure_plan", "has_modes"]
+__all__ = ["FigureGroup", "figure_plan", "has_modes", "has_operator"]
 
 #: Per-controller figure kinds, in drawing order.
-PARTS = ("joint", "cartesian", "errors", "control", "nn_weights", "beta", "modes")
+PARTS = ("joint", "cartesian", "errors", "control", "nn_weights", "beta", "modes", "operator")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,6 +55,11 @@ def has_modes(config: s.Experiment) -> bool:
     """True where the reference has cooperation modes or an emergency stop (the ``"modes"`` figure)."""
     ref = config.reference
     return isinstance(ref, s.CartesianAdmittanceConfig) and (ref.modes is not None or ref.emergency_stop is not None)
+
+
+def has_operator(config: s.Experiment) -> bool:
+    """True where a simulated operator holds the end-effector (the ``"operator"`` figure)."""
+    return config.interaction.operator is not None
 
 
 def figure_plan(config: s.Experiment) -> list[FigureGroup]:
@@ -78,6 +86,8 @@ def figure_plan(config: s.Experiment) -> list[FigureGroup]:
             parts += ["nn_weights", "beta"]
         if has_modes(config):
             parts.append("modes")
+        if has_operator(config):
+            parts.append("operator")
         if parts:
             groups.append(FigureGroup(c.label, tuple(parts), sum(sizes.get(p, 1) for p in parts), not single))
     return groups

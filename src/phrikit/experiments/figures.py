@@ -35,7 +35,7 @@ from phrikit.analysis.plots import (
 )
 from phrikit.errors import ParameterError
 from phrikit.experiments import schema as s
-from phrikit.experiments.figure_plan import PARTS, FigureGroup, figure_plan, has_modes
+from phrikit.experiments.figure_plan import PARTS, FigureGroup, figure_plan, has_modes, has_operator
 from phrikit.experiments.paper import FIGURE_GROUPS
 from phrikit.experiments.runner import ExperimentRun
 from phrikit.simulation import SimulationResult
@@ -281,6 +281,42 @@ def _per_joint(
     return rows[0][0]
 
 
+def _operator_panels(fig: Figure, run: ExperimentRun, r: SimulationResult, window) -> Axes:
+    """Top: the operator's intent ``x_i``, ``x_r`` and ``x`` as deviations from ``x_d`` (mm) along the axis the
+    intent leaves ``x_d`` most, with the safety layer's box there; bottom: ``F_h`` (N)."""
+    import jax
+
+    from phrikit.experiments.runner import build_operator, build_reference
+
+    cfg = run.config
+    reference = build_reference(cfg.reference)
+    op = build_operator(cfg.interaction.operator, getattr(reference, "path", None))
+    x_i = np.asarray(jax.vmap(lambda t: op.intended(t)[0])(r.t))
+    k = int(np.argmax(np.max(np.abs(x_i - r.x_d), axis=0)))
+    top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(3, 2))
+    for y, role, label in ((x_i, "desired", "operator's intent $x_i$"), (r.x_r, "reference", "reference $x_r$"),
+                           (r.x, "actual", "actual $x$")):
+        plot_series(top, r.t, 1e3 * (y[:, k] - r.x_d[:, k]), color=ROLE_COLORS[role], lw=1.3, label=label,
+                    ls="--" if role == "desired" else "-")
+    safety = getattr(cfg.reference, "safety", None)
+    for bound, name in ((getattr(safety, "box_lower", None), "lower"), (getattr(safety, "box_upper", None), "upper")):
+        if bound is not None:
+            top.plot(r.t, 1e3 * (bound[k] - r.x_d[:, k]), color="0.4", lw=1.0, ls=":",
+                     label=f"safety box, {name} face")
+    top.axhline(0.0, color="0.6", lw=0.8)
+    top.set_ylabel(f"deviation from $x_{{d,{k + 1}}}$ (mm)")
+    top.legend(loc="best", fontsize=9)
+    for j in range(r.F_h.shape[1]):
+        plot_series(bottom, r.t, r.F_h[:, j], lw=1.2, label=f"$F_{{h,{j + 1}}}$")
+    bottom.set_ylabel("$F_h$ (N)")
+    bottom.set_xlabel("time t (s)")
+    bottom.set_xlim(r.t[0], r.t[-1])
+    bottom.legend(loc="best", fontsize=9)
+    for ax in (top, bottom):
+        shade_window(ax, window)
+    return top
+
+
 def hri_figures(
     run: ExperimentRun,
     out_dir: Path,
@@ -296,7 +332,7 @@ def hri_figures(
     ``only`` draws just those figures of the group, as in :func:`tracking_figures`.
     ``parts`` (unnumbered figures only) draws just those kinds, a subset of
     ``"joint"``, ``"cartesian"``, ``"errors"``, ``"control"``, ``"nn_weights"``,
-    ``"beta"`` and ``"modes"`` (see :mod:`phrikit.experiments.figure_plan`); their file
+    ``"beta"``, ``"modes"`` and ``"operator"`` (see :mod:`phrikit.experiments.figure_plan`); their file
     names carry the controller's label when ``controller`` is given and
     ``prefixed`` is true.
     """
@@ -353,6 +389,11 @@ def hri_figures(
         top = draw_modes(fig, r, *(None if c is None else c.model_dump() for c in (ref.modes, ref.emergency_stop)))
         emit(fig, top, "Cooperation mode and emergency stop on the measured force", "modes")
 
+    def operator():
+        fig = new_figure((11, 7))
+        top = _operator_panels(fig, run, r, window)
+        emit(fig, top, "Simulated operator: its intent, the reference and the arm; the force it exerts", "operator")
+
     # One entry per figure, in the paper's order: (kind, drawn only when called).
     figures = [
         *(("joint", lambda j=j: joint(j)) for j in range(r.q.shape[1])),
@@ -364,6 +405,7 @@ def hri_figures(
         ("beta", lambda: adaptation(r.beta, "reference", r"$\beta$",
                                     "Adaptive term β of the designed controller", "beta")),
         *((("modes", modes),) if has_modes(run.config) else ()),
+        *((("operator", operator),) if has_operator(run.config) else ()),
     ]
     only = _selection(only, len(figures))
     with mpl.rc_context(STYLE):

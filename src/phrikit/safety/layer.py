@@ -271,7 +271,7 @@ class SafetyLayer(ReferenceShaper):
 
             def root_energy(qq, vv):
                 J = robot.jacobian(qq)
-                lam_inv = J @ jnp.linalg.solve(robot.mass_matrix(qq), J.T)
+                lam_inv = J @ _spd_solve(robot.mass_matrix(qq), J.T)
                 v2 = jnp.sum(vv**2)
                 return jnp.sqrt(0.5 * (v2 * v2 / (vv @ lam_inv @ vv) + payload * v2))
 
@@ -345,6 +345,21 @@ class SafetyLayer(ReferenceShaper):
         signals["safety_rows"] = jnp.sum(active).astype(jnp.float64)
         signals["safety_fallback"] = fallback
         return a, d_state, signals
+
+
+def _spd_solve(M, B):
+    """``M^-1 B`` for the symmetric positive definite mass matrix ``M``.
+
+    Up to 3 joints by the adjugate, written out as scalars: LAPACK's solve is a library call
+    that XLA cannot fuse, and with its derivatives (the energy row needs two) it cost about
+    20x the rest of the layer inside the compiled loop. Larger arms by Cholesky.
+    """
+    n = M.shape[0]
+    if n > 3:
+        return jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(M), B)
+    adj, det = _adjugate_scalars([[M[i, j] for j in range(n)] for i in range(n)])
+    inv = jnp.stack([jnp.stack([jnp.asarray(adj[i][j], M.dtype) for j in range(n)]) for i in range(n)])
+    return (inv / det) @ B
 
 
 def _factor(limit, value):

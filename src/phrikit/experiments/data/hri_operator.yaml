@@ -3,17 +3,19 @@
 # simulated operator instead of the scripted push: an impedance hand (docs/model.md section 11)
 # holds the end-effector and pulls toward its own intended path, which leaves x_d by 2.5 cm along
 # +x between 10 s and 20 s. F_h comes out of the coupled state. Controllers and settings as in
-# paper_hri.yaml ("paper" marks a value the paper states; "model.md sec. N" a documented choice).
+# paper_hri.yaml, with the safety layer on (docs/model.md section 12). "paper" marks a value the
+# paper states; "model.md sec. N" a documented choice.
 # Units: SI throughout (rad, m, N, N m, kg, s).
 
 name: hri_operator
-title: "Admittance + ARINNSE held by an impedance operator whose intent leaves x_d by 2.5 cm (10-20 s)"
+title: "Admittance + ARINNSE held by an impedance operator whose intent leaves x_d by 2.5 cm (10-20 s), safety layer on"
 description: >
   The paper's HRI task (minimum-jerk path, joint disturbance, Cartesian admittance Md = 10 kg,
   ARINNSE with the paper's gains) with the scripted 0.05 N push replaced by an impedance operator:
   a 1.5 kg hand with a relaxed arm (300 N/m, 25 N s/m) gripping the end-effector, whose intended
   path is x_d plus a half-sine offset of 2.5 cm along x from 10 s to 20 s. The admittance yields
-  (Gd = 1 N/m is soft), so x_r follows the intent and F_h stays small.
+  (Gd = 1 N/m is soft), so x_r follows the intent and F_h stays small, until the safety layer's
+  workspace box (x <= 0.278 m) stops the reference short of the intent; the hand then pulls harder.
 
 robot:
   type: two_link
@@ -46,6 +48,18 @@ reference:
       #   t^0      t^1  t^2  t^3          t^4          t^5
       - [0.2768,   0.0, 0.0, -1.4795e-5,  7.3975e-7,  -9.8634e-9]   # x_d1, paper
       - [0.4065,   0.0, 0.0,  2.1242e-5, -1.0621e-6,   1.4162e-8]   # x_d2, paper
+  safety:              # phrikit.safety.SafetyLayer, docs/model.md sec. 12: limits on the reference
+    speed_limit: 0.25          # m/s, the reduced speed of ISO 10218-1 hand guiding
+    power_limit: null          # W, on F_h . xdot_r: off (the operator's power here is below 0.01 W)
+    energy_limit: null         # J, arm kinetic energy along the motion: off (below 1e-4 J here); each
+                               # limit adds barrier rows, and the QP's cost grows with their pairs
+    payload: 0.0               # kg, nothing carried
+    box_lower: [0.20, 0.35]    # m, workspace box on x_r: the path stays inside it ...
+    box_upper: [0.278, 0.50]   # m, ... but the operator's intent (x up to 0.282 m at 15 s) does not
+    use_arm_limits: true       # the two-link arm states no joint limits
+    alpha_velocity: 20.0       # 1/s, velocity barriers: dh/dt >= -alpha_velocity h
+    alpha1: 5.0                # 1/s, box barrier h2 = hdot + alpha1 h
+    alpha2: 20.0               # 1/s, and dh2/dt >= -alpha2 h2
 
 interaction:
   disturbance:         # f_d(t) = d(t) = [10 sin t, 10 sin t] N m on the joints, whole run, paper
