@@ -77,6 +77,23 @@ def test_spring_force_points_at_the_cursor_and_is_clipped(config):
     np.testing.assert_allclose(F / 5.0, [0.6, 0.8], atol=2e-3)
 
 
+def test_the_files_safety_layer_runs_in_the_session(config):
+    """hri_operator's reference.safety (a workspace box with x_r <= 0.278 m, 1.2 mm beyond x_d(0)) holds
+    against a 4 N pull along +x, which takes the plain paper_hri session's reference centimetres past it."""
+    box_x = 0.278
+    ends = {}
+    for cfg in (config, SandboxConfig.from_experiment("hri_operator")):
+        clock = FakeClock()
+        s = Session(cfg, clock=clock)
+        x0 = np.array(run_frames(s, clock, 1)["x"])
+        s.grab, s.cursor = True, x0 + np.array([0.2, 0.0])
+        x_r = [run_frames(s, clock, 1)["x_r"][0] for _ in range(90)]  # 1.5 s
+        ends[bool(cfg.shapers)] = np.array(x_r)
+    assert [type(x).__name__ for x in SandboxConfig.from_experiment("hri_operator").shapers] == ["SafetyLayer"]
+    assert np.max(ends[True]) <= box_x + 1e-9
+    assert np.max(ends[False]) > box_x + 0.01
+
+
 def test_session_matches_the_digital_simulator_on_an_ideal_loop(config):
     """No push: the sandbox's ticks are the ideal 1 kHz digital loop phrikit.simulate runs."""
     import phrikit as pk

@@ -278,6 +278,10 @@ class SandboxConfig:
     digital: dict[str, Any] | None = None
     dt: float = 1e-3
     source: str = ""
+    #: The file's reference shapers (cooperation modes, safety layer, emergency stop: ``reference.modes``,
+    #: ``reference.safety``, ``reference.emergency_stop``), run as the file states them; the page has no
+    #: controls for them yet.
+    shapers: tuple = ()
     #: ``x_d`` at 0.5 s steps over the file's run, m (drawn dashed by the page).
     path_points: list = dataclasses.field(default_factory=list)
 
@@ -293,7 +297,7 @@ class SandboxConfig:
         """
         from phrikit.experiments import load_experiment, resolve_experiment
         from phrikit.experiments import schema as s
-        from phrikit.experiments.runner import build_robot, build_signal
+        from phrikit.experiments.runner import build_robot, build_shapers, build_signal
 
         path = resolve_experiment(name_or_file)
         config = load_experiment(path)
@@ -339,6 +343,7 @@ class SandboxConfig:
             desired_force=np.array(ref.F_d, float), gains=gains, network=network,
             controller=next((c.type for c in config.controllers if c.type in CONTROLLERS), "ARINNSE"),
             amplitude=amplitude, omega=omega, digital=digital, dt=float(config.simulation.dt), source=str(path),
+            shapers=tuple(build_shapers(ref)),
             path_points=np.asarray(jax.vmap(signal.value)(jnp.linspace(0.0, t_end, 61))).tolist(),
         )
 
@@ -369,7 +374,8 @@ class SandboxConfig:
         )
 
     def build(self) -> Sandbox:
-        reference = CartesianAdmittance(self.path, self.Md, self.Cd, self.Gd, desired_force=self.desired_force)
+        reference = CartesianAdmittance(self.path, self.Md, self.Cd, self.Gd, desired_force=self.desired_force,
+                                        shapers=self.shapers)
         digital = self.digital_loop()
         loop = RealtimeLoop(self.robot, self.controller_object(), reference,
                             dt=None if digital is not None else self.dt, digital=digital)
