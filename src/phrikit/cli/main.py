@@ -797,6 +797,11 @@ def _summary(out: Path, pngs: list[Path], files: list[str], timings: dict[str, f
     )
 
 
+from phrikit.cli.sweep import sweep_app  # noqa: E402 (it uses this module's helpers)
+
+app.add_typer(sweep_app)
+
+
 def main() -> None:
     """Entry point of the ``phrikit`` script.
 

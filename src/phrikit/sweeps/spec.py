@@ -1,0 +1,454 @@
+"""Sweep files: a base experiment, the controllers to compare, factors, a design.
+
+A sweep file (YAML) states a robustness study::
+
+    name: robustness
+    base: paper_hri                 # a shipped experiment, or a path (relative to this file)
+    controllers: [ARINNSE, {type: RISE, name: RISE, ks: 100.0, beta: 5.8, xi: 100.0, eta: [1.5, 1.5]}]
+    set:                            # fixed changes to the base experiment: key path -> value
+      simulation.t_final: 10.0
+    factors:                        # key path -> exactly one of values / uniform / normal / log_uniform / relative
+      robot.b1: {relative: 20}      # +/-20 % around the base value, uniform
+      interaction.disturbance.amplitude: {uniform: [0.0, 20.0]}
+      controllers[*].ks: {relative: 50}
+    design: sobol                   # grid, random, sobol or lhs
+    samples: 16384
+    seed: 0
+
+A key path names a value of the experiment file (``docs/sweeps.md``):
+dotted keys, list items as ``[i]``, a controller by its label
+(``controllers[RISE].ks``) or every controller that has the key
+(``controllers[*].ks``). A factor sets one number; on a list-valued key it
+sets every item to that number, or, for ``relative``, scales every item by
+the same factor (the value stored is then the scale).
+
+Every controller sees the same samples (common random numbers): sample
+``i`` is a function of the file and ``seed`` only, so comparisons between
+controllers are paired. The sweep hash (:attr:`Sweep.hash`) is the SHA-256 of
+the canonical JSON of the file and of the resolved base experiment; a store
+remembers it and refuses a sweep with another.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import hashlib
+import itertools
+import json
+import math
+import re
+import warnings
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from phrikit.errors import ParameterError
+from phrikit.experiments.schema import ExperimentFileError, Experiment, _explain, _Loader
+
+__all__ = ["Factor", "Sweep", "SweepFile", "load_sweep", "parse_sweep", "set_path", "split_path"]
+
+#: Designs that draw from the unit cube; ``grid`` is the product of listed values.
+DESIGNS = ("grid", "random", "sobol", "lhs")
+DISTRIBUTIONS = ("values", "uniform", "normal", "log_uniform", "relative")
+#: Sections a factor may not change: the run's length and step shape the compiled program (use ``set:``).
+FIXED_SECTIONS = ("name", "title", "description", "simulation")
+
+_Num = Annotated[float, Field(strict=False, allow_inf_nan=False)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Factor(_Strict):
+    """How one key path varies: exactly one of the five forms."""
+
+    values: Annotated[list[_Num], Field(min_length=1, description="listed values")] | None = None
+    uniform: Annotated[list[_Num], Field(min_length=2, max_length=2, description="[low, high]")] | None = None
+    normal: Annotated[list[_Num], Field(min_length=2, max_length=2, description="[mean, std]")] | None = None
+    log_uniform: Annotated[
+        list[_Num], Field(min_length=2, max_length=2, description="[low, high], 0 < low < high")
+    ] | None = None
+    relative: Annotated[float, Field(gt=0, lt=100, description="+/- percent around the base value")] | None = None
+
+    @model_validator(mode="after")
+    def _one(self):
+        given = [k for k in DISTRIBUTIONS if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError(f"exactly one of {', '.join(DISTRIBUTIONS)} (given: {', '.join(given) or 'none'})")
+        if self.uniform is not None and not self.uniform[1] > self.uniform[0]:
+            raise ValueError(f"uniform: [low, high] with high > low (given {self.uniform})")
+        if self.normal is not None and not self.normal[1] > 0:
+            raise ValueError(f"normal: [mean, std] with std > 0 (given {self.normal})")
+        if self.log_uniform is not None and not 0 < self.log_uniform[0] < self.log_uniform[1]:
+            raise ValueError(f"log_uniform: [low, high] with 0 < low < high (given {self.log_uniform})")
+        return self
+
+    @property
+    def kind(self) -> str:
+        return next(k for k in DISTRIBUTIONS if getattr(self, k) is not None)
+
+    def from_unit(self, u: np.ndarray, base: float | None) -> np.ndarray:
+        """Values of this factor at points ``u`` in [0, 1) (inverse CDF); ``base`` for ``relative``."""
+        from scipy import stats
+
+        u = np.asarray(u, dtype=float)
+        if self.values is not None:
+            return np.asarray(self.values, dtype=float)[np.minimum((u * len(self.values)).astype(int),
+                                                                   len(self.values) - 1)]
+        if self.uniform is not None:
+            lo, hi = self.uniform
+            return lo + (hi - lo) * u
+        if self.normal is not None:
+            mean, std = self.normal
+            return mean + std * stats.norm.ppf(np.clip(u, 1e-12, 1 - 1e-12))
+        if self.log_uniform is not None:
+            lo, hi = self.log_uniform
+            return np.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * u)
+        scale = 1 + (self.relative / 100) * (2 * u - 1)
+        return scale if base is None else base * scale
+
+
+class SweepFile(_Strict):
+    """One sweep file, as written."""
+
+    name: Annotated[str, Field(pattern=r"^[a-z][a-z0-9_]*$", description="identifier: lowercase, digits, _")]
+    title: str = ""
+    description: str = ""
+    base: Annotated[str, Field(min_length=1, description="a shipped experiment name or a path to one")]
+    controllers: Annotated[
+        list[str | dict[str, Any]],
+        Field(min_length=1, description="labels of the base experiment's controllers, or controller sections"),
+    ] | None = None
+    set: dict[str, Any] = Field(default_factory=dict, description="fixed changes: key path -> value")
+    factors: Annotated[dict[str, Factor], Field(min_length=1, description="key path -> how it varies")]
+    design: Literal["grid", "random", "sobol", "lhs"] = "random"
+    samples: Annotated[int, Field(strict=True, ge=1, description="samples per controller")] | None = None
+    seed: Annotated[int, Field(strict=True, ge=0)] = 0
+    chunk: Annotated[int, Field(strict=True, ge=1, le=100_000, description="runs per simulate_batch call")] = 256
+
+
+# --- key paths ---------------------------------------------------------------------
+
+_TOKEN = re.compile(r"([^.\[\]]+)|\[([^\]]*)\]")
+
+
+def split_path(path: str) -> list[str | int]:
+    """``"controllers[RISE].eta[0]"`` -> ``["controllers", "RISE", "eta", 0]`` (integers for list indices)."""
+    parts: list[str | int] = []
+    pos = 0
+    for m in _TOKEN.finditer(path):
+        if m.start() != pos and path[pos:m.start()] != ".":
+            raise ValueError(path)
+        key, index = m.group(1), m.group(2)
+        if key is not None:
+            parts.append(key)
+        else:
+            parts.append(int(index) if index.lstrip("-").isdigit() else index)
+        pos = m.end()
+    if pos != len(path) or not parts:
+        raise ValueError(path)
+    return parts
+
+
+def _controller_index(controllers: list, key: str | int) -> list[int]:
+    if key == "*":
+        return list(range(len(controllers)))
+    if isinstance(key, int):
+        return [key] if -len(controllers) <= key < len(controllers) else []
+    return [i for i, c in enumerate(controllers) if (c.get("name") or c.get("type")) == key]
+
+
+def _targets(data: dict, parts: list) -> list[tuple[Any, Any]]:
+    """Every ``(container, key)`` the path ``parts`` names in ``data`` (several for ``controllers[*]``)."""
+    found = [(None, None, data)]
+    for k, part in enumerate(parts):
+        nxt = []
+        for _, _, node in found:
+            if k == 1 and parts[0] == "controllers" and isinstance(node, list):
+                for i in _controller_index(node, part):
+                    nxt.append((node, i, node[i]))
+            elif isinstance(node, dict) and isinstance(part, str) and part in node:
+                nxt.append((node, part, node[part]))
+            elif isinstance(node, list) and isinstance(part, int) and -len(node) <= part < len(node):
+                nxt.append((node, part, node[part]))
+        if not nxt:  # (a wildcard keeps the controllers that have the key)
+            return []
+        found = nxt
+    return [(c, key) for c, key, _ in found]
+
+
+def set_path(data: dict, path: str, value: Any, *, relative: bool = False) -> None:
+    """Set ``path`` in the experiment dict ``data`` (in place) to ``value``.
+
+    A list-valued target gets ``value`` in every item, or every item times
+    ``value`` when ``relative``. An integer target (a node count) gets the
+    rounded value.
+    """
+    for container, key in _targets(data, split_path(path)):
+        old = container[key]
+        container[key] = _combine(old, value, relative)
+
+
+def _combine(old, value, relative: bool):
+    if isinstance(old, list) and not isinstance(value, list | dict):
+        return [_combine(x, value, relative) for x in old]
+    if isinstance(value, list | dict) or old is None or isinstance(old, str | bool):
+        return copy.deepcopy(value)
+    new = old * value if relative else value
+    return int(round(new)) if isinstance(old, int) else float(new)
+
+
+def _all_paths(node, prefix: str = "") -> list[str]:
+    out = []
+    if isinstance(node, dict):
+        for k, val in node.items():
+            p = f"{prefix}.{k}" if prefix else str(k)
+            out += [p, *_all_paths(val, p)]
+    elif isinstance(node, list):
+        for i, val in enumerate(node):
+            label = val.get("name") or val.get("type") if prefix == "controllers" and isinstance(val, dict) else i
+            p = f"{prefix}[{label}]"
+            out += [p, *_all_paths(val, p)]
+    return out
+
+
+# --- the sweep ---------------------------------------------------------------------
+
+
+class Sweep:
+    """A validated sweep: the file, its base experiment (one dict per controller) and its samples.
+
+    Attributes
+    ----------
+    file : SweepFile
+    source : str
+        The file as the user named it.
+    base : dict
+        The base experiment (``set:`` applied) as a dict, every controller in it.
+    controllers : list of str
+        Controller labels, in order.
+    paths : list of str
+        Factor key paths, in order.
+    hash : str
+        SHA-256 (hex) of the canonical file and base experiment.
+    """
+
+    def __init__(self, file: SweepFile, source: str, base: dict, base_dir: str):
+        self.file, self.source, self.base, self.base_dir = file, source, base, base_dir
+        self.controllers = [c.get("name") or c.get("type") for c in base["controllers"]]
+        self.paths = list(file.factors)
+        self.factors = [file.factors[p] for p in self.paths]
+        canon = json.dumps({"sweep": file.model_dump(mode="json", exclude={"base", "title", "description"}),
+                            "base": base}, sort_keys=True, separators=(",", ":"), default=str)
+        self.hash = hashlib.sha256(canon.encode()).hexdigest()
+        self._values: np.ndarray | None = None
+
+    @property
+    def name(self) -> str:
+        return self.file.name
+
+    @property
+    def n_samples(self) -> int:
+        if self.file.design == "grid":
+            return math.prod(len(f.values) for f in self.factors)
+        return int(self.file.samples)
+
+    def base_value(self, path: str):
+        """The base experiment's value at ``path`` (its first target's)."""
+        container, key = _targets(self.base, split_path(path))[0]
+        return container[key]
+
+    def is_scaled(self, k: int) -> bool:
+        """Whether factor ``k`` stores a scale (``relative`` on a list-valued key) rather than the value."""
+        if self.factors[k].relative is None:
+            return False
+        # Several controllers may have different base values: each is scaled by the same factor.
+        return "[*]" in self.paths[k] or not _is_number(self.base_value(self.paths[k]))
+
+    def values(self) -> np.ndarray:
+        """``(n_samples, n_factors)`` factor values of every sample (what each run sets)."""
+        if self._values is None:
+            self._values = design_values(self)
+        return self._values
+
+    def experiment(self, controller: str, row) -> dict:
+        """The experiment dict of one run: ``controller`` alone, the factor values ``row`` set."""
+        data = self.for_controller(controller)
+        for k, path in enumerate(self.paths):
+            set_path(data, path, float(row[k]), relative=self.is_scaled(k))
+        return data
+
+    def for_controller(self, controller: str) -> dict:
+        """The base experiment dict with only ``controller`` in it (a fresh copy)."""
+        data = copy.deepcopy(self.base)
+        data["controllers"] = [c for c in data["controllers"] if (c.get("name") or c.get("type")) == controller]
+        return data
+
+
+def _is_number(x) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+def design_values(sweep: Sweep) -> np.ndarray:
+    """The samples of ``sweep`` as factor values: a function of the file and its seed only."""
+    f, d = sweep.file, len(sweep.factors)
+    n = sweep.n_samples
+    if f.design == "grid":
+        grid = list(itertools.product(*(fac.values for fac in sweep.factors)))
+        return np.asarray(grid, dtype=float).reshape(n, d)
+    if f.design == "random":
+        u = np.random.default_rng(f.seed).random((n, d))
+    else:
+        from scipy.stats import qmc
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # Sobol's balance wants n a power of 2; any n is still a valid design
+            engine = qmc.Sobol(d, scramble=True, rng=f.seed) if f.design == "sobol" else qmc.LatinHypercube(
+                d, rng=f.seed)
+            u = engine.random(n)
+    out = np.empty((n, d))
+    for k, fac in enumerate(sweep.factors):
+        base = None if sweep.is_scaled(k) else sweep.base_value(sweep.paths[k])
+        out[:, k] = fac.from_unit(u[:, k], base if fac.relative is not None else None)
+    return out
+
+
+# --- loading -----------------------------------------------------------------------
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    """Read and validate a sweep file; every problem is one :class:`ExperimentFileError` line.
+
+    Raises
+    ------
+    ExperimentFileError
+        ``"FILE: key = VALUE is invalid: WHAT IS ALLOWED"``, with "did you
+        mean" for a key path the base experiment does not have.
+    """
+    path = Path(path)
+    shown = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ExperimentFileError(shown, "file", shown, "", message="no such file") from None
+    except IsADirectoryError:
+        raise ExperimentFileError(shown, "file", shown, "", message="is a directory, not a sweep file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ExperimentFileError(shown, "file", shown, "", message=f"cannot be read ({exc})") from None
+    return parse_sweep(text, source=shown, base_dir=path.resolve().parent)
+
+
+def parse_sweep(text: str, source: str = "<string>", *, base_dir: str | Path | None = None) -> Sweep:
+    """Validate sweep YAML given as text (see :func:`load_sweep`); ``base_dir``: where ``base:`` paths start."""
+    from phrikit.experiments import load_experiment, resolve_experiment
+
+    base_dir = Path(base_dir) if base_dir is not None else Path.cwd()
+    try:
+        data = yaml.load(text, Loader=_Loader)  # a SafeLoader
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise ExperimentFileError(source, "yaml", None, "", message=f"not valid YAML{where}") from None
+    except Exception as exc:  # the loader's duplicate-key error
+        raise ExperimentFileError(source, "yaml", None, "", message=f"not valid YAML ({exc})") from None
+    if not isinstance(data, dict):
+        raise ExperimentFileError(source, "(top level)", data, f"a mapping with the keys {', '.join(SweepFile.model_fields)}")
+    try:
+        file = SweepFile.model_validate(data)
+    except ValidationError as exc:
+        errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
+        field, value, allowed = _explain(errors[0], SweepFile)
+        if errors[0]["type"] == "value_error":
+            allowed = str(errors[0]["msg"]).removeprefix("Value error, ")
+        raise ExperimentFileError(source, field, value, allowed) from None
+    if file.design == "grid":
+        lists = [p for p, fac in file.factors.items() if fac.values is None]
+        if lists:
+            raise ExperimentFileError(source, f"factors.{lists[0]}", file.factors[lists[0]].kind,
+                                      "values: [...] (design grid takes the product of listed values)")
+        if file.samples is not None:
+            n = math.prod(len(fac.values) for fac in file.factors.values())
+            if file.samples != n:
+                raise ExperimentFileError(source, "samples", file.samples,
+                                          f"{n} (the grid's size) or left out, with design grid")
+    elif file.samples is None:
+        raise ExperimentFileError(source, "samples", None, f"a sample count (>= 1), required with design {file.design}")
+    base_path = Path(file.base)
+    candidate = base_path if base_path.is_absolute() else base_dir / base_path
+    try:
+        resolved = resolve_experiment(candidate if candidate.exists() else file.base)
+        experiment = load_experiment(resolved)
+    except ExperimentFileError as exc:
+        raise ExperimentFileError(source, "base", file.base, "", message=f"base = {file.base!r}: {exc}") from None
+    base = experiment.model_dump(mode="json")
+    base["controllers"] = _controllers(source, file, base["controllers"])
+    for key, value in file.set.items():
+        _check_path(source, f"set.{key}", key, base)
+        set_path(base, key, value)
+    for key, fac in file.factors.items():
+        _check_path(source, f"factors.{key}", key, base)
+        first = key.split(".")[0].split("[")[0]
+        if first in FIXED_SECTIONS:
+            raise ExperimentFileError(source, f"factors.{key}", fac.kind,
+                                      f"a key outside {', '.join(FIXED_SECTIONS)} (they shape the compiled program; "
+                                      "change them with set:)")
+        for container, k in _targets(base, split_path(key)):
+            if not (_is_number(container[k]) or (isinstance(container[k], list)
+                                                and all(_is_number(x) for x in container[k]))):
+                raise ExperimentFileError(source, f"factors.{key}", container[k],
+                                          "a key whose value is a number or a list of numbers")
+    sweep = Sweep(file, source, base, str(resolved.resolve().parent))
+    _check_base(source, sweep)
+    return sweep
+
+
+def _controllers(source: str, file: SweepFile, in_base: list[dict]) -> list[dict]:
+    if file.controllers is None:
+        return in_base
+    labels = {c.get("name") or c.get("type"): c for c in in_base}
+    out = []
+    for i, c in enumerate(file.controllers):
+        if isinstance(c, str):
+            if c not in labels:
+                close = difflib.get_close_matches(c, list(labels), n=1)
+                hint = f"; did you mean {close[0]!r}?" if close else ""
+                raise ExperimentFileError(
+                    source, f"controllers[{i}]", c,
+                    f"a controller label of the base experiment ({', '.join(labels)}) or a controller section{hint}",
+                )
+            out.append(labels[c])
+        else:
+            out.append(c)
+    return out
+
+
+def _check_path(source: str, field: str, key: str, base: dict) -> None:
+    try:
+        parts = split_path(key)
+    except ValueError:
+        raise ExperimentFileError(source, field, key, "a key path like robot.b1, reference.Md[0] or "
+                                  "controllers[RISE].ks") from None
+    if _targets(base, parts):
+        return
+    close = difflib.get_close_matches(key, _all_paths(base), n=1, cutoff=0.6)
+    hint = f"; did you mean {close[0]!r}?" if close else ""
+    raise ExperimentFileError(source, field, key, f"a key path of the base experiment{hint}")
+
+
+def _check_base(source: str, sweep: Sweep) -> None:
+    """The base experiment with ``set:`` and new controllers applied must itself be a valid experiment."""
+    from phrikit.experiments.runner import build
+
+    try:
+        experiment = Experiment.model_validate(sweep.base, context={"base_dir": sweep.base_dir})
+        build(experiment)
+    except ValidationError as exc:
+        field, value, allowed = _explain(exc.errors()[0], Experiment)
+        raise ExperimentFileError(source, f"base.{field}", value, allowed) from None
+    except ParameterError as exc:
+        raise ExperimentFileError(source, f"base.{exc.field}", exc.value, exc.allowed) from None
