@@ -25,6 +25,10 @@ Prints a table of figures against their targets and writes
     panda_batch  {N, jax_runs_per_s, mujoco_runs_per_s, ratio}
                                                    256 perturbed Panda runs: simulate_batch vs the MuJoCo
                                                    loop one run after another
+    sweep        {N, raw_runs_per_s, sweep_runs_per_s, ratio, rss_ratio}
+                                                   a 10,000-run sweep of the Section 4.1 RISE run end to end
+                                                   (store, progress) vs raw simulate_batch of the same runs;
+                                                   rss_ratio: peak RSS of a 100,000-run vs a 1,000-run sweep
 
 ``--only KEY`` measures one key and merges it into the stored files
 (the other keys keep their figures; ``results_extra.json`` records the
@@ -889,6 +893,117 @@ def bench_panda_batch(n_runs=256, t_final=PANDA_BATCH_T, seed=0, save_every=100,
 # --- report --------------------------------------------------------------------------
 
 
+# --- sweep (phrikit sweep, issue 13) ---------------------------------------------------
+
+SWEEP_FILE = """\
+name: bench_sweep
+base: paper_tracking
+controllers: [RISE]
+set: {{simulation.t_final: {t_final}, simulation.metrics_window: {window}}}
+factors:
+  robot.b1: {{relative: 20}}
+  controllers[RISE].ks: {{relative: 50}}
+  initial_state.q0[0]: {{normal: [0.0, 0.1]}}
+  initial_state.q0[1]: {{normal: [1.0, 0.1]}}
+design: random
+samples: {n}
+chunk: {chunk}
+seed: 0
+"""
+
+
+def _sweep_spec(folder, n, t_final=T_FINAL, chunk=250):
+    path = Path(folder) / f"sweep_{n}_{t_final:g}.yaml"
+    path.write_text(SWEEP_FILE.format(n=n, t_final=t_final, window=min(2.0, t_final), chunk=chunk))
+    return path
+
+
+def _sweep_rss(n, t_final):
+    """Peak RSS (bytes) of a fresh process that runs an ``n``-run sweep in-process (ru_maxrss)."""
+    code = (
+        "import resource, sys, tempfile; from pathlib import Path; sys.path.insert(0, sys.argv[1]);"
+        "import run as b; from phrikit.sweeps import load_sweep, run_sweep;"
+        "d = tempfile.mkdtemp(); s = load_sweep(b._sweep_spec(d, int(sys.argv[2]), float(sys.argv[3])));"
+        "run_sweep(s, Path(d) / 'out', workers=0);"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)"
+    )
+    out = subprocess.run([sys.executable, "-c", code, str(HERE), str(n), str(t_final)], capture_output=True,
+                         text=True, check=True)
+    return int(out.stdout.strip().splitlines()[-1])
+
+
+def bench_sweep(n_runs=10_000, rss_runs=(1_000, 100_000), rss_t_final=1.0):
+    """A sweep of ``n_runs`` perturbed Section 4.1 RISE runs, end to end, against raw ``simulate_batch``.
+
+    Factors: ``b1`` +/-20 %, RISE ``ks`` +/-50 %, ``q0`` + 0.1 N(0, 1). Raw: the same runs' objects built
+    beforehand (untimed), one ``simulate_batch`` call (default workers; one warm-up call compiles).
+    Sweep: ``run_sweep(workers=0)`` into a fresh store with a rich progress display (to a string),
+    after a one-chunk sweep that compiles. Memory: peak RSS of a fresh process running a
+    ``rss_runs[1]``-run sweep against one running ``rss_runs[0]`` runs, at ``t_final = rss_t_final``
+    (1 s: a 100,000-run sweep of 20 s runs takes minutes here; memory does not depend on the horizon).
+    """
+    import io
+
+    from rich.console import Console
+    from rich.progress import Progress
+
+    from phrikit.experiments.runner import build
+    from phrikit.experiments.schema import Experiment
+    from phrikit.sweeps import load_sweep, run_sweep
+
+    with tempfile.TemporaryDirectory() as tmp:
+        sweep = load_sweep(_sweep_spec(tmp, n_runs))
+        exps = [Experiment.model_validate(sweep.experiment("RISE", row)) for row in sweep.values()]
+        built = [build(e) for e in exps]
+        q0 = np.array([e.initial_state.q0 for e in exps])
+        n_steps = round(T_FINAL / DT)
+
+        def raw():
+            return pk.simulate_batch(
+                [b.robot for b in built], [b.controllers["RISE"] for b in built], built[0].reference, q0=q0,
+                t_final=T_FINAL, dt=DT, save_every=n_steps,
+            )
+
+        first_raw, _ = timed(raw)
+        raw_s, res = timed(raw)
+        run_sweep(load_sweep(_sweep_spec(Path(tmp), 250)), Path(tmp) / "warm", workers=0)  # compiles
+        progress = Progress(console=Console(file=io.StringIO(), force_terminal=True))
+        task = progress.add_task("sweep", total=n_runs)
+        with progress:
+            sweep_s, prog = timed(lambda: run_sweep(
+                sweep, Path(tmp) / "out", workers=0,
+                on_progress=lambda p: progress.update(task, completed=p.done)))
+        from phrikit.sweeps import Store
+
+        with Store(Path(tmp) / "out" / "sweep.sqlite", readonly=True) as st:
+            stored = st.table()
+    agree = float(np.nanmax(np.abs(stored["E2a_e_1"] - res.metrics["E2a_e"][:, 0])))
+    rss = [_sweep_rss(n, rss_t_final) for n in rss_runs]
+    figure = {"N": n_runs, "raw_runs_per_s": n_runs / raw_s, "sweep_runs_per_s": n_runs / sweep_s,
+              "ratio": raw_s / sweep_s, "rss_ratio": rss[1] / rss[0]}
+    extra = {"raw_s": raw_s, "raw_first_call_s": first_raw, "sweep_s": sweep_s, "stored": int(prog.done),
+             "completed": int(np.sum(res.status == "completed")), "max_abs_E2a_e_1_diff_vs_raw": agree,
+             "rss_runs": list(rss_runs), "rss_bytes": rss, "rss_t_final_s": rss_t_final}
+    log(f"sweep: raw {n_runs / raw_s:.0f} runs/s, sweep {n_runs / sweep_s:.0f} runs/s ({raw_s / sweep_s:.2f}x); "
+        f"peak RSS {rss[0] / 2**20:.0f} MiB ({rss_runs[0]:,} runs) -> {rss[1] / 2**20:.0f} MiB ({rss_runs[1]:,})")
+    return figure, extra
+
+
+def _sweep_rows(res, extra, only):
+    if only not in (None, "sweep") or "sweep" not in res:
+        return []
+    r, e = res["sweep"], extra["sweep"]
+    return [
+        (f"sweep: raw simulate_batch, N={r['N']:,}", f"{r['raw_runs_per_s']:.0f} runs/s", "(baseline)", ""),
+        ("sweep: phrikit sweep end to end", f"{r['sweep_runs_per_s']:.0f} runs/s ({e['stored']:,} stored)",
+         "(store + progress)", ""),
+        ("sweep: ratio", f"{r['ratio']:.2f}x", "must >= 0.8x, goal 0.95x", verdict(r["ratio"], 0.8, 0.95)),
+        (f"sweep: peak RSS {e['rss_runs'][1]:,} / {e['rss_runs'][0]:,} runs",
+         f"{r['rss_ratio']:.2f}x ({e['rss_bytes'][1] / 2**20:.0f} / {e['rss_bytes'][0] / 2**20:.0f} MiB)",
+         "must <= 1.5x", verdict(r["rss_ratio"], 1.5, 1.5, higher_is_better=False)),
+    ]
+
+
 def verdict(value, must, goal, higher_is_better=True):
     """``meets goal``, ``meets must`` or ``BELOW TARGET`` (``n/a`` for a missing value)."""
     if value is None:
@@ -908,6 +1023,8 @@ def rows(res, extra, quick, only=None):
         return _digital_rows(res, extra, only)
     if only in PANDA_KEYS:
         return _panda_rows(res, extra, only)
+    if only == "sweep":
+        return _sweep_rows(res, extra, only)
     out = []
     for key, label in (("single_run", "RISE 20 s run"), ("arinnse_run", "ARINNSE 20 s run")):
         if only not in (None, key):
@@ -958,7 +1075,8 @@ def rows(res, extra, quick, only=None):
              target, warm_verdict),
             ("reproduce: warm split", _split(rp), "(info)", ""),
         ]
-    tail = _cold_rows(res, extra, None) + _digital_rows(res, extra, None) + _panda_rows(res, extra, None)
+    tail = (_cold_rows(res, extra, None) + _digital_rows(res, extra, None) + _panda_rows(res, extra, None)
+            + _sweep_rows(res, extra, None))
     return out + (tail if only is None else [])
 
 
@@ -1127,7 +1245,7 @@ DIGITAL_KEYS = ("digital_run", "digital_batch", "digital_tick")
 PANDA_KEYS = ("panda_run", "panda_batch")
 KEYS = (
     "single_run", "arinnse_run", "batch", "tick", "rbf_scaling", "reproduce", "first_result", "failure_cold",
-    *DIGITAL_KEYS, *PANDA_KEYS,
+    *DIGITAL_KEYS, *PANDA_KEYS, "sweep",
 )
 
 
@@ -1165,6 +1283,8 @@ def measure(key, quick):
         return bench_panda_run(1 if quick else 3)
     if key == "panda_batch":
         return bench_panda_batch(256, 0.5 if quick else PANDA_BATCH_T)
+    if key == "sweep":
+        return bench_sweep(1_000 if quick else 10_000)
     return bench_failure_cold()
 
 

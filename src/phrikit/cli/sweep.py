@@ -67,6 +67,9 @@ def run_cmd(
         raise ParameterError("--workers", workers, "left out with --scheduler (the cluster has its own workers)")
     out = Path("sweeps") / sweep.name if out is None else out
     _check_out(out)
+    from phrikit.sweeps.runner import open_store
+
+    open_store(sweep, out).close()  # another sweep's, locked or corrupt: refused before the display starts
     console = _stderr()
     progress = Progress(
         TextColumn(f"{sweep.name}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]} runs/s"),

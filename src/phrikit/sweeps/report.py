@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from phrikit.errors import ParameterError
-from phrikit.sweeps.store import METRICS, Store, StoreError
+from phrikit.sweeps.store import Store, StoreError
 
 __all__ = ["export", "paired_bootstrap", "rerun_file", "spearman", "summarize", "write_report"]
 
@@ -83,19 +83,20 @@ def summarize(store: str | Path, baseline: str | None = None) -> dict:
         order = np.argsort(tab["run"][m])
         by[c] = {k: v[m][order] for k, v in tab.items()}
     out: dict = {"sweep": meta["name"], "hash": meta["hash"], "controllers": controllers, "factors": factors,
-                 "runs": {c: int(len(by[c]["run"])) for c in controllers}, "distributions": {}, "paired": [],
+                 "runs": {c: len(by[c]["run"]) for c in controllers}, "distributions": {}, "paired": [],
                  "sensitivity": {}, "failures": {}, "worst": []}
     for c in controllers:
         ok = by[c]["status"] == "completed"
         out["distributions"][c] = {
-            col: dict(zip(("p5", "median", "p95"), map(float, np.nanpercentile(by[c][col][ok], [5, 50, 95]))))
+            col: dict(zip(("p5", "median", "p95"), map(float, np.nanpercentile(by[c][col][ok], [5, 50, 95])),
+                          strict=True))
             if ok.any() else {"p5": None, "median": None, "p95": None}
             for col in metrics
         }
         statuses, counts = np.unique(by[c]["status"], return_counts=True)
         n = max(len(by[c]["run"]), 1)
-        out["failures"][c] = {str(st): {"runs": int(k), "fraction": k / n} for st, k in zip(statuses, counts, strict=True)
-                              if st != "completed"}
+        out["failures"][c] = {str(st): {"runs": int(k), "fraction": k / n}
+                              for st, k in zip(statuses, counts, strict=True) if st != "completed"}
         out["sensitivity"][c] = {col: {f: spearman(by[c][f], by[c][col]) for f in factors} for col in metrics}
         fail = (by[c]["status"] != "completed").astype(float)
         out["sensitivity"][c]["failed"] = {f: spearman(by[c][f], fail) for f in factors}
@@ -346,7 +347,8 @@ def rerun_file(store: str | Path, run_id: str, out: str | Path | None = None) ->
         if not index.isdigit():
             raise ParameterError("RUN_ID", run_id, "INDEX:CONTROLLER (as the report lists it) or INDEX")
         if ctrl and ctrl not in controllers:
-            raise ParameterError("RUN_ID", run_id, f"a controller of this sweep after the colon: {', '.join(controllers)}")
+            raise ParameterError("RUN_ID", run_id,
+                                 f"a controller of this sweep after the colon: {', '.join(controllers)}")
         row = s.db.execute(f"SELECT {', '.join(json.dumps(f) for f in factors)} FROM runs WHERE run = ? LIMIT 1",
                            (int(index),)).fetchone()
     if row is None:

@@ -41,7 +41,7 @@ from phrikit.errors import ParameterError
 from phrikit.sweeps.spec import Sweep
 from phrikit.sweeps.store import METRICS, STORE_NAME, Store, metric_columns
 
-__all__ = ["ChunkPayload", "SweepProgress", "payload_of", "run_chunk", "run_sweep", "run_seed"]
+__all__ = ["ChunkPayload", "SweepProgress", "payload_of", "run_chunk", "run_seed", "run_sweep"]
 
 #: Fractions of each distribution at which its factor is probed for the affine fast path.
 PROBES = (0.3, 0.5, 0.7)
@@ -79,7 +79,8 @@ def _for_controller(base: dict, controller: str) -> dict:
     import copy
 
     data = {k: (v if k == "controllers" else copy.deepcopy(v)) for k, v in base.items()}
-    data["controllers"] = [copy.deepcopy(c) for c in base["controllers"] if (c.get("name") or c.get("type")) == controller]
+    data["controllers"] = [copy.deepcopy(c) for c in base["controllers"]
+                           if (c.get("name") or c.get("type")) == controller]
     return data
 
 
@@ -119,6 +120,7 @@ class _Plan:
     p0: np.ndarray
     n_joints: int
     sim: dict
+    recip: list | None = None  # per part, per leaf: (n_factors,) bool: affine in 1 / value
 
 
 def _validate(payload: ChunkPayload, data: dict):
@@ -168,6 +170,7 @@ def _make_plan(payload: ChunkPayload, controller: str) -> _Plan:
     d = len(p0)
     slopes = [[np.zeros((d, *x.shape)) for x in part] for part in leaves0]
     ident = [[np.zeros((d, *x.shape), dtype=bool) for x in part] for part in leaves0]
+    recip = [[np.zeros(d, dtype=bool) for _ in part] for part in leaves0]
     ok = True
     try:
         for k, probe in enumerate(payload.probes):
@@ -181,22 +184,17 @@ def _make_plan(payload: ChunkPayload, controller: str) -> _Plan:
                 if dd != defs or any(len(a) != len(b) for a, b in zip(L, leaves0, strict=True)):
                     raise _NotAffine
                 pts.append((p, L))
-            p1, L1 = pts[0]
             for i, part in enumerate(leaves0):
                 for j, x0 in enumerate(part):
-                    x1 = L1[i][j]
-                    if x1.shape != x0.shape or not np.issubdtype(x0.dtype, np.floating):
-                        if x1.shape != x0.shape or not np.array_equal(x1, x0):
+                    if not np.issubdtype(x0.dtype, np.floating):
+                        if any(L[i][j].shape != x0.shape or not np.array_equal(L[i][j], x0) for _, L in pts):
                             raise _NotAffine
                         continue
-                    s = (x1 - x0) / (p1 - probe[0])
-                    slopes[i][j][k] = s
-                    is_id = (x0 == probe[0]) & (x1 == p1)
-                    for p, L in pts[1:]:
-                        if not _close(x0 + s * (p - probe[0]), L[i][j]):
-                            raise _NotAffine
-                        is_id &= L[i][j] == p
-                    ident[i][j][k] = is_id & (s != 0)
+                    fit = _fit(x0, probe[0], pts, i, j)
+                    if fit is None:
+                        raise _NotAffine
+                    slopes[i][j][k], recip[i][j][k], is_id = fit
+                    ident[i][j][k] = is_id
         # Factors acting together must add up (no product of two factors in one leaf).
         if d > 1 and all(len(p) >= 2 for p in payload.probes):
             row = np.array([p[-1] for p in payload.probes])
@@ -208,7 +206,7 @@ def _make_plan(payload: ChunkPayload, controller: str) -> _Plan:
                 for i, part in enumerate(leaves0):
                     for j, x0 in enumerate(part):
                         if np.issubdtype(x0.dtype, np.floating):
-                            pred = x0 + np.tensordot(row - p0, slopes[i][j], axes=1)
+                            pred = _predict(x0, slopes[i][j], recip[i][j], p0, row[None])[0]
                             if not _close(pred, L[i][j]):
                                 raise _NotAffine
     except (_NotAffine, ParameterError):
@@ -216,7 +214,42 @@ def _make_plan(payload: ChunkPayload, controller: str) -> _Plan:
     varies = tuple(any(bool(np.any(s != 0)) for s in part) for part in slopes) if ok else (True,) * 5
     sim = {k: getattr(exp.simulation, k) for k in ("t_final", "dt", "metrics_window")}
     return _Plan(parts, defs, leaves0, slopes if ok else None, ident if ok else None, varies, p0,
-                 exp.robot.dims()[0], sim)
+                 exp.robot.dims()[0], sim, recip)
+
+
+def _fit(x0, p0, pts, i, j):
+    """``(slope, reciprocal, identity)`` of one leaf against one factor, or None if neither affine form fits.
+
+    The leaf is ``x0 + slope (v - p0)`` or, ``reciprocal``, ``x0 + slope (1/v - 1/p0)`` (a mass stored as
+    its inverse); ``identity`` marks the elements that are the factor's value itself (copied exactly).
+    """
+    (p1, L1), rest = pts[0], pts[1:]
+    x1 = L1[i][j]
+    if x1.shape != x0.shape:
+        return None
+    for rec in (False, True):
+        if rec and (p0 == 0 or p1 == 0 or any(p == 0 for p, _ in rest)):
+            continue
+        t = (lambda v: 1.0 / v) if rec else (lambda v: v)
+        s = (x1 - x0) / (t(p1) - t(p0))
+        if all(L[i][j].shape == x0.shape and _close(x0 + s * (t(p) - t(p0)), L[i][j]) for p, L in rest):
+            is_id = (x0 == p0) & (x1 == p1) & (s != 0) & (not rec)
+            for p, L in rest:
+                is_id &= L[i][j] == p
+            return s, rec, is_id
+    return None
+
+
+def _predict(x0, slopes, recip, p0, values):
+    """The leaf for each row of ``values`` from its affine (or reciprocal-affine) fit."""
+    x = np.broadcast_to(x0, (len(values), *x0.shape)).copy()
+    for k in range(len(p0)):
+        s = slopes[k]
+        if not np.any(s != 0):
+            continue
+        dv = 1.0 / values[:, k] - 1.0 / p0[k] if recip[k] else values[:, k] - p0[k]
+        x += dv.reshape((-1,) + (1,) * x0.ndim) * s[None]
+    return x
 
 
 class _NotAffine(Exception):
@@ -287,14 +320,13 @@ def run_chunk(payload: ChunkPayload, controller: str, indices, values) -> dict:
             if part is None or not plan.varies[i]:
                 objs.append(part)
                 continue
-            dv = values[fill] - plan.p0
             leaves = []
             for j, x0 in enumerate(plan.leaves[i]):
                 s = plan.slopes[i][j]
                 if not np.issubdtype(x0.dtype, np.floating) or not np.any(s != 0):
                     leaves.append(np.broadcast_to(x0, (len(fill), *x0.shape)))
                     continue
-                x = x0[None] + np.tensordot(dv, s, axes=1)
+                x = _predict(x0, s, plan.recip[i][j], plan.p0, values[fill])
                 for k in range(len(payload.paths)):
                     mask = plan.identity[i][j][k]
                     if np.any(mask):

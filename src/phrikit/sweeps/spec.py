@@ -47,7 +47,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from phrikit.errors import ParameterError
-from phrikit.experiments.schema import ExperimentFileError, Experiment, _explain, _Loader
+from phrikit.experiments.schema import Experiment, ExperimentFileError, _explain, _Loader
 
 __all__ = ["Factor", "Sweep", "SweepFile", "load_sweep", "parse_sweep", "set_path", "split_path"]
 
@@ -200,7 +200,7 @@ def _combine(old, value, relative: bool):
     if isinstance(value, list | dict) or old is None or isinstance(old, str | bool):
         return copy.deepcopy(value)
     new = old * value if relative else value
-    return int(round(new)) if isinstance(old, int) else float(new)
+    return round(new) if isinstance(old, int) else float(new)
 
 
 def _all_paths(node, prefix: str = "") -> list[str]:
@@ -357,7 +357,8 @@ def parse_sweep(text: str, source: str = "<string>", *, base_dir: str | Path | N
     except Exception as exc:  # the loader's duplicate-key error
         raise ExperimentFileError(source, "yaml", None, "", message=f"not valid YAML ({exc})") from None
     if not isinstance(data, dict):
-        raise ExperimentFileError(source, "(top level)", data, f"a mapping with the keys {', '.join(SweepFile.model_fields)}")
+        keys = ", ".join(SweepFile.model_fields)
+        raise ExperimentFileError(source, "(top level)", data, f"a mapping with the keys {keys}")
     try:
         file = SweepFile.model_validate(data)
     except ValidationError as exc:
