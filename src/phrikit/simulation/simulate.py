@@ -547,7 +547,18 @@ def _stack(name: str, obj, B: int):
     shapes = {tuple(np.shape(x) for x in jax.tree.leaves(o)) for o in obj}
     if len(defs) != 1 or len(shapes) != 1:
         raise ParameterError(name, "<sequence of differing objects>", "objects of one kind and shape")
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *obj), 0
+    return jax.tree.map(_stack_leaves, *obj), 0
+
+
+def _stack_leaves(*xs):
+    """One leaf of B objects stacked: in NumPy, then one transfer (``jnp.stack`` converts each of the B
+    leaves on its own, about 0.1 ms each, more than a short run simulates); ``jnp.stack`` for traced
+    values and for extended dtypes (PRNG keys), which NumPy cannot hold."""
+    if all(isinstance(x, np.ndarray | np.generic | float | int) or (
+            isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer)
+            and not jnp.issubdtype(x.dtype, jax.dtypes.extended)) for x in xs):
+        return jnp.asarray(np.stack([np.asarray(x) for x in xs]))
+    return jnp.stack(xs)
 
 
 def _first(obj, axis):

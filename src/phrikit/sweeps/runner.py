@@ -67,12 +67,17 @@ class ChunkPayload:
     cache_dir: str | None = None
 
     def experiment(self, controller: str, row) -> dict:
-        from phrikit.sweeps.spec import set_path
+        """The experiment dict of one run (shares unchanged sections with the cached base: do not modify)."""
+        from phrikit.sweeps.spec import with_values
 
-        data = _for_controller(self.base, controller)
-        for k, path in enumerate(self.paths):
-            set_path(data, path, float(row[k]), relative=self.scaled[k])
-        return data
+        key = (self.hash, controller)
+        if key not in _BASES:
+            _BASES[key] = _for_controller(self.base, controller)
+        return with_values(_BASES[key], [(p, float(row[k]), self.scaled[k]) for k, p in enumerate(self.paths)])
+
+
+#: The base experiment dict of each (sweep hash, controller), built once per process.
+_BASES: dict[tuple[str, str], dict] = {}
 
 
 def _for_controller(base: dict, controller: str) -> dict:

@@ -182,6 +182,52 @@ def _targets(data: dict, parts: list) -> list[tuple[Any, Any]]:
     return [(c, key) for c, key, _ in found]
 
 
+def with_values(base: dict, items) -> dict:
+    """A copy of the experiment dict ``base`` with ``items`` (``(path, value, relative)``) set, as :func:`set_path`.
+
+    Only the containers along the paths are copied; the rest is shared with ``base``, which is not changed
+    (a run's experiment costs microseconds instead of a deep copy).
+    """
+    root = dict(base)
+    copied = {id(root)}
+    for path, value, relative in items:
+        _set_cow(root, _split(path), value, relative, copied, 0)
+    return root
+
+
+def _set_cow(node, parts, value, relative: bool, copied: set, depth: int) -> None:
+    key, rest = parts[0], parts[1:]
+    if depth == 1 and parts and isinstance(node, list) and _controllers_path(node):
+        keys = _controller_index(node, key)
+    elif isinstance(node, dict):
+        keys = [key] if key in node else []
+    else:
+        keys = [key] if isinstance(key, int) and -len(node) <= key < len(node) else []
+    for k in keys:
+        child = node[k]
+        if not rest:
+            node[k] = _combine(child, value, relative)
+            continue
+        if id(child) not in copied:
+            child = dict(child) if isinstance(child, dict) else list(child)
+            node[k] = child
+            copied.add(id(child))
+        _set_cow(child, rest, value, relative, copied, depth + 1)
+
+
+def _controllers_path(node: list) -> bool:
+    return all(isinstance(c, dict) and "type" in c for c in node)
+
+
+_SPLIT: dict[str, list] = {}
+
+
+def _split(path: str) -> list:
+    if path not in _SPLIT:
+        _SPLIT[path] = split_path(path)
+    return _SPLIT[path]
+
+
 def set_path(data: dict, path: str, value: Any, *, relative: bool = False) -> None:
     """Set ``path`` in the experiment dict ``data`` (in place) to ``value``.
 
