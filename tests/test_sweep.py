@@ -347,9 +347,10 @@ def test_rank_correlation_finds_the_planted_factor():
 
     rng = np.random.default_rng(4)
     X = rng.random((2000, 4))
-    y = np.exp(3 * X[:, 2]) + 0.3 * rng.standard_normal(2000)
+    # Monotone but far from linear: a rank correlation sees it whole (a linear one about 0.6).
+    y = np.exp(12 * X[:, 2]) * (1 + 1e-3 * rng.standard_normal(2000))
     rho = [spearman(X[:, k], y) for k in range(4)]
-    assert int(np.argmax(np.abs(rho))) == 2 and rho[2] > 0.9
+    assert int(np.argmax(np.abs(rho))) == 2 and rho[2] > 0.99
     assert max(abs(r) for k, r in enumerate(rho) if k != 2) < 0.1
 
 
@@ -369,3 +370,13 @@ def test_designs_are_reproducible_and_in_range(tmp_path):
         "{relative: 50}", "{values: [1.0]}").replace("{normal: [0.5, 0.01]}", "{values: [0.5]}"))
     g = load_sweep(grid)
     assert g.n_samples == 6 and g.values()[:, 1].tolist() == [0, 10, 20, 0, 10, 20]
+
+
+def test_shipped_robustness_study_loads():
+    from phrikit.sweeps import load_sweep
+
+    sweep = load_sweep(Path(__file__).resolve().parents[1] / "experiments" / "sweeps" / "robustness.yaml")
+    assert sweep.controllers == ["ARINNSE", "RISE", "SMC"] and sweep.n_samples >= 10_000
+    values = sweep.values()
+    k = sweep.paths.index("interaction.disturbance.amplitude")
+    assert values[:, k].min() >= 0 and values[:, k].max() <= 20
