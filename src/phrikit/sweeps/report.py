@@ -121,17 +121,20 @@ def summarize(store: str | Path, baseline: str | None = None) -> dict:
                     "b_wins": float(np.mean(y < x)) if x.size else None,
                     "median_ratio": float(np.median(x / y)) if x.size else None,
                 })
-    # The worst runs: highest headline error (summed over joints), and every failed run's first few.
+    # The worst runs: the first three failed ones, then the five highest headline errors (summed over joints).
     store_arg = shlex.quote(str(store))
     cols = [m for m in metrics if m.startswith(HEADLINE + "_")]
     for c in controllers:
         score = np.sum([by[c][m] for m in cols], axis=0)
-        score = np.where(by[c]["status"] == "completed", score, np.inf)
-        for i in np.argsort(-score, kind="stable")[:5]:
+        failed = np.flatnonzero(by[c]["status"] != "completed")[:3]
+        done = np.flatnonzero(by[c]["status"] == "completed")
+        worst = done[np.argsort(-score[done], kind="stable")[:5]]
+        for i in [*failed, *worst]:
             run = int(by[c]["run"][i])
             out["worst"].append({
                 "controller": c, "run": run, "status": str(by[c]["status"][i]),
-                "message": by[c]["message"][i], HEADLINE: None if not np.isfinite(score[i]) else float(score[i]),
+                "message": by[c]["message"][i],
+                HEADLINE: None if by[c]["status"][i] != "completed" else float(score[i]),
                 "factors": {f: float(by[c][f][i]) for f in factors},
                 "command": f"phrikit sweep rerun {store_arg} {run}:{c}",
             })
@@ -185,7 +188,8 @@ def _markdown(rep: dict) -> str:
             lines.append(f"| {c} | (none) | 0 | 0 % |")
         for st, d in rep["failures"][c].items():
             lines.append(f"| {c} | {st} | {d['runs']:,} | {100 * d['fraction']:.2f} % |")
-    lines += ["", "## Worst runs (highest summed E2a[e], failed runs first); rerun one alone with its command", "",
+    lines += ["", "## Worst runs (the first failed ones, then the highest summed E2a[e]); rerun one alone with its "
+              "command", "",
               "| controller | run | status | E2a_e summed | command |", "|---|---|---|---|---|"]
     for w in rep["worst"]:
         lines.append(f"| {w['controller']} | {w['run']} | {w['status']} | {_fmt(w[HEADLINE])} | `{w['command']}` |")
