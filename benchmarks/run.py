@@ -932,15 +932,17 @@ def _sweep_rss(n, t_final):
     return int(out.stdout.strip().splitlines()[-1])
 
 
-def bench_sweep(n_runs=10_000, rss_runs=(1_000, 100_000), rss_t_final=1.0):
+def bench_sweep(n_runs=10_000, rss_runs=(1_000, 100_000), rss_t_final=1.0, chunks=(2_500, 250)):
     """A sweep of ``n_runs`` perturbed Section 4.1 RISE runs, end to end, against raw ``simulate_batch``.
 
     Factors: ``b1`` +/-20 %, RISE ``ks`` +/-50 %, ``q0`` + 0.1 N(0, 1). Raw: the same runs' objects built
-    beforehand (untimed), one ``simulate_batch`` call (default workers; one warm-up call compiles).
-    Sweep: ``run_sweep(workers=0)`` into a fresh store with a rich progress display (to a string),
-    after a one-chunk sweep that compiles. Memory: peak RSS of a fresh process running a
-    ``rss_runs[1]``-run sweep against one running ``rss_runs[0]`` runs, at ``t_final = rss_t_final``
-    (1 s: a 100,000-run sweep of 20 s runs takes minutes here; memory does not depend on the horizon).
+    beforehand (untimed), one ``simulate_batch`` call (default workers: four chunks of 2,500 runs here;
+    one warm-up call compiles). Sweep: ``run_sweep(workers=0)`` into a fresh store with a rich progress
+    display (to a string), after a one-chunk sweep that compiles, at each chunk size of ``chunks`` (the
+    figure is the first: the chunk that gives each of the four threads one chunk, as the raw call does;
+    the second is recorded beside it). Memory: peak RSS of a fresh process running a ``rss_runs[1]``-run
+    sweep against one running ``rss_runs[0]`` runs, at ``t_final = rss_t_final`` (1 s: a 100,000-run
+    sweep of 20 s runs takes minutes here; memory does not depend on the horizon).
     """
     import io
 
@@ -949,10 +951,10 @@ def bench_sweep(n_runs=10_000, rss_runs=(1_000, 100_000), rss_t_final=1.0):
 
     from phrikit.experiments.runner import build
     from phrikit.experiments.schema import Experiment
-    from phrikit.sweeps import load_sweep, run_sweep
+    from phrikit.sweeps import Store, load_sweep, run_sweep
 
     with tempfile.TemporaryDirectory() as tmp:
-        sweep = load_sweep(_sweep_spec(tmp, n_runs))
+        sweep = load_sweep(_sweep_spec(tmp, n_runs, chunk=chunks[0]))
         exps = [Experiment.model_validate(sweep.experiment("RISE", row)) for row in sweep.values()]
         built = [build(e) for e in exps]
         q0 = np.array([e.initial_state.q0 for e in exps])
@@ -966,26 +968,32 @@ def bench_sweep(n_runs=10_000, rss_runs=(1_000, 100_000), rss_t_final=1.0):
 
         first_raw, _ = timed(raw)
         raw_s, res = timed(raw)
-        run_sweep(load_sweep(_sweep_spec(Path(tmp), 250)), Path(tmp) / "warm", workers=0)  # compiles
-        progress = Progress(console=Console(file=io.StringIO(), force_terminal=True))
-        task = progress.add_task("sweep", total=n_runs)
-        with progress:
-            sweep_s, prog = timed(lambda: run_sweep(
-                sweep, Path(tmp) / "out", workers=0,
-                on_progress=lambda p: progress.update(task, completed=p.done)))
-        from phrikit.sweeps import Store
-
-        with Store(Path(tmp) / "out" / "sweep.sqlite", readonly=True) as st:
-            stored = st.table()
-    agree = float(np.nanmax(np.abs(stored["E2a_e_1"] - res.metrics["E2a_e"][:, 0])))
+        sweep_s, stored = {}, {}
+        for chunk in chunks:
+            folder = Path(tmp) / f"chunk{chunk}"
+            folder.mkdir()
+            run_sweep(load_sweep(_sweep_spec(folder, chunk, chunk=chunk)), folder / "warm", workers=0)  # compiles
+            progress = Progress(console=Console(file=io.StringIO(), force_terminal=True))
+            task = progress.add_task("sweep", total=n_runs)
+            with progress:
+                sweep_s[chunk], prog = timed(lambda chunk=chunk, folder=folder, task=task, progress=progress: run_sweep(
+                    load_sweep(_sweep_spec(folder, n_runs, chunk=chunk)), folder / "out", workers=0,
+                    on_progress=lambda p: progress.update(task, completed=p.done)))
+            with Store(folder / "out" / "sweep.sqlite", readonly=True) as st:
+                stored[chunk] = (int(prog.done), st.table()["E2a_e_1"])
+    agree = float(max(np.nanmax(np.abs(v - res.metrics["E2a_e"][:, 0])) for _, v in stored.values()))
     rss = [_sweep_rss(n, rss_t_final) for n in rss_runs]
-    figure = {"N": n_runs, "raw_runs_per_s": n_runs / raw_s, "sweep_runs_per_s": n_runs / sweep_s,
-              "ratio": raw_s / sweep_s, "rss_ratio": rss[1] / rss[0]}
-    extra = {"raw_s": raw_s, "raw_first_call_s": first_raw, "sweep_s": sweep_s, "stored": int(prog.done),
+    main = chunks[0]
+    figure = {"N": n_runs, "raw_runs_per_s": n_runs / raw_s, "sweep_runs_per_s": n_runs / sweep_s[main],
+              "ratio": raw_s / sweep_s[main], "rss_ratio": rss[1] / rss[0]}
+    extra = {"raw_s": raw_s, "raw_first_call_s": first_raw, "chunk": main, "sweep_s": sweep_s[main],
+             "stored": stored[main][0], "by_chunk": {str(c): {"sweep_s": t, "ratio": raw_s / t, "stored": stored[c][0]}
+                                                     for c, t in sweep_s.items()},
              "completed": int(np.sum(res.status == "completed")), "max_abs_E2a_e_1_diff_vs_raw": agree,
              "rss_runs": list(rss_runs), "rss_bytes": rss, "rss_t_final_s": rss_t_final}
-    log(f"sweep: raw {n_runs / raw_s:.0f} runs/s, sweep {n_runs / sweep_s:.0f} runs/s ({raw_s / sweep_s:.2f}x); "
-        f"peak RSS {rss[0] / 2**20:.0f} MiB ({rss_runs[0]:,} runs) -> {rss[1] / 2**20:.0f} MiB ({rss_runs[1]:,})")
+    log(f"sweep: raw {n_runs / raw_s:.0f} runs/s, sweep " + ", ".join(
+        f"chunk {c}: {n_runs / t:.0f} runs/s ({raw_s / t:.2f}x)" for c, t in sweep_s.items())
+        + f"; peak RSS {rss[0] / 2**20:.0f} MiB ({rss_runs[0]:,} runs) -> {rss[1] / 2**20:.0f} MiB ({rss_runs[1]:,})")
     return figure, extra
 
 
@@ -995,8 +1003,10 @@ def _sweep_rows(res, extra, only):
     r, e = res["sweep"], extra["sweep"]
     return [
         (f"sweep: raw simulate_batch, N={r['N']:,}", f"{r['raw_runs_per_s']:.0f} runs/s", "(baseline)", ""),
-        ("sweep: phrikit sweep end to end", f"{r['sweep_runs_per_s']:.0f} runs/s ({e['stored']:,} stored)",
-         "(store + progress)", ""),
+        (f"sweep: phrikit sweep end to end, chunk {e['chunk']:,}",
+         f"{r['sweep_runs_per_s']:.0f} runs/s ({e['stored']:,} stored)", "(store + progress)", ""),
+        *((f"sweep: ratio at chunk {c}", f"{v['ratio']:.2f}x", "(info)", "") for c, v in e["by_chunk"].items()
+          if int(c) != e["chunk"]),
         ("sweep: ratio", f"{r['ratio']:.2f}x", "must >= 0.8x, goal 0.95x", verdict(r["ratio"], 0.8, 0.95)),
         (f"sweep: peak RSS {e['rss_runs'][1]:,} / {e['rss_runs'][0]:,} runs",
          f"{r['rss_ratio']:.2f}x ({e['rss_bytes'][1] / 2**20:.0f} / {e['rss_bytes'][0] / 2**20:.0f} MiB)",
