@@ -22,6 +22,7 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
+from phrikit.experiments.operator_study import gain_study, stability_map
 from phrikit.experiments.runner import ExperimentRun, build, run_experiment
 from phrikit.experiments.schema import Experiment, ExperimentFileError, load_experiment, parse_experiment
 
@@ -30,11 +31,13 @@ __all__ = [
     "ExperimentFileError",
     "ExperimentRun",
     "build",
+    "gain_study",
     "load_experiment",
     "parse_experiment",
     "resolve_experiment",
     "run_experiment",
     "shipped_experiments",
+    "stability_map",
 ]
 
 
