@@ -870,16 +870,22 @@ def load_experiment(path: str | Path, *, check_build: bool = True) -> Experiment
         is allowed (or why the file could not be read).
     """
     path = Path(path)
+    text = read_file(path, "an experiment file")
+    return parse_experiment(text, source=str(path), check_build=check_build, base_dir=path.resolve().parent)
+
+
+def read_file(path: Path, what: str) -> str:
+    """The text of ``path``; a missing, unreadable or non-file path is one :class:`ExperimentFileError`
+    (``what`` names the kind of file expected, e.g. "an experiment file")."""
     shown = str(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        return path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ExperimentFileError(shown, "file", shown, "", message="no such file") from None
     except IsADirectoryError:
-        raise ExperimentFileError(shown, "file", shown, "", message="is a directory, not an experiment file") from None
+        raise ExperimentFileError(shown, "file", shown, "", message=f"is a directory, not {what}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ExperimentFileError(shown, "file", shown, "", message=f"cannot be read ({exc})") from None
-    return parse_experiment(text, source=shown, check_build=check_build, base_dir=path.resolve().parent)
 
 
 def parse_experiment(

@@ -47,7 +47,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from phrikit.errors import ParameterError
-from phrikit.experiments.schema import Experiment, ExperimentFileError, _explain, _Loader
+from phrikit.experiments.schema import Experiment, ExperimentFileError, _explain, _Loader, read_file
 
 __all__ = ["Factor", "Sweep", "SweepFile", "load_sweep", "parse_sweep", "set_path", "split_path"]
 
@@ -377,16 +377,7 @@ def load_sweep(path: str | Path) -> Sweep:
         mean" for a key path the base experiment does not have.
     """
     path = Path(path)
-    shown = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ExperimentFileError(shown, "file", shown, "", message="no such file") from None
-    except IsADirectoryError:
-        raise ExperimentFileError(shown, "file", shown, "", message="is a directory, not a sweep file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ExperimentFileError(shown, "file", shown, "", message=f"cannot be read ({exc})") from None
-    return parse_sweep(text, source=shown, base_dir=path.resolve().parent)
+    return parse_sweep(read_file(path, "a sweep file"), source=str(path), base_dir=path.resolve().parent)
 
 
 def parse_sweep(text: str, source: str = "<string>", *, base_dir: str | Path | None = None) -> Sweep:
