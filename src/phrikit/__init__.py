@@ -34,14 +34,24 @@ from phrikit.errors import (  # noqa: E402
 from phrikit.interaction import (  # noqa: E402
     CartesianAdmittance,
     ConstantPulse,
+    CooperationModes,
     DifferentialIK,
     HalfSinePulse,
+    HalfSinePulses,
+    ImpedanceOperator,
     Interaction,
     JointAdmittance,
     JointReference,
 )
-from phrikit.robots import ARMS, Arm, Robot, TwoLinkArm, franka_panda, from_mjcf, kuka_iiwa14, ur5e  # noqa: E402  # noqa: E402
-from phrikit.safety import AuditResult, SafetyIndices, audit, safety_indices  # noqa: E402
+from phrikit.robots import ARMS, Arm, Robot, TwoLinkArm, franka_panda, from_mjcf, kuka_iiwa14, ur5e  # noqa: E402
+from phrikit.safety import (  # noqa: E402
+    AuditResult,
+    EmergencyStop,
+    SafetyIndices,
+    SafetyLayer,
+    audit,
+    safety_indices,
+)
 from phrikit.simulation import (  # noqa: E402
     BatchResult,
     RealtimeLoop,
@@ -74,11 +84,15 @@ __all__ = [
     "Constant",
     "ConstantPulse",
     "ContactPlane",
+    "CooperationModes",
     "DifferentialIK",
     "DigitalLoop",
     "DivergenceError",
+    "EmergencyStop",
     "FunctionSignal",
     "HalfSinePulse",
+    "HalfSinePulses",
+    "ImpedanceOperator",
     "Interaction",
     "JointAdmittance",
     "JointReference",
@@ -93,6 +107,7 @@ __all__ = [
     "ReferenceSingularityError",
     "Robot",
     "SafetyIndices",
+    "SafetyLayer",
     "SimulationError",
     "SimulationResult",
     "SimulationWarning",
