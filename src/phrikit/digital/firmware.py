@@ -28,11 +28,11 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from phrikit.controllers.base import ControlInfo, Controller, Measurement
+from phrikit.controllers.base import ControlInfo, Controller
 from phrikit.digital.loop import DigitalLoop
 from phrikit.interaction.admittance import Reference, ReferenceGenerator
 from phrikit.robots.base import Robot
-from phrikit.simulation.system import dual_loop, interaction_torque
+from phrikit.simulation.system import dual_loop, initial_states, interaction_torque
 
 __all__ = ["Firmware", "FirmwareOutput", "FirmwareState"]
 
@@ -115,11 +115,7 @@ class Firmware(eqx.Module):
         L, T = self.loop, self.period
         t0 = jnp.asarray(t0, dtype=jnp.float64)
         tau_f = self._force_torque(q, F)
-        outer = self.reference.init(t0, q, self.robot)
-        outer = self.reference.latch(outer, self.reference.decide(t0, outer, self.robot, F))
-        ref, _, _ = self.reference(t0, outer, self.robot, F)
-        ctrl = self.controller.init(t0, Measurement(q, qdot, tau_f), ref)
-        x0 = (ctrl, outer)
+        ctrl, outer = x0 = initial_states(self.robot, self.controller, self.reference, t0, q, qdot, F, tau_f)
         rate = () if L.discretization == "euler" else jax.tree.map(jnp.zeros_like, x0)
         velocity = () if L.velocity is None else L.velocity.init(q, qdot, T)
         force = () if L.force_filter is None else L.force_filter.init(F)

@@ -289,11 +289,11 @@ class CartesianAdmittance(ReferenceGenerator):
         """Each shaper's :meth:`~phrikit.interaction.shaping.ReferenceShaper.decide`; None where none latches."""
         if not self.shapers:
             return None
-        ik = self.differential_ik(robot)
-        dx, dxdot = state[0], state[1]
         x_d, xd_d, xdd_d = self.path.derivatives(t)
-        q_r = robot.inverse_kinematics(x_d + dx, state[2])[0] if ik is None else state[2]
-        ctx = ShapingContext(t, x_d, xd_d, xdd_d, x_d + dx, xd_d + dxdot, dx, dxdot, human_force, q_r, robot, self)
+        # The closed form's third state is the elbow branch, differential IK's is q_r itself.
+        ik = self.differential_ik(robot)
+        q_r = state[2] if ik is not None else robot.inverse_kinematics(x_d + state[0], state[2])[0]
+        ctx = self._context(t, state, robot, human_force, x_d, xd_d, xdd_d, q_r)
         decision = tuple(shaper.decide(ctx, s) for shaper, s in zip(self.shapers, state[-1], strict=True))
         return None if all(d is None for d in decision) else decision
 
@@ -332,13 +332,18 @@ class CartesianAdmittance(ReferenceGenerator):
         ref = Reference(q_r, qd_r, qdd_r, q_d, x_r, x_d, signals)
         return ref, (dxdot, dxddot, qd_r, qd_d, jax.tree.map(jnp.zeros_like, held), *d_shapers), margin
 
+    def _context(self, t, state, robot, human_force, x_d, xd_d, xdd_d, q_r) -> ShapingContext:
+        """What the shapers see at ``t``: the reference before this instant's acceleration."""
+        dx, dxdot = state[0], state[1]
+        return ShapingContext(t, x_d, xd_d, xdd_d, x_d + dx, xd_d + dxdot, dx, dxdot, human_force, q_r, robot, self)
+
     def _acceleration(self, t, state, robot, human_force, x_d, xd_d, xdd_d, q_r):
         """``(dxddot, (d shaper states,) or (), signals or None)``: the law (1), then the shapers in order."""
         dx, dxdot = state[0], state[1]
         dxddot = self.Md_inv @ (human_force - self.desired_force - self.Cd @ dxdot - self.Gd @ dx)
         if not self.shapers:
             return dxddot, (), None
-        ctx = ShapingContext(t, x_d, xd_d, xdd_d, x_d + dx, xd_d + dxdot, dx, dxdot, human_force, q_r, robot, self)
+        ctx = self._context(t, state, robot, human_force, x_d, xd_d, xdd_d, q_r)
         xdd_r, d_states, signals = xdd_d + dxddot, [], {}
         for shaper, s in zip(self.shapers, state[-1], strict=True):
             xdd_r, d_s, recorded = shaper(ctx, s, xdd_r)
