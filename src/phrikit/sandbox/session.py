@@ -47,7 +47,7 @@ from phrikit.robots.base import Robot
 from phrikit.robots.two_link import TwoLinkArm
 from phrikit.simulation.realtime import Fault, RealtimeLoop
 from phrikit.simulation.result import CHANNELS, SimulationResult
-from phrikit.simulation.system import dual_loop, interaction_torque
+from phrikit.simulation.system import interaction_torque
 from phrikit.trajectories.signals import Signal
 
 __all__ = [
@@ -149,16 +149,6 @@ class Sandbox(eqx.Module):
         k4 = f(t + h, x + h * k3)
         return x + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
 
-    def observe(self, state, q, qdot, F_h):
-        """``(reference, U, ControlInfo)`` the tick from ``state`` computes (for the page and the record)."""
-        L = self.loop
-        if L.digital is None:
-            c = dual_loop(L.robot, L.controller, L.reference, state.t, state.controller, state.outer, q, qdot, F_h,
-                          interaction_torque(L.robot, q, F_h))
-            return c.reference, c.U, c.info
-        _, _, out = L.firmware.step(state.firmware, q, qdot, F_h)
-        return out.reference, out.U, out.info
-
 
 def advance(sb: Sandbox, t, x, state, cursor, grab, n):
     """``n`` ticks (``n <= MAX_CATCH_UP``) from plant time ``t`` (s) and plant state ``x = [q, qdot]``.
@@ -175,8 +165,7 @@ def advance(sb: Sandbox, t, x, state, cursor, grab, n):
         t, x, state, rows = carry
         q, qdot = x[:nj], x[nj:]
         F_h = sb.spring(q, cursor, grab)
-        out = sb.loop.step(state, q, qdot, F_h)
-        ref, U, info = sb.observe(state, q, qdot, F_h)
+        out, (ref, U, info) = sb.loop.recorded_step(state, q, qdot, F_h)
         bad = out.fault != Fault.OK
         U = jnp.where(bad, out.tau - interaction_torque(robot, q, F_h), U)
         row = jnp.concatenate([

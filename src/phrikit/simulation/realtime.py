@@ -271,6 +271,16 @@ class RealtimeLoop(eqx.Module):
         type raise a :class:`~phrikit.errors.ParameterError`; NaN or inf
         values fault the loop (see the class Notes), they never raise.
         """
+        return self.recorded_step(state, q, qdot, human_force)[0]
+
+    def recorded_step(self, state: LoopState | FirmwareLoopState, q, qdot, human_force=None):
+        """:meth:`step` and what the tick computed on the way: ``(Tick, (reference, U, info))``.
+
+        ``reference`` is the outer loop's :class:`~phrikit.interaction.Reference`, ``U`` the
+        law's output (N m) and ``info`` its :class:`~phrikit.controllers.ControlInfo`, before
+        any fault handling: for a caller that records them (the sandbox) without evaluating
+        the loop a second time.
+        """
         q, qdot = self._tick_input("q", q, self.robot.n_joints), self._tick_input("qdot", qdot, self.robot.n_joints)
         F_h = self._force(None if human_force is None else self._tick_input("human_force", human_force, None))
         if self.digital is not None:
@@ -285,7 +295,8 @@ class RealtimeLoop(eqx.Module):
             tau, kept, fault = self._guard(state, q, qdot, F_h, out.margin, sent, held, advanced)
             loop, rate, velocity, force, command = unravel(kept)
             firmware = nxt._replace(loop=loop, rate=rate, velocity=velocity, force=force, command=command)
-            return Tick(tau, FirmwareLoopState(firmware, tau, fault), out.margin, fault)
+            tick = Tick(tau, FirmwareLoopState(firmware, tau, fault), out.margin, fault)
+            return tick, (out.reference, out.U, out.info)
         c = dual_loop(
             self.robot, self.controller, self.reference, state.t, state.controller, state.outer, q, qdot, F_h,
             interaction_torque(self.robot, q, F_h),
@@ -302,7 +313,7 @@ class RealtimeLoop(eqx.Module):
         tau, kept, fault = self._guard(state, q, qdot, F_h, c.margin, c.tau, held, advanced)
         ctrl, outer = unravel(kept)
         nxt = LoopState(state.t + dt, ctrl, outer, tau, fault)
-        return Tick(tau, nxt, c.margin, fault)
+        return Tick(tau, nxt, c.margin, fault), (c.reference, c.U, c.info)
 
     def _guard(self, state, q, qdot, F_h, margin, tau, held, advanced):
         """The latched fault logic around one tick: ``(torque to send, state vector to keep, fault code)``.
