@@ -20,11 +20,15 @@ a result: the states agree bit for bit, except that ``-0.0`` may come out as
   fuses cheap element-wise producers (``sin`` and ``cos`` count as cheap)
   into every consumer element, so a reference used by the 18 weight
   derivatives of ARINNSE had its trigonometry evaluated 18 times per stage.
+
+It also holds :func:`enable_compilation_cache`, the one place that switches JAX's
+persistent compilation cache on (for the CLI's commands and for sweep workers).
 """
 
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
@@ -69,3 +73,23 @@ def materialize(tree):
     if flat.size == 0:
         return tree
     return unravel(jnp.sum(jnp.stack([flat, jnp.zeros_like(flat)]), axis=0))
+
+
+def enable_compilation_cache(path: str | Path) -> Path | None:
+    """Switch JAX's persistent compilation cache on in folder ``path``, small programs included.
+
+    Returns the folder, or None when it cannot be made (an unwritable cache only costs speed).
+    """
+    import jax
+
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    jax.config.update("jax_enable_compilation_cache", True)
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    # Cache every program: the defaults skip those compiled in under 1 s, which is most of ours.
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    return path

@@ -91,20 +91,12 @@ def _enable_cache(cache_dir: Path | None, enabled: bool) -> Path | None:
     """Switch JAX's persistent compilation cache on (small programs included) or off."""
     import jax
 
+    from phrikit._xla import enable_compilation_cache
+
     if not enabled:
         jax.config.update("jax_enable_compilation_cache", False)
         return None
-    path = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError:
-        return None  # an unwritable cache only costs speed
-    jax.config.update("jax_enable_compilation_cache", True)
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    # Cache every program: the defaults skip those compiled in under 1 s, which is most of ours.
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
-    return path
+    return enable_compilation_cache(Path(cache_dir) if cache_dir is not None else default_cache_dir())
 
 
 def _stderr() -> Console:

@@ -274,10 +274,15 @@ def _no_operator(interaction) -> None:
             )
 
 
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity mask where the OS has one)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
 def _workers(workers) -> int:
     if workers is None:
         # Two per core: measured 10-20 % faster than one, as each fills the other's gaps between kernels.
-        return 2 * (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+        return 2 * usable_cores()
     if not isinstance(workers, int | np.integer) or isinstance(workers, bool) or workers < 1:
         raise ParameterError("workers", workers, "an integer >= 1, or None for two per CPU core")
     return int(workers)

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import threading
 import time
 from collections.abc import Callable
@@ -38,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from phrikit.errors import ParameterError
+from phrikit.simulation.simulate import usable_cores
 from phrikit.sweeps.spec import Sweep
 from phrikit.sweeps.store import METRICS, STORE_NAME, Store, metric_columns
 
@@ -266,16 +266,11 @@ def _enable_worker_cache(cache_dir: str | None) -> None:
         return
     import jax
 
+    from phrikit._xla import enable_compilation_cache
+
     if jax.config.jax_compilation_cache_dir:
         return
-    try:
-        Path(cache_dir).mkdir(parents=True, exist_ok=True)
-    except OSError:
-        return
-    jax.config.update("jax_enable_compilation_cache", True)
-    jax.config.update("jax_compilation_cache_dir", cache_dir)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    enable_compilation_cache(cache_dir)
 
 
 def run_chunk(payload: ChunkPayload, controller: str, indices, values) -> dict:
@@ -498,13 +493,11 @@ def run_sweep(
     return prog
 
 
-def _cores() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 def _run_local(payload, tasks, values, commit) -> None:
     # Two threads per core, as simulate_batch does: JAX releases the GIL while a chunk runs.
-    threads = 2 * _cores()
+    threads = 2 * usable_cores()
     pending = {}
     it = iter(tasks)
     with ThreadPoolExecutor(threads) as pool:
@@ -535,7 +528,7 @@ def _run_dask(payload, tasks, values, commit, scheduler, workers) -> None:
     logging.getLogger("distributed").setLevel(logging.ERROR)
     cluster = None
     if scheduler is None:
-        n = workers if workers else _cores()
+        n = workers if workers else usable_cores()
         cluster = LocalCluster(n_workers=n, threads_per_worker=2, processes=True, dashboard_address=None,
                                silence_logs=logging.ERROR)
         client = Client(cluster)
