@@ -332,6 +332,11 @@ class CartesianAdmittance(ReferenceGenerator):
         ref = Reference(q_r, qd_r, qdd_r, q_d, x_r, x_d, signals)
         return ref, (dxdot, dxddot, qd_r, qd_d, jax.tree.map(jnp.zeros_like, held), *d_shapers), margin
 
+    def law(self, human_force, dx, dxdot):
+        """The admittance (1) solved for the deviation's acceleration ``dxddot`` (m/s^2) from the
+        deviation ``dx = x_r - x_d`` (m), its rate (m/s) and the human force (N)."""
+        return self.Md_inv @ (human_force - self.desired_force - self.Cd @ dxdot - self.Gd @ dx)
+
     def _context(self, t, state, robot, human_force, x_d, xd_d, xdd_d, q_r) -> ShapingContext:
         """What the shapers see at ``t``: the reference before this instant's acceleration."""
         dx, dxdot = state[0], state[1]
@@ -339,8 +344,7 @@ class CartesianAdmittance(ReferenceGenerator):
 
     def _acceleration(self, t, state, robot, human_force, x_d, xd_d, xdd_d, q_r):
         """``(dxddot, (d shaper states,) or (), signals or None)``: the law (1), then the shapers in order."""
-        dx, dxdot = state[0], state[1]
-        dxddot = self.Md_inv @ (human_force - self.desired_force - self.Cd @ dxdot - self.Gd @ dx)
+        dxddot = self.law(human_force, state[0], state[1])
         if not self.shapers:
             return dxddot, (), None
         ctx = self._context(t, state, robot, human_force, x_d, xd_d, xdd_d, q_r)

@@ -229,9 +229,7 @@ class SafetyLayer(ReferenceShaper):
     def _nominal(self, ctx: ShapingContext, state):
         """``(xdot_r of the admittance without this layer, d state / dt)``: the law (1) on its own deviation."""
         dx, dxdot = state
-        adm = ctx.admittance
-        dxddot = adm.Md_inv @ (ctx.F_h - adm.desired_force - adm.Cd @ dxdot - adm.Gd @ dx)
-        return ctx.xdot_d + dxdot, (dxdot, dxddot)
+        return ctx.xdot_d + dxdot, (dxdot, ctx.admittance.law(ctx.F_h, dx, dxdot))
 
     # --- the rows --------------------------------------------------------------------------
 
