@@ -25,6 +25,7 @@ from phrikit.controllers import ARINNSE, RISE, SMC, PDGravity, RBFNetwork  # noq
 from phrikit.digital import ContactPlane, DigitalLoop, MujocoPlant  # noqa: E402
 from phrikit.errors import (  # noqa: E402
     DivergenceError,
+    JointLimitError,
     PacketLossError,
     ParameterError,
     PhrikitError,
@@ -88,6 +89,7 @@ __all__ = [
     "DifferentialIK",
     "DigitalLoop",
     "DivergenceError",
+    "JointLimitError",
     "EmergencyStop",
     "FunctionSignal",
     "HalfSinePulse",

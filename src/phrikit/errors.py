@@ -12,6 +12,7 @@ from typing import Any
 
 __all__ = [
     "DivergenceError",
+    "JointLimitError",
     "PacketLossError",
     "ParameterError",
     "PhrikitError",
@@ -67,6 +68,10 @@ class DivergenceError(SimulationError):
 
 class ReferenceSingularityError(SimulationError):
     """The reference left the reachable workspace or hit a kinematic singularity."""
+
+
+class JointLimitError(SimulationError):
+    """A joint left the arm's range (``position_limit``); a real arm stops there with a reflex."""
 
 
 class PacketLossError(SimulationError):

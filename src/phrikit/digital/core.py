@@ -45,7 +45,8 @@ from jax.flatten_util import ravel_pytree
 
 from phrikit.digital.firmware import Firmware, FirmwareState
 from phrikit.digital.loop import DigitalLoop
-from phrikit.simulation.integrate import NONFINITE, OK, SINGULAR, Accumulators, _accumulate
+from phrikit.robots.base import describe_limit_violation
+from phrikit.simulation.integrate import JOINT_LIMIT, NONFINITE, OK, SINGULAR, Accumulators, _accumulate, outside_limits
 from phrikit.simulation.system import ClosedLoop, PackedSignals, Sample, interaction_torque
 
 __all__ = ["PACKET_LOSS", "STREAMS", "DigitalSignals", "DigitalSystem", "LoopState", "period_uniforms", "run"]
@@ -316,8 +317,15 @@ def run(
         carry = (ravel(S_next), jnp.minimum(margin_min, margin), jnp.maximum(lost_max, S_next.lost_run), acc)
         return carry, recorded(row)
 
+    limits = outside_limits(robot, S0.x[:n]) is not None
+
     def saved(carry, _):
         carry, row = step(carry, None)
+        if limits:
+            # A recorded q outside the joint range flags the block as a bad margin would; the replay
+            # (locate_failure) tells the two apart.
+            x, margin_min, lost_max, acc = carry
+            carry = (x, jnp.where(outside_limits(robot, row[0].q), -jnp.inf, margin_min), lost_max, acc)
         carry = lax.fori_loop(1, save_every, lambda i, c: step(c, None)[0], carry)
         return carry, row
 
@@ -330,6 +338,8 @@ def run(
         now = jnp.where(jnp.isfinite(jnp.sum(x_end[0])), OK, NONFINITE)
         if limit is not None:
             now = jnp.where(lost_max >= limit, PACKET_LOSS, now)
+        if limits:
+            now = jnp.where((now == OK) & outside_limits(robot, unravel(x_end).x[:n]), JOINT_LIMIT, now)
         now = jnp.where(margin_min > 0, now, SINGULAR)
         fail_step = jnp.where((code == OK) & (now != OK), unravel(x).firmware.k, fail_step)
         code = jnp.where(code == OK, now, code)
@@ -356,9 +366,9 @@ def run(
 
 
 class Failure(NamedTuple):
-    code: int  # SINGULAR, NONFINITE or PACKET_LOSS
+    code: int  # SINGULAR, NONFINITE, PACKET_LOSS or JOINT_LIMIT
     step: int  # the period in which the run stopped
-    leaf: str  # the plant or controller leaf that became non-finite
+    leaf: str  # the plant or controller leaf that became non-finite; for a joint limit the line naming it
     state: LoopState  # the last good state, at the start of that period
 
 
@@ -385,5 +395,8 @@ def locate_failure(system: DigitalSystem, key, S: LoopState, n_sub: int, n: int)
         bad = [jax.tree_util.keystr(p).strip("[]'") for p, val in paths if not np.all(np.isfinite(np.asarray(val)))]
         if bad or not bool(_finite(S_next)):
             return Failure(NONFINITE, k, bad[0] if bad else "<controller state>", S)
+        violation = describe_limit_violation(system.closed.robot, np.asarray(named["q"]))
+        if violation is not None:
+            return Failure(JOINT_LIMIT, k, violation, S)
         S = S_next
     return Failure(NONFINITE, k, "<not reproduced when replayed>", S)

@@ -209,5 +209,14 @@ def whole_periods(loop: DigitalLoop, t_final) -> int:
     n = round(tf / T)
     if n < 1 or not np.isclose(n * T, tf, rtol=1e-9, atol=1e-12):
         raise ParameterError("t_final", t_final, f"a whole number (>= 1) of periods T_s = {T:g} s")
+    delay = loop.sensing_delay + loop.actuation_delay
+    if delay >= n:
+        # No command computed from a measurement would reach the arm before the run ends.
+        field = "actuation_delay" if loop.actuation_delay else "sensing_delay"
+        raise ParameterError(
+            f"digital.{field}", getattr(loop, field),
+            f"a delay shorter than the run: sensing_delay + actuation_delay = {delay} periods, but the run has "
+            f"{n} (t_final = {tf:g} s at T_s = {T:g} s), so no command would reach the arm",
+        )
     return int(n)
 

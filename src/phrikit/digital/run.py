@@ -254,7 +254,10 @@ def _assemble(out, i, grid, n_sub, get_system, info, arrays: bool = True):
         n_valid = k // save_every + 1
         nj = system.closed.robot.n_joints
         q, qdot = np.asarray(X.x[:nj]), np.asarray(X.x[nj:])
-        if failure.code == integrate.NONFINITE:
+        if failure.code == integrate.JOINT_LIMIT:
+            status = "joint_limit"
+            message = S.joint_limit_message(failure.leaf, t_a, t_b, q)
+        elif failure.code == integrate.NONFINITE:
             status = "diverged"
             message = (
                 f"{info['controller']}: state '{failure.leaf}' became non-finite in period {k} "

@@ -91,6 +91,12 @@ class ReferenceGenerator(eqx.Module):
     def check(self, robot: Robot) -> None:
         """Raise :class:`ParameterError` if this generator does not fit ``robot``."""
 
+    def check_start(self, t0: float, q0, robot: Robot) -> None:
+        """Raise :class:`ParameterError` if a run cannot start at ``t0`` (s) from ``q0`` (rad); concrete values.
+
+        Default: any start is fine (the reference's own margin is checked by the run).
+        """
+
     def decide(self, t, state, robot: Robot, human_force):
         """The latched values of the state at a decision instant (:mod:`phrikit.interaction.latch`).
 
@@ -272,6 +278,12 @@ class CartesianAdmittance(ReferenceGenerator):
             ik.check(robot)
         for s in self.shapers:
             s.check(robot, self)
+
+    def check_start(self, t0, q0, robot):
+        # The reference starts on the path, x_r(t0) = x_d(t0) (the deviation state starts at zero).
+        x_r0 = np.asarray(self.path.value(t0), dtype=float)
+        for s in self.shapers:
+            s.check_start(t0, x_r0, robot, self)
 
     def init(self, t0, q0, robot):
         m = robot.task_dim

@@ -69,6 +69,12 @@ class ReferenceShaper(eqx.Module):
     def check(self, robot, admittance) -> None:
         """Raise :class:`~phrikit.errors.ParameterError` if this shaper does not fit ``robot``."""
 
+    def check_start(self, t0, x_r0, robot, admittance) -> None:
+        """Raise :class:`~phrikit.errors.ParameterError` if the run cannot start at reference ``x_r0`` (m) at ``t0``.
+
+        Concrete values; called once before a run (default: any start is fine).
+        """
+
     # A latch: a discrete part of the state (a mode, a stop flag) that changes only at a decision instant
     # (phrikit.interaction.latch). ``decide`` runs once per integration step, at its first stage (or once
     # per tick of a sampled loop); the value it returns is held over the step's other stages, ``latch``

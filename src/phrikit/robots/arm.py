@@ -95,6 +95,10 @@ class Arm(Robot):
     name, end_effector, source : str
         Model name, the site or body used as end-effector, and the MJCF file
         read (static; ``source`` lets a MuJoCo plant load the same file).
+    angle_unit : str
+        ``"degree"`` or ``"radian"``: the unit the file's angles were written
+        in (MuJoCo's default is degrees); kept so that a start outside the
+        ranges can say how they were read (static).
 
     Notes
     -----
@@ -135,6 +139,7 @@ class Arm(Robot):
     velocity_limit: jax.Array
     torque_limit: jax.Array
     home: jax.Array
+    angle_unit: str = eqx.field(static=True, default="radian")
 
     @property
     def n_joints(self) -> int:

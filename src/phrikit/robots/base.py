@@ -1,4 +1,4 @@
-"""The interface every robot model implements (no behaviour lives here)."""
+"""The interface every robot model implements, and the one reader of a robot's joint limits."""
 
 from __future__ import annotations
 
@@ -7,6 +7,8 @@ from typing import ClassVar
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
+import numpy as np
 
 
 class Robot(eqx.Module):
@@ -83,3 +85,67 @@ class Robot(eqx.Module):
     @abc.abstractmethod
     def branch_of(self, q: jax.Array) -> jax.Array:
         """The inverse-kinematics branch that configuration ``q`` lies on."""
+
+
+def position_limits(robot: Robot):
+    """The arm's joint range ``(n, 2)`` (rad, m for a slide), or None when the model states none.
+
+    :class:`~phrikit.robots.TwoLinkArm` states none (the paper gives no
+    limits); an :class:`~phrikit.robots.Arm` always has the array, with
+    ``-inf, inf`` on joints its file leaves unlimited. Batched robots give
+    ``(B, n, 2)``.
+    """
+    return getattr(robot, "position_limit", None)
+
+
+def velocity_limits(robot: Robot):
+    """The arm's joint speed limits ``(n,)`` (rad/s, m/s), or None when the model states none."""
+    return getattr(robot, "velocity_limit", None)
+
+
+def torque_limits(robot: Robot):
+    """The arm's actuator torque limits ``(n,)`` (N m, N), or None when the model states none."""
+    return getattr(robot, "torque_limit", None)
+
+
+def limit_excess(robot: Robot, q):
+    """How far ``q`` lies outside the joint range, per joint (rad; 0 inside), as a JAX array.
+
+    None when the robot has no range (the check is then not compiled at
+    all). Traced-friendly: the simulators call it inside the compiled loop.
+    """
+    lim = position_limits(robot)
+    if lim is None:
+        return None
+    return jnp.maximum(jnp.maximum(lim[..., 0] - q, q - lim[..., 1]), 0.0)
+
+
+def describe_limit_violation(robot: Robot, q, field: str = "q", limits=None) -> str | None:
+    """One line naming the first joint of ``q`` (rad) outside the arm's range, or None if every joint is inside.
+
+    Concrete values only (NumPy). ``limits`` ``(n, 2)`` replaces the robot's
+    own (one run's row of a batch of stacked arms). Where the arm's file used
+    MuJoCo's default angle unit (degrees), the line says what its ranges
+    were read as.
+    """
+    lim = position_limits(robot) if limits is None else limits
+    if lim is None:
+        return None
+    lim, q = np.asarray(lim, dtype=float), np.asarray(q, dtype=float)
+    out = np.flatnonzero((q < lim[:, 0]) | (q > lim[:, 1]))
+    if out.size == 0:
+        return None
+    j = int(out[0])
+    names = getattr(robot, "joint_names", None)
+    name = f"joint {j}" + (f" ({names[j]})" if names else "")
+    line = (
+        f"{field}[{j}] = {q[j]:.6g} is outside the range of {name}, [{lim[j, 0]:.6g}, {lim[j, 1]:.6g}] "
+        f"({out.size} of {q.size} joints outside)"
+    )
+    if getattr(robot, "angle_unit", "radian") == "degree":
+        line += (
+            "; the model file has no <compiler angle=\"radian\"/>, so MuJoCo read its joint ranges in degrees "
+            f"(this range is [{np.degrees(lim[j, 0]):.6g}, {np.degrees(lim[j, 1]):.6g}] in the file): add "
+            "angle=\"radian\" if the file means radians"
+        )
+    return line

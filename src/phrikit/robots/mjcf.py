@@ -134,6 +134,7 @@ def arm_from_model(
     position_limit=None,
     source: str = "",
     name: str | None = None,
+    angle_unit: str = "radian",
 ) -> Arm:
     """:func:`from_mjcf` for an already compiled ``mujoco.MjModel`` (same arguments and checks)."""
     import mujoco
@@ -261,6 +262,7 @@ def arm_from_model(
         velocity_limit=f64(_limit("velocity_limit", velocity_limit, n, vel_default)),
         torque_limit=f64(_limit("torque_limit", torque_limit, n, tau_default)),
         home=f64(home[qadr]),
+        angle_unit=angle_unit,
     )
 
 
@@ -301,7 +303,18 @@ def from_mjcf(
         velocity_limit=velocity_limit,
         position_limit=position_limit,
         source=str(path),
+        angle_unit=_angle_unit(path),
     )
+
+
+def _angle_unit(path) -> str:
+    """``"degree"`` or ``"radian"``: how the file's ``<compiler angle=...>`` (default degrees) reads its angles."""
+    import mujoco
+
+    try:
+        return "degree" if mujoco.MjSpec.from_file(str(path)).compiler.degree else "radian"
+    except Exception:  # the file compiled already; a spec it cannot parse only loses the hint
+        return "radian"
 
 
 def model_path(name: str) -> Path:

@@ -225,6 +225,30 @@ class SafetyLayer(ReferenceShaper):
             raise ParameterError("safety.joint_velocity_limit", np.asarray(vel).tolist(),
                                  f"a number or {n} numbers > 0")
 
+    def check_start(self, t0, x_r0, robot, admittance) -> None:
+        """Refuse a workspace box that excludes the reference's start ``x_r0`` (m): it names the face and the distance.
+
+        Such a box is violated from the first instant, and the layer's recovery
+        (the position barrier's ``h2dot + alpha2 h2 >= 0`` row pulling ``x_r``
+        back to the box at a rate set by ``alpha1``, ``alpha2``, bounded only by
+        the velocity-type limits configured) is a motion no one asked for:
+        hri_operator with such a box moved faster than ISO/TS 15066 permits.
+        """
+        for name, bound, outside in (("box_lower", self.box_lower, lambda b: b - x_r0),
+                                     ("box_upper", self.box_upper, lambda b: x_r0 - b)):
+            if bound is None:
+                continue
+            gap = outside(np.asarray(bound, dtype=float))
+            if np.any(gap > 0):
+                j = int(np.argmax(gap))
+                raise ParameterError(
+                    f"safety.{name}", np.asarray(bound).tolist(),
+                    f"a workspace box that contains the reference's start x_r(t0) = x_d(t0) = "
+                    f"{np.round(x_r0, 6).tolist()} m (it lies {gap[j]:.4g} m beyond {name}[{j}]); a box that "
+                    "excludes the start is active from t0, and the layer's recovery would drive the reference "
+                    "back into it, a motion the person did not ask for",
+                )
+
     def init(self, t0, robot, admittance):
         # The deviation of an unshaped copy of the admittance, whose velocity the OpenPHRI factors scale.
         m = robot.task_dim

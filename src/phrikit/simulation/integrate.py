@@ -35,9 +35,23 @@ import numpy as np
 from jax import lax
 from jax.flatten_util import ravel_pytree
 
+from phrikit.robots.base import describe_limit_violation, limit_excess
 from phrikit.simulation.system import ClosedLoop, Sample, SimState
 
-OK, SINGULAR, NONFINITE = 0, 1, 2
+#: Why a run stopped: every simulator (continuous, digital, MuJoCo plant) uses these codes (3 is the digital
+#: loop's packet loss, ``phrikit.digital.core.PACKET_LOSS``).
+OK, SINGULAR, NONFINITE, JOINT_LIMIT = 0, 1, 2, 4
+
+
+def outside_limits(robot, q):
+    """True (a JAX bool) when ``q`` (rad) is outside the arm's joint range; None for an arm without one.
+
+    A real arm stops with a reflex there (the Franka's joint-limit reflex);
+    the JAX plant has no limit forces, so the simulators stop the run there
+    instead of letting the arm pass through its limits.
+    """
+    excess = limit_excess(robot, q)
+    return None if excess is None else jnp.any(excess > 0)
 
 
 class Accumulators(NamedTuple):
@@ -188,9 +202,9 @@ def rk4_step(system: ClosedLoop, unravel, t, x, dt):
 class Failure(NamedTuple):
     """Where, inside a flagged block, a run first failed (found by :func:`locate_failure`)."""
 
-    code: int  # SINGULAR or NONFINITE
+    code: int  # SINGULAR, NONFINITE or JOINT_LIMIT
     step: int  # index k of the failing step [t_k, t_k + dt]
-    leaf: str  # the state leaf that became non-finite ("" for a singular reference)
+    leaf: str  # the state leaf that became non-finite; for a joint limit, the line naming the joint; else ""
     state: SimState  # the last good state, at t_k
 
 
@@ -209,6 +223,8 @@ def locate_failure(system: ClosedLoop, X: SimState, k0: int, t0: float, dt: floa
     j, code = int(j), int(code)
     if code == SINGULAR:
         return Failure(SINGULAR, k0 + j, "", X_good)
+    if code == JOINT_LIMIT:
+        return Failure(JOINT_LIMIT, k0 + j, describe_limit_violation(system.robot, X_bad.q) or "", X_good)
     if code == NONFINITE:
         paths = jax.tree_util.tree_flatten_with_path(X_bad)[0]
         bad = [jax.tree_util.keystr(p).lstrip(".") for p, v in paths if not np.all(np.isfinite(np.asarray(v)))]
@@ -249,8 +265,12 @@ def _replay(system: ClosedLoop, X: SimState, k0, t0, dt, n):
         zeros = jnp.zeros_like(x)
         _, ksum, margin, held = lax.fori_loop(0, 4, stage, (zeros, zeros, jnp.asarray(jnp.inf), held0))
         x_next = _latched(system, unravel, x + (dt / 6) * ksum, held)
-        # The same order as the report: a bad reference first, then a non-finite state.
-        code = jnp.where(margin > 0, jnp.where(jnp.all(jnp.isfinite(x_next)), OK, NONFINITE), SINGULAR)
+        # The same order as the report: a bad reference first, then a non-finite state, then a joint limit.
+        code = jnp.where(jnp.all(jnp.isfinite(x_next)), OK, NONFINITE)
+        out = outside_limits(system.robot, unravel(x_next).q)
+        if out is not None:
+            code = jnp.where((code == OK) & out, JOINT_LIMIT, code)
+        code = jnp.where(margin > 0, code, SINGULAR)
         good = code == OK
         return j + good, code, jnp.where(good, x_next, x), x_next
 
@@ -288,14 +308,15 @@ def run(
     ``block`` and ``unroll`` shape the program; ``t0``, ``dt`` (s),
     ``save_every`` and ``window_start`` (s, opens the ``Ema`` window of the
     online accumulators) may be traced, so one compiled program serves every
-    step size. Failures (a bad reference margin or a non-finite state) are
-    checked once per ``block`` samples (:func:`block_samples`); a failed block
-    is undone, the state stays frozen at its start (the last state known good)
+    step size. Failures (a bad reference margin, a non-finite state, or a
+    recorded ``q`` outside the arm's joint range) are checked once per
+    ``block`` samples (:func:`block_samples`); a failed block is undone, the state stays frozen at its start (the last state known good)
     and ``fail_step`` is the block's first step, for :func:`locate_failure` to
     replay.
     """
     x0, unravel = ravel_pytree(X0)
     n = system.robot.n_joints
+    limits = outside_limits(system.robot, X0.q) is not None
     # Cartesian signals that are forward kinematics of recorded joint signals are computed after
     # the loop, for all samples at once: in the loop they cost a third of a recorded RISE step.
     derived = ("x", "x_r", "x_d") if system.reference.cartesian_from_joints else ("x",)
@@ -312,6 +333,10 @@ def run(
         x, sample, margin, acc = rk4_steps(
             system, unravel, t0, j * save_every, x, dt, n_steps, j < n_saved, acc, window_start
         )
+        if limits:
+            # A recorded q outside the joint range flags the block as a bad margin would (one compare per
+            # joint and sample); the block check tells the two apart from the state.
+            margin = jnp.where(outside_limits(system.robot, sample.q), -jnp.inf, margin)
         # The final sample's margin is not checked: no step starts there.
         return (x, jnp.minimum(margin_min, jnp.where(j < n_saved, margin, jnp.inf)), acc), recorded(sample)
 
@@ -321,8 +346,11 @@ def run(
         (x_end, margin_min, acc_end), rows = lax.scan(
             saved, (x, jnp.asarray(jnp.inf), acc), first + jnp.arange(block), unroll=unroll
         )
-        # A NaN or inf anywhere makes the sum non-finite: one reduction checks the block.
+        # A NaN or inf anywhere makes the sum non-finite: one reduction checks the block. Which of a
+        # bad reference or a joint limit it was is the replay's to say (locate_failure).
         now = jnp.where(margin_min > 0, jnp.where(jnp.isfinite(jnp.sum(x_end)), OK, NONFINITE), SINGULAR)
+        if limits:
+            now = jnp.where((now == OK) & outside_limits(system.robot, unravel(x_end).q), JOINT_LIMIT, now)
         fail_step = jnp.where((code == OK) & (now != OK), first * save_every, fail_step)
         code = jnp.where(code == OK, now, code)
         x = jnp.where(code == OK, x_end, x)

@@ -15,12 +15,16 @@ estimator, force filter, command shaping, anti-windup, Euler or trapezoidal
 update): fed the measurements a simulated run's controller saw, it sends the
 torques that run sent, so what is simulated is what runs on the arm.
 
-A measurement or controller output that is not finite never reaches the
-actuators: the tick *faults* (see :class:`Fault`). A faulted tick outputs the
-safe torque (zero, or the last torque sent, by ``on_fault``), does not advance
-the controller or outer-loop state (nor, with ``digital=``, any firmware
-state), and the fault stays latched in the loop state until the next
-``reset``. Both forms share this fault logic (:func:`_guard`).
+A measurement that is not finite or not plausible (a joint outside its
+range, a speed above its limit, a force above the sensor's range or
+changing faster than a hand can change it), and a controller output that is
+not finite, never reach the actuators: the tick *faults* (see :class:`Fault`;
+docs/faults.md is the whole contract, as one table). A faulted tick outputs
+the safe torque (zero, or the last torque sent, by ``on_fault``), does not
+advance the controller or outer-loop state (nor, with ``digital=``, any
+firmware state), and the fault stays latched in the loop state until the
+next ``reset``. Every torque sent, faulted or not, is clamped to the arm's
+torque limits. Both forms share this fault logic (:meth:`RealtimeLoop._guard`).
 """
 
 from __future__ import annotations
@@ -39,7 +43,7 @@ from phrikit._xla import materialize
 from phrikit.controllers.base import Controller
 from phrikit.errors import ParameterError
 from phrikit.interaction.admittance import ReferenceGenerator
-from phrikit.robots.base import Robot
+from phrikit.robots.base import Robot, describe_limit_violation, position_limits, torque_limits, velocity_limits
 from phrikit.simulation.system import dual_loop, initial_states, interaction_torque
 
 if TYPE_CHECKING:  # imported lazily below: phrikit.digital imports phrikit.simulation
@@ -49,12 +53,37 @@ if TYPE_CHECKING:  # imported lazily below: phrikit.digital imports phrikit.simu
 __all__ = ["Fault", "FirmwareLoopState", "LoopState", "RealtimeLoop", "Tick"]
 
 
+def _torque_limit(value, n: int):
+    """``torque_limit`` as an ``(n,)`` float64 vector of numbers > 0 (``inf`` allowed: no clamp), N m."""
+    if _has_nan(value):
+        raise ParameterError("torque_limit", value, "numbers > 0 (inf for no clamp), one per joint, N m")
+    arr = np.asarray(value, dtype=float)
+    arr = np.full(n, float(arr)) if arr.ndim == 0 else arr
+    if arr.shape != (n,) or not np.all(arr > 0):
+        raise ParameterError("torque_limit", value, f"{n} numbers > 0 (inf for no clamp), N m")
+    return jnp.asarray(arr)
+
+
+def _has_nan(value) -> bool:
+    try:
+        return bool(np.any(np.isnan(np.asarray(value, dtype=float))))
+    except (TypeError, ValueError):
+        return True
+
+
+def _fmt(x) -> str:
+    return str(np.round(np.asarray(x, dtype=float), 6).tolist())
+
+
 class Fault(IntEnum):
     """Why a :class:`RealtimeLoop` tick faulted; ``OK`` (0) when it did not.
 
-    The first reason found is kept: the measurement is checked first (``q``,
-    then ``qdot``, then ``F_h``), then the reference, then the controller's
-    output. ``Fault(code).reason`` is the sentence to log or show.
+    The first reason found is kept, in this order: ``q`` (not finite, then
+    outside the position limits), ``qdot`` (not finite, then above the
+    velocity limit), ``F_h`` (not finite, then above the force limit, then
+    changing faster than the force-rate limit), the reference margin, the
+    controller's output. ``Fault(code).reason`` is the sentence to log or show.
+    The codes 1-5 are those of earlier versions; the plausibility codes were added after them.
     """
 
     OK = 0
@@ -63,6 +92,10 @@ class Fault(IntEnum):
     FORCE_NOT_FINITE = 3
     REFERENCE_MARGIN = 4
     CONTROL_NOT_FINITE = 5
+    Q_OUTSIDE_LIMITS = 6
+    QDOT_ABOVE_LIMIT = 7
+    FORCE_ABOVE_LIMIT = 8
+    FORCE_RATE_ABOVE_LIMIT = 9
 
     @property
     def reason(self) -> str:
@@ -75,8 +108,31 @@ _REASONS = {
     Fault.QDOT_NOT_FINITE: "the measured joint velocities qdot are NaN or inf",
     Fault.FORCE_NOT_FINITE: "the measured human force F_h is NaN or inf",
     Fault.REFERENCE_MARGIN: "the reference margin is <= 0 (an unreachable or singular reference)",
-    Fault.CONTROL_NOT_FINITE: "the controller's torque or next state is NaN or inf",
+    Fault.CONTROL_NOT_FINITE: (
+        "the controller's torque, its next state or the reference is NaN or inf (a NaN or inf in the loop "
+        "state given, or the law overflowed)"
+    ),
+    Fault.Q_OUTSIDE_LIMITS: "the measured joint angles q are outside the position limits (position_limit)",
+    Fault.QDOT_ABOVE_LIMIT: "the measured joint velocities |qdot| are above the velocity limit (velocity_limit)",
+    Fault.FORCE_ABOVE_LIMIT: "the measured human force |F_h| is above the force limit (force_limit)",
+    Fault.FORCE_RATE_ABOVE_LIMIT: (
+        "the measured human force changed faster than the force-rate limit (force_rate_limit) since the last tick"
+    ),
 }
+
+#: Joint angle (rad, or m for a slide) beyond which a reading is implausible on a joint whose model has no
+#: range: about 160 turns, more than any encoder of a revolute joint reports in use.
+PLAUSIBLE_POSITION = 1e3
+#: Joint speed (rad/s) beyond which a reading is implausible on a joint whose model has no limit: about
+#: 950 rpm at the joint, 30-40x the fastest arm joints (Franka 2.6 rad/s, UR5e 3.14 rad/s).
+PLAUSIBLE_VELOCITY = 100.0
+#: Default force limit (N, Euclidean norm): about the rated range of the 6-axis F/T sensors used at a
+#: robot's wrist (ATI Mini45: 580 N in x, y) and above the 280 N that ISO/TS 15066 permits at any body region
+#: in transient contact; a larger reading is a sensor fault, not a person.
+DEFAULT_FORCE_LIMIT = 500.0
+#: Default force-rate limit (N/s): 100 N in one 1 ms tick. A hand's force changes at most a few hundred
+#: N/s (voluntary force bandwidth under 10 Hz); an F/T sensor's noise (about 0.1 N at 1 kHz) is 1e2 N/s.
+DEFAULT_FORCE_RATE_LIMIT = 1e5
 
 ON_FAULT = ("zero", "hold")
 
@@ -95,6 +151,7 @@ class LoopState(NamedTuple):
     outer: object
     tau: jax.Array
     fault: jax.Array
+    force: jax.Array  # the force measured at the last tick, N (for the force-rate check)
 
 
 class FirmwareLoopState(NamedTuple):
@@ -103,13 +160,15 @@ class FirmwareLoopState(NamedTuple):
     ``firmware`` the :class:`~phrikit.digital.FirmwareState` (its clock
     ``t0 + k T_s``, s; the controller and outer-loop states; the estimator,
     filter and actuator states), ``tau`` the torque sent at the last tick
-    (N m; zero after ``reset``) and ``fault``, the latched :class:`Fault`
-    code (int32), as in :class:`LoopState`.
+    (N m; zero after ``reset``), ``fault``, the latched :class:`Fault`
+    code (int32), and ``force`` the force measured at the last tick (N), as
+    in :class:`LoopState`.
     """
 
     firmware: FirmwareState
     tau: jax.Array
     fault: jax.Array
+    force: jax.Array
 
 
 class Tick(NamedTuple):
@@ -165,11 +224,32 @@ class RealtimeLoop(eqx.Module):
         packets), so they are not applied here: the loop takes the rig's
         measurements as they come, and the ``DigitalLoop`` a study simulated
         with can be passed as it is.
+    position_limit : (n, 2) array_like, optional
+        Plausible joint range, rad (m for a slide): a ``q`` outside it faults
+        (``Q_OUTSIDE_LIMITS``), as the Franka's joint-limit reflex stops the
+        arm. Default: the arm's ``position_limit`` where finite, else
+        ``+-PLAUSIBLE_POSITION`` (1e3 rad).
+    velocity_limit : float or (n,) array_like, optional
+        Largest plausible ``|qdot|``, rad/s (> 0); default the arm's
+        ``velocity_limit`` where finite, else ``PLAUSIBLE_VELOCITY`` (100 rad/s).
+    force_limit : float
+        Largest plausible ``|F_h|`` (Euclidean norm), N (> 0; default
+        ``DEFAULT_FORCE_LIMIT``, 500 N: a wrist F/T sensor's range).
+    force_rate_limit : float
+        Largest plausible ``|F_h(k) - F_h(k-1)| / dt``, N/s (> 0; default
+        ``DEFAULT_FORCE_RATE_LIMIT``, 1e5 N/s: 100 N per 1 ms tick).
+    torque_limit : float or (n,) array_like, optional
+        Every torque sent is clamped to ``[-torque_limit, torque_limit]``, N m
+        (> 0, ``inf`` for no clamp on a joint); default the arm's
+        ``torque_limit`` (``inf`` where the model states none, as for
+        :class:`~phrikit.robots.TwoLinkArm`: give it here).
 
     Notes
     -----
     A tick faults when the measurement ``q``, ``qdot`` or ``F_h`` is NaN or
-    inf, when the reference margin is not > 0 (the simulator stops a run there
+    inf or outside its plausible range (``position_limit``,
+    ``velocity_limit``, ``force_limit``, ``force_rate_limit``), when the
+    reference margin is not > 0 (the simulator stops a run there
     with :class:`~phrikit.errors.ReferenceSingularityError`), or when the
     controller's torque or next state is NaN or inf. A faulted tick sends the
     safe torque, leaves the controller and outer-loop states as they were (so
@@ -189,6 +269,11 @@ class RealtimeLoop(eqx.Module):
     controller: Controller
     reference: ReferenceGenerator
     dt: jax.Array
+    position_limit: jax.Array  # (n, 2) rad
+    velocity_limit: jax.Array  # (n,) rad/s
+    force_limit: jax.Array  # N
+    force_rate_limit: jax.Array  # N/s
+    torque_limit: jax.Array  # (n,) N m
     on_fault: str = eqx.field(static=True)
     digital: DigitalLoop | None = None
 
@@ -200,6 +285,12 @@ class RealtimeLoop(eqx.Module):
         dt: float | None = None,
         on_fault: str = "zero",
         digital: DigitalLoop | None = None,
+        *,
+        position_limit=None,
+        velocity_limit=None,
+        force_limit: float = DEFAULT_FORCE_LIMIT,
+        force_rate_limit: float = DEFAULT_FORCE_RATE_LIMIT,
+        torque_limit=None,
     ):
         if not isinstance(robot, Robot):
             raise ParameterError("robot", robot, "a phrikit Robot")
@@ -223,6 +314,31 @@ class RealtimeLoop(eqx.Module):
             self.dt = digital.period
         self.on_fault = v.choice("on_fault", on_fault, ON_FAULT)
         self.digital = digital
+        n = robot.n_joints
+        if position_limit is None:
+            arm = position_limits(robot)
+            lim = np.tile([-PLAUSIBLE_POSITION, PLAUSIBLE_POSITION], (n, 1)) if arm is None else np.asarray(arm)
+            position_limit = np.where(np.isfinite(lim), lim, np.sign(lim) * PLAUSIBLE_POSITION)
+        position_limit = v.np_array("position_limit", position_limit)
+        if position_limit.shape != (n, 2) or not np.all(position_limit[:, 0] < position_limit[:, 1]):
+            raise ParameterError("position_limit", position_limit.tolist(), f"an ({n}, 2) array of [lower, upper] "
+                                 "per joint, lower < upper, rad")
+        if velocity_limit is None:
+            arm = velocity_limits(robot)
+            arm = np.full(n, np.inf) if arm is None else np.asarray(arm)
+            velocity_limit = np.where(np.isfinite(arm), arm, PLAUSIBLE_VELOCITY)
+        if torque_limit is None:
+            arm = torque_limits(robot)
+            torque_limit = np.full(n, np.inf) if arm is None else np.asarray(arm)
+        self.position_limit = jnp.asarray(position_limit)
+        self.velocity_limit = v.vector("velocity_limit", velocity_limit, n, positive=True)
+        self.force_limit = v.scalar("force_limit", force_limit, positive=True)
+        self.force_rate_limit = v.scalar("force_rate_limit", force_rate_limit, positive=True)
+        self.torque_limit = _torque_limit(torque_limit, n)
+
+    def torque_clamp(self, tau):
+        """``tau`` (N m) clamped to ``[-torque_limit, torque_limit]``: what every tick sends at most."""
+        return jnp.clip(tau, -self.torque_limit, self.torque_limit)
 
     @property
     def firmware(self):
@@ -257,12 +373,30 @@ class RealtimeLoop(eqx.Module):
         if human_force is not None:
             human_force = v.vector("human_force", human_force, self.robot.task_dim)
         F_h = self._force(human_force)
+        if not v.is_traced((t0, q, qdot, human_force)):
+            self._check_start(q, qdot, F_h)
+            self.reference.check_start(float(t0), np.asarray(q), self.robot)
         no_fault = jnp.asarray(Fault.OK, jnp.int32)
         if self.digital is not None:
-            return FirmwareLoopState(self.firmware.init(t0, q, qdot, F_h), jnp.zeros(n), no_fault)
+            return FirmwareLoopState(self.firmware.init(t0, q, qdot, F_h), jnp.zeros(n), no_fault, F_h)
         tau_f = interaction_torque(self.robot, q, F_h)
         ctrl, outer = initial_states(self.robot, self.controller, self.reference, t0, q, qdot, F_h, tau_f)
-        return LoopState(jnp.asarray(t0, dtype=jnp.float64), ctrl, outer, jnp.zeros(n), no_fault)
+        return LoopState(jnp.asarray(t0, dtype=jnp.float64), ctrl, outer, jnp.zeros(n), no_fault, F_h)
+
+    def _check_start(self, q, qdot, F_h) -> None:
+        """Refuse a first measurement outside the plausible ranges: a loop never starts faulted."""
+        q, qdot, F_h = (np.asarray(x) for x in (q, qdot, F_h))
+        lim = np.asarray(self.position_limit)
+        line = describe_limit_violation(self.robot, q, "q", limits=lim)
+        if line is not None:
+            raise ParameterError("q", np.round(q, 6).tolist(), f"a start inside position_limit: {line}")
+        fast = np.flatnonzero(np.abs(qdot) > np.asarray(self.velocity_limit))
+        if fast.size:
+            j = int(fast[0])
+            raise ParameterError("qdot", qdot.tolist(), f"|qdot| <= velocity_limit = "
+                                 f"{_fmt(self.velocity_limit)} rad/s (joint {j} is above it)")
+        if np.linalg.norm(F_h) > float(self.force_limit):
+            raise ParameterError("human_force", F_h.tolist(), f"|F_h| <= force_limit = {float(self.force_limit):g} N")
 
     def step(self, state: LoopState | FirmwareLoopState, q, qdot, human_force=None) -> Tick:
         """:class:`Tick` ``(tau, next_state, margin, fault)`` for one period.
@@ -295,7 +429,7 @@ class RealtimeLoop(eqx.Module):
             tau, kept, fault = self._guard(state, q, qdot, F_h, out.margin, sent, held, advanced)
             loop, rate, velocity, force, command = unravel(kept)
             firmware = nxt._replace(loop=loop, rate=rate, velocity=velocity, force=force, command=command)
-            tick = Tick(tau, FirmwareLoopState(firmware, tau, fault), out.margin, fault)
+            tick = Tick(tau, FirmwareLoopState(firmware, tau, fault, F_h), out.margin, fault)
             return tick, (out.reference, out.U, out.info)
         c = dual_loop(
             self.robot, self.controller, self.reference, state.t, state.controller, state.outer, q, qdot, F_h,
@@ -312,7 +446,7 @@ class RealtimeLoop(eqx.Module):
             advanced = ravel_pytree((ctrl, self.reference.latch(outer, c.decision)))[0]
         tau, kept, fault = self._guard(state, q, qdot, F_h, c.margin, c.tau, held, advanced)
         ctrl, outer = unravel(kept)
-        nxt = LoopState(state.t + dt, ctrl, outer, tau, fault)
+        nxt = LoopState(state.t + dt, ctrl, outer, tau, fault, F_h)
         return Tick(tau, nxt, c.margin, fault), (c.reference, c.U, c.info)
 
     def _guard(self, state, q, qdot, F_h, margin, tau, held, advanced):
@@ -322,14 +456,19 @@ class RealtimeLoop(eqx.Module):
         ``held`` the state vector it started from; ``state`` supplies the
         latched fault and the last torque sent.
         """
-        # One finiteness test per signal: a sum is non-finite iff an entry is
-        # (short of overflow); lean, as the tick must stay under XLA's inline limit.
+        # Entry-wise finiteness for the measurements (a sum overflows: q = 1e308 is finite, and implausible);
+        # the state's test stays one sum (an overflow there is a fault all the same). Lean, as the tick must stay
+        # under XLA's inline limit. A NaN margin is the state's or the law's NaN, not a bad reference.
         checks = (
-            (Fault.Q_NOT_FINITE, ~jnp.isfinite(jnp.sum(q))),
-            (Fault.QDOT_NOT_FINITE, ~jnp.isfinite(jnp.sum(qdot))),
-            (Fault.FORCE_NOT_FINITE, ~jnp.isfinite(jnp.sum(F_h))),
-            (Fault.REFERENCE_MARGIN, ~(margin > 0)),
-            (Fault.CONTROL_NOT_FINITE, ~jnp.isfinite(jnp.sum(tau) + jnp.sum(advanced))),
+            (Fault.Q_NOT_FINITE, ~jnp.all(jnp.isfinite(q))),
+            (Fault.Q_OUTSIDE_LIMITS, jnp.any((q < self.position_limit[:, 0]) | (q > self.position_limit[:, 1]))),
+            (Fault.QDOT_NOT_FINITE, ~jnp.all(jnp.isfinite(qdot))),
+            (Fault.QDOT_ABOVE_LIMIT, jnp.any(jnp.abs(qdot) > self.velocity_limit)),
+            (Fault.FORCE_NOT_FINITE, ~jnp.all(jnp.isfinite(F_h))),
+            (Fault.FORCE_ABOVE_LIMIT, jnp.sum(F_h**2) > self.force_limit**2),
+            (Fault.FORCE_RATE_ABOVE_LIMIT, jnp.sum((F_h - state.force) ** 2) > (self.force_rate_limit * self.dt) ** 2),
+            (Fault.REFERENCE_MARGIN, margin <= 0),
+            (Fault.CONTROL_NOT_FINITE, ~jnp.isfinite(jnp.sum(tau) + jnp.sum(advanced)) | jnp.isnan(margin)),
         )
         code = jnp.int32(Fault.OK)
         for reason, failed in reversed(checks):  # the first failed check names the fault
@@ -339,11 +478,14 @@ class RealtimeLoop(eqx.Module):
         fault = materialize(fault)
         bad = fault != Fault.OK
         safe = state.tau if self.on_fault == "hold" else jnp.zeros_like(tau)
-        return jnp.where(bad, safe, tau), jnp.where(bad, held, advanced), fault
+        return jnp.where(bad, safe, self.torque_clamp(tau)), jnp.where(bad, held, advanced), fault
 
     def _tick_input(self, field, value, n):
         """``value`` as a float64 vector of length ``n`` (task_dim when None); the shape test is all it costs."""
         n = self.robot.task_dim if n is None else n
+        kind = np.dtype(value.dtype).kind if hasattr(value, "dtype") else np.asarray(value).dtype.kind
+        if kind not in "fiu":  # complex, boolean, strings, objects: NumPy would cast some of them silently
+            raise ParameterError(field, value, f"a real vector of length {n}")
         try:
             arr = jnp.asarray(value, dtype=jnp.float64)
         except (TypeError, ValueError):
@@ -397,7 +539,10 @@ class RealtimeLoop(eqx.Module):
         meas_shape, zero_force, new_tuple = meas0.shape, np.zeros(d), tuple.__new__
 
         def checked_reset(t0, a, b, f=None):
-            return compiled_reset(v.number("t0", t0), *(np.asarray(x) for x in self._arrays(a, b, f)))
+            t0, arrays = v.number("t0", t0), [np.asarray(x) for x in self._arrays(a, b, f)]
+            self._check_start(*arrays)
+            self.reference.check_start(t0, arrays[0], self.robot)
+            return compiled_reset(t0, *arrays)
 
         def step(x, a, b, f=None):
             if f is None:

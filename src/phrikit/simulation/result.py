@@ -62,7 +62,7 @@ class SimulationResult:
     W_hat_norm : (T,) Frobenius norm of the network weights, N m/s (0 without a network)
     beta : (T,) robust gain, N m/s for RISE and ARINNSE (it multiplies sign(gamma) inside the integral
         of U); SMC reports its switching gain, which acts on U directly, in N m
-    status : "completed", "diverged" or "singular_reference"
+    status : "completed", "diverged", "singular_reference", "joint_limit" or (digital loop) "packet_loss"
     message : human-readable account of how the run ended
     info : metadata (controller, dt, t_final, ...)
     outer : dict of (T, ...) arrays the outer loop recorded besides the reference (the

@@ -23,13 +23,14 @@ from phrikit import _validation as v
 from phrikit.controllers.base import Controller
 from phrikit.errors import (
     DivergenceError,
+    JointLimitError,
     PacketLossError,
     ParameterError,
     ReferenceSingularityError,
 )
 from phrikit.interaction.admittance import ReferenceGenerator
 from phrikit.interaction.forces import Interaction
-from phrikit.robots.base import Robot
+from phrikit.robots.base import Robot, describe_limit_violation, position_limits
 from phrikit.simulation import integrate
 from phrikit.simulation.result import CHANNELS, OUTER_PREFIX, BatchResult, SimulationResult, outer_series
 from phrikit.simulation.system import ClosedLoop, Sample
@@ -255,6 +256,7 @@ def _batch_inputs(robot, controller, reference, interaction, q0, qdot0):
     interaction, ax_i = _stack("interaction", interaction, B)
     first = [_first(x, a) for x, a in ((robot, ax_r), (controller, ax_c), (reference, ax_g))]
     first.append(_first(interaction, ax_i) if interaction is not None else None)
+    check_start(robot, q0)
     qdot0 = np.zeros_like(q0) if qdot0 is None else v.np_array("qdot0", qdot0)
     if qdot0.shape != q0.shape:
         raise ParameterError("qdot0", f"<array of shape {qdot0.shape}>", f"shape {q0.shape} like q0")
@@ -420,7 +422,11 @@ def _prepare(
         raise ParameterError("interaction", interaction, "an Interaction or None")
     n, m = robot.n_joints, robot.task_dim
     if controller.n_joints != n:
-        raise ParameterError("controller", type(controller).__name__, f"a controller for {n} joints")
+        raise ParameterError(
+            "controller", type(controller).__name__,
+            f"a controller for the arm's {n} joints (this one is for {controller.n_joints}: build it with "
+            f"n_joints={n}, or model=robot for SMC and PDGravity)",
+        )
     reference.check(robot)
     if interaction.disturbance is not None and interaction.disturbance.dim != n:
         raise ParameterError(
@@ -431,8 +437,10 @@ def _prepare(
             "interaction.human_force", f"<signal of dimension {interaction.human_force.dim}>", f"dimension {m}"
         )
     q0 = v.np_vector("q0", q0, n)
+    check_start(robot, q0)
     qdot0 = np.zeros(n) if qdot0 is None else v.np_vector("qdot0", qdot0, n)
     dt_v = v.number("dt", dt, positive=True)
+    reference.check_start(v.number("t0", t0), q0, robot)
     if interaction.operator is not None:
         if interaction.operator.dim != m:
             raise ParameterError(
@@ -456,6 +464,31 @@ def _prepare(
     system = ClosedLoop(robot, controller, reference, interaction)
     grid = (t0_v, dt_v, t0_v + tf - window, int(n_steps), int(save_every))
     return system, q0, qdot0, grid
+
+
+def check_start(robot: Robot, q0, field: str = "q0") -> None:
+    """Refuse a start ``q0`` (rad) outside the arm's joint range, with one line naming the joint and its range.
+
+    ``q0`` may be ``(B, n)`` (a batch; ``robot`` one arm or B stacked ones):
+    the first run outside is named.
+    """
+    lim = position_limits(robot)
+    if lim is None:
+        return
+    q0 = np.asarray(q0, dtype=float)
+    lim = np.broadcast_to(np.asarray(lim, dtype=float), (*q0.shape, 2))
+    bad = np.any((q0 < lim[..., 0]) | (q0 > lim[..., 1]), axis=-1)
+    if not np.any(bad):
+        return
+    if q0.ndim == 1:
+        line = describe_limit_violation(robot, q0, field)
+        raise ParameterError(field, np.round(q0, 6).tolist(), f"a start inside the arm's joint range: {line}")
+    i = int(np.flatnonzero(bad)[0])
+    line = describe_limit_violation(robot, q0[i], f"{field}[{i}]", limits=lim[i])
+    raise ParameterError(
+        field, f"<array of shape {q0.shape}>",
+        f"starts inside the arm's joint range ({int(bad.sum())} of {q0.shape[0]} runs outside): {line}",
+    )
 
 
 def check_record(
@@ -635,7 +668,10 @@ def _assemble(out, i, grid, get_system, info, arrays: bool = True):
         k, leaf, X = failure.step, failure.leaf, jax.tree.map(np.asarray, failure.state)
         t_a, t_b = t0 + k * dt, t0 + (k + 1) * dt
         n_valid = k // save_every + 1
-        if failure.code == integrate.NONFINITE:
+        if failure.code == integrate.JOINT_LIMIT:
+            status = "joint_limit"
+            message = joint_limit_message(failure.leaf, t_a, t_b, X.q)
+        elif failure.code == integrate.NONFINITE:
             n_valid = _finite_rows(_pick(samples, i), n_valid)
             status = "diverged"
             message = (
@@ -660,6 +696,14 @@ def _assemble(out, i, grid, get_system, info, arrays: bool = True):
     return SimulationResult(
         t=_sample_times(grid)[:n_valid], **series, status=status, message=message, info=info,
         outer=outer_series(samples, n_valid),
+    )
+
+
+def joint_limit_message(violation: str, t_a: float, t_b: float, q_good) -> str:
+    """The message of a run stopped at a joint limit (every simulator words it the same way)."""
+    return (
+        f"the arm left its joint range between t = {t_a:.6g} s and t = {t_b:.6g} s ({violation}); a real arm "
+        f"stops there with a reflex; last state inside the range q = {_fmt(q_good)} rad"
     )
 
 
@@ -702,7 +746,10 @@ def _fmt(x) -> str:
 
 
 #: The error a failed run raises, by its status.
-ERRORS = {"diverged": DivergenceError, "singular_reference": ReferenceSingularityError, "packet_loss": PacketLossError}
+ERRORS = {
+    "diverged": DivergenceError, "singular_reference": ReferenceSingularityError, "packet_loss": PacketLossError,
+    "joint_limit": JointLimitError,
+}
 
 
 def _report(result: SimulationResult, on_failure: str, stacklevel: int = 3) -> None:
