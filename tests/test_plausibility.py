@@ -20,7 +20,8 @@ Q0, QD0 = np.array([0.5, 0.9]), np.zeros(2)
 @pytest.fixture(scope="module")
 def hri():
     """The issue's loop: the paper's arm, ARINNSE, the Cartesian admittance of Section 4.2."""
-    return RealtimeLoop(pk.TwoLinkArm(), pk.ARINNSE(ks=100, xi=100), pk.CartesianAdmittance(pk.paper_hri_path(), 10, 10, 1))
+    reference = pk.CartesianAdmittance(pk.paper_hri_path(), 10, 10, 1)
+    return RealtimeLoop(pk.TwoLinkArm(), pk.ARINNSE(ks=100, xi=100), reference)
 
 
 @pytest.fixture(scope="module")

@@ -310,9 +310,9 @@ def run(
     online accumulators) may be traced, so one compiled program serves every
     step size. Failures (a bad reference margin, a non-finite state, or a
     recorded ``q`` outside the arm's joint range) are checked once per
-    ``block`` samples (:func:`block_samples`); a failed block is undone, the state stays frozen at its start (the last state known good)
-    and ``fail_step`` is the block's first step, for :func:`locate_failure` to
-    replay.
+    ``block`` samples (:func:`block_samples`); a failed block is undone, the
+    state stays frozen at its start (the last state known good) and
+    ``fail_step`` is the block's first step, for :func:`locate_failure` to replay.
     """
     x0, unravel = ravel_pytree(X0)
     n = system.robot.n_joints
