@@ -325,6 +325,100 @@ def test_locked_store_is_refused(in_process, tmp_path):
     assert _rows(out / "sweep.sqlite") == _rows(in_process)
 
 
+def test_sweep_too_large_for_memory_is_refused_before_anything_is_allocated(tmp_path):
+    result = invoke("sweep", _bad(tmp_path, "samples: 8", "samples: 1000000000000"), "--out", tmp_path / "o",
+                    "--workers", "0")
+    assert_clean_failure(result, "bad.yaml", "samples = 1000000000000", "TiB", "quarter of physical memory",
+                         "use samples <=")
+    assert not (tmp_path / "o").exists()
+
+
+def test_largest_sample_count_offered_fits_and_one_more_does_not(tmp_path, monkeypatch):
+    import importlib
+    import re
+
+    from phrikit.experiments.schema import ExperimentFileError
+    from phrikit.sweeps import load_sweep
+
+    # (the module: phrikit.simulation.simulate as an attribute is the function)
+    simulate = importlib.import_module("phrikit.simulation.simulate")
+    monkeypatch.setattr(simulate, "memory_limit", lambda: 1 << 20)
+    with pytest.raises(ExperimentFileError, match="samples = 100000 is invalid") as err:
+        load_sweep(_bad(tmp_path, "samples: 8", "samples: 100000"))
+    fits = int(re.search(r"use samples <= ([\d,]+)", str(err.value)).group(1).replace(",", ""))
+    assert 1 <= fits < 100_000
+    assert load_sweep(_bad(tmp_path, "samples: 8", f"samples: {fits}")).n_samples == fits
+    with pytest.raises(ExperimentFileError, match="samples"):
+        load_sweep(_bad(tmp_path, "samples: 8", f"samples: {fits + 1}"))
+
+
+def test_second_sweep_on_a_store_in_use_is_refused_at_start(tmp_path, env):
+    """Another process holding the store open for writing: refused before any work; its kill -9 frees it."""
+    from phrikit.sweeps import Store, StoreError, load_sweep
+    from phrikit.sweeps.runner import open_store
+
+    spec = _bad(tmp_path, "", "")
+    out = tmp_path / "o"
+    open_store(load_sweep(spec), out).close()
+    store = out / "sweep.sqlite"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from phrikit.sweeps.store import Store; "
+         "s = Store(sys.argv[1]); print('open', flush=True); time.sleep(120)", str(store)],
+        env=env, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "open"
+        result = invoke("sweep", spec, "--out", out, "--workers", "0")
+        assert_clean_failure(result, str(store), "locked by another process")
+        assert _count(store) == 0
+    finally:
+        holder.kill()
+        holder.wait(30)
+    with Store(store) as first:  # the OS released the killed process's lock
+        with pytest.raises(StoreError, match="locked by another process"):
+            Store(store)
+        assert first.initialised
+    Store(store).close()  # and closing releases it
+
+
+def test_ctrl_c_during_a_localcluster_sweep_prints_one_line(tmp_path, env):
+    """SIGINT to the whole process group, as a terminal's Ctrl-C: the workers get it too."""
+    spec = _write(tmp_path, samples=2000, design="random")
+    out = tmp_path / "o"
+    store = out / "sweep.sqlite"
+    cmd = [str(Path(sys.executable).with_name("phrikit")), "sweep", str(spec), "--out", str(out), "--workers", "1"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline and (not store.exists() or _count(store) < 4):
+            time.sleep(0.05)
+        assert 4 <= _count(store) < 4000, "no chunk committed before the deadline, or the sweep ended"
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(30)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err and "ERROR" not in err, err
+    assert [line.strip() for line in err.splitlines()].count("interrupted") == 1, err
+
+
+def test_report_of_a_store_without_runs_is_refused_and_writes_nothing(tmp_path):
+    from phrikit.sweeps import load_sweep
+    from phrikit.sweeps.runner import open_store
+
+    out = tmp_path / "o"
+    open_store(load_sweep(_bad(tmp_path, "", "")), out).close()
+    result = invoke("sweep", "report", out / "sweep.sqlite", "--out", tmp_path / "report")
+    assert_clean_failure(result, "holds no runs", "phrikit sweep")
+    assert not (tmp_path / "report").exists()
+    result = invoke("sweep", "report", out / "sweep.sqlite")
+    assert_clean_failure(result, "holds no runs")
+    # (SQLite's reader adds sweep.sqlite-wal and -shm beside the store)
+    assert [p.name for p in out.iterdir() if not p.name.startswith("sweep.sqlite")] == []
+
+
 # --- statistics ------------------------------------------------------------------------------
 
 

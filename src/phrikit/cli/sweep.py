@@ -118,11 +118,12 @@ def report_cmd(
     ] = None,
 ) -> None:
     """Write report.md, report.json and sweep_*.png: distributions, paired differences, sensitivity, failures."""
-    from phrikit.sweeps.report import write_report
+    from phrikit.sweeps.report import summarize, write_report
 
     folder = store.parent if out is None else out
+    summary = summarize(store, baseline)  # an empty store, a bad --baseline: refused before --out is made
     _check_out(folder)
-    files = write_report(store, folder, baseline=baseline)
+    files = write_report(store, folder, baseline=baseline, summary=summary)
     _stderr().print(f"wrote {', '.join(str(f) for f in files)}", soft_wrap=True, highlight=False)
 
 

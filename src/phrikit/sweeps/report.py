@@ -74,6 +74,10 @@ def summarize(store: str | Path, baseline: str | None = None) -> dict:
     with s:
         meta = dict(s.meta)
         factors, metrics = s.factor_columns, s.metric_columns
+    if not len(tab["run"]):
+        raise StoreError(f"{store}: the sweep store holds no runs yet, so there is nothing to report; run its "
+                         f"sweep first (phrikit sweep {shlex.quote(meta['source'])} --out "
+                         f"{shlex.quote(str(Path(store).parent))})")
     controllers = json.loads(meta["controllers"])
     if baseline is not None and baseline not in controllers:
         raise ParameterError("--baseline", baseline, f"one of the sweep's controllers: {', '.join(controllers)}")
@@ -300,10 +304,15 @@ def _figures(rep: dict, folder: Path) -> list[Path]:
     return files
 
 
-def write_report(store: str | Path, folder: str | Path, *, baseline: str | None = None) -> list[Path]:
-    """Write ``report.md``, ``report.json`` and the ``sweep_*.png`` figures into ``folder``; returns the paths."""
+def write_report(
+    store: str | Path, folder: str | Path, *, baseline: str | None = None, summary: dict | None = None
+) -> list[Path]:
+    """Write ``report.md``, ``report.json`` and the ``sweep_*.png`` figures into ``folder``; returns the paths.
+
+    ``summary``: what :func:`summarize` returned for ``store`` and ``baseline``, if already computed.
+    """
     folder = Path(folder)
-    rep = summarize(store, baseline)
+    rep = summarize(store, baseline) if summary is None else summary
     files = _figures(rep, folder)
     rep.pop("_arrays")
     (folder / "report.md").write_text(_markdown(rep))

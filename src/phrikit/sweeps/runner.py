@@ -525,12 +525,14 @@ def _run_dask(payload, tasks, values, commit, scheduler, workers) -> None:
 
     from distributed import Client, LocalCluster, as_completed
 
-    logging.getLogger("distributed").setLevel(logging.ERROR)
+    log = logging.getLogger("distributed")
+    log.setLevel(logging.ERROR)
     cluster = None
     if scheduler is None:
         n = workers if workers else usable_cores()
+        # Workers ignore SIGINT (phrikit.sweeps._preload): a Ctrl-C stops the client, which stops them.
         cluster = LocalCluster(n_workers=n, threads_per_worker=2, processes=True, dashboard_address=None,
-                               silence_logs=logging.ERROR)
+                               silence_logs=logging.ERROR, preload=["phrikit.sweeps._preload"])
         client = Client(cluster)
     else:
         try:
@@ -562,7 +564,15 @@ def _run_dask(payload, tasks, values, commit, scheduler, workers) -> None:
             nxt = submit()
             if nxt is not None:
                 queue.add(nxt)
+    except KeyboardInterrupt:
+        # Closing drops the chunks in flight, which the scheduler logs as errors ("Couldn't gather
+        # keys", "lose scattered data"): expected after a Ctrl-C, so only the interrupt is reported.
+        log.setLevel(logging.CRITICAL)
+        raise
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        try:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+        finally:
+            log.setLevel(logging.ERROR)

@@ -34,7 +34,6 @@ from __future__ import annotations
 import copy
 import difflib
 import hashlib
-import itertools
 import json
 import math
 import re
@@ -54,6 +53,13 @@ __all__ = ["Factor", "Sweep", "SweepFile", "load_sweep", "parse_sweep", "set_pat
 #: Designs that draw from the unit cube; ``grid`` is the product of listed values.
 DESIGNS = ("grid", "random", "sobol", "lhs")
 DISTRIBUTIONS = ("values", "uniform", "normal", "log_uniform", "relative")
+#: Client memory per sample (tracemalloc, 200,000 samples of 5 factors and 2 controllers): the design's
+#: draw peaks at about 31 bytes per factor and sample (the unit-cube points and the factor values, 8 bytes
+#: each, and the Sobol or Latin-hypercube engine's work arrays); per controller and sample, the chunks' run
+#: indices take about 8 bytes (52 at chunks of 4) and, resuming, the set of finished runs read from the
+#: store 184 bytes.
+BYTES_PER_FACTOR = 32
+BYTES_PER_RUN = 192
 #: Sections a factor may not change: the run's length and step shape the compiled program (use ``set:``).
 FIXED_SECTIONS = ("name", "title", "description", "simulation")
 
@@ -345,8 +351,11 @@ def design_values(sweep: Sweep) -> np.ndarray:
     f, d = sweep.file, len(sweep.factors)
     n = sweep.n_samples
     if f.design == "grid":
-        grid = list(itertools.product(*(fac.values for fac in sweep.factors)))
-        return np.asarray(grid, dtype=float).reshape(n, d)
+        # The product of the lists in file order, the last factor varying fastest (itertools.product's
+        # order), as index arrays: a list of n tuples would take several times the memory _check_size allows.
+        index = np.indices([len(fac.values) for fac in sweep.factors]).reshape(d, n)
+        return np.stack([np.asarray(fac.values, dtype=float)[index[k]] for k, fac in enumerate(sweep.factors)],
+                        axis=1)
     if f.design == "random":
         u = np.random.default_rng(f.seed).random((n, d))
     else:
@@ -425,6 +434,7 @@ def parse_sweep(text: str, source: str = "<string>", *, base_dir: str | Path | N
         raise ExperimentFileError(source, "base", file.base, "", message=f"base = {file.base!r}: {exc}") from None
     base = experiment.model_dump(mode="json")
     base["controllers"] = _controllers(source, file, base["controllers"])
+    _check_size(source, file, len(base["controllers"]))
     for key, value in file.set.items():
         _check_path(source, f"set.{key}", key, base)
         set_path(base, key, value)
@@ -443,6 +453,39 @@ def parse_sweep(text: str, source: str = "<string>", *, base_dir: str | Path | N
     sweep = Sweep(file, source, base, str(resolved.resolve().parent))
     _check_base(source, sweep)
     return sweep
+
+
+def client_bytes(n_samples: int, n_factors: int, n_controllers: int) -> int:
+    """Bytes the client of a sweep holds for its samples: :data:`BYTES_PER_FACTOR` per factor and sample
+    (the design's draw) and :data:`BYTES_PER_RUN` per controller and sample (its tasks, or resuming, the
+    finished runs read from the store)."""
+    return n_samples * (BYTES_PER_FACTOR * n_factors + BYTES_PER_RUN * n_controllers)
+
+
+def _gib(n: int) -> str:
+    return f"{n / 2**40:.3g} TiB" if n >= 2**40 else f"{n / 2**30:.3g} GiB"
+
+
+def _check_size(source: str, file: SweepFile, n_controllers: int) -> None:
+    """Refuse, before anything is drawn, a sweep whose sample tables would not fit in memory."""
+    from phrikit.simulation.simulate import memory_limit
+
+    d = len(file.factors)
+    grid = file.design == "grid"
+    n = math.prod(len(fac.values) for fac in file.factors.values()) if grid else int(file.samples)
+    need, limit = client_bytes(n, d, n_controllers), memory_limit()
+    if need <= limit:
+        return
+    fits = limit // client_bytes(1, d, n_controllers)
+    allowed = (
+        f"a sweep whose samples fit in memory: {n:,} samples of {d} factors and {n_controllers} controllers "
+        f"need {_gib(need)} on the client (about {BYTES_PER_FACTOR} bytes per factor and {BYTES_PER_RUN} per "
+        f"controller and sample), above the limit of {_gib(limit)} (a quarter of physical memory); "
+    )
+    if grid:
+        raise ExperimentFileError(source, "factors", f"a grid of {n:,} samples",
+                                  allowed + f"list fewer values (at most {fits:,} grid points fit)")
+    raise ExperimentFileError(source, "samples", n, allowed + f"use samples <= {fits:,}")
 
 
 def _controllers(source: str, file: SweepFile, in_base: list[dict]) -> list[dict]:

@@ -9,14 +9,19 @@ Tables::
 Rows are written by the client process only, one transaction per chunk, so
 a crash (``kill -9``) loses at most the chunks in flight and never leaves
 half of one. Reopening the store with the same sweep resumes: finished
-(run, controller) pairs are skipped. A store made by another sweep (its hash
-differs), a store another process holds locked, or a file that is not a
-store is refused with one line (:class:`StoreError`) and left untouched.
+(run, controller) pairs are skipped. A store open for writing holds an
+exclusive ``flock`` on ``sweep.sqlite.lock`` beside it until it is closed
+(the OS releases it when the process ends, even on ``kill -9``); readers
+(report, export, rerun) take no lock. A store made by another sweep (its
+hash differs), a store another process holds locked, or a file that is not
+a store is refused with one line (:class:`StoreError`) and left untouched.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
 import sqlite3
 from collections.abc import Iterator
 from pathlib import Path
@@ -58,8 +63,19 @@ class Store:
 
     def __init__(self, path: str | Path, *, readonly: bool = False):
         self.path = Path(path)
+        self.db: sqlite3.Connection | None = None
         if readonly and not self.path.is_file():
             raise StoreError(f"{self.path}: no such sweep store")
+        # A writer holds the flock of lock_path until close: two sweeps writing one store would compute the same
+        # chunks and collide on their rows. The OS drops the lock when the process ends, kill -9 included.
+        self._lock = None if readonly else self._take_lock()
+        try:
+            self._open(readonly)
+        except BaseException:
+            self.close()
+            raise
+
+    def _open(self, readonly: bool) -> None:
         try:
             if readonly:
                 self.db = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True, timeout=1.0)
@@ -76,11 +92,35 @@ class Store:
         elif self._has_table("runs") or readonly:
             raise StoreError(f"{self.path}: not a phrikit sweep store")
 
+    @property
+    def lock_path(self) -> Path:
+        """The lock file beside the store (``sweep.sqlite.lock``); left in place, empty."""
+        return self.path.with_name(self.path.name + ".lock")
+
+    def _take_lock(self) -> int:
+        try:
+            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise StoreError(f"{self.lock_path}: cannot create the sweep store's lock file "
+                             f"({exc.strerror or exc})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise self._locked() from None
+        except OSError as exc:
+            os.close(fd)
+            raise StoreError(f"{self.lock_path}: cannot lock the sweep store ({exc.strerror or exc})") from None
+        return fd
+
+    def _locked(self) -> StoreError:
+        return StoreError(f"{self.path}: the sweep store is locked by another process (is another sweep "
+                          "writing to it?); try again when it has finished")
+
     def _error(self, exc: Exception) -> StoreError:
         text = str(exc)
         if "locked" in text or "busy" in text:
-            return StoreError(f"{self.path}: the sweep store is locked by another process (is another sweep "
-                              "writing to it?); try again when it has finished")
+            return self._locked()
         return StoreError(f"{self.path}: not a usable sweep store ({text}); it was left untouched")
 
     def _has_table(self, name: str) -> bool:
@@ -97,7 +137,13 @@ class Store:
         self.close()
 
     def close(self) -> None:
-        self.db.close()
+        """Close the database and release the writer's lock (closing twice is harmless)."""
+        if self.db is not None:
+            self.db.close()
+            self.db = None
+        if self._lock is not None:
+            os.close(self._lock)  # releases the flock
+            self._lock = None
 
     # --- creating / checking -----------------------------------------------------
 
