@@ -185,6 +185,20 @@ def _count(store: Path) -> int:
         return 0
 
 
+def _controllers_done(store: Path) -> int:
+    """How many controllers have a row in ``store`` (0 while it does not exist)."""
+    if not store.exists():  # (connecting would create it)
+        return 0
+    try:
+        db = sqlite3.connect(store, timeout=5)
+        try:
+            return db.execute("SELECT count(DISTINCT controller) FROM runs").fetchone()[0]
+        finally:
+            db.close()
+    except sqlite3.OperationalError:
+        return 0
+
+
 def test_external_scheduler_and_worker_give_the_same_store(folder, cache, env, in_process, tmp_path):
     """``dask scheduler`` and ``dask worker`` started here on 127.0.0.1: ``--scheduler ADDRESS``, no other change."""
     dask = str(Path(sys.executable).with_name("dask"))
@@ -382,6 +396,8 @@ def test_second_sweep_on_a_store_in_use_is_refused_at_start(tmp_path, env):
 
 def test_ctrl_c_during_a_localcluster_sweep_prints_one_line(tmp_path, env):
     """SIGINT to the whole process group, as a terminal's Ctrl-C: the workers get it too."""
+    import psutil  # (a dependency of distributed)
+
     spec = _write(tmp_path, samples=2000, design="random")
     out = tmp_path / "o"
     store = out / "sweep.sqlite"
@@ -389,10 +405,18 @@ def test_ctrl_c_during_a_localcluster_sweep_prints_one_line(tmp_path, env):
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
     try:
+        # Once both controllers have rows, the worker has compiled both programs and spends its time in
+        # them (GIL released): its main thread takes the SIGINT at once, as a user's Ctrl-C mid-sweep.
         deadline = time.monotonic() + 180
-        while time.monotonic() < deadline and (not store.exists() or _count(store) < 4):
+        while time.monotonic() < deadline and _controllers_done(store) < 2:
             time.sleep(0.05)
-        assert 4 <= _count(store) < 4000, "no chunk committed before the deadline, or the sweep ended"
+        assert _controllers_done(store) == 2 and _count(store) < 4000, "no chunks before the deadline, or all"
+        # Whether a worker that takes the SIGINT prints its traceback before it is stopped is a race:
+        # that the workers ignore it is what makes the one line certain.
+        for child in psutil.Process(proc.pid).children(recursive=True):
+            ignored = next(line for line in Path(f"/proc/{child.pid}/status").read_text().splitlines()
+                           if line.startswith("SigIgn:"))
+            assert int(ignored.split()[1], 16) >> (signal.SIGINT - 1) & 1, child.cmdline()
         os.killpg(proc.pid, signal.SIGINT)
         _, err = proc.communicate(timeout=120)
     finally:

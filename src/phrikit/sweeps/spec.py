@@ -455,7 +455,7 @@ def parse_sweep(text: str, source: str = "<string>", *, base_dir: str | Path | N
     return sweep
 
 
-def client_bytes(n_samples: int, n_factors: int, n_controllers: int) -> int:
+def _client_bytes(n_samples: int, n_factors: int, n_controllers: int) -> int:
     """Bytes the client of a sweep holds for its samples: :data:`BYTES_PER_FACTOR` per factor and sample
     (the design's draw) and :data:`BYTES_PER_RUN` per controller and sample (its tasks, or resuming, the
     finished runs read from the store)."""
@@ -473,10 +473,10 @@ def _check_size(source: str, file: SweepFile, n_controllers: int) -> None:
     d = len(file.factors)
     grid = file.design == "grid"
     n = math.prod(len(fac.values) for fac in file.factors.values()) if grid else int(file.samples)
-    need, limit = client_bytes(n, d, n_controllers), memory_limit()
+    need, limit = _client_bytes(n, d, n_controllers), memory_limit()
     if need <= limit:
         return
-    fits = limit // client_bytes(1, d, n_controllers)
+    fits = limit // _client_bytes(1, d, n_controllers)
     allowed = (
         f"a sweep whose samples fit in memory: {n:,} samples of {d} factors and {n_controllers} controllers "
         f"need {_gib(need)} on the client (about {BYTES_PER_FACTOR} bytes per factor and {BYTES_PER_RUN} per "
