@@ -185,6 +185,20 @@ def _count(store: Path) -> int:
         return 0
 
 
+def _controllers_done(store: Path) -> int:
+    """How many controllers have a row in ``store`` (0 while it does not exist)."""
+    if not store.exists():  # (connecting would create it)
+        return 0
+    try:
+        db = sqlite3.connect(store, timeout=5)
+        try:
+            return db.execute("SELECT count(DISTINCT controller) FROM runs").fetchone()[0]
+        finally:
+            db.close()
+    except sqlite3.OperationalError:
+        return 0
+
+
 def test_external_scheduler_and_worker_give_the_same_store(folder, cache, env, in_process, tmp_path):
     """``dask scheduler`` and ``dask worker`` started here on 127.0.0.1: ``--scheduler ADDRESS``, no other change."""
     dask = str(Path(sys.executable).with_name("dask"))
@@ -323,6 +337,110 @@ def test_locked_store_is_refused(in_process, tmp_path):
         holder.close()
     assert_clean_failure(result, "locked by another process")
     assert _rows(out / "sweep.sqlite") == _rows(in_process)
+
+
+def test_sweep_too_large_for_memory_is_refused_before_anything_is_allocated(tmp_path):
+    result = invoke("sweep", _bad(tmp_path, "samples: 8", "samples: 1000000000000"), "--out", tmp_path / "o",
+                    "--workers", "0")
+    assert_clean_failure(result, "bad.yaml", "samples = 1000000000000", "TiB", "quarter of physical memory",
+                         "use samples <=")
+    assert not (tmp_path / "o").exists()
+
+
+def test_largest_sample_count_offered_fits_and_one_more_does_not(tmp_path, monkeypatch):
+    import importlib
+    import re
+
+    from phrikit.experiments.schema import ExperimentFileError
+    from phrikit.sweeps import load_sweep
+
+    # (the module: phrikit.simulation.simulate as an attribute is the function)
+    simulate = importlib.import_module("phrikit.simulation.simulate")
+    monkeypatch.setattr(simulate, "memory_limit", lambda: 1 << 20)
+    with pytest.raises(ExperimentFileError, match="samples = 100000 is invalid") as err:
+        load_sweep(_bad(tmp_path, "samples: 8", "samples: 100000"))
+    fits = int(re.search(r"use samples <= ([\d,]+)", str(err.value)).group(1).replace(",", ""))
+    assert 1 <= fits < 100_000
+    assert load_sweep(_bad(tmp_path, "samples: 8", f"samples: {fits}")).n_samples == fits
+    with pytest.raises(ExperimentFileError, match="samples"):
+        load_sweep(_bad(tmp_path, "samples: 8", f"samples: {fits + 1}"))
+
+
+def test_second_sweep_on_a_store_in_use_is_refused_at_start(tmp_path, env):
+    """Another process holding the store open for writing: refused before any work; its kill -9 frees it."""
+    from phrikit.sweeps import Store, StoreError, load_sweep
+    from phrikit.sweeps.runner import open_store
+
+    spec = _bad(tmp_path, "", "")
+    out = tmp_path / "o"
+    open_store(load_sweep(spec), out).close()
+    store = out / "sweep.sqlite"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from phrikit.sweeps.store import Store; "
+         "s = Store(sys.argv[1]); print('open', flush=True); time.sleep(120)", str(store)],
+        env=env, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "open"
+        result = invoke("sweep", spec, "--out", out, "--workers", "0")
+        assert_clean_failure(result, str(store), "locked by another process")
+        assert _count(store) == 0
+    finally:
+        holder.kill()
+        holder.wait(30)
+    with Store(store) as first:  # the OS released the killed process's lock
+        with pytest.raises(StoreError, match="locked by another process"):
+            Store(store)
+        assert first.initialised
+    Store(store).close()  # and closing releases it
+
+
+def test_ctrl_c_during_a_localcluster_sweep_prints_one_line(tmp_path, env):
+    """SIGINT to the whole process group, as a terminal's Ctrl-C: the workers get it too."""
+    import psutil  # (a dependency of distributed)
+
+    spec = _write(tmp_path, samples=2000, design="random")
+    out = tmp_path / "o"
+    store = out / "sweep.sqlite"
+    cmd = [str(Path(sys.executable).with_name("phrikit")), "sweep", str(spec), "--out", str(out), "--workers", "1"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        # Once both controllers have rows, the worker has compiled both programs and spends its time in
+        # them (GIL released): its main thread takes the SIGINT at once, as a user's Ctrl-C mid-sweep.
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline and _controllers_done(store) < 2:
+            time.sleep(0.05)
+        assert _controllers_done(store) == 2 and _count(store) < 4000, "no chunks before the deadline, or all"
+        # Whether a worker that takes the SIGINT prints its traceback before it is stopped is a race:
+        # that the workers ignore it is what makes the one line certain.
+        for child in psutil.Process(proc.pid).children(recursive=True):
+            ignored = next(line for line in Path(f"/proc/{child.pid}/status").read_text().splitlines()
+                           if line.startswith("SigIgn:"))
+            assert int(ignored.split()[1], 16) >> (signal.SIGINT - 1) & 1, child.cmdline()
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(30)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err and "ERROR" not in err, err
+    assert [line.strip() for line in err.splitlines()].count("interrupted") == 1, err
+
+
+def test_report_of_a_store_without_runs_is_refused_and_writes_nothing(tmp_path):
+    from phrikit.sweeps import load_sweep
+    from phrikit.sweeps.runner import open_store
+
+    out = tmp_path / "o"
+    open_store(load_sweep(_bad(tmp_path, "", "")), out).close()
+    result = invoke("sweep", "report", out / "sweep.sqlite", "--out", tmp_path / "report")
+    assert_clean_failure(result, "holds no runs", "phrikit sweep")
+    assert not (tmp_path / "report").exists()
+    result = invoke("sweep", "report", out / "sweep.sqlite")
+    assert_clean_failure(result, "holds no runs")
+    # (SQLite's reader adds sweep.sqlite-wal and -shm beside the store)
+    assert [p.name for p in out.iterdir() if not p.name.startswith("sweep.sqlite")] == []
 
 
 # --- statistics ------------------------------------------------------------------------------
