@@ -7,24 +7,23 @@ the digital ARINNSE loop once each.
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
 import json
-import warnings
+import re
+import socket
 
 import numpy as np
 import pytest
+from starlette.testclient import TestClient
 
-from conftest import invoke
-
-with warnings.catch_warnings():
-    warnings.simplefilter("ignore", DeprecationWarning)  # Starlette's TestClient on httpx
-    from starlette.testclient import TestClient
-
+from conftest import assert_clean_failure, invoke
+from phrikit.errors import ParameterError
 from phrikit.sandbox import messages as msg
-from phrikit.sandbox.server import create_app
-from phrikit.sandbox.session import MAX_CATCH_UP, SandboxConfig, Session
+from phrikit.sandbox import server
+from phrikit.sandbox.server import Recordings, apply, create_app
+from phrikit.sandbox.session import COLUMNS, MAX_CATCH_UP, SandboxConfig, Session
 from phrikit.simulation import SimulationResult
-
-pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
 
 @pytest.fixture(scope="module")
@@ -117,6 +116,166 @@ def test_session_matches_the_digital_simulator_on_an_ideal_loop(config):
                                    err_msg=name)
 
 
+def faulting_session(config):
+    """Issue #20 item 10: Md = 0.1 kg, Cd = Gd = 0 and a 500 N/m, 50 N mouse spring (all within the bounds),
+    pulled 20 cm in +x: the loop faults within a few tens of milliseconds."""
+    cfg = dataclasses.replace(config, Md=np.array([0.1, 0.1]), Cd=np.zeros(2), Gd=np.zeros(2), stiffness=500.0,
+                              max_force=50.0)
+    clock = FakeClock()
+    s = Session(cfg, clock=clock)
+    x0 = np.array(run_frames(s, clock, 1)["x"])
+    s.grab, s.cursor = True, x0 + np.array([0.2, 0.0])
+    return s, clock
+
+
+def test_a_faulted_session_brakes_the_arm_and_streams_the_torque_sent(config):
+    s, clock = faulting_session(config)
+    for _ in range(30):  # 0.5 s
+        state = run_frames(s, clock, 1)
+        if state["fault"]:
+            break
+    assert state["fault"] != 0 and state["fault_reason"] and state["fault_hint"]
+    s.start_recording()
+    frozen = state["q"]
+    for _ in range(60):  # 1 s more, the spring still pulling and the disturbance still on
+        state = run_frames(s, clock, 1)
+        # The brakes hold the arm where it faulted; the safe torque (zero) is what the stream says was sent,
+        # while U is the law's output, sent to nothing.
+        assert state["q"] == frozen and state["fault"] != 0
+        assert state["tau"] == [0.0, 0.0] and "U" in state
+        assert np.linalg.norm(state["F_h"]) > 1.0
+    assert np.all(np.asarray(s.carry_tree()[1])[2:] == 0.0)  # qdot of the plant
+    rec = s.stop_recording()
+    assert rec.status != "completed" and np.all(rec.tau == 0.0) and np.all(rec.qdot == 0.0)
+    json.dumps(state, allow_nan=False)
+    s.reset()  # and Reset starts it again
+    assert run_frames(s, clock, 3)["fault"] == 0
+
+
+def test_non_finite_values_are_streamed_as_null(config):
+    """A law whose output is NaN (Fault.CONTROL_NOT_FINITE) must not make the state message invalid JSON."""
+    clock = FakeClock()
+    s = Session(config, clock=clock)
+    run_frames(s, clock, 1)
+    s.last = s.last.copy()
+    s.last[COLUMNS["U"]] = [np.nan, np.inf]
+    state = s.message()
+    assert state["U"] == [None, None]
+    json.loads(json.dumps(state, allow_nan=False))
+
+
+# --- recording caps ------------------------------------------------------------------
+
+
+def record(session, action, recordings):
+    return apply(session, msg.parse(json.dumps({"type": "record", "action": action})), recordings)
+
+
+def test_recordings_per_session_are_capped(config, tmp_path):
+    """300 start/stop pairs in a row save at most max_recordings files, then each start is refused by name."""
+    clock = FakeClock()
+    s = Session(config, clock=clock)
+    recordings = Recordings(tmp_path, per_session=3)
+    replies = []
+    for _ in range(300):
+        replies.append(record(s, "start", recordings))
+        run_frames(s, clock, 1, step=0.004)
+        replies.append(record(s, "stop", recordings))
+    saved = [r for r in replies if r["type"] == "recorded"]
+    assert len(saved) == 3 and len(list(tmp_path.glob("*.npz"))) == 3
+    assert saved[-1]["saved"] == 3 and saved[-1]["max_recordings"] == 3
+    refused = [r for r in replies if r["type"] == "error" and "--max-recordings 3" in r["message"]]
+    assert len(refused) == 297 and s.recording is None
+    s.reset()  # a reset does not start the count again
+    assert "--max-recordings" in record(s, "start", recordings)["message"]
+    assert "off" in record(Session(config), "start", Recordings(tmp_path, per_session=0))["message"]
+
+
+def test_the_folders_size_is_capped(config, tmp_path):
+    clock = FakeClock()
+    s = Session(config, clock=clock)
+    # A file that takes the folder over the cap is not kept.
+    tiny = Recordings(tmp_path, max_mb=1e-3)  # 1 kB: less than one recording
+    assert record(s, "start", tiny)["type"] == "recording"
+    run_frames(s, clock, 3)
+    reply = record(s, "stop", tiny)
+    assert reply["type"] == "error" and "--max-record-mb 0.001" in reply["message"]
+    assert list(tmp_path.iterdir()) == [] and s.saved_recordings == 0
+    # A folder already at the cap (earlier runs' recordings count) refuses the start.
+    (tmp_path / "sandbox-earlier.npz").write_bytes(b"x" * 2000)
+    reply = record(s, "start", tiny)
+    assert reply["type"] == "error" and str(tmp_path) in reply["message"] and "MB" in reply["message"]
+    assert s.recording is None
+    # Under the cap, it saves.
+    assert record(s, "start", Recordings(tmp_path, max_mb=1.0))["type"] == "recording"
+    run_frames(s, clock, 3)
+    assert record(s, "stop", Recordings(tmp_path, max_mb=1.0))["type"] == "recorded"
+
+
+@pytest.mark.parametrize(("option", "value"), [("max_recordings", -1), ("max_recordings", 2.5),
+                                               ("max_record_mb", 0), ("max_record_mb", "big")])
+def test_recording_caps_are_checked(config, option, value):
+    with pytest.raises(ParameterError, match=option):
+        create_app(config, warm=False, **{option: value})
+
+
+def test_the_commands_recording_defaults_are_the_servers():
+    from phrikit.cli import sandbox as cli
+
+    defaults = inspect.signature(cli.sandbox).parameters
+    assert defaults["max_recordings"].default == server.MAX_RECORDINGS == cli.MAX_RECORDINGS
+    assert defaults["max_record_mb"].default == server.MAX_RECORD_MB == cli.MAX_RECORD_MB
+
+
+@pytest.mark.parametrize("flag", ["--max-recordings", "--max-record-mb"])
+def test_bad_recording_flags_are_refused(flag):
+    result = invoke("sandbox", flag, "-1")
+    assert result.exit_code == 2 and f"Invalid value for '{flag}'" in result.output, result.output
+
+
+def test_the_test_client_runs_on_httpx2():
+    """Starlette 1.2 and later run TestClient on httpx2, and warn (StarletteDeprecationWarning, a UserWarning)
+    when only httpx is installed: the test extra installs httpx2."""
+    import starlette
+    import starlette.testclient as testclient
+
+    assert tuple(int(p) for p in starlette.__version__.split(".")[:2]) >= (1, 2)
+    assert testclient.httpx.__name__ == "httpx2"
+
+
+# --- the command: binding ------------------------------------------------------------
+
+
+def test_a_port_in_use_is_one_line_naming_port_and_no_url(tmp_path):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        result = invoke("sandbox", "--port", port, "--record-dir", tmp_path)
+    assert_clean_failure(result, "--port", str(port), "in use")
+    assert "http://" not in result.output
+
+
+def test_the_url_is_printed_once_the_socket_is_bound(monkeypatch, tmp_path):
+    import jax
+    import uvicorn
+
+    served = {}
+
+    def run(self, sockets=None):
+        served["bound"] = [s.getsockname() for s in sockets or []]
+
+    monkeypatch.setattr(uvicorn.Server, "run", run)
+    was = jax.config.values["jax_cpu_enable_async_dispatch"]
+    try:
+        result = invoke("sandbox", "--port", 0, "--record-dir", tmp_path)  # 0: a free port
+    finally:
+        jax.config.update("jax_cpu_enable_async_dispatch", was)
+    assert result.exit_code == 0, result.output
+    [(host, port)] = served["bound"]
+    assert host == "127.0.0.1" and port > 0 and f"open http://{host}:{port}/" in result.output
+
+
 # --- the message schema --------------------------------------------------------------
 
 
@@ -149,6 +308,17 @@ def test_every_message_type_parses():
 def test_bad_messages_name_the_field(text, said):
     with pytest.raises(ValueError, match=said.replace(".", r"\.")):
         msg.parse(text)
+
+
+def test_a_bad_speed_lists_each_allowed_value_once():
+    with pytest.raises(ValueError, match=r"speed\.value") as err:
+        msg.parse('{"type": "speed", "value": 7}')
+    listed = [float(x) for x in re.findall(r"\d+(?:\.\d+)?", str(err.value).split("invalid:")[1])]
+    assert sorted(listed) == sorted(msg.SPEEDS) and len(set(listed)) == len(listed)
+    with pytest.raises(ValueError, match=r"speed\.value"):
+        msg.parse('{"type": "speed", "value": true}')  # strict: a boolean is not 1
+    for speed in msg.SPEEDS:
+        assert msg.parse(json.dumps({"type": "speed", "value": speed})).value == speed
 
 
 def test_oversize_message_is_refused_before_parsing():

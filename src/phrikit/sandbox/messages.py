@@ -20,9 +20,10 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, TypeAdapter
+from pydantic_core import PydanticCustomError
 
-__all__ = ["MAX_MESSAGE_BYTES", "ClientMessage", "parse"]
+__all__ = ["MAX_MESSAGE_BYTES", "SPEEDS", "ClientMessage", "parse"]
 
 #: Largest client message, bytes (a settings message is under 400).
 MAX_MESSAGE_BYTES = 4096
@@ -154,11 +155,24 @@ class Reset(_Message):
     type: Literal["reset"]
 
 
+#: The speeds the page offers, simulated seconds per wall-clock second.
+SPEEDS = (0.1, 0.25, 0.5, 1.0)
+
+
+def _speed(value: float) -> float:
+    # A number, then a member of SPEEDS: a Literal of floats would take true for 1.0 (True == 1) and
+    # need 1 and 1.0 both listed, which its error message then prints twice.
+    if value not in SPEEDS:
+        allowed = ", ".join(f"{s:g}" for s in SPEEDS[:-1]) + f" or {SPEEDS[-1]:g}"
+        raise PydanticCustomError("speed", "Input should be " + allowed)
+    return value
+
+
 class Speed(_Message):
-    """Simulated seconds per wall-clock second (1 is real time)."""
+    """Simulated seconds per wall-clock second (1 is real time): one of :data:`SPEEDS`."""
 
     type: Literal["speed"]
-    value: Literal[0.1, 0.25, 0.5, 1.0, 1]
+    value: Annotated[_real(), AfterValidator(_speed)]
 
 
 class Record(_Message):

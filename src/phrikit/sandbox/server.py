@@ -7,7 +7,9 @@
 - ``WS /ws`` a session: the server sends ``hello`` (the settings and limits),
   then a ``state`` message at about ``frame_rate`` Hz; the page sends the
   messages of :mod:`phrikit.sandbox.messages`;
-- ``GET /records/NAME`` a recording saved by ``{"type": "record", "action": "stop"}``;
+- ``GET /records/NAME`` a recording saved by ``{"type": "record", "action": "stop"}``
+  (at most ``max_recordings`` per session, and none once the folder's
+  recordings reach ``max_record_mb``);
 - ``GET /health`` the number of sessions and the cap, as JSON.
 
 Robustness: every client message is parsed by :func:`~phrikit.sandbox.messages.parse`
@@ -40,11 +42,12 @@ from starlette.routing import Mount, Route, WebSocketRoute
 from starlette.staticfiles import StaticFiles
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
-from phrikit.errors import PhrikitError
+from phrikit import _validation as v
+from phrikit.errors import ParameterError, PhrikitError
 from phrikit.sandbox import messages as msg
 from phrikit.sandbox.session import SandboxConfig, Session
 
-__all__ = ["MAX_SESSIONS", "RATE_LIMIT", "create_app"]
+__all__ = ["MAX_RECORDINGS", "MAX_RECORD_MB", "MAX_SESSIONS", "RATE_LIMIT", "create_app"]
 
 STATIC = Path(__file__).parent / "static"
 #: Default cap on concurrent sessions.
@@ -53,6 +56,10 @@ MAX_SESSIONS = 16
 RATE_LIMIT = 120.0
 #: Default burst of messages above the rate.
 BURST = 240
+#: Default cap on the recordings one session saves (a full 120 s recording is about 20 MB).
+MAX_RECORDINGS = 20
+#: Default cap on the size of the recordings in the folder, MB (1e6 bytes): about 50 full-length ones.
+MAX_RECORD_MB = 1000.0
 
 class _Bucket:
     """Token bucket: ``rate`` tokens per second, at most ``burst`` saved."""
@@ -71,7 +78,36 @@ class _Bucket:
         return False
 
 
-def apply(session: Session, m, record_dir: Path) -> dict[str, Any] | None:
+@dataclasses.dataclass(frozen=True)
+class Recordings:
+    """Where recordings go and how many may be made: at most ``per_session`` saved by one session,
+    none once the folder's ``sandbox-*.npz`` files (this and earlier servers') add up to ``max_mb`` MB."""
+
+    folder: Path
+    per_session: int = MAX_RECORDINGS
+    max_mb: float = MAX_RECORD_MB
+
+    def folder_mb(self) -> float:
+        """Size of the recordings in the folder, MB (0 while there is no folder)."""
+        if not self.folder.is_dir():
+            return 0.0
+        return sum(p.stat().st_size for p in self.folder.glob("sandbox-*.npz") if p.is_file()) / 1e6
+
+    def refusal(self, session: Session) -> str | None:
+        """Why ``session`` may not start a recording now (None if it may)."""
+        if self.per_session == 0:
+            return "record: recording is off on this server (--max-recordings 0)"
+        if session.saved_recordings >= self.per_session:
+            return (f"record: this session has saved {session.saved_recordings} recordings, the most a session "
+                    f"may (--max-recordings {self.per_session})")
+        used = self.folder_mb()
+        if used >= self.max_mb:
+            return (f"record: {self.folder} holds {used:.1f} MB of recordings, the most allowed "
+                    f"(--max-record-mb {self.max_mb:g}); delete some there, or raise the cap")
+        return None
+
+
+def apply(session: Session, m, recordings: Recordings) -> dict[str, Any] | None:
     """Carry out one parsed message; the reply to send (None for none). Raises :class:`PhrikitError` if refused."""
     c = session.config
     if isinstance(m, msg.Pointer):
@@ -100,7 +136,7 @@ def apply(session: Session, m, record_dir: Path) -> dict[str, Any] | None:
     elif isinstance(m, msg.Speed):
         session.speed = float(m.value)
     elif isinstance(m, msg.Record):
-        return _record(session, m.action, record_dir)
+        return _record(session, m.action, recordings)
     elif isinstance(m, msg.Ping):
         return {"type": "pong"}
     return {"type": "config", "config": session.config.describe(), "paused": session.paused, "speed": session.speed}
@@ -109,18 +145,31 @@ def apply(session: Session, m, record_dir: Path) -> dict[str, Any] | None:
 _NAMES = itertools.count(1)
 
 
-def _record(session: Session, action: str, record_dir: Path) -> dict[str, Any]:
+def _record(session: Session, action: str, recordings: Recordings) -> dict[str, Any]:
     if action == "start":
+        refused = recordings.refusal(session)
+        if refused is not None:
+            return {"type": "error", "message": refused}
         session.start_recording()
         return {"type": "recording", "started_at_t": session.t}
     result = session.stop_recording()
     if result is None:
         return {"type": "error", "message": "record: nothing recorded (send action 'start' first)"}
-    record_dir.mkdir(parents=True, exist_ok=True)
+    folder = recordings.folder
+    folder.mkdir(parents=True, exist_ok=True)
     name = f"sandbox-{time.strftime('%Y%m%d-%H%M%S')}-{next(_NAMES)}.npz"
-    path = result.save(record_dir / name)
+    path = result.save(folder / name)
+    # Checked on the written file (its compressed size is known only then): one that takes the folder over
+    # the cap is deleted again, so the folder exceeds it by at most one file for a moment.
+    used = recordings.folder_mb()
+    if used > recordings.max_mb:
+        path.unlink()
+        return {"type": "error", "message": f"record: not saved: it would take {folder} to {used:.1f} MB of "
+                f"recordings, over the most allowed (--max-record-mb {recordings.max_mb:g})"}
+    session.saved_recordings += 1
     return {"type": "recorded", "file": name, "url": f"/records/{name}", "path": str(path.resolve()),
-            "samples": len(result.t), "status": result.status, "t": [float(result.t[0]), float(result.t[-1])]}
+            "samples": len(result.t), "status": result.status, "t": [float(result.t[0]), float(result.t[-1])],
+            "saved": session.saved_recordings, "max_recordings": recordings.per_session}
 
 
 def create_app(
@@ -132,6 +181,8 @@ def create_app(
     burst: int = BURST,
     frame_rate: float = 60.0,
     record_dir: str | Path = "sandbox-records",
+    max_recordings: int = MAX_RECORDINGS,
+    max_record_mb: float = MAX_RECORD_MB,
     warm: bool = True,
 ) -> Starlette:
     """The sandbox application (see the module docstring).
@@ -150,14 +201,22 @@ def create_app(
         State messages per second, Hz (default 60).
     record_dir : str or Path
         Folder of the saved recordings (made on the first save).
+    max_recordings : int
+        Most recordings one session saves (default :data:`MAX_RECORDINGS`; 0 turns recording off).
+    max_record_mb : float
+        Most MB (1e6 bytes) of recordings (``sandbox-*.npz``) in ``record_dir``, those of earlier
+        runs included (default :data:`MAX_RECORD_MB`); at the cap a recording is refused.
     warm : bool
         Build one session and compile its program now (a few seconds), so that the
         first page does not wait for them (default True).
     """
+    if isinstance(max_recordings, bool) or not isinstance(max_recordings, int) or max_recordings < 0:
+        raise ParameterError("max_recordings", max_recordings, "an integer >= 0 (0 turns recording off)")
+    recordings = Recordings(Path(record_dir), max_recordings, v.number("max_record_mb", max_record_mb, positive=True))
     base = SandboxConfig.from_experiment(experiment) if config is None else config
     if warm:
         Session(base).program.compile()
-    record_dir = Path(record_dir)
+    record_dir = recordings.folder
     sessions: dict[int, Session] = {}
     ids = itertools.count(1)
     period = 1.0 / float(frame_rate)
@@ -233,7 +292,8 @@ def create_app(
         try:
             await send({"type": "hello", "session": sid, "config": session.config.describe(),
                         "limits": {"max_sessions": max_sessions, "rate_limit": rate_limit, "burst": burst,
-                                   "max_message_bytes": msg.MAX_MESSAGE_BYTES, "frame_rate": frame_rate},
+                                   "max_message_bytes": msg.MAX_MESSAGE_BYTES, "frame_rate": frame_rate,
+                                   "max_recordings": recordings.per_session, "max_record_mb": recordings.max_mb},
                         "types": list(msg.TYPES)})
             streamer = asyncio.create_task(stream())
             warned = 0.0
@@ -254,7 +314,7 @@ def create_app(
                 try:
                     m = msg.parse(text)
                     async with lock:
-                        reply = apply(session, m, record_dir)
+                        reply = apply(session, m, recordings)
                 except ValueError as err:
                     reply = {"type": "error", "message": str(err)}
                 except PhrikitError as err:

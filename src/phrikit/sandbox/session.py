@@ -13,6 +13,16 @@ The person's force is a virtual spring from the cursor to the end-effector,
 :data:`MAX_FORCE`), evaluated at every tick from the arm's current position
 while the end-effector is grabbed, and zero otherwise.
 
+Faults: once the loop faults (:class:`~phrikit.simulation.realtime.Fault`,
+latched until :meth:`Session.reset`), the arm's brakes engage, as a real
+arm's do on a safe-torque-off: from the faulted tick on the plant holds ``q``
+with ``qdot = 0`` (its state frozen), whatever the torque sent and the
+person's force. Without brakes the safe torque of zero leaves a frictionless
+plant free to be spun by the spring and the disturbance. Each tick records
+both the law's output ``U`` and the torque ``tau`` actually sent
+(:attr:`Tick.tau <phrikit.simulation.realtime.Tick.tau>`, the safe torque
+while faulted).
+
 Time: :meth:`Session.frame` runs the ticks that elapsed in wall time since
 the last frame (times the speed) in one compiled call of :func:`advance`.
 At most :data:`MAX_CATCH_UP` ticks run in one frame; ticks beyond that are
@@ -51,8 +61,8 @@ from phrikit.simulation.system import interaction_torque
 from phrikit.trajectories.signals import Signal
 
 __all__ = [
-    "CONTROLLERS", "MAX_CATCH_UP", "MAX_FORCE", "MAX_RECORD_S", "SPRING_STIFFNESS", "Sandbox", "SandboxConfig",
-    "Session", "advance",
+    "CONTROLLERS", "FAULT_HINTS", "MAX_CATCH_UP", "MAX_FORCE", "MAX_RECORD_S", "SPRING_STIFFNESS", "Sandbox",
+    "SandboxConfig", "Session", "advance",
 ]
 
 #: Default stiffness of the mouse spring, N/m: a 5 cm pull is 1 N, which moves
@@ -64,6 +74,12 @@ MAX_FORCE = 5.0
 MAX_CATCH_UP = 100
 #: Longest recording, s of simulated time (1 kHz samples).
 MAX_RECORD_S = 120.0
+#: What the page adds to a fault's reason: the likely cause in the sandbox and what to change.
+FAULT_HINTS = {
+    Fault.REFERENCE_MARGIN: "x_r went where the arm cannot follow. An undamped admittance (Cd = 0) under the mouse "
+    "spring is an undamped oscillator that the loop's lag makes grow, and a light admittance under a stiff spring "
+    "grows within milliseconds: raise Cd, or lower the spring's stiffness",
+}
 #: Controller types the page offers, in its order.
 CONTROLLERS = ("ARINNSE", "RISE", "SMC", "PD")
 
@@ -155,7 +171,9 @@ def advance(sb: Sandbox, t, x, state, cursor, grab, n):
 
     Returns ``(t, x, state, rows)``: ``rows`` is ``(MAX_CATCH_UP, ROW)``, its
     first ``n`` rows the ticks run (columns :data:`COLUMNS`; the sample of
-    each tick at its start, as :func:`phrikit.simulate` records).
+    each tick at its start, as :func:`phrikit.simulate` records; ``U`` the
+    law's output, ``tau`` the torque sent). From a faulted tick on, the plant
+    is braked: ``x`` keeps its ``q`` and its ``qdot`` is 0.
     """
     robot = sb.robot
     nj = robot.n_joints
@@ -166,14 +184,14 @@ def advance(sb: Sandbox, t, x, state, cursor, grab, n):
         q, qdot = x[:nj], x[nj:]
         F_h = sb.spring(q, cursor, grab)
         out, (ref, U, info) = sb.loop.recorded_step(state, q, qdot, F_h)
-        bad = out.fault != Fault.OK
-        U = jnp.where(bad, out.tau - interaction_torque(robot, q, F_h), U)
         row = jnp.concatenate([
             t[None], q, qdot, ref.q_r, ref.qdot_r, ref.qddot_r, ref.q_d, robot.forward_kinematics(q), ref.x_r,
             ref.x_d, U, out.tau, F_h, info.W_hat_norm[None], info.beta[None], out.margin[None],
             out.fault[None].astype(jnp.float64),
         ])
-        x_next = sb.plant(t, x, out.tau, F_h, dt)
+        # Faulted: the brakes hold the arm where it is (see the module docstring).
+        braked = jnp.concatenate([q, jnp.zeros_like(qdot)])
+        x_next = jnp.where(out.fault != Fault.OK, braked, sb.plant(t, x, out.tau, F_h, dt))
         # The latched fault comes back int64 from the guard's select; the loop carry keeps the reset's type.
         nxt = out.state._replace(fault=out.state.fault.astype(state.fault.dtype))
         return t + dt, x_next, nxt, rows.at[i].set(row)
@@ -414,6 +432,11 @@ def _with_outer(state, outer):
     return state._replace(outer=outer)
 
 
+def _finite(values: np.ndarray) -> list[float | None]:
+    """``values`` as a JSON list, NaN and inf as None (JSON has no NaN: a page's JSON.parse refuses it)."""
+    return [float(v) if np.isfinite(v) else None for v in values]
+
+
 def _plain(value):
     return [float(a) for a in value] if isinstance(value, list | tuple) else float(value)
 
@@ -442,6 +465,8 @@ class Session:
         self.grab = False
         self.recording: list[np.ndarray] | None = None
         self.record_info: dict[str, Any] = {}
+        #: Recordings this session has saved (kept by reset: the server caps them per session).
+        self.saved_recordings = 0
         self._history: list[tuple[float, int, int]] = []  # (wall time, ticks run, ticks dropped) of recent frames
         self.reset()
 
@@ -547,15 +572,16 @@ class Session:
         col = COLUMNS
 
         def get(name):
-            return row[col[name]].tolist()
+            return _finite(row[col[name]])
 
         fault = int(row[col["fault"]][0])
         recent_dropped = sum(d for _, _, d in self._history)
         return {
             "type": "state", "t": float(row[0]), "q": get("q"), "x": get("x"), "x_r": get("x_r"), "x_d": get("x_d"),
-            "e": (row[col["q"]] - row[col["q_r"]]).tolist(), "U": get("U"), "F_h": get("F_h"),
-            "beta": float(row[col["beta"]][0]), "W_hat_norm": float(row[col["W_hat_norm"]][0]),
-            "fault": fault, "fault_reason": Fault(fault).reason if fault else "",
+            "e": _finite(row[col["q"]] - row[col["q_r"]]), "U": get("U"), "tau": get("tau"), "F_h": get("F_h"),
+            "beta": get("beta")[0], "W_hat_norm": get("W_hat_norm")[0],
+            "fault": fault, "fault_reason": RealtimeLoop.fault_reason(fault) if fault else "",
+            "fault_hint": FAULT_HINTS.get(fault, "") if fault else "",
             "cursor": self.cursor.tolist(), "grab": self.grab, "paused": self.paused, "speed": self.speed,
             "ticks": self.ticks, "tick_us": round(self.tick_us, 2),
             "dropped_ms": round(1e3 * recent_dropped * self.config.dt, 1), "behind": recent_dropped > 0,

@@ -41,10 +41,14 @@ ws.onmessage = (event) => {
     phrikit.messages.push(m);
     if (m.type === "hello") { phrikit.config = m.config; phrikit.limits = m.limits; buildControls(m.config); }
     else if (m.type === "config") { phrikit.config = m.config; buildControls(m.config); }
-    else if (m.type === "error") showError(m.message);
-    else if (m.type === "recorded") {
+    else if (m.type === "error") {
+      showError(m.message);
+      // A refused recording (a cap reached, nothing recorded) is said beside the button too.
+      if (m.message.startsWith("record:")) document.getElementById("record-status").textContent = m.message;
+    } else if (m.type === "recorded") {
       document.getElementById("record-status").innerHTML =
-        `saved ${m.samples} samples: <a href="${m.url}" download>${m.file}</a>`;
+        `saved ${m.samples} samples (${m.saved} of at most ${m.max_recordings} this session): ` +
+        `<a href="${m.url}" download>${m.file}</a>`;
     } else if (m.type === "recording") document.getElementById("record-status").textContent = "recording...";
   }
 };
@@ -71,7 +75,13 @@ function showTiming(m) {
   }
   const fault = document.getElementById("fault");
   fault.hidden = !m.fault;
-  if (m.fault) fault.textContent = `The loop faulted: ${m.fault_reason}. It sends the safe torque; press Reset.`;
+  if (m.fault) {
+    const tau = m.tau.map((v) => (v === null ? "?" : v.toFixed(2))).join(", ");
+    fault.textContent = `faulted: ${m.fault_reason}. The arm's brakes hold it (tau sent: [${tau}] N m). ` +
+      (m.fault_hint ? m.fault_hint + ". " : "") + "Press Reset to start again.";
+  }
+  // The button says what a click does; a refused start leaves it at "Record".
+  document.getElementById("record").textContent = m.recording !== null ? "Stop and save" : "Record";
 }
 
 // --- mouse / touch -----------------------------------------------------------------
@@ -181,7 +191,8 @@ function drawArm() {
 
 const CHARTS = [
   ["chart-e", "tracking error e = q - q_r (rad)", (m) => m.e],
-  ["chart-U", "U (N m)", (m) => m.U],
+  ["chart-U", "U, the law's output (N m)", (m) => m.U],
+  ["chart-tau", "tau, the torque sent (N m)", (m) => m.tau],
   ["chart-F", "F_h (N)", (m) => m.F_h],
   ["chart-beta", "beta", (m) => [m.beta]],
   ["chart-W", "||W_hat||", (m) => [m.W_hat_norm]],
@@ -199,7 +210,8 @@ function drawCharts() {
     const series = h.map(get);
     let lo = Infinity;
     let hi = -Infinity;
-    series.forEach((v) => v.forEach((a) => { lo = Math.min(lo, a); hi = Math.max(hi, a); }));
+    // null: a value that was NaN or inf (a faulted law's U): left out, a gap in the line.
+    series.forEach((v) => v.forEach((a) => { if (a !== null) { lo = Math.min(lo, a); hi = Math.max(hi, a); } }));
     if (!(hi > lo)) { hi = lo + 1e-9; lo -= 1e-9; }
     const pad = 0.1 * (hi - lo);
     lo -= pad; hi += pad;
@@ -208,7 +220,13 @@ function drawCharts() {
     for (let k = 0; k < series[0].length; k++) {
       g.beginPath();
       g.strokeStyle = COLORS[k % 2];
-      series.forEach((v, i) => (i ? g.lineTo(X(h[i].t), Y(v[k])) : g.moveTo(X(h[i].t), Y(v[k]))));
+      let pen = false;
+      series.forEach((v, i) => {
+        if (v[k] === null) { pen = false; return; }
+        if (pen) g.lineTo(X(h[i].t), Y(v[k]));
+        else g.moveTo(X(h[i].t), Y(v[k]));
+        pen = true;
+      });
       g.stroke();
     }
     g.fillStyle = "#333";
@@ -296,8 +314,7 @@ document.getElementById("pause").onclick = (e) => {
 };
 document.getElementById("reset").onclick = () => send({ type: "reset" });
 document.getElementById("speed").onchange = (e) => send({ type: "speed", value: Number(e.target.value) });
-document.getElementById("record").onclick = (e) => {
+document.getElementById("record").onclick = () => {
   const on = phrikit.state && phrikit.state.recording !== null;
-  send({ type: "record", action: on ? "stop" : "start" });
-  e.target.textContent = on ? "Record" : "Stop and save";
+  send({ type: "record", action: on ? "stop" : "start" }); // the next state sets the button's text
 };
