@@ -89,9 +89,11 @@ class Recordings:
 
     def folder_mb(self) -> float:
         """Size of the recordings in the folder, MB (0 while there is no folder)."""
-        if not self.folder.is_dir():
-            return 0.0
-        return sum(p.stat().st_size for p in self.folder.glob("sandbox-*.npz") if p.is_file()) / 1e6
+        total = 0
+        for path in self.folder.glob("sandbox-*.npz"):  # nothing while there is no folder
+            with contextlib.suppress(OSError):  # a file deleted meanwhile counts as gone
+                total += path.stat().st_size if path.is_file() else 0
+        return total / 1e6
 
     def refusal(self, session: Session) -> str | None:
         """Why ``session`` may not start a recording now (None if it may)."""
