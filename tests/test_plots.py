@@ -1,10 +1,17 @@
-"""Plot helpers: the min/max decimation keeps each bucket's extremes, as a per-bucket loop finds them."""
+"""Plot helpers: the min/max decimation keeps each bucket's extremes, as a per-bucket loop finds them;
+the experiment figures show what the run did (no stale limits, every panel's time axis labelled, the data
+at its own scale, an emergency stop only where it is engaged)."""
 
 import itertools
+import os
+from pathlib import Path
+
+os.environ.setdefault("MPLBACKEND", "Agg")
 
 import numpy as np
 import pytest
 
+import phrikit as pk
 from phrikit.analysis.plots import decimate
 
 
@@ -90,3 +97,115 @@ def test_a_figure_group_draws_only_the_kinds_asked_for(tmp_path):
     for bad in ({"first_number": 11, "parts": ("beta",)}, {"first_number": None, "parts": ("yield",)}):
         with pytest.raises(ParameterError, match=r"^parts = "):
             figures.hri_figures(run, tmp_path, **bad)
+
+
+# --- what the figures of issue #20 show ------------------------------------------------
+
+THREE_JOINT_XML = """<mujoco model="three"><worldbody>
+  <body name="l1" pos="0 0 0.1"><joint name="j1" axis="0 0 1" damping="0.5" armature="0.1"/>
+    <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.03" mass="1.0"/>
+    <body name="l2" pos="0.3 0 0"><joint name="j2" axis="0 1 0" damping="0.5" armature="0.1"/>
+      <geom type="capsule" fromto="0 0 0 0.25 0 0" size="0.025" mass="0.7"/>
+      <body name="l3" pos="0.25 0 0"><joint name="j3" axis="0 1 0" damping="0.5" armature="0.1"/>
+        <geom type="capsule" fromto="0 0 0 0.2 0 0" size="0.02" mass="0.4"/><site name="tool" pos="0.2 0 0"/>
+      </body></body></body>
+</worldbody></mujoco>"""
+
+
+def _series(**arrays):
+    """A stand-in result: the figure functions read only these attributes."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(**arrays)
+
+
+def _captured(monkeypatch, module):
+    """The figures ``module._save`` is given, instead of written."""
+    figs = []
+    monkeypatch.setattr(module, "_save", lambda fig, out_dir, name: figs.append(fig) or Path(out_dir) / name)
+    return figs
+
+
+def test_arm_torques_of_an_arm_without_limits_says_so_and_labels_every_bottom_panel(tmp_path, monkeypatch):
+    """A 3-joint arm (2 columns, joint 2 above an empty slot): no "against the torque limits" in the title,
+    and joint 2's panel, the lowest of its column, keeps its time tick labels."""
+    import matplotlib as mpl
+
+    from phrikit.experiments import arm_figures
+
+    xml = tmp_path / "arm3.xml"
+    xml.write_text(THREE_JOINT_XML)
+    robot = pk.from_mjcf(xml, end_effector="tool")
+    assert not np.isfinite(np.asarray(robot.torque_limit, dtype=float)).any()
+    t = np.linspace(0.0, 1.0, 101)
+    wave = np.sin(np.outer(t, [1.0, 2.0, 3.0]))
+    r = _series(t=t, q=wave, q_r=0.9 * wave, tau=wave)
+    figs = _captured(monkeypatch, arm_figures)
+    with mpl.rc_context(arm_figures.STYLE):
+        arm_figures._joint_figure({"ARINNSE": r}, {"ARINNSE": "tab:red"}, None, "three", tmp_path, robot, "torques")
+    fig = figs[0]
+    fig.canvas.draw()
+    title = fig._suptitle.get_text()
+    assert "against the torque limits" not in title and "no torque limits" in title
+    panels = {ax.get_title(): ax for ax in fig.axes if ax.get_visible() and ax.get_title()}
+    for joint in ("joint 2", "joint 3"):
+        labels = [tick.get_text() for tick in panels[joint].get_xticklabels() if tick.get_visible()]
+        assert any(labels), joint
+        assert panels[joint].get_xlabel() == "t (s)"
+    assert not [tick.get_text() for tick in panels["joint 1"].get_xticklabels() if tick.get_text()]
+
+
+def test_the_emergency_stop_band_is_drawn_only_where_the_stop_is_engaged():
+    from matplotlib.collections import PolyCollection
+    from matplotlib.figure import Figure
+
+    from phrikit.experiments.modes_figure import draw_modes
+
+    t = np.linspace(0.0, 4.0, 401)
+    estop = ((t >= 1.0) & (t < 2.0)).astype(float)
+    r = _series(t=t, F_h=np.zeros((t.size, 2)), x_r=np.zeros((t.size, 2)), x_d=np.zeros((t.size, 2)),
+                outer={"mode": np.zeros(t.size), "estop": estop})
+    fig = Figure()
+    draw_modes(fig, r, None, {"F_stop": 0.2, "F_release": 0.05})
+    bands = [c for c in fig.axes[1].collections if isinstance(c, PolyCollection)]
+    assert len(bands) == 1
+    x = np.concatenate([p.vertices[:, 0] for p in bands[0].get_paths()])
+    # From the first engaged sample to the end of the last one's hold (step "post"), and nowhere else.
+    assert x.min() == pytest.approx(1.0) and x.max() == pytest.approx(2.0)
+    assert bands[0].get_linewidth()[0] == 0
+
+
+@pytest.fixture(scope="module")
+def operator_run():
+    from phrikit.experiments import load_experiment, run_experiment, shipped_experiments
+
+    return run_experiment(load_experiment(shipped_experiments()["hri_operator"]).with_overrides(t_final=0.5))
+
+
+def test_the_operator_figure_is_scaled_to_the_data_and_marks_a_box_face_beyond_it(operator_run):
+    """At 0.5 s the arm moves about a millimetre while the box's lower face is 77 mm off: the panel keeps
+    the curves' scale and names the face's distance instead of drawing it."""
+    from matplotlib.figure import Figure
+
+    from phrikit.experiments.figures import _operator_panels
+
+    r = operator_run.results["ARINNSE"]
+    fig = Figure()
+    top = _operator_panels(fig, operator_run, r, None)
+    curves = [line.get_ydata() for line in top.get_lines() if line.get_label() in ("reference $x_r$", "actual $x$")]
+    span = max(float(np.ptp(np.concatenate(curves))), 1e-9)
+    low, high = top.get_ylim()
+    assert high - low < 2 * span  # the data fills the panel
+    labels = [line.get_label() for line in top.get_lines()]
+    box = operator_run.config.reference.safety
+    faces = {"lower": box.box_lower, "upper": box.box_upper}
+    assert "x_{d,1}" in top.get_ylabel()  # the axis the operator's intent leaves x_d most
+    k = 0
+    for name, bound in faces.items():
+        face = 1e3 * (bound[k] - r.x_d[:, k])
+        if np.any((face >= low) & (face <= high)):
+            assert f"safety box, {name} face" in labels
+        else:
+            marked = [lab for lab in labels if lab.startswith(f"safety box, {name} face:")]
+            assert len(marked) == 1 and f"{np.min(np.abs(face)):.3g} mm" in marked[0]
+    assert any(lab.startswith("safety box, lower face:") for lab in labels)  # the far face of this run

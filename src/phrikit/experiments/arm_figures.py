@@ -6,9 +6,9 @@ Four figures, each with every controller of the file (``phrikit run``):
   admittance reference ``x_r`` (red) and each controller's actual ``x``,
   with the three coordinates against time beside it, m;
 - ``arm_joint_errors``: the tracking error ``q - q_r`` of every joint, rad;
-- ``arm_torques``: the commanded torque of every joint against the arm's
-  torque limits (dashed), N m; a limit that is crossed is what a real arm's
-  firmware would refuse;
+- ``arm_torques``: the actuator torque ``tau`` of every joint against the
+  arm's torque limits (dashed; the title says where the arm states none),
+  N m; a limit that is crossed is what a real arm's firmware would refuse;
 - ``arm_poses``: the arm drawn as lines through its joint frames at five
   instants of the first controller's run, with the path, m (matplotlib 3-D;
   no meshes: the shipped models are inertial-only).
@@ -119,12 +119,20 @@ def _joint_figure(results, colors, window, title, out_dir, robot, kind):
         ax.set_ylabel("$q - q_r$ (rad)" if kind == "errors" else r"$\tau$ (N m)")
     for ax in axes[n:]:
         ax.set_visible(False)
+    # The lowest visible panel of each column: sharex hides the tick labels of all but the bottom row,
+    # and a panel above a hidden one (joint 2 of a 3-joint arm) would have none.
     for ax in axes[max(0, n - cols):n]:
+        ax.xaxis.set_tick_params(labelbottom=True)
         ax.set_xlabel("t (s)")
     handles, labels = axes[0].get_legend_handles_labels()
     seen = dict(zip(labels, handles, strict=True))
     fig.legend(list(seen.values()), list(seen), loc="outside lower center", ncol=len(seen), frameon=False)
-    what = "tracking error per joint" if kind == "errors" else "commanded torque against the torque limits"
+    if kind == "errors":
+        what = "tracking error per joint"
+    elif np.isfinite(limit).any():
+        what = "actuator torque against the torque limits"
+    else:
+        what = "actuator torque per joint (the arm states no torque limits)"
     fig.suptitle(f"{title}: {what}")
     return _save(fig, out_dir, "arm_joint_errors" if kind == "errors" else "arm_torques")
 

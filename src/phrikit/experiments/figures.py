@@ -294,16 +294,34 @@ def _operator_panels(fig: Figure, run: ExperimentRun, r: SimulationResult, windo
     x_i = np.asarray(jax.vmap(lambda t: op.intended(t)[0])(r.t))
     k = int(np.argmax(np.max(np.abs(x_i - r.x_d), axis=0)))
     top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(3, 2))
+    curves = []
     for y, role, label in ((x_i, "desired", "operator's intent $x_i$"), (r.x_r, "reference", "reference $x_r$"),
                            (r.x, "actual", "actual $x$")):
-        plot_series(top, r.t, 1e3 * (y[:, k] - r.x_d[:, k]), color=ROLE_COLORS[role], lw=1.3, label=label,
+        curves.append(1e3 * (y[:, k] - r.x_d[:, k]))
+        plot_series(top, r.t, curves[-1], color=ROLE_COLORS[role], lw=1.3, label=label,
                     ls="--" if role == "desired" else "-")
+    # Scaled to the data: a box face far off (77 mm in a 2 mm motion) would flatten every curve.
+    finite = np.concatenate([c[np.isfinite(c)] for c in curves] + [np.zeros(1)])
+    pad = max(0.08 * float(np.ptp(finite)), 0.05)
+    low, high = float(finite.min()) - pad, float(finite.max()) + pad
     safety = getattr(cfg.reference, "safety", None)
     for bound, name in ((getattr(safety, "box_lower", None), "lower"), (getattr(safety, "box_upper", None), "upper")):
-        if bound is not None:
-            top.plot(r.t, 1e3 * (bound[k] - r.x_d[:, k]), color="0.4", lw=1.0, ls=":",
-                     label=f"safety box, {name} face")
-    top.axhline(0.0, color="0.6", lw=0.8)
+        if bound is None:
+            continue
+        face = 1e3 * (bound[k] - r.x_d[:, k])
+        if np.any((face >= low) & (face <= high)):
+            top.plot(r.t, face, color="0.4", lw=1.0, ls=":", label=f"safety box, {name} face")
+        else:
+            # Off the scale: an arrow at the edge it lies beyond, its distance in the legend (where no curve
+            # or other label can cover it).
+            below = bool(np.all(face < low))
+            top.annotate("", xy=(0.01, 0.0 if below else 1.0), xytext=(0.01, 0.12 if below else 0.88),
+                         xycoords="axes fraction", arrowprops={"arrowstyle": "->", "color": "0.3", "lw": 1.2})
+            top.plot([], [], ls="none", marker=r"$\downarrow$" if below else r"$\uparrow$", color="0.3",
+                     label=f"safety box, {name} face: {float(np.min(np.abs(face))):.3g} mm "
+                     f"{'below' if below else 'above'} $x_d$ at its closest")
+    top.set_ylim(low, high)
+    top.axhline(0.0, color="0.6", lw=0.8, zorder=0)  # under the intent, which is often x_d itself
     top.set_ylabel(f"deviation from $x_{{d,{k + 1}}}$ (mm)")
     top.legend(loc="best", fontsize=9)
     for j in range(r.F_h.shape[1]):

@@ -46,8 +46,12 @@ def draw_modes(fig: Figure, r: SimulationResult, modes: dict | None, stop: dict 
             plot_series(mode_ax, r.t, 2.0 * r.outer["blend"], color="tab:cyan", lw=0.9, ls=(0, (1.5, 1.5)),
                         label="blend weight w (x2)")
     if "estop" in r.outer:
-        mode_ax.fill_between(r.t, 0.0, 2.0 * r.outer["estop"], step="post", color="tab:red", alpha=0.2,
-                             label="emergency stop")
+        # Only where the stop is engaged: filled everywhere, the zero-height band between engagements still
+        # draws its edge along "manual" for the whole run. A recorded sample holds until the next one
+        # (step "post"), so each engagement's band runs to the sample after its last.
+        engaged = np.asarray(r.outer["estop"]) > 0.5
+        mode_ax.fill_between(r.t, 0.0, 2.0, where=engaged | np.r_[False, engaged[:-1]], step="post",
+                             color="tab:red", alpha=0.2, lw=0, label="emergency stop")
     mode_ax.set_yticks(range(3), MODE_NAMES)
     mode_ax.set_ylim(-0.3, 2.3)
     mode_ax.legend(loc="upper right", fontsize="small")
