@@ -292,8 +292,9 @@ def test_results_document_has_exactly_the_required_shape(runs):
 
 def test_run_document_and_markdown(runs):
     doc = run_document(runs["hri"])
-    assert doc["settings"] == {"experiment": "paper_hri", "dt": 0.001, "t_final": 3.0}
+    assert doc["settings"] == {"experiment": "paper_hri", "dt": 0.001, "t_final": 3.0, "save_every": 1}
     assert set(doc["paper_hri"]["ARINNSE"]) == {"joint1", "joint2"}
+    assert "limited_s" not in doc  # a continuous loop has no actuator limits
     text = run_markdown(runs["tracking"])
     assert "| SMC | 1 |" in text and "E2a[e] (rad)" in text
 
@@ -448,3 +449,82 @@ def test_bad_arm_files_name_the_key(old, new, expected):
     assert "\n" not in message
     for part in expected:
         assert part in message, message
+
+
+# --- issue #20: what reached the arm, save_every, an arm of any size ---------------------
+
+
+def test_run_tables_report_the_torque_the_arm_received_and_the_time_at_a_limit():
+    """digital_loop with torque limits of 1e-9 N m: the law asks for tens of N m, the arm gets nothing;
+    the tables say so (E2a[tau] beside E2a[U]) and the command is limited for the whole run."""
+    text = SHIPPED["digital_loop"].read_text()
+    old = "torque_limit: [60.0, 16.0]"
+    assert old in text
+    config = parse_experiment(text.replace(old, "torque_limit: [1.0e-9, 1.0e-9]", 1), "digital_loop.yaml")
+    run = run_experiment(config, t_final=0.05, controllers=["RISE"])
+    doc = run_document(run)
+    for joint in ("joint1", "joint2"):
+        m = doc["digital_loop"]["RISE"][joint]
+        assert m["E2a_tau"] <= 1.001e-9 and m["E2a_U"] > 1.0
+    assert doc["limited_s"] == {"RISE": pytest.approx(0.05)}  # every period of the run, and no more
+    table = run_markdown(run)
+    assert "E2a[tau] (N m)" in table and "limited (s)" in table
+    row = next(line for line in table.splitlines() if line.startswith("| RISE | 1 |"))
+    assert row.rstrip(" |").endswith("0.05")
+
+
+def test_save_every_is_a_file_key_checked_against_the_steps():
+    cfg = load_experiment(SHIPPED["paper_tracking"])
+    assert cfg.simulation.save_every == 1
+    assert cfg.with_overrides(t_final=1.0, save_every=10).simulation.save_every == 10
+    with pytest.raises(ParameterError, match=r"save_every = 7 .*dividing the 1,000 steps") as err:
+        cfg.with_overrides(t_final=1.0, save_every=7)
+    assert err.value.field == "save_every"
+    text = TRACKING_TEXT.replace("  metrics_window: 2.0", "  save_every: 0\n  metrics_window: 2.0", 1)
+    with pytest.raises(ExperimentFileError, match=r"simulation\.save_every = 0"):
+        parse_experiment(text, "paper_tracking.yaml")
+
+
+def test_run_experiment_records_every_save_every_steps_of_the_file():
+    cfg = load_experiment(SHIPPED["paper_tracking"]).with_overrides(t_final=0.5, save_every=10)
+    run = run_experiment(cfg, controllers=["RISE"])
+    r = run.results["RISE"]
+    assert r.t.size == 51 and r.t[1] == pytest.approx(0.01)
+
+
+THREE_JOINT_XML = """<mujoco model="three"><worldbody>
+  <body name="l1" pos="0 0 0.1"><joint name="j1" axis="0 0 1" damping="0.5" armature="0.1"/>
+    <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.03" mass="1.0"/>
+    <body name="l2" pos="0.3 0 0"><joint name="j2" axis="0 1 0" damping="0.5" armature="0.1"/>
+      <geom type="capsule" fromto="0 0 0 0.25 0 0" size="0.025" mass="0.7"/>
+      <body name="l3" pos="0.25 0 0"><joint name="j3" axis="0 1 0" damping="0.5" armature="0.1"/>
+        <geom type="capsule" fromto="0 0 0 0.2 0 0" size="0.02" mass="0.4"/><site name="tool" pos="0.2 0 0"/>
+      </body></body></body>
+</worldbody></mujoco>"""
+
+THREE_JOINT_FILE = """
+name: three_joint
+title: "ARINNSE and RISE on a 3-joint arm; neither says how many joints"
+robot: {type: mjcf, file: arm3.xml, end_effector: tool}
+simulation: {t_final: 0.05, dt: 1.0e-3, metrics_window: 0.05}
+initial_state: {q0: [0.0, 0.3, 0.6], qdot0: [0.0, 0.0, 0.0]}
+reference:
+  type: joint
+  trajectory: {type: sinusoid, amplitude: [0.2, 0.2, 0.2], omega: [1.0, 1.0, 1.0], phase: [0.0, 0.0, 0.0],
+               offset: [0.0, 0.3, 0.6]}
+interaction: {disturbance: null, human_force: null}
+controllers:
+  - {type: ARINNSE, ks: 5.0, kw: 1.0, kn: 1.0, xi: 5.0, eta: [2.0, 2.0, 2.0], epsilon: 1.0e-3,
+     rbf: {n_nodes: 9, low: -2.0, high: 2.0, sigma: 3.0, u_scale: 20.0}}
+  - {type: RISE, ks: 5.0, beta: 1.0, xi: 5.0, eta: [2.0, 2.0, 2.0]}
+"""
+
+
+def test_an_experiment_file_builds_its_controllers_for_its_arm(tmp_path):
+    """In a file the controllers take their size from robot: (the Python API needs n_joints=)."""
+    (tmp_path / "arm3.xml").write_text(THREE_JOINT_XML)
+    path = tmp_path / "three.yaml"
+    path.write_text(THREE_JOINT_FILE)
+    run = run_experiment(load_experiment(path))
+    assert [c.n_joints for c in build(run.config).controllers.values()] == [3, 3]
+    assert all(r.completed and r.q.shape == (51, 3) for r in run.results.values())

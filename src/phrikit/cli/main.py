@@ -176,16 +176,17 @@ class _Steps:
         self.progress.advance(self.task, n)
 
 
-def _override(config, *, dt: float | None, t_final: float | None, names: dict[str, str]):
-    """``config`` with a new step/run length; errors name the setting the user gave.
+def _override(config, *, dt: float | None, t_final: float | None, names: dict[str, str],
+              save_every: int | None = None):
+    """``config`` with a new step/run length/recording interval; errors name the setting the user gave.
 
-    ``names`` maps ``"dt"`` and ``"t_final"`` to how the user set each: a flag
+    ``names`` maps ``"dt"``, ``"t_final"`` and ``"save_every"`` to how the user set each: a flag
     (``"--dt"``) or the file's key (``"simulation.t_final in FILE"``).
     """
     from phrikit.errors import ParameterError
 
     try:
-        new = config.with_overrides(dt=dt, t_final=t_final)
+        new = config.with_overrides(dt=dt, t_final=t_final, save_every=save_every)
     except ParameterError as exc:
         if exc.field == "dt" and dt is None and t_final is not None:
             # Only the run length was given: it is the one that does not fit the file's step.
@@ -197,7 +198,8 @@ def _override(config, *, dt: float | None, t_final: float | None, names: dict[st
     # The simulator's own limits, checked for the whole study before its first run (every step is recorded).
     n_joints, task_dim = new.robot.dims()
     try:
-        check_record(new.simulation.t_final, new.simulation.dt, n_joints=n_joints, task_dim=task_dim)
+        check_record(new.simulation.t_final, new.simulation.dt, n_joints=n_joints, task_dim=task_dim,
+                     save_every=new.simulation.save_every)
     except ParameterError as exc:
         raise _too_long(new, names, exc.allowed) from None
     return new
@@ -215,8 +217,9 @@ def _too_long(config, names: dict[str, str], allowed: str):
                           f"{sim.t_final:g} s / {sim.dt:g} s = {n:,} steps")
 
 
-def _names(source: str, *, dt_flag: str | None, t_final_flag: str | None) -> dict[str, str]:
-    """How the user set the step and run length: the flag given, else the file's key.
+def _names(source: str, *, dt_flag: str | None, t_final_flag: str | None,
+           save_every_flag: str | None = None) -> dict[str, str]:
+    """How the user set the step, run length and recording interval: the flag given, else the file's key.
 
     ``"length"`` is the one to blame for a run too long to record: the run
     length if the user set it by flag, else a step the user set by flag,
@@ -225,6 +228,7 @@ def _names(source: str, *, dt_flag: str | None, t_final_flag: str | None) -> dic
     names = {
         "dt": dt_flag or f"simulation.dt in {source}",
         "t_final": t_final_flag or f"simulation.t_final in {source}",
+        "save_every": save_every_flag or f"simulation.save_every in {source}",
     }
     names["length"] = names["t_final"] if t_final_flag or not dt_flag else names["dt"]
     return names
@@ -319,6 +323,29 @@ CheckDtOption = Annotated[
     float | None,
     typer.Option("--check-dt", help="Step of the step-size check, s (default: half of the run's step)."),
 ]
+SaveEveryOption = Annotated[
+    int | None,
+    typer.Option("--save-every", help="Record every N-th step (every N-th period on a digital loop): a positive "
+                 "integer dividing the steps (default: the file's simulation.save_every, 1 unless set). "
+                 "The metrics are then over the recorded samples."),
+]
+
+
+def _resolve(source: str) -> Path:
+    """``resolve_experiment(source)``, except that a folder named like a shipped experiment falls back to it.
+
+    ``phrikit run hri_takeover --out hri_takeover`` leaves such a folder behind, and the next
+    ``phrikit run hri_takeover`` means the shipped file, not the folder: say so in one line.
+    """
+    from phrikit.experiments import resolve_experiment, shipped_experiments
+
+    path = Path(source)
+    shipped = shipped_experiments().get(path.name) if path.is_dir() and path.parent == Path(".") else None
+    if shipped is None:
+        return resolve_experiment(source)
+    _stderr().print(Text(f"note: {source} is a folder here, not an experiment file; running the shipped "
+                         f"experiment {path.name} ({shipped})", style="yellow"), soft_wrap=True)
+    return shipped
 
 
 @app.command()
@@ -345,6 +372,7 @@ def reproduce(
         ),
     ] = True,
     check_dt: CheckDtOption = None,
+    save_every: SaveEveryOption = None,
     figures: FiguresOption = True,
     cache_dir: CacheDirOption = None,
     no_cache: NoCacheOption = False,
@@ -368,19 +396,22 @@ def reproduce(
     from phrikit.experiments.runner import scaled_t_final
 
     shipped = shipped_experiments()
-    configs, names, checks_cfg, check_save = {}, {}, {}, {}
+    configs, names, checks_cfg = {}, {}, {}
     for section, stem in EXPERIMENTS:
         config = load_experiment(shipped[stem])
         # --t-final-scale only shortens a run: a run too long to record is the file's or --dt's doing.
-        names[section] = _names(str(shipped[stem]), dt_flag="--dt" if dt is not None else None, t_final_flag=None)
+        names[section] = _names(str(shipped[stem]), dt_flag="--dt" if dt is not None else None, t_final_flag=None,
+                                save_every_flag="--save-every" if save_every is not None else None)
         step = config.simulation.dt if dt is None else dt
         t_final = scaled_t_final(config, t_final_scale, step) if t_final_scale != 1.0 else None
-        configs[section] = _override(config, dt=dt, t_final=t_final, names=names[section])
+        configs[section] = _override(config, dt=dt, t_final=t_final, save_every=save_every, names=names[section])
     if check:
         for section, config in configs.items():
             fine = _check_step(config.simulation.dt, check_dt)
-            checks_cfg[section] = _override(config, dt=fine, t_final=None, names=_check_names(names[section], check_dt))
-            check_save[section] = _samples_per_step(config.simulation.dt, checks_cfg[section].simulation.dt)
+            # Recorded on the main run's sample grid (and sharing its compiled simulator where the steps allow).
+            every = config.simulation.save_every * _samples_per_step(config.simulation.dt, fine)
+            checks_cfg[section] = _override(config, dt=fine, t_final=None, save_every=every,
+                                            names=_check_names(names[section], check_dt))
     _check_out(out)
 
     n_runs = sum(len(c.controllers) for c in configs.values()) * (2 if check else 1)
@@ -395,7 +426,6 @@ def reproduce(
                 store[section] = _run(
                     config,
                     names[section] if store is runs else _check_names(names[section], check_dt),
-                    save_every=check_save[section] if store is checks else 1,
                     on_start=lambda name, c=config, lab=label: steps.start(
                         f"{lab}{c.name}: {name} (dt = {c.simulation.dt:g} s, Tf = {c.simulation.t_final:g} s)"
                     ),
@@ -440,6 +470,7 @@ def run(
         ),
     ] = False,
     check_dt: CheckDtOption = None,
+    save_every: SaveEveryOption = None,
     figures: FiguresOption = True,
     cache_dir: CacheDirOption = None,
     no_cache: NoCacheOption = False,
@@ -447,28 +478,35 @@ def run(
     """Run every controller of one experiment file.
 
     Writes into OUT: results.json ({"settings": {...}, NAME: {controller:
-    {joint: {E2a_e, Ema, E2a_U}}}, "status": {controller: {status, message,
-    t_end}}}), tables.md (the metrics), timings.json and NAME_*.png figures
+    {joint: {E2a_e, Ema, E2a_U, E2a_tau}}}, "status": {controller: {status,
+    message, t_end}}}, and on a digital loop "limited_s": {controller: s}),
+    tables.md (the metrics; E2a[tau] is the torque the arm received, after
+    any actuator limits and delays), timings.json and NAME_*.png figures
     (those that fit the experiment: see phrikit.experiments.figure_plan).
+    A folder named like a shipped experiment does not hide it: FILE falls
+    back to the shipped one, with a note.
     """
     started = time.perf_counter()
     console = _stderr()
     _enable_cache(cache_dir, not no_cache)
 
     from phrikit.cli.figure_pool import FigurePool
-    from phrikit.experiments import load_experiment, resolve_experiment
+    from phrikit.experiments import load_experiment
     from phrikit.experiments.figure_plan import figure_plan
     from phrikit.experiments.report import run_document, run_markdown
 
-    path = resolve_experiment(file)
+    path = _resolve(file)
     config = load_experiment(path)
     names = _names(str(path), dt_flag="--dt" if dt is not None else None,
-                   t_final_flag="--t-final" if t_final is not None else None)
-    config = _override(config, dt=dt, t_final=t_final, names=names)
+                   t_final_flag="--t-final" if t_final is not None else None,
+                   save_every_flag="--save-every" if save_every is not None else None)
+    config = _override(config, dt=dt, t_final=t_final, save_every=save_every, names=names)
     check_cfg = None
     if check:
-        check_cfg = _override(config, dt=_check_step(config.simulation.dt, check_dt), t_final=None,
-                              names=_check_names(names, check_dt))
+        fine = _check_step(config.simulation.dt, check_dt)
+        # Recorded on the main run's sample grid, so the two runs are compared at the same instants.
+        every = config.simulation.save_every * _samples_per_step(config.simulation.dt, fine)
+        check_cfg = _override(config, dt=fine, t_final=None, save_every=every, names=_check_names(names, check_dt))
     _check_out(out)
     n = len(config.controllers) * (2 if check else 1)
     plan = figure_plan(config) if figures else []
@@ -480,7 +518,6 @@ def run(
             results.append(_run(
                 c,
                 names if c is config else _check_names(names, check_dt),
-                save_every=1 if c is config else _samples_per_step(config.simulation.dt, c.simulation.dt),
                 on_start=lambda name, c=c: steps.start(f"{c.name}: {name} (dt = {c.simulation.dt:g} s)"),
                 on_done=lambda *_: steps.done(),
             ))
@@ -539,7 +576,7 @@ def digital_study(
     _enable_cache(cache_dir, not no_cache)
 
     from phrikit.errors import ParameterError
-    from phrikit.experiments import load_experiment, resolve_experiment
+    from phrikit.experiments import load_experiment
     from phrikit.experiments.digital_study import planned_runs, run_study, write_study
 
     def numbers(flag: str, text: str, kind):
@@ -551,7 +588,7 @@ def digital_study(
     rate_list = numbers("--rates", rates, float)
     delay_list = numbers("--delays", delays, int)
     names = None if controllers is None else [c.strip() for c in controllers.split(",") if c.strip()]
-    paths = [resolve_experiment(f) for f in (files or ["digital_loop", "digital_loop_hri"])]
+    paths = [_resolve(f) for f in (files or ["digital_loop", "digital_loop_hri"])]
     configs = [load_experiment(p) for p in paths]
     if t_final is not None:
         configs = [_override(c, dt=None, t_final=t_final, names=_names(str(p), dt_flag=None, t_final_flag="--t-final"))
@@ -674,7 +711,7 @@ def _audit_sources(source: str, robot: str | None, t_final: float | None, out: P
     if robot is not None:
         raise ParameterError("--robot", robot, "not given for an experiment file (its own arm is used)")
     _enable_cache(cache_dir, not no_cache)
-    path = resolve_experiment(source)
+    path = _resolve(source)
     config = load_experiment(path)
     names = _names(str(path), dt_flag=None, t_final_flag="--t-final" if t_final is not None else None)
     config = _override(config, dt=None, t_final=t_final, names=names)

@@ -49,6 +49,7 @@ __all__ = [
     "StudyNumbers",
     "planned_runs",
     "run_study",
+    "saturation_time",
     "summarise",
     "table_markdown",
     "write_study",
@@ -106,14 +107,24 @@ def _metrics(result, window: float, period: float | None) -> dict[str, Any]:
     m = result.metrics(window)
     joints = list(m)
     out: dict[str, Any] = {k: [float(m[j][k]) for j in joints] for k in ("E2a_e", "Ema", "E2a_U", "max_U")}
-    excess = getattr(result, "signals", {}).get("excess") if period is not None else None
-    if excess is None:
-        out["saturation_s"] = 0.0
-    else:
-        # Periods in which any joint's command was limited (one sample per period: save_every = 1).
-        out["saturation_s"] = float(period * np.count_nonzero(np.any(np.asarray(excess) != 0, axis=-1)))
+    out["saturation_s"] = 0.0 if period is None else saturation_time(result, period)
     out["status"] = result.status
     return out
+
+
+def saturation_time(result, period: float) -> float:
+    """Time the actuator limited the command, s: ``period`` (s) times the recorded samples in which any
+    joint's ``signals["excess"]`` is not 0 (times the run's ``save_every`` where it records every
+    ``save_every``-th period, an estimate then); 0 for a run without ``signals`` (continuous).
+
+    The last sample is left out: it is the run's end (or where it stopped), and its command is applied
+    over no period of the run, so the time is at most the run's length.
+    """
+    excess = getattr(result, "signals", {}).get("excess")
+    if excess is None:
+        return 0.0
+    every = int(result.info.get("save_every", 1))
+    return float(period * every * np.count_nonzero(np.any(np.asarray(excess)[:-1] != 0, axis=-1)))
 
 
 def _torque(result) -> dict[str, list]:

@@ -38,6 +38,8 @@ from phrikit.experiments.runner import ExperimentRun
 
 __all__ = [
     "StepCheck",
+    "applied_torque",
+    "limited_time",
     "results_document",
     "run_document",
     "run_markdown",
@@ -83,14 +85,54 @@ def results_document(runs: Mapping[str, ExperimentRun]) -> dict[str, Any]:
     }
 
 
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def applied_torque(run: ExperimentRun) -> dict[str, dict[str, float]]:
+    """Controller -> joint -> ``E2a[tau]``, N m: the RMS of the torque the arm received.
+
+    ``tau`` is ``U + tau_f`` in continuous time and, on a digital loop, the command after the
+    actuator's limits, the delays and lost packets: beside ``E2a[U]`` it says how much of the law's
+    output reached the arm.
+    """
+    from phrikit.analysis.metrics import e2a
+
+    return {name: {f"joint{j + 1}": float(v) for j, v in enumerate(e2a(r.t, r.tau))} for name, r in run.results.items()}
+
+
+def limited_time(run: ExperimentRun) -> dict[str, float] | None:
+    """Controller -> time its command was limited by the actuator, s, on a digital loop; None in continuous time.
+
+    The count of ``phrikit digital-study`` (:func:`~phrikit.experiments.digital_study.saturation_time`).
+    """
+    from phrikit.experiments.digital_study import saturation_time
+
+    impl = run.config.implementation
+    if impl is None or impl.mode != "digital":
+        return None
+    return {name: saturation_time(r, float(impl.period)) for name, r in run.results.items()}
+
+
 def run_document(run: ExperimentRun) -> dict[str, Any]:
-    """The ``results.json`` of ``phrikit run FILE``: settings, the three metrics per controller and joint,
-    and how each run ended (``"status"``: controller -> ``{"status", "message", "t_end"}``)."""
-    return {
-        "settings": {"experiment": run.config.name, "dt": float(run.dt), "t_final": float(run.t_final)},
-        run.config.name: _three(run),
+    """The ``results.json`` of ``phrikit run FILE``: settings, the metrics per controller and joint
+    (the three of the paper and ``E2a_tau``, the RMS of the torque the arm received, N m), how each run
+    ended (``"status"``: controller -> ``{"status", "message", "t_end"}``) and, on a digital loop,
+    ``"limited_s"``: controller -> time the actuator limited its command, s."""
+    metrics, tau = _three(run), applied_torque(run)
+    for name, joints in metrics.items():
+        for joint, m in joints.items():
+            m["E2a_tau"] = _finite(tau[name][joint])
+    document = {
+        "settings": {"experiment": run.config.name, "dt": float(run.dt), "t_final": float(run.t_final),
+                     "save_every": int(run.config.simulation.save_every)},
+        run.config.name: metrics,
         "status": _status(run),
     }
+    limited = limited_time(run)
+    if limited is not None:
+        document["limited_s"] = limited
+    return document
 
 
 def write_json(document: Mapping[str, Any], path: str | Path) -> Path:
@@ -508,11 +550,17 @@ def run_markdown(run: ExperimentRun, check: ExperimentRun | None = None) -> str:
     step = step_checks({"run": run}, {"run": check}) if check is not None else []
     moving = {(c.controller, c.joint, c.metric) for c in step if not c.converged}
     sim = run.config.simulation
+    tau, limited = applied_torque(run), limited_time(run)
+    unit = "periods" if limited is not None else "steps"
+    recorded = "" if sim.save_every == 1 else f", recorded (and the metrics taken) every {sim.save_every} {unit}"
     lines = [
         f"# {run.config.title}",
         "",
-        f"Experiment `{run.config.name}`: fixed-step RK4, dt = {run.dt:g} s, Tf = {run.t_final:g} s. "
-        f"E2a[e] and E2a[U]: RMS over [0, Tf]; Ema: max |e| over the last {sim.metrics_window:g} s.",
+        f"Experiment `{run.config.name}`: fixed-step RK4, dt = {run.dt:g} s, Tf = {run.t_final:g} s{recorded}. "
+        f"E2a[e], E2a[U] and E2a[tau]: RMS over [0, Tf]; Ema: max |e| over the last {sim.metrics_window:g} s. "
+        "U is the law's output, tau the torque the arm received (U + tau_f"
+        + (", after the actuator's limits, the delays and lost packets" if limited is not None else "")
+        + ")" + ("; limited: time the actuator limited the command." if limited is not None else "."),
         "",
     ]
     impl = run.config.implementation
@@ -529,14 +577,19 @@ def run_markdown(run: ExperimentRun, check: ExperimentRun | None = None) -> str:
     if step:
         lines += [f"† changes by more than {CONVERGED_REL:.1%} at dt = {check.dt:g} s (step-limited).", ""]
     lines += _cut_notes({(run.config.name, name): r for name, r in run.failed.items()})
+    extra = ["E2a[tau] (N m)", *(["limited (s)"] if limited is not None else [])]
     head = "| Controller | Joint | Status |" + "".join(f" {sym} ({unit}) |" for _, sym, unit in METRICS)
-    lines += [head, "|---|---|---|" + "---:|" * len(METRICS)]
+    head += "".join(f" {x} |" for x in extra)
+    lines += [head, "|---|---|---|" + "---:|" * (len(METRICS) + len(extra))]
     for name, joints in run.metrics().items():
         result = run.results[name]
         status = "completed" if result.status == "completed" else f"{result.status} at t = {float(result.t[-1]):g} s ‡"
         for joint, m in joints.items():
             cells = [name, joint.replace("joint", ""), status]
             cells += [_num(float(m[k])) + (" †" if (name, joint, k) in moving else "") for k in KEYS]
+            cells.append(_num(tau[name][joint]))
+            if limited is not None:
+                cells.append(f"{limited[name]:.3g}")
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines + _iso_lines(run) + _constraint_lines(run)) + "\n"
 

@@ -242,6 +242,10 @@ def build(config: s.Experiment) -> BuiltExperiment:
                     "period", float(digital.period),
                     f"a period that divides simulation.t_final = {config.simulation.t_final:g} s into whole periods",
                 )
+        if round(periods) % config.simulation.save_every:
+            # On a digital loop the recording counts periods, not plant steps.
+            raise ParameterError("simulation.save_every", config.simulation.save_every,
+                                 f"a positive integer dividing the {round(periods):,} periods of the digital loop")
         key = jax.random.key(impl.seed)
     built = BuiltExperiment(robot, reference, interaction, controllers, digital, key)
     if digital is not None:
@@ -344,7 +348,7 @@ def run_experiment(
     dt: float | None = None,
     t_final: float | None = None,
     controllers: list[str] | None = None,
-    save_every: int = 1,
+    save_every: int | None = None,
     on_start: Callable[[str], None] | None = None,
     on_done: Callable[[str, SimulationResult], None] | None = None,
 ) -> ExperimentRun:
@@ -359,8 +363,8 @@ def run_experiment(
         whole number of steps).
     controllers : list of str, optional
         Labels to run (default: all, in the file's order).
-    save_every : int
-        Record every ``save_every``-th step (default 1: every step). A run
+    save_every : int, optional
+        Record every ``save_every``-th step (default: the file's ``simulation.save_every``, 1 unless set). A run
         at ``dt / k`` recorded every ``k`` steps has the samples of the run
         at ``dt`` and reuses its compiled simulator.
     on_start, on_done : callable, optional
@@ -392,6 +396,7 @@ def run_experiment(
             raise ParameterError("controllers", unknown, f"labels of this experiment: {', '.join(names)}")
         names = list(controllers)
     sim, init = config.simulation, config.initial_state
+    save_every = sim.save_every if save_every is None else save_every
     results: dict[str, SimulationResult] = {}
     compile_s = wall_s = 0.0
     for name in names:

@@ -225,12 +225,17 @@ class SimulationConfig(_Strict):
     t_final: _real(gt=0, description="run length Tf, s")
     dt: _real(gt=0, description="fixed RK4 step, s")
     metrics_window: _real(gt=0, description="final window of Ema, s")
+    save_every: Annotated[int, Field(strict=True, ge=1, description=(
+        "record every save_every-th step (period, on a digital loop); 1 records every one"))] = 1
 
     @model_validator(mode="after")
     def _whole_steps(self):
         n = round(self.t_final / self.dt)
         if n < 1 or not math.isclose(n * self.dt, self.t_final, rel_tol=1e-9, abs_tol=1e-12):
             raise _field_problem("dt", self.dt, f"a step that divides t_final = {self.t_final} s into whole steps")
+        if n % self.save_every:
+            raise _field_problem("save_every", self.save_every,
+                                 f"a positive integer dividing the {n:,} steps of t_final / dt")
         if self.metrics_window > self.t_final:
             raise _field_problem(
                 "metrics_window", self.metrics_window, f"a window no longer than t_final = {self.t_final} s"
@@ -792,15 +797,19 @@ class Experiment(_Strict):
             seen.add(c.label)
         return self
 
-    def with_overrides(self, *, dt: float | None = None, t_final: float | None = None) -> "Experiment":
-        """A copy with another step and/or run length, validated like the file.
+    def with_overrides(
+        self, *, dt: float | None = None, t_final: float | None = None, save_every: int | None = None
+    ) -> "Experiment":
+        """A copy with another step (s), run length (s) and/or recording interval (steps), validated like the file.
 
         Raises
         ------
         ParameterError
-            When the pair no longer gives a whole number of steps.
+            When the pair no longer gives a whole number of steps, or ``save_every`` does not divide them.
         """
         sim = self.simulation.model_dump()
+        if save_every is not None:
+            sim["save_every"] = save_every
         if dt is not None:
             sim["dt"] = dt
         if t_final is not None:
