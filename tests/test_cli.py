@@ -118,8 +118,8 @@ def test_run_one_file(tmp_path, cache_dir, reproduced):
     result = invoke("run", "paper_hri", "--out", out, "--t-final", "3", "--cache-dir", cache_dir)
     assert result.exit_code == 0, result.output
     doc = json.loads((out / "results.json").read_text())
-    assert doc["settings"] == {"experiment": "paper_hri", "dt": 0.001, "t_final": 3.0}
-    assert list(doc["paper_hri"]["ARINNSE"]["joint1"]) == ["E2a_e", "Ema", "E2a_U"]
+    assert doc["settings"] == {"experiment": "paper_hri", "dt": 0.001, "t_final": 3.0, "save_every": 1}
+    assert list(doc["paper_hri"]["ARINNSE"]["joint1"]) == ["E2a_e", "Ema", "E2a_U", "E2a_tau"]
     pngs = sorted(out.glob("paper_hri_*.png"))
     assert [p.stem.removeprefix("paper_hri_") for p in pngs] == [
         "beta", "cartesian_x1", "cartesian_x2", "control", "errors", "joint1", "joint2", "nn_weights"]
@@ -169,7 +169,8 @@ def test_list_names_the_shipped_experiments():
     [
         ("reproduce", ["--out", "--dt", "--t-final-scale", "--check", "--check-dt", "--figures", "--cache-dir",
                        "--no-cache"]),
-        ("run", ["--out", "--dt", "--t-final", "--check", "--check-dt", "--figures", "--cache-dir", "--no-cache"]),
+        ("run", ["--out", "--dt", "--t-final", "--check", "--check-dt", "--save-every", "--figures", "--cache-dir",
+                 "--no-cache"]),
         ("list", []),
         ("audit", ["--out", "--payload", "--regions", "--contact", "--robot", "--t-final", "--figures", "--cache-dir",
                    "--no-cache"]),
@@ -430,3 +431,62 @@ def test_the_installed_script_fails_cleanly(tmp_path):
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr + proc.stdout
     assert "not valid YAML" in proc.stderr
+
+
+# --- issue #20 -------------------------------------------------------------------------
+
+
+def test_a_folder_named_like_a_shipped_experiment_falls_back_to_it(tmp_path, monkeypatch, cache_dir):
+    """`phrikit run hri_takeover --out hri_takeover` leaves such a folder; the next run means the shipped file."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "paper_tracking").mkdir()
+    result = invoke("run", "paper_tracking", "--out", "o", "--t-final", "2", "--no-figures", "--cache-dir", cache_dir)
+    assert result.exit_code == 0, result.output
+    notes = [line for line in result.output.splitlines() if line.startswith("note:")]
+    assert len(notes) == 1 and "paper_tracking is a folder" in notes[0]
+    assert str(shipped_experiments()["paper_tracking"]) in notes[0]
+    assert json.loads((tmp_path / "o" / "results.json").read_text())["settings"]["experiment"] == "paper_tracking"
+    # A folder of another name is still not an experiment file.
+    (tmp_path / "mine").mkdir()
+    assert_clean_failure(invoke("run", "mine", "--out", "o"), "mine", "is a directory")
+
+
+def _small_memory(monkeypatch, samples: int) -> None:
+    """The simulator's memory limit set to ``samples`` recorded samples of the two-link arm."""
+    import importlib
+
+    simulate = importlib.import_module("phrikit.simulation.simulate")
+    monkeypatch.setattr(simulate, "memory_limit", lambda: samples * simulate.sample_bytes(2, 2))
+
+
+def test_the_save_every_a_refusal_suggests_can_be_set_and_runs(tmp_path, monkeypatch, cache_dir):
+    import re
+
+    _small_memory(monkeypatch, 100)
+    args = ("run", "paper_hri", "--t-final", "1", "--no-figures", "--cache-dir", cache_dir)
+    refused = invoke(*args, "--out", tmp_path / "a")
+    assert_clean_failure(refused, "--t-final = 1.0", "fit in memory")
+    k = int(re.search(r"or save_every = (\d+) ", refused.output).group(1))
+    assert k > 1
+    # By flag ...
+    result = invoke(*args, "--out", tmp_path / "a", "--save-every", k)
+    assert result.exit_code == 0, result.output
+    doc = json.loads((tmp_path / "a" / "results.json").read_text())
+    assert doc["settings"]["save_every"] == k and doc["status"]["ARINNSE"]["status"] == "completed"
+    # ... and by the file's key.
+    path = tmp_path / "mine.yaml"
+    text = shipped_experiments()["paper_hri"].read_text()
+    path.write_text(text.replace("  metrics_window:", f"  save_every: {k}\n  metrics_window:", 1))
+    result = invoke("run", path, "--out", tmp_path / "b", "--t-final", "1", "--no-figures", "--cache-dir", cache_dir)
+    assert result.exit_code == 0, result.output
+    assert json.loads((tmp_path / "b" / "results.json").read_text())["settings"]["save_every"] == k
+
+
+def test_a_bad_save_every_names_where_it_was_set(tmp_path):
+    assert_clean_failure(invoke("run", "paper_hri", "--out", tmp_path, "--save-every", "0"), "--save-every = 0")
+    assert_clean_failure(invoke("run", "paper_hri", "--out", tmp_path, "--t-final", "1", "--save-every", "7"),
+                         "--save-every = 7", "dividing the 1,000 steps")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(shipped_experiments()["paper_hri"].read_text().replace("  metrics_window:", "  save_every: 7\n"
+                                                                          "  metrics_window:", 1))
+    assert_clean_failure(invoke("run", bad, "--out", tmp_path), str(bad), "simulation.save_every = 7")
