@@ -455,8 +455,8 @@ def _small_memory(monkeypatch, samples: int) -> None:
     """The simulator's memory limit set to ``samples`` recorded samples of the two-link arm."""
     import importlib
 
-    simulate = importlib.import_module("phrikit.simulation.simulate")
-    monkeypatch.setattr(simulate, "memory_limit", lambda: samples * simulate.sample_bytes(2, 2))
+    checks = importlib.import_module("phrikit.simulation.checks")
+    monkeypatch.setattr(checks, "memory_limit", lambda: samples * checks.sample_bytes(2, 2))
 
 
 def test_the_save_every_a_refusal_suggests_can_be_set_and_runs(tmp_path, monkeypatch, cache_dir):

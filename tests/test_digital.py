@@ -163,8 +163,10 @@ def test_divergence_is_located_to_its_period_and_the_result_cut(arm, tracking):
         pk.simulate(arm, flipped, tracking, q0=Q0, t_final=0.5, digital=DigitalLoop())
     res, k = info.value.result, info.value.result.info["failure_period"]
     assert res.status == "diverged" and f"in period {k} " in res.message
-    assert len(res.t) == k + 1 and info.value.time == pytest.approx(k * 1e-3)
-    assert np.all(np.isfinite(res.q)) and np.all(np.isfinite(res.U))
+    # Cut at period k, or one sample earlier where a signal of period k's sample overflowed (as the continuous
+    # loop cuts: every kept signal is finite).
+    assert len(res.t) in (k, k + 1) and info.value.time == pytest.approx(k * 1e-3)
+    assert all(np.all(np.isfinite(getattr(res, name))) for name in pk.simulation.CHANNELS)
 
 
 # --- sensing, delays, actuator ----------------------------------------------------

@@ -18,7 +18,7 @@ from jax.flatten_util import ravel_pytree
 import phrikit as pk
 from conftest import L1, L2, T_SHORT
 from phrikit.controllers import ControlInfo, Controller
-from phrikit.simulation import CHANNELS, ClosedLoop, integrate
+from phrikit.simulation import CHANNELS, ClosedLoop, harness, integrate
 
 COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
 _compiles: list[float] = []
@@ -54,11 +54,11 @@ def _first_bad_step(system: ClosedLoop, q0, t0: float, dt: float, n_steps: int):
     for k in range(n_steps):
         x_next, _, margin = step(system, np.float64(t0 + k * dt), x)
         if not float(margin) > 0:
-            return k, integrate.SINGULAR, ""
+            return k, harness.SINGULAR, ""
         if not np.all(np.isfinite(np.asarray(x_next))):
             paths = jax.tree_util.tree_flatten_with_path(unravel(x_next))[0]
             leaf = next(jax.tree_util.keystr(p).lstrip(".") for p, v in paths if not np.all(np.isfinite(v)))
-            return k, integrate.NONFINITE, leaf
+            return k, harness.NONFINITE, leaf
         x = x_next
     return None
 
@@ -82,7 +82,7 @@ def test_a_singular_reference_is_located_exactly_with_few_compilations(robot):
         assert isinstance(err, pk.ReferenceSingularityError), err
         assert n <= MAX_FAILURE_COMPILES, f"the failing run compiled {n} programs"
         k, code, _ = _first_bad_step(ClosedLoop(robot, pk.SMC(), adm, pk.Interaction()), q0, 0.0, 1e-3, 3000)
-        assert code == integrate.SINGULAR and k % integrate.block_samples(3000, 1) >= 10
+        assert code == harness.SINGULAR and k % harness.block_samples(3000, 1) >= 10
         assert err.time == k * 1e-3
         assert err.result.t[-1] <= err.time
         assert np.all(np.linalg.norm(err.result.x_r, axis=1) < L1 + L2)
@@ -122,7 +122,7 @@ def test_a_divergence_is_located_exactly_with_few_compilations(robot, tracking_r
         assert n <= MAX_FAILURE_COMPILES, f"the failing run compiled {n} programs"
         system = ClosedLoop(robot, controller, tracking_reference, pk.Interaction())
         k, code, leaf = _first_bad_step(system, kw["q0"], 0.0, 1e-3, 2000)
-        assert code == integrate.NONFINITE and k % integrate.block_samples(2000, 1) >= 10
+        assert code == harness.NONFINITE and k % harness.block_samples(2000, 1) >= 10
         assert err.time == k * 1e-3
         assert leaf == "controller" and f"state '{leaf}' became non-finite" in str(err)
 
@@ -139,7 +139,7 @@ def test_failed_batch_runs_share_one_replay(robot, tracking_reference):
     for i in (0, 1, 3):
         system = ClosedLoop(robot, controllers[i], tracking_reference, pk.Interaction())
         k, _, _ = _first_bad_step(system, [0.0, 1.0], 0.0, 1e-3, 2000)
-        assert k % integrate.block_samples(2000, 1) >= 10
+        assert k % harness.block_samples(2000, 1) >= 10
         assert out.run(i).t[-1] == k * 1e-3
 
 

@@ -20,7 +20,8 @@ import phrikit as pk
 from conftest import T_SHORT
 from phrikit.simulation import CHANNELS
 
-sim = importlib.import_module("phrikit.simulation.simulate")  # the module, not the function
+sim = importlib.import_module("phrikit.simulation.checks")
+entry = importlib.import_module("phrikit.simulation.entry")
 
 COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
 _compiles: list[float] = []
@@ -91,11 +92,11 @@ def test_sample_bytes_is_the_size_of_a_recorded_row(robot, tracking_reference):
 
 def test_the_program_output_scales_with_the_samples_not_the_steps(robot, tracking_reference):
     """A 1e6 s run (1e9 steps) recorded every 1e6 steps: 1001 samples, traced, not run."""
-    system, q0, qdot0, grid = sim._prepare(
+    system, q0, qdot0, grid = sim.prepare(
         robot, pk.RISE(), tracking_reference, None, Q0, None, 1e6, 1e-3, 0.0, 10**6, 2.0, "raise", 1
     )
-    core = sim._core_grid(grid)
-    out = jax.eval_shape(lambda s, a, b: sim._single(s, a, b, *core, 1), system, q0, qdot0)
+    stepper, core = entry.continuous_stepper(system, grid), entry._core_grid(grid)
+    out = jax.eval_shape(lambda s, a, b: entry._single(s, None, a, b, *core, 1), stepper, q0, qdot0)
     total = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(out))
     samples = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(out.samples))
     assert samples == 1001 * sim.sample_bytes(2, 2)

@@ -302,7 +302,7 @@ def test_load_missing_file_raises(tmp_path):
 
 @pytest.mark.parametrize(("n_saved", "save_every"), [(20000, 1), (1000, 20), (125, 8), (97, 1), (30, 1000)])
 def test_block_samples_divides_the_record(n_saved, save_every):
-    from phrikit.simulation.integrate import block_samples
+    from phrikit.simulation.harness import block_samples
 
     block = block_samples(n_saved, save_every)
     assert n_saved % block == 0
@@ -313,7 +313,7 @@ def test_a_finer_step_with_the_same_samples_reuses_the_compiled_program(robot, t
     """dt and save_every are traced: dt/2 with save_every=2 runs the dt program, not a new one."""
     import importlib
 
-    sim_module = importlib.import_module("phrikit.simulation.simulate")  # the module, not the function
+    sim_module = importlib.import_module("phrikit.simulation.entry")
 
     core = sim_module._single_arrays
     kw = dict(q0=Q0, t_final=0.2)
@@ -348,7 +348,7 @@ def test_a_module_with_non_array_leaves_is_simulated_like_an_all_array_one(robot
     """Such a system takes equinox.filter_jit (its float held static), phrikit's own take jax.jit: same run."""
     import importlib
 
-    sim_module = importlib.import_module("phrikit.simulation.simulate")
+    sim_module = importlib.import_module("phrikit.simulation.entry")
     as_float = pk.JointReference(_PythonFloatSine(1.0))
     as_array = pk.JointReference(_PythonFloatSine(jnp.asarray(1.0)))
     assert any(isinstance(x, float) for x in jax.tree.leaves(as_float))

@@ -354,9 +354,8 @@ def test_largest_sample_count_offered_fits_and_one_more_does_not(tmp_path, monke
     from phrikit.experiments.schema import ExperimentFileError
     from phrikit.sweeps import load_sweep
 
-    # (the module: phrikit.simulation.simulate as an attribute is the function)
-    simulate = importlib.import_module("phrikit.simulation.simulate")
-    monkeypatch.setattr(simulate, "memory_limit", lambda: 1 << 20)
+    checks = importlib.import_module("phrikit.simulation.checks")
+    monkeypatch.setattr(checks, "memory_limit", lambda: 1 << 20)
     with pytest.raises(ExperimentFileError, match="samples = 100000 is invalid") as err:
         load_sweep(_bad(tmp_path, "samples: 8", "samples: 100000"))
     fits = int(re.search(r"use samples <= ([\d,]+)", str(err.value)).group(1).replace(",", ""))

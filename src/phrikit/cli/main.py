@@ -193,7 +193,7 @@ def _override(config, *, dt: float | None, t_final: float | None, names: dict[st
             step = config.simulation.dt
             raise ParameterError(names["t_final"], t_final, f"a whole number of steps dt = {step:g} s") from None
         raise ParameterError(names.get(exc.field, exc.field), exc.value, exc.allowed) from None
-    from phrikit.simulation.simulate import check_record
+    from phrikit.simulation.checks import check_record
 
     # The simulator's own limits, checked for the whole study before its first run (every step is recorded).
     n_joints, task_dim = new.robot.dims()

@@ -8,10 +8,11 @@ left out. :class:`DigitalLoop` holds them; pass it to :func:`phrikit.simulate`
 or :func:`phrikit.simulate_batch` as ``digital=``.
 
 The controller side (:class:`Firmware`, a pure ``init``/``step``) is kept
-apart from what the simulation adds (:mod:`phrikit.digital.core`), so the
-same step can run beside a real arm. :class:`MujocoPlant` (``plant=`` of
-:func:`phrikit.simulate`) steps the arm in MuJoCo instead of the JAX plant,
-with optional contact planes (:class:`ContactPlane`).
+apart from what the simulation adds (:mod:`phrikit.digital.core`, the
+digital loop's stepper), so the same step can run beside a real arm.
+:class:`MujocoPlant` (``plant=`` of :func:`phrikit.simulate`; it lives in
+:mod:`phrikit.simulation.mujoco_plant`) steps the arm in MuJoCo instead of
+the JAX plant, with optional contact planes (:class:`ContactPlane`).
 """
 
 from phrikit.digital.components import (
@@ -28,8 +29,20 @@ from phrikit.digital.components import (
 from phrikit.digital.core import SIGNALS, STREAMS, DigitalSignals
 from phrikit.digital.firmware import Firmware, FirmwareOutput, FirmwareState
 from phrikit.digital.loop import DigitalLoop
-from phrikit.digital.mujoco_plant import ContactPlane, MujocoPlant
-from phrikit.digital.run import DigitalResult
+
+# Re-exported where users have always found them: the MuJoCo plant lives beside the JAX plant
+# (phrikit.simulation.mujoco_plant) and the result type with the others (phrikit.simulation.result);
+# imported on first use, as they sit above this package.
+_MOVED = {"ContactPlane": "mujoco_plant", "MujocoPlant": "mujoco_plant", "DigitalResult": "result"}
+
+
+def __getattr__(name: str):
+    if name in _MOVED:
+        from importlib import import_module
+
+        return getattr(import_module(f"phrikit.simulation.{_MOVED[name]}"), name)
+    raise AttributeError(f"module 'phrikit.digital' has no attribute {name!r}")
+
 
 __all__ = [
     "SIGNALS",

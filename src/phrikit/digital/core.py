@@ -26,10 +26,9 @@ So a run is reproducible, a batch equals its runs one by one, a run is a
 prefix of a longer one with the same key, and turning one effect on or off
 leaves the others' draws as they were.
 
-Failures are checked once per block of recorded samples, as in
-:func:`phrikit.simulation.integrate.run`: a failed block is undone (the state
-stays frozen at its start) and :func:`locate_failure` replays it period by
-period to name the exact period.
+:class:`DigitalStepper` is the loop as a stepper: the block scan, the
+failure replay and the report are the harness's
+(:mod:`phrikit.simulation.harness`), as for the continuous loop.
 """
 
 from __future__ import annotations
@@ -45,13 +44,12 @@ from jax.flatten_util import ravel_pytree
 
 from phrikit.digital.firmware import Firmware, FirmwareState
 from phrikit.digital.loop import DigitalLoop
-from phrikit.robots.base import describe_limit_violation
-from phrikit.simulation.integrate import JOINT_LIMIT, NONFINITE, OK, SINGULAR, Accumulators, _accumulate, outside_limits
-from phrikit.simulation.system import ClosedLoop, PackedSignals, Sample, interaction_torque
+from phrikit.simulation.harness import OK, PACKET_LOSS, Stepper, accumulate
+from phrikit.simulation.integrate import rk4
+from phrikit.simulation.system import ClosedLoop, PackedSignals, Sample, interaction_torque, plant_rate
 
-__all__ = ["PACKET_LOSS", "STREAMS", "DigitalSignals", "DigitalSystem", "LoopState", "period_uniforms", "run"]
-
-PACKET_LOSS = 3
+__all__ = ["PACKET_LOSS", "STREAMS", "DigitalSignals", "DigitalStepper", "DigitalSystem", "LoopState",
+           "period_uniforms"]
 
 #: Slots of :func:`period_uniforms` per effect, for a task dimension ``m``.
 STREAMS = {"force_noise": "0 .. m-1", "jitter": "m", "packet_loss": "m + 1"}
@@ -124,7 +122,7 @@ SIGNALS: dict[str, str] = {
 class LoopState(NamedTuple):
     """The simulated digital loop between two periods."""
 
-    x: jax.Array  # plant state [q, qdot]
+    x: jax.Array  # plant state [q, qdot, operator]: a simulated operator's hand state raveled after q, qdot
     drift: jax.Array  # true time minus the controller's clock, s
     firmware: FirmwareState
     sensed: tuple  # (q, qdot, F) readings waiting, oldest first, each (sensing_delay, dim); () without delay
@@ -144,7 +142,7 @@ class DigitalSystem(eqx.Module):
     @property
     def firmware(self) -> Firmware:
         c = self.closed
-        force_input = c.interaction.human_force is not None or self.loop.force_sensor is not None
+        force_input = c.interaction.has_force or self.loop.force_sensor is not None
         return Firmware(c.robot, c.controller, c.reference, self.loop, force_input)
 
     def _uniforms(self, key, k):
@@ -154,12 +152,40 @@ class DigitalSystem(eqx.Module):
             return None
         return period_uniforms(key, k, self.closed.robot.task_dim)
 
+    def _operator_unravel(self):
+        """The function that turns the plant vector's tail back into the operator's state (None without one)."""
+        c = self.closed
+        op = c.interaction.operator
+        if op is None:
+            return None
+        m = c.robot.task_dim
+        shapes = jax.eval_shape(op.init, jnp.zeros(()), jnp.zeros(m), jnp.zeros(m))
+        return ravel_pytree(jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes))[1]
+
+    def true_force(self, t, x, unravel_op=None):
+        """``(F_h, d operator / dt)`` at true time ``t`` (s) on the plant vector ``x``: N, and the hand's rate.
+
+        Scripted, or the simulated operator's force out of the coupled state
+        (its hand state is the tail of ``x``; docs/model.md section 11), which
+        the force sensor then samples as it samples a scripted one.
+        """
+        c = self.closed
+        n, m = c.robot.n_joints, c.robot.task_dim
+        op = c.interaction.operator
+        if op is None:
+            return c.interaction.force(t, m), None
+        unravel_op = self._operator_unravel() if unravel_op is None else unravel_op
+        q, qdot, hand = x[:n], x[n : 2 * n], unravel_op(x[2 * n :])
+        x_ee, xdot_ee = c.end_effector(q, qdot)
+        F = op.force(t, hand, x_ee, xdot_ee)
+        return F, ravel_pytree(op.derivative(t, hand, x_ee, xdot_ee, F))[0]
+
     def sense(self, u, tau_true, x):
         """``(q, qdot, F)`` read at true time ``tau_true`` with the period's uniforms ``u``, and the true ``F_h``."""
         c, L = self.closed, self.loop
         n = c.robot.n_joints
-        q, qdot = x[:n], x[n:]
-        F_true = c.interaction.force(tau_true, c.robot.task_dim)
+        q, qdot = x[:n], x[n : 2 * n]
+        F_true = self.true_force(tau_true, x)[0]
         q_s = q if L.encoder is None else L.encoder.measure(q)
         F_s = F_true
         if L.force_sensor is not None:
@@ -168,9 +194,12 @@ class DigitalSystem(eqx.Module):
         return (q_s, qdot, F_s), F_true
 
     def init(self, key, t0, q0, qdot0) -> LoopState:
-        L = self.loop
-        x = jnp.concatenate([q0, qdot0])
+        L, c = self.loop, self.closed
         t0 = jnp.asarray(t0, dtype=jnp.float64)
+        x = jnp.concatenate([q0, qdot0])
+        if c.interaction.operator is not None:
+            hand = c.interaction.operator.init(t0, *c.end_effector(q0, qdot0))
+            x = jnp.concatenate([x, ravel_pytree(hand)[0]])
         u = self._uniforms(key, 0)
         reading, _ = self.sense(u, t0, x)
         fw = self.firmware
@@ -186,27 +215,24 @@ class DigitalSystem(eqx.Module):
         c = self.closed
         n = c.robot.n_joints
 
-        def f(t, y):
-            q, qdot = y[:n], y[n:]
-            F = c.interaction.force(t, c.robot.task_dim)
-            tau_f = jnp.zeros(n) if c.interaction.human_force is None else interaction_torque(c.robot, q, F)
-            f_d = c.interaction.joint_disturbance(t, n)
-            return jnp.concatenate([qdot, c.robot.forward_dynamics(q, qdot, tau - tau_f - f_d)])
+        unravel_op = self._operator_unravel()
 
-        def rk4(i, y):
-            t = tau_true + i * h
-            k1 = f(t, y)
-            k2 = f(t + h / 2, y + (h / 2) * k1)
-            k3 = f(t + h / 2, y + (h / 2) * k2)
-            k4 = f(t + h, y + h * k3)
-            return y + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
+        def f(t, y):
+            q, qdot = y[:n], y[n : 2 * n]
+            F, d_hand = self.true_force(t, y, unravel_op)
+            tau_f = jnp.zeros(n) if not c.interaction.has_force else interaction_torque(c.robot, q, F)
+            rate = plant_rate(c.robot, q, qdot, tau, tau_f, c.interaction.joint_disturbance(t, n))
+            return rate if d_hand is None else jnp.concatenate([rate, d_hand])
+
+        def step(i, y):
+            return rk4(f, tau_true + i * h, y, h)
 
         if isinstance(n_sub, int) and n_sub <= 8:
             # Unrolled: a loop per period costs a batch more than the sub-steps themselves.
             for i in range(n_sub):
-                x = rk4(i, x)
+                x = step(i, x)
             return x
-        return lax.fori_loop(0, n_sub, rk4, x)
+        return lax.fori_loop(0, n_sub, step, x)
 
     def period(self, key, S: LoopState, n_sub):
         """One period: ``(next state, (Sample, DigitalSignals), margin)``."""
@@ -243,7 +269,7 @@ class DigitalSystem(eqx.Module):
         n = self.closed.robot.n_joints
         ref = out.reference
         sample = Sample(
-            S.x[:n], S.x[n:], ref.q_r, ref.qdot_r, ref.qddot_r, ref.q_d, None, ref.x_r, ref.x_d,
+            S.x[:n], S.x[n : 2 * n], ref.q_r, ref.qdot_r, ref.qddot_r, ref.q_d, None, ref.x_r, ref.x_d,
             out.U, applied, F_true, out.info.W_hat_norm, out.info.beta, PackedSignals.pack(ref.signals),
         )
         signals = DigitalSignals(
@@ -253,150 +279,77 @@ class DigitalSystem(eqx.Module):
         return nxt, (sample, signals), out.margin
 
 
-class RunOutput(NamedTuple):
-    samples: Sample  # leaves (n_saved + 1, ...)
-    signals: DigitalSignals  # leaves (n_saved + 1, ...)
-    final_state: LoopState
-    code: jax.Array
-    fail_step: jax.Array  # first period of the failed block (-1 if none)
-    acc: Accumulators | None
-
-
-def _finite(S: LoopState):
-    leaves = jax.tree.leaves((S.x, S.firmware.loop, S.firmware.rate, S.held))
-    return jnp.isfinite(sum(jnp.sum(leaf) for leaf in leaves))
-
-
-def _loss_limit(system: DigitalSystem):
+def loss_limit(system: DigitalSystem):
+    """The packet-loss stop's count of consecutive lost packets (None without packet loss)."""
     pl = system.loop.packet_loss
     return None if pl is None else pl.max_consecutive
 
 
-def run(
-    system: DigitalSystem, S0: LoopState, key, n_sub, n_saved: int, save_every, window_start, block: int,
-    unroll: int = 1, accumulate: bool = False,
-) -> RunOutput:
-    """``n_saved * save_every`` periods from ``S0``, recording every ``save_every``-th; pure JAX.
+class DigitalStepper(Stepper):
+    """The digital loop as a :class:`~phrikit.simulation.harness.Stepper`: one step is one period ``T_s``.
 
-    Only ``n_sub`` (sub-steps per period, a Python int: unrolled up to 8),
-    ``n_saved``, ``block`` and ``unroll`` shape the program; ``save_every``
-    and ``window_start`` may be traced, so runs at ``T_s`` and ``T_s / 2``
-    recorded every 2 periods share one program.
+    ``system`` is the closed loop with its digital loop, ``t0`` the start of
+    the controller's clock (s), ``n_sub`` the plant's RK4 sub-steps per period
+    (a Python int: unrolled up to 8). The carry is the state raveled into one
+    flat vector (its integer leaves, ``k`` and the loss count, are exact in
+    float64) with the next period's uniforms beside it: inside the flat
+    vector's fusion XLA would hash them once per element of the whole vector
+    (a batch with packet loss alone ran at 0.57x the continuous batch).
     """
-    robot = system.closed.robot
-    n = robot.n_joints
-    derived = ("x", "x_r", "x_d") if system.closed.reference.cartesian_from_joints else ("x",)
-    limit = _loss_limit(system)
-    T = system.loop.period
 
-    def recorded(row):
-        sample, signals = row
-        return sample._replace(**dict.fromkeys(derived)), signals
+    system: DigitalSystem
+    t0: jax.Array
+    n_sub: int = eqx.field(static=True)
 
-    # The state travels as one flat vector (one fused update and one reduction for the failure
-    # check instead of one per leaf; its integer leaves, k and the loss count, are exact in float64),
-    # the next period's uniforms beside it: inside the flat vector's fusion XLA hashes them once per
-    # element of the whole vector (a batch with packet loss alone ran at 0.57x the continuous batch).
-    _, unravel_flat = ravel_pytree(S0._replace(uniforms=()))
+    @property
+    def robot(self):
+        return self.system.closed.robot
 
-    def ravel(S: LoopState):
-        return ravel_pytree(S._replace(uniforms=()))[0], S.uniforms
+    @property
+    def cartesian_from_joints(self) -> bool:
+        return self.system.closed.reference.cartesian_from_joints
 
-    def unravel(x) -> LoopState:
-        return unravel_flat(x[0])._replace(uniforms=x[1])
+    def init(self, key, q0, qdot0) -> LoopState:
+        return self.system.init(key, self.t0, q0, qdot0)
 
-    x0 = ravel(S0)
+    def pack(self, state: LoopState):
+        _, unravel_flat = ravel_pytree(state._replace(uniforms=()))
 
-    def step(carry, _):
-        x, margin_min, lost_max, acc = carry
-        S = unravel(x)
-        S_next, row, margin = system.period(key, S, n_sub)
-        if acc is not None:
-            t = S.firmware.t0 + S.firmware.k * T
-            acc = _accumulate(acc, row[0], t >= window_start - T / 2)
-        carry = (ravel(S_next), jnp.minimum(margin_min, margin), jnp.maximum(lost_max, S_next.lost_run), acc)
-        return carry, recorded(row)
+        def unpack(carry) -> LoopState:
+            return unravel_flat(carry[0])._replace(uniforms=carry[1])
 
-    limits = outside_limits(robot, S0.x[:n]) is not None
+        return (ravel_pytree(state._replace(uniforms=()))[0], state.uniforms), unpack
 
-    def saved(carry, _):
-        carry, row = step(carry, None)
-        if limits:
-            # A recorded q outside the joint range flags the block as a bad margin would; the replay
-            # (locate_failure) tells the two apart.
-            x, margin_min, lost_max, acc = carry
-            carry = (x, jnp.where(outside_limits(robot, row[0].q), -jnp.inf, margin_min), lost_max, acc)
-        carry = lax.fori_loop(1, save_every, lambda i, c: step(c, None)[0], carry)
-        return carry, row
+    def advance(self, key, carry, unpack, k, n, moving, acc, window_start, compact=False):
+        system, limit, T = self.system, loss_limit(self.system), self.system.loop.period
 
-    def check_block(carry, b):
-        x, code, fail_step, acc = carry
-        (x_end, margin_min, lost_max, acc_end), rows = lax.scan(
-            saved, (x, jnp.asarray(jnp.inf), jnp.asarray(0), acc), None, length=block, unroll=unroll
-        )
+        def period(c):
+            x, margin_min, lost_max, acc = c
+            S = unpack(x)
+            S_next, row, margin = system.period(key, S, self.n_sub)
+            if acc is not None:
+                t = S.firmware.t0 + S.firmware.k * T
+                acc = accumulate(acc, row[0], t >= window_start - T / 2)
+            c = (self.pack(S_next)[0], jnp.minimum(margin_min, margin), jnp.maximum(lost_max, S_next.lost_run), acc)
+            return c, row
+
+        (x, margin, lost_max, acc1), row = period((carry, jnp.asarray(jnp.inf), jnp.asarray(0), acc))
+        if acc is not None:  # the groups that only fill the last block (n = 0) leave the accumulators alone
+            acc1 = jax.tree.map(lambda a, b: jnp.where(n > 0, a, b), acc1, acc)
+        x, margin, lost_max, acc = lax.fori_loop(1, n, lambda i, c: period(c)[0], (x, margin, lost_max, acc1))
+        x = jax.tree.map(lambda a, b: jnp.where(moving, a, b), x, carry)
+        code = jnp.asarray(OK) if limit is None else jnp.where(lost_max >= limit, PACKET_LOSS, OK)
+        return x, row, margin, code, acc
+
+    def finite(self, carry):
         # A NaN or inf anywhere makes the sum non-finite: one reduction checks the block.
-        now = jnp.where(jnp.isfinite(jnp.sum(x_end[0])), OK, NONFINITE)
-        if limit is not None:
-            now = jnp.where(lost_max >= limit, PACKET_LOSS, now)
-        if limits:
-            now = jnp.where((now == OK) & outside_limits(robot, unravel(x_end).x[:n]), JOINT_LIMIT, now)
-        now = jnp.where(margin_min > 0, now, SINGULAR)
-        fail_step = jnp.where((code == OK) & (now != OK), unravel(x).firmware.k, fail_step)
-        code = jnp.where(code == OK, now, code)
-        x = jax.tree.map(lambda a, b: jnp.where(code == OK, a, b), x_end, x)
-        return (x, code, fail_step, acc_end), rows
+        return jnp.isfinite(jnp.sum(carry[0]))
 
-    acc0 = Accumulators(*(jnp.zeros(n) for _ in range(5))) if accumulate else None
-    carry, rows = lax.scan(check_block, (x0, jnp.asarray(OK), jnp.asarray(-1), acc0), jnp.arange(n_saved // block))
-    x, code, fail_step, acc = carry
-    S = unravel(x)
-    _, final_row, _ = system.period(key, S, n_sub)
-    final_sample, final_signals = recorded(final_row)
-    if acc is not None:
-        acc = _accumulate(acc, final_sample, True)
-    rows_s, rows_d = rows
-    samples, signals = jax.tree.map(
-        lambda r, f: jnp.concatenate([r.reshape(-1, *f.shape), f[None]]),
-        (rows_s, rows_d), (final_sample, final_signals),
-    )
-    fk = jax.vmap(robot.forward_kinematics)
-    joint_of = {"x": samples.q, "x_r": samples.q_r, "x_d": samples.q_d}
-    samples = samples._replace(**{name: fk(joint_of[name]) for name in derived})
-    return RunOutput(samples, signals, S, code, fail_step, acc)
+    def joints(self, state: LoopState):
+        n = self.robot.n_joints
+        return state.x[..., :n], state.x[..., n : 2 * n]
 
-
-class Failure(NamedTuple):
-    code: int  # SINGULAR, NONFINITE, PACKET_LOSS or JOINT_LIMIT
-    step: int  # the period in which the run stopped
-    leaf: str  # the plant or controller leaf that became non-finite; for a joint limit the line naming it
-    state: LoopState  # the last good state, at the start of that period
-
-
-@eqx.filter_jit
-def _replay_period(system: DigitalSystem, key, S: LoopState, n_sub):
-    S_next, _, margin = system.period(key, S, n_sub)
-    return S_next, margin
-
-
-def locate_failure(system: DigitalSystem, key, S: LoopState, n_sub: int, n: int) -> Failure:
-    """Replay up to ``n`` periods from the good state ``S`` to find the one where the run stopped."""
-    limit = _loss_limit(system)
-    for _ in range(n):
-        k = int(np.asarray(S.firmware.k))
-        S_next, margin = _replay_period(system, key, S, n_sub)
-        if not float(margin) > 0:
-            return Failure(SINGULAR, k, "", S)
-        if limit is not None and int(S_next.lost_run) >= int(limit):
-            return Failure(PACKET_LOSS, k, "", S)
-        named = {"q": S_next.x[: system.closed.robot.n_joints], "qdot": S_next.x[system.closed.robot.n_joints:]}
-        paths = jax.tree_util.tree_flatten_with_path(
-            {**named, "controller": S_next.firmware.loop[0], "outer": S_next.firmware.loop[1]}
-        )[0]
-        bad = [jax.tree_util.keystr(p).strip("[]'") for p, val in paths if not np.all(np.isfinite(np.asarray(val)))]
-        if bad or not bool(_finite(S_next)):
-            return Failure(NONFINITE, k, bad[0] if bad else "<controller state>", S)
-        violation = describe_limit_violation(system.closed.robot, np.asarray(named["q"]))
-        if violation is not None:
-            return Failure(JOINT_LIMIT, k, violation, S)
-        S = S_next
-    return Failure(NONFINITE, k, "<not reproduced when replayed>", S)
+    def leaves(self, state: LoopState):
+        q, qdot = self.joints(state)
+        return {"q": q, "qdot": qdot, "controller": state.firmware.loop[0], "outer": state.firmware.loop[1],
+                "<controller state>": (state.firmware.rate, state.held)}

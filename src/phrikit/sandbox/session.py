@@ -55,9 +55,10 @@ from phrikit.errors import ParameterError
 from phrikit.interaction.admittance import CartesianAdmittance
 from phrikit.robots.base import Robot
 from phrikit.robots.two_link import TwoLinkArm
+from phrikit.simulation.integrate import rk4
 from phrikit.simulation.realtime import Fault, RealtimeLoop
 from phrikit.simulation.result import CHANNELS, SimulationResult
-from phrikit.simulation.system import interaction_torque
+from phrikit.simulation.system import interaction_torque, plant_rate
 from phrikit.trajectories.signals import Signal
 
 __all__ = [
@@ -154,16 +155,11 @@ class Sandbox(eqx.Module):
         n = robot.n_joints
 
         def f(s, y):
-            q, qdot = y[:n], y[n:]
+            q = y[:n]
             f_d = self.amplitude * jnp.sin(self.omega * s)
-            tau_f = interaction_torque(robot, q, F_h)
-            return jnp.concatenate([qdot, robot.forward_dynamics(q, qdot, tau - tau_f - f_d)])
+            return plant_rate(robot, q, y[n:], tau, interaction_torque(robot, q, F_h), f_d)
 
-        k1 = f(t, x)
-        k2 = f(t + h / 2, x + (h / 2) * k1)
-        k3 = f(t + h / 2, x + (h / 2) * k2)
-        k4 = f(t + h, x + h * k3)
-        return x + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
+        return rk4(f, t, x, h)
 
 
 def advance(sb: Sandbox, t, x, state, cursor, grab, n):

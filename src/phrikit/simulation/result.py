@@ -13,7 +13,7 @@ import numpy as np
 from phrikit.analysis import metrics as _metrics
 from phrikit.errors import ParameterError
 
-__all__ = ["BatchResult", "SimulationResult"]
+__all__ = ["BatchResult", "DigitalResult", "SimulationResult"]
 
 #: Recorded channels and their units, in the order of :class:`~phrikit.simulation.system.Sample`.
 CHANNELS: dict[str, str] = {
@@ -167,6 +167,37 @@ class SimulationResult:
             except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile):
                 raise ParameterError("path", str(path), f"{wanted} (its contents are damaged)") from None
         return cls(**arrays, status=status, message=message, info=info, outer=outer)
+
+
+@dataclasses.dataclass(frozen=True)
+class DigitalResult(SimulationResult):
+    """A :class:`SimulationResult` of a digital run, with what the controller saw and sent.
+
+    ``t`` is the controller's clock; ``q``, ``qdot`` and ``F_h`` are the true
+    plant signals at the start of each period, ``U`` the law's output, ``tau``
+    the torque the plant received during the period. ``signals`` holds the
+    :class:`~phrikit.digital.core.DigitalSignals` channels (units in
+    :data:`phrikit.digital.core.SIGNALS`): ``t_true``, ``q_meas``,
+    ``qdot_meas``, ``F_meas``, ``tau_request``, ``tau_command``, ``excess``, ``lost``
+    (the time the command was limited is ``T_s`` times the number of
+    samples where ``excess`` is not 0).
+    """
+
+    signals: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        arrays = self._arrays()
+        arrays.update({f"digital_{k}": val for k, val in self.signals.items()})
+        np.savez_compressed(path, **arrays, _meta=np.array(json.dumps(self._meta())))
+        return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
+
+    @classmethod
+    def load(cls, path: str | Path) -> DigitalResult:
+        base = SimulationResult.load(path)
+        with np.load(Path(path), allow_pickle=False) as data:
+            signals = {k[len("digital_"):]: data[k] for k in data.files if k.startswith("digital_")}
+        return cls(**{f.name: getattr(base, f.name) for f in dataclasses.fields(SimulationResult)}, signals=signals)
 
 
 @dataclasses.dataclass(frozen=True)

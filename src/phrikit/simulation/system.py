@@ -118,6 +118,17 @@ class Held(NamedTuple):
     decision: object = None
 
 
+def plant_rate(robot: Robot, q, qdot, tau, tau_f, f_d):
+    """The plant (3) as a first-order system: ``d[q, qdot]/dt`` (rad/s, rad/s^2), the one plant equation.
+
+    ``M(q) qddot + C(q, qdot) qdot + G(q) + f_d = tau - tau_f`` (docs/model.md
+    eq. (3)): ``tau`` the actuator torque, ``tau_f = -J^T F_h`` the interaction
+    torque, ``f_d`` the joint disturbance, all N m. Every stepper's plant (the
+    continuous loop, the digital loop's sub-steps, the sandbox) is this.
+    """
+    return jnp.concatenate([qdot, robot.forward_dynamics(q, qdot, tau - tau_f - f_d)])
+
+
 def interaction_torque(robot: Robot, q, F_h):
     """``tau_f = J(q)^T F_r = -J(q)^T F_h``, N m (docs/model.md eq. (3))."""
     return -robot.jacobian(q).T @ F_h
@@ -215,7 +226,7 @@ class ClosedLoop(eqx.Module):
 
         ``switching``: a held value of the controller's switching term (None:
         evaluated at ``(t, X)``). The sample's ``x`` is None: it is
-        ``forward_kinematics(q)``, which :func:`phrikit.simulation.integrate.run`
+        ``forward_kinematics(q)``, which :func:`phrikit.simulation.harness.run`
         computes for every sample at once.
         """
         return self.evaluate(t, X, None if switching is None else Held(switching))[:3]
@@ -242,7 +253,7 @@ class ClosedLoop(eqx.Module):
             self.interaction_torque(X.q, F_h), switching, use_held, decision,
         )
         f_d = self.interaction.joint_disturbance(t, robot.n_joints)
-        qddot = robot.forward_dynamics(X.q, X.qdot, c.tau - c.tau_f - f_d)
+        qddot = plant_rate(robot, X.q, X.qdot, c.tau, c.tau_f, f_d)[robot.n_joints:]
         ref = c.reference
         sample = Sample(
             X.q, X.qdot, ref.q_r, ref.qdot_r, ref.qddot_r, ref.q_d,

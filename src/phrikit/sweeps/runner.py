@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from phrikit.errors import ParameterError
-from phrikit.simulation.simulate import usable_cores
+from phrikit.simulation.checks import usable_cores
 from phrikit.sweeps.spec import Sweep
 from phrikit.sweeps.store import METRICS, STORE_NAME, Store, metric_columns
 

@@ -468,7 +468,7 @@ def _gib(n: int) -> str:
 
 def _check_size(source: str, file: SweepFile, n_controllers: int) -> None:
     """Refuse, before anything is drawn, a sweep whose sample tables would not fit in memory."""
-    from phrikit.simulation.simulate import memory_limit
+    from phrikit.simulation.checks import memory_limit
 
     d = len(file.factors)
     grid = file.design == "grid"

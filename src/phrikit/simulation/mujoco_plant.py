@@ -45,8 +45,8 @@ from jax.flatten_util import ravel_pytree
 from phrikit import _validation as v
 from phrikit.digital import core
 from phrikit.errors import ParameterError
-from phrikit.simulation import integrate
-from phrikit.simulation.result import CHANNELS, outer_series
+from phrikit.simulation import checks, harness
+from phrikit.simulation.result import CHANNELS, DigitalResult, outer_series
 
 __all__ = ["ContactPlane", "MujocoPlant", "simulate_mujoco"]
 
@@ -502,8 +502,6 @@ def simulate_mujoco(
     on_failure, unroll, digital, key, plant,
 ):
     """:func:`phrikit.simulate` with ``plant=`` a :class:`MujocoPlant` (see the module docstring)."""
-    from phrikit.digital import run as drun
-
     plant = check_plant(plant)
     if digital is None:
         raise ParameterError(
@@ -511,7 +509,7 @@ def simulate_mujoco(
             "a phrikit.digital.DigitalLoop: the MuJoCo plant runs the controller as a digital loop "
             "(DigitalLoop(period=dt) is an ideal zero-order hold at dt)",
         )
-    loop, dt_v, n_sub, closed, q0, qdot0, grid = drun.prepare_single(
+    loop, dt_v, n_sub, closed, q0, qdot0, grid = checks.prepare_digital(
         robot, controller, reference, q0=q0, qdot0=qdot0, t_final=t_final, dt=dt, interaction=interaction, t0=t0,
         save_every=save_every, metrics_window=metrics_window, on_failure=on_failure, unroll=unroll, digital=digital,
     )
@@ -522,11 +520,11 @@ def simulate_mujoco(
             f"None with the MuJoCo plant for a robot of task dimension {robot.task_dim}: the plant applies "
             "the human force at its end-effector point in 3-D",
         )
-    key = drun._key("key", key, loop.random)
+    key = checks.prng_key("key", key, loop.random)
     world = plant.build(robot, dt_v)
     system = _NoPlant(closed, loop)
     S0 = _init(system, key, np.float64(grid[0]), q0, qdot0)
-    info = drun._info(closed, loop, grid, dt_v, n_sub, np.asarray(jax.random.key_data(key)).tolist())
+    info = checks.digital_info(closed, loop, grid, dt_v, n_sub, np.asarray(jax.random.key_data(key)).tolist())
     info["plant"] = {**plant.describe(), "model": world.source}
     return _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human, bool(plant.environment))
 
@@ -539,10 +537,6 @@ def _init(system, key, t0, q0, qdot0):
 def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human, environment):
     import mujoco
 
-    from phrikit.digital import run as drun
-    from phrikit.digital.run import DigitalResult
-
-    S = drun.S
     t0, T, _, n_periods, save_every = grid
     n = system.closed.robot.n_joints
     tick, shapes, unravel_state, (sys_flat, state, key_data) = _compile(system, S0, key, n_sub)
@@ -560,7 +554,7 @@ def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human
     leaf = {name: k for k, name in enumerate(core.LoopState._fields)}
     i_held = L_state.offsets[_leaf_index(shapes[0], "held", leaf)]
     i_lost = L_state.offsets[_leaf_index(shapes[0], "lost_run", leaf)]
-    limit = core._loss_limit(system)
+    limit = core.loss_limit(system)
     limit = None if limit is None else int(np.asarray(limit))
     jitter = system.loop.jitter is not None
 
@@ -570,7 +564,7 @@ def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human
     n_saved = n_periods // save_every
     rows = np.empty((n_saved + 1, L_row.size))
     f_env = np.zeros((n_saved + 1, 3)) if environment else None
-    code, k_fail = integrate.OK, -1
+    code, k_fail = harness.OK, -1
     warnings: list[str] = []
     previous = mujoco.get_mju_user_warning()
     # MuJoCo's warnings (a diverging run's "Nan, Inf or huge value") go to the result's info,
@@ -581,7 +575,7 @@ def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human
         for k in range(n_periods):
             out = np.asarray(tick(sys_flat, state, key_data))
             if not out[i_margin] > 0:
-                code, k_fail = integrate.SINGULAR, k
+                code, k_fail = harness.SINGULAR, k
                 break
             if k % save_every == 0:
                 rows[k // save_every] = out[o_row:]
@@ -605,10 +599,10 @@ def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human
             nxt = out[:i_margin].copy()
             nxt[:n], nxt[n : 2 * n] = d.qpos, d.qvel
             if not np.isfinite(np.sum(nxt)):
-                code, k_fail = integrate.NONFINITE, k
+                code, k_fail = harness.NONFINITE, k
                 break
             if limit is not None and nxt[i_lost] >= limit:
-                code, k_fail = core.PACKET_LOSS, k
+                code, k_fail = harness.PACKET_LOSS, k
                 break
             state = nxt
     finally:
@@ -616,16 +610,16 @@ def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human
     if warnings:
         info = {**info, "mujoco_warnings": warnings[:10]}
     status, message, n_valid = "completed", "completed", n_saved + 1
-    if code == integrate.OK:
+    if code == harness.OK:
         out = np.asarray(tick(sys_flat, state, key_data))
         rows[n_saved] = out[o_row:]
         if environment:
             f_env[n_saved] = world.environment_force()
     else:
-        if code == integrate.SINGULAR and k_fail == 0:
-            S._check_initial_reference(system.closed, t0, q0)
+        if code == harness.SINGULAR and k_fail == 0:
+            checks.check_initial_reference(system.closed, t0, q0)
         n_valid = k_fail // save_every + 1
-        status, message = _failure(code, k_fail, state, nxt if code == integrate.NONFINITE else None, rows, L_row,
+        status, message = _failure(code, k_fail, state, nxt if code == harness.NONFINITE else None, rows, L_row,
                                    n_valid, unravel_state, system, grid, info)
         info = {**info, "failure_time": t0 + k_fail * T, "failure_period": k_fail}
     sample, signals = L_row.stacked(rows[:n_valid])
@@ -635,11 +629,11 @@ def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human
         signals["F_env"] = f_env[:n_valid]
     series = {name: np.asarray(getattr(sample, name)) for name in CHANNELS}
     result = DigitalResult(
-        t=S._sample_times(grid)[:n_valid], **series, status=status, message=message, info=info, signals=signals,
+        t=checks.sample_times(grid)[:n_valid], **series, status=status, message=message, info=info, signals=signals,
         outer=outer_series(sample),
     )
     if not result.completed:
-        S._report(result, on_failure, stacklevel=4)
+        harness.report(result, on_failure, stacklevel=4)
     return result
 
 
@@ -650,7 +644,7 @@ def _leaf_index(tree, field: str, fields: dict) -> int:
 
 
 def _derive(system, sample):
-    """The sample's Cartesian signals from its joint ones, as :func:`phrikit.digital.core.run` records them."""
+    """The sample's Cartesian signals from its joint ones, as the harness records them."""
     robot = system.closed.robot
     derived = ("x", "x_r", "x_d") if system.closed.reference.cartesian_from_joints else ("x",)
     joint_of = {"x": sample.q, "x_r": sample.q_r, "x_d": sample.q_d}
@@ -663,40 +657,23 @@ def _vmapped_fk(robot, q):
 
 
 def _failure(code, k, good, bad, rows, L_row, n_valid, unravel_state, system, grid, info):
-    """``(status, message)`` of a run stopped in period ``k``, in the words of :mod:`phrikit.digital.run`."""
-    from phrikit.digital import run as drun
-
-    S = drun.S
+    """``(status, message)`` of a run stopped in period ``k`` (:func:`phrikit.simulation.harness.failure_report`)."""
     t0, T = grid[0], grid[1]
-    t_a, t_b = t0 + k * T, t0 + (k + 1) * T
     nj = system.closed.robot.n_joints
-    q, qdot = good[:nj], good[nj : 2 * nj]
-    if code == integrate.NONFINITE:
+    detail = ""
+    if code == harness.NONFINITE:
         X = unravel_state(jnp.asarray(bad))
         named = {"q": bad[:nj], "qdot": bad[nj : 2 * nj], "controller": X.firmware.loop[0],
                  "outer": X.firmware.loop[1]}
         paths = jax.tree_util.tree_flatten_with_path(named)[0]
         names = [jax.tree_util.keystr(p).strip("[]'") for p, val in paths if not np.all(np.isfinite(np.asarray(val)))]
-        leaf = names[0] if names else "<controller state>"
-        message = (
-            f"{info['controller']}: state '{leaf}' became non-finite in period {k} "
-            f"(t = {t_a:.6g} s to {t_b:.6g} s); last finite state q = {S._fmt(q)} rad, qdot = {S._fmt(qdot)} rad/s"
-        )
-        status = "diverged"
-    elif code == integrate.SINGULAR:
-        last, _ = L_row.stacked(rows[n_valid - 1 : n_valid])
-        last = _derive(system, last)
-        message = (
-            f"the reference left the reachable workspace or reached a singularity in period {k} "
-            f"(t = {t_a:.6g} s); last valid reference x_r = {S._fmt(np.asarray(last.x_r)[0])} m, "
-            f"q_r = {S._fmt(np.asarray(last.q_r)[0])} rad, arm at q = {S._fmt(q)} rad"
-        )
-        status = "singular_reference"
-    else:
-        limit = int(np.asarray(system.loop.packet_loss.max_consecutive))
-        message = (
-            f"{limit} consecutive command packets lost, the last in period {k} (t = {t_a:.6g} s): "
-            f"the arm stops (as the Franka FCI does); arm at q = {S._fmt(q)} rad"
-        )
-        status = "packet_loss"
-    return status, message + S.kept(n_valid, t0, grid[4] * T)
+        detail = names[0] if names else "<controller state>"
+    last, _ = L_row.stacked(rows[n_valid - 1 : n_valid])
+    last = _derive(system, last)
+    loss = system.loop.packet_loss
+    status, message = harness.failure_report(
+        harness.Failure(code, k, detail, None), t0=t0, step=T, periods=True, controller=info["controller"],
+        q=good[:nj], qdot=good[nj : 2 * nj], x_r=np.asarray(last.x_r)[0], q_r=np.asarray(last.q_r)[0],
+        packet_limit=None if loss is None else int(np.asarray(loss.max_consecutive)),
+    )
+    return status, message + harness.kept(n_valid, t0, grid[4] * T)
