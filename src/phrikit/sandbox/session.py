@@ -75,10 +75,13 @@ MAX_CATCH_UP = 100
 #: Longest recording, s of simulated time (1 kHz samples).
 MAX_RECORD_S = 120.0
 #: What the page adds to a fault's reason: the likely cause in the sandbox and what to change.
+_GROWS = ("An undamped admittance (Cd = 0) under the mouse spring is an undamped oscillator that the loop's lag "
+          "makes grow, and a light admittance under a stiff spring grows within milliseconds: raise Cd, or lower the "
+          "spring's stiffness")
 FAULT_HINTS = {
-    Fault.REFERENCE_MARGIN: "x_r went where the arm cannot follow. An undamped admittance (Cd = 0) under the mouse "
-    "spring is an undamped oscillator that the loop's lag makes grow, and a light admittance under a stiff spring "
-    "grows within milliseconds: raise Cd, or lower the spring's stiffness",
+    Fault.REFERENCE_MARGIN: "x_r went where the arm cannot follow. " + _GROWS,
+    # The paper's arm states no speed limit: the loop's plausibility bound (100 rad/s) is what trips.
+    Fault.QDOT_ABOVE_LIMIT: "The arm was driven faster than any arm's joints move. " + _GROWS,
 }
 #: Controller types the page offers, in its order.
 CONTROLLERS = ("ARINNSE", "RISE", "SMC", "PD")
