@@ -20,13 +20,53 @@ class Parameter(NamedTuple):
     """One parameter of a component: its name, SI unit and what values are allowed.
 
     A class lists its own in a ``PARAMETERS`` table; the experiment-file
-    schema is generated from it (``phrikit.experiments.schema``), so a
-    parameter's name, unit, bounds and default are stated once.
+    schema (``phrikit.experiments.schema``), the sandbox's messages and the
+    sweep factors' checks are generated from it, so a parameter's name,
+    unit, bounds and default (the class's ``__init__`` default) are stated
+    once.
+
+    The fields after ``allowed`` are optional; the components whose checks
+    are their constructor's (``phrikit.digital``, the safety layer) state
+    ``allowed`` in words only. The controllers state their bounds as numbers
+    too, from which ``allowed`` is written when left empty:
+
+    - ``description``: what the parameter is (``"feedback gain"``), shown with its unit;
+    - ``kind``: ``"real"`` (a number), ``"per_joint"`` (one number per joint; the class broadcasts
+      a number, a file gives the list), ``"integer"``, or ``"section"`` (a nested mapping whose
+      parameters are ``section``);
+    - ``gt``, ``ge``, ``lt``: strict lower, lower and strict upper bound;
+    - ``ui_max``: the largest value an interactive page offers (the sandbox's upper bound, so a
+      1 kHz loop stays stable and a page cannot ask for absurd values), not a physical limit.
     """
 
     name: str
     unit: str
-    allowed: str
+    allowed: str = ""
+    description: str = ""
+    kind: str = "real"
+    gt: float | None = None
+    ge: float | None = None
+    lt: float | None = None
+    ui_max: float | None = None
+    section: tuple = ()
+
+    @property
+    def what_is_allowed(self) -> str:
+        """``allowed``, or the words for the bounds (``"a number > 0"``) when it is empty."""
+        if self.allowed:
+            return self.allowed
+        what = {"integer": "an integer", "per_joint": "numbers, one per joint", "section": "a mapping"}.get(
+            self.kind, "a number")
+        bounds = [f"{op} {limit:g}" for op, limit in ((">", self.gt), (">=", self.ge), ("<", self.lt))
+                  if limit is not None]
+        if not bounds:
+            return what
+        return f"{what} {' and '.join(bounds)}" if self.kind != "per_joint" else f"{what}, each {' and '.join(bounds)}"
+
+    def admits(self, value: float) -> bool:
+        """Whether the number ``value`` is within the bounds (``gt``, ``ge``, ``lt``)."""
+        return ((self.gt is None or value > self.gt) and (self.ge is None or value >= self.ge)
+                and (self.lt is None or value < self.lt))
 
 
 def is_traced(value: Any) -> bool:

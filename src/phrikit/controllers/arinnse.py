@@ -41,6 +41,7 @@ import jax
 import jax.numpy as jnp
 
 from phrikit import _validation as v
+from phrikit._validation import Parameter
 from phrikit.controllers.base import ControlInfo, Controller
 from phrikit.controllers.rbf import RBFNetwork
 from phrikit.controllers.rise import filtered_error
@@ -99,6 +100,28 @@ class ARINNSE(Controller):
     _n: int = eqx.field(static=True)
     windup_integral: ClassVar[str] = "integral"
     windup_adaptation: ClassVar[tuple[str, ...]] = ("W_hat", "beta_integral")
+    PARAMETERS: ClassVar = (
+        Parameter("ks", "N m s/rad", description="feedback gain", gt=0, ui_max=1000),
+        Parameter("kw", "", description="weight-leakage gain", ge=0, ui_max=100),
+        Parameter("kn", "", description="learning rate (0 freezes the network)", ge=0, ui_max=100),
+        Parameter("xi", "1/s", description="integral rate", gt=0, ui_max=1000),
+        Parameter("eta", "1/s", description="error filter diag(eta)", kind="per_joint", gt=0, ui_max=100),
+        Parameter("epsilon", "rad/s", description="dead zone of the adaptive gain", ge=0, ui_max=1),
+        Parameter("rbf", "", "a mapping of RBFNetwork.grid's arguments", description="the RBF network grid "
+                  "(RBFNetwork.grid): centres on the diagonal of the scaled input cube", kind="section",
+                  section=RBFNetwork.GRID_PARAMETERS),
+    )
+
+    @classmethod
+    def for_robot(cls, robot, *, rbf: dict | None = None, **values) -> ARINNSE:
+        """ARINNSE for ``robot``; ``rbf``: the arguments of :meth:`RBFNetwork.grid` but ``n_joints``
+        (default: its defaults), or pass a built ``network``."""
+        if rbf is not None:
+            try:
+                values["network"] = RBFNetwork.grid(n_joints=robot.n_joints, **rbf)
+            except ParameterError as exc:
+                raise ParameterError(f"rbf.{exc.field}", exc.value, exc.allowed) from None
+        return cls(**values, n_joints=robot.n_joints)
 
     def __init__(
         self,

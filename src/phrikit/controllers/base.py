@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import abc
-from typing import ClassVar, NamedTuple
+import inspect
+from typing import Any, ClassVar, NamedTuple
 
 import equinox as eqx
 import jax
 
+from phrikit._validation import Parameter
 from phrikit.interaction.admittance import Reference
 
 
@@ -66,10 +68,50 @@ class Controller(eqx.Module):
     anti-windup (:class:`phrikit.digital.AntiWindup`) corrects their rates
     while the torque command is limited. None and ``()`` for a controller
     without them.
+
+    ``PARAMETERS`` declares the constructor's parameters (name, SI unit,
+    bounds: :class:`phrikit._validation.Parameter`); their defaults are the
+    ``__init__`` defaults. The experiment-file section of a registered
+    controller (:func:`phrikit.controllers.register`), the sandbox's
+    controller message and the sweeps' factor checks are generated from it;
+    :meth:`for_robot` builds the controller from those values.
     """
 
     windup_integral: ClassVar[str | None] = None
     windup_adaptation: ClassVar[tuple[str, ...]] = ()
+    PARAMETERS: ClassVar[tuple[Parameter, ...]] = ()
+
+    @classmethod
+    def for_robot(cls, robot, **values: Any) -> Controller:
+        """The controller for ``robot`` from the values of its ``PARAMETERS`` (a file's section, a page's gains).
+
+        The default passes the arm itself as ``model`` (a model-based law)
+        when the constructor takes one, else the arm's joint count as
+        ``n_joints`` when it takes that; a law that needs more (ARINNSE's
+        network from its ``rbf`` section) overrides this.
+        """
+        taken = inspect.signature(cls.__init__).parameters
+        if "model" in taken:
+            values["model"] = robot
+        elif "n_joints" in taken:
+            values["n_joints"] = robot.n_joints
+        return cls(**values)
+
+    @classmethod
+    def defaults(cls, n_joints: int) -> dict[str, Any]:
+        """The ``__init__`` defaults of the ``PARAMETERS`` that are numbers, per-joint ones as ``n_joints`` numbers.
+
+        What a page offers for a controller a file does not list (integers,
+        nested sections and parameters without a default are left out).
+        """
+        taken = inspect.signature(cls.__init__).parameters
+        out: dict[str, Any] = {}
+        for p in cls.PARAMETERS:
+            default = taken[p.name].default if p.name in taken else inspect.Parameter.empty
+            if p.kind not in ("real", "per_joint") or default is inspect.Parameter.empty or default is None:
+                continue
+            out[p.name] = [float(default)] * n_joints if p.kind == "per_joint" else float(default)
+        return out
 
     @property
     @abc.abstractmethod

@@ -8,11 +8,14 @@ reference with exact gravity compensation.)
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
 from phrikit import _validation as v
+from phrikit._validation import Parameter
 from phrikit.controllers.base import ControlInfo, Controller
 from phrikit.errors import ParameterError
 from phrikit.robots.base import Robot
@@ -38,6 +41,10 @@ class PDGravity(Controller):
     kd: jax.Array
     model: Robot
     _n: int = eqx.field(static=True)
+    PARAMETERS: ClassVar = (
+        Parameter("kp", "N m/rad", description="stiffness diag(kp)", kind="per_joint", gt=0, ui_max=5000),
+        Parameter("kd", "N m s/rad", description="damping diag(kd)", kind="per_joint", gt=0, ui_max=500),
+    )
 
     def __init__(self, kp=400.0, kd=40.0, model: Robot | None = None):
         model = TwoLinkArm() if model is None else model

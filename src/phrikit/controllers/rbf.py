@@ -13,12 +13,15 @@ swamps the distance.
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from phrikit import _validation as v
+from phrikit._validation import Parameter
 from phrikit.errors import ParameterError
 
 __all__ = ["RBFNetwork"]
@@ -51,6 +54,14 @@ class RBFNetwork(eqx.Module):
     mu: jax.Array
     sigma: jax.Array
     input_scale: jax.Array
+    #: The arguments of :meth:`grid` but ``n_joints`` (ARINNSE's ``rbf:`` section of an experiment file).
+    GRID_PARAMETERS: ClassVar = (
+        Parameter("n_nodes", "", description="number of Gaussian nodes", kind="integer", ge=1),
+        Parameter("low", "", description="first centre level (scaled input)"),
+        Parameter("high", "", "a number > low", description="last centre level (scaled input)"),
+        Parameter("sigma", "", description="node width (scaled input)", gt=0),
+        Parameter("u_scale", "N m", description="divisor of the control-input entries of alpha", gt=0),
+    )
 
     def __init__(self, centers, sigma: float, input_scale):
         c = np.asarray(centers, dtype=float)

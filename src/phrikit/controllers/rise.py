@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 
 from phrikit import _validation as v
+from phrikit._validation import Parameter
 from phrikit.controllers.base import ControlInfo, Controller
 
 __all__ = ["RISE", "RISEState", "filtered_error"]
@@ -70,6 +71,12 @@ class RISE(Controller):
     eta: jax.Array
     _n: int = eqx.field(static=True)
     windup_integral: ClassVar[str] = "integral"
+    PARAMETERS: ClassVar = (
+        Parameter("ks", "N m s/rad", description="feedback gain", gt=0, ui_max=1000),
+        Parameter("beta", "N m/s", description="constant robust gain", ge=0, ui_max=100),
+        Parameter("xi", "1/s", description="integral rate", gt=0, ui_max=1000),
+        Parameter("eta", "1/s", description="error filter diag(eta)", kind="per_joint", gt=0, ui_max=100),
+    )
 
     def __init__(self, ks=20.0, beta=5.8, xi=20.0, eta=1.5, *, n_joints: int = 2):
         self.ks = v.scalar("ks", ks, positive=True)

@@ -25,11 +25,14 @@ sampled implementation of the law does.
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
 from phrikit import _validation as v
+from phrikit._validation import Parameter
 from phrikit.controllers.base import ControlInfo, Controller
 from phrikit.errors import ParameterError
 from phrikit.robots.base import Robot
@@ -58,6 +61,13 @@ class SMC(Controller):
     boundary_layer: jax.Array
     model: Robot
     _n: int = eqx.field(static=True)
+    PARAMETERS: ClassVar = (
+        Parameter("lam", "1/s", description="sliding-surface slope diag(lambda)", kind="per_joint", gt=0,
+                  ui_max=100),
+        Parameter("beta", "N m", description="switching gain", ge=0, ui_max=100),
+        Parameter("boundary_layer", "rad/s", description="saturation width phi (0 is the pure sign)", ge=0,
+                  ui_max=10),
+    )
 
     def __init__(self, lam=5.0, beta=1.5, boundary_layer=0.0, model: Robot | None = None):
         model = TwoLinkArm() if model is None else model

@@ -173,7 +173,7 @@ def planned_runs(configs: Sequence[s.Experiment], *, rates: Sequence[float], del
         for c in cfg.controllers:
             if c.label not in names:
                 continue
-            integral = c.type in ("RISE", "ARINNSE")
+            integral = type(c).component.windup_integral is not None
             total += 3 + len(_present(loop))
             if index == 0:
                 total += len(rates) + len(delays) + (1 if loop.actuator is not None and integral

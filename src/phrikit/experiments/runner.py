@@ -24,7 +24,6 @@ from typing import Any
 import jax
 import numpy as np
 
-from phrikit.controllers import ARINNSE, RISE, SMC, PDGravity, RBFNetwork
 from phrikit.controllers.base import Controller
 from phrikit.errors import ParameterError
 from phrikit.experiments import schema as s
@@ -151,23 +150,12 @@ def build_operator(cfg, path: Signal | None = None):
 
 
 def build_controller(cfg, robot: Robot) -> Controller:
-    """One controller; model-based ones (SMC, PD) get the exact arm as their model."""
-    if isinstance(cfg, s.SMCConfig):
-        return SMC(lam=cfg.lam, beta=cfg.beta, boundary_layer=cfg.boundary_layer, model=robot)
-    if isinstance(cfg, s.RISEConfig):
-        return RISE(ks=cfg.ks, beta=cfg.beta, xi=cfg.xi, eta=cfg.eta, n_joints=robot.n_joints)
-    if isinstance(cfg, s.ARINNSEConfig):
-        r = cfg.rbf
-        network = RBFNetwork.grid(
-            r.n_nodes, robot.n_joints, low=r.low, high=r.high, sigma=r.sigma, u_scale=r.u_scale
-        )
-        return ARINNSE(
-            ks=cfg.ks, kw=cfg.kw, kn=cfg.kn, xi=cfg.xi, eta=cfg.eta, epsilon=cfg.epsilon,
-            network=network, n_joints=robot.n_joints,
-        )
-    if isinstance(cfg, s.PDConfig):
-        return PDGravity(kp=cfg.kp, kd=cfg.kd, model=robot)
-    raise ParameterError("controller", cfg, "a controller section of an experiment file")
+    """One controller, by its registered class's ``for_robot`` (model-based ones, SMC and PD, get the exact arm
+    as their model)."""
+    component = getattr(cfg, "component", None)
+    if component is None:
+        raise ParameterError("controller", cfg, "a controller section of an experiment file")
+    return component.for_robot(robot, **cfg.parameters())
 
 
 @dataclasses.dataclass(frozen=True)

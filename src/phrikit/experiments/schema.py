@@ -17,17 +17,13 @@ The loader here reads it as the float a person means, and rejects duplicate
 keys instead of keeping the last one silently.
 """
 
-import difflib
 import inspect
 import math
-import re
-import types
 import typing
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import annotated_types
 import yaml
 from pydantic import (
     BaseModel,
@@ -39,9 +35,11 @@ from pydantic import (
     field_validator,
     model_validator,
 )
-from pydantic_core import PydanticCustomError
+from pydantic.fields import FieldInfo
 
+from phrikit._validation import Parameter
 from phrikit.errors import ParameterError
+from phrikit.yamlfile import DuplicateKeyError, Loader, explain, field_problem
 
 __all__ = [
     "ARINNSEConfig",
@@ -108,9 +106,10 @@ def _real(*, gt: float | None = None, ge: float | None = None, lt: float | None 
     ]
 
 
-def _vec(n: int | None = None, *, gt: float | None = None, ge: float | None = None, description: str = ""):
+def _vec(n: int | None = None, *, gt: float | None = None, ge: float | None = None, lt: float | None = None,
+         description: str = ""):
     """A list of ``n`` numbers; ``n=None``: one per joint or task coordinate, checked by ``Experiment._dims``."""
-    item = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=gt, ge=ge)]
+    item = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=gt, ge=ge, lt=lt)]
     return Annotated[list[item], Field(min_length=n or 1, max_length=n, description=description or None)]
 
 
@@ -124,15 +123,6 @@ class _Strict(BaseModel):
     """Base of every section: unknown keys are errors, objects are immutable."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
-
-
-def _field_problem(field: str, value: Any, allowed: str) -> PydanticCustomError:
-    """A cross-field check failure that still names one key (see :func:`_explain`)."""
-    return PydanticCustomError(
-        "phrikit_field", "{field} = {value} is invalid: {allowed}",
-        {"field": field, "value": value if isinstance(value, str) and value.startswith("<") else repr(value),
-         "allowed": allowed},
-    )
 
 
 # --- robot and run ------------------------------------------------------------------
@@ -153,7 +143,7 @@ class TwoLinkConfig(_Strict):
     @model_validator(mode="after")
     def _positive_definite(self):
         if not self.b3**2 < self.b1 * self.b2:
-            raise _field_problem(
+            raise field_problem(
                 "b3", self.b3, f"b3^2 < b1*b2 = {self.b1 * self.b2:.6g} so that M(q) is positive definite"
             )
         return self
@@ -180,7 +170,7 @@ class _ArmConfigBase(_Strict):
             self.build()
         except ParameterError as exc:
             # from_mjcf names its file argument "path"; here the key is "file".
-            raise _field_problem("file" if exc.field == "path" else exc.field, exc.value, exc.allowed) from None
+            raise field_problem("file" if exc.field == "path" else exc.field, exc.value, exc.allowed) from None
         return self
 
 
@@ -232,12 +222,12 @@ class SimulationConfig(_Strict):
     def _whole_steps(self):
         n = round(self.t_final / self.dt)
         if n < 1 or not math.isclose(n * self.dt, self.t_final, rel_tol=1e-9, abs_tol=1e-12):
-            raise _field_problem("dt", self.dt, f"a step that divides t_final = {self.t_final} s into whole steps")
+            raise field_problem("dt", self.dt, f"a step that divides t_final = {self.t_final} s into whole steps")
         if n % self.save_every:
-            raise _field_problem("save_every", self.save_every,
+            raise field_problem("save_every", self.save_every,
                                  f"a positive integer dividing the {n:,} steps of t_final / dt")
         if self.metrics_window > self.t_final:
-            raise _field_problem(
+            raise field_problem(
                 "metrics_window", self.metrics_window, f"a window no longer than t_final = {self.t_final} s"
             )
         return self
@@ -267,7 +257,7 @@ class SinusoidConfig(_Strict):
         n = len(self.amplitude)
         for key in ("omega", "phase", "offset"):
             if len(getattr(self, key)) != n:
-                raise _field_problem(key, getattr(self, key), f"a list of {n} numbers, like amplitude")
+                raise field_problem(key, getattr(self, key), f"a list of {n} numbers, like amplitude")
         return self
 
     @property
@@ -287,7 +277,7 @@ class PolynomialConfig(_Strict):
     def _rectangular(self):
         widths = {len(row) for row in self.coefficients}
         if len(widths) != 1:
-            raise _field_problem("coefficients", self.coefficients, "rows of equal length (one per coordinate)")
+            raise field_problem("coefficients", self.coefficients, "rows of equal length (one per coordinate)")
         return self
 
     @property
@@ -306,7 +296,7 @@ class MinimumJerkConfig(_Strict):
     @model_validator(mode="after")
     def _same_length(self):
         if len(self.goal) != len(self.start):
-            raise _field_problem("goal", self.goal, f"a list of {len(self.start)} numbers, like start")
+            raise field_problem("goal", self.goal, f"a list of {len(self.start)} numbers, like start")
         return self
 
     @property
@@ -333,7 +323,7 @@ class _PulseConfig(_Strict):
     @model_validator(mode="after")
     def _ordered(self):
         if not self.t_end > self.t_start:
-            raise _field_problem("t_end", self.t_end, f"a time > t_start = {self.t_start} s")
+            raise field_problem("t_end", self.t_end, f"a time > t_start = {self.t_start} s")
         return self
 
     @property
@@ -366,12 +356,12 @@ class HalfSinePulsesConfig(_Strict):
         k = len(self.amplitudes)
         for key in ("t_starts", "t_ends"):
             if len(getattr(self, key)) != k:
-                raise _field_problem(key, getattr(self, key), f"a list of {k} times, one per pulse")
+                raise field_problem(key, getattr(self, key), f"a list of {k} times, one per pulse")
         if any(len(a) != len(self.amplitudes[0]) for a in self.amplitudes):
-            raise _field_problem("amplitudes", self.amplitudes, "force vectors of one length")
+            raise field_problem("amplitudes", self.amplitudes, "force vectors of one length")
         for i, (a, b) in enumerate(zip(self.t_starts, self.t_ends, strict=True)):
             if not b > a:
-                raise _field_problem(f"t_ends[{i}]", b, f"a time > t_starts[{i}] = {a} s")
+                raise field_problem(f"t_ends[{i}]", b, f"a time > t_starts[{i}] = {a} s")
         return self
 
     @property
@@ -390,7 +380,7 @@ ForceConfig = Annotated[
 
 def _check_dim(key: str, signal, n: int, what: str) -> None:
     if signal is not None and signal.dim != n:
-        raise _field_problem(key, f"<{signal.type} of dimension {signal.dim}>", f"a signal of dimension {n} ({what})")
+        raise field_problem(key, f"<{signal.type} of dimension {signal.dim}>", f"a signal of dimension {n} ({what})")
 
 
 # --- outer loop --------------------------------------------------------------------
@@ -422,11 +412,11 @@ def _component_model(cls: type, section: str) -> type[BaseModel]:
                 continue
             items = val if isinstance(val, list) else [val]
             if any(isinstance(x, bool | str) or isinstance(x, list) for x in items):
-                raise _field_problem(k, val, f"{allowed[k]}{', ' + units[k] if units[k] else ''}")
+                raise field_problem(k, val, f"{allowed[k]}{', ' + units[k] if units[k] else ''}")
         try:
             cls(**values)
         except ParameterError as exc:
-            raise _field_problem(exc.field, exc.value, exc.allowed) from None
+            raise field_problem(exc.field, exc.value, exc.allowed) from None
         return self
 
     home = cls.__module__.rsplit(".", 1)[0]  # phrikit.digital, phrikit.interaction
@@ -546,11 +536,11 @@ def _operator_model() -> type[BaseModel]:
         dim = self.intent.dim if self.intent is not None else max(sizes, default=1)
         for name, g in gains.items():
             if isinstance(g, list) and len(g) != dim:
-                raise _field_problem(name, g, f"a number, or a list of {dim} numbers (one per task axis)")
+                raise field_problem(name, g, f"a number, or a list of {dim} numbers (one per task axis)")
         try:
             cls(Constant([0.0] * dim), **gains)
         except ParameterError as exc:
-            raise _field_problem(exc.field, exc.value, exc.allowed) from None
+            raise field_problem(exc.field, exc.value, exc.allowed) from None
         return self
 
     model = create_model(
@@ -580,7 +570,7 @@ class InteractionConfig(_Strict):
     @model_validator(mode="after")
     def _one_human(self):
         if self.operator is not None and self.human_force is not None:
-            raise _field_problem(
+            raise field_problem(
                 "operator", f"<{self.operator.type} operator>",
                 "null when human_force is given (the operator's force replaces the scripted one: give one)",
             )
@@ -588,6 +578,10 @@ class InteractionConfig(_Strict):
 
 
 # --- inner loop --------------------------------------------------------------------
+# One section per registered controller (phrikit.controllers.CONTROLLERS), generated from the
+# class's PARAMETERS: the names, units, bounds and kinds are stated there once. The values are
+# checked here with pydantic constraints made from those bounds (one message per bad key, all
+# at once) and then by the class's own constructor when the file is built.
 
 
 class _ControllerBase(_Strict):
@@ -599,66 +593,72 @@ class _ControllerBase(_Strict):
     def label(self) -> str:
         return self.name or self.type  # type: ignore[attr-defined]
 
-
-class SMCConfig(_ControllerBase):
-    """Model-based sliding-mode control (the law reconstructed in docs/model.md section 5)."""
-
-    type: Literal["SMC"]
-    lam: _vec(gt=0, description="sliding-surface slope diag(lambda), 1/s")
-    beta: _real(ge=0, description="switching gain, N m")
-    boundary_layer: _real(ge=0, description="saturation width phi, rad/s; 0 is the pure sign")
+    def parameters(self) -> dict[str, Any]:
+        """The controller's values as keyword arguments of its ``for_robot`` (nested sections as dicts)."""
+        return self.model_dump(exclude={"name", "type"})
 
 
-class RISEConfig(_ControllerBase):
-    """Classical RISE (Xian et al. 2004)."""
-
-    type: Literal["RISE"]
-    ks: _real(gt=0, description="feedback gain, N m s/rad")
-    beta: _real(ge=0, description="constant robust gain")
-    xi: _real(gt=0, description="integral rate, 1/s")
-    eta: _vec(gt=0, description="error filter diag(eta), 1/s")
-
-
-class RBFConfig(_Strict):
-    """The RBF network grid (``RBFNetwork.grid``): centres on the diagonal of the scaled input cube."""
-
-    n_nodes: Annotated[int, Field(strict=True, ge=1, description="number of Gaussian nodes")]
-    low: _real(description="first centre level (scaled input)")
-    high: _real(description="last centre level (scaled input)")
-    sigma: _real(gt=0, description="node width (scaled input)")
-    u_scale: _real(gt=0, description="divisor of the control-input entries of alpha, N m")
-
-    @model_validator(mode="after")
-    def _ordered(self):
-        if not self.high > self.low:
-            raise _field_problem("high", self.high, f"a number > low = {self.low}")
-        return self
+def _declared_field(p: Parameter) -> Any:
+    """The pydantic annotation of one declared parameter (a file states every value: none has a default)."""
+    desc = f"{p.description}, {p.unit}" if p.description and p.unit else (p.description or p.unit)
+    if p.kind == "per_joint":
+        return _vec(gt=p.gt, ge=p.ge, lt=p.lt, description=desc)
+    if p.kind == "integer":
+        return Annotated[int, Field(strict=True, gt=p.gt, ge=p.ge, lt=p.lt, description=desc or None)]
+    return _real(gt=p.gt, ge=p.ge, lt=p.lt, description=desc)
 
 
-class ARINNSEConfig(_ControllerBase):
-    """The paper's neural adaptive RISE controller (Section 3)."""
-
-    type: Literal["ARINNSE"]
-    ks: _real(gt=0, description="feedback gain, N m s/rad")
-    kw: _real(ge=0, description="weight-leakage gain")
-    kn: _real(ge=0, description="learning rate; 0 freezes the network")
-    xi: _real(gt=0, description="integral rate, 1/s")
-    eta: _vec(gt=0, description="error filter diag(eta), 1/s")
-    epsilon: _real(ge=0, description="dead zone of the adaptive gain, rad/s")
-    rbf: RBFConfig
-
-
-class PDConfig(_ControllerBase):
-    """PD plus model gravity (a sanity baseline, not in the paper)."""
-
-    type: Literal["PD"]
-    kp: _vec(gt=0, description="stiffness diag(kp), N m/rad")
-    kd: _vec(gt=0, description="damping diag(kd), N m s/rad")
+def _section_model(p: Parameter, owner: str) -> type[BaseModel]:
+    """The model of a nested section (ARINNSE's ``rbf:``): its keys and bounds; rules between its keys are
+    the class's, checked when the file is built (``controllers[i].rbf.high``)."""
+    fields = {q.name: (_declared_field(q), ...) for q in p.section}
+    name = f"{p.name.upper()}Config"
+    if name in globals() and getattr(globals()[name], "owner", owner) != owner:
+        name = f"{owner}{p.name.title().replace('_', '')}Config"
+    model = create_model(name, __base__=_Strict, __module__=__name__, __doc__=f"``{p.name}:``, {p.description}.",
+                         **fields)
+    model.owner = owner
+    globals()[name] = model
+    return model
 
 
-ControllerConfig = Annotated[
-    SMCConfig | RISEConfig | ARINNSEConfig | PDConfig, Field(discriminator="type")
-]
+def _controller_model(name: str, cls: type) -> type[BaseModel]:
+    """The section ``{type: name, ...}`` of the controller class ``cls`` registered as ``name``."""
+    fields: dict[str, Any] = {"type": (Literal[name], ...)}
+    for p in cls.PARAMETERS:
+        fields[p.name] = (_section_model(p, name) if p.kind == "section" else _declared_field(p), ...)
+    doc = (inspect.getdoc(cls) or "").split("\n")[0]
+    model = create_model(f"{name}Config", __base__=_ControllerBase, __module__=__name__,
+                         __doc__=f"{doc} ({cls.__module__}.{cls.__qualname__})", **fields)
+    model.component = cls
+    #: The keys that hold one number per joint (their length is checked against the arm).
+    model.per_joint = tuple(p.name for p in cls.PARAMETERS if p.kind == "per_joint")
+    # Module-level, so a run's config pickles (the figure workers receive it).
+    globals()[model.__name__] = model
+    return model
+
+
+_CONTROLLER_MODELS: dict[str, type[BaseModel]] = {}
+
+
+def _controller_union() -> Any:
+    from phrikit.controllers import CONTROLLERS
+
+    for name, cls in CONTROLLERS.items():
+        if name not in _CONTROLLER_MODELS:
+            _CONTROLLER_MODELS[name] = _controller_model(name, cls)
+    models = tuple(_CONTROLLER_MODELS[name] for name in CONTROLLERS)
+    return Annotated[typing.Union[models], Field(discriminator="type")]  # noqa: UP007 (a tuple of models)
+
+
+ControllerConfig = _controller_union()
+# The shipped controllers' sections, by the names code imports (each also is ``globals()[f"{type}Config"]``).
+SMCConfig, RISEConfig, ARINNSEConfig, PDConfig = (_CONTROLLER_MODELS[k] for k in ("SMC", "RISE", "ARINNSE", "PD"))
+RBFConfig = ARINNSEConfig.model_fields["rbf"].annotation
+
+
+def _controllers_field() -> Any:
+    return Annotated[list[ControllerConfig], Field(min_length=1, description="controllers to compare")]
 
 
 # --- implementation (the digital loop) ---------------------------------------------
@@ -693,13 +693,13 @@ def _implementation_model() -> type[BaseModel]:
         for k in ("sensing_delay", "actuation_delay"):
             value = getattr(self, k)
             if isinstance(value, bool) or not isinstance(value, int):
-                raise _field_problem(k, value, top.model_fields[k].description)
+                raise field_problem(k, value, top.model_fields[k].description)
         if isinstance(self.period, bool | str | list):
-            raise _field_problem("period", self.period, top.model_fields["period"].description)
+            raise field_problem("period", self.period, top.model_fields["period"].description)
         try:
             self.loop()
         except ParameterError as exc:
-            raise _field_problem(exc.field, exc.value, exc.allowed) from None
+            raise field_problem(exc.field, exc.value, exc.allowed) from None
         return self
 
     return create_model(
@@ -741,7 +741,7 @@ class Experiment(_Strict):
     initial_state: InitialState
     reference: ReferenceConfig
     interaction: InteractionConfig
-    controllers: Annotated[list[ControllerConfig], Field(min_length=1, description="controllers to compare")]
+    controllers: _controllers_field()
     implementation: ImplementationConfig | None = Field(
         None, description="continuous or digital loop; leave out for the continuous loop"
     )
@@ -771,17 +771,16 @@ class Experiment(_Strict):
             vectors += [(f"interaction.operator.{p}", getattr(op, p), m, task) for p in _OPERATOR_GAINS
                         if isinstance(getattr(op, p), list)]
             if op.intent is None and not isinstance(ref, CartesianAdmittanceConfig):
-                raise _field_problem("interaction.operator.intent", None,
+                raise field_problem("interaction.operator.intent", None,
                                      "an intended path (null means reference.path, which a joint reference lacks)")
-        gains = {SMCConfig: ("lam",), RISEConfig: ("eta",), ARINNSEConfig: ("eta",), PDConfig: ("kp", "kd")}
         for i, c in enumerate(self.controllers):
-            vectors += [(f"controllers[{i}].{k}", getattr(c, k), n, joint) for k in gains.get(type(c), ())]
+            vectors += [(f"controllers[{i}].{k}", getattr(c, k), n, joint) for k in type(c).per_joint]
         if isinstance(self.robot, _ArmConfigBase):
             vectors += [(f"robot.{k}", getattr(self.robot, k), n, joint) for k in ("torque_limit", "velocity_limit")
                         if getattr(self.robot, k) is not None]
         for key, value, size, what in vectors:
             if len(value) != size:
-                raise _field_problem(key, value, f"a list of exactly {size} items ({what})")
+                raise field_problem(key, value, f"a list of exactly {size} items ({what})")
         for key, signal, size, what in signals:
             _check_dim(key, signal, size, what)
         return self
@@ -791,7 +790,7 @@ class Experiment(_Strict):
         seen: set[str] = set()
         for i, c in enumerate(self.controllers):
             if c.label in seen:
-                raise _field_problem(
+                raise field_problem(
                     f"controllers[{i}].name", c.label, "a label not used by another controller (set name:)"
                 )
             seen.add(c.label)
@@ -818,43 +817,32 @@ class Experiment(_Strict):
         try:
             new_sim = SimulationConfig.model_validate(sim)
         except ValidationError as exc:
-            field, value, allowed = _explain(exc.errors()[0], SimulationConfig)
+            field, value, allowed = explain(exc.errors()[0], SimulationConfig)
             raise ParameterError(field, value, f"{allowed} (experiment {self.name})") from None
         return self.model_copy(update={"simulation": new_sim})
 
 
+def _controllers_registered() -> None:
+    """A controller was registered (:func:`phrikit.controllers.register`): its section joins ``controllers:``.
+
+    ``Experiment`` is updated in place, so every module that imported it sees the new section.
+    """
+    global ControllerConfig
+    ControllerConfig = _controller_union()
+    Experiment.model_fields["controllers"] = FieldInfo.from_annotation(_controllers_field())
+    Experiment.model_rebuild(force=True)
+
+
+def _subscribe() -> None:
+    from phrikit.controllers.registry import subscribe
+
+    subscribe(_controllers_registered)
+
+
+_subscribe()
+
+
 # --- loading -----------------------------------------------------------------------
-
-_FLOAT = re.compile(
-    r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
-    |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
-    |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
-    |[-+]?\.(?:inf|Inf|INF)
-    |\.(?:nan|NaN|NAN))$""",
-    re.VERBOSE,
-)
-
-
-class _DuplicateKey(Exception):
-    def __init__(self, key: Any, line: int):
-        self.key, self.line = key, line
-
-
-class _Loader(yaml.SafeLoader):
-    """Safe loader that reads ``1e-3`` as a float and refuses duplicate keys."""
-
-    def construct_mapping(self, node, deep=False):
-        seen = set()
-        for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=True)
-            if key in seen:
-                raise _DuplicateKey(key, key_node.start_mark.line + 1)
-            seen.add(key)
-        return super().construct_mapping(node, deep=deep)
-
-
-_Loader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT, list("-+0123456789."))
-
 
 def load_experiment(path: str | Path, *, check_build: bool = True) -> Experiment:
     """Read, validate and return one experiment file.
@@ -905,8 +893,8 @@ def parse_experiment(
     ``base_dir``: where relative paths in the file (``robot.file``) start; default the working directory.
     """
     try:
-        data = yaml.load(text, Loader=_Loader)  # _Loader is a SafeLoader
-    except _DuplicateKey as exc:
+        data = yaml.load(text, Loader=Loader)  # a SafeLoader
+    except DuplicateKeyError as exc:
         raise ExperimentFileError(
             source, str(exc.key), exc.key, "", message=f"key {exc.key!r} appears twice in one mapping (line {exc.line})"
         ) from None
@@ -923,7 +911,7 @@ def parse_experiment(
     except ValidationError as exc:
         # An unknown key usually is a typo of a missing one: name the typo, it carries the hint.
         errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
-        problems = [_explain(e, Experiment) for e in errors]
+        problems = [explain(e, Experiment) for e in errors]
         field, value, allowed = problems[0]
         # Every problem in one line, so one edit fixes the file instead of one per attempt.
         text = "; ".join(str(ParameterError(*p)) for p in problems)
@@ -936,163 +924,3 @@ def parse_experiment(
         except ParameterError as exc:
             raise ExperimentFileError(source, exc.field, exc.value, exc.allowed) from None
     return experiment
-
-
-# --- error messages ----------------------------------------------------------------
-
-
-class _Missing:
-    def __repr__(self) -> str:
-        return "<missing>"
-
-
-_MISSING = _Missing()
-
-
-class _Verbatim:
-    """Shows a prepared repr as is (model-validator errors carry the repr already)."""
-
-    def __init__(self, text: str):
-        self.text = text
-
-    def __repr__(self) -> str:
-        return self.text
-
-
-def _closest(given: Any, allowed: list[str]) -> str | None:
-    """The allowed word closest to ``given``, case ignored (a typo's likely intent), or None."""
-    lowered = {str(a).lower(): str(a) for a in allowed}
-    close = difflib.get_close_matches(str(given).lower(), list(lowered), n=1)
-    return lowered[close[0]] if close else None
-
-
-def _explain(err: Mapping[str, Any], root: type[BaseModel]) -> tuple[str, Any, str]:
-    """``(key path, value, what is allowed)`` for one pydantic error."""
-    kind, ctx = err["type"], err.get("ctx") or {}
-    path, model, field, tail = _walk(root, err["loc"])
-    value = err.get("input", _MISSING)
-    desc = f" ({field.description})" if field is not None and field.description else ""
-
-    def join(*parts: str) -> str:
-        return ".".join(p for p in (path, *parts) if p).replace(".[", "[")
-
-    if kind == "phrikit_field":
-        return join(ctx["field"]), _Verbatim(ctx["value"]), ctx["allowed"]
-    if kind == "extra_forbidden":
-        allowed = list(model.model_fields) if model is not None else []
-        close = _closest(err["loc"][-1], allowed)
-        hint = f"; did you mean {close!r}?" if close else ""
-        return path, value, f"unknown key{hint} (allowed here: {', '.join(allowed)})"
-    if kind == "missing":
-        return path, _MISSING, f"this key is required{desc}"
-    if kind in ("union_tag_invalid", "union_tag_not_found"):
-        tags = ", ".join(repr(t) for t in _tags(tail))
-        if kind == "union_tag_not_found":
-            return join("type"), _MISSING, f"a 'type' key is required, one of {tags}"
-        close = _closest(ctx.get("tag"), _tags(tail))
-        return join("type"), ctx.get("tag"), f"one of {tags}" + (f" (did you mean {close!r}?)" if close else "")
-    if kind in ("model_type", "model_attributes_type", "dict_type"):
-        keys = ", ".join(tail.model_fields) if isinstance(tail, type) and issubclass(tail, BaseModel) else ""
-        return path, value, f"a mapping with the keys {keys}" if keys else "a mapping"
-    if kind in ("too_short", "too_long"):
-        lo, hi = _lengths(field)
-        if lo is not None and lo == hi:
-            n = f"exactly {lo}"
-        else:
-            n = f"at least {lo}" if kind == "too_short" else f"at most {hi}"
-        return path, value, f"a list of {n} items{desc}"
-    bounds = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}
-    if kind in bounds:
-        limit = next(iter(ctx.values()))
-        return path, value, f"a number {bounds[kind]} {limit:g}{desc}"
-    plain = {
-        "float_type": "a number",
-        "float_parsing": "a number",
-        "finite_number": "a finite number (no inf or nan)",
-        "int_type": "an integer",
-        "int_parsing": "an integer",
-        "int_from_float": "an integer (no fractional part)",
-        "string_type": "a string",
-        "list_type": "a list",
-        "bool_type": "true or false",
-    }
-    if kind in plain:
-        return path, value, plain[kind] + desc
-    if kind == "literal_error":
-        return path, value, f"one of {ctx.get('expected')}"
-    if kind == "string_pattern_mismatch":
-        return path, value, f"a string matching {ctx.get('pattern')}{desc}"
-    if kind == "value_error":
-        return path, value, str(ctx.get("error", err["msg"]))
-    return path, value, str(err["msg"]) + desc
-
-
-def _walk(root: type[BaseModel], loc: tuple) -> tuple[str, type[BaseModel] | None, Any, Any]:
-    """Follow a pydantic error location through the models.
-
-    Returns the user-facing key path (discriminator tags dropped, list
-    indices as ``[i]``), the model that holds the last key, that key's
-    ``FieldInfo`` and the annotation the location ends at.
-    """
-    parts: list[str] = []
-    ann: Any = root
-    model: type[BaseModel] | None = None
-    field = None
-    for item in loc:
-        ann = _strip(ann)
-        if isinstance(item, int):
-            parts.append(f"[{item}]")
-            ann = typing.get_args(ann)[0] if typing.get_origin(ann) is list else None
-            continue
-        members = _union_members(ann)
-        if members is not None:
-            match = [m for m in members if item in _tags(m)]
-            if match:  # a discriminator tag: not a key the user wrote
-                ann = match[0]
-                continue
-        if isinstance(ann, type) and issubclass(ann, BaseModel):
-            model = ann
-            field = ann.model_fields.get(item)
-            ann = field.annotation if field is not None else None
-        else:
-            ann = None
-        parts.append(str(item))
-    path = ".".join(parts).replace(".[", "[")
-    return path, model, field, _strip(ann)
-
-
-def _strip(ann: Any) -> Any:
-    """Drop ``Annotated`` and ``None`` from an annotation."""
-    while typing.get_origin(ann) is Annotated:
-        ann = typing.get_args(ann)[0]
-    if typing.get_origin(ann) in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(ann) if a is not type(None)]
-        if len(args) == 1:
-            return _strip(args[0])
-    return ann
-
-
-def _union_members(ann: Any) -> list | None:
-    if typing.get_origin(ann) in (typing.Union, types.UnionType):
-        return [_strip(a) for a in typing.get_args(ann) if a is not type(None)]
-    return None
-
-
-def _tags(ann: Any) -> list[str]:
-    """The ``type`` literals of a model, or of every model in a union."""
-    members = _union_members(ann)
-    if members is not None:
-        return [t for m in members for t in _tags(m)]
-    if isinstance(ann, type) and issubclass(ann, BaseModel) and "type" in ann.model_fields:
-        return list(typing.get_args(ann.model_fields["type"].annotation))
-    return []
-
-
-def _lengths(field) -> tuple[int | None, int | None]:
-    lo = hi = None
-    for meta in getattr(field, "metadata", ()):
-        if isinstance(meta, annotated_types.MinLen):
-            lo = meta.min_length
-        if isinstance(meta, annotated_types.MaxLen):
-            hi = meta.max_length
-    return lo, hi

@@ -3,10 +3,11 @@
 A message is one JSON object whose ``type`` names its model; unknown types,
 unknown fields (``extra="forbid"``), wrong types (``strict``), NaN or inf and
 out-of-range values are refused with one error reply naming the field, and
-the session goes on. Lower bounds are those of the experiment-file schema
-(:mod:`phrikit.experiments.schema`, which repeats the classes' own checks);
-upper bounds are the sandbox's, chosen so that a 1 kHz loop stays stable and
-a page cannot ask for absurd values. The digital-loop options are checked a
+the session goes on. The controller messages are generated from the
+registered controllers' ``PARAMETERS`` (:class:`ControllerMessage`): lower
+bounds as the experiment files have them, upper bounds the declared
+``ui_max``, chosen so that a 1 kHz loop stays stable and a page cannot ask
+for absurd values; the other messages' upper bounds are the sandbox's. The digital-loop options are checked a
 second time by constructing the :mod:`phrikit.digital` components, whose
 ``PARAMETERS`` tables state what they allow (a cutoff under the Nyquist
 frequency, for instance).
@@ -18,12 +19,13 @@ here and a branch in :meth:`phrikit.sandbox.server.apply`; the page's
 
 from __future__ import annotations
 
+import typing
 from typing import Annotated, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, TypeAdapter
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, TypeAdapter, create_model
 from pydantic_core import PydanticCustomError
 
-__all__ = ["MAX_MESSAGE_BYTES", "SPEEDS", "ClientMessage", "parse"]
+__all__ = ["MAX_MESSAGE_BYTES", "SPEEDS", "ClientMessage", "ControllerMessage", "parse"]
 
 #: Largest client message, bytes (a settings message is under 400).
 MAX_MESSAGE_BYTES = 4096
@@ -51,58 +53,49 @@ class Pointer(_Message):
     down: Annotated[bool, Field(strict=True)]
 
 
-class ARINNSEGains(_Message):
-    ks: _real(gt=0, le=1000)  # N m s/rad
-    kw: _real(ge=0, le=100)
-    kn: _real(ge=0, le=100)
-    xi: _real(gt=0, le=1000)  # 1/s
-    eta: _pair(gt=0, le=100)  # 1/s
-    epsilon: _real(ge=0, le=1)  # rad/s
+class ControllerMessage(_Message):
+    """Switch to the registered controller ``name``, with all its ``gains`` (None: the ones the session has).
 
+    One subclass per controller of :data:`phrikit.controllers.CONTROLLERS`,
+    generated from its ``PARAMETERS``: the numbers and per-joint numbers
+    (two here: the page's arm has two joints), with the declared lower
+    bounds and ``ui_max`` as the upper bound (none where it has none).
+    Nested sections (ARINNSE's ``rbf``) stay as the experiment file sets them.
+    """
 
-class RISEGains(_Message):
-    ks: _real(gt=0, le=1000)
-    beta: _real(ge=0, le=100)
-    xi: _real(gt=0, le=1000)
-    eta: _pair(gt=0, le=100)
-
-
-class SMCGains(_Message):
-    lam: _pair(gt=0, le=100)  # 1/s
-    beta: _real(ge=0, le=100)  # N m
-    boundary_layer: _real(ge=0, le=10)  # rad/s
-
-
-class PDGains(_Message):
-    kp: _pair(gt=0, le=5000)  # N m/rad
-    kd: _pair(gt=0, le=500)  # N m s/rad
-
-
-class ControllerARINNSE(_Message):
     type: Literal["controller"]
-    name: Literal["ARINNSE"]
-    gains: ARINNSEGains | None = None
 
 
-class ControllerRISE(_Message):
-    type: Literal["controller"]
-    name: Literal["RISE"]
-    gains: RISEGains | None = None
+def _gain(p):
+    if p.kind == "per_joint":
+        return _pair(ge=p.ge, gt=p.gt, le=p.ui_max)
+    return _real(ge=p.ge, gt=p.gt, lt=p.lt, le=p.ui_max)
 
 
-class ControllerSMC(_Message):
-    type: Literal["controller"]
-    name: Literal["SMC"]
-    gains: SMCGains | None = None
+def _controller_message(name: str, cls: type):
+    gains = create_model(f"{name}Gains", __base__=_Message, __module__=__name__,
+                         __doc__=f"The gains of {cls.__qualname__} the page may set (its PARAMETERS; SI units).",
+                         **{p.name: (_gain(p), ...) for p in cls.PARAMETERS if p.kind in ("real", "per_joint")})
+    model = create_model(f"Controller{name}", __base__=ControllerMessage, __module__=__name__,
+                         name=(Literal[name], ...), gains=(gains | None, None))
+    globals()[gains.__name__], globals()[model.__name__] = gains, model
+    return model
 
 
-class ControllerPD(_Message):
-    type: Literal["controller"]
-    name: Literal["PD"]
-    gains: PDGains | None = None
+_CONTROLLER_MESSAGES: dict[str, type[ControllerMessage]] = {}
 
 
-Controller = Annotated[ControllerARINNSE | ControllerRISE | ControllerSMC | ControllerPD, Field(discriminator="name")]
+def _controller_union():
+    from phrikit.controllers import CONTROLLERS
+
+    for name, cls in CONTROLLERS.items():
+        if name not in _CONTROLLER_MESSAGES:
+            _CONTROLLER_MESSAGES[name] = _controller_message(name, cls)
+    members = tuple(_CONTROLLER_MESSAGES[n] for n in CONTROLLERS)
+    return Annotated[typing.Union[members], Field(discriminator="name")]  # noqa: UP007 (a tuple of models)
+
+
+Controller = _controller_union()
 
 
 class Admittance(_Message):
@@ -186,12 +179,33 @@ class Ping(_Message):
     type: Literal["ping"]
 
 
-ClientMessage = Annotated[
-    Pointer | Controller | Admittance | Disturbance | Spring | Digital | Pause | Resume | Reset | Speed | Record | Ping,
-    Field(discriminator="type"),
-]
+def _client_message():
+    return Annotated[
+        Pointer | Controller | Admittance | Disturbance | Spring | Digital | Pause | Resume | Reset | Speed | Record
+        | Ping,
+        Field(discriminator="type"),
+    ]
 
+
+ClientMessage = _client_message()
 _ADAPTER = TypeAdapter(ClientMessage)
+
+
+def _controllers_registered() -> None:
+    """A controller was registered (:func:`phrikit.controllers.register`): the page may now switch to it."""
+    global Controller, ClientMessage, _ADAPTER
+    Controller = _controller_union()
+    ClientMessage = _client_message()
+    _ADAPTER = TypeAdapter(ClientMessage)
+
+
+def _subscribe() -> None:
+    from phrikit.controllers.registry import subscribe
+
+    subscribe(_controllers_registered)
+
+
+_subscribe()
 
 #: The message types, for the error reply and the tests.
 TYPES = ("pointer", "controller", "admittance", "disturbance", "spring", "digital", "pause", "resume", "reset",

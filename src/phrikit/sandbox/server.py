@@ -116,7 +116,7 @@ def apply(session: Session, m, recordings: Recordings) -> dict[str, Any] | None:
         session.cursor = np.array([m.x, m.y])
         session.grab = m.down
         return None
-    if isinstance(m, msg.ControllerARINNSE | msg.ControllerRISE | msg.ControllerSMC | msg.ControllerPD):
+    if isinstance(m, msg.ControllerMessage):
         gains = {k: dict(g) for k, g in c.gains.items()}
         if m.gains is not None:
             gains[m.name] = m.gains.model_dump()

@@ -49,7 +49,7 @@ import numpy as np
 from jax import lax
 from jax.flatten_util import ravel_pytree
 
-from phrikit.controllers import ARINNSE, RISE, SMC, PDGravity, RBFNetwork
+from phrikit.controllers import CONTROLLERS
 from phrikit.controllers.base import Controller
 from phrikit.errors import ParameterError
 from phrikit.interaction.admittance import CartesianAdmittance
@@ -61,8 +61,8 @@ from phrikit.simulation.system import interaction_torque
 from phrikit.trajectories.signals import Signal
 
 __all__ = [
-    "CONTROLLERS", "FAULT_HINTS", "MAX_CATCH_UP", "MAX_FORCE", "MAX_RECORD_S", "SPRING_STIFFNESS", "Sandbox",
-    "SandboxConfig", "Session", "advance",
+    "FAULT_HINTS", "MAX_CATCH_UP", "MAX_FORCE", "MAX_RECORD_S", "SPRING_STIFFNESS", "Sandbox",
+    "SandboxConfig", "Session", "advance", "default_gains",
 ]
 
 #: Default stiffness of the mouse spring, N/m: a 5 cm pull is 1 N, which moves
@@ -80,8 +80,6 @@ FAULT_HINTS = {
     "spring is an undamped oscillator that the loop's lag makes grow, and a light admittance under a stiff spring "
     "grows within milliseconds: raise Cd, or lower the spring's stiffness",
 }
-#: Controller types the page offers, in its order.
-CONTROLLERS = ("ARINNSE", "RISE", "SMC", "PD")
 
 #: Columns of one recorded tick: t, the channels of SimulationResult in order, then margin and fault.
 _WIDTHS = {"q": 2, "qdot": 2, "q_r": 2, "qdot_r": 2, "qddot_r": 2, "q_d": 2, "x": 2, "x_r": 2, "x_d": 2,
@@ -276,7 +274,6 @@ class SandboxConfig:
     Gd: np.ndarray
     desired_force: np.ndarray
     gains: dict[str, dict[str, Any]]
-    network: RBFNetwork
     controller: str = "ARINNSE"
     amplitude: np.ndarray = dataclasses.field(default_factory=lambda: np.array([10.0, 10.0]))
     omega: float = 1.0
@@ -291,6 +288,9 @@ class SandboxConfig:
     shapers: tuple = ()
     #: ``x_d`` at 0.5 s steps over the file's run, m (drawn dashed by the page).
     path_points: list = dataclasses.field(default_factory=list)
+    #: Per controller, the nested sections of the file's first controller of that type (ARINNSE's ``rbf``),
+    #: passed to its ``for_robot`` as they are: the page has no controls for them.
+    sections: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
 
     @classmethod
     def from_experiment(cls, name_or_file: str | Path = "paper_hri") -> SandboxConfig:
@@ -298,9 +298,9 @@ class SandboxConfig:
 
         The page draws a planar arm: the file's robot must be ``two_link`` and
         its reference ``cartesian_admittance``, else a
-        :class:`~phrikit.errors.ParameterError` names the key. A controller
-        type the file does not list gets the class defaults (PD: ``kp = 400``,
-        ``kd = 40``; RISE and SMC: docs/model.md section 8).
+        :class:`~phrikit.errors.ParameterError` names the key. A registered
+        controller the file does not list gets its class's defaults
+        (:meth:`~phrikit.controllers.Controller.defaults`; docs/model.md section 8).
         """
         from phrikit.experiments import load_experiment, resolve_experiment
         from phrikit.experiments import schema as s
@@ -316,16 +316,13 @@ class SandboxConfig:
         robot = build_robot(config.robot)
         signal = build_signal(config.reference.path)
         t_end = float(config.simulation.t_final)
-        gains = {name: dict(values) for name, values in DEFAULT_GAINS.items()}
-        network = RBFNetwork.grid(9, 2)
-        seen = set()
-        for c in config.controllers:  # the first controller of each type gives that type's gains
-            if c.type in gains and c.type not in seen:
-                gains[c.type] = {k: _plain(getattr(c, k)) for k in gains[c.type]}
-                seen.add(c.type)
-            if c.type == "ARINNSE":
-                r = c.rbf
-                network = RBFNetwork.grid(r.n_nodes, 2, low=r.low, high=r.high, sigma=r.sigma, u_scale=r.u_scale)
+        gains = default_gains()
+        sections: dict[str, dict[str, Any]] = {}
+        for c in config.controllers:  # the first controller of each type gives that type's gains and sections
+            if c.type in gains and c.type not in sections:
+                values = c.parameters()
+                gains[c.type] = {k: _plain(values[k]) for k in gains[c.type]}
+                sections[c.type] = {k: v for k, v in values.items() if k not in gains[c.type]}
         amplitude, omega = np.array([10.0, 10.0]), 1.0
         d = config.interaction.disturbance
         if isinstance(d, s.SinusoidConfig) and len(set(d.omega)) == 1:
@@ -347,7 +344,7 @@ class SandboxConfig:
         return cls(
             robot=robot, path=Held(signal, jnp.asarray(t_end)), q0=np.array(config.initial_state.q0, dtype=float),
             Md=np.array(ref.Md, float), Cd=np.array(ref.Cd, float), Gd=np.array(ref.Gd, float),
-            desired_force=np.array(ref.F_d, float), gains=gains, network=network,
+            desired_force=np.array(ref.F_d, float), gains=gains, sections=sections,
             controller=next((c.type for c in config.controllers if c.type in CONTROLLERS), "ARINNSE"),
             amplitude=amplitude, omega=omega, digital=digital, dt=float(config.simulation.dt), source=str(path),
             shapers=tuple(build_shapers(ref)),
@@ -355,14 +352,9 @@ class SandboxConfig:
         )
 
     def controller_object(self) -> Controller:
-        g = self.gains[self.controller]
-        if self.controller == "ARINNSE":
-            return ARINNSE(**g, network=self.network, n_joints=2)
-        if self.controller == "RISE":
-            return RISE(**g, n_joints=2)
-        if self.controller == "SMC":
-            return SMC(**g, model=self.robot)
-        return PDGravity(**g, model=self.robot)
+        """The selected controller with its gains and sections, built by its class's ``for_robot``."""
+        cls = CONTROLLERS[self.controller]
+        return cls.for_robot(self.robot, **self.gains[self.controller], **self.sections.get(self.controller, {}))
 
     def digital_loop(self):
         """The :class:`~phrikit.digital.DigitalLoop` of the ``digital`` settings, or None when off."""
@@ -395,6 +387,7 @@ class SandboxConfig:
         return {
             "controller": self.controller, "controllers": list(CONTROLLERS),
             "gains": {k: dict(g) for k, g in self.gains.items()},
+            "gain_units": {k: {p.name: p.unit for p in CONTROLLERS[k].PARAMETERS} for k in self.gains},
             "admittance": {"Md": self.Md.tolist(), "Cd": self.Cd.tolist(), "Gd": self.Gd.tolist()},
             "disturbance": {"amplitude": self.amplitude.tolist(), "omega": self.omega},
             "spring": {"stiffness": self.stiffness, "max_force": self.max_force},
@@ -405,13 +398,10 @@ class SandboxConfig:
         }
 
 
-#: Gains of the controllers a file does not list: the class defaults (docs/model.md section 8).
-DEFAULT_GAINS: dict[str, dict[str, Any]] = {
-    "ARINNSE": {"ks": 100.0, "kw": 1.0, "kn": 1.0, "xi": 100.0, "eta": [1.5, 1.5], "epsilon": 1e-3},
-    "RISE": {"ks": 20.0, "beta": 5.8, "xi": 20.0, "eta": [1.5, 1.5]},
-    "SMC": {"lam": [5.0, 5.0], "beta": 1.5, "boundary_layer": 0.0},
-    "PD": {"kp": [400.0, 400.0], "kd": [40.0, 40.0]},
-}
+def default_gains() -> dict[str, dict[str, Any]]:
+    """Gains of the controllers a file does not list: each registered class's ``__init__`` defaults
+    (:meth:`~phrikit.controllers.Controller.defaults`, two joints; docs/model.md section 8)."""
+    return {name: cls.defaults(2) for name, cls in CONTROLLERS.items()}
 
 #: The digital-loop options of the page (phrikit.digital classes; the page switches the loop on and off).
 DEFAULT_DIGITAL: dict[str, Any] = {

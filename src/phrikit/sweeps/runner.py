@@ -131,12 +131,13 @@ class _Plan:
 def _validate(payload: ChunkPayload, data: dict):
     from pydantic import ValidationError
 
-    from phrikit.experiments.schema import Experiment, _explain
+    from phrikit.experiments.schema import Experiment
+    from phrikit.yamlfile import explain
 
     try:
         return Experiment.model_validate(data, context={"base_dir": payload.base_dir})
     except ValidationError as exc:
-        raise ParameterError(*_explain(exc.errors()[0], Experiment)) from None
+        raise ParameterError(*explain(exc.errors()[0], Experiment)) from None
 
 
 def _parts(payload: ChunkPayload, controller: str, row):

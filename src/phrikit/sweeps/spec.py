@@ -46,7 +46,8 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from phrikit.errors import ParameterError
-from phrikit.experiments.schema import Experiment, ExperimentFileError, _explain, _Loader, read_file
+from phrikit.experiments.schema import Experiment, ExperimentFileError, read_file
+from phrikit.yamlfile import Loader, explain
 
 __all__ = ["Factor", "Sweep", "SweepFile", "load_sweep", "parse_sweep", "set_path", "split_path"]
 
@@ -395,7 +396,7 @@ def parse_sweep(text: str, source: str = "<string>", *, base_dir: str | Path | N
 
     base_dir = Path(base_dir) if base_dir is not None else Path.cwd()
     try:
-        data = yaml.load(text, Loader=_Loader)  # a SafeLoader
+        data = yaml.load(text, Loader=Loader)  # a SafeLoader
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
@@ -409,7 +410,7 @@ def parse_sweep(text: str, source: str = "<string>", *, base_dir: str | Path | N
         file = SweepFile.model_validate(data)
     except ValidationError as exc:
         errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
-        field, value, allowed = _explain(errors[0], SweepFile)
+        field, value, allowed = explain(errors[0], SweepFile)
         if errors[0]["type"] == "value_error":
             allowed = str(errors[0]["msg"]).removeprefix("Value error, ")
         raise ExperimentFileError(source, field, value, allowed) from None
@@ -450,6 +451,7 @@ def parse_sweep(text: str, source: str = "<string>", *, base_dir: str | Path | N
                                                 and all(_is_number(x) for x in container[k]))):
                 raise ExperimentFileError(source, f"factors.{key}", container[k],
                                           "a key whose value is a number or a list of numbers")
+        _check_bounds(source, key, fac, base)
     sweep = Sweep(file, source, base, str(resolved.resolve().parent))
     _check_base(source, sweep)
     return sweep
@@ -521,6 +523,55 @@ def _check_path(source: str, field: str, key: str, base: dict) -> None:
     raise ExperimentFileError(source, field, key, f"a key path of the base experiment{hint}")
 
 
+def _declarations(base: dict, parts: list) -> list[tuple[str, Any]]:
+    """``(controller type, Parameter)`` of each controller key ``parts`` names (``controllers[*].rbf.sigma``).
+
+    Only the controllers declare bounds as numbers (their ``PARAMETERS``); other keys are checked when
+    each run's experiment is validated.
+    """
+    from phrikit.controllers import CONTROLLERS
+
+    if len(parts) < 3 or parts[0] != "controllers" or not isinstance(parts[2], str):
+        return []
+    found = []
+    for i in _controller_index(base["controllers"], parts[1]):
+        kind = base["controllers"][i].get("type")
+        table = CONTROLLERS[kind].PARAMETERS if kind in CONTROLLERS else ()
+        for part in parts[2:]:
+            p = next((q for q in table if isinstance(part, str) and q.name == part), None)
+            if p is None:
+                break
+            table = p.section
+        else:
+            found.append((kind, p))
+    return found
+
+
+def _check_bounds(source: str, key: str, fac: Factor, base: dict) -> None:
+    """Refuse at load a factor that would draw a gain outside its controller's declared bounds (every run of
+    it would fail), naming the bound."""
+    parts = split_path(key)
+    for kind, p in _declarations(base, parts):
+        if p.gt is None and p.ge is None and p.lt is None:
+            continue
+        if fac.normal is not None:
+            why = "normal draws any number: use uniform, log_uniform, relative or values"
+        else:
+            if fac.relative is not None:
+                olds = [container[k] for container, k in _targets(base, parts) if _is_number(container[k])
+                        or isinstance(container[k], list)]
+                olds = [x for old in olds for x in (old if isinstance(old, list) else [old])]
+                ends = [x * (1 + s * fac.relative / 100) for x in olds for s in (-1, 1)]
+            else:
+                ends = fac.values if fac.values is not None else (fac.uniform or fac.log_uniform)
+            outside = [x for x in ends if not p.admits(x)]
+            if not outside:
+                continue
+            why = f"this factor reaches {outside[0]:g}"
+        raise ExperimentFileError(source, f"factors.{key}", {fac.kind: getattr(fac, fac.kind)},
+                                  f"values within what {kind}'s {p.name} allows, {p.what_is_allowed} ({why})")
+
+
 def _check_base(source: str, sweep: Sweep) -> None:
     """The base experiment with ``set:`` and new controllers applied must itself be a valid experiment."""
     from phrikit.experiments.runner import build
@@ -529,7 +580,7 @@ def _check_base(source: str, sweep: Sweep) -> None:
         experiment = Experiment.model_validate(sweep.base, context={"base_dir": sweep.base_dir})
         build(experiment)
     except ValidationError as exc:
-        field, value, allowed = _explain(exc.errors()[0], Experiment)
+        field, value, allowed = explain(exc.errors()[0], Experiment)
         raise ExperimentFileError(source, f"base.{field}", value, allowed) from None
     except ParameterError as exc:
         raise ExperimentFileError(source, f"base.{exc.field}", exc.value, exc.allowed) from None

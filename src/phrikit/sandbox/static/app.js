@@ -277,16 +277,16 @@ function read(containerId) {
   });
   return out;
 }
+// The gains' units come with the settings (config.gain_units: the controllers' declarations).
 const UNITS = {
-  ks: "N m s/rad", xi: "1/s", eta: "1/s", epsilon: "rad/s", beta: "", lam: "1/s", boundary_layer: "rad/s",
-  kp: "N m/rad", kd: "N m s/rad", Md: "kg", Cd: "N s/m", Gd: "N/m", amplitude: "N m", omega: "rad/s",
+  Md: "kg", Cd: "N s/m", Gd: "N/m", amplitude: "N m", omega: "rad/s",
   stiffness: "N/m", max_force: "N", velocity_cutoff: "Hz", torque_limit: "N m", rate_limit: "N m/s",
   actuator_cutoff: "Hz",
 };
 function buildControls(c) {
   const sel = document.getElementById("controller");
   sel.innerHTML = c.controllers.map((n) => `<option ${n === c.controller ? "selected" : ""}>${n}</option>`).join("");
-  fields("gains", c.gains[c.controller], UNITS);
+  fields("gains", c.gains[c.controller], c.gain_units[c.controller]);
   fields("admittance", c.admittance, UNITS);
   fields("disturbance", c.disturbance, UNITS);
   fields("spring", c.spring, UNITS);
@@ -298,7 +298,7 @@ function buildControls(c) {
   fields("digital", d, UNITS);
 }
 document.getElementById("controller").addEventListener("change", (e) => {
-  fields("gains", phrikit.config.gains[e.target.value], UNITS);
+  fields("gains", phrikit.config.gains[e.target.value], phrikit.config.gain_units[e.target.value]);
 });
 document.getElementById("apply-controller").onclick = () =>
   send({ type: "controller", name: document.getElementById("controller").value, gains: read("gains") });
