@@ -199,3 +199,24 @@ def test_register_refuses_what_it_cannot_generate_from():
     with pytest.raises(ParameterError, match="names of Misdeclared.__init__ arguments"):
         register(Misdeclared)
     assert "Misdeclared" not in CONTROLLERS
+
+
+def test_digital_study_reads_the_integral_from_the_class():
+    """The study runs the anti-windup comparison for a controller with ``windup_integral``, whatever its name."""
+    from phrikit.experiments import load_experiment, resolve_experiment
+    from phrikit.experiments.digital_study import planned_runs
+    from phrikit.experiments.schema import Experiment
+
+    class IntegralSpring(JointSpring):
+        windup_integral: ClassVar[str] = "integral"  # only the declaration matters to the study's plan
+
+    register(IntegralSpring)
+    data = load_experiment(resolve_experiment("digital_loop")).model_dump(mode="json")
+    counts = {}
+    for kind in ("Spring", "IntegralSpring", "RISE", "SMC"):
+        gains = {k: data["controllers"][1][k] for k in ("ks", "beta", "xi", "eta")} if kind == "RISE" else (
+            {k: data["controllers"][0][k] for k in ("lam", "beta", "boundary_layer")} if kind == "SMC"
+            else {"kp": [300.0, 300.0], "kd": 30.0})
+        config = Experiment.model_validate({**data, "controllers": [{"type": kind, **gains}]})
+        counts[kind] = planned_runs([config], rates=[100.0], delays=[0])
+    assert counts["IntegralSpring"] == counts["RISE"] == counts["Spring"] + 1 == counts["SMC"] + 1
