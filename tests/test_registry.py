@@ -183,11 +183,11 @@ def test_registered_controller_runs_in_realtime_loop():
         tau, state, margin, fault = step(state, q, qd, np.zeros(2))
     # Pulled towards the reference: e = -0.1 rad on both joints, kp = 300 N m/rad.
     np.testing.assert_allclose(np.asarray(tau), [30.0, 30.0], rtol=1e-12)
-    assert fault == 0
+    assert fault == 0 and float(margin) > 0
 
 
 def test_register_refuses_what_it_cannot_generate_from():
-    with pytest.raises(ParameterError, match="a subclass of phrikit.controllers.Controller"):
+    with pytest.raises(ParameterError, match=r"a subclass of phrikit\.controllers\.Controller"):
         register(dict)
     with pytest.raises(ParameterError, match="a name not taken"):
         register(JointSpring, "PD")
@@ -196,7 +196,7 @@ def test_register_refuses_what_it_cannot_generate_from():
     class Misdeclared(JointSpring):
         PARAMETERS: ClassVar = (Parameter("stiffness", "N m/rad", gt=0),)
 
-    with pytest.raises(ParameterError, match="names of Misdeclared.__init__ arguments"):
+    with pytest.raises(ParameterError, match=r"names of Misdeclared\.__init__ arguments"):
         register(Misdeclared)
     assert "Misdeclared" not in CONTROLLERS
 
