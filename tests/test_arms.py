@@ -266,8 +266,15 @@ def test_interface_of_shipped_arms():
     np.testing.assert_array_equal(iiwa.home, [0, 0.785398, 0, -1.5708, 0, 0, 0])
     np.testing.assert_array_equal(iiwa.position_limit[6], [-3.05433, 3.05433])
     assert (ur.end_effector, iiwa.end_effector, panda.end_effector) == ("flange", "flange", "tcp")
-    assert set(pk.robots.ARMS) == {"franka_panda", "ur5e", "kuka_iiwa14"}
-    assert pk.robots.ARMS is pk.ARMS and pk.from_mjcf is from_mjcf
+    assert set(pk.robots.ARMS) == {"franka_panda", "franka_fr3", "ur5e", "kuka_iiwa14"}
+    assert pk.robots.ARMS is pk.ARMS and pk.from_mjcf is from_mjcf and pk.franka_fr3 is pk.robots.franka_fr3
+    fr3 = pk.franka_fr3()
+    assert fr3.joint_names == tuple(f"fr3_joint{i}" for i in range(1, 8)) and fr3.end_effector == "tcp"
+    np.testing.assert_array_equal(fr3.torque_limit, [87, 87, 87, 87, 12, 12, 12])
+    np.testing.assert_array_equal(fr3.velocity_limit, [2.62] * 4 + [5.26, 4.18, 5.26])
+    np.testing.assert_array_equal(fr3.armature, [0.195] * 4 + [0.074] * 3)
+    np.testing.assert_array_equal(fr3.position_limit[5], [0.5445, 4.5169])
+    assert fr3.torque_limit_source == ("actuatorfrcrange",) * 7 and fr3.locked == () and fr3.left_out == ()
 
 
 def test_limits_can_be_given():

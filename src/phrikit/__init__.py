@@ -44,7 +44,7 @@ from phrikit.interaction import (  # noqa: E402
     JointAdmittance,
     JointReference,
 )
-from phrikit.robots import ARMS, Arm, Robot, TwoLinkArm, franka_panda, from_mjcf, kuka_iiwa14, ur5e  # noqa: E402
+from phrikit.robots import ARMS, Arm, Robot, TwoLinkArm, franka_fr3, franka_panda, from_mjcf, kuka_iiwa14, ur5e  # noqa: E402
 from phrikit.safety import (  # noqa: E402
     AuditResult,
     EmergencyStop,
@@ -116,6 +116,7 @@ __all__ = [
     "Sinusoid",
     "TwoLinkArm",
     "audit",
+    "franka_fr3",
     "franka_panda",
     "from_mjcf",
     "kuka_iiwa14",

@@ -166,13 +166,21 @@ class TwoLinkConfig(_Strict):
 class _ArmConfigBase(_Strict):
     torque_limit: _vec(gt=0, description="per-joint torque limit, N m; default: the model file's") | None = None
     velocity_limit: _vec(gt=0, description="per-joint velocity limit, rad/s; default: the model file's") | None = None
+    joints: Annotated[list[Annotated[str, Field(strict=True, min_length=1)]], Field(min_length=1, description=(
+        "the controlled joints, in the file's order; the others are locked (a hand's fingers: a rigid payload)"
+    ))] | None = None
+    lock: dict[str, Real] | None = Field(None, description="joints welded into their link at a value, rad or m")
+    frictionloss: Literal["refuse", "ignore"] = Field("refuse", description=(
+        "'ignore' loads joints with frictionloss as frictionless (dry friction is not modelled)"))
 
     def dims(self) -> tuple[int, int]:
         arm = self.build()
         return arm.n_joints, arm.task_dim
 
     def _limits(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in ("torque_limit", "velocity_limit") if getattr(self, k) is not None}
+        """The keyword arguments of ``from_mjcf`` this section sets."""
+        keys = ("torque_limit", "velocity_limit", "joints", "lock")
+        return {k: getattr(self, k) for k in keys if getattr(self, k) is not None} | {"frictionloss": self.frictionloss}
 
     @model_validator(mode="after")
     def _builds(self):
@@ -187,7 +195,7 @@ class _ArmConfigBase(_Strict):
 class ShippedArmConfig(_ArmConfigBase):
     """One of the arms shipped with phrikit (``phrikit.robots.ARMS``: MJCF files from MuJoCo Menagerie)."""
 
-    type: Literal["franka_panda", "ur5e", "kuka_iiwa14"]
+    type: Literal["franka_panda", "franka_fr3", "ur5e", "kuka_iiwa14"]
 
     def build(self):
         from phrikit.robots import ARMS

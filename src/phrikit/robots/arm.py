@@ -99,6 +99,20 @@ class Arm(Robot):
         ``"degree"`` or ``"radian"``: the unit the file's angles were written
         in (MuJoCo's default is degrees); kept so that a start outside the
         ranges can say how they were read (static).
+    gravity_mass, gravity_com : (n,) and (n, 3) arrays, or None
+        Mass (kg) and centre of mass (m, link frame) that gravity acts on,
+        where they differ from ``mass`` and ``com``: each body's weight scaled
+        by ``1 - gravcomp`` (MuJoCo's gravity compensation). ``None``: gravity
+        acts on the whole mass.
+    torque_limit_source : tuple of str
+        Where each entry of ``torque_limit`` came from: ``"argument"``,
+        ``"actuatorfrcrange"`` (the joint's), ``"forcerange"`` or
+        ``"ctrlrange"`` (the file's actuators, times their gear), ``"none"`` (static).
+    locked : tuple of (str, float)
+        Joints of the file welded into their link at a value, rad or m (static).
+    left_out : tuple of str
+        Top bodies of the file's subtrees that are not part of the arm (free
+        objects, other bodies of a scene); a MuJoCo plant keeps them (static).
 
     Notes
     -----
@@ -140,6 +154,11 @@ class Arm(Robot):
     torque_limit: jax.Array
     home: jax.Array
     angle_unit: str = eqx.field(static=True, default="radian")
+    gravity_mass: jax.Array | None = None
+    gravity_com: jax.Array | None = None
+    torque_limit_source: tuple[str, ...] = eqx.field(static=True, default=())
+    locked: tuple[tuple[str, float], ...] = eqx.field(static=True, default=())
+    left_out: tuple[str, ...] = eqx.field(static=True, default=())
 
     @property
     def n_joints(self) -> int:
@@ -338,6 +357,12 @@ class Arm(Robot):
         )
         return self.mass, h, I_o
 
+    def _gravity_moments(self, R, p, m, h):
+        """Mass (n,) and first moment (n, 3) that gravity acts on: ``(m, h)`` unless bodies have gravcomp."""
+        if self.gravity_mass is None:
+            return m, h
+        return self.gravity_mass, self.gravity_mass[:, None] * (p + _matvec(R, self.gravity_com))
+
     @staticmethod
     def _apply_inertia(m, h, I_o, V):
         """Spatial inertia times a motion ``V = (omega; v_O)``: momentum ``(L_O; p)`` (Featherstone 2008, chapter 2)."""
@@ -363,26 +388,37 @@ class Arm(Robot):
         M = jnp.where(upper, X, jnp.where(upper.T, X.T, 0.0))
         return M + jnp.diag(self.armature)
 
-    def _bias_from(self, S, m, h, I_o, qdot, gravity_only=False):
+    def _bias_from(self, S, m, h, I_o, qdot, grav, gravity_only=False):
         """Recursive Newton-Euler, ``qddot = 0`` (Featherstone 2008, section 5.3, Table 5.1), world-frame form.
 
         Gravity enters as a base acceleration ``-g`` (the same table's
         device). With all vectors in world coordinates the forward pass is a
         sum over ancestors and the backward pass a sum over descendants.
+        With gravity compensation, gravity acts on ``grav = (m_g, h_g)``
+        instead of the whole mass: its wrench ``(h_g x (-g); -m_g g)`` is
+        added on its own, the base then does not accelerate.
         """
         n = self.n_joints
+        compensated = self.gravity_mass is not None
         a0 = jnp.concatenate([jnp.zeros(3), -self.gravity_vector])
+        if compensated:
+            m_g, h_g = grav
+            g = jnp.broadcast_to(-self.gravity_vector, (n, 3))
+            f_gravity = jnp.concatenate([_cross(h_g, g), m_g[:, None] * g], axis=-1)
         if gravity_only:
-            f = self._apply_inertia(m, h, I_o, jnp.broadcast_to(a0, (n, 6)))
+            f = f_gravity if compensated else self._apply_inertia(m, h, I_o, jnp.broadcast_to(a0, (n, 6)))
         else:
             Sq = S * qdot[:, None]
             V = self._sum_ancestors(Sq)
-            acc = a0 + self._sum_ancestors(_motion_cross(V, Sq))
+            acc = self._sum_ancestors(_motion_cross(V, Sq))
             mom = self._apply_inertia(m, h, I_o, V)
             w, v = V[:, :3], V[:, 3:]
             # Force cross product V x* (L; p) = (w x L + v x p; w x p) (Featherstone 2008, chapter 2).
             gyro = jnp.concatenate([_cross(w, mom[:, :3]) + _cross(v, mom[:, 3:]), _cross(w, mom[:, 3:])], -1)
-            f = self._apply_inertia(m, h, I_o, acc) + gyro
+            if compensated:
+                f = self._apply_inertia(m, h, I_o, acc) + gyro + f_gravity
+            else:
+                f = self._apply_inertia(m, h, I_o, a0 + acc) + gyro
         f_sub = self._sum_subtree(f)  # force transmitted across joint i
         return jnp.sum(S * f_sub, axis=-1)
 
@@ -394,12 +430,14 @@ class Arm(Robot):
     def bias(self, q, qdot):
         """``C(q, qdot) qdot + G(q)``, (n,), N m (MuJoCo's ``qfrc_bias``)."""
         R, p, S = self._frames(q)
-        return self._bias_from(S, *self._inertias(R, p), qdot)
+        m, h, I_o = self._inertias(R, p)
+        return self._bias_from(S, m, h, I_o, qdot, self._gravity_moments(R, p, m, h))
 
     def gravity(self, q):
         """Gravity torque ``G(q) = dP/dq``, (n,), N m (``qfrc_bias`` at ``qdot = 0``)."""
         R, p, S = self._frames(q)
-        return self._bias_from(S, *self._inertias(R, p), None, gravity_only=True)
+        m, h, I_o = self._inertias(R, p)
+        return self._bias_from(S, m, h, I_o, None, self._gravity_moments(R, p, m, h), gravity_only=True)
 
     def coriolis(self, q, qdot):
         """Coriolis and centripetal vector ``C(q, qdot) qdot``, N m."""
@@ -419,10 +457,10 @@ class Arm(Robot):
         return 0.5 * (t1 + t2 - t2.T)
 
     def potential_energy(self, q):
-        """Gravitational potential ``P(q) = -sum_i m_i g . c_i``, J (zero at the world origin)."""
+        """Gravitational potential ``P(q) = -sum_i m_i g . c_i``, J (zero at the world origin; gravcomp removed)."""
         R, p, _ = self._frames(q)
-        _, h, _ = self._inertias(R, p)
-        return -jnp.sum(h * self.gravity_vector)
+        m, h, _ = self._inertias(R, p)
+        return -jnp.sum(self._gravity_moments(R, p, m, h)[1] * self.gravity_vector)
 
     def kinetic_energy(self, q, qdot):
         """``1/2 qdot^T M(q) qdot``, J (armature included)."""
@@ -446,7 +484,7 @@ class Arm(Robot):
         R, p, S = self._frames(q)
         m, h, I_o = self._inertias(R, p)
         M = self._mass_from(S, m, h, I_o)
-        rhs = tau + self.passive_torque(qdot) - self._bias_from(S, m, h, I_o, qdot)
+        rhs = tau + self.passive_torque(qdot) - self._bias_from(S, m, h, I_o, qdot, self._gravity_moments(R, p, m, h))
         return _solve_spd(M, rhs)
 
 
