@@ -422,7 +422,7 @@ def test_unmodelled_features_are_refused(tmp_path):
     stiff = ONE_LINK.replace('axis="0 0 1"', 'axis="0 0 1" stiffness="3"')
     with pytest.raises(ParameterError, match="springs") as err:
         from_mjcf(_write(tmp_path, stiff), "s")
-    assert err.value.field == "jnt_stiffness"
+    assert err.value.field == "joints.j.stiffness"
     bad_velocity = f'<custom><numeric name="velocity_limit" data="1 2"/></custom><worldbody>{ONE_LINK}</worldbody>'
     path = tmp_path / "v.xml"
     path.write_text(f"<mujoco>{bad_velocity}</mujoco>")
