@@ -251,9 +251,13 @@ def _refuse_unmodelled(model, data, controlled, locked, top, in_arm, frictionlos
         label = f"equality constraint {model.eq(e).name or e} in {where}"
         if kind == int(eq.mjEQ_JOINT):
             pair = [j for j in (o1, o2) if j >= 0]
-            if any(j in ours for j in pair):
-                raise ParameterError("equality", label, "constraints that couple only locked joints (not modelled)")
-            if pair and pair[0] in locked:
+            held = [j for j in pair if j in locked]
+            if any(j in ours for j in pair) or 0 < len(held) < len(pair):
+                coupled = ", ".join(_joint_name(model, j) for j in pair)
+                raise ParameterError("equality", f"{label} on {coupled}", (
+                    "constraints that couple only locked joints (not modelled otherwise): lock these with lock=, "
+                    "or leave them out of joints="))
+            if held:
                 y = locked[o1] - model.qpos0[model.jnt_qposadr[o1]]
                 x = locked[o2] - model.qpos0[model.jnt_qposadr[o2]] if o2 >= 0 else 0.0
                 coef = model.eq_data[e, :5]
