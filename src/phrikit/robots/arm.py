@@ -87,7 +87,8 @@ class Arm(Robot):
         rad/s (or m/s) and N m (or N); ``inf`` where unknown.
     damping, armature : (n,) arrays
         Viscous joint damping, N m s/rad, and rotor inertia added to the
-        diagonal of ``M``, kg m^2 (as MuJoCo's ``dof_damping``, ``dof_armature``).
+        diagonal of ``M``, kg m^2 (as MuJoCo's ``dof_damping``, ``dof_armature``,
+        plus those of the actuators on the joint times ``gear^2``).
     home : (n,) array
         A sensible initial configuration (the file's ``home`` keyframe, else ``qpos0``).
     gravity_vector : (3,) array

@@ -22,9 +22,9 @@ adds them), ``jnt_range`` (where limited), the custom numeric
 ``gravcomp`` (gravity acts on ``(1 - gravcomp)`` of each body's mass), the
 ``gravity``, ``damper``, ``spring``, ``frictionloss``, ``equality`` and
 ``constraint`` disable flags (gravity, damping or the refused feature
-switched off). Torque limits: the joint's ``actuatorfrcrange``, else its
-actuators' ``forcerange`` (or a motor's ``ctrlrange`` times its gain) times
-``gear``; ``Arm.torque_limit_source`` says which.
+switched off). Torque limits: the smaller of the joint's ``actuatorfrcrange``
+and its actuators' ``forcerange`` (or a motor's ``ctrlrange`` times its gain)
+times ``gear``; ``Arm.torque_limit_source`` says which.
 
 The file's actuators are replaced by phrikit's torque (a MuJoCo plant runs
 the file with ``<flag actuation="disable"/>``), so their gains, bias terms
@@ -569,10 +569,10 @@ def from_mjcf(
         ``"ignore"`` loads a file whose joints have ``frictionloss`` as a
         frictionless arm (dry friction is not modelled); ``"refuse"`` raises.
     torque_limit : float or (n,) array, optional
-        N m (N for a slide); default the joints' ``actuatorfrcrange``, else
-        their actuators' ``forcerange`` (a motor's ``ctrlrange`` times its
-        gain) times ``gear``, ``inf`` where a joint has none
-        (``Arm.torque_limit_source`` says which).
+        N m (N for a slide); default the smaller of the joint's
+        ``actuatorfrcrange`` and the sum of its actuators' ``forcerange`` (a
+        motor's ``ctrlrange`` times its gain) times ``|gear|``, ``inf`` where
+        a joint has neither (``Arm.torque_limit_source`` says which).
     velocity_limit : float or (n,) array, optional
         rad/s (m/s); default the file's custom numeric ``velocity_limit`` (one
         per controlled joint, or per joint of the arm), else ``inf``.
