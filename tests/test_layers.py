@@ -56,7 +56,8 @@ def _imports(path: Path):
             base = node.module.removeprefix("phrikit").lstrip(".")
             for alias in node.names:
                 sub = f"{base}.{alias.name}" if base else alias.name
-                is_module = (SRC / Path(*sub.split("."))).with_suffix(".py").exists() or (SRC / Path(*sub.split("."))).is_dir()
+                where = SRC / Path(*sub.split("."))
+                is_module = where.with_suffix(".py").exists() or where.is_dir()
                 yield (sub, ()) if is_module else (base, (alias.name,))
         elif isinstance(node, ast.Import):
             for alias in node.names:

@@ -63,7 +63,7 @@ def test_the_force_sensor_samples_the_coupled_force(setup):
 
 def test_a_batch_of_operator_runs_equals_its_runs_one_by_one(setup):
     arm, controller, reference, interaction = setup
-    q0 = np.stack([Q0, Q0 + [0.01, -0.01]])
+    q0 = np.stack([Q0, Q0 + np.array([0.01, -0.01])])
     loop = DigitalLoop(period=1e-3)
     batch = pk.simulate_batch(arm, controller, reference, q0=q0, t_final=0.5, dt=1e-3, interaction=interaction,
                               digital=loop, save_every=1)
