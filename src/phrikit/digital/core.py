@@ -48,8 +48,15 @@ from phrikit.simulation.harness import OK, PACKET_LOSS, Stepper, accumulate
 from phrikit.simulation.integrate import rk4
 from phrikit.simulation.system import ClosedLoop, PackedSignals, Sample, interaction_torque, plant_rate
 
-__all__ = ["PACKET_LOSS", "STREAMS", "DigitalSignals", "DigitalStepper", "DigitalSystem", "LoopState",
-           "period_uniforms"]
+__all__ = [
+    "PACKET_LOSS",
+    "STREAMS",
+    "DigitalSignals",
+    "DigitalState",
+    "DigitalStepper",
+    "DigitalSystem",
+    "period_uniforms",
+]
 
 #: Slots of :func:`period_uniforms` per effect, for a task dimension ``m``.
 STREAMS = {"force_noise": "0 .. m-1", "jitter": "m", "packet_loss": "m + 1"}
@@ -119,7 +126,7 @@ SIGNALS: dict[str, str] = {
 }
 
 
-class LoopState(NamedTuple):
+class DigitalState(NamedTuple):
     """The simulated digital loop between two periods."""
 
     x: jax.Array  # plant state [q, qdot, operator]: a simulated operator's hand state raveled after q, qdot
@@ -193,7 +200,7 @@ class DigitalSystem(eqx.Module):
             F_s = L.force_sensor.measure(F_true, jnp.full(m, 0.5) if u is None else u[:m])
         return (q_s, qdot, F_s), F_true
 
-    def init(self, key, t0, q0, qdot0) -> LoopState:
+    def init(self, key, t0, q0, qdot0) -> DigitalState:
         L, c = self.loop, self.closed
         t0 = jnp.asarray(t0, dtype=jnp.float64)
         x = jnp.concatenate([q0, qdot0])
@@ -208,7 +215,7 @@ class DigitalSystem(eqx.Module):
         sensed = tuple(jnp.broadcast_to(r, (d_s, *r.shape)) for r in reading) if d_s else ()
         first, _, _ = fw.step(state, *reading)
         commands = jnp.broadcast_to(first, (d_a, *first.shape)) if d_a else ()
-        return LoopState(x, jnp.zeros(()), state, sensed, commands, first, jnp.asarray(0), () if u is None else u)
+        return DigitalState(x, jnp.zeros(()), state, sensed, commands, first, jnp.asarray(0), () if u is None else u)
 
     def _plant(self, tau_true, x, tau, h, n_sub):
         """``n_sub`` RK4 steps of ``h`` from true time ``tau_true`` under the held torque ``tau``."""
@@ -234,7 +241,7 @@ class DigitalSystem(eqx.Module):
             return x
         return lax.fori_loop(0, n_sub, step, x)
 
-    def period(self, key, S: LoopState, n_sub):
+    def period(self, key, S: DigitalState, n_sub):
         """One period: ``(next state, (Sample, DigitalSignals), margin)``."""
         L = self.loop
         fw_state = S.firmware
@@ -275,7 +282,8 @@ class DigitalSystem(eqx.Module):
         signals = DigitalSignals(
             tau_true, reading[0], out.qdot, out.F, out.request, command, out.excess, lost.astype(jnp.float64)
         )
-        nxt = LoopState(x_next, drift, fw_next, sensed, commands, applied, lost_run, () if u_next is None else u_next)
+        u_next = () if u_next is None else u_next
+        nxt = DigitalState(x_next, drift, fw_next, sensed, commands, applied, lost_run, u_next)
         return nxt, (sample, signals), out.margin
 
 
@@ -309,13 +317,13 @@ class DigitalStepper(Stepper):
     def cartesian_from_joints(self) -> bool:
         return self.system.closed.reference.cartesian_from_joints
 
-    def init(self, key, q0, qdot0) -> LoopState:
+    def init(self, key, q0, qdot0) -> DigitalState:
         return self.system.init(key, self.t0, q0, qdot0)
 
-    def pack(self, state: LoopState):
+    def pack(self, state: DigitalState):
         _, unravel_flat = ravel_pytree(state._replace(uniforms=()))
 
-        def unpack(carry) -> LoopState:
+        def unpack(carry) -> DigitalState:
             return unravel_flat(carry[0])._replace(uniforms=carry[1])
 
         return (ravel_pytree(state._replace(uniforms=()))[0], state.uniforms), unpack
@@ -345,11 +353,11 @@ class DigitalStepper(Stepper):
         # A NaN or inf anywhere makes the sum non-finite: one reduction checks the block.
         return jnp.isfinite(jnp.sum(carry[0]))
 
-    def joints(self, state: LoopState):
+    def joints(self, state: DigitalState):
         n = self.robot.n_joints
         return state.x[..., :n], state.x[..., n : 2 * n]
 
-    def leaves(self, state: LoopState):
+    def leaves(self, state: DigitalState):
         q, qdot = self.joints(state)
         return {"q": q, "qdot": qdot, "controller": state.firmware.loop[0], "outer": state.firmware.loop[1],
                 "<controller state>": (state.firmware.rate, state.held)}

@@ -103,7 +103,7 @@ COLUMNS = _columns()
 ROW = COLUMNS["fault"].stop
 
 
-class Held(Signal):
+class HeldAfter(Signal):
     """``inner`` up to ``t_end`` (s), then held at its value there (at rest).
 
     The paper's path is a minimum-jerk polynomial that ends at rest at 30 s
@@ -341,7 +341,7 @@ class SandboxConfig:
                                actuator_cutoff=float(a.cutoff))
         ref = config.reference
         return cls(
-            robot=robot, path=Held(signal, jnp.asarray(t_end)), q0=np.array(config.initial_state.q0, dtype=float),
+            robot=robot, path=HeldAfter(signal, jnp.asarray(t_end)), q0=np.array(config.initial_state.q0, dtype=float),
             Md=np.array(ref.Md, float), Cd=np.array(ref.Cd, float), Gd=np.array(ref.Gd, float),
             desired_force=np.array(ref.F_d, float), gains=gains, sections=sections,
             controller=next((c.type for c in config.controllers if c.type in CONTROLLERS), "ARINNSE"),

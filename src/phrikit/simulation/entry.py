@@ -126,7 +126,7 @@ def simulate(
         Step the arm's physics in MuJoCo (its MJCF file, RK4 at ``dt``, an
         optional environment of contact planes) instead of the JAX plant
         (None, the default); needs ``digital=``. Same result type and signals
-        (see :mod:`phrikit.digital.mujoco_plant`).
+        (see :mod:`phrikit.simulation.mujoco_plant`).
 
     Returns
     -------

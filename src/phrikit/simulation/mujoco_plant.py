@@ -419,7 +419,7 @@ class _Layout:
         return jax.tree.unflatten(self.treedef, leaves)
 
 
-def _tick(system: _NoPlant, key, S: core.LoopState, n_sub: int):
+def _tick(system: _NoPlant, key, S: core.DigitalState, n_sub: int):
     """One period without the plant: ``(next state, (sample, signals), margin, h, F, f_d)``.
 
     ``F`` (N) and ``f_d`` (N m) are the human force and the joint disturbance
@@ -456,7 +456,7 @@ def _signature(tree):
     return treedef, tuple((tuple(np.shape(x)), str(np.asarray(x).dtype)) for x in leaves)
 
 
-def _compile(system: _NoPlant, S0: core.LoopState, key, n_sub: int):
+def _compile(system: _NoPlant, S0: core.DigitalState, key, n_sub: int):
     """``(tick, output shapes, unravel_state, (system vector, state vector, key data))``.
 
     ``tick(system vector, state vector, key data) -> packed output`` is the
@@ -550,8 +550,8 @@ def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human
     o_F = i_h + 1
     o_fd = o_F + size_F
     o_row = o_fd + size_fd
-    # The torque the plant receives (LoopState.held) and the count of lost packets, in the flat state.
-    leaf = {name: k for k, name in enumerate(core.LoopState._fields)}
+    # The torque the plant receives (DigitalState.held) and the count of lost packets, in the flat state.
+    leaf = {name: k for k, name in enumerate(core.DigitalState._fields)}
     i_held = L_state.offsets[_leaf_index(shapes[0], "held", leaf)]
     i_lost = L_state.offsets[_leaf_index(shapes[0], "lost_run", leaf)]
     limit = core.loss_limit(system)
@@ -638,7 +638,7 @@ def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human
 
 
 def _leaf_index(tree, field: str, fields: dict) -> int:
-    """Index among the leaves of a LoopState-shaped tree of the (single) leaf of ``field``."""
+    """Index among the leaves of a DigitalState-shaped tree of the (single) leaf of ``field``."""
     before = sum(len(jax.tree.leaves(getattr(tree, f))) for f in list(fields)[: fields[field]])
     return before
 

@@ -67,11 +67,11 @@ FIXED_SECTIONS = ("name", "title", "description", "simulation")
 _Num = Annotated[float, Field(strict=False, allow_inf_nan=False)]
 
 
-class _Strict(BaseModel):
+class _SweepModel(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-class Factor(_Strict):
+class Factor(_SweepModel):
     """How one key path varies: exactly one of the five forms."""
 
     values: Annotated[list[_Num], Field(min_length=1, description="listed values")] | None = None
@@ -120,7 +120,7 @@ class Factor(_Strict):
         return scale if base is None else base * scale
 
 
-class SweepFile(_Strict):
+class SweepFile(_SweepModel):
     """One sweep file, as written."""
 
     name: Annotated[str, Field(pattern=r"^[a-z][a-z0-9_]*$", description="identifier: lowercase, digits, _")]
