@@ -84,3 +84,14 @@ def test_no_module_imports_another_packages_private_name(module):
                 if m.split(".")[-1].startswith("_") and m.split(".")[0] not in (package, "_validation", "_math",
                                                                                    "_xla", "_linalg")]
     assert not private, f"phrikit.{module} imports private names of other packages: {private}"
+
+
+@pytest.mark.parametrize("module", sorted(m for m in MODULES if m.startswith("cli.")))
+def test_a_cli_module_takes_no_private_name_of_another(module):
+    """The command files share ``cli/common.py``'s public names: none takes another cli module's private
+    name, and none imports ``cli/main.py``, which builds the app and registers the others' commands."""
+    taken = list(_imports(MODULES[module]))
+    private = [(m, n) for m, names in taken if m.startswith("cli.") and m != module for n in names
+               if n.startswith("_")]
+    assert not private, f"phrikit.{module} imports private names of other cli modules: {private}"
+    assert module == "cli.main" or "cli.main" not in {m for m, _ in taken}, f"phrikit.{module} imports cli.main"

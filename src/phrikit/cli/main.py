@@ -6,8 +6,12 @@ the shipped experiment files and writes ``tables.md``, ``results.json``,
 experiment file; ``phrikit audit FILE_OR_RESULT`` audits runs against the
 ISO/TS 15066 body-region limits; ``phrikit digital-study`` runs the paper's tests on a
 digital loop, one effect at a time ("Table 4"); ``phrikit list`` lists the
-shipped ones; ``phrikit sandbox`` serves a page where you push the arm with
-the mouse (``cli/sandbox.py``).
+shipped ones. This module builds the app and registers, in one place after its
+own commands, those of the other command files: ``phrikit sandbox`` (a page
+where you push the arm with the mouse, ``cli/sandbox.py``), ``phrikit
+operator-study`` and ``phrikit kn-ks-study`` (``cli/operator_study.py``) and
+``phrikit sweep`` (``cli/sweep.py``). What several of them use (the shared
+options, the error handling, the cache switch) is in ``cli/common.py``.
 
 Every error a user can cause (a bad file, flag or value, a folder that
 cannot be written) prints one red line and exits with status 2, without a
@@ -33,14 +37,9 @@ start-up, including importing JAX.
 
 from __future__ import annotations
 
-import _thread
-import contextlib
-import functools
 import os
 import sys
-import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -50,7 +49,20 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn
 from rich.table import Table
 from rich.text import Text
 
-__all__ = ["app", "default_cache_dir", "main"]
+from phrikit.cli import operator_study, sandbox, sweep
+from phrikit.cli.common import (
+    CacheDirOption,
+    NoCacheOption,
+    OutOption,
+    check_out,
+    enable_cache,
+    errors_to_exit,
+    print_interrupted,
+    resolve_experiment_file,
+    stderr,
+)
+
+__all__ = ["app", "main"]
 
 app = typer.Typer(
     name="phrikit",
@@ -77,79 +89,6 @@ def _options(
     ] = False,
 ) -> None:
     """Physical human-robot interaction control (Chen et al. 2025): reproduce the paper, run experiments."""
-
-
-def default_cache_dir() -> Path:
-    """Where compiled simulators are kept: ``$PHRIKIT_CACHE_DIR``, ``$XDG_CACHE_HOME/phrikit/jax`` or ``~/.cache``."""
-    if os.environ.get("PHRIKIT_CACHE_DIR"):
-        return Path(os.environ["PHRIKIT_CACHE_DIR"])
-    base = Path(os.environ["XDG_CACHE_HOME"]) if os.environ.get("XDG_CACHE_HOME") else Path.home() / ".cache"
-    return base / "phrikit" / "jax"
-
-
-def _enable_cache(cache_dir: Path | None, enabled: bool) -> Path | None:
-    """Switch JAX's persistent compilation cache on (small programs included) or off."""
-    import jax
-
-    from phrikit._xla import enable_compilation_cache
-
-    if not enabled:
-        jax.config.update("jax_enable_compilation_cache", False)
-        return None
-    return enable_compilation_cache(Path(cache_dir) if cache_dir is not None else default_cache_dir())
-
-
-def _stderr() -> Console:
-    # Built per call, not at import, so a test runner's swapped streams are the ones written to.
-    return Console(stderr=True, highlight=False)
-
-
-def _errors_to_exit(fn: Callable[..., Any]) -> Callable[..., Any]:
-    """Turn every expected failure into one red line and exit status 2."""
-
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        from phrikit.errors import PhrikitError
-
-        try:
-            with _interrupt_in_main_thread():
-                return fn(*args, **kwargs)
-        except PhrikitError as exc:
-            message = str(exc)
-        except OSError as exc:
-            target = exc.filename if exc.filename is not None else ""
-            message = f"{target}: {exc.strerror or exc}" if target else str(exc)
-        except KeyboardInterrupt:
-            _stderr().print(Text("interrupted", style="red"), soft_wrap=True)
-            raise typer.Exit(130) from None
-        _stderr().print(Text(f"error: {message}", style="bold red"), soft_wrap=True)
-        raise typer.Exit(2)
-
-    return wrapper
-
-
-@contextlib.contextmanager
-def _interrupt_in_main_thread():
-    """A Ctrl-C that lands inside a garbage-collector callback (JAX's ``_xla_gc_callback`` runs
-    Python on every collection) cannot propagate from there: Python prints it as "Exception
-    ignored" and goes on. Interrupt the main thread again instead, shortly after, once the
-    callback is over, so the command ends cleanly. (Not at once: raised inside this hook, the
-    new interrupt would be lost the same way.)"""
-    previous = sys.unraisablehook
-
-    def hook(unraisable) -> None:
-        if isinstance(unraisable.exc_value, KeyboardInterrupt):
-            timer = threading.Timer(0.05, _thread.interrupt_main)
-            timer.daemon = True
-            timer.start()
-        else:
-            previous(unraisable)
-
-    sys.unraisablehook = hook
-    try:
-        yield
-    finally:
-        sys.unraisablehook = previous
 
 
 class _Steps:
@@ -245,26 +184,6 @@ def _check_step(dt: float, check_dt: float | None) -> float:
     return check_dt
 
 
-def _check_out(out: Path) -> None:
-    """Create ``out`` if missing and make sure files can be written in it, before anything runs."""
-    from phrikit.errors import ParameterError
-
-    if out.exists() and not out.is_dir():
-        raise ParameterError("--out", str(out), "a folder to write into; this path is a file")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        parent = next((p for p in out.parents if p.exists()), None)
-        why = f"{parent} is a file" if parent is not None and not parent.is_dir() else (exc.strerror or str(exc))
-        raise ParameterError("--out", str(out), f"a folder that can be created ({why})") from None
-    probe = out / f".phrikit-write-test-{os.getpid()}"
-    try:
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        raise ParameterError("--out", str(out), f"a folder this user can write to ({exc.strerror or exc})") from None
-
-
 def _check_names(names: dict[str, str], check_dt: float | None) -> dict[str, str]:
     """The names of the step-check run's settings: ``--check-dt`` when given, else the main run's."""
     return {**names, "dt": "--check-dt", "length": "--check-dt"} if check_dt is not None else names
@@ -291,7 +210,7 @@ def _fail_if_cut(runs: dict, out: Path) -> None:
     ]
     if lines:
         for line in lines:
-            _stderr().print(Text(line, style="bold red"), soft_wrap=True)
+            stderr().print(Text(line, style="bold red"), soft_wrap=True)
         raise typer.Exit(2)
 
 
@@ -302,20 +221,8 @@ def _samples_per_step(dt: float, fine: float) -> int:
     return k if k >= 1 and abs(k * fine - dt) <= 1e-9 * dt else 1
 
 
-# --- options shared by the commands -------------------------------------------------
+# --- options of this file's commands (those of several files are in cli/common.py) ----
 
-OutOption = Annotated[Path, typer.Option("--out", "-o", help="Folder to write into (created if missing).")]
-CacheDirOption = Annotated[
-    Path | None,
-    typer.Option(
-        "--cache-dir",
-        help="Folder of JAX's persistent compilation cache (default: $PHRIKIT_CACHE_DIR, else "
-        "$XDG_CACHE_HOME/phrikit/jax, else ~/.cache/phrikit/jax).",
-    ),
-]
-NoCacheOption = Annotated[
-    bool, typer.Option("--no-cache", help="Do not read or write the persistent compilation cache.")
-]
 FiguresOption = Annotated[
     bool, typer.Option("--figures/--no-figures", help="Write the PNG figures (on by default).")
 ]
@@ -331,25 +238,8 @@ SaveEveryOption = Annotated[
 ]
 
 
-def _resolve(source: str) -> Path:
-    """``resolve_experiment(source)``, except that a folder named like a shipped experiment falls back to it.
-
-    ``phrikit run hri_takeover --out hri_takeover`` leaves such a folder behind, and the next
-    ``phrikit run hri_takeover`` means the shipped file, not the folder: say so in one line.
-    """
-    from phrikit.experiments import resolve_experiment, shipped_experiments
-
-    path = Path(source)
-    shipped = shipped_experiments().get(path.name) if path.is_dir() and path.parent == Path(".") else None
-    if shipped is None:
-        return resolve_experiment(source)
-    _stderr().print(Text(f"note: {source} is a folder here, not an experiment file; running the shipped "
-                         f"experiment {path.name} ({shipped})", style="yellow"), soft_wrap=True)
-    return shipped
-
-
 @app.command()
-@_errors_to_exit
+@errors_to_exit
 def reproduce(
     out: OutOption = Path("results"),
     dt: Annotated[
@@ -385,8 +275,8 @@ def reproduce(
     figure05_*.png ... figure18_*.png (the paper's Figures 5-18).
     """
     started = time.perf_counter()
-    console = _stderr()
-    _enable_cache(cache_dir, not no_cache)
+    console = stderr()
+    enable_cache(cache_dir, not no_cache)
 
     import phrikit
     from phrikit.cli.figure_pool import FigurePool
@@ -412,7 +302,7 @@ def reproduce(
             every = config.simulation.save_every * _samples_per_step(config.simulation.dt, fine)
             checks_cfg[section] = _override(config, dt=fine, t_final=None, save_every=every,
                                             names=_check_names(names[section], check_dt))
-    _check_out(out)
+    check_out(out)
 
     n_runs = sum(len(c.controllers) for c in configs.values()) * (2 if check else 1)
     n_figures = sum(count for _, _, count in FIGURE_GROUPS.values()) if figures else 0
@@ -453,7 +343,7 @@ def reproduce(
 
 
 @app.command()
-@_errors_to_exit
+@errors_to_exit
 def run(
     file: Annotated[
         str, typer.Argument(help="An experiment YAML file, or the name of a shipped one (see `phrikit list`).")
@@ -487,15 +377,15 @@ def run(
     back to the shipped one, with a note.
     """
     started = time.perf_counter()
-    console = _stderr()
-    _enable_cache(cache_dir, not no_cache)
+    console = stderr()
+    enable_cache(cache_dir, not no_cache)
 
     from phrikit.cli.figure_pool import FigurePool
     from phrikit.experiments import load_experiment
     from phrikit.experiments.figure_plan import figure_plan
     from phrikit.experiments.report import run_document, run_markdown
 
-    path = _resolve(file)
+    path = resolve_experiment_file(file)
     config = load_experiment(path)
     names = _names(str(path), dt_flag="--dt" if dt is not None else None,
                    t_final_flag="--t-final" if t_final is not None else None,
@@ -507,7 +397,7 @@ def run(
         # Recorded on the main run's sample grid, so the two runs are compared at the same instants.
         every = config.simulation.save_every * _samples_per_step(config.simulation.dt, fine)
         check_cfg = _override(config, dt=fine, t_final=None, save_every=every, names=_check_names(names, check_dt))
-    _check_out(out)
+    check_out(out)
     n = len(config.controllers) * (2 if check else 1)
     plan = figure_plan(config) if figures else []
     with _Steps(console, n + sum(g.count for g in plan) + 1) as steps, FigurePool(1 if plan else 0) as pool:
@@ -534,7 +424,7 @@ def run(
 
 
 @app.command(name="digital-study")
-@_errors_to_exit
+@errors_to_exit
 def digital_study(
     files: Annotated[
         list[str] | None,
@@ -572,8 +462,8 @@ def digital_study(
     once as written: the study runs each file dozens of times, varied.
     """
     started = time.perf_counter()
-    console = _stderr()
-    _enable_cache(cache_dir, not no_cache)
+    console = stderr()
+    enable_cache(cache_dir, not no_cache)
 
     from phrikit.errors import ParameterError
     from phrikit.experiments import load_experiment
@@ -588,12 +478,12 @@ def digital_study(
     rate_list = numbers("--rates", rates, float)
     delay_list = numbers("--delays", delays, int)
     names = None if controllers is None else [c.strip() for c in controllers.split(",") if c.strip()]
-    paths = [_resolve(f) for f in (files or ["digital_loop", "digital_loop_hri"])]
+    paths = [resolve_experiment_file(f) for f in (files or ["digital_loop", "digital_loop_hri"])]
     configs = [load_experiment(p) for p in paths]
     if t_final is not None:
         configs = [_override(c, dt=None, t_final=t_final, names=_names(str(p), dt_flag=None, t_final_flag="--t-final"))
                    for c, p in zip(configs, paths, strict=True)]
-    _check_out(out)
+    check_out(out)
     total = planned_runs(configs, rates=rate_list, delays=delay_list, controllers=names)
     with _Steps(console, total + 1) as steps:
         count = [0]
@@ -614,7 +504,7 @@ def digital_study(
 
 
 @app.command()
-@_errors_to_exit
+@errors_to_exit
 def audit(
     source: Annotated[
         str,
@@ -658,7 +548,7 @@ def audit(
     transcription of ISO/TS 15066:2016 Annex A: check it against your copy.
     """
     started = time.perf_counter()
-    console = _stderr()
+    console = stderr()
     from phrikit import _validation as v
     from phrikit.errors import ParameterError
     from phrikit.experiments.report import write_json
@@ -705,17 +595,17 @@ def _audit_sources(source: str, robot: str | None, t_final: float | None, out: P
         else:
             raise ParameterError("--robot", None, f"the experiment file of the arm that made {source} "
                                  f"(a {result.info.get('robot', 'robot not recorded')})")
-        _check_out(out)
+        check_out(out)
         label = str(result.info.get("controller", "")) or Path(source).stem
         return {label: result}, arm, str(source)
     if robot is not None:
         raise ParameterError("--robot", robot, "not given for an experiment file (its own arm is used)")
-    _enable_cache(cache_dir, not no_cache)
-    path = _resolve(source)
+    enable_cache(cache_dir, not no_cache)
+    path = resolve_experiment_file(source)
     config = load_experiment(path)
     names = _names(str(path), dt_flag=None, t_final_flag="--t-final" if t_final is not None else None)
     config = _override(config, dt=None, t_final=t_final, names=names)
-    _check_out(out)
+    check_out(out)
     with _Steps(console, len(config.controllers)) as steps:
         run = _run(config, names, on_start=lambda name: steps.start(f"{config.name}: {name}"),
                    on_done=lambda *_: steps.done())
@@ -758,7 +648,7 @@ def _indices_line(ix) -> str:
 
 
 @app.command(name="list")
-@_errors_to_exit
+@errors_to_exit
 def list_experiments() -> None:
     """List the experiment files shipped with phrikit (names usable with `phrikit run`)."""
     from phrikit.experiments import load_experiment, shipped_experiments
@@ -777,11 +667,6 @@ def list_experiments() -> None:
     console.print(table)
     folder = next(iter(shipped.values())).parent if shipped else None
     console.print(Text(f"{len(shipped)} experiments in {folder}"), soft_wrap=True)
-
-
-from phrikit.cli.sandbox import sandbox as _sandbox  # noqa: E402 (the command lives in its own module)
-
-app.command(name="sandbox")(_errors_to_exit(_sandbox))
 
 
 def _write_outputs(steps, out: Path, document: dict, tables: str, draw, runs: list, started: float) -> None:
@@ -832,9 +717,13 @@ def _summary(out: Path, pngs: list[Path], files: list[str], timings: dict[str, f
     )
 
 
-from phrikit.cli.sweep import sweep_app  # noqa: E402 (it uses this module's helpers)
+# The commands of the other files, after this file's, in `phrikit --help`'s order.
+sandbox.register(app)
+operator_study.register(app)
+sweep.register(app)
 
-app.add_typer(sweep_app)
+#: The name tests/test_cli.py imports the error handling by (it is cli/common.py's errors_to_exit).
+_errors_to_exit = errors_to_exit
 
 
 def main() -> None:
@@ -853,7 +742,7 @@ def main() -> None:
     except SystemExit as exc:
         code = exc.code
     except KeyboardInterrupt:  # before or after a command (while importing, parsing flags)
-        _stderr().print(Text("interrupted", style="red"), soft_wrap=True)
+        print_interrupted()
         code = 130
     if not isinstance(code, int):
         if code is not None:
@@ -869,5 +758,3 @@ def main() -> None:
 
 if __name__ == "__main__":  # pragma: no cover
     main()
-
-from phrikit.cli import operator_study as _operator_study  # noqa: E402,F401  (registers `phrikit operator-study`)

@@ -1,7 +1,7 @@
 """``phrikit operator-study`` (the coupled-stability map with an impedance operator) and ``phrikit kn-ks-study``
 (ARINNSE's adaptation gains against safety indices).
 
-Both are registered on :data:`phrikit.cli.main.app` by the one import at the end of ``cli/main.py``.
+``cli/main.py`` adds both to the ``phrikit`` app with :func:`register`.
 """
 
 from __future__ import annotations
@@ -12,11 +12,12 @@ from typing import Annotated
 
 import typer
 
-from phrikit.cli.main import CacheDirOption, NoCacheOption, OutOption, _check_out, _enable_cache, _errors_to_exit, app
+from phrikit.cli.common import CacheDirOption, NoCacheOption, OutOption, check_out, enable_cache, errors_to_exit
+
+__all__ = ["kn_ks_study", "operator_study", "register"]
 
 
-@app.command(name="operator-study")
-@_errors_to_exit
+@errors_to_exit
 def operator_study(
     out: OutOption = Path("results-operator"),
     grid: Annotated[
@@ -43,8 +44,8 @@ def operator_study(
     from phrikit.experiments.operator_study import stability_map, write_stability_map
 
     started = time.perf_counter()
-    _enable_cache(cache_dir, not no_cache)
-    _check_out(out)
+    enable_cache(cache_dir, not no_cache)
+    check_out(out)
     smap = stability_map(np.geomspace(0.1, 20.0, grid), np.geomspace(100.0, 3.0e4, grid), t_final=t_final)
     written = write_stability_map(smap, out)
     n_bad = int(np.sum(smap.unstable))
@@ -53,8 +54,7 @@ def operator_study(
                f"{'unstable' if smap.is_unstable(10.0, 300.0) else 'stable'}).")
 
 
-@app.command(name="kn-ks-study")
-@_errors_to_exit
+@errors_to_exit
 def kn_ks_study(
     out: OutOption = Path("results-gains"),
     kn: Annotated[str, typer.Option("--kn", help="ARINNSE network gains kn, comma-separated.")] = "0.1,0.3,1,3,10",
@@ -82,9 +82,15 @@ def kn_ks_study(
 
     started = time.perf_counter()
     kn_list, ks_list = numbers("--kn", kn), numbers("--ks", ks)
-    _enable_cache(cache_dir, not no_cache)
-    _check_out(out)
+    enable_cache(cache_dir, not no_cache)
+    check_out(out)
     study = gain_study(kn_list, ks_list, t_final=t_final)
     written = write_gain_study(study, out)
     typer.echo(f"Wrote {', '.join(p.name for p in written)} to {out}/ in {time.perf_counter() - started:.1f} s "
                f"({study.status.size} runs).")
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``phrikit operator-study`` and ``phrikit kn-ks-study`` to ``app``."""
+    app.command(name="operator-study")(operator_study)
+    app.command(name="kn-ks-study")(kn_ks_study)

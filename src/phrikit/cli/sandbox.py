@@ -1,4 +1,7 @@
-"""``phrikit sandbox``: serve the push-the-arm page (see :mod:`phrikit.sandbox`)."""
+"""``phrikit sandbox``: serve the push-the-arm page (see :mod:`phrikit.sandbox`).
+
+:func:`register` adds the command to the ``phrikit`` app.
+"""
 
 from __future__ import annotations
 
@@ -9,10 +12,12 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 from rich.text import Text
 
+from phrikit.cli.common import errors_to_exit, stderr
 from phrikit.errors import ParameterError
+
+__all__ = ["MAX_RECORDINGS", "MAX_RECORD_MB", "WS_MAX_SIZE", "bind", "register", "sandbox"]
 
 #: phrikit.sandbox.server's MAX_RECORDINGS and MAX_RECORD_MB (not imported: that module imports JAX, and
 #: `phrikit --help` should not wait for it; tests/test_sandbox.py checks that they agree).
@@ -92,7 +97,7 @@ def sandbox(
     try:
         app = create_app(experiment=experiment, max_sessions=max_sessions, record_dir=record_dir,
                          max_recordings=max_recordings, max_record_mb=max_record_mb)
-        console = Console(stderr=True, highlight=False)
+        console = stderr()
         if not _loopback(host):
             console.print(Text(f"warning: listening on {host}: the sandbox page has no authentication; anyone who "
                                "can reach this port can drive a simulation on this machine.", style="bold yellow"),
@@ -104,3 +109,8 @@ def sandbox(
         uvicorn.Server(config).run(sockets=[sock])
     finally:
         sock.close()
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``phrikit sandbox`` to ``app``, with the commands' error handling."""
+    app.command(name="sandbox")(errors_to_exit(sandbox))

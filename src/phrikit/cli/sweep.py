@@ -4,7 +4,7 @@
 ``phrikit sweep export STORE``, ``phrikit sweep report STORE`` and
 ``phrikit sweep rerun STORE RUN_ID`` work on its store. ``sweep FILE`` is
 the group's default command: a first argument that is not a sub-command
-name is the sweep file.
+name is the sweep file. :func:`register` adds the group to the ``phrikit`` app.
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from typer.core import TyperGroup
 
-from phrikit.cli.main import CacheDirOption, NoCacheOption, _check_out, _enable_cache, _errors_to_exit, _stderr
+from phrikit.cli.common import CacheDirOption, NoCacheOption, check_out, enable_cache, errors_to_exit, stderr
 
-__all__ = ["sweep_app"]
+__all__ = ["register", "sweep_app"]
 
 
 class _DefaultRun(TyperGroup):
@@ -40,7 +40,7 @@ sweep_app = typer.Typer(
 
 
 @sweep_app.command(name="run")
-@_errors_to_exit
+@errors_to_exit
 def run_cmd(
     file: Annotated[str, typer.Argument(help="A sweep YAML file (see docs/sweeps.md).")],
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Output folder (default: sweeps/NAME).")] = None,
@@ -59,18 +59,18 @@ def run_cmd(
     from phrikit.sweeps import load_sweep
     from phrikit.sweeps.runner import run_sweep
 
-    cache = _enable_cache(cache_dir, not no_cache)
+    cache = enable_cache(cache_dir, not no_cache)
     sweep = load_sweep(file)
     if workers is not None and workers < 0:
         raise ParameterError("--workers", workers, "0 (in this process) or a number of worker processes >= 1")
     if scheduler is not None and workers is not None:
         raise ParameterError("--workers", workers, "left out with --scheduler (the cluster has its own workers)")
     out = Path("sweeps") / sweep.name if out is None else out
-    _check_out(out)
+    check_out(out)
     from phrikit.sweeps.runner import open_store
 
     open_store(sweep, out).close()  # another sweep's, locked or corrupt: refused before the display starts
-    console = _stderr()
+    console = stderr()
     progress = Progress(
         TextColumn(f"{sweep.name}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]} runs/s"),
         TextColumn("ETA"), TimeRemainingColumn(), TextColumn("{task.fields[failed]} failed"), console=console,
@@ -92,7 +92,7 @@ def run_cmd(
 
 
 @sweep_app.command(name="export")
-@_errors_to_exit
+@errors_to_exit
 def export_cmd(
     store: Annotated[Path, typer.Argument(help="A sweep store (OUT/sweep.sqlite).")],
     format: Annotated[str, typer.Option("--format", help="parquet or csv.")] = "parquet",
@@ -105,11 +105,11 @@ def export_cmd(
     if format not in ("parquet", "csv"):
         raise ParameterError("--format", format, "parquet or csv")
     path = export(store, format, out)
-    _stderr().print(f"wrote {path}", soft_wrap=True, highlight=False)
+    stderr().print(f"wrote {path}", soft_wrap=True, highlight=False)
 
 
 @sweep_app.command(name="report")
-@_errors_to_exit
+@errors_to_exit
 def report_cmd(
     store: Annotated[Path, typer.Argument(help="A sweep store (OUT/sweep.sqlite).")],
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Folder (default: the store's folder).")] = None,
@@ -122,14 +122,15 @@ def report_cmd(
 
     folder = store.parent if out is None else out
     summary = summarize(store, baseline)  # an empty store, a bad --baseline: refused before --out is made
-    _check_out(folder)
+    check_out(folder)
     files = write_report(store, folder, baseline=baseline, summary=summary)
-    _stderr().print(f"wrote {', '.join(str(f) for f in files)}", soft_wrap=True, highlight=False)
+    stderr().print(f"wrote {', '.join(str(f) for f in files)}", soft_wrap=True, highlight=False)
 
 
 @sweep_app.command(name="rerun")
-@_errors_to_exit
+@errors_to_exit
 def rerun_cmd(
+    ctx: typer.Context,
     store: Annotated[Path, typer.Argument(help="A sweep store (OUT/sweep.sqlite).")],
     run_id: Annotated[str, typer.Argument(help="INDEX:CONTROLLER (as the report lists it), or INDEX for all.")],
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Folder (default: beside the store).")] = None,
@@ -137,10 +138,16 @@ def rerun_cmd(
     no_cache: NoCacheOption = False,
 ) -> None:
     """Rerun one run alone as an experiment file, with its full time series and figures (``phrikit run``)."""
-    from phrikit.cli.main import run as run_experiment_cmd
     from phrikit.sweeps.report import rerun_file
 
     path, folder = rerun_file(store, run_id, out)
-    _stderr().print(f"wrote {path}; running it", soft_wrap=True, highlight=False)
-    run_experiment_cmd.__wrapped__(str(path), out=folder, dt=None, t_final=None, check=False, check_dt=None,
-                                   figures=True, cache_dir=cache_dir, no_cache=no_cache)
+    stderr().print(f"wrote {path}; running it", soft_wrap=True, highlight=False)
+    # The app's own `run` command, looked up by name: this file imports no other command file.
+    run = ctx.find_root().command.get_command(ctx, "run")
+    ctx.invoke(run.callback, file=str(path), out=folder, dt=None, t_final=None, check=False, check_dt=None,
+               save_every=None, figures=True, cache_dir=cache_dir, no_cache=no_cache)
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``phrikit sweep`` and its sub-commands to ``app`` (whose ``run`` command ``sweep rerun`` uses)."""
+    app.add_typer(sweep_app)

@@ -1,0 +1,180 @@
+"""What the ``phrikit`` command files share: options, error handling, the cache switch, the stderr console.
+
+Every command file (``cli/main.py``, ``cli/sweep.py``, ``cli/operator_study.py``,
+``cli/sandbox.py``) imports from here and from no other command file;
+``cli/main.py`` builds the app and registers the others' commands on it.
+Nothing here imports JAX at import time, so ``phrikit --help`` does not wait
+for more than ``import phrikit`` already costs.
+"""
+
+from __future__ import annotations
+
+import _thread
+import contextlib
+import functools
+import os
+import sys
+import threading
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.text import Text
+
+__all__ = [
+    "CacheDirOption",
+    "NoCacheOption",
+    "OutOption",
+    "check_out",
+    "default_cache_dir",
+    "enable_cache",
+    "errors_to_exit",
+    "print_interrupted",
+    "resolve_experiment_file",
+    "stderr",
+]
+
+#: ``--out``: the folder a command writes into (created if missing); each command gives its default.
+OutOption = Annotated[Path, typer.Option("--out", "-o", help="Folder to write into (created if missing).")]
+#: ``--cache-dir``: the folder of JAX's persistent compilation cache (``None``: :func:`default_cache_dir`).
+CacheDirOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--cache-dir",
+        help="Folder of JAX's persistent compilation cache (default: $PHRIKIT_CACHE_DIR, else "
+        "$XDG_CACHE_HOME/phrikit/jax, else ~/.cache/phrikit/jax).",
+    ),
+]
+#: ``--no-cache``: neither read nor write the persistent compilation cache.
+NoCacheOption = Annotated[
+    bool, typer.Option("--no-cache", help="Do not read or write the persistent compilation cache.")
+]
+
+
+def default_cache_dir() -> Path:
+    """Where compiled simulators are kept: ``$PHRIKIT_CACHE_DIR``, ``$XDG_CACHE_HOME/phrikit/jax`` or ``~/.cache``."""
+    if os.environ.get("PHRIKIT_CACHE_DIR"):
+        return Path(os.environ["PHRIKIT_CACHE_DIR"])
+    base = Path(os.environ["XDG_CACHE_HOME"]) if os.environ.get("XDG_CACHE_HOME") else Path.home() / ".cache"
+    return base / "phrikit" / "jax"
+
+
+def enable_cache(cache_dir: Path | None, enabled: bool) -> Path | None:
+    """Switch JAX's persistent compilation cache on (small programs included) or off.
+
+    Returns the cache folder in use (``cache_dir``, else :func:`default_cache_dir`), or ``None`` when off.
+    """
+    import jax
+
+    from phrikit._xla import enable_compilation_cache
+
+    if not enabled:
+        jax.config.update("jax_enable_compilation_cache", False)
+        return None
+    return enable_compilation_cache(Path(cache_dir) if cache_dir is not None else default_cache_dir())
+
+
+def stderr() -> Console:
+    """A rich console on standard error, without syntax highlighting, for progress, notes and errors."""
+    # Built per call, not at import, so a test runner's swapped streams are the ones written to.
+    return Console(stderr=True, highlight=False)
+
+
+def print_interrupted() -> None:
+    """The one line a command prints on Ctrl-C (it then exits with status 130)."""
+    stderr().print(Text("interrupted", style="red"), soft_wrap=True)
+
+
+def errors_to_exit(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Wrap a command: every expected failure becomes one red line and exit status 2, Ctrl-C status 130.
+
+    Expected failures are a :class:`~phrikit.errors.PhrikitError` (its message is the line) and an
+    ``OSError`` (the file and the reason). Anything else keeps its traceback: it is a bug.
+    """
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        from phrikit.errors import PhrikitError
+
+        try:
+            with _interrupt_in_main_thread():
+                return fn(*args, **kwargs)
+        except PhrikitError as exc:
+            message = str(exc)
+        except OSError as exc:
+            target = exc.filename if exc.filename is not None else ""
+            message = f"{target}: {exc.strerror or exc}" if target else str(exc)
+        except KeyboardInterrupt:
+            print_interrupted()
+            raise typer.Exit(130) from None
+        stderr().print(Text(f"error: {message}", style="bold red"), soft_wrap=True)
+        raise typer.Exit(2)
+
+    return wrapper
+
+
+@contextlib.contextmanager
+def _interrupt_in_main_thread() -> Iterator[None]:
+    """A Ctrl-C that lands inside a garbage-collector callback (JAX's ``_xla_gc_callback`` runs
+    Python on every collection) cannot propagate from there: Python prints it as "Exception
+    ignored" and goes on. Interrupt the main thread again instead, shortly after, once the
+    callback is over, so the command ends cleanly. (Not at once: raised inside this hook, the
+    new interrupt would be lost the same way.)"""
+    previous = sys.unraisablehook
+
+    def hook(unraisable) -> None:
+        if isinstance(unraisable.exc_value, KeyboardInterrupt):
+            timer = threading.Timer(0.05, _thread.interrupt_main)
+            timer.daemon = True
+            timer.start()
+        else:
+            previous(unraisable)
+
+    sys.unraisablehook = hook
+    try:
+        yield
+    finally:
+        sys.unraisablehook = previous
+
+
+def check_out(out: Path) -> None:
+    """Create ``out`` if missing and make sure files can be written in it, before anything runs.
+
+    A path that is a file, cannot be created or cannot be written is one
+    :class:`~phrikit.errors.ParameterError` naming ``--out``.
+    """
+    from phrikit.errors import ParameterError
+
+    if out.exists() and not out.is_dir():
+        raise ParameterError("--out", str(out), "a folder to write into; this path is a file")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        parent = next((p for p in out.parents if p.exists()), None)
+        why = f"{parent} is a file" if parent is not None and not parent.is_dir() else (exc.strerror or str(exc))
+        raise ParameterError("--out", str(out), f"a folder that can be created ({why})") from None
+    probe = out / f".phrikit-write-test-{os.getpid()}"
+    try:
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ParameterError("--out", str(out), f"a folder this user can write to ({exc.strerror or exc})") from None
+
+
+def resolve_experiment_file(source: str) -> Path:
+    """``resolve_experiment(source)``, except that a folder named like a shipped experiment falls back to it.
+
+    ``phrikit run hri_takeover --out hri_takeover`` leaves such a folder behind, and the next
+    ``phrikit run hri_takeover`` means the shipped file, not the folder: say so in one line.
+    """
+    from phrikit.experiments import resolve_experiment, shipped_experiments
+
+    path = Path(source)
+    shipped = shipped_experiments().get(path.name) if path.is_dir() and path.parent == Path(".") else None
+    if shipped is None:
+        return resolve_experiment(source)
+    stderr().print(Text(f"note: {source} is a folder here, not an experiment file; running the shipped "
+                        f"experiment {path.name} ({shipped})", style="yellow"), soft_wrap=True)
+    return shipped
