@@ -26,7 +26,7 @@ from phrikit.digital.components import (
     Parameter,
     VelocityEstimator,
 )
-from phrikit.digital.core import SIGNALS, STREAMS, DigitalSignals
+from phrikit.digital.core import SIGNALS, STREAMS, DigitalSignals, DigitalStepper
 from phrikit.digital.firmware import Firmware, FirmwareOutput, FirmwareState
 from phrikit.digital.loop import DigitalLoop
 
@@ -53,6 +53,7 @@ __all__ = [
     "DigitalLoop",
     "DigitalResult",
     "DigitalSignals",
+    "DigitalStepper",
     "Encoder",
     "Firmware",
     "FirmwareOutput",

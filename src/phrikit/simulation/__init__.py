@@ -16,25 +16,33 @@ importing the entry points that are built on it.
 
 from importlib import import_module
 
-from phrikit.simulation.result import CHANNELS, BatchResult, SimulationResult
+from phrikit.simulation.harness import Stepper
+from phrikit.simulation.integrate import ContinuousStepper
+from phrikit.simulation.result import CHANNELS, BatchResult, DigitalResult, SimulationResult
 from phrikit.simulation.system import ClosedLoop, Sample, SimState
 
 _LAZY = {
     "Fault": "realtime", "LoopState": "realtime", "RealtimeLoop": "realtime", "Tick": "realtime",
     "SimulationWarning": "entry", "simulate": "entry", "simulate_batch": "entry",
+    "ContactPlane": "mujoco_plant", "MujocoPlant": "mujoco_plant",
 }
 
 __all__ = [
     "CHANNELS",
     "BatchResult",
     "ClosedLoop",
+    "ContactPlane",
+    "ContinuousStepper",
+    "DigitalResult",
     "Fault",
     "LoopState",
+    "MujocoPlant",
     "RealtimeLoop",
     "Sample",
     "SimState",
     "SimulationResult",
     "SimulationWarning",
+    "Stepper",
     "Tick",
     "simulate",
     "simulate_batch",
