@@ -87,3 +87,39 @@ def assert_clean_failure(result, *expected: str) -> None:
     assert len(lines) == 1, result.output
     for part in expected:
         assert part in lines[0], lines[0]
+
+
+#: A small 3-joint MJCF arm with a tool site (tests of n-joint controllers, files and figures).
+THREE_JOINT_XML = """<mujoco model="three"><worldbody>
+  <body name="l1" pos="0 0 0.1"><joint name="j1" axis="0 0 1" damping="0.5" armature="0.1"/>
+    <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.03" mass="1.0"/>
+    <body name="l2" pos="0.3 0 0"><joint name="j2" axis="0 1 0" damping="0.5" armature="0.1"/>
+      <geom type="capsule" fromto="0 0 0 0.25 0 0" size="0.025" mass="0.7"/>
+      <body name="l3" pos="0.25 0 0"><joint name="j3" axis="0 1 0" damping="0.5" armature="0.1"/>
+        <geom type="capsule" fromto="0 0 0 0.2 0 0" size="0.02" mass="0.4"/><site name="tool" pos="0.2 0 0"/>
+      </body></body></body>
+</worldbody></mujoco>"""
+
+
+def two_hinge_xml(range1: str, range2: str, *, radian: bool = True, joint_extra: str = "") -> str:
+    """A two-hinge MJCF arm (tool site at 0.9 m) with joint ranges ``range1``, ``range2`` (as the file writes them).
+
+    ``radian=False`` leaves out ``<compiler angle="radian"/>``, so MuJoCo reads the ranges in degrees;
+    ``joint_extra`` adds attributes to both joints (an actuator force range).
+    """
+    compiler = '<compiler angle="radian"/>' if radian else ""
+    return f"""<mujoco model="two_hinge">
+  {compiler}
+  <worldbody>
+    <body name="l1">
+      <joint name="j1" type="hinge" axis="0 1 0" range="{range1}" limited="true" {joint_extra}/>
+      <inertial pos="0.25 0 0" mass="2" diaginertia="0.01 0.04 0.04"/>
+      <body name="l2" pos="0.5 0 0">
+        <joint name="j2" type="hinge" axis="0 1 0" range="{range2}" limited="true" {joint_extra}/>
+        <inertial pos="0.2 0 0" mass="1" diaginertia="0.005 0.02 0.02"/>
+        <site name="tool" pos="0.4 0 0"/>
+      </body>
+    </body>
+  </worldbody>
+</mujoco>
+"""

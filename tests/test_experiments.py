@@ -20,6 +20,7 @@ import pytest
 import yaml
 
 import phrikit as pk
+from conftest import THREE_JOINT_XML
 from phrikit.errors import ParameterError
 from phrikit.experiments import (
     Experiment,
@@ -491,16 +492,6 @@ def test_run_experiment_records_every_save_every_steps_of_the_file():
     r = run.results["RISE"]
     assert r.t.size == 51 and r.t[1] == pytest.approx(0.01)
 
-
-THREE_JOINT_XML = """<mujoco model="three"><worldbody>
-  <body name="l1" pos="0 0 0.1"><joint name="j1" axis="0 0 1" damping="0.5" armature="0.1"/>
-    <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.03" mass="1.0"/>
-    <body name="l2" pos="0.3 0 0"><joint name="j2" axis="0 1 0" damping="0.5" armature="0.1"/>
-      <geom type="capsule" fromto="0 0 0 0.25 0 0" size="0.025" mass="0.7"/>
-      <body name="l3" pos="0.25 0 0"><joint name="j3" axis="0 1 0" damping="0.5" armature="0.1"/>
-        <geom type="capsule" fromto="0 0 0 0.2 0 0" size="0.02" mass="0.4"/><site name="tool" pos="0.2 0 0"/>
-      </body></body></body>
-</worldbody></mujoco>"""
 
 THREE_JOINT_FILE = """
 name: three_joint

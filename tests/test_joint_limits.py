@@ -12,24 +12,10 @@ import numpy as np
 import pytest
 
 import phrikit as pk
+from conftest import two_hinge_xml
 from phrikit.errors import JointLimitError, ParameterError
 from phrikit.safety import SafetyLayer
 
-ARM = """<mujoco model="two_hinge">
-  {compiler}
-  <worldbody>
-    <body name="l1">
-      <joint name="j1" type="hinge" axis="0 1 0" range="-2.9 2.9" limited="true"/>
-      <inertial pos="0.25 0 0" mass="2" diaginertia="0.01 0.04 0.04"/>
-      <body name="l2" pos="0.5 0 0">
-        <joint name="j2" type="hinge" axis="0 1 0" range="-2.9 2.9" limited="true"/>
-        <inertial pos="0.2 0 0" mass="1" diaginertia="0.005 0.02 0.02"/>
-        <site name="tool" pos="0.4 0 0"/>
-      </body>
-    </body>
-  </worldbody>
-</mujoco>
-"""
 T_FINAL = 0.5
 #: A PD pulling joint 1 towards 3.5 rad, past its range of +-2.9 rad.
 TARGET = [3.5, 0.0]
@@ -38,7 +24,7 @@ TARGET = [3.5, 0.0]
 @pytest.fixture(scope="module")
 def arm(tmp_path_factory):
     path = tmp_path_factory.mktemp("arm") / "arm.xml"
-    path.write_text(ARM.format(compiler='<compiler angle="radian"/>'))
+    path.write_text(two_hinge_xml("-2.9 2.9", "-2.9 2.9"))
     return pk.from_mjcf(path, "tool")
 
 
@@ -49,7 +35,7 @@ def _loop(arm):
 def test_a_file_in_degrees_refuses_a_start_outside_its_ranges_with_a_hint(tmp_path):
     """MuJoCo reads range="-2.9 2.9" as degrees without <compiler angle="radian"/>: +-0.0506 rad."""
     path = tmp_path / "deg.xml"
-    path.write_text(ARM.format(compiler=""))
+    path.write_text(two_hinge_xml("-2.9 2.9", "-2.9 2.9", radian=False))
     arm = pk.from_mjcf(path, "tool")
     np.testing.assert_allclose(np.asarray(arm.position_limit)[0], np.radians([-2.9, 2.9]))
     with pytest.raises(ParameterError) as err:

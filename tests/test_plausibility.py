@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import phrikit as pk
+from conftest import two_hinge_xml
 from phrikit.errors import ParameterError
 from phrikit.simulation.realtime import DEFAULT_FORCE_LIMIT, Fault, RealtimeLoop
 
@@ -130,7 +131,7 @@ def test_every_torque_sent_is_clamped_to_the_torque_limit():
 def test_an_arm_file_supplies_the_defaults(tmp_path):
     """Position, velocity and torque limits come from the arm: its range faults, its actuator range clamps."""
     path = tmp_path / "arm.xml"
-    path.write_text(ARM_XML)
+    path.write_text(two_hinge_xml("-1 1", "-1.5 1.5", joint_extra='actuatorfrcrange="-5 5" actuatorfrclimited="true"'))
     arm = pk.from_mjcf(path, "tool", velocity_limit=[2.0, 2.0])
     loop = RealtimeLoop(arm, pk.PDGravity(kp=100.0, kd=10.0, model=arm), pk.JointReference(pk.Constant([0.0, 0.0])))
     np.testing.assert_array_equal(np.asarray(loop.position_limit), [[-1.0, 1.0], [-1.5, 1.5]])
@@ -163,22 +164,3 @@ def test_bad_limits_are_refused_with_their_name(kwargs, field):
     with pytest.raises(ParameterError) as err:
         RealtimeLoop(pk.TwoLinkArm(), pk.RISE(), pk.JointReference(pk.paper_tracking_trajectory()), **kwargs)
     assert err.value.field == field
-
-
-ARM_XML = """<mujoco model="two_hinge">
-  <compiler angle="radian"/>
-  <worldbody>
-    <body name="l1">
-      <joint name="j1" type="hinge" axis="0 1 0" range="-1 1" limited="true" actuatorfrcrange="-5 5"
-             actuatorfrclimited="true"/>
-      <inertial pos="0.25 0 0" mass="2" diaginertia="0.01 0.04 0.04"/>
-      <body name="l2" pos="0.5 0 0">
-        <joint name="j2" type="hinge" axis="0 1 0" range="-1.5 1.5" limited="true" actuatorfrcrange="-5 5"
-               actuatorfrclimited="true"/>
-        <inertial pos="0.2 0 0" mass="1" diaginertia="0.005 0.02 0.02"/>
-        <site name="tool" pos="0.4 0 0"/>
-      </body>
-    </body>
-  </worldbody>
-</mujoco>
-"""

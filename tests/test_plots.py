@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import phrikit as pk
+from conftest import THREE_JOINT_XML
 from phrikit.analysis.plots import decimate
 
 
@@ -100,16 +101,6 @@ def test_a_figure_group_draws_only_the_kinds_asked_for(tmp_path):
 
 
 # --- what the figures of issue #20 show ------------------------------------------------
-
-THREE_JOINT_XML = """<mujoco model="three"><worldbody>
-  <body name="l1" pos="0 0 0.1"><joint name="j1" axis="0 0 1" damping="0.5" armature="0.1"/>
-    <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.03" mass="1.0"/>
-    <body name="l2" pos="0.3 0 0"><joint name="j2" axis="0 1 0" damping="0.5" armature="0.1"/>
-      <geom type="capsule" fromto="0 0 0 0.25 0 0" size="0.025" mass="0.7"/>
-      <body name="l3" pos="0.25 0 0"><joint name="j3" axis="0 1 0" damping="0.5" armature="0.1"/>
-        <geom type="capsule" fromto="0 0 0 0.2 0 0" size="0.02" mass="0.4"/><site name="tool" pos="0.2 0 0"/>
-      </body></body></body>
-</worldbody></mujoco>"""
 
 
 def _series(**arrays):
