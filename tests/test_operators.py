@@ -196,16 +196,20 @@ def test_bad_intent_and_offset_and_a_scripted_force_beside_an_operator_are_refus
         Interaction(operator=pk.Constant(X0))
 
 
-def test_a_grasp_too_stiff_for_the_step_and_a_digital_loop_are_refused(robot):
+def test_a_grasp_too_stiff_for_the_step_and_the_mujoco_plant_are_refused(robot):
     ref = pk.CartesianAdmittance(pk.paper_hri_path(), 10.0, 10.0, 1.0)
     stiff = Interaction(operator=ImpedanceOperator(pk.paper_hri_path(), grasp_stiffness=2e5))
     assert stiff.operator.step_ratio(DT) > MAX_STEP_RATIO
     with pytest.raises(ParameterError, match=r"^interaction\.operator\.grasp_stiffness = 200000"):
         pk.simulate(robot, pk.ARINNSE(), ref, q0=[0.5, 0.9], t_final=0.01, interaction=stiff)
-    ok = Interaction(operator=ImpedanceOperator(pk.paper_hri_path()))
-    with pytest.raises(ParameterError, match=r"^interaction\.operator = 'ImpedanceOperator'"):
-        pk.simulate(robot, pk.ARINNSE(), ref, q0=[0.5, 0.9], t_final=0.01, interaction=ok,
+    # On the digital loop the hand is integrated with the plant, so the plant's sub-step (dt) is checked.
+    with pytest.raises(ParameterError, match=r"^interaction\.operator\.grasp_stiffness = 200000"):
+        pk.simulate(robot, pk.ARINNSE(), ref, q0=[0.5, 0.9], t_final=0.01, interaction=stiff,
                     digital=pk.DigitalLoop(period=1e-3))
+    ok = Interaction(operator=ImpedanceOperator(pk.paper_hri_path()))
+    with pytest.raises(ParameterError, match=r"^interaction\.operator = 'ImpedanceOperator'.*MuJoCo plant"):
+        pk.simulate(robot, pk.ARINNSE(), ref, q0=[0.5, 0.9], t_final=0.01, interaction=ok,
+                    digital=pk.DigitalLoop(period=1e-3), plant=pk.MujocoPlant())
     wrong_dim = Interaction(operator=ImpedanceOperator(pk.Constant([0.0, 0.0, 0.0])))
     with pytest.raises(ParameterError, match=r"^interaction\.operator"):
         pk.simulate(robot, pk.ARINNSE(), ref, q0=[0.5, 0.9], t_final=0.01, interaction=wrong_dim)
