@@ -416,10 +416,6 @@ def assemble(out, i, grid, get_stepper, info, arrays: bool = True):
     return DigitalResult(**kw, signals=signals)
 
 
-#: The end of a failed run's message (the harness's; named here for the callers that word their own).
-kept = harness.kept
-
-
 def _finite_rows(samples: Sample, n_valid: int) -> int:
     """How many of the first ``n_valid`` samples to keep so that every kept signal is finite.
 

@@ -145,6 +145,7 @@ class Accumulators(NamedTuple):
 
 
 def accumulate(acc: Accumulators, s: Sample, in_window) -> Accumulators:
+    """``acc`` with one step's sample ``s`` added (e = q - q_r in rad, U in N m); ``in_window`` opens Ema's window."""
     e = jnp.abs(s.q - s.q_r)
     return Accumulators(
         acc.e2 + e**2,
@@ -224,12 +225,7 @@ def run(stepper: Stepper, key, state0, n_saved: int, save_every, window_start, b
         (carry_end, margin_min, code_own, acc_end), rows = lax.scan(
             saved, (carry, jnp.asarray(jnp.inf), jnp.asarray(OK), acc), first + jnp.arange(block), unroll=unroll
         )
-        now = jnp.where(stepper.finite(carry_end), OK, NONFINITE)
-        now = jnp.where(code_own != OK, code_own, now)
-        if limits:
-            now = jnp.where((now == OK) & outside_limits(robot, stepper.joints(unpack(carry_end))[0]), JOINT_LIMIT,
-                            now)
-        now = jnp.where(margin_min > 0, now, SINGULAR)
+        now = _classify(stepper, unpack, carry_end, margin_min, code_own, limits)
         fail_step = jnp.where((code == OK) & (now != OK), first * save_every, fail_step)
         code = jnp.where(code == OK, now, code)
         carry = jax.tree.map(lambda a, b_: jnp.where(code == OK, a, b_), carry_end, carry)
@@ -242,6 +238,28 @@ def run(stepper: Stepper, key, state0, n_saved: int, save_every, window_start, b
     joint_of = {"x": samples.q, "x_r": samples.q_r, "x_d": samples.q_d}
     samples = samples._replace(**{name: fk(joint_of[name]) for name in derived})
     return RunOutput(samples, extras, unpack(carry), code, fail_step, acc)
+
+
+def _classify(stepper: Stepper, unpack, carry, margin, code, limits: bool):
+    """The failure code of a stretch of steps that ended at ``carry``, the block check's and the replay's alike.
+
+    In the report's order: a bad reference (``margin <= 0``), the stepper's
+    own ``code`` (packet loss), a non-finite state, a joint outside its range
+    (checked only where the arm has a range, ``limits``).
+    """
+    now = jnp.where(code != OK, code, jnp.where(stepper.finite(carry), OK, NONFINITE))
+    if limits:
+        now = jnp.where((now == OK) & outside_limits(stepper.robot, stepper.joints(unpack(carry))[0]), JOINT_LIMIT,
+                        now)
+    return jnp.where(margin > 0, now, SINGULAR)
+
+
+def first_nonfinite(tree) -> str:
+    """The name of the first leaf of ``tree`` (a dict or named tuple of state parts) holding a NaN or inf, or ""."""
+    paths = jax.tree_util.tree_flatten_with_path(tree)[0]
+    names = [jax.tree_util.keystr(p).lstrip(".").strip("[]'") for p, v in paths
+             if not np.all(np.isfinite(np.asarray(v)))]
+    return names[0] if names else ""
 
 
 def locate_failure(stepper: Stepper, key, state, k0: int, n: int) -> Failure:
@@ -260,10 +278,7 @@ def locate_failure(stepper: Stepper, key, state, k0: int, n: int) -> Failure:
     if code == JOINT_LIMIT:
         return Failure(code, k0 + j, describe_limit_violation(stepper.robot, stepper.joints(bad)[0]) or "", good)
     if code == NONFINITE:
-        paths = jax.tree_util.tree_flatten_with_path(stepper.leaves(bad))[0]
-        names = [jax.tree_util.keystr(p).lstrip(".").strip("[]'") for p, v in paths
-                 if not np.all(np.isfinite(np.asarray(v)))]
-        return Failure(NONFINITE, k0 + j, names[0] if names else "<controller state>", good)
+        return Failure(NONFINITE, k0 + j, first_nonfinite(stepper.leaves(bad)) or "<controller state>", good)
     # Not reproduced step by step (a NaN only the fused loop produced): report the block's end.
     return Failure(NONFINITE, k0 + n - 1, "<not reproduced when replayed>", good)
 
@@ -272,8 +287,7 @@ def locate_failure(stepper: Stepper, key, state, k0: int, n: int) -> Failure:
 def _replay(stepper: Stepper, key, state, k0, n):
     """``(j, code, last good state, state after step k0 + j)``: step until the first bad step or ``n`` steps."""
     x0, unpack = stepper.pack(state)
-    robot = stepper.robot
-    limits = outside_limits(robot, stepper.joints(state)[0]) is not None
+    limits = outside_limits(stepper.robot, stepper.joints(state)[0]) is not None
 
     def going(c):
         j, code, _, _ = c
@@ -282,12 +296,7 @@ def _replay(stepper: Stepper, key, state, k0, n):
     def step(c):
         j, _, x, _ = c
         x_next, _, margin, code, _ = stepper.advance(key, x, unpack, k0 + j, 1, True, None, None, compact=True)
-        # The report's order: a bad reference, the stepper's own code, a non-finite state, a joint limit.
-        code = jnp.where(code != OK, code, jnp.where(stepper.finite(x_next), OK, NONFINITE))
-        if limits:
-            out = outside_limits(robot, stepper.joints(unpack(x_next))[0])
-            code = jnp.where((code == OK) & out, JOINT_LIMIT, code)
-        code = jnp.where(margin > 0, code, SINGULAR)
+        code = _classify(stepper, unpack, x_next, margin, code, limits)
         good = code == OK
         return j + good, code, jax.tree.map(lambda a, b: jnp.where(good, a, b), x_next, x), x_next
 

@@ -29,17 +29,10 @@ import jax.numpy as jnp
 from jax import lax
 from jax.flatten_util import ravel_pytree
 
-from phrikit.simulation.harness import (
-    JOINT_LIMIT,
-    NONFINITE,
-    OK,
-    SINGULAR,
-    Stepper,
-    accumulate,
-)
+from phrikit.simulation.harness import OK, Stepper, accumulate
 from phrikit.simulation.system import ClosedLoop, SimState
 
-__all__ = ["JOINT_LIMIT", "NONFINITE", "OK", "SINGULAR", "ContinuousStepper", "rk4", "rk4_step", "rk4_steps"]
+__all__ = ["ContinuousStepper", "rk4", "rk4_step", "rk4_steps"]
 
 
 # Stage i of an RK4 step [t, t + dt] evaluates the closed loop at t + C[i] dt, at x + C[i] dt k_{i-1},

@@ -665,9 +665,7 @@ def _failure(code, k, good, bad, rows, L_row, n_valid, unravel_state, system, gr
         X = unravel_state(jnp.asarray(bad))
         named = {"q": bad[:nj], "qdot": bad[nj : 2 * nj], "controller": X.firmware.loop[0],
                  "outer": X.firmware.loop[1]}
-        paths = jax.tree_util.tree_flatten_with_path(named)[0]
-        names = [jax.tree_util.keystr(p).strip("[]'") for p, val in paths if not np.all(np.isfinite(np.asarray(val)))]
-        detail = names[0] if names else "<controller state>"
+        detail = harness.first_nonfinite(named) or "<controller state>"
     last, _ = L_row.stacked(rows[n_valid - 1 : n_valid])
     last = _derive(system, last)
     loss = system.loop.packet_loss

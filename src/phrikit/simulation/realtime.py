@@ -44,6 +44,7 @@ from phrikit.controllers.base import Controller
 from phrikit.errors import ParameterError
 from phrikit.interaction.admittance import ReferenceGenerator
 from phrikit.robots.base import Robot, describe_limit_violation, position_limits, torque_limits, velocity_limits
+from phrikit.simulation.harness import fmt
 from phrikit.simulation.system import dual_loop, initial_states, interaction_torque
 
 if TYPE_CHECKING:  # imported lazily below: phrikit.digital imports phrikit.simulation
@@ -70,9 +71,6 @@ def _has_nan(value) -> bool:
     except (TypeError, ValueError):
         return True
 
-
-def _fmt(x) -> str:
-    return str(np.round(np.asarray(x, dtype=float), 6).tolist())
 
 
 class Fault(IntEnum):
@@ -394,7 +392,7 @@ class RealtimeLoop(eqx.Module):
         if fast.size:
             j = int(fast[0])
             raise ParameterError("qdot", qdot.tolist(), f"|qdot| <= velocity_limit = "
-                                 f"{_fmt(self.velocity_limit)} rad/s (joint {j} is above it)")
+                                 f"{fmt(self.velocity_limit)} rad/s (joint {j} is above it)")
         if np.linalg.norm(F_h) > float(self.force_limit):
             raise ParameterError("human_force", F_h.tolist(), f"|F_h| <= force_limit = {float(self.force_limit):g} N")
 
