@@ -321,12 +321,12 @@ class DigitalStepper(Stepper):
         return self.system.init(key, self.t0, q0, qdot0)
 
     def pack(self, state: DigitalState):
-        _, unravel_flat = ravel_pytree(state._replace(uniforms=()))
+        flat, unravel_flat = ravel_pytree(state._replace(uniforms=()))
 
         def unpack(carry) -> DigitalState:
             return unravel_flat(carry[0])._replace(uniforms=carry[1])
 
-        return (ravel_pytree(state._replace(uniforms=()))[0], state.uniforms), unpack
+        return (flat, state.uniforms), unpack
 
     def advance(self, key, carry, unpack, k, n, moving, acc, window_start, compact=False):
         system, limit, T = self.system, loss_limit(self.system), self.system.loop.period
