@@ -93,7 +93,7 @@ def test_a_nan_state_is_not_reported_as_a_reference_margin(hri, hri_compiled):
     tick = step(np.full_like(x, np.nan), Q0, QD0, np.zeros(2))
     assert tick.fault == Fault.CONTROL_NOT_FINITE
     state = hri.reset(0.0, Q0, QD0)
-    broken = state._replace(outer=(jnp.full(2, jnp.nan), *state.outer[1:]))
+    broken = state.with_loop(outer=(jnp.full(2, jnp.nan), *state.outer[1:]))
     assert hri.step(broken, Q0, QD0).fault == Fault.CONTROL_NOT_FINITE
 
 

@@ -54,7 +54,7 @@ def test_reset_and_step_are_deterministic(arm):
     tau_b, next_b, _, _ = step(b, q, qd, F)
     np.testing.assert_array_equal(tau_a, tau_b)
     np.testing.assert_array_equal(next_a, next_b)
-    assert float(loop.unflatten(next_a, q, qd).t) == pytest.approx(1e-3)
+    assert float(loop.time(loop.unflatten(next_a, q, qd))) == pytest.approx(1e-3)
     # Stepping does not mutate the state it was given.
     np.testing.assert_array_equal(a, a_copy)
     # The compiled flat step is the same function as the pytree one.
@@ -164,7 +164,7 @@ def _assert_held(loop, before, after):
     leaves = jax.tree.leaves((before.controller, before.outer)), jax.tree.leaves((after.controller, after.outer))
     for a, b in zip(*leaves, strict=True):
         np.testing.assert_array_equal(a, b)
-    assert float(after.t) == pytest.approx(float(before.t) + 1e-3)
+    assert float(loop.time(after)) == pytest.approx(float(loop.time(before)) + 1e-3)
 
 
 def _with(index, value):
@@ -220,7 +220,7 @@ def test_non_finite_controller_output_faults(tracking, loop_calls):
     """A controller state gone to inf gives a non-finite torque: the tick sends zero instead."""
     reset, step = loop_calls
     good = tracking.reset(0.0, Q, QD, F)
-    broken = good._replace(controller=good.controller._replace(W_hat=jnp.full_like(good.controller.W_hat, jnp.inf)))
+    broken = good.with_loop(controller=good.controller._replace(W_hat=jnp.full_like(good.controller.W_hat, jnp.inf)))
     if not isinstance(reset(0.0, Q, QD, F), pk.simulation.LoopState):
         broken = np.asarray(jax.flatten_util.ravel_pytree(broken)[0])
     tick = step(broken, Q, QD, F)
@@ -236,7 +236,7 @@ def test_unreachable_reference_faults(arm):
     q = jnp.array([0.5, 0.9])
     state = loop.reset(0.0, q, QD)
     assert loop.step(state, q, QD).fault == Fault.OK
-    far = state._replace(outer=(jnp.array([10.0, 0.0]), *state.outer[1:]))
+    far = state.with_loop(outer=(jnp.array([10.0, 0.0]), *state.outer[1:]))
     tick = loop.step(far, q, QD)
     assert float(tick.margin) <= 0
     assert tick.fault == Fault.REFERENCE_MARGIN

@@ -1,19 +1,19 @@
 """One control period at a time, as a real-time loop next to an arm runs it.
 
-:class:`RealtimeLoop` holds no state: ``reset`` builds the loop state from
-the first measurement, ``step`` maps ``(state, q, qdot, F_h)`` to the actuator
-torque and the next state. Between samples the measurement is held (zero-order
-hold) and the controller and outer-loop states advance by one forward-Euler
-step of the period ``dt``, the usual discrete implementation of a
-continuous-time law; as ``dt -> 0`` it converges to the law :func:`simulate`
-integrates with RK4.
-
-With ``digital=`` a :class:`~phrikit.digital.DigitalLoop`, a tick is
-instead :meth:`phrikit.digital.Firmware.step`, the controller side of the
-digital loop that :func:`phrikit.simulate` runs with ``digital=`` (velocity
-estimator, force filter, command shaping, anti-windup, Euler or trapezoidal
-update): fed the measurements a simulated run's controller saw, it sends the
-torques that run sent, so what is simulated is what runs on the arm.
+:class:`RealtimeLoop` is the digital loop's controller side,
+:class:`~phrikit.digital.Firmware`, inside a fault guard. It holds no state:
+``reset`` builds the loop state from the first measurement, ``step`` maps
+``(state, q, qdot, F_h)`` to the actuator torque and the next state. With
+``digital=`` a :class:`~phrikit.digital.DigitalLoop`, a tick is
+:meth:`phrikit.digital.Firmware.step` with that loop's controller-side parts
+(velocity estimator, force filter, command shaping, anti-windup, Euler or
+trapezoidal update): fed the measurements a simulated run's controller saw,
+it sends the torques that run sent, so what is simulated is what runs on the
+arm. Without it the firmware is the empty ``DigitalLoop(period=dt)``: the
+measurement is held between samples (zero-order hold) and the controller and
+outer-loop states advance by one forward-Euler step of ``dt``, the usual
+discrete implementation of a continuous-time law; as ``dt -> 0`` it
+converges to the law :func:`simulate` integrates with RK4.
 
 A measurement that is not finite or not plausible (a joint outside its
 range, a speed above its limit, a force above the sensor's range or
@@ -21,16 +21,16 @@ changing faster than a hand can change it), and a controller output that is
 not finite, never reach the actuators: the tick *faults* (see :class:`Fault`;
 docs/faults.md is the whole contract, as one table). A faulted tick outputs
 the safe torque (zero, or the last torque sent, by ``on_fault``), does not
-advance the controller or outer-loop state (nor, with ``digital=``, any
-firmware state), and the fault stays latched in the loop state until the
-next ``reset``. Every torque sent, faulted or not, is clamped to the arm's
-torque limits. Both forms share this fault logic (:meth:`RealtimeLoop._guard`).
+advance any firmware state (the clock still advances), and the fault stays
+latched in the loop state until the next ``reset``. Every torque sent,
+faulted or not, is clamped to the arm's torque limits
+(:meth:`RealtimeLoop._guard` is the guard).
 """
 
 from __future__ import annotations
 
 from enum import IntEnum
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -41,15 +41,12 @@ from jax.flatten_util import ravel_pytree
 from phrikit import _validation as v
 from phrikit._xla import materialize
 from phrikit.controllers.base import Controller
+from phrikit.digital.firmware import Firmware, FirmwareState
+from phrikit.digital.loop import DigitalLoop
 from phrikit.errors import ParameterError
 from phrikit.interaction.admittance import ReferenceGenerator
 from phrikit.robots.base import Robot, describe_limit_violation, position_limits, torque_limits, velocity_limits
 from phrikit.simulation.harness import fmt
-from phrikit.simulation.system import dual_loop, initial_states, interaction_torque
-
-if TYPE_CHECKING:  # imported lazily below: phrikit.digital imports phrikit.simulation
-    from phrikit.digital.firmware import FirmwareState
-    from phrikit.digital.loop import DigitalLoop
 
 __all__ = ["Fault", "FirmwareLoopState", "LoopState", "RealtimeLoop", "Tick"]
 
@@ -138,29 +135,15 @@ ON_FAULT = ("zero", "hold")
 class LoopState(NamedTuple):
     """The loop between two ticks.
 
-    ``t`` (s), controller state, outer-loop (admittance) state, ``tau`` the
-    torque sent at the last tick (N m; zero after ``reset``) and ``fault``, the
-    latched :class:`Fault` code (int32; 0 until a tick faults, then kept until
-    ``reset``).
-    """
-
-    t: jax.Array
-    controller: object
-    outer: object
-    tau: jax.Array
-    fault: jax.Array
-    force: jax.Array  # the force measured at the last tick, N (for the force-rate check)
-
-
-class FirmwareLoopState(NamedTuple):
-    """The loop between two ticks with ``digital=``.
-
     ``firmware`` the :class:`~phrikit.digital.FirmwareState` (its clock
     ``t0 + k T_s``, s; the controller and outer-loop states; the estimator,
-    filter and actuator states), ``tau`` the torque sent at the last tick
-    (N m; zero after ``reset``), ``fault``, the latched :class:`Fault`
-    code (int32), and ``force`` the force measured at the last tick (N), as
-    in :class:`LoopState`.
+    filter and actuator states, empty without ``digital=``), ``tau`` the
+    torque sent at the last tick (N m; zero after ``reset``), ``fault`` the
+    latched :class:`Fault` code (int32; 0 until a tick faults, then kept until
+    ``reset``) and ``force`` the force measured at the last tick (N, for the
+    force-rate check). ``controller`` and ``outer`` read the two loop states
+    out of the firmware's, :meth:`with_loop` replaces them;
+    :meth:`RealtimeLoop.time` reads the clock.
     """
 
     firmware: FirmwareState
@@ -168,13 +151,32 @@ class FirmwareLoopState(NamedTuple):
     fault: jax.Array
     force: jax.Array
 
+    @property
+    def controller(self):
+        """The controller's state (Euler: the one the next tick uses)."""
+        return self.firmware.loop[0]
+
+    @property
+    def outer(self):
+        """The outer loop's (admittance) state."""
+        return self.firmware.loop[1]
+
+    def with_loop(self, controller=None, outer=None) -> LoopState:
+        """This state with the controller's and/or the outer loop's state replaced (None keeps it)."""
+        ctrl, out = self.firmware.loop
+        loop = (ctrl if controller is None else controller, out if outer is None else outer)
+        return self._replace(firmware=self.firmware._replace(loop=loop))
+
+
+#: The name the state had with ``digital=`` when the two forms had two states; they are one now.
+FirmwareLoopState = LoopState
+
 
 class Tick(NamedTuple):
     """What one :meth:`RealtimeLoop.step` returns.
 
     ``tau`` the torque to send (N m; the safe torque while faulted),
-    ``state`` the next :class:`LoopState` (:class:`FirmwareLoopState` with
-    ``digital=``; a flat vector from
+    ``state`` the next :class:`LoopState` (a flat vector from
     :meth:`RealtimeLoop.compile`'s step), ``margin`` the reference margin
     (``<= 0`` flags a bad reference) and ``fault`` the latched :class:`Fault`
     code, 0 when the loop is healthy.
@@ -209,9 +211,9 @@ class RealtimeLoop(eqx.Module):
         job of its brakes and safe-torque-off). ``"hold"`` is for an arm
         without brakes whose gravity load would make it fall.
     digital : DigitalLoop, optional
-        Run the digital loop's controller side, :class:`~phrikit.digital.Firmware`,
-        instead of the plain sampled loop (default None: the plain loop).
-        Its controller-side parts are used: ``velocity`` (the velocity is
+        The digital loop whose controller side, :class:`~phrikit.digital.Firmware`,
+        a tick runs (default None: the empty ``DigitalLoop(period=dt)``, the
+        plain sampled loop). Its controller-side parts are used: ``velocity`` (the velocity is
         then estimated from the ``q`` samples and the ``qdot`` argument is
         only checked for finiteness), ``force_filter``, ``actuator``,
         ``anti_windup`` and ``discretization``; the period is
@@ -250,13 +252,12 @@ class RealtimeLoop(eqx.Module):
     reference margin is not > 0 (the simulator stops a run there
     with :class:`~phrikit.errors.ReferenceSingularityError`), or when the
     controller's torque or next state is NaN or inf. A faulted tick sends the
-    safe torque, leaves the controller and outer-loop states as they were (so
-    no NaN enters them; the clock ``t`` still advances) and latches the fault
-    code in the state; every later tick sends the safe torque too, whatever it
-    measures, until :meth:`reset` builds a new state. With ``digital=`` the
-    same holds for every firmware state (estimators, filters, actuator; the
-    clock, period index ``k``, still advances) and "the torque" is the
-    shaped command. Shapes and types are
+    safe torque, leaves every firmware state as it was (controller, outer
+    loop, estimators, filters, actuator: so no NaN enters them; the clock,
+    period index ``k``, still advances) and latches the fault code in the
+    state; every later tick sends the safe torque too, whatever it measures,
+    until :meth:`reset` builds a new state. With an actuator in ``digital=``,
+    "the torque" is the shaped command. Shapes and types are
     checked in Python by :meth:`reset`, :meth:`compile` and the callables it
     returns, each with one :class:`~phrikit.errors.ParameterError` naming the
     argument; non-finite values are the fault logic's job, inside the
@@ -273,7 +274,7 @@ class RealtimeLoop(eqx.Module):
     force_rate_limit: jax.Array  # N/s
     torque_limit: jax.Array  # (n,) N m
     on_fault: str = eqx.field(static=True)
-    digital: DigitalLoop | None = None
+    digital: DigitalLoop  # the empty DigitalLoop(period=dt) when none was given
 
     def __init__(
         self,
@@ -299,17 +300,15 @@ class RealtimeLoop(eqx.Module):
         reference.check(robot)
         self.robot, self.controller, self.reference = robot, controller, reference
         if digital is None:
-            self.dt = v.scalar("dt", 1e-3 if dt is None else dt, positive=True)
+            digital = DigitalLoop(period=1e-3 if dt is None else v.number("dt", dt, positive=True))
         else:
-            from phrikit.digital.loop import DigitalLoop
-
             if not isinstance(digital, DigitalLoop):
                 raise ParameterError("digital", digital, "a phrikit.digital.DigitalLoop or None")
             digital.check(robot, controller)
             period = float(digital.period)
             if dt is not None and not np.isclose(v.number("dt", dt, positive=True), period, rtol=1e-12, atol=0.0):
                 raise ParameterError("dt", dt, f"None or the digital loop's period {period:g} s")
-            self.dt = digital.period
+        self.dt = digital.period
         self.on_fault = v.choice("on_fault", on_fault, ON_FAULT)
         self.digital = digital
         n = robot.n_joints
@@ -339,13 +338,13 @@ class RealtimeLoop(eqx.Module):
         return jnp.clip(tau, -self.torque_limit, self.torque_limit)
 
     @property
-    def firmware(self):
-        """The :class:`~phrikit.digital.Firmware` a tick runs with ``digital=`` (None without)."""
-        if self.digital is None:
-            return None
-        from phrikit.digital.firmware import Firmware
-
+    def firmware(self) -> Firmware:
+        """The :class:`~phrikit.digital.Firmware` a tick runs (``digital``'s controller side)."""
         return Firmware(self.robot, self.controller, self.reference, self.digital)
+
+    def time(self, state: LoopState) -> jax.Array:
+        """The time of the next tick of ``state``, s (the firmware's clock ``t0 + k T_s``)."""
+        return state.firmware.t0 + state.firmware.k * self.dt
 
     @staticmethod
     def fault_reason(code) -> str:
@@ -356,14 +355,14 @@ class RealtimeLoop(eqx.Module):
             allowed = "a Fault code, one of " + ", ".join(str(int(f)) for f in Fault)
             raise ParameterError("code", code, allowed) from None
 
-    def reset(self, t0, q, qdot, human_force=None) -> LoopState | FirmwareLoopState:
+    def reset(self, t0, q, qdot, human_force=None) -> LoopState:
         """Loop state at ``t0`` (s) from the first measurement ``(q, qdot)`` (rad, rad/s) and ``F_h`` (N).
 
         Lists are accepted. A non-numeric, wrong-length or non-finite
         argument raises one :class:`~phrikit.errors.ParameterError` naming it:
-        a loop is never started from a bad measurement. With ``digital=``
-        the state is :meth:`Firmware.init <phrikit.digital.Firmware.init>`'s
-        (estimators at rest at ``qdot`` and ``F_h``).
+        a loop is never started from a bad measurement. The firmware's state
+        is :meth:`Firmware.init <phrikit.digital.Firmware.init>`'s (with
+        ``digital=``, its estimators at rest at ``qdot`` and ``F_h``).
         """
         n = self.robot.n_joints
         t0 = t0 if v.is_traced(t0) else v.number("t0", t0)
@@ -374,12 +373,7 @@ class RealtimeLoop(eqx.Module):
         if not v.is_traced((t0, q, qdot, human_force)):
             self._check_start(q, qdot, F_h)
             self.reference.check_start(float(t0), np.asarray(q), self.robot)
-        no_fault = jnp.asarray(Fault.OK, jnp.int32)
-        if self.digital is not None:
-            return FirmwareLoopState(self.firmware.init(t0, q, qdot, F_h), jnp.zeros(n), no_fault, F_h)
-        tau_f = interaction_torque(self.robot, q, F_h)
-        ctrl, outer = initial_states(self.robot, self.controller, self.reference, t0, q, qdot, F_h, tau_f)
-        return LoopState(jnp.asarray(t0, dtype=jnp.float64), ctrl, outer, jnp.zeros(n), no_fault, F_h)
+        return LoopState(self.firmware.init(t0, q, qdot, F_h), jnp.zeros(n), jnp.asarray(Fault.OK, jnp.int32), F_h)
 
     def _check_start(self, q, qdot, F_h) -> None:
         """Refuse a first measurement outside the plausible ranges: a loop never starts faulted."""
@@ -396,7 +390,7 @@ class RealtimeLoop(eqx.Module):
         if np.linalg.norm(F_h) > float(self.force_limit):
             raise ParameterError("human_force", F_h.tolist(), f"|F_h| <= force_limit = {float(self.force_limit):g} N")
 
-    def step(self, state: LoopState | FirmwareLoopState, q, qdot, human_force=None) -> Tick:
+    def step(self, state: LoopState, q, qdot, human_force=None) -> Tick:
         """:class:`Tick` ``(tau, next_state, margin, fault)`` for one period.
 
         ``q`` (rad), ``qdot`` (rad/s) and ``F_h`` (N) of the wrong shape or
@@ -405,7 +399,7 @@ class RealtimeLoop(eqx.Module):
         """
         return self.recorded_step(state, q, qdot, human_force)[0]
 
-    def recorded_step(self, state: LoopState | FirmwareLoopState, q, qdot, human_force=None):
+    def recorded_step(self, state: LoopState, q, qdot, human_force=None):
         """:meth:`step` and what the tick computed on the way: ``(Tick, (reference, U, info))``.
 
         ``reference`` is the outer loop's :class:`~phrikit.interaction.Reference`, ``U`` the
@@ -415,37 +409,19 @@ class RealtimeLoop(eqx.Module):
         """
         q, qdot = self._tick_input("q", q, self.robot.n_joints), self._tick_input("qdot", qdot, self.robot.n_joints)
         F_h = self._force(None if human_force is None else self._tick_input("human_force", human_force, None))
-        if self.digital is not None:
-            fw = state.firmware
-            sent, nxt, out = self.firmware.step(fw, q, qdot, F_h)
-            # Every firmware state but the clock is held on a fault.
-            held, unravel = ravel_pytree((fw.loop, fw.rate, fw.velocity, fw.force, fw.command))
-            advanced = ravel_pytree((nxt.loop, nxt.rate, nxt.velocity, nxt.force, nxt.command))[0]
-            # Stored once: the checks and the select would each recompute the firmware's update
-            # (87 of XLA's estimated flops for the ideal loop).
-            advanced = materialize(advanced)
-            tau, kept, fault = self._guard(state, q, qdot, F_h, out.margin, sent, held, advanced)
-            loop, rate, velocity, force, command = unravel(kept)
-            firmware = nxt._replace(loop=loop, rate=rate, velocity=velocity, force=force, command=command)
-            tick = Tick(tau, FirmwareLoopState(firmware, tau, fault, F_h), out.margin, fault)
-            return tick, (out.reference, out.U, out.info)
-        c = dual_loop(
-            self.robot, self.controller, self.reference, state.t, state.controller, state.outer, q, qdot, F_h,
-            interaction_torque(self.robot, q, F_h),
-        )
-        dt = self.dt
-        # The loop states as one vector: one select keeps or advances them all,
-        # which XLA fuses with the packed output; per-leaf selects cost a kernel each.
-        held, unravel = ravel_pytree((state.controller, state.outer))
-        advanced = held + dt * ravel_pytree((c.d_controller, c.d_outer))[0]
-        if c.decision is not None:
-            # The outer loop's latch, decided at this tick, is the state of the next (its derivative is 0).
-            ctrl, outer = unravel(advanced)
-            advanced = ravel_pytree((ctrl, self.reference.latch(outer, c.decision)))[0]
-        tau, kept, fault = self._guard(state, q, qdot, F_h, c.margin, c.tau, held, advanced)
-        ctrl, outer = unravel(kept)
-        nxt = LoopState(state.t + dt, ctrl, outer, tau, fault, F_h)
-        return Tick(tau, nxt, c.margin, fault), (c.reference, c.U, c.info)
+        fw = state.firmware
+        sent, nxt, out = self.firmware.step(fw, q, qdot, F_h)
+        # Every firmware state but the clock is held on a fault: as one vector, so that one select keeps or
+        # advances them all, which XLA fuses with the packed output (per-leaf selects cost a kernel each).
+        held, unravel = ravel_pytree((fw.loop, fw.rate, fw.velocity, fw.force, fw.command))
+        advanced = ravel_pytree((nxt.loop, nxt.rate, nxt.velocity, nxt.force, nxt.command))[0]
+        # Stored once: the checks and the select would each recompute the firmware's update
+        # (87 of XLA's estimated flops for the ideal loop).
+        advanced = materialize(advanced)
+        tau, kept, fault = self._guard(state, q, qdot, F_h, out.margin, sent, held, advanced)
+        loop, rate, velocity, force, command = unravel(kept)
+        firmware = nxt._replace(loop=loop, rate=rate, velocity=velocity, force=force, command=command)
+        return Tick(tau, LoopState(firmware, tau, fault, F_h), out.margin, fault), (out.reference, out.U, out.info)
 
     def _guard(self, state, q, qdot, F_h, margin, tau, held, advanced):
         """The latched fault logic around one tick: ``(torque to send, state vector to keep, fault code)``.
@@ -523,11 +499,14 @@ class RealtimeLoop(eqx.Module):
         is under it (:meth:`estimated_flops`, checked in
         tests/test_realtime.py); for a larger one, start the process with
         ``jax.config.update("jax_cpu_enable_async_dispatch", False)`` before
-        JAX's first use, which makes every CPU program run inline. With
-        ``digital=`` the ARINNSE firmware is under it too, with every
-        controller-side component on (939 flops against 681 for the
-        continuous tick: a Butterworth velocity estimate adds about 120, the
-        actuator with anti-windup about 90, the force filter about 15).
+        JAX's first use, which makes every CPU program run inline. The plain
+        ARINNSE tick (the empty digital loop) is estimated at 759 flops; with
+        every controller-side component on, 969 (a Butterworth velocity
+        estimate adds about 120, the actuator with anti-windup about 90, the
+        force filter about 15). The plain tick was 710 flops when it had its
+        own Euler step beside the firmware's; one step for both costs those
+        49 flops (the firmware's clock ``t0 + k T_s`` and its state layout)
+        and about 3 % of the tick's p50 latency (benchmarks/README.md).
         """
         arrays = self._arrays(q, qdot, human_force)
         x0, meas0, reset, packed_step = self._packed(*arrays)
