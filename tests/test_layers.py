@@ -24,6 +24,7 @@ LAYERS = {
     "analysis": 1,
     "controllers": 2, "interaction": 2, "safety": 2,
     "simulation.system": 3, "simulation.result": 3, "simulation.harness": 3, "simulation.integrate": 3,
+    "simulation.programs": 3,
     "digital.components": 4, "digital.loop": 4, "digital.firmware": 4,
     # A package imported whole is its __init__'s layer: what it re-exports.
     "digital.core": 5, "simulation.checks": 5, "digital": 5,

@@ -46,6 +46,7 @@ from phrikit.digital.loop import DigitalLoop
 from phrikit.errors import ParameterError
 from phrikit.interaction.admittance import ReferenceGenerator
 from phrikit.robots.base import Robot, describe_limit_violation, position_limits, torque_limits, velocity_limits
+from phrikit.simulation import programs
 from phrikit.simulation.harness import fmt
 
 __all__ = ["Fault", "FirmwareLoopState", "LoopState", "RealtimeLoop", "Tick"]
@@ -509,17 +510,17 @@ class RealtimeLoop(eqx.Module):
         and about 3 % of the tick's p50 latency (benchmarks/README.md).
         """
         arrays = self._arrays(q, qdot, human_force)
-        x0, meas0, reset, packed_step = self._packed(*arrays)
+        reset_program, step_program = self._programs(*arrays)
+        x0, meas0 = step_program.templates
         n, d = self.robot.n_joints, self.robot.task_dim
-        compiled_reset = jax.jit(reset).lower(0.0, *arrays).compile()
-        compiled_step = jax.jit(packed_step).lower(x0, meas0).compile()
+        compiled_reset, compiled_step = reset_program.compile().compiled, step_program.compile().compiled
         meas_shape, zero_force, new_tuple = meas0.shape, np.zeros(d), tuple.__new__
 
         def checked_reset(t0, a, b, f=None):
             t0, arrays = v.number("t0", t0), [np.asarray(x) for x in self._arrays(a, b, f)]
             self._check_start(*arrays)
             self.reference.check_start(t0, arrays[0], self.robot)
-            return compiled_reset(t0, *arrays)
+            return compiled_reset(np.array([t0]), *arrays)
 
         def step(x, a, b, f=None):
             if f is None:
@@ -543,10 +544,7 @@ class RealtimeLoop(eqx.Module):
 
     def estimated_flops(self, q, qdot, human_force=None) -> float:
         """XLA's cost estimate of one compiled :meth:`compile` step, flops (see its Notes)."""
-        x0, meas0, _, packed_step = self._packed(*self._arrays(q, qdot, human_force))
-        cost = jax.jit(packed_step).lower(x0, meas0).compile().cost_analysis()
-        cost = cost[0] if isinstance(cost, list | tuple) else cost
-        return float(cost["flops"])
+        return float(self._programs(*self._arrays(q, qdot, human_force))[1].cost()["flops"])
 
     def _arrays(self, q, qdot, human_force):
         """``(q, qdot, F_h)`` checked as :meth:`reset` checks them, as float64 JAX arrays."""
@@ -554,21 +552,31 @@ class RealtimeLoop(eqx.Module):
         F_h = None if human_force is None else v.vector("human_force", human_force, self.robot.task_dim)
         return v.vector("q", q, n), v.vector("qdot", qdot, n), self._force(F_h)
 
-    def _packed(self, q, qdot, F):
-        """``(x0, measurement template, reset, packed_step)`` on the flat state vector, from :meth:`_arrays`."""
-        _, unravel = ravel_pytree(self.reset(0.0, q, qdot, F))
-        n = self.robot.n_joints
+    def _programs(self, q, qdot, F):
+        """The flat ``(reset, step)`` programs for the measurement shapes of :meth:`_arrays`' ``(q, qdot, F)``.
 
-        def reset(t0, a, b, f):
-            return ravel_pytree(self.reset(t0, a, b, f))[0]
-
-        def packed_step(x, meas):
-            tau, nxt, margin, fault = self.step(unravel(x), meas[:n], meas[n : 2 * n], meas[2 * n :])
-            return jnp.concatenate([tau, ravel_pytree(nxt)[0], margin[None], fault[None].astype(jnp.float64)])
-
-        return reset(0.0, q, qdot, F), jnp.concatenate([q, qdot, F]), reset, packed_step
+        The loop is a constant of both (XLA folds its gains and limits into
+        the tick: the latency budget is tens of microseconds), so they are
+        shared by loops with equal values (:mod:`phrikit.simulation.programs`).
+        """
+        x0 = ravel_pytree(self.reset(0.0, q, qdot, F))[0]
+        reset = programs.program("RealtimeLoop.reset", _flat_reset, (jnp.zeros(()), q, qdot, F), (self,))
+        return reset, programs.program("RealtimeLoop.step", _flat_step, (x0, jnp.concatenate([q, qdot, F])), (self,))
 
     def unflatten(self, x, q, qdot) -> LoopState:
         """The :class:`LoopState` held in a flat vector from :meth:`compile`'s callables."""
         template = self.reset(0.0, q, qdot)
         return ravel_pytree(template)[1](jnp.asarray(x))
+
+
+def _flat_reset(t0, q, qdot, F, loop: RealtimeLoop):
+    return ravel_pytree(loop.reset(t0, q, qdot, F))[0]
+
+
+def _flat_step(x, meas, loop: RealtimeLoop):
+    """One tick on flat vectors: ``[q, qdot, F_h] -> (tau, x_next, margin, fault)``."""
+    n = loop.robot.n_joints
+    q, qdot, F = meas[:n], meas[n : 2 * n], meas[2 * n :]
+    unravel = ravel_pytree(loop.reset(0.0, q, qdot, F))[1]
+    tau, nxt, margin, fault = loop.step(unravel(x), q, qdot, F)
+    return tau, ravel_pytree(nxt)[0], margin, fault
