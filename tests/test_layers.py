@@ -29,6 +29,8 @@ LAYERS = {
     # A package imported whole is its __init__'s layer: what it re-exports.
     "digital.core": 5, "simulation.checks": 5, "digital": 5,
     "simulation.entry": 6, "simulation.realtime": 6, "simulation.mujoco_plant": 6, "simulation": 6,
+    # The analytic stability oracle linearizes the closed loop and the digital loop's period.
+    "stability": 7,
     "experiments": 8, "sweeps": 8, "sandbox": 8, "cli": 9,
 }
 

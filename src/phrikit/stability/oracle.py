@@ -1,0 +1,313 @@
+"""The analytic stability oracle: the coupled closed loop linearized at an operating point (docs/passivity.md).
+
+Continuous form: ``A = d f / d X`` at ``(t*, X*)``, ``f`` the whole closed
+loop's right-hand side (:meth:`phrikit.simulation.ClosedLoop.rhs`: the arm
+under the inner loop, the admittance and its inverse kinematics, the shapers,
+the operator's hand and grasp), by ``jax.jacfwd``; stable iff every
+eigenvalue has ``Re(lambda) < 0``.
+
+Sampled form: ``Phi = d S_{k+1} / d S_k``, the Jacobian of one period of the
+digital loop (:meth:`phrikit.digital.DigitalSystem.period`: the sensors,
+whole-period sensing and actuation delays, the firmware's discretized laws,
+the zero-order hold and the plant's RK4 sub-steps under the held torque),
+also by ``jax.jacfwd``; stable iff the spectral radius is below 1. The
+discrete model is that Jacobian, not one rebuilt from the continuous
+Jacobians: whatever the digital loop models (estimators, filters, delay
+buffers, the trapezoid rule) is in it exactly; the plant's hold is RK4's, not
+``expm``'s, which differs by RK4's local error (about ``(|lambda| h)^5 / 120``).
+
+Time is frozen at ``t*`` (the path, the intent and the disturbance held at
+their values there): the oracle answers for the loop about a rest point, as
+the classical coupled-stability analyses do (Colgate & Hogan 1988; Keemink et
+al. 2018). States that the linearization leaves alone (a zero row of ``A``, or
+a row of the identity in ``Phi``: the elbow branch, the clocks, latched
+modes, the random draws) are parameters of the rest, and dropping them is
+exact (the matrix is block triangular in them). Terms with a zero derivative
+almost everywhere (``sign`` in RISE, ARINNSE and SMC, dead zones, saturations)
+linearize to their local slope: the oracle is the small-signal answer.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+from jax.flatten_util import ravel_pytree
+
+from phrikit import _validation as v
+from phrikit.digital.core import DigitalState, DigitalSystem
+from phrikit.digital.loop import DigitalLoop, substeps
+from phrikit.errors import ParameterError
+from phrikit.interaction.forces import Interaction
+from phrikit.simulation.integrate import rk4
+from phrikit.simulation.system import ClosedLoop, SimState
+
+__all__ = ["Linearization", "analyse", "eigenvalues", "linearize", "operating_point", "spectral_radius", "stable"]
+
+#: Default relative tolerance of :func:`stable`: ``Re(lambda) < tol max|lambda|`` (continuous),
+#: ``rho < 1 + tol`` (sampled). Loops with a continuum of equilibria (an adaptive network and an integral
+#: both holding gravity) have eigenvalues at 0 up to rounding; the tolerance calls them marginal, not unstable.
+TOLERANCE = 1e-9
+
+
+@dataclasses.dataclass(frozen=True)
+class Linearization:
+    """The closed loop's linear model at one operating point.
+
+    Attributes
+    ----------
+    matrix : np.ndarray
+        ``A`` (1/s; continuous) or ``Phi`` (1; sampled), over the kept states.
+    kind : str
+        ``"continuous"`` or ``"sampled"``.
+    period : float or None
+        The sampled loop's period ``T_s``, s (None for continuous).
+    states : tuple of str
+        The kept states' names (pytree paths, ``[i]`` per element).
+    dropped : tuple of str
+        The states dropped as parameters (see the module docstring).
+    residual : float
+        How far the point is from rest: ``max |dX/dt|`` (continuous) or ``max |S_{k+1} - S_k|`` over the
+        kept states (sampled), in the states' units (per second for continuous).
+    """
+
+    matrix: np.ndarray
+    kind: str
+    period: float | None
+    states: tuple[str, ...]
+    dropped: tuple[str, ...]
+    residual: float
+
+    def eigenvalues(self) -> np.ndarray:
+        """Eigenvalues of :attr:`matrix` (1/s continuous; 1 sampled)."""
+        return eigenvalues(self)
+
+    def margin(self) -> float:
+        """``max Re(lambda)`` (1/s, continuous) or the spectral radius minus 1 (sampled): < 0 is stable."""
+        lam = eigenvalues(self)
+        if lam.size == 0:
+            return -np.inf
+        return float(np.max(lam.real)) if self.kind == "continuous" else float(np.max(np.abs(lam))) - 1.0
+
+    def continuous_equivalent(self) -> np.ndarray:
+        """Sampled eigenvalues as continuous rates ``log(z) / T_s`` (1/s), for comparing the two forms."""
+        if self.kind == "continuous":
+            return eigenvalues(self)
+        return np.log(eigenvalues(self).astype(complex)) / self.period
+
+
+def eigenvalues(lin: Linearization) -> np.ndarray:
+    """The eigenvalues of a :class:`Linearization` (continuous 1/s, sampled 1)."""
+    if lin.matrix.size == 0:
+        return np.zeros(0, complex)
+    return np.linalg.eigvals(lin.matrix)
+
+
+def spectral_radius(lin: Linearization) -> float:
+    """``max |lambda|`` of a sampled :class:`Linearization` (< 1 is stable)."""
+    if lin.kind != "sampled":
+        raise ParameterError("lin.kind", lin.kind, "a sampled linearization (from a DigitalSystem)")
+    lam = eigenvalues(lin)
+    return float(np.max(np.abs(lam))) if lam.size else 0.0
+
+
+def stable(lin: Linearization, tol: float = TOLERANCE) -> bool:
+    """Whether the linear model is asymptotically stable (up to the marginal tolerance ``tol``, relative)."""
+    tol = v.number("tol", tol, nonnegative=True)
+    lam = eigenvalues(lin)
+    if lam.size == 0:
+        return True
+    if lin.kind == "continuous":
+        return bool(np.max(lam.real) <= tol * max(1.0, float(np.max(np.abs(lam)))))
+    return bool(np.max(np.abs(lam)) <= 1.0 + tol)
+
+
+# --- states as one vector ---------------------------------------------------------------------------
+
+
+def _split(tree):
+    """``(flat float64 vector of the floating leaves, rebuild(flat) -> tree, names of the vector's entries)``.
+
+    Integer leaves (a period counter, a loss count) are held as they are: they have no tangent.
+    """
+    leaves, treedef = jax.tree.flatten(tree)
+    paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(tree)[0]]
+    floating = [i for i, x in enumerate(leaves) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact)]
+    shapes = [jnp.shape(leaves[i]) for i in floating]
+    names = []
+    for i, shape in zip(floating, shapes, strict=True):
+        names += [paths[i] + ("" if not shape else str(list(idx))) for idx in np.ndindex(*shape)]
+    flat = (jnp.concatenate([jnp.ravel(jnp.asarray(leaves[i], jnp.float64)) for i in floating])
+            if floating else jnp.zeros(0))
+
+    def rebuild(y):
+        out, start = list(leaves), 0
+        for i, shape in zip(floating, shapes, strict=True):
+            size = int(np.prod(shape, dtype=int))
+            out[i] = y[start:start + size].reshape(shape)
+            start += size
+        return jax.tree.unflatten(treedef, out)
+
+    return flat, rebuild, tuple(names)
+
+
+def _reduce(J: np.ndarray, residual: np.ndarray, names, kind: str, period):
+    """Drop the states the linearization leaves alone (zero rows, or identity rows of a period map)."""
+    n = J.shape[0]
+    eye = np.eye(n)
+    passive = np.all(J == 0.0, axis=1) if kind == "continuous" else np.all(J == eye, axis=1)
+    keep = ~passive
+    return Linearization(
+        J[np.ix_(keep, keep)], kind, period, tuple(np.asarray(names)[keep]), tuple(np.asarray(names)[passive]),
+        float(np.max(np.abs(residual[keep]))) if np.any(keep) else 0.0,
+    )
+
+
+# --- the operating point ----------------------------------------------------------------------------
+
+
+def _relaxed_hand(closed: ClosedLoop, t, q, qdot):
+    """The operator's state with the hand resting on the end-effector (no grasp force), or () without one."""
+    op = closed.interaction.operator
+    return () if op is None else op.init(t, *closed.end_effector(q, qdot))
+
+
+@eqx.filter_jit
+def _settle_continuous(closed: ClosedLoop, t, X: SimState, dt, n):
+    _, rebuild, _ = _split(X)
+
+    def rate(y):
+        # The hand put on the end-effector at every stage: no grasp force, whatever the operator's stiffness.
+        X = rebuild(y)
+        X = X._replace(operator=_relaxed_hand(closed, t, X.q, X.qdot))
+        dX = closed.rhs(t, X)[0]
+        return _split(dX._replace(operator=jax.tree.map(jnp.zeros_like, dX.operator)))[0]
+
+    def step(_, y):
+        return rk4(lambda s, y: rate(y), t, y, dt)
+
+    X = rebuild(lax.fori_loop(0, n, step, _split(X)[0]))
+    return X._replace(operator=_relaxed_hand(closed, t, X.q, X.qdot))
+
+
+def _digital_hand(system: DigitalSystem, S: DigitalState, t):
+    closed = system.closed
+    if closed.interaction.operator is None:
+        return S
+    n = closed.robot.n_joints
+    q, qdot = S.x[:n], S.x[n:2 * n]
+    hand = ravel_pytree(_relaxed_hand(closed, t, q, qdot))[0]
+    return S._replace(x=jnp.concatenate([S.x[:2 * n], hand]))
+
+
+def _frozen_period(system: DigitalSystem, key, S: DigitalState, n_sub: int) -> DigitalState:
+    """One period with the controller's clock held (the frozen-time map)."""
+    nxt = system.period(key, S, n_sub)[0]
+    return nxt._replace(firmware=nxt.firmware._replace(k=S.firmware.k))
+
+
+@eqx.filter_jit
+def _settle_digital(system: DigitalSystem, key, S: DigitalState, n_sub: int, n):
+    t = S.firmware.t0 + S.firmware.k * system.loop.period
+
+    def step(_, S):
+        return _digital_hand(system, _frozen_period(system, key, S, n_sub), t)
+
+    return lax.fori_loop(0, n, step, S)
+
+
+def _system(robot, controller, reference, interaction, digital, dt):
+    closed = ClosedLoop(robot, controller, reference, Interaction() if interaction is None else interaction)
+    if digital is None:
+        return closed
+    if not isinstance(digital, DigitalLoop):
+        raise ParameterError("digital", digital, "None or a phrikit DigitalLoop")
+    return DigitalSystem(closed, digital), substeps(digital, dt)
+
+
+def operating_point(system, q0, qdot0=None, *, t=0.0, settle: float = 8.0, dt: float = 1e-3, key=None):
+    """The rest point the oracle linearizes at: the loop settled with time frozen at ``t`` (s).
+
+    ``system`` is a :class:`~phrikit.simulation.ClosedLoop` (returns a
+    :class:`~phrikit.simulation.system.SimState`) or a pair
+    ``(DigitalSystem, n_sub)`` (returns a :class:`~phrikit.digital.DigitalState`).
+    From the loop's initial state at ``(q0, qdot0)`` (rad, rad/s) the loop runs
+    ``settle`` seconds at step ``dt`` (s; the digital loop one period a step)
+    with the path, intent and disturbance held at ``t``, and the operator's hand
+    held on the end-effector (no grasp force), so the settling does not depend
+    on how stiff the operator is (and converges where the coupled loop would
+    not); the hand is then where an operator whose intent is the rest point
+    holds it. :attr:`Linearization.residual` says how close to rest the point is.
+    """
+    settle = v.number("settle", settle, nonnegative=True)
+    dt = v.number("dt", dt, positive=True)
+    t = jnp.asarray(t, jnp.float64)
+    if isinstance(system, ClosedLoop):
+        q0 = jnp.asarray(q0, jnp.float64)
+        qdot0 = jnp.zeros_like(q0) if qdot0 is None else jnp.asarray(qdot0, jnp.float64)
+        X = system.init(t, q0, qdot0)
+        n = round(settle / dt)
+        return X if n == 0 else _settle_continuous(system, t, X, dt, jnp.asarray(n))
+    digital, n_sub = system
+    q0 = jnp.asarray(q0, jnp.float64)
+    qdot0 = jnp.zeros_like(q0) if qdot0 is None else jnp.asarray(qdot0, jnp.float64)
+    key = jax.random.key(0) if key is None else key
+    S = digital.init(key, t, q0, qdot0)
+    n = round(settle / float(digital.loop.period))
+    return S if n == 0 else _settle_digital(digital, key, S, n_sub, jnp.asarray(n))
+
+
+@eqx.filter_jit
+def _jacobian_continuous(closed: ClosedLoop, t, X: SimState):
+    flat, rebuild, _ = _split(X)
+
+    def f(y):
+        return _split(closed.rhs(t, rebuild(y))[0])[0]
+
+    return jax.jacfwd(f)(flat), f(flat)
+
+
+@eqx.filter_jit
+def _jacobian_digital(system: DigitalSystem, key, S: DigitalState, n_sub: int):
+    flat, rebuild, _ = _split(S)
+
+    def f(y):
+        return _split(_frozen_period(system, key, rebuild(y), n_sub))[0]
+
+    return jax.jacfwd(f)(flat), f(flat) - flat
+
+
+def linearize(system, state, *, t=0.0, key=None) -> Linearization:
+    """The closed loop's :class:`Linearization` at ``state``: ``jax.jacfwd`` of its right-hand side or period.
+
+    ``system`` and ``state`` as in :func:`operating_point` (whose result is the usual ``state``); ``t`` the
+    frozen time, s (continuous; the digital state carries its own clock).
+    """
+    if isinstance(system, ClosedLoop):
+        J, rate = _jacobian_continuous(system, jnp.asarray(t, jnp.float64), state)
+        names = _split(state)[2]
+        return _reduce(np.asarray(J), np.asarray(rate), names, "continuous", None)
+    digital, n_sub = system
+    key = jax.random.key(0) if key is None else key
+    J, step = _jacobian_digital(digital, key, state, n_sub)
+    names = _split(state)[2]
+    return _reduce(np.asarray(J), np.asarray(step), names, "sampled", float(digital.loop.period))
+
+
+def analyse(
+    robot, controller, reference, *, q0, qdot0=None, interaction=None, digital=None, t: float = 0.0,
+    settle: float = 8.0, dt: float = 1e-3, key=None,
+) -> Linearization:
+    """:func:`operating_point` then :func:`linearize` for the loop :func:`phrikit.simulate` would run.
+
+    The arguments are :func:`phrikit.simulate`'s (``digital`` a :class:`~phrikit.digital.DigitalLoop` for
+    the sampled form, ``dt`` its plant sub-step, s); ``t`` the frozen time and ``settle`` the settling
+    time, s.
+    """
+    system = _system(robot, controller, reference, interaction, digital, dt)
+    state = operating_point(system, q0, qdot0, t=t, settle=settle, dt=dt, key=key)
+    return linearize(system, state, t=t, key=key)

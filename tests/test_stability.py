@@ -1,0 +1,169 @@
+"""The analytic stability oracle (phrikit.stability) against closed forms and against simulation.
+
+The textbook case: a mass ``m`` with damping ``b`` held by a spring ``K``
+that the controller renders (Colgate & Schenkel 1997's one-mass device;
+the one-mass admittance against a spring). Continuous: the eigenvalues are
+the roots of ``m s^2 + b s + K``. Sampled at ``T`` with a zero-order hold:
+the characteristic polynomial is ``(z - 1)(z - e) + (K / b)(c1 z + c0)``,
+``e = exp(-b T / m)``, ``c1 = T - (1 - e) m / b``, ``c0 = (1 - e) m / b - T e``,
+and by Jury's test the loop is stable iff ``K < b (1 - e) / c0`` (about
+``2 b / T`` for a short period: Colgate and Schenkel's ``b > K T / 2``).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.linalg
+
+import phrikit as pk
+from phrikit import stability
+from phrikit.controllers.base import ControlInfo, Controller
+from phrikit.digital import DigitalLoop
+from phrikit.errors import ParameterError
+from phrikit.interaction import JointReference
+from phrikit.robots.base import Robot
+from phrikit.trajectories import Constant
+
+M, B, T = 2.0, 4.0, 1e-3  # kg, N s/m, s
+
+
+class PointMass(Robot):
+    """A mass on a line with viscous damping: ``m qddot + b qdot = tau`` (the task is the joint)."""
+
+    m: float = M
+    b: float = B
+
+    @property
+    def n_joints(self):
+        return 1
+
+    @property
+    def task_dim(self):
+        return 1
+
+    def mass_matrix(self, q):
+        return jnp.full((1, 1), self.m)
+
+    def coriolis_matrix(self, q, qdot):
+        return jnp.full((1, 1), self.b)
+
+    def gravity(self, q):
+        return jnp.zeros(1)
+
+    def potential_energy(self, q):
+        return jnp.zeros(())
+
+    def forward_dynamics(self, q, qdot, tau):
+        return (tau - self.b * qdot) / self.m
+
+    def forward_kinematics(self, q):
+        return q
+
+    def jacobian(self, q):
+        return jnp.ones((1, 1))
+
+    def jacobian_dot(self, q, qdot):
+        return jnp.zeros((1, 1))
+
+    def solve_jacobian(self, q, rhs):
+        return rhs
+
+    def inverse_kinematics(self, x, branch):
+        return x, jnp.ones(())
+
+    def branch_of(self, q):
+        return jnp.ones(())
+
+
+class Spring(Controller):
+    """``U = -K (q - q_r)``: the rendered spring, N."""
+
+    K: jax.Array
+
+    @property
+    def n_joints(self):
+        return 1
+
+    def init(self, t0, measurement, reference):
+        return ()
+
+    def __call__(self, t, state, measurement, reference, switching=None):
+        return -self.K * (measurement.q - reference.q_r), (), ControlInfo(jnp.zeros(()), jnp.zeros(()))
+
+
+REFERENCE = JointReference(Constant([0.0]))
+
+
+def k_max(m=M, b=B, T=T):
+    """The sampled loop's stiffness limit, N/m (Jury's ``|a0| < 1`` on the ZOH model)."""
+    a = b / m
+    e = np.exp(-a * T)
+    return b * (1 - e) / ((1 - e) / a - T * e)
+
+
+def sampled_roots(K, m=M, b=B, T=T):
+    a = b / m
+    e = np.exp(-a * T)
+    c1, c0 = T - (1 - e) / a, (1 - e) / a - T * e
+    return np.roots([1.0, -(1 + e) + K * c1 / b, e + K * c0 / b])
+
+
+def analyse(K, digital=None):
+    return stability.analyse(PointMass(), Spring(jnp.asarray([K])), REFERENCE, q0=[0.0], digital=digital,
+                             settle=0.0, dt=T / 4)
+
+
+def test_continuous_eigenvalues_are_the_roots_of_the_mass_spring_damper():
+    K = 5.0e3
+    lam = analyse(K).eigenvalues()
+    np.testing.assert_allclose(np.sort_complex(lam), np.sort_complex(np.roots([M, B, K])), rtol=1e-12)
+    assert stability.stable(analyse(K))
+
+
+def test_sampled_boundary_is_the_closed_form_one():
+    ideal = DigitalLoop(period=T)
+    limit = k_max()
+    assert limit == pytest.approx(2 * B / T, rel=1e-2)  # Colgate and Schenkel's b > K T / 2
+    for factor in (0.9, 0.99, 1.01, 1.1):
+        lin = analyse(factor * limit, ideal)
+        rho = stability.spectral_radius(lin)
+        # Exact but for the plant's RK4 sub-steps (local error ~ (b T / 4 m)^5).
+        assert rho == pytest.approx(np.max(np.abs(sampled_roots(factor * limit))), abs=1e-10)
+        assert stability.stable(lin) == (factor < 1)
+
+
+def test_sampled_with_an_actuation_delay_is_the_exact_discrete_model():
+    # One whole period of actuation delay: z^{-1} in the loop, built here from expm.
+    K = 0.3 * k_max()
+    A = np.array([[0.0, 1.0], [0.0, -B / M]])
+    Bu = np.array([[0.0], [1.0 / M]])
+    E = scipy.linalg.expm(np.block([[A, Bu], [np.zeros((1, 3))]]) * T)
+    Ad, Bd = E[:2, :2], E[:2, 2:]
+    # State [q, qdot, u in flight, u last applied]: the plant runs under the one arriving from the buffer.
+    F = np.zeros((4, 4))
+    F[:2, :2], F[:2, 2:3] = Ad, Bd
+    F[2, 0] = -K  # this period's command enters the buffer
+    F[3, 2] = 1.0  # what the plant received (kept for a lost packet, which this loop has not)
+    lin = analyse(K, DigitalLoop(period=T, actuation_delay=1))
+    expected = np.max(np.abs(np.linalg.eigvals(F)))
+    assert stability.spectral_radius(lin) == pytest.approx(expected, abs=1e-10)
+
+
+def test_the_oracle_agrees_with_simulation_of_the_sampled_loop():
+    # Either side of the sampled boundary: the simulated oscillation decays or grows as the oracle says.
+    loop = DigitalLoop(period=T)
+    for factor in (0.95, 1.05):
+        K = factor * k_max()
+        rho = stability.spectral_radius(analyse(K, loop))
+        run = pk.simulate(PointMass(), Spring(jnp.asarray([K])), REFERENCE, q0=[1e-3], t_final=0.5, dt=T / 4,
+                          digital=loop, key=jax.random.key(0), on_failure="ignore")
+        q = np.abs(np.asarray(run.q)[:, 0])
+        n = len(q)
+        late, early = np.max(q[3 * n // 4:]), np.max(q[: n // 4])
+        assert (late < early) == (rho < 1)
+
+
+def test_spectral_radius_of_a_continuous_model_is_refused_with_one_line():
+    with pytest.raises(ParameterError, match=r"lin\.kind"):
+        stability.spectral_radius(analyse(100.0))
