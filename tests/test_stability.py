@@ -167,3 +167,20 @@ def test_the_oracle_agrees_with_simulation_of_the_sampled_loop():
 def test_spectral_radius_of_a_continuous_model_is_refused_with_one_line():
     with pytest.raises(ParameterError, match=r"lin\.kind"):
         stability.spectral_radius(analyse(100.0))
+
+
+def test_operator_study_agreement_leaves_out_the_band_and_counts_the_rest(tmp_path):
+    from phrikit.experiments.operator_study import AGREEMENT_BAND, StabilityMap, write_stability_map
+
+    unstable = np.array([[False, False, True], [False, True, True]])
+    # One cell inside the band (a slow unstable mode the run cannot show), one outside that disagrees
+    # (stable by the oracle, unstable in the run), four that agree.
+    analytic = np.array([[-5.0, 0.5 * AGREEMENT_BAND, 3.0], [-2.0, -4.0, 9.0]])
+    shape = unstable.shape
+    smap = StabilityMap(np.array([1.0, 2.0]), np.array([1e2, 1e3, 1e4]), np.full(shape, "completed"),
+                        np.ones(shape), np.ones(shape), np.zeros(shape), unstable, {
+                            "t_final": 1.0, "dt": 1e-3, "offset": 0.02, "push": (0.2, 0.4), "growth": 1.25,
+                            "floor": 0.05, "controller": "PD", "experiment": "x"}, analytic)
+    assert smap.agreement() == (pytest.approx(4 / 5), 5)
+    text = write_stability_map(smap, tmp_path)[1].read_text()
+    assert "80.0% of the 5 cells" in text

@@ -27,6 +27,10 @@ def operator_study(
     t_final: Annotated[
         float, typer.Option("--t-final", help="Run length, s (at least twice the push's end, 1.2 s).")
     ] = 6.0,
+    analytic: Annotated[
+        bool, typer.Option("--analytic/--no-analytic", help="Also linearize every cell (phrikit.stability), draw "
+                           "the analytic boundary over the map and report the agreement.")
+    ] = True,
     cache_dir: CacheDirOption = None,
     no_cache: NoCacheOption = False,
 ) -> None:
@@ -37,7 +41,9 @@ def operator_study(
     mass Md and operator arm stiffness K_h, and classifies each run (see
     phrikit.experiments.operator_study). Writes operator_stability.png (the
     map, its boundary, the paper's setting marked) and operator_stability.md
-    (the classification table) into OUT.
+    (the classification table) into OUT. With --analytic (the default) the
+    analytic oracle's boundary is drawn over the map and the table reports the
+    agreement outside a band around it (docs/passivity.md).
     """
     import numpy as np
 
@@ -46,12 +52,17 @@ def operator_study(
     started = time.perf_counter()
     enable_cache(cache_dir, not no_cache)
     check_out(out)
-    smap = stability_map(np.geomspace(0.1, 20.0, grid), np.geomspace(100.0, 3.0e4, grid), t_final=t_final)
+    smap = stability_map(np.geomspace(0.1, 20.0, grid), np.geomspace(100.0, 3.0e4, grid), t_final=t_final,
+                         analytic=analytic)
     written = write_stability_map(smap, out)
     n_bad = int(np.sum(smap.unstable))
+    agreement = ""
+    if analytic:
+        fraction, cells = smap.agreement()
+        agreement = f"; the analytic oracle agrees in {fraction:.0%} of the {cells} cells outside its band"
     typer.echo(f"Wrote {', '.join(p.name for p in written)} to {out}/ in {time.perf_counter() - started:.1f} s "
                f"({smap.unstable.size} runs, {n_bad} unstable; paper setting Md = 10 kg, K_h = 300 N/m: "
-               f"{'unstable' if smap.is_unstable(10.0, 300.0) else 'stable'}).")
+               f"{'unstable' if smap.is_unstable(10.0, 300.0) else 'stable'}{agreement}).")
 
 
 @errors_to_exit

@@ -30,7 +30,8 @@ for a relaxed or moderately stiff arm (100 to about 6,000 N/m) and goes
 unstable above about 10 kN/m; at ``Md`` of 1-2 kg the boundary drops to
 about 3-6 kN/m, the stiffness of a co-contracted arm. Near ``Md = 0.2 kg``
 (a virtual mass lighter than the 1.5 kg hand) a slow growing oscillation
-appears even with a relaxed arm; its mechanism was not analysed. The inner
+appears even with a relaxed arm, which the linearization at rest does not
+predict (docs/passivity.md: not RK4's step, not a linear resonance). The inner
 loop's tracking lag alone destabilises the loop: no sampling or sensing
 delay is needed.
 """
@@ -47,8 +48,9 @@ from phrikit import _validation as v
 from phrikit.errors import ParameterError
 
 __all__ = [
-    "PAPER_MD", "TYPICAL_STIFFNESS", "GainStudy", "StabilityMap", "gain_study", "plot_gain_study",
-    "plot_operator_run", "plot_stability_map", "stability_map", "write_gain_study", "write_stability_map",
+    "AGREEMENT_BAND", "PAPER_MD", "TYPICAL_STIFFNESS", "GainStudy", "StabilityMap", "analytic_margin", "gain_study",
+    "plot_gain_study", "plot_operator_run", "plot_stability_map", "stability_map", "write_gain_study",
+    "write_stability_map",
 ]
 
 #: The paper's virtual mass, kg (docs/model.md section 8).
@@ -58,6 +60,12 @@ TYPICAL_STIFFNESS = 300.0
 
 DEFAULT_MD = tuple(float(x) for x in np.geomspace(0.1, 20.0, 8))
 DEFAULT_STIFFNESS = tuple(float(x) for x in np.geomspace(100.0, 3.0e4, 8))
+#: The band on the unstable side of the analytic boundary left out of the agreement, 1/s: a cell whose
+#: fastest-growing mode grows slower than this (``0 < max Re lambda <= AGREEMENT_BAND``) changes ``|F_h|``
+#: by less than e^1.5 over the 1.5 s between the criterion's two quarters, so the criterion cannot call it.
+#: Stable cells all show ``max Re lambda`` of about -3e-7 1/s (the network's marginal adaptation modes,
+#: which no run can show), so the band is one-sided.
+AGREEMENT_BAND = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,6 +86,9 @@ class StabilityMap:
         The criterion of the module docstring.
     settings : dict
         ``t_final``, ``dt``, ``offset``, ``push``, ``growth``, ``floor``.
+    analytic : np.ndarray or None
+        The analytic oracle's ``max Re(lambda)`` per cell, 1/s (> 0 unstable; :func:`analytic_margin`),
+        None where it was not computed.
     """
 
     Md: np.ndarray
@@ -88,6 +99,21 @@ class StabilityMap:
     growth: np.ndarray
     unstable: np.ndarray
     settings: dict
+    analytic: np.ndarray | None = None
+
+    def agreement(self, band: float = AGREEMENT_BAND) -> tuple[float, int]:
+        """``(fraction, cells)``: how many cells outside the band agree with the oracle, and how many there are.
+
+        The band is ``0 < analytic <= band`` (1/s, :data:`AGREEMENT_BAND`); the analytic class is unstable
+        where ``analytic > 0``. NaN and 0 cells without :attr:`analytic`.
+        """
+        if self.analytic is None:
+            return float("nan"), 0
+        outside = ~((self.analytic > 0) & (self.analytic <= band))
+        n = int(np.sum(outside))
+        if n == 0:
+            return float("nan"), 0
+        return float(np.mean((self.analytic[outside] > 0) == self.unstable[outside])), n
 
     def is_unstable(self, Md: float, stiffness: float) -> bool:
         """The classification of the grid point nearest (in log scale) to ``(Md, stiffness)``."""
@@ -125,6 +151,7 @@ def stability_map(
     floor: float = 0.05,
     experiment=None,
     workers: int | None = None,
+    analytic: bool = False,
 ) -> StabilityMap:
     """Classify the coupled loop over the grid ``Md x stiffness`` (one batch; see the module docstring).
 
@@ -147,6 +174,8 @@ def stability_map(
         The task (default: the shipped ``paper_hri``); its first ARINNSE controller runs, or its first controller.
     workers : int, optional
         As in :func:`phrikit.simulate_batch`.
+    analytic : bool
+        Also linearize every cell (:func:`analytic_margin`) into :attr:`StabilityMap.analytic`.
     """
     import phrikit as pk
     from phrikit.experiments import load_experiment, shipped_experiments
@@ -202,12 +231,33 @@ def stability_map(
     ratio = np.where(failed, np.inf, ratio)
     unstable = failed | ((late > growth * before) & (late > floor))
     shape = (len(Md_arr), len(K_arr))
+    margin = None
+    if analytic:
+        margin = analytic_margin(robot, controller, refs, interactions, experiment.initial_state.q0).reshape(shape)
     return StabilityMap(
         Md_arr, K_arr, result.status.reshape(shape), np.where(failed, np.nan, late).reshape(shape),
         np.where(failed, np.nan, before).reshape(shape), ratio.reshape(shape), unstable.reshape(shape),
         {"t_final": t_final, "dt": dt, "offset": offset, "push": (t0, t1), "growth": growth, "floor": floor,
-         "controller": names[0], "experiment": experiment.name},
+         "controller": names[0], "experiment": experiment.name}, margin,
     )
+
+
+def analytic_margin(robot, controller, references, interactions, q0, t: float = 0.0) -> np.ndarray:
+    """The oracle's ``max Re(lambda)`` (1/s) for each pair of ``references`` and ``interactions``.
+
+    Each loop is linearized (:mod:`phrikit.stability`) at its rest point with time frozen at ``t`` (s;
+    the paper's path starts at rest, so at ``t = 0`` it is an equilibrium of the frozen loop), the operator's
+    hand on the end-effector and its intent there. The loops share one structure, so one compiled settling
+    and one compiled Jacobian serve them all.
+    """
+    from phrikit.simulation.system import ClosedLoop
+    from phrikit.stability import linearize, operating_point
+
+    out = []
+    for ref, interaction in zip(references, interactions, strict=True):
+        loop = ClosedLoop(robot, controller, ref, interaction)
+        out.append(linearize(loop, operating_point(loop, q0, t=t), t=t).margin())
+    return np.asarray(out)
 
 
 def _save_every(t_final: float, dt: float) -> int:
@@ -239,6 +289,9 @@ def plot_stability_map(smap: StabilityMap, path: str | Path) -> Path:
     fig.colorbar(mesh, ax=ax, label="log10 peak |F_h| over the last quarter (N); failed runs at the top")
     if len(K) > 1 and len(M) > 1:
         ax.contour(K, M, smap.unstable.astype(float), levels=[0.5], colors="tab:cyan", linewidths=2.0)
+    if smap.analytic is not None and len(K) > 1 and len(M) > 1:
+        ax.contour(K, M, smap.analytic, levels=[0.0], colors="tab:green", linewidths=2.0, linestyles="--")
+        ax.plot([], [], "--", color="tab:green", label="analytic boundary (max Re lambda = 0)")
     ii, jj = np.nonzero(smap.unstable)
     ax.plot(K[jj], M[ii], "x", color="tab:cyan", mew=2, ms=7, ls="none", label="unstable")
     ax.plot([TYPICAL_STIFFNESS], [PAPER_MD], marker="*", color="gold", mec="k", ms=16, ls="none",
@@ -270,9 +323,26 @@ def write_stability_map(smap: StabilityMap, out: str | Path) -> list[Path]:
         f"> {s['growth']:g} x the quarter before and > {s['floor']:g} N), s: stable.\n\n"
         + smap.table_markdown() + "\n"
     )
+    if smap.analytic is not None:
+        fraction, cells = smap.agreement()
+        text += (
+            f"\nAnalytic oracle (phrikit.stability, linearized at the rest point): agrees with the simulated "
+            f"class in {fraction:.1%} of the {cells} cells outside 0 < max Re lambda <= {AGREEMENT_BAND:g} 1/s "
+            f"(docs/passivity.md explains the others).\n\n"
+            + _analytic_table(smap) + "\n"
+        )
     table = out / "operator_stability.md"
     table.write_text(text)
     return [fig, table]
+
+
+def _analytic_table(smap: StabilityMap) -> str:
+    """The oracle's ``max Re(lambda)`` per cell (1/s) as Markdown, rows ``Md``, columns ``K_h``."""
+    head = "| Md (kg) \\ K_h (N/m) | " + " | ".join(f"{k:.3g}" for k in smap.stiffness) + " |"
+    rule = "|" + "---|" * (len(smap.stiffness) + 1)
+    rows = [f"| {m:.3g} | " + " | ".join(f"{x:.3g}" for x in row) + " |"
+            for m, row in zip(smap.Md, smap.analytic, strict=True)]
+    return "\n".join([head, rule, *rows])
 
 
 def plot_operator_run(result, operator, path: str | Path, axis: int = 0) -> Path:
