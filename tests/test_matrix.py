@@ -6,7 +6,7 @@ layer + modes + emergency stop} x {simulate, simulate_batch, RealtimeLoop,
 sandbox, sweep}. :func:`cells` lists every cell with its status: ``"runs"``
 or the one line of its refusal, which is also the line the code raises
 (checked here before anything compiles). docs/composition.md prints this
-table (``python -m tests.test_matrix`` writes it;
+table (``python tests/test_matrix.py`` writes it;
 ``test_the_docs_table_is_this_matrix`` checks it is current).
 
 What a running cell checks, at 50 ms: the run completes with finite
@@ -54,23 +54,26 @@ T_FINAL = 0.05  # s
 PANDA_Q0 = np.array([0.0, 0.0, 0.0, -1.57079, 0.0, 1.57079, -0.7853])
 TWO_LINK_Q0 = np.array([0.5, 0.9])
 
-#: The one line of each refusal, by the dimension that makes it; the code raises it (see the refusal tests).
+#: The one line of each refusal, by the two values that make it; the code raises it (test_refusals_...).
 REFUSALS = {
-    ("plant", "mujoco", "loop", "continuous"): (
-        "the MuJoCo plant runs the controller as a digital loop"
-    ),
     ("plant", "mujoco", "arm", "two_link"): "TwoLinkArm has none (give MujocoPlant(path))",
+    ("plant", "mujoco", "loop", "continuous"): "the MuJoCo plant runs the controller as a digital loop",
+}
+
+#: Cells that are no combination at all: the real-time loop runs beside a real arm and a real person.
+NOT_COMBINATIONS = {
     ("entry", "RealtimeLoop", "plant", "mujoco"): "RealtimeLoop has no plant: the arm beside it is its plant",
     ("entry", "RealtimeLoop", "force", "operator"): (
         "RealtimeLoop has no simulated person: it reads the force of the real one"
     ),
 }
 
-#: Cells that are not built yet, with what is missing: the table says so; each must go.
-PENDING: dict[tuple[str, str], str] = {
-    ("plant", "mujoco"): "pending: the MuJoCo plant's operator and batches (issue #21)",
-    ("entry", "sandbox"): "pending: the sandbox's cells (issue #21)",
-    ("entry", "sweep"): "pending: the sweep's cells (issue #21)",
+#: Cells not built yet, with what is missing: the table says so; each must go.
+PENDING = {
+    ("plant", "mujoco", "force", "operator"): "the operator on the MuJoCo plant",
+    ("plant", "mujoco", "entry", "simulate_batch"): "MuJoCo-plant batches",
+    ("entry", "sandbox", "entry", "sandbox"): "the sandbox's cells",
+    ("entry", "sweep", "entry", "sweep"): "the sweep's cells",
 }
 
 
@@ -90,12 +93,10 @@ FACTORS = ("arm", "loop", "plant", "force", "shaper")
 
 
 def _status(cell: dict) -> str:
-    for (d1, v1, d2, v2), line in REFUSALS.items():
-        if cell[d1] == v1 and cell[d2] == v2:
-            return f'refused: "{line}"'
-    for (d, val), line in PENDING.items():
-        if cell[d] == val:
-            return line
+    for table, word in ((REFUSALS, "refused"), (NOT_COMBINATIONS, "not a combination"), (PENDING, "pending")):
+        for (d1, v1, d2, v2), line in table.items():
+            if cell[d1] == v1 and cell[d2] == v2:
+                return f'{word}: "{line}"'
     return "runs"
 
 
@@ -158,6 +159,8 @@ def _problem(arms, cell):
         # A hand 2 cm off the end-effector along x, held by the operator's grasp: it pulls along +x.
         interaction = pk.Interaction(operator=pk.ImpedanceOperator(pk.Constant(x0 + 0.02 * np.eye(d)[0])))
     digital = {"digital": pk.DigitalLoop(), "key": 0} if cell["loop"] == "digital" else {}
+    if cell["plant"] == "mujoco":
+        digital["plant"] = pk.MujocoPlant()
     return robot, controller, reference, interaction, q0, digital
 
 
@@ -223,13 +226,24 @@ def test_realtime_loop(arms, cell):
     assert float(loop.time(state)) == pytest.approx(20 * float(loop.dt))
 
 
-# --- the table ----------------------------------------------------------------------------
+# --- the refusals and the table ------------------------------------------------------------
+
+
+@pytest.mark.parametrize("rule", list(REFUSALS), ids=lambda r: f"{r[1]}-{r[3]}")
+def test_refusals_raise_their_line(arms, rule):
+    """The cheapest cell of each refusal raises its line before anything compiles."""
+    cell = next(c for c in cells() if c["status"] == f'refused: "{REFUSALS[rule]}"' and c["entry"] == "simulate")
+    robot, controller, reference, interaction, q0, digital = _problem(arms, cell)
+    with pytest.raises(pk.errors.ParameterError) as err:
+        pk.simulate(robot, controller, reference, q0=q0, t_final=T_FINAL, interaction=interaction, **digital)
+    assert REFUSALS[rule] in str(err.value)
+
 
 
 def test_the_default_rows_cover_every_pair():
     """Each pair of values of two factors that some cell not refused has, a default row has too."""
     rows = {tuple(c[k] for k in FACTORS) for c in cells()
-            if not c["status"].startswith("refused") and c["entry"] == "simulate"}
+            if not c["status"].startswith(("refused", "not a")) and c["entry"] == "simulate"}
     assert set(COVERING) <= rows
     for i, j in itertools.combinations(range(len(FACTORS)), 2):
         assert {(r[i], r[j]) for r in rows} == {(r[i], r[j]) for r in COVERING}, (FACTORS[i], FACTORS[j])
@@ -238,22 +252,34 @@ def test_the_default_rows_cover_every_pair():
 def test_every_cell_has_a_status():
     table = cells()
     assert len(table) == 2 * 2 * 2 * 2 * 2 * 5
-    assert all(c["status"] == "runs" or c["status"].startswith(("refused: ", "pending: ")) for c in table)
+    assert all(c["status"] == "runs" or c["status"].startswith(("refused: ", "not a combination: ", "pending: "))
+               for c in table)
 
 
 def table_markdown() -> str:
-    """The matrix as docs/composition.md prints it: one row per group of cells with one status."""
-    rows = {}
+    """The matrix as docs/composition.md prints it: a row per status, with its cells' count."""
+    groups: dict[str, list[dict]] = {}
     for c in cells():
-        rows.setdefault(c["status"], []).append(c)
-    lines = ["| cells | status |", "|---|---|"]
-    for status, group in rows.items():
-        dims = {k: sorted({c[k] for c in group}, key=str) for k in ("arm", "loop", "plant", "force", "shaper",
-                                                                        "entry")}
-        desc = " x ".join("{" + ", ".join(vals) + "}" for vals in dims.values())
-        lines.append(f"| {desc} ({len(group)} cells) | {status} |")
+        groups.setdefault(c["status"], []).append(c)
+    lines = ["| cells | count | run by default |", "|---|---:|---:|"]
+    for status, group in sorted(groups.items(), key=lambda kv: (kv[0] != "runs", kv[0])):
+        default = sum(c["default"] for c in group) if status == "runs" else 0
+        lines.append(f"| {status} | {len(group)} | {default} |")
     return "\n".join(lines)
 
 
-if __name__ == "__main__":
-    print(table_markdown())
+def test_the_docs_table_is_this_matrix():
+    """docs/composition.md holds :func:`table_markdown` between its markers (``python tests/test_matrix.py``)."""
+    text = (ROOT / "docs" / "composition.md").read_text()
+    start, end = text.index(MARK_START) + len(MARK_START), text.index(MARK_END)
+    assert text[start:end].strip() == table_markdown()
+
+
+MARK_START, MARK_END = "<!-- matrix: start -->", "<!-- matrix: end -->"
+
+
+if __name__ == "__main__":  # rewrite the table in docs/composition.md
+    path = ROOT / "docs" / "composition.md"
+    text = path.read_text()
+    head, rest = text.split(MARK_START)
+    path.write_text(f"{head}{MARK_START}\n{table_markdown()}\n{MARK_END}{rest.split(MARK_END)[1]}")
