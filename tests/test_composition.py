@@ -80,10 +80,3 @@ def test_the_mujoco_plant_in_a_batch_is_refused_as_stated(panda):
     msg = _refusal(lambda: pk.simulate_batch(arm, pk.RISE(n_joints=7), ref, q0=[PANDA_Q0], t_final=0.01,
                                              digital=pk.DigitalLoop(), plant=pk.MujocoPlant()))
     assert _quoted("MuJoCo plant x `simulate_batch`") in msg
-
-
-def test_the_sandbox_with_an_arm_file_is_refused_as_stated():
-    from phrikit.sandbox.session import SandboxConfig
-
-    msg = _refusal(lambda: SandboxConfig.from_experiment("panda_hri"))
-    assert _quoted("sandbox x an MJCF arm") in msg

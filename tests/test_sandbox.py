@@ -105,7 +105,7 @@ def test_session_matches_the_digital_simulator_on_an_ideal_loop(config):
     s.start_recording()
     run_frames(s, clock, 5, step=0.1)  # 0.5 s, 100 ticks a frame
     rec = s.stop_recording()
-    loop = s.sandbox.loop
+    loop = s.sandbox.guard
     result = pk.simulate(
         config.robot, loop.controller, loop.reference, interaction=Interaction(disturbance=Sinusoid(10.0, 1.0, dim=2)),
         q0=config.q0, qdot0=np.zeros(2), t_final=0.5, dt=1e-3, digital=DigitalLoop(period=1e-3),
@@ -144,7 +144,7 @@ def test_a_faulted_session_brakes_the_arm_and_streams_the_torque_sent(config):
         assert state["q"] == frozen and state["fault"] != 0
         assert state["tau"] == [0.0, 0.0] and "U" in state
         assert np.linalg.norm(state["F_h"]) > 1.0
-    assert np.all(np.asarray(s.carry_tree()[1])[2:] == 0.0)  # qdot of the plant
+    assert np.all(np.asarray(s.carry_tree().x)[2:4] == 0.0)  # qdot of the plant
     rec = s.stop_recording()
     assert rec.status != "completed" and np.all(rec.tau == 0.0) and np.all(rec.qdot == 0.0)
     json.dumps(state, allow_nan=False)
@@ -287,6 +287,7 @@ def test_every_message_type_parses():
         "disturbance": {"amplitude": [10, 10], "omega": 1},
         "spring": {"stiffness": 20, "max_force": 5},
         "digital": {"enabled": True},
+        "safety": {"enabled": True, "speed_limit": 0.5, "box_upper": [0.3, 0.5]}, "modes": {"enabled": False},
         "pause": {}, "resume": {}, "reset": {}, "speed": {"value": 0.5}, "record": {"action": "start"}, "ping": {},
     }
     assert set(good) == set(msg.TYPES)
@@ -515,13 +516,17 @@ def test_rate_limit_drops_the_excess_with_one_error(config):
         assert replies[5]["type"] == "error" and "rate limit" in replies[5]["message"]
 
 
-def test_experiment_that_is_not_a_planar_arm_is_refused():
-    from phrikit.errors import ParameterError
-
-    with pytest.raises(ParameterError, match=r"robot\.type"):
-        SandboxConfig.from_experiment("panda_hri")
+def test_an_experiment_without_a_cartesian_admittance_is_refused():
     with pytest.raises(ParameterError, match=r"reference\.type"):
         SandboxConfig.from_experiment("paper_tracking")
+
+
+def test_a_pointer_off_the_planar_arms_plane_is_refused(config):
+    s = Session(config)
+    with pytest.raises(ParameterError, match=r"pointer\.z = 0\.1 is invalid: absent: the TwoLinkArm moves in the x-y"):
+        apply(s, msg.parse('{"type": "pointer", "x": 0.3, "z": 0.1, "down": true}'), None)
+    apply(s, msg.parse('{"type": "pointer", "x": 0.3, "y": 0.2, "down": true}'), None)
+    assert s.cursor.tolist() == [0.3, 0.2] and s.axes.tolist() == [1.0, 1.0]
 
 
 def test_a_frame_that_raises_is_reported_not_silent(client, monkeypatch):

@@ -1,4 +1,10 @@
-"""A real browser drives the sandbox page: headless Chromium drags the end-effector 5 cm in +x.
+"""The sandbox on a 3-D arm (the Panda) through the protocol, and a real browser driving the page.
+
+Headless Chromium drags the two-link arm's end-effector 5 cm in +x, and the
+Panda's in its side (x-z) view. The Panda's protocol tests (in process, no
+browser) are here too: this file's tests share one compiled Panda program
+(about a minute to compile on a loaded 2-core machine), which a second file
+would compile again in its own worker (``--dist loadfile``).
 
 The Debian ``chromium`` package is driven by Playwright's Python package through
 ``executable_path`` (browsers cannot be downloaded here). ``.ci/run`` installs
@@ -8,12 +14,15 @@ failure; elsewhere the test skips with the reason.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import os
 import shutil
 import socket
 import threading
 import time
 
+import numpy as np
 import pytest
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or "/usr/bin/chromium"
@@ -43,13 +52,122 @@ def _free_port() -> int:
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    import uvicorn
+def panda():
+    """panda_hri with a workspace box 4 cm beyond x_d(0) in +x and the cooperation modes on, a spring that
+    pushes with up to 10 N (the modes' F_assist is 5 N), and PD (the file's third controller)."""
+    from phrikit.sandbox.session import SandboxConfig
+
+    cfg = SandboxConfig.from_experiment("panda_hri")
+    x0 = np.asarray(cfg.path.value(0.0))
+    safety = {"box_lower": (x0 - 0.3).tolist(), "box_upper": (x0 + np.array([0.04, 0.3, 0.3])).tolist()}
+    return dataclasses.replace(cfg, controller="PD", stiffness=200.0, max_force=10.0, safety=safety,
+                               modes={"F_assist": 5.0, "F_manual": 15.0, "F_release": 2.0, "T_dwell": 0.5,
+                                      "T_blend": 0.2, "omega": 10.0})
+
+
+@pytest.fixture(scope="module")
+def panda_client(panda, tmp_path_factory):
+    from starlette.testclient import TestClient
 
     from phrikit.sandbox.server import create_app
 
+    app = create_app(panda, rate_limit=1e6, burst=10**6, record_dir=tmp_path_factory.mktemp("rec"))
+    with TestClient(app) as c:
+        yield c, app
+
+
+def _reply(ws):
+    for _ in range(5000):
+        m = ws.receive_json()
+        if m["type"] != "state":
+            return m
+    raise AssertionError("no reply")
+
+
+def _state(ws, skip=1):
+    for _ in range(5000):
+        m = ws.receive_json()
+        if m["type"] == "state":
+            skip -= 1
+            if skip <= 0:
+                return m
+    raise AssertionError("no state")
+
+
+def test_a_panda_session_streams_its_3d_arm_and_is_pushed_in_the_side_views_plane(panda_client):
+    client, _ = panda_client
+    with client.websocket_connect("/ws") as ws:
+        hello = ws.receive_json()
+        arm = hello["config"]["arm"]
+        assert arm["task_dim"] == 3 and arm["n_joints"] == 7 and arm["views"] == ["xy", "xz"]
+        box = hello["config"]["box"]
+        state = _state(ws)
+        # The arm as 3-D points from its forward kinematics: the base first, the end-effector last.
+        points = np.array(state["points"])
+        assert points.shape[1] == 3 and points.shape[0] >= 8
+        np.testing.assert_allclose(points[-1], state["x"], atol=1e-3)
+        assert state["mode"] == "autonomous" and state["fault"] == 0
+        x = state["x"]
+        # A drag in the x-z view, 10 cm in +x: y is held at the end-effector's, so F_h has no y part.
+        ws.send_text(json.dumps({"type": "pointer", "x": x[0] + 0.1, "z": x[2], "down": True}))
+        pushed = _state(ws, skip=40)
+        assert pushed["F_h"][0] > 5.0 and abs(pushed["F_h"][1]) < 1e-9 and pushed["axes"] == [1.0, 0.0, 1.0]
+        assert pushed["mode"] == "assistive"  # |F_h| >= F_assist: the modes yield to the person
+        assert pushed["x_r"][0] > pushed["x_d"][0] + 5e-3
+        # The safety layer's box holds x_r inside it.
+        assert pushed["x_r"][0] <= box["upper"][0] + 1e-4 and pushed["fault"] == 0
+        json.dumps(pushed, allow_nan=False)
+
+
+def test_panda_safety_and_modes_controls_are_validated_and_keep_the_program(panda_client):
+    client, app = panda_client
+    with client.websocket_connect("/ws") as ws:
+        ws.receive_json()
+        _state(ws)
+        session = next(s for s in app.state.sessions.values() if s is not None)
+        program = session.program
+
+        def send(obj):
+            ws.send_text(json.dumps(obj))
+            return _reply(ws)
+
+        for bad, said in (({"speed_limit": -1}, "safety.speed_limit = -1"), ({"box_upper": [1, 1]}, "safety.box_upper"),
+                          ({"nope": 1}, "safety.nope")):
+            reply = send({"type": "safety", "enabled": True, **bad})
+            assert reply["type"] == "error" and said in reply["message"], reply
+        reply = send({"type": "modes", "enabled": True, "F_assist": 20.0})  # above F_manual
+        assert reply["type"] == "error" and reply["message"].startswith("modes.F_assist"), reply
+        reply = send({"type": "controller", "name": "PD", "gains": {"kp": [1, 1], "kd": [1, 1]}})
+        assert reply["type"] == "error" and "controller.PD.gains.kp" in reply["message"], reply
+        # New values, same structure: the same compiled program carries on.
+        upper = [0.7, 0.4, 0.9]
+        reply = send({"type": "safety", "enabled": True, "box_upper": upper})
+        assert reply["config"]["box"]["upper"] == upper and reply["config"]["shapers"]["safety"]["enabled"]
+        reply = send({"type": "modes", "enabled": True, "F_assist": 8.0, "F_manual": 20.0})
+        assert reply["config"]["shapers"]["modes"]["values"]["F_assist"] == 8.0
+        assert session.program is program and _state(ws, skip=3)["fault"] == 0
+        # Turning the modes off changes the loop's structure: another program (not compiled here).
+        reply = send({"type": "modes", "enabled": False})
+        assert not reply["config"]["shapers"]["modes"]["enabled"] and session.program is not program
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory, panda):
+    from phrikit.sandbox.server import create_app
+
+    servers = {}
+    for name, config in (("two_link", None), ("panda", panda)):
+        servers[name] = _serve(create_app(config, record_dir=tmp_path_factory.mktemp("records")))
+    yield {name: url for name, (url, _, _) in servers.items()}
+    for _, srv, thread in servers.values():
+        srv.should_exit = True
+        thread.join(10)
+
+
+def _serve(app):
+    import uvicorn
+
     port = _free_port()
-    app = create_app(record_dir=tmp_path_factory.mktemp("records"))
     srv = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
     thread = threading.Thread(target=srv.run, daemon=True)
     thread.start()
@@ -57,9 +175,7 @@ def server(tmp_path_factory):
     while not srv.started:
         assert time.monotonic() < deadline, "the sandbox server did not start"
         time.sleep(0.05)
-    yield f"http://127.0.0.1:{port}/"
-    srv.should_exit = True
-    thread.join(10)
+    return f"http://127.0.0.1:{port}/", srv, thread
 
 
 def test_drag_moves_x_r_and_release_returns_it(server, tmp_path):
@@ -74,7 +190,7 @@ def test_drag_moves_x_r_and_release_returns_it(server, tmp_path):
         )
         try:
             page = browser.new_page()
-            page.goto(server)
+            page.goto(server["two_link"])
             # The first frame compiles the loop; wait for streamed state.
             page.wait_for_function("window.phrikit.state && window.phrikit.state.ticks > 50", timeout=60_000)
             # A stiffer admittance than the paper's (Gd = 10 N/m, Md = 1 kg: x_r returns in about 1 s instead of
@@ -118,3 +234,47 @@ def test_drag_moves_x_r_and_release_returns_it(server, tmp_path):
     assert after["F_h"] == [0.0, 0.0]
     assert abs(after["x_r"][0] - after["x_d"][0]) < 0.5 * pushed, (during, after)
     assert after["fault"] == 0
+
+
+def test_drag_a_panda_in_its_side_view(server, tmp_path):
+    _need_browser()
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch_persistent_context(
+            str(tmp_path / "profile"), executable_path=CHROMIUM, headless=True, args=ARGS,
+            viewport={"width": 1500, "height": 1000},
+        )
+        try:
+            page = browser.new_page()
+            page.goto(server["panda"])
+            page.wait_for_function("window.phrikit.state && window.phrikit.state.ticks > 50", timeout=120_000)
+            page.evaluate("window.scrollTo(0, 0)")
+            side = page.locator("#arm-side")
+            assert side.is_visible()
+            box = side.bounding_box()
+            before = page.evaluate("window.phrikit.state")
+            ex, ez = page.evaluate("(x) => window.phrikit.toPixelsIn('xz', x[0], x[2])", before["x"])
+            dx = page.evaluate("window.phrikit.toPixelsIn('xz', 0.1, 0)[0] - window.phrikit.toPixelsIn('xz', 0, 0)[0]")
+            scale = box["width"] / 640
+            x0, y0 = box["x"] + ex * scale, box["y"] + ez * scale
+            page.mouse.move(x0, y0)
+            page.mouse.down()
+            for k in range(1, 11):
+                page.mouse.move(x0 + dx * scale * k / 10, y0)
+                page.wait_for_timeout(30)
+            page.wait_for_timeout(1500)
+            during = page.evaluate("window.phrikit.state")
+            page.screenshot(path=str(tmp_path / "panda.png"))
+            page.mouse.up()
+            page.wait_for_timeout(500)
+            after = page.evaluate("window.phrikit.state")
+            errors = page.evaluate("window.phrikit.errors")
+        finally:
+            browser.close()
+    assert errors == []
+    assert during["grab"] and not after["grab"] and during["axes"] == [1.0, 0.0, 1.0], during
+    assert during["F_h"][0] > 1.0 and during["F_h"][1] == 0.0, during
+    assert during["x_r"][0] - before["x_r"][0] > 5e-3, (before, during)
+    assert during["mode"] in ("assistive", "manual") and during["fault"] == 0
+    assert after["F_h"] == [0.0, 0.0, 0.0]

@@ -12,9 +12,13 @@ second time by constructing the :mod:`phrikit.digital` components, whose
 ``PARAMETERS`` tables state what they allow (a cutoff under the Nyquist
 frequency, for instance).
 
-Room for the safety options and operator models of issue #12: add a model
-here and a branch in :meth:`phrikit.sandbox.server.apply`; the page's
-``Safety`` fieldset is where their controls go.
+The safety layer's and the cooperation modes' messages (:class:`ShaperMessage`)
+are generated from :class:`~phrikit.safety.SafetyLayer`'s and
+:class:`~phrikit.interaction.CooperationModes`' ``PARAMETERS``: each
+parameter a field taking a number, a list of numbers, a boolean or null,
+checked by constructing the class (their ``PARAMETERS`` state what they
+allow in words). Lists are as long as the arm needs (one per joint or per
+task axis): the server checks the lengths against the session's arm.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ from typing import Annotated, Literal
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, TypeAdapter, create_model
 from pydantic_core import PydanticCustomError
 
-__all__ = ["MAX_MESSAGE_BYTES", "SPEEDS", "ClientMessage", "ControllerMessage", "parse"]
+__all__ = ["MAX_MESSAGE_BYTES", "SPEEDS", "ClientMessage", "ControllerMessage", "ShaperMessage", "parse"]
 
 #: Largest client message, bytes (a settings message is under 400).
 MAX_MESSAGE_BYTES = 4096
@@ -35,8 +39,17 @@ def _real(ge=None, gt=None, le=None, lt=None):
     return Annotated[float, Field(strict=True, allow_inf_nan=False, ge=ge, gt=gt, le=le, lt=lt)]
 
 
-def _pair(ge=None, gt=None, le=None):
-    return Annotated[list[_real(ge=ge, gt=gt, le=le)], Field(min_length=2, max_length=2)]
+#: Most entries of a per-joint or per-axis list (the server checks a list against the session's arm).
+MAX_ENTRIES = 16
+
+
+def _list(ge=None, gt=None, le=None, min_length=1, max_length=MAX_ENTRIES):
+    return Annotated[list[_real(ge=ge, gt=gt, le=le)], Field(min_length=min_length, max_length=max_length)]
+
+
+def _axes(ge=None, gt=None, le=None):
+    """One number per task axis: two (a planar arm) or three."""
+    return _list(ge=ge, gt=gt, le=le, min_length=2, max_length=3)
 
 
 class _Message(BaseModel):
@@ -45,12 +58,23 @@ class _Message(BaseModel):
 
 
 class Pointer(_Message):
-    """The cursor in the arm's plane (m) and whether the end-effector is grabbed."""
+    """The cursor (m) in the plane of the view dragged in, and whether the end-effector is grabbed.
+
+    The view's two coordinates are given (``x`` and ``y`` for the top view,
+    ``x`` and ``z`` for the side view; all three for a 3-D spring); a
+    coordinate left out is held at the end-effector's, so the spring pulls
+    in the view's plane only.
+    """
 
     type: Literal["pointer"]
     x: _real(ge=-2.0, le=2.0)
-    y: _real(ge=-2.0, le=2.0)
+    y: _real(ge=-2.0, le=2.0) | None = None
+    z: _real(ge=-2.0, le=2.0) | None = None
     down: Annotated[bool, Field(strict=True)]
+
+    def position(self) -> dict[str, float]:
+        """The coordinates given, by axis name."""
+        return {a: getattr(self, a) for a in "xyz" if getattr(self, a) is not None}
 
 
 class ControllerMessage(_Message):
@@ -58,7 +82,7 @@ class ControllerMessage(_Message):
 
     One subclass per controller of :data:`phrikit.controllers.CONTROLLERS`,
     generated from its ``PARAMETERS``: the numbers and per-joint numbers
-    (two here: the page's arm has two joints), with the declared lower
+    (as many as the session's arm has joints), with the declared lower
     bounds and ``ui_max`` as the upper bound (none where it has none).
     Nested sections (ARINNSE's ``rbf``) stay as the experiment file sets them.
     """
@@ -68,7 +92,7 @@ class ControllerMessage(_Message):
 
 def _gain(p):
     if p.kind == "per_joint":
-        return _pair(ge=p.ge, gt=p.gt, le=p.ui_max)
+        return _list(ge=p.ge, gt=p.gt, le=p.ui_max)
     return _real(ge=p.ge, gt=p.gt, lt=p.lt, le=p.ui_max)
 
 
@@ -103,16 +127,16 @@ class Admittance(_Message):
 
     type: Literal["admittance"]
     # Md >= 0.1 kg: with Cd <= 100 N s/m the 1 kHz Euler step of the admittance stays stable (dt Cd / Md < 2).
-    Md: _pair(ge=0.1, le=100)
-    Cd: _pair(ge=0, le=100)
-    Gd: _pair(ge=0, le=100)
+    Md: _axes(ge=0.1, le=100)
+    Cd: _axes(ge=0, le=100)
+    Gd: _axes(ge=0, le=1000)
 
 
 class Disturbance(_Message):
-    """Joint disturbance ``f_d(t) = amplitude sin(omega t)`` (N m, rad/s)."""
+    """Joint disturbance ``f_d(t) = amplitude sin(omega t)`` (N m, one per joint; rad/s)."""
 
     type: Literal["disturbance"]
-    amplitude: _pair(ge=0, le=50)
+    amplitude: _list(ge=0, le=50)
     omega: _real(ge=0, le=20)
 
 
@@ -131,9 +155,42 @@ class Digital(_Message):
     enabled: Annotated[bool, Field(strict=True)]
     velocity_cutoff: _real(gt=0, lt=500) = 100.0  # Hz, low-pass of the backward-difference velocity
     force_coefficient: _real(gt=0, le=1) = 0.05  # exponential force filter
-    torque_limit: _pair(gt=0, le=1000) = [60.0, 16.0]  # N m
+    torque_limit: _list(gt=0, le=1000) | None = None  # N m, one per joint (None: the session's)
     rate_limit: _real(gt=0, le=1e5) = 1000.0  # N m/s
     actuator_cutoff: _real(gt=0, lt=500) = 100.0  # Hz
+
+
+class ShaperMessage(_Message):
+    """Turn a reference shaper on (with any of its parameters; those left out keep the session's) or off.
+
+    One subclass per shaper the page controls (``safety``: the safety layer;
+    ``modes``: the cooperation modes), generated from its ``PARAMETERS``.
+    """
+
+    enabled: Annotated[bool, Field(strict=True)]
+
+
+#: What a shaper parameter may be given as; its class's constructor checks the value.
+_VALUE = Annotated[bool, Field(strict=True)] | _real() | _list() | None
+
+
+def _shaper_message(kind: str, cls: type):
+    fields = {p.name: (_VALUE, None) for p in cls.PARAMETERS}
+    model = create_model(f"{cls.__name__}Message", __base__=ShaperMessage, __module__=__name__,
+                         __doc__=f"The page's {kind} control: {cls.__qualname__}'s PARAMETERS (SI units).",
+                         type=(Literal[kind], ...), **fields)
+    globals()[model.__name__] = model
+    return model
+
+
+def _shapers():
+    from phrikit.interaction.modes import CooperationModes
+    from phrikit.safety.layer import SafetyLayer
+
+    return _shaper_message("safety", SafetyLayer), _shaper_message("modes", CooperationModes)
+
+
+Safety, Modes = _shapers()
 
 
 class Pause(_Message):
@@ -181,8 +238,8 @@ class Ping(_Message):
 
 def _client_message():
     return Annotated[
-        Pointer | Controller | Admittance | Disturbance | Spring | Digital | Pause | Resume | Reset | Speed | Record
-        | Ping,
+        Pointer | Controller | Admittance | Disturbance | Spring | Digital | Safety | Modes | Pause | Resume | Reset
+        | Speed | Record | Ping,
         Field(discriminator="type"),
     ]
 
@@ -208,8 +265,8 @@ def _subscribe() -> None:
 _subscribe()
 
 #: The message types, for the error reply and the tests.
-TYPES = ("pointer", "controller", "admittance", "disturbance", "spring", "digital", "pause", "resume", "reset",
-         "speed", "record", "ping")
+TYPES = ("pointer", "controller", "admittance", "disturbance", "spring", "digital", "safety", "modes", "pause",
+         "resume", "reset", "speed", "record", "ping")
 
 
 def parse(text: str | bytes):

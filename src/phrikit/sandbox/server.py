@@ -45,7 +45,7 @@ from starlette.websockets import WebSocket, WebSocketDisconnect
 from phrikit import _validation as v
 from phrikit.errors import ParameterError, PhrikitError
 from phrikit.sandbox import messages as msg
-from phrikit.sandbox.session import SandboxConfig, Session
+from phrikit.sandbox.session import SHAPERS, SandboxConfig, Session, default_digital, shaper_defaults
 
 __all__ = ["MAX_RECORDINGS", "MAX_RECORD_MB", "MAX_SESSIONS", "RATE_LIMIT", "create_app"]
 
@@ -109,28 +109,64 @@ class Recordings:
         return None
 
 
+def _sized(field: str, values, size: int, what: str) -> None:
+    """Refuse a list ``values`` that is not ``size`` long (one per joint or per task axis of the session's arm)."""
+    if values is not None and not isinstance(values, bool) and isinstance(values, list) and len(values) != size:
+        raise ParameterError(field, values, f"{size} numbers, one per {what} of the session's arm")
+
+
+def _shaper(c: SandboxConfig, m) -> dict[str, Any] | None:
+    """The shaper settings of a ``safety`` or ``modes`` message: the session's (or the class's defaults),
+    updated with the fields given; None when it turns the shaper off."""
+    if not m.enabled:
+        return None
+    cls = SHAPERS[m.type]
+    values = dict(getattr(c, m.type) or shaper_defaults(cls))
+    given = m.model_dump(include=m.model_fields_set - {"type", "enabled"})
+    n, d = c.robot.n_joints, c.robot.task_dim
+    for name, value in given.items():
+        per = "task axis" if name.startswith("box_") else "joint"
+        _sized(f"{m.type}.{name}", value, d if per == "task axis" else n, per)
+    values.update(given)
+    try:
+        cls(**values)
+    except ParameterError as err:  # named as the message's field
+        raise ParameterError(f"{m.type}.{err.field}", err.value, err.allowed) from None
+    return values
+
+
 def apply(session: Session, m, recordings: Recordings) -> dict[str, Any] | None:
     """Carry out one parsed message; the reply to send (None for none). Raises :class:`PhrikitError` if refused."""
     c = session.config
+    n, d = c.robot.n_joints, c.robot.task_dim
     if isinstance(m, msg.Pointer):
-        session.cursor = np.array([m.x, m.y])
+        session.point(m.position())
         session.grab = m.down
         return None
     if isinstance(m, msg.ControllerMessage):
         gains = {k: dict(g) for k, g in c.gains.items()}
         if m.gains is not None:
             gains[m.name] = m.gains.model_dump()
-        session.configure(dataclasses.replace(c, controller=m.name, gains=gains), reset_loop=m.name != c.controller)
+            for name, value in gains[m.name].items():
+                _sized(f"controller.{m.name}.gains.{name}", value, n, "joint")
+        session.configure(dataclasses.replace(c, controller=m.name, gains=gains))
     elif isinstance(m, msg.Admittance):
-        session.configure(dataclasses.replace(c, Md=np.array(m.Md), Cd=np.array(m.Cd), Gd=np.array(m.Gd)), False)
+        for name in ("Md", "Cd", "Gd"):
+            _sized(f"admittance.{name}", getattr(m, name), d, "task axis")
+        session.configure(dataclasses.replace(c, Md=np.array(m.Md), Cd=np.array(m.Cd), Gd=np.array(m.Gd)))
     elif isinstance(m, msg.Disturbance):
-        session.configure(dataclasses.replace(c, amplitude=np.array(m.amplitude), omega=m.omega), False)
+        _sized("disturbance.amplitude", m.amplitude, n, "joint")
+        session.configure(dataclasses.replace(c, amplitude=np.array(m.amplitude), omega=m.omega))
     elif isinstance(m, msg.Spring):
-        session.configure(dataclasses.replace(c, stiffness=m.stiffness, max_force=m.max_force), False)
+        session.configure(dataclasses.replace(c, stiffness=m.stiffness, max_force=m.max_force))
     elif isinstance(m, msg.Digital):
         digital = m.model_dump(exclude={"type"})
-        was = bool(c.digital and c.digital.get("enabled"))
-        session.configure(dataclasses.replace(c, digital=digital), reset_loop=was or m.enabled)
+        if digital["torque_limit"] is None:
+            digital["torque_limit"] = (c.digital or default_digital(c.robot))["torque_limit"]
+        _sized("digital.torque_limit", digital["torque_limit"], n, "joint")
+        session.configure(dataclasses.replace(c, digital=digital))
+    elif isinstance(m, msg.ShaperMessage):
+        session.configure(dataclasses.replace(c, **{m.type: _shaper(c, m)}))
     elif isinstance(m, msg.Pause | msg.Resume):
         session.paused = isinstance(m, msg.Pause)
     elif isinstance(m, msg.Reset):
@@ -194,7 +230,7 @@ def create_app(
     config : SandboxConfig, optional
         The settings every new session starts from (default: built from ``experiment``).
     experiment : str or Path
-        Name of a shipped experiment or an experiment file (two-link arm, Cartesian admittance).
+        Name of a shipped experiment or an experiment file (any arm, a Cartesian admittance).
     max_sessions : int
         Cap on concurrent sessions (default :data:`MAX_SESSIONS`).
     rate_limit, burst : float, int

@@ -1,17 +1,25 @@
-"""One sandbox session: the paper's two-link arm, pushed by a mouse spring, in real time.
+"""One sandbox session: an arm of an experiment file, pushed by a mouse spring, in real time.
 
-A :class:`Session` owns one isolated simulation. The plant (the arm of the
-experiment file, :meth:`Robot.forward_dynamics` under a held torque, RK4 at
-the control period ``dt`` = 1 ms) is integrated here, on the server; the
-controller is a :class:`~phrikit.simulation.RealtimeLoop` at 1 kHz, so what
-the page feels is the sampled loop a real arm would run (with ``digital``
-on, the :class:`~phrikit.digital.Firmware` of that loop).
+A :class:`Session` owns one isolated simulation. A tick is one period of the
+digital loop the simulator runs (:meth:`phrikit.digital.core.DigitalSystem.period`:
+the plant by :func:`phrikit.simulation.system.plant_rate` and the one RK4 of
+:mod:`phrikit.simulation.integrate`, one sub-step per period ``dt`` = 1 ms),
+with the mouse spring as its simulated operator and, as the controller side,
+a :class:`~phrikit.simulation.RealtimeLoop` at 1 kHz (the
+:class:`~phrikit.digital.Firmware` plus its fault guard): what the page feels
+is the sampled loop a real arm would run. With the page's digital loop off,
+the loop is the ideal sampled one (``DigitalLoop(period=dt)``).
 
 The person's force is a virtual spring from the cursor to the end-effector,
-``F_h = k_spring (x_cursor - x)`` (N; ``k_spring`` in N/m, default
+``F_h = k_spring P (x_cursor - x)`` (N; ``k_spring`` in N/m, default
 :data:`SPRING_STIFFNESS`), its length clipped to ``max_force`` (default
-:data:`MAX_FORCE`), evaluated at every tick from the arm's current position
-while the end-effector is grabbed, and zero otherwise.
+:data:`MAX_FORCE`), while the end-effector is grabbed, and zero otherwise.
+``P`` keeps the axes the cursor sets (the plane of the view the mouse drags
+in: x-y or x-z) and holds the other at the end-effector's, so a drag in one
+view pushes in that view's plane only. The spring is the operator of the
+digital loop (:class:`MouseSpring`), evaluated on the plant's state at every
+RK4 stage; the cursor and the grab are the frame's inputs of the compiled
+program.
 
 Faults: once the loop faults (:class:`~phrikit.simulation.realtime.Fault`,
 latched until :meth:`Session.reset`), the arm's brakes engage, as a real
@@ -19,9 +27,8 @@ arm's do on a safe-torque-off: from the faulted tick on the plant holds ``q``
 with ``qdot = 0`` (its state frozen), whatever the torque sent and the
 person's force. Without brakes the safe torque of zero leaves a frictionless
 plant free to be spun by the spring and the disturbance. Each tick records
-both the law's output ``U`` and the torque ``tau`` actually sent
-(:attr:`Tick.tau <phrikit.simulation.realtime.Tick.tau>`, the safe torque
-while faulted).
+both the law's output ``U`` and the torque ``tau`` actually sent (the safe
+torque while faulted).
 
 Time: :meth:`Session.frame` runs the ticks that elapsed in wall time since
 the last frame (times the speed) in one compiled call of :func:`advance`.
@@ -29,18 +36,20 @@ At most :data:`MAX_CATCH_UP` ticks run in one frame; ticks beyond that are
 dropped, counted and reported (``dropped_ms``, ``behind``) instead of letting
 simulated time fall silently behind the wall clock.
 
-One program is compiled per loop structure (controller type, digital on or
-off), shared by every session of the process: gains, admittance, spring and
+One program is compiled per loop structure (arm, controller type, digital
+parts, which shapers and which of their limits are on), shared by every
+session of the process: gains, admittance, limits, thresholds, spring and
 disturbance are arrays of the pytree, so changing them recompiles nothing.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
@@ -51,19 +60,26 @@ from jax.flatten_util import ravel_pytree
 
 from phrikit.controllers import CONTROLLERS
 from phrikit.controllers.base import Controller
+from phrikit.digital.core import DigitalState, DigitalSystem
+from phrikit.digital.firmware import FirmwareOutput
+from phrikit.digital.loop import DigitalLoop
 from phrikit.errors import ParameterError
 from phrikit.interaction.admittance import CartesianAdmittance
-from phrikit.robots.base import Robot
+from phrikit.interaction.diffik import DifferentialIK
+from phrikit.interaction.forces import Interaction
+from phrikit.interaction.modes import CooperationModes
+from phrikit.interaction.operators import Operator
+from phrikit.robots.base import Robot, torque_limits
 from phrikit.robots.two_link import TwoLinkArm
-from phrikit.simulation.integrate import rk4
-from phrikit.simulation.realtime import Fault, RealtimeLoop
+from phrikit.safety.layer import SafetyLayer
+from phrikit.simulation.realtime import Fault, FirmwareLoopState, RealtimeLoop
 from phrikit.simulation.result import CHANNELS, SimulationResult
-from phrikit.simulation.system import interaction_torque, plant_rate
-from phrikit.trajectories.signals import Signal
+from phrikit.simulation.system import ClosedLoop
+from phrikit.trajectories.signals import Signal, Sinusoid
 
 __all__ = [
-    "FAULT_HINTS", "MAX_CATCH_UP", "MAX_FORCE", "MAX_RECORD_S", "SPRING_STIFFNESS", "Sandbox",
-    "SandboxConfig", "Session", "advance", "default_gains",
+    "FAULT_HINTS", "MAX_CATCH_UP", "MAX_FORCE", "MAX_RECORD_S", "SPRING_STIFFNESS", "MouseSpring", "SandboxConfig",
+    "SandboxSystem", "Session", "advance", "default_gains",
 ]
 
 #: Default stiffness of the mouse spring, N/m: a 5 cm pull is 1 N, which moves
@@ -82,25 +98,29 @@ _GROWS = ("An undamped admittance (Cd = 0) under the mouse spring is an undamped
 FAULT_HINTS = {
     Fault.REFERENCE_MARGIN: "x_r went where the arm cannot follow. " + _GROWS,
     # The paper's arm states no speed limit: the loop's plausibility bound (100 rad/s) is what trips.
-    Fault.QDOT_ABOVE_LIMIT: "The arm was driven faster than any arm's joints move. " + _GROWS,
+    Fault.QDOT_ABOVE_LIMIT: "The arm was driven faster than its joints move. " + _GROWS,
+    Fault.Q_OUTSIDE_LIMITS: "The arm was pushed to the end of a joint's range: push less far, or add the safety "
+                            "layer's joint limits",
 }
-
-#: Columns of one recorded tick: t, the channels of SimulationResult in order, then margin and fault.
-_WIDTHS = {"q": 2, "qdot": 2, "q_r": 2, "qdot_r": 2, "qddot_r": 2, "q_d": 2, "x": 2, "x_r": 2, "x_d": 2,
-           "U": 2, "tau": 2, "F_h": 2, "W_hat_norm": 1, "beta": 1}
-assert tuple(_WIDTHS) == tuple(CHANNELS)
+#: The modes' names by their recorded code (phrikit.interaction.modes), streamed as ``mode``.
+MODE_NAMES = ("manual", "assistive", "autonomous")
 
 
-def _columns() -> dict[str, slice]:
+def columns(n: int, m: int) -> dict[str, slice]:
+    """Columns of one recorded tick for ``n`` joints and ``m`` task axes: t, the channels of
+    :class:`SimulationResult` in order, then margin, fault and mode (-1 without cooperation modes)."""
+    widths = {"q": n, "qdot": n, "q_r": n, "qdot_r": n, "qddot_r": n, "q_d": n, "x": m, "x_r": m, "x_d": m,
+              "U": n, "tau": n, "F_h": m, "W_hat_norm": 1, "beta": 1}
+    assert tuple(widths) == tuple(CHANNELS)
     out, i = {"t": slice(0, 1)}, 1
-    for name, w in (*_WIDTHS.items(), ("margin", 1), ("fault", 1)):
+    for name, w in (*widths.items(), ("margin", 1), ("fault", 1), ("mode", 1)):
         out[name] = slice(i, i + w)
         i += w
     return out
 
 
-COLUMNS = _columns()
-ROW = COLUMNS["fault"].stop
+#: The columns for the two-link arm (two joints, two task axes).
+COLUMNS = columns(2, 2)
 
 
 class HeldAfter(Signal):
@@ -126,99 +146,162 @@ class HeldAfter(Signal):
         return pos, jnp.where(moving, vel, 0.0), jnp.where(moving, acc, 0.0)
 
 
-class Sandbox(eqx.Module):
-    """What one frame needs: the loop, the plant's disturbance and the spring (SI units).
+class MouseSpring(Operator):
+    """The mouse as an operator without state: ``F_h = k P (x_cursor - x)``, its length clipped to ``max_force``.
 
-    ``disturbance`` is the joint disturbance ``f_d(t) = amplitude sin(omega t)``
-    (N m, rad/s), as the paper's ``d(t) = 10 sin t [1, 1]``.
+    ``cursor`` (m) and ``axes`` (1.0 on the task axes the cursor sets, 0.0 on
+    those held at the end-effector's: ``P = diag(axes)``), ``grab`` (1.0 while
+    the end-effector is grabbed, else the force is 0), ``stiffness`` (N/m) and
+    ``max_force`` (N) are arrays: a frame changes them without recompiling.
     """
 
+    cursor: jax.Array
+    axes: jax.Array
+    grab: jax.Array
+    stiffness: jax.Array
+    max_force: jax.Array
+
+    @property
+    def dim(self) -> int:
+        return self.cursor.shape[0]
+
+    def init(self, t0, x, xdot):
+        return ()
+
+    def force(self, t, state, x, xdot):
+        pull = self.stiffness * self.axes * (self.cursor - x)
+        size = jnp.sqrt(jnp.sum(pull**2))
+        scale = jnp.where(size > self.max_force, self.max_force / jnp.maximum(size, 1e-300), 1.0)
+        return jnp.where(self.grab > 0.5, scale * pull, 0.0)
+
+    def derivative(self, t, state, x, xdot, F_h):
+        return ()
+
+
+class GuardState(NamedTuple):
+    """The controller side's state in the digital loop: the :class:`RealtimeLoop`'s, with the firmware's clock."""
+
+    loop: FirmwareLoopState
+
+    @property
+    def t0(self):
+        return self.loop.firmware.t0
+
+    @property
+    def k(self):
+        return self.loop.firmware.k
+
+
+class GuardedFirmware(eqx.Module):
+    """:class:`RealtimeLoop` (the firmware plus its fault guard) with :class:`~phrikit.digital.Firmware`'s
+    ``init``/``step``, as the digital loop's controller side."""
+
     loop: RealtimeLoop
-    amplitude: jax.Array  # (n,) N m
-    omega: jax.Array  # () rad/s
-    stiffness: jax.Array  # () N/m
-    max_force: jax.Array  # () N
+
+    def init(self, t0, q, qdot, F) -> GuardState:
+        return GuardState(self.loop.reset(t0, q, qdot, F))
+
+    def step(self, state: GuardState, q, qdot, F):
+        tick, (ref, U, info) = self.loop.recorded_step(state.loop, q, qdot, F)
+        # The sandbox records no DigitalSignals: request and excess are left as the torque sent and 0.
+        out = FirmwareOutput(U, tick.tau, jnp.zeros_like(tick.tau), ref, info, tick.margin, qdot, F)
+        return tick.tau, GuardState(tick.state), out
+
+
+class SandboxSystem(DigitalSystem):
+    """The digital loop whose controller side is the guarded :class:`RealtimeLoop` ``guard`` (same arm,
+    controller and reference as ``closed``), whose operator is a :class:`MouseSpring`."""
+
+    guard: RealtimeLoop
+
+    @property
+    def firmware(self) -> GuardedFirmware:
+        return GuardedFirmware(self.guard)
+
+    @property
+    def spring(self) -> MouseSpring:
+        return self.closed.interaction.operator
 
     @property
     def robot(self) -> Robot:
-        return self.loop.robot
-
-    def spring(self, q, cursor, grab):
-        """``F_h = k (x_cursor - x)``, its length clipped to ``max_force``, or 0 when not grabbed (N)."""
-        pull = self.stiffness * (cursor - self.robot.forward_kinematics(q))
-        size = jnp.sqrt(jnp.sum(pull**2))
-        scale = jnp.where(size > self.max_force, self.max_force / jnp.maximum(size, 1e-300), 1.0)
-        return jnp.where(grab, scale * pull, 0.0)
-
-    def plant(self, t, x, tau, F_h, h):
-        """One RK4 step of ``h`` (s) of ``M qddot + C qdot + G + f_d = tau - tau_f`` under held ``tau`` and ``F_h``."""
-        robot = self.robot
-        n = robot.n_joints
-
-        def f(s, y):
-            q = y[:n]
-            f_d = self.amplitude * jnp.sin(self.omega * s)
-            return plant_rate(robot, q, y[n:], tau, interaction_torque(robot, q, F_h), f_d)
-
-        return rk4(f, t, x, h)
+        return self.closed.robot
 
 
-def advance(sb: Sandbox, t, x, state, cursor, grab, n):
-    """``n`` ticks (``n <= MAX_CATCH_UP``) from plant time ``t`` (s) and plant state ``x = [q, qdot]``.
+def points(robot: Robot, q):
+    """The arm to draw, ``(k, 3)`` m: the base, each link's origin, the end-effector (z = 0 for a planar arm)."""
+    if isinstance(robot, TwoLinkArm):
+        elbow = robot.l1 * jnp.stack([jnp.cos(q[0]), jnp.sin(q[0])])
+        return jnp.pad(jnp.stack([jnp.zeros(2), elbow, robot.forward_kinematics(q)]), ((0, 0), (0, 1)))
+    return robot.frame_positions(q)
 
-    Returns ``(t, x, state, rows)``: ``rows`` is ``(MAX_CATCH_UP, ROW)``, its
-    first ``n`` rows the ticks run (columns :data:`COLUMNS`; the sample of
-    each tick at its start, as :func:`phrikit.simulate` records; ``U`` the
-    law's output, ``tau`` the torque sent). From a faulted tick on, the plant
-    is braked: ``x`` keeps its ``q`` and its ``qdot`` is 0.
+
+def advance(sb: SandboxSystem, S: DigitalState, n):
+    """``n`` ticks (``n <= MAX_CATCH_UP``) of the loop from its state ``S``: ``(S, rows, points)``.
+
+    ``rows`` is ``(MAX_CATCH_UP, row width)``, its first ``n`` rows the ticks
+    run (:func:`columns`; the sample of each tick at its start, as
+    :func:`phrikit.simulate` records; ``U`` the law's output, ``tau`` the
+    torque sent); ``points`` the arm's :func:`points` at the last tick's
+    sample. From a faulted tick on, the plant is braked: it keeps its ``q``
+    and its ``qdot`` is 0.
     """
     robot = sb.robot
     nj = robot.n_joints
-    dt = sb.loop.dt
+    flat, unravel = ravel_pytree(S)
+    key = jax.random.key(0)  # the sandbox's loop has no random effect: the key is never drawn from
 
     def tick(i, carry):
-        t, x, state, rows = carry
-        q, qdot = x[:nj], x[nj:]
-        F_h = sb.spring(q, cursor, grab)
-        out, (ref, U, info) = sb.loop.recorded_step(state, q, qdot, F_h)
-        row = jnp.concatenate([
-            t[None], q, qdot, ref.q_r, ref.qdot_r, ref.qddot_r, ref.q_d, robot.forward_kinematics(q), ref.x_r,
-            ref.x_d, U, out.tau, F_h, info.W_hat_norm[None], info.beta[None], out.margin[None],
-            out.fault[None].astype(jnp.float64),
-        ])
+        x, rows = carry
+        S = unravel(x)
+        nxt, (sample, _), margin = sb.period(key, S, 1)
+        fault = nxt.firmware.loop.fault
         # Faulted: the brakes hold the arm where it is (see the module docstring).
-        braked = jnp.concatenate([q, jnp.zeros_like(qdot)])
-        x_next = jnp.where(out.fault != Fault.OK, braked, sb.plant(t, x, out.tau, F_h, dt))
-        # The latched fault comes back int64 from the guard's select; the loop carry keeps the reset's type.
-        nxt = out.state._replace(fault=out.state.fault.astype(state.fault.dtype))
-        return t + dt, x_next, nxt, rows.at[i].set(row)
+        braked = S.x.at[nj : 2 * nj].set(0.0)
+        nxt = nxt._replace(x=jnp.where(fault != Fault.OK, braked, nxt.x))
+        signals = {} if sample.outer is None else sample.outer.split(sample.outer.flat)
+        mode = signals.get("mode", jnp.asarray(-1.0))
+        row = jnp.concatenate([
+            (S.firmware.t0 + S.firmware.k * sb.loop.period)[None], sample.q, sample.qdot, sample.q_r,
+            sample.qdot_r, sample.qddot_r, sample.q_d, robot.forward_kinematics(sample.q), sample.x_r, sample.x_d,
+            sample.U, sample.tau, sample.F_h, sample.W_hat_norm[None], sample.beta[None], margin[None],
+            fault[None].astype(jnp.float64), jnp.reshape(mode, (1,)),
+        ])
+        return ravel_pytree(nxt)[0], rows.at[i].set(row)
 
-    rows = jnp.zeros((MAX_CATCH_UP, ROW))
-    return lax.fori_loop(0, jnp.minimum(n, MAX_CATCH_UP), tick, (t, x, state, rows))
+    width = columns(nj, robot.task_dim)["mode"].stop
+    n = jnp.minimum(n, MAX_CATCH_UP)
+    x, rows = lax.fori_loop(0, n, tick, (flat, jnp.zeros((MAX_CATCH_UP, width))))
+    last = lax.dynamic_index_in_dim(rows, jnp.maximum(n - 1, 0), keepdims=False)
+    return unravel(x), rows, points(robot, last[1 : 1 + nj])
 
 
 class Program:
     """:func:`advance` compiled for one loop structure, on flat vectors: the least call overhead from Python.
 
-    ``program(p, c, inputs) -> (c_next, rows)`` where ``p`` is the sandbox's
-    arrays raveled into one vector (gains, admittance, spring, disturbance),
-    ``c`` the carry ``(t, x, loop state)`` raveled, and ``inputs`` the packed
-    ``[cursor_x, cursor_y, grab, n]``. A pytree call through ``eqx.filter_jit``
-    costs about 0.2 ms of flattening and dispatch per frame; this call a few
-    tens of microseconds. Compiled on the first call (1-4 s), then shared by
-    every session with the same structure (:func:`program_for`).
+    ``program(p, c, inputs) -> (c_next, rows, points)`` where ``p`` is the
+    system's arrays raveled into one vector (gains, admittance, limits,
+    spring, disturbance), ``c`` the loop state raveled, and ``inputs`` the
+    frame's packed ``[cursor (m), axes (m), grab, n]``, written into the
+    spring's fields. A pytree call through ``eqx.filter_jit`` costs about
+    0.2 ms of flattening and dispatch per frame; this call a few tens of
+    microseconds. Compiled on the first call (a few seconds; about half a
+    minute for a 7-joint arm), then shared by every session with the same
+    structure (:func:`program_for`).
     """
 
-    def __init__(self, sb: Sandbox, carry):
+    def __init__(self, sb: SandboxSystem, carry: DigitalState):
         dynamic, self.static = eqx.partition(sb, eqx.is_array)
         _, self.unravel_params = ravel_pytree(dynamic)
         flat, self.unravel_carry = ravel_pytree(carry)
         self.n_carry = flat.shape[0]
+        n, self.m = sb.robot.n_joints, sb.robot.task_dim
+        self.columns = columns(n, self.m)
+        self.width = self.columns["mode"].stop
         self.compiled = None
         self._lock = threading.Lock()
-        self._templates = (self.params(sb), np.asarray(flat), np.zeros(4))
+        self._templates = (self.params(sb), np.asarray(flat), np.zeros(2 * self.m + 2))
 
-    def params(self, sb: Sandbox) -> np.ndarray:
+    def params(self, sb: SandboxSystem) -> np.ndarray:
         return np.asarray(ravel_pytree(eqx.filter(sb, eqx.is_array))[0])
 
     def ravel(self, carry) -> np.ndarray:
@@ -226,9 +309,11 @@ class Program:
 
     def _run(self, p, c, inputs):
         sb = eqx.combine(self.unravel_params(p), self.static)
-        t, x, state = self.unravel_carry(c)
-        t, x, state, rows = advance(sb, t, x, state, inputs[:2], inputs[2] > 0.5, inputs[3].astype(jnp.int32))
-        return jnp.concatenate([ravel_pytree((t, x, state))[0], rows.ravel()])
+        m = self.m
+        sb = eqx.tree_at(lambda s: (s.spring.cursor, s.spring.axes, s.spring.grab), sb,
+                         (inputs[:m], inputs[m : 2 * m], inputs[2 * m]))
+        S, rows, pts = advance(sb, self.unravel_carry(c), inputs[2 * m + 1].astype(jnp.int32))
+        return jnp.concatenate([ravel_pytree(S)[0], rows.ravel(), pts.ravel()])
 
     def compile(self) -> None:
         with self._lock:  # two sessions may ask at once (the server compiles in worker threads)
@@ -239,14 +324,16 @@ class Program:
         if self.compiled is None:
             self.compile()
         out = np.asarray(self.compiled(p, c, inputs))
-        return out[: self.n_carry], out[self.n_carry :].reshape(MAX_CATCH_UP, ROW)
+        end = self.n_carry + MAX_CATCH_UP * self.width
+        return out[: self.n_carry], out[self.n_carry : end].reshape(MAX_CATCH_UP, self.width), \
+            out[end:].reshape(-1, 3)
 
 
 _PROGRAMS: dict[Any, Program] = {}
 _PROGRAMS_LOCK = threading.Lock()
 
 
-def program_for(sb: Sandbox, carry) -> Program:
+def program_for(sb: SandboxSystem, carry) -> Program:
     """The :class:`Program` for the structure of ``(sb, carry)``, made once per process."""
     leaves = jax.tree.leaves((sb, carry))
     key = (jax.tree.structure((sb, carry)),
@@ -260,12 +347,21 @@ def program_for(sb: Sandbox, carry) -> Program:
 
 # --- configuration -----------------------------------------------------------------
 
+#: The shapers the page has controls for, by message type: their class and the file's key.
+SHAPERS: dict[str, type] = {"modes": CooperationModes, "safety": SafetyLayer}
+
+
+def shaper_defaults(cls: type) -> dict[str, Any]:
+    """The ``__init__`` defaults of a shaper's ``PARAMETERS`` (what the page starts from when a file has none)."""
+    taken = inspect.signature(cls.__init__).parameters
+    return {p.name: _plain(taken[p.name].default) for p in cls.PARAMETERS}
+
 
 @dataclasses.dataclass
 class SandboxConfig:
     """A session's settings; every value in SI units. Built from an experiment file by :meth:`from_experiment`."""
 
-    robot: TwoLinkArm
+    robot: Robot
     path: Signal
     q0: np.ndarray
     Md: np.ndarray
@@ -281,10 +377,14 @@ class SandboxConfig:
     digital: dict[str, Any] | None = None
     dt: float = 1e-3
     source: str = ""
-    #: The file's reference shapers (cooperation modes, safety layer, emergency stop: ``reference.modes``,
-    #: ``reference.safety``, ``reference.emergency_stop``), run as the file states them; the page has no
-    #: controls for them yet.
-    shapers: tuple = ()
+    #: The file's differential IK (``reference.ik``; None for the two-link arm's closed form).
+    ik: DifferentialIK | None = None
+    #: The cooperation modes' and the safety layer's parameters (``reference.modes``, ``reference.safety``;
+    #: None: off), set live by the page's ``modes`` and ``safety`` messages.
+    modes: dict[str, Any] | None = None
+    safety: dict[str, Any] | None = None
+    #: The file's emergency stop (``reference.emergency_stop``), run as the file states it: no controls.
+    emergency_stop: Any = None
     #: ``x_d`` at 0.5 s steps over the file's run, m (drawn dashed by the page).
     path_points: list = dataclasses.field(default_factory=list)
     #: Per controller, the nested sections of the file's first controller of that type (ARINNSE's ``rbf``),
@@ -293,36 +393,36 @@ class SandboxConfig:
 
     @classmethod
     def from_experiment(cls, name_or_file: str | Path = "paper_hri") -> SandboxConfig:
-        """The arm, path, admittance, disturbance and gains of an experiment file (default ``paper_hri``).
+        """The arm, path, admittance, shapers, disturbance and gains of an experiment file (default ``paper_hri``).
 
-        The page draws a planar arm: the file's robot must be ``two_link`` and
-        its reference ``cartesian_admittance``, else a
-        :class:`~phrikit.errors.ParameterError` names the key. A registered
-        controller the file does not list gets its class's defaults
-        (:meth:`~phrikit.controllers.Controller.defaults`; docs/model.md section 8).
+        Any arm a file names (``two_link``, a shipped MJCF arm, a model
+        file); its reference must be ``cartesian_admittance`` (the mouse
+        pushes the end-effector), else a :class:`~phrikit.errors.ParameterError`
+        names the key. A registered controller the file does not list gets
+        its class's defaults (:meth:`~phrikit.controllers.Controller.defaults`;
+        docs/model.md section 8).
         """
         from phrikit.experiments import load_experiment, resolve_experiment
         from phrikit.experiments import schema as s
-        from phrikit.experiments.runner import build_robot, build_shapers, build_signal
+        from phrikit.experiments.runner import build_robot, build_signal
 
         path = resolve_experiment(name_or_file)
         config = load_experiment(path)
-        if not isinstance(config.robot, s.TwoLinkConfig):
-            raise ParameterError("robot.type", config.robot.type, "two_link (the sandbox draws a planar arm)")
         if not isinstance(config.reference, s.CartesianAdmittanceConfig):
             raise ParameterError("reference.type", config.reference.type,
                                  "cartesian_admittance (the sandbox pushes the end-effector)")
         robot = build_robot(config.robot)
+        n = robot.n_joints
         signal = build_signal(config.reference.path)
         t_end = float(config.simulation.t_final)
-        gains = default_gains()
+        gains = default_gains(n)
         sections: dict[str, dict[str, Any]] = {}
         for c in config.controllers:  # the first controller of each type gives that type's gains and sections
             if c.type in gains and c.type not in sections:
                 values = c.parameters()
                 gains[c.type] = {k: _plain(values[k]) for k in gains[c.type]}
                 sections[c.type] = {k: v for k, v in values.items() if k not in gains[c.type]}
-        amplitude, omega = np.array([10.0, 10.0]), 1.0
+        amplitude, omega = np.zeros(n), 1.0
         d = config.interaction.disturbance
         if isinstance(d, s.SinusoidConfig) and len(set(d.omega)) == 1:
             amplitude, omega = np.array(d.amplitude, dtype=float), float(d.omega[0])
@@ -330,7 +430,7 @@ class SandboxConfig:
         impl = config.implementation
         if impl is not None and impl.mode == "digital":
             # The file's values where the page's loop has the same part (off until the page turns it on).
-            digital = dict(DEFAULT_DIGITAL, enabled=False)
+            digital = dict(default_digital(robot), enabled=False)
             if impl.velocity is not None and impl.velocity.filter == "lowpass":
                 digital["velocity_cutoff"] = float(impl.velocity.cutoff)
             if impl.force_filter is not None and impl.force_filter.kind == "exponential":
@@ -340,27 +440,41 @@ class SandboxConfig:
                 digital.update(torque_limit=[float(x) for x in a.torque_limit], rate_limit=float(a.rate_limit),
                                actuator_cutoff=float(a.cutoff))
         ref = config.reference
+        estop = None
+        if ref.emergency_stop is not None:
+            from phrikit.safety.estop import EmergencyStop
+
+            estop = EmergencyStop(**ref.emergency_stop.model_dump())
         return cls(
             robot=robot, path=HeldAfter(signal, jnp.asarray(t_end)), q0=np.array(config.initial_state.q0, dtype=float),
             Md=np.array(ref.Md, float), Cd=np.array(ref.Cd, float), Gd=np.array(ref.Gd, float),
             desired_force=np.array(ref.F_d, float), gains=gains, sections=sections,
             controller=next((c.type for c in config.controllers if c.type in CONTROLLERS), "ARINNSE"),
             amplitude=amplitude, omega=omega, digital=digital, dt=float(config.simulation.dt), source=str(path),
-            shapers=tuple(build_shapers(ref)),
+            ik=None if ref.ik is None else DifferentialIK(**ref.ik.model_dump()),
+            modes=None if ref.modes is None else {k: _plain(x) for k, x in ref.modes.model_dump().items()},
+            safety=None if ref.safety is None else {k: _plain(x) for k, x in ref.safety.model_dump().items()},
+            emergency_stop=estop,
             path_points=np.asarray(jax.vmap(signal.value)(jnp.linspace(0.0, t_end, 61))).tolist(),
         )
+
+    @property
+    def shapers(self) -> tuple:
+        """The reference's shaper chain, as the experiment files order it: modes, safety layer, emergency stop."""
+        chain = [cls(**getattr(self, name)) for name, cls in SHAPERS.items() if getattr(self, name) is not None]
+        return tuple(chain) + (() if self.emergency_stop is None else (self.emergency_stop,))
 
     def controller_object(self) -> Controller:
         """The selected controller with its gains and sections, built by its class's ``for_robot``."""
         cls = CONTROLLERS[self.controller]
         return cls.for_robot(self.robot, **self.gains[self.controller], **self.sections.get(self.controller, {}))
 
-    def digital_loop(self):
-        """The :class:`~phrikit.digital.DigitalLoop` of the ``digital`` settings, or None when off."""
+    def digital_loop(self) -> DigitalLoop:
+        """The :class:`~phrikit.digital.DigitalLoop` of the ``digital`` settings (the ideal loop when off)."""
         d = self.digital
         if not d or not d.get("enabled"):
-            return None
-        from phrikit.digital import Actuator, AntiWindup, DigitalLoop, ForceFilter, VelocityEstimator
+            return DigitalLoop(period=self.dt)
+        from phrikit.digital import Actuator, AntiWindup, ForceFilter, VelocityEstimator
 
         has_integral = getattr(type(self.controller_object()), "windup_integral", None) is not None
         return DigitalLoop(
@@ -371,18 +485,30 @@ class SandboxConfig:
             anti_windup=AntiWindup("clamping") if has_integral else None,
         )
 
-    def build(self) -> Sandbox:
+    def build(self) -> SandboxSystem:
+        """The loop of these settings (raises :class:`~phrikit.errors.ParameterError` for a refused value)."""
         reference = CartesianAdmittance(self.path, self.Md, self.Cd, self.Gd, desired_force=self.desired_force,
-                                        shapers=self.shapers)
-        digital = self.digital_loop()
-        loop = RealtimeLoop(self.robot, self.controller_object(), reference,
-                            dt=None if digital is not None else self.dt, digital=digital)
-        return Sandbox(loop, jnp.asarray(self.amplitude, jnp.float64), jnp.asarray(float(self.omega)),
-                       jnp.asarray(float(self.stiffness)), jnp.asarray(float(self.max_force)))
+                                        ik=self.ik, shapers=self.shapers)
+        controller, digital = self.controller_object(), self.digital_loop()
+        guard = RealtimeLoop(self.robot, controller, reference, digital=digital)
+        m = self.robot.task_dim
+        spring = MouseSpring(jnp.zeros(m), jnp.ones(m), jnp.asarray(0.0), jnp.asarray(float(self.stiffness)),
+                             jnp.asarray(float(self.max_force)))
+        disturbance = Sinusoid(self.amplitude, self.omega, dim=self.robot.n_joints)
+        closed = ClosedLoop(self.robot, controller, reference, Interaction(disturbance=disturbance, operator=spring))
+        return SandboxSystem(closed, digital, guard)
+
+    def view(self) -> dict[str, Any]:
+        """Where the page's views look: the centre (m, 3-D) and the side of the square drawn (m)."""
+        pts = np.asarray(points(self.robot, jnp.asarray(self.q0)))
+        reach = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+        centre = (pts[0] + pts[-1]) / 2
+        return {"center": centre.tolist(), "span": 2.2 * reach}
 
     def describe(self) -> dict[str, Any]:
         """The settings as JSON data for the page."""
         r = self.robot
+        n, m = r.n_joints, r.task_dim
         return {
             "controller": self.controller, "controllers": list(CONTROLLERS),
             "gains": {k: dict(g) for k, g in self.gains.items()},
@@ -390,35 +516,45 @@ class SandboxConfig:
             "admittance": {"Md": self.Md.tolist(), "Cd": self.Cd.tolist(), "Gd": self.Gd.tolist()},
             "disturbance": {"amplitude": self.amplitude.tolist(), "omega": self.omega},
             "spring": {"stiffness": self.stiffness, "max_force": self.max_force},
-            "digital": dict(DEFAULT_DIGITAL) if self.digital is None else dict(self.digital),
-            "dt": self.dt, "arm": {"l1": float(r.l1), "l2": float(r.l2)},
+            "digital": default_digital(r) if self.digital is None else dict(self.digital),
+            "shapers": {
+                name: {"enabled": getattr(self, name) is not None,
+                       "values": dict(getattr(self, name) or shaper_defaults(cls)),
+                       "units": {p.name: p.unit for p in cls.PARAMETERS},
+                       "allowed": {p.name: p.what_is_allowed for p in cls.PARAMETERS}}
+                for name, cls in SHAPERS.items()
+            },
+            "box": _box(self.safety), "modes": list(MODE_NAMES),
+            "dt": self.dt, "arm": {"type": type(r).__name__, "n_joints": n, "task_dim": m,
+                                   "views": ["xy"] if m == 2 else ["xy", "xz"], **self.view()},
             "max_catch_up": MAX_CATCH_UP, "max_record_s": MAX_RECORD_S, "source": Path(self.source).name,
             "path": self.path_points,
         }
 
 
-def default_gains() -> dict[str, dict[str, Any]]:
+def _box(safety: dict[str, Any] | None):
+    """The safety layer's workspace box ``{"lower", "upper"}`` (m; None where a side is open), or None when off."""
+    if safety is None or (safety.get("box_lower") is None and safety.get("box_upper") is None):
+        return None
+    return {"lower": safety.get("box_lower"), "upper": safety.get("box_upper")}
+
+
+def default_gains(n_joints: int = 2) -> dict[str, dict[str, Any]]:
     """Gains of the controllers a file does not list: each registered class's ``__init__`` defaults
-    (:meth:`~phrikit.controllers.Controller.defaults`, two joints; docs/model.md section 8)."""
-    return {name: cls.defaults(2) for name, cls in CONTROLLERS.items()}
-
-#: The digital-loop options of the page (phrikit.digital classes; the page switches the loop on and off).
-DEFAULT_DIGITAL: dict[str, Any] = {
-    "enabled": False, "velocity_cutoff": 100.0, "force_coefficient": 0.05, "torque_limit": [60.0, 16.0],
-    "rate_limit": 1000.0, "actuator_cutoff": 100.0,
-}
+    (:meth:`~phrikit.controllers.Controller.defaults`, for ``n_joints``; docs/model.md section 8)."""
+    return {name: cls.defaults(n_joints) for name, cls in CONTROLLERS.items()}
 
 
-def _outer(state):
-    """The admittance (outer-loop) state inside a loop state, with or without ``digital``."""
-    return state.firmware.loop[1] if hasattr(state, "firmware") else state.outer
-
-
-def _with_outer(state, outer):
-    if hasattr(state, "firmware"):
-        fw = state.firmware
-        return state._replace(firmware=fw._replace(loop=(fw.loop[0], outer)))
-    return state._replace(outer=outer)
+def default_digital(robot: Robot) -> dict[str, Any]:
+    """The digital-loop options of the page (phrikit.digital classes; the page switches the loop on and off):
+    the actuator's torque limits are the arm's (N m); for an arm that states none, 60 and 16 N m on two joints
+    (the paper's arm), else 100 N m a joint."""
+    limit = torque_limits(robot)
+    if limit is None or not np.all(np.isfinite(limit)):
+        limit = [60.0, 16.0] if robot.n_joints == 2 else [100.0] * robot.n_joints
+    limit = [float(x) for x in limit]
+    return {"enabled": False, "velocity_cutoff": 100.0, "force_coefficient": 0.05, "torque_limit": limit,
+            "rate_limit": 1000.0, "actuator_cutoff": 100.0}
 
 
 def _finite(values: np.ndarray) -> list[float | None]:
@@ -427,6 +563,8 @@ def _finite(values: np.ndarray) -> list[float | None]:
 
 
 def _plain(value):
+    if value is None or isinstance(value, bool):
+        return value
     return [float(a) for a in value] if isinstance(value, list | tuple) else float(value)
 
 
@@ -445,12 +583,12 @@ class Session:
     """
 
     def __init__(self, config: SandboxConfig, clock=time.perf_counter):
-        self.config = dataclasses.replace(config, gains={k: dict(g) for k, g in config.gains.items()},
-                                          digital=None if config.digital is None else dict(config.digital))
+        self.config = _copy(config)
         self.clock = clock
         self.paused = False
         self.speed = 1.0
         self.cursor = np.array(self._fk(self.config.q0))
+        self.axes = np.ones(self.config.robot.task_dim)
         self.grab = False
         self.recording: list[np.ndarray] | None = None
         self.record_info: dict[str, Any] = {}
@@ -464,48 +602,58 @@ class Session:
 
     # settings ---------------------------------------------------------------------
 
-    def configure(self, config: SandboxConfig, reset_loop: bool) -> None:
+    def configure(self, config: SandboxConfig) -> None:
         """Use ``config`` from now on; build it first, so a refused value changes nothing.
 
-        ``reset_loop``: the loop state's structure changed (another controller,
-        the digital loop on or off), so the loop restarts from the arm's current
-        state; the admittance state is kept, so ``x_r`` stays where the person
-        left it. Otherwise the loop state carries on under the new values.
+        Where the controller's or the outer loop's state keeps its structure
+        (the same controller type, the same shapers and digital parts) it
+        carries on under the new values; a part whose structure changed
+        restarts from the arm's current state. The admittance's ``x_r`` is
+        kept wherever the outer loop's state keeps its structure, so it stays
+        where the person left it.
         """
         sandbox = config.build()  # raises ParameterError before anything is changed
-        t, x, state = self.carry_tree()
-        if reset_loop:
-            state = _with_outer(sandbox.loop.reset(t, x[:2], x[2:]), _outer(state))
+        S = self.carry_tree()
+        n = config.robot.n_joints
+        fresh = sandbox.init(None, S.firmware.t0 + S.firmware.k * sandbox.loop.period, S.x[:n], S.x[n : 2 * n])
+        old_fw, new_fw = S.firmware.loop.firmware, fresh.firmware.loop.firmware
+        if _same(S.firmware, fresh.firmware):
+            state = S  # same structure: every state carries on under the new values
+        else:
+            kept = tuple(o if _same(o, f) else f for o, f in zip(old_fw.loop, new_fw.loop, strict=True))
+            loop = fresh.firmware.loop
+            state = fresh._replace(firmware=GuardState(loop._replace(firmware=new_fw._replace(loop=kept))))
         self.config = config
-        self._use(sandbox, (t, x, state))
+        self._use(sandbox, state)
 
-    def _use(self, sandbox: Sandbox, carry) -> None:
+    def _use(self, sandbox: SandboxSystem, carry: DigitalState) -> None:
         self.sandbox = sandbox
         self.program = program_for(sandbox, carry)
         self.params = self.program.params(sandbox)
         self.carry = self.program.ravel(carry)
         self.last = None
+        self.points = None
 
-    def carry_tree(self):
-        """``(t, x, loop state)``: plant time (s), plant state ``[q, qdot]`` and the loop state, as pytrees."""
+    def carry_tree(self) -> DigitalState:
+        """The loop's :class:`~phrikit.digital.core.DigitalState` (plant state ``x = [q, qdot]``, controller side)."""
         return self.program.unravel_carry(jnp.asarray(self.carry))
 
     @property
     def t(self) -> float:
-        """Plant time, s."""
-        return float(self.carry[0])
+        """Plant time, s (the time of the next tick)."""
+        fw = self.carry_tree().firmware
+        return float(fw.t0 + fw.k * self.config.dt)
 
     @property
     def needs_compile(self) -> bool:
-        """Whether the next frame compiles this session's program (1-4 s)."""
+        """Whether the next frame compiles this session's program (seconds)."""
         return self.program.compiled is None
 
     def reset(self) -> None:
         """The arm back at ``q0`` at rest, at time 0; loop state and clock restarted; settings kept."""
         q0 = np.asarray(self.config.q0, dtype=float)
         sandbox = self.config.build()
-        state = sandbox.loop.reset(0.0, q0, np.zeros(2))
-        self._use(sandbox, (jnp.asarray(0.0), jnp.asarray(np.concatenate([q0, np.zeros(2)])), state))
+        self._use(sandbox, sandbox.init(None, 0.0, jnp.asarray(q0), jnp.zeros_like(jnp.asarray(q0))))
         self.cursor = self._fk(q0)
         self.grab = False
         self._debt = 0.0
@@ -516,10 +664,22 @@ class Session:
         if self.recording is not None:
             self.recording = []
 
+    def point(self, position: dict[str, float]) -> None:
+        """Put the cursor at ``position`` (m, by task axis name: ``x``, ``y``, ``z``); the axes not given are
+        held at the end-effector's. A ``z`` on a planar arm raises :class:`~phrikit.errors.ParameterError`."""
+        m = self.config.robot.task_dim
+        names = "xyz"[:m]
+        for axis, value in position.items():
+            if axis not in names:
+                raise ParameterError(f"pointer.{axis}", value, f"absent: the {type(self.config.robot).__name__} "
+                                     f"moves in the {'-'.join(names)} plane")
+        self.cursor = np.array([position.get(a, c) for a, c in zip(names, self.cursor, strict=True)])
+        self.axes = np.array([1.0 if a in position else 0.0 for a in names])
+
     # running ----------------------------------------------------------------------
 
     def _inputs(self, n: int) -> np.ndarray:
-        return np.array([self.cursor[0], self.cursor[1], 1.0 if self.grab else 0.0, float(n)])
+        return np.concatenate([self.cursor, self.axes, [1.0 if self.grab else 0.0, float(n)]])
 
     def frame(self, now: float | None = None) -> dict[str, Any]:
         """Run the ticks due since the last frame; the state to stream (SI units; times in ms or us as named)."""
@@ -536,43 +696,47 @@ class Session:
             self.program.compile()  # not counted in the tick time
         if n:
             started = time.perf_counter()
-            self.carry, rows = self.program(self.params, self.carry, self._inputs(n))
+            self.carry, rows, self.points = self.program(self.params, self.carry, self._inputs(n))
             self.tick_us = 1e6 * (time.perf_counter() - started) / n
             self.last = rows[n - 1]
             self.ticks += n
             if self.recording is not None:
                 self._record(rows[:n])
         elif self.last is None:
-            self.last = self._snapshot()
+            self.last, self.points = self._snapshot()
         self.dropped += dropped
         self._history.append((now, n, dropped))
         while self._history and self._history[0][0] < now - 1.0:
             self._history.pop(0)
         return self.message()
 
-    def _snapshot(self) -> np.ndarray:
+    def _snapshot(self):
         # The sample at the current state without advancing: one tick run on a copy, its row kept.
-        _, rows = self.program(self.params, self.carry, self._inputs(1))
-        return rows[0]
+        _, rows, pts = self.program(self.params, self.carry, self._inputs(1))
+        return rows[0], pts
 
     def message(self) -> dict[str, Any]:
-        """The streamed state: the last tick's signals, the clock and how well the machine keeps up."""
+        """The streamed state: the last tick's signals, the arm's points, the clock and how well the machine
+        keeps up."""
         row = self.last
-        col = COLUMNS
+        col = self.program.columns
 
         def get(name):
             return _finite(row[col[name]])
 
         fault = int(row[col["fault"]][0])
+        mode = int(row[col["mode"]][0])
         recent_dropped = sum(d for _, _, d in self._history)
         return {
             "type": "state", "t": float(row[0]), "q": get("q"), "x": get("x"), "x_r": get("x_r"), "x_d": get("x_d"),
             "e": _finite(row[col["q"]] - row[col["q_r"]]), "U": get("U"), "tau": get("tau"), "F_h": get("F_h"),
             "beta": get("beta")[0], "W_hat_norm": get("W_hat_norm")[0],
+            "points": [_finite(p) for p in self.points],
+            "mode": MODE_NAMES[mode] if mode >= 0 else None,
             "fault": fault, "fault_reason": RealtimeLoop.fault_reason(fault) if fault else "",
             "fault_hint": FAULT_HINTS.get(fault, "") if fault else "",
-            "cursor": self.cursor.tolist(), "grab": self.grab, "paused": self.paused, "speed": self.speed,
-            "ticks": self.ticks, "tick_us": round(self.tick_us, 2),
+            "cursor": self.cursor.tolist(), "axes": self.axes.tolist(), "grab": self.grab, "paused": self.paused,
+            "speed": self.speed, "ticks": self.ticks, "tick_us": round(self.tick_us, 2),
             "dropped_ms": round(1e3 * recent_dropped * self.config.dt, 1), "behind": recent_dropped > 0,
             "recording": None if self.recording is None else round(len(self.recording) * self.config.dt, 3),
         }
@@ -597,10 +761,11 @@ class Session:
         if not rows:
             return None
         data = np.asarray(rows)
-        arrays = {name: data[:, COLUMNS[name]] for name in CHANNELS}
+        col = self.program.columns
+        arrays = {name: data[:, col[name]] for name in CHANNELS}
         for name in ("W_hat_norm", "beta"):
             arrays[name] = arrays[name][:, 0]
-        faults = data[:, COLUMNS["fault"]][:, 0]
+        faults = data[:, col["fault"]][:, 0]
         status, message = "completed", f"sandbox session, {data.shape[0]} ticks of {self.config.dt:g} s"
         if np.any(faults != 0):
             first = int(np.argmax(faults != 0))
@@ -613,3 +778,20 @@ class Session:
             "digital": bool(self.config.digital and self.config.digital.get("enabled")),
         }
         return SimulationResult(t=data[:, 0], **arrays, status=status, message=message, info=info)
+
+
+def _copy(config: SandboxConfig) -> SandboxConfig:
+    """``config`` with its mutable settings copied."""
+    return dataclasses.replace(
+        config, gains={k: dict(g) for k, g in config.gains.items()},
+        digital=None if config.digital is None else dict(config.digital),
+        modes=None if config.modes is None else dict(config.modes),
+        safety=None if config.safety is None else dict(config.safety),
+    )
+
+
+def _same(a, b) -> bool:
+    """Whether two states have one structure (tree, shapes and dtypes): one carries on where the other was."""
+    shapes = [(np.shape(x), jnp.result_type(x)) for x in jax.tree.leaves(a)]
+    return jax.tree.structure(a) == jax.tree.structure(b) and shapes == [
+        (np.shape(x), jnp.result_type(x)) for x in jax.tree.leaves(b)]

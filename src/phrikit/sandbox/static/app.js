@@ -4,23 +4,48 @@
 
 const phrikit = (window.phrikit = { state: null, history: [], config: null, errors: [], messages: [] });
 
-const arm = document.getElementById("arm");
-const ctx = arm.getContext("2d");
-// The view: a square of SPAN metres around CENTER, drawn to scale.
-const CENTER = [0.15, 0.2];
-const SPAN = 1.0;
+// Two orthographic views of the arm: top (x-y) and side (x-z), each a square of view.span metres around
+// view.center, drawn to scale. A planar arm has the top view only.
+const VIEWS = [
+  { id: "arm", name: "xy", axes: [0, 1] },
+  { id: "arm-side", name: "xz", axes: [0, 2] },
+];
+for (const v of VIEWS) {
+  v.canvas = document.getElementById(v.id);
+  v.ctx = v.canvas.getContext("2d");
+}
+const arm = VIEWS[0].canvas;
 const GRAB_RADIUS_PX = 18;
 const HISTORY_S = 10;
+const MODE_COLORS = { manual: "#6a1b9a", assistive: "#2e7d32", autonomous: "#1565c0" };
 
-function toPixels(x, y) {
-  const s = arm.width / SPAN;
-  return [arm.width / 2 + (x - CENTER[0]) * s, arm.height / 2 - (y - CENTER[1]) * s];
+function frameOf() {
+  const a = (phrikit.config && phrikit.config.arm) || { center: [0.15, 0.2, 0], span: 1.0 };
+  return a;
 }
-function toMetres(px, py) {
-  const s = arm.width / SPAN;
-  return [CENTER[0] + (px - arm.width / 2) / s, CENTER[1] - (py - arm.height / 2) / s];
+// A point of the task space (2 or 3 coordinates) as all three: a planar arm's z is 0.
+function xyz(p) {
+  return [p[0], p[1], p.length > 2 ? p[2] : 0];
 }
+function toPixelsIn(view, a, b) {
+  const f = frameOf();
+  const c = view.canvas;
+  const s = c.width / f.span;
+  return [c.width / 2 + (a - f.center[view.axes[0]]) * s, c.height / 2 - (b - f.center[view.axes[1]]) * s];
+}
+function toMetresIn(view, px, py) {
+  const f = frameOf();
+  const c = view.canvas;
+  const s = c.width / f.span;
+  return [f.center[view.axes[0]] + (px - c.width / 2) / s, f.center[view.axes[1]] - (py - c.height / 2) / s];
+}
+function project(view, p) {
+  const q = xyz(p);
+  return [q[view.axes[0]], q[view.axes[1]]];
+}
+const toPixels = (x, y) => toPixelsIn(VIEWS[0], x, y);
 phrikit.toPixels = toPixels;
+phrikit.toPixelsIn = (name, a, b) => toPixelsIn(VIEWS.find((v) => v.name === name), a, b);
 
 // --- connection --------------------------------------------------------------------
 const ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws");
@@ -85,108 +110,177 @@ function showTiming(m) {
 }
 
 // --- mouse / touch -----------------------------------------------------------------
-let dragging = false;
+// A drag in a view moves the cursor in that view's plane; the other coordinate is left out of the message,
+// so the server holds it at the end-effector's.
+let dragging = null;
 let pointerDirty = false;
 let cursor = null;
-function eventMetres(e) {
-  const r = arm.getBoundingClientRect();
-  const px = ((e.clientX - r.left) * arm.width) / r.width;
-  const py = ((e.clientY - r.top) * arm.height) / r.height;
-  return toMetres(px, py);
+function eventMetres(view, e) {
+  const r = view.canvas.getBoundingClientRect();
+  const px = ((e.clientX - r.left) * view.canvas.width) / r.width;
+  const py = ((e.clientY - r.top) * view.canvas.height) / r.height;
+  return toMetresIn(view, px, py);
 }
-arm.addEventListener("pointerdown", (e) => {
-  const s = phrikit.state;
-  if (!s) return;
-  const p = eventMetres(e);
-  const [ex, ey] = toPixels(s.x[0], s.x[1]);
-  const [px, py] = toPixels(p[0], p[1]);
-  if (Math.hypot(ex - px, ey - py) <= GRAB_RADIUS_PX) {
-    dragging = true;
-    cursor = p;
-    arm.setPointerCapture(e.pointerId);
-    send({ type: "pointer", x: p[0], y: p[1], down: true });
-  }
-});
-arm.addEventListener("pointermove", (e) => {
-  if (!dragging) return;
-  cursor = eventMetres(e);
-  pointerDirty = true; // sent once per animation frame (<= 60 Hz), inside the rate limit
-});
-function release() {
-  if (!dragging) return;
-  dragging = false;
-  pointerDirty = false;
-  send({ type: "pointer", x: cursor[0], y: cursor[1], down: false });
+function pointer(view, p, down) {
+  const names = ["x", "y", "z"];
+  send({ type: "pointer", [names[view.axes[0]]]: p[0], [names[view.axes[1]]]: p[1], down });
 }
-arm.addEventListener("pointerup", release);
-arm.addEventListener("pointercancel", release);
+for (const view of VIEWS) {
+  const c = view.canvas;
+  c.addEventListener("pointerdown", (e) => {
+    const s = phrikit.state;
+    if (!s) return;
+    const p = eventMetres(view, e);
+    const [ex, ey] = toPixelsIn(view, ...project(view, s.x));
+    const [px, py] = toPixelsIn(view, p[0], p[1]);
+    if (Math.hypot(ex - px, ey - py) <= GRAB_RADIUS_PX) {
+      dragging = view;
+      cursor = p;
+      c.setPointerCapture(e.pointerId);
+      pointer(view, p, true);
+    }
+  });
+  c.addEventListener("pointermove", (e) => {
+    if (dragging !== view) return;
+    cursor = eventMetres(view, e);
+    pointerDirty = true; // sent once per animation frame (<= 60 Hz), inside the rate limit
+  });
+  const release = () => {
+    if (dragging !== view) return;
+    dragging = null;
+    pointerDirty = false;
+    pointer(view, cursor, false);
+  };
+  c.addEventListener("pointerup", release);
+  c.addEventListener("pointercancel", release);
+}
 
 // --- drawing -----------------------------------------------------------------------
-function line(points, color, width, dash) {
-  ctx.beginPath();
-  ctx.strokeStyle = color;
-  ctx.lineWidth = width;
-  ctx.setLineDash(dash || []);
-  points.forEach((p, i) => (i ? ctx.lineTo(...toPixels(p[0], p[1])) : ctx.moveTo(...toPixels(p[0], p[1]))));
-  ctx.stroke();
-  ctx.setLineDash([]);
+function line(view, points, color, width, dash) {
+  const g = view.ctx;
+  g.beginPath();
+  g.strokeStyle = color;
+  g.lineWidth = width;
+  g.setLineDash(dash || []);
+  points.forEach((p, i) => {
+    const [x, y] = toPixelsIn(view, ...project(view, p));
+    if (i) g.lineTo(x, y);
+    else g.moveTo(x, y);
+  });
+  g.stroke();
+  g.setLineDash([]);
 }
-function dot(p, color, r) {
-  const [x, y] = toPixels(p[0], p[1]);
-  ctx.beginPath();
-  ctx.fillStyle = color;
-  ctx.arc(x, y, r, 0, 2 * Math.PI);
-  ctx.fill();
+function dot(view, p, color, r) {
+  const [x, y] = toPixelsIn(view, ...project(view, p));
+  const g = view.ctx;
+  g.beginPath();
+  g.fillStyle = color;
+  g.arc(x, y, r, 0, 2 * Math.PI);
+  g.fill();
 }
-function drawArm() {
-  ctx.clearRect(0, 0, arm.width, arm.height);
-  ctx.strokeStyle = "#eee";
-  ctx.lineWidth = 1;
-  for (let g = -1; g <= 1.0001; g += 0.1) {
-    line([[g, -1], [g, 1.5]], "#eee", 1);
-    line([[-1, g], [1.5, g]], "#eee", 1);
-  }
-  line([[0, -1], [0, 1.5]], "#ccc", 1);
-  line([[-1, 0], [1.5, 0]], "#ccc", 1);
+function drawBox(view, box) {
+  // The safety layer's workspace box; an open side (null) reaches past the view's edge.
+  const f = frameOf();
+  const lo = box.lower ? xyz(box.lower) : [-1e3, -1e3, -1e3];
+  const hi = box.upper ? xyz(box.upper) : [1e3, 1e3, 1e3];
+  const [a, b] = view.axes;
+  if (view.axes[1] === 2 && f.task_dim === 2) return;
+  const [x0, y0] = toPixelsIn(view, lo[a], hi[b]);
+  const [x1, y1] = toPixelsIn(view, hi[a], lo[b]);
+  const g = view.ctx;
+  g.strokeStyle = "#c62828";
+  g.lineWidth = 1.5;
+  g.setLineDash([6, 3]);
+  g.strokeRect(x0, y0, x1 - x0, y1 - y0);
+  g.setLineDash([]);
+  g.fillStyle = "#c62828";
+  g.font = "11px sans-serif";
+  g.fillText("workspace box", Math.max(x0, 4) + 4, Math.max(y0, 12) + 12);
+}
+function drawView(view) {
   const c = phrikit.config;
-  if (c && c.path) line(c.path, "#90caf9", 1.5, [4, 4]);
+  const g = view.ctx;
+  const cv = view.canvas;
+  g.clearRect(0, 0, cv.width, cv.height);
+  const f = frameOf();
+  const [a, b] = view.axes;
+  const grid = Math.pow(10, Math.floor(Math.log10(f.span / 2)));
+  const lo = [f.center[a] - f.span / 2, f.center[b] - f.span / 2];
+  for (let k = Math.ceil(lo[0] / grid); k * grid <= lo[0] + f.span; k++) {
+    const [x] = toPixelsIn(view, k * grid, 0);
+    g.fillStyle = k === 0 ? "#ccc" : "#eee";
+    g.fillRect(x, 0, 1, cv.height);
+  }
+  for (let k = Math.ceil(lo[1] / grid); k * grid <= lo[1] + f.span; k++) {
+    const [, y] = toPixelsIn(view, 0, k * grid);
+    g.fillStyle = k === 0 ? "#ccc" : "#eee";
+    g.fillRect(0, y, cv.width, 1);
+  }
+  if (c && c.path) line(view, c.path, "#90caf9", 1.5, [4, 4]);
+  if (c && c.box) drawBox(view, c.box);
   const s = phrikit.state;
   if (!s || !c) return;
   const h = phrikit.history;
-  line(h.map((m) => m.x_d), "#1565c0", 2);
-  line(h.map((m) => m.x_r), "#2e7d32", 2);
-  const l1 = c.arm.l1;
-  const elbow = [l1 * Math.cos(s.q[0]), l1 * Math.sin(s.q[0])];
-  line([[0, 0], elbow, s.x], "#455a64", 7);
-  dot([0, 0], "#263238", 7);
-  dot(elbow, "#263238", 5);
-  dot(s.x_d, "#1565c0", 5);
-  dot(s.x_r, "#2e7d32", 5);
-  dot(s.x, "#ef6c00", 8);
-  if (s.grab) line([s.x, s.cursor], "#9e9e9e", 1, [3, 3]);
-  const f = s.F_h;
-  const size = Math.hypot(f[0], f[1]);
-  if (size > 1e-6) {
-    const scale = 0.1; // m per N: 1 N is drawn 10 cm long
-    const tip = [s.x[0] + scale * f[0], s.x[1] + scale * f[1]];
-    line([s.x, tip], "#d32f2f", 3);
-    const [tx, ty] = toPixels(tip[0], tip[1]);
-    const ang = Math.atan2(-(f[1]), f[0]);
-    ctx.beginPath();
-    ctx.fillStyle = "#d32f2f";
-    ctx.moveTo(tx, ty);
-    ctx.lineTo(tx - 10 * Math.cos(ang - 0.4), ty - 10 * Math.sin(ang - 0.4));
-    ctx.lineTo(tx - 10 * Math.cos(ang + 0.4), ty - 10 * Math.sin(ang + 0.4));
-    ctx.fill();
-    ctx.font = "14px sans-serif";
-    ctx.fillText(`F_h = ${size.toFixed(2)} N`, tx + 8, ty - 8);
+  line(view, h.map((m) => m.x_d), "#1565c0", 2);
+  line(view, h.map((m) => m.x_r), "#2e7d32", 2);
+  if (s.points) {
+    const pts = s.points.filter((p) => p.every((v) => v !== null));
+    line(view, pts, "#455a64", 7);
+    pts.forEach((p, i) => dot(view, p, "#263238", i ? 4 : 7));
   }
-  ctx.fillStyle = "#333";
-  ctx.font = "12px sans-serif";
-  const [bx, by] = [20, arm.height - 20];
-  const bar = arm.width / SPAN / 10;
-  ctx.fillRect(bx, by, bar, 3);
-  ctx.fillText("0.1 m", bx, by - 5);
+  dot(view, s.x_d, "#1565c0", 5);
+  dot(view, s.x_r, "#2e7d32", 5);
+  dot(view, s.x, "#ef6c00", 8);
+  if (s.grab && dragging === view) line(view, [s.x, cursorIn(view, s)], "#9e9e9e", 1, [3, 3]);
+  const F = xyz(s.F_h);
+  const fa = F[a];
+  const fb = F[b];
+  const size = Math.hypot(...F);
+  if (size > 1e-6) {
+    const scale = 0.1 * f.span; // m per N: 1 N is drawn a tenth of the view long
+    const [x0, y0] = project(view, s.x);
+    const [tx, ty] = toPixelsIn(view, x0 + scale * fa, y0 + scale * fb);
+    line(view, [s.x, unproject(view, s.x, [x0 + scale * fa, y0 + scale * fb])], "#d32f2f", 3);
+    const ang = Math.atan2(-fb, fa);
+    g.beginPath();
+    g.fillStyle = "#d32f2f";
+    g.moveTo(tx, ty);
+    g.lineTo(tx - 10 * Math.cos(ang - 0.4), ty - 10 * Math.sin(ang - 0.4));
+    g.lineTo(tx - 10 * Math.cos(ang + 0.4), ty - 10 * Math.sin(ang + 0.4));
+    g.fill();
+    g.font = "14px sans-serif";
+    g.fillText(`F_h = ${size.toFixed(2)} N`, tx + 8, ty - 8);
+  }
+  g.fillStyle = "#333";
+  g.font = "12px sans-serif";
+  const [bx, by] = [20, cv.height - 20];
+  g.fillRect(bx, by, (cv.width / f.span) * grid, 3);
+  g.fillText(`${grid} m   (${view.name.split("").join("-")} view)`, bx, by - 5);
+  if (s.mode) {
+    g.fillStyle = MODE_COLORS[s.mode] || "#333";
+    g.font = "bold 14px sans-serif";
+    g.fillText(`mode: ${s.mode}`, cv.width - 160, 20);
+  }
+}
+// The point whose projection on the view is (a, b) with the other coordinate of p.
+function unproject(view, p, ab) {
+  const q = xyz(p).slice();
+  q[view.axes[0]] = ab[0];
+  q[view.axes[1]] = ab[1];
+  return q;
+}
+function cursorIn(view, s) {
+  return cursor ? unproject(view, s.x, cursor) : s.x;
+}
+function drawArm() {
+  for (const view of VIEWS) if (!view.canvas.hidden) drawView(view);
+  const s = phrikit.state;
+  const label = document.getElementById("mode");
+  label.hidden = !(s && s.mode);
+  if (s && s.mode) {
+    label.textContent = `mode: ${s.mode}`;
+    label.style.background = MODE_COLORS[s.mode] || "#333";
+  }
 }
 
 const CHARTS = [
@@ -237,7 +331,7 @@ function drawCharts() {
 
 function frame() {
   if (pointerDirty && dragging && cursor) {
-    send({ type: "pointer", x: cursor[0], y: cursor[1], down: true });
+    pointer(dragging, cursor, true);
     pointerDirty = false;
   }
   drawArm();
@@ -283,7 +377,39 @@ const UNITS = {
   stiffness: "N/m", max_force: "N", velocity_cutoff: "Hz", torque_limit: "N m", rate_limit: "N m/s",
   actuator_cutoff: "Hz",
 };
+// A shaper's parameters (config.shapers: the safety layer's and the modes' PARAMETERS), one text field each
+// holding a JSON value: a number, a list of numbers, true/false, or null (off / the arm's own).
+function shaperFields(name, shaper) {
+  const box = document.getElementById(name);
+  box.innerHTML = "";
+  document.getElementById(`${name}-enabled`).checked = shaper.enabled;
+  for (const [key, value] of Object.entries(shaper.values)) {
+    const label = document.createElement("label");
+    label.textContent = key + (shaper.units[key] ? ` (${shaper.units[key]})` : "");
+    label.title = shaper.allowed[key];
+    box.appendChild(label);
+    const input = document.createElement("input");
+    input.type = "text";
+    input.value = JSON.stringify(value);
+    input.dataset.name = key;
+    input.id = `${name}-${key}`;
+    input.title = shaper.allowed[key];
+    box.appendChild(input);
+  }
+}
+function readShaper(name) {
+  const out = { type: name, enabled: document.getElementById(`${name}-enabled`).checked };
+  document.querySelectorAll(`#${name} input[type=text]`).forEach((input) => {
+    try {
+      out[input.dataset.name] = JSON.parse(input.value);
+    } catch (err) {
+      out[input.dataset.name] = input.value; // sent as it is: the server names the field it refuses
+    }
+  });
+  return out;
+}
 function buildControls(c) {
+  VIEWS[1].canvas.hidden = !c.arm.views.includes("xz");
   const sel = document.getElementById("controller");
   sel.innerHTML = c.controllers.map((n) => `<option ${n === c.controller ? "selected" : ""}>${n}</option>`).join("");
   fields("gains", c.gains[c.controller], c.gain_units[c.controller]);
@@ -296,6 +422,7 @@ function buildControls(c) {
   document.getElementById("digital-enabled").checked = !!d.enabled;
   delete d.enabled;
   fields("digital", d, UNITS);
+  for (const name of ["safety", "modes"]) shaperFields(name, c.shapers[name]);
 }
 document.getElementById("controller").addEventListener("change", (e) => {
   fields("gains", phrikit.config.gains[e.target.value], phrikit.config.gain_units[e.target.value]);
@@ -307,6 +434,9 @@ document.getElementById("apply-disturbance").onclick = () => send({ type: "distu
 document.getElementById("apply-spring").onclick = () => send({ type: "spring", ...read("spring") });
 document.getElementById("apply-digital").onclick = () =>
   send({ type: "digital", enabled: document.getElementById("digital-enabled").checked, ...read("digital") });
+for (const name of ["safety", "modes"]) {
+  document.getElementById(`apply-${name}`).onclick = () => send(readShaper(name));
+}
 document.getElementById("pause").onclick = (e) => {
   const paused = phrikit.state && phrikit.state.paused;
   send({ type: paused ? "resume" : "pause" });
