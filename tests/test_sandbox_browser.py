@@ -25,6 +25,8 @@ import time
 import numpy as np
 import pytest
 
+from test_sandbox import next_reply, next_state
+
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or "/usr/bin/chromium"
 ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
         "--disable-component-update", "--disable-sync"]
@@ -76,24 +78,6 @@ def panda_client(panda, tmp_path_factory):
         yield c, app
 
 
-def _reply(ws):
-    for _ in range(5000):
-        m = ws.receive_json()
-        if m["type"] != "state":
-            return m
-    raise AssertionError("no reply")
-
-
-def _state(ws, skip=1):
-    for _ in range(5000):
-        m = ws.receive_json()
-        if m["type"] == "state":
-            skip -= 1
-            if skip <= 0:
-                return m
-    raise AssertionError("no state")
-
-
 def test_a_panda_session_streams_its_3d_arm_and_is_pushed_in_the_side_views_plane(panda_client):
     client, _ = panda_client
     with client.websocket_connect("/ws") as ws:
@@ -101,7 +85,7 @@ def test_a_panda_session_streams_its_3d_arm_and_is_pushed_in_the_side_views_plan
         arm = hello["config"]["arm"]
         assert arm["task_dim"] == 3 and arm["n_joints"] == 7 and arm["views"] == ["xy", "xz"]
         box = hello["config"]["box"]
-        state = _state(ws)
+        state = next_state(ws)
         # The arm as 3-D points from its forward kinematics: the base first, the end-effector last.
         points = np.array(state["points"])
         assert points.shape[1] == 3 and points.shape[0] >= 8
@@ -110,7 +94,7 @@ def test_a_panda_session_streams_its_3d_arm_and_is_pushed_in_the_side_views_plan
         x = state["x"]
         # A drag in the x-z view, 10 cm in +x: y is held at the end-effector's, so F_h has no y part.
         ws.send_text(json.dumps({"type": "pointer", "x": x[0] + 0.1, "z": x[2], "down": True}))
-        pushed = _state(ws, skip=40)
+        pushed = next_state(ws, skip=40)
         assert pushed["F_h"][0] > 5.0 and abs(pushed["F_h"][1]) < 1e-9 and pushed["axes"] == [1.0, 0.0, 1.0]
         assert pushed["mode"] == "assistive"  # |F_h| >= F_assist: the modes yield to the person
         assert pushed["x_r"][0] > pushed["x_d"][0] + 5e-3
@@ -123,20 +107,21 @@ def test_panda_safety_and_modes_controls_are_validated_and_keep_the_program(pand
     client, app = panda_client
     with client.websocket_connect("/ws") as ws:
         ws.receive_json()
-        _state(ws)
+        next_state(ws)
         session = next(s for s in app.state.sessions.values() if s is not None)
         program = session.program
 
         def send(obj):
             ws.send_text(json.dumps(obj))
-            return _reply(ws)
+            return next_reply(ws)
 
         for bad, said in (({"speed_limit": -1}, "safety.speed_limit = -1"), ({"box_upper": [1, 1]}, "safety.box_upper"),
                           ({"nope": 1}, "safety.nope")):
             reply = send({"type": "safety", "enabled": True, **bad})
             assert reply["type"] == "error" and said in reply["message"], reply
-        reply = send({"type": "modes", "enabled": True, "F_assist": 20.0})  # above F_manual
-        assert reply["type"] == "error" and reply["message"].startswith("modes.F_assist"), reply
+        reply = send({"type": "modes", "enabled": True, "F_assist": 20.0})  # above F_manual: the class refuses it
+        assert reply["type"] == "error" and reply["message"].startswith("modes.F_") and "F_assist = 20" in \
+            reply["message"], reply
         reply = send({"type": "controller", "name": "PD", "gains": {"kp": [1, 1], "kd": [1, 1]}})
         assert reply["type"] == "error" and "controller.PD.gains.kp" in reply["message"], reply
         # New values, same structure: the same compiled program carries on.
@@ -145,7 +130,7 @@ def test_panda_safety_and_modes_controls_are_validated_and_keep_the_program(pand
         assert reply["config"]["box"]["upper"] == upper and reply["config"]["shapers"]["safety"]["enabled"]
         reply = send({"type": "modes", "enabled": True, "F_assist": 8.0, "F_manual": 20.0})
         assert reply["config"]["shapers"]["modes"]["values"]["F_assist"] == 8.0
-        assert session.program is program and _state(ws, skip=3)["fault"] == 0
+        assert session.program is program and next_state(ws, skip=3)["fault"] == 0
         # Turning the modes off changes the loop's structure: another program (not compiled here).
         reply = send({"type": "modes", "enabled": False})
         assert not reply["config"]["shapers"]["modes"]["enabled"] and session.program is not program
@@ -178,10 +163,16 @@ def _serve(app):
     return f"http://127.0.0.1:{port}/", srv, thread
 
 
-def test_drag_moves_x_r_and_release_returns_it(server, tmp_path):
+def _drag(url, tmp_path, view, metres, setup=None, hold_after_ms=3000):
+    """Open the page at ``url``, drag the end-effector ``metres`` in +x in ``view`` ("xy" or "xz"), release.
+
+    ``setup(page)`` runs once the state streams. Returns the states before, during (1.5 s into the drag)
+    and after (``hold_after_ms`` after the release) and the page's errors; a screenshot is taken mid-drag.
+    """
     _need_browser()
     from playwright.sync_api import sync_playwright
 
+    canvas, b = ("#arm", 1) if view == "xy" else ("#arm-side", 2)
     with sync_playwright() as p:
         # A fresh profile folder (the --user-data-dir of Chromium) per run.
         browser = p.chromium.launch_persistent_context(
@@ -190,22 +181,18 @@ def test_drag_moves_x_r_and_release_returns_it(server, tmp_path):
         )
         try:
             page = browser.new_page()
-            page.goto(server["two_link"])
+            page.goto(url)
             # The first frame compiles the loop; wait for streamed state.
-            page.wait_for_function("window.phrikit.state && window.phrikit.state.ticks > 50", timeout=60_000)
-            # A stiffer admittance than the paper's (Gd = 10 N/m, Md = 1 kg: x_r returns in about 1 s instead of
-            # 10 s), set through the page's own controls.
-            for name, value in (("Md", 1), ("Cd", 10), ("Gd", 10)):
-                for i in (0, 1):
-                    page.fill(f"#admittance-{name}-{i}", str(value))
-            page.click("#apply-admittance")
-            page.wait_for_function("window.phrikit.config.admittance.Gd[0] === 10", timeout=10_000)
+            page.wait_for_function("window.phrikit.state && window.phrikit.state.ticks > 50", timeout=120_000)
+            if setup is not None:
+                setup(page)
             page.evaluate("window.scrollTo(0, 0)")  # clicking Apply may have scrolled the canvas away
             page.wait_for_timeout(500)
-            box = page.locator("#arm").bounding_box()
+            box = page.locator(canvas).bounding_box()
             before = page.evaluate("window.phrikit.state")
-            ex, ey = page.evaluate("(x) => window.phrikit.toPixels(x[0], x[1])", before["x"])
-            dx = page.evaluate("window.phrikit.toPixels(0.05, 0)[0] - window.phrikit.toPixels(0, 0)[0]")
+            ex, ey = page.evaluate(f"(x) => window.phrikit.toPixelsIn('{view}', x[0], x[{b}])", before["x"])
+            dx = page.evaluate(f"window.phrikit.toPixelsIn('{view}', {metres}, 0)[0] - "
+                               f"window.phrikit.toPixelsIn('{view}', 0, 0)[0]")
             scale = box["width"] / 640  # canvas pixels to CSS pixels
             x0, y0 = box["x"] + ex * scale, box["y"] + ey * scale
             page.mouse.move(x0, y0)
@@ -217,7 +204,8 @@ def test_drag_moves_x_r_and_release_returns_it(server, tmp_path):
             during = page.evaluate("window.phrikit.state")
             page.screenshot(path=str(tmp_path / "sandbox.png"))
             page.mouse.up()
-            page.wait_for_timeout(3000)
+            page.wait_for_function("!window.phrikit.state.grab", timeout=10_000)
+            page.wait_for_timeout(hold_after_ms)
             after = page.evaluate("window.phrikit.state")
             errors = page.evaluate("window.phrikit.errors")
         finally:
@@ -225,6 +213,20 @@ def test_drag_moves_x_r_and_release_returns_it(server, tmp_path):
     assert (tmp_path / "sandbox.png").stat().st_size > 10_000
     assert errors == []
     assert during["grab"] and not after["grab"], (before, during, after)
+    return before, during, after
+
+
+def test_drag_moves_x_r_and_release_returns_it(server, tmp_path):
+    def stiffer(page):
+        # A stiffer admittance than the paper's (Gd = 10 N/m, Md = 1 kg: x_r returns in about 1 s instead of
+        # 10 s), set through the page's own controls.
+        for name, value in (("Md", 1), ("Cd", 10), ("Gd", 10)):
+            for i in (0, 1):
+                page.fill(f"#admittance-{name}-{i}", str(value))
+        page.click("#apply-admittance")
+        page.wait_for_function("window.phrikit.config.admittance.Gd[0] === 10", timeout=10_000)
+
+    before, during, after = _drag(server["two_link"], tmp_path, "xy", 0.05, setup=stiffer)
     # The spring pulls +x: F_h along +x, and the admittance yields: x_r moved +x from where x_d has it.
     assert during["F_h"][0] > 0.1
     pushed = during["x_r"][0] - during["x_d"][0]
@@ -237,44 +239,9 @@ def test_drag_moves_x_r_and_release_returns_it(server, tmp_path):
 
 
 def test_drag_a_panda_in_its_side_view(server, tmp_path):
-    _need_browser()
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        browser = p.chromium.launch_persistent_context(
-            str(tmp_path / "profile"), executable_path=CHROMIUM, headless=True, args=ARGS,
-            viewport={"width": 1500, "height": 1000},
-        )
-        try:
-            page = browser.new_page()
-            page.goto(server["panda"])
-            page.wait_for_function("window.phrikit.state && window.phrikit.state.ticks > 50", timeout=120_000)
-            page.evaluate("window.scrollTo(0, 0)")
-            side = page.locator("#arm-side")
-            assert side.is_visible()
-            box = side.bounding_box()
-            before = page.evaluate("window.phrikit.state")
-            ex, ez = page.evaluate("(x) => window.phrikit.toPixelsIn('xz', x[0], x[2])", before["x"])
-            dx = page.evaluate("window.phrikit.toPixelsIn('xz', 0.1, 0)[0] - window.phrikit.toPixelsIn('xz', 0, 0)[0]")
-            scale = box["width"] / 640
-            x0, y0 = box["x"] + ex * scale, box["y"] + ez * scale
-            page.mouse.move(x0, y0)
-            page.mouse.down()
-            for k in range(1, 11):
-                page.mouse.move(x0 + dx * scale * k / 10, y0)
-                page.wait_for_timeout(30)
-            page.wait_for_timeout(1500)
-            during = page.evaluate("window.phrikit.state")
-            page.screenshot(path=str(tmp_path / "panda.png"))
-            page.mouse.up()
-            page.wait_for_timeout(500)
-            after = page.evaluate("window.phrikit.state")
-            errors = page.evaluate("window.phrikit.errors")
-        finally:
-            browser.close()
-    assert errors == []
-    assert during["grab"] and not after["grab"] and during["axes"] == [1.0, 0.0, 1.0], during
-    assert during["F_h"][0] > 1.0 and during["F_h"][1] == 0.0, during
+    before, during, after = _drag(server["panda"], tmp_path, "xz", 0.1, hold_after_ms=500)
+    # The x-z view's drag: y held at the end-effector's (no force along y), the modes yield to the push.
+    assert during["axes"] == [1.0, 0.0, 1.0] and during["F_h"][0] > 1.0 and during["F_h"][1] == 0.0, during
     assert during["x_r"][0] - before["x_r"][0] > 5e-3, (before, during)
     assert during["mode"] in ("assistive", "manual") and during["fault"] == 0
     assert after["F_h"] == [0.0, 0.0, 0.0]
