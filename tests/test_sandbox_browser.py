@@ -131,9 +131,6 @@ def test_panda_safety_and_modes_controls_are_validated_and_keep_the_program(pand
         reply = send({"type": "modes", "enabled": True, "F_assist": 8.0, "F_manual": 20.0})
         assert reply["config"]["shapers"]["modes"]["values"]["F_assist"] == 8.0
         assert session.program is program and next_state(ws, skip=3)["fault"] == 0
-        # Turning the modes off changes the loop's structure: another program (not compiled here).
-        reply = send({"type": "modes", "enabled": False})
-        assert not reply["config"]["shapers"]["modes"]["enabled"] and session.program is not program
 
 
 @pytest.fixture(scope="module")

@@ -111,7 +111,7 @@ class Recordings:
 
 def _sized(field: str, values, size: int, what: str) -> None:
     """Refuse a list ``values`` that is not ``size`` long (one per joint or per task axis of the session's arm)."""
-    if values is not None and not isinstance(values, bool) and isinstance(values, list) and len(values) != size:
+    if isinstance(values, list) and len(values) != size:
         raise ParameterError(field, values, f"{size} numbers, one per {what} of the session's arm")
 
 

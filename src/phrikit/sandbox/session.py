@@ -329,16 +329,21 @@ class Program:
             out[end:].reshape(-1, 3)
 
 
+def _structure(tree):
+    """What a compiled program depends on in ``tree``: its tree structure, its arrays' shapes and dtypes, and
+    its other leaves' values (constants of the program: eqx.partition puts them in its static part)."""
+    leaves = jax.tree.leaves(tree)
+    return (jax.tree.structure(tree),
+            tuple((np.shape(a), str(a.dtype)) if eqx.is_array(a) else ("value", a) for a in leaves))
+
+
 _PROGRAMS: dict[Any, Program] = {}
 _PROGRAMS_LOCK = threading.Lock()
 
 
 def program_for(sb: SandboxSystem, carry) -> Program:
     """The :class:`Program` for the structure of ``(sb, carry)``, made once per process."""
-    leaves = jax.tree.leaves((sb, carry))
-    key = (jax.tree.structure((sb, carry)),
-           # Non-array leaves are constants of the program (eqx.partition puts them in its static part).
-           tuple((np.shape(a), str(a.dtype)) if eqx.is_array(a) else ("value", a) for a in leaves))
+    key = _structure((sb, carry))
     with _PROGRAMS_LOCK:
         if key not in _PROGRAMS:
             _PROGRAMS[key] = Program(sb, carry)
@@ -614,11 +619,15 @@ class Session:
         """
         sandbox = config.build()  # raises ParameterError before anything is changed
         S = self.carry_tree()
+        if _structure(sandbox) == _structure(self.sandbox):
+            self.config = config  # same structure: every state carries on under the new values
+            self._use(sandbox, S)
+            return
         n = config.robot.n_joints
         fresh = sandbox.init(None, S.firmware.t0 + S.firmware.k * sandbox.loop.period, S.x[:n], S.x[n : 2 * n])
         old_fw, new_fw = S.firmware.loop.firmware, fresh.firmware.loop.firmware
         if _same(S.firmware, fresh.firmware):
-            state = S  # same structure: every state carries on under the new values
+            state = S
         else:
             kept = tuple(o if _same(o, f) else f for o, f in zip(old_fw.loop, new_fw.loop, strict=True))
             loop = fresh.firmware.loop
@@ -791,7 +800,5 @@ def _copy(config: SandboxConfig) -> SandboxConfig:
 
 
 def _same(a, b) -> bool:
-    """Whether two states have one structure (tree, shapes and dtypes): one carries on where the other was."""
-    shapes = [(np.shape(x), jnp.result_type(x)) for x in jax.tree.leaves(a)]
-    return jax.tree.structure(a) == jax.tree.structure(b) and shapes == [
-        (np.shape(x), jnp.result_type(x)) for x in jax.tree.leaves(b)]
+    """Whether two states have one structure: one carries on where the other was."""
+    return _structure(a) == _structure(b)
