@@ -27,11 +27,11 @@ other running cell is skipped with its reason, and
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import os
 from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
 
@@ -66,13 +66,18 @@ NOT_COMBINATIONS = {
     ("entry", "RealtimeLoop", "force", "operator"): (
         "RealtimeLoop has no simulated person: it reads the force of the real one"
     ),
+    ("entry", "sandbox", "force", "scripted"): "the sandbox's person is the one at the mouse (its spring)",
+    ("entry", "sandbox", "loop", "continuous"): (
+        "the sandbox is a real-time loop: its controller is sampled (the ideal DigitalLoop at 1 kHz when its "
+        "digital loop is off)"
+    ),
 }
 
 #: Cells not built yet, with what is missing: the table says so; each must go.
 PENDING = {
     ("plant", "mujoco", "force", "operator"): "the operator on the MuJoCo plant",
     ("plant", "mujoco", "entry", "simulate_batch"): "MuJoCo-plant batches",
-    ("entry", "sandbox", "entry", "sandbox"): "the sandbox's cells",
+    ("entry", "sandbox", "plant", "mujoco"): "the MuJoCo plant in the sandbox's real-time frames",
     ("entry", "sweep", "entry", "sweep"): "the sweep's cells",
 }
 
@@ -107,6 +112,9 @@ def cells() -> list[dict]:
         cell = dict(arm=arm, loop=loop, plant=plant, force=force, shaper=shaper, entry=entry)
         cell["status"] = _status(cell)
         cell["default"] = (arm, loop, plant, force, shaper) in COVERING
+        if entry == "sandbox":
+            # The sandbox's Panda program is compiled (about 50 s) by test_sandbox_browser.py's Panda session.
+            cell["default"] = arm == "two_link"
         out.append(cell)
     return out
 
@@ -212,7 +220,7 @@ def test_simulate_batch(arms, cell):
 
 @pytest.mark.parametrize("cell", _running("RealtimeLoop"))
 def test_realtime_loop(arms, cell):
-    robot, controller, reference, interaction, q0, digital = _problem(arms, cell)
+    robot, controller, reference, _interaction, q0, digital = _problem(arms, cell)
     loop = pk.RealtimeLoop(robot, controller, reference, digital=digital.get("digital"))
     reset, step = loop.compile(q0, np.zeros_like(q0), np.zeros(robot.task_dim))
     F = np.zeros(robot.task_dim)
@@ -224,6 +232,39 @@ def test_realtime_loop(arms, cell):
     assert np.all(np.isfinite(tau)) and margin > 0
     state = loop.unflatten(x, q0, np.zeros_like(q0))
     assert float(loop.time(state)) == pytest.approx(20 * float(loop.dt))
+
+
+@pytest.mark.parametrize("cell", _running("sandbox"))
+def test_sandbox(cell):
+    """A session of the cell's arm: the mouse drags the end-effector 3 cm along x through the spring."""
+    from phrikit.sandbox.session import SandboxConfig, Session
+
+    config = SandboxConfig.from_experiment("paper_hri" if cell["arm"] == "two_link" else "panda_hri")
+    x0 = np.asarray(config.path.value(0.0))
+    if cell["shaper"] == "stack":
+        box = {"box_lower": (x0 - 0.2).tolist(), "box_upper": (x0 + 0.2).tolist()}
+        config = dataclasses.replace(config, safety=box, modes={"F_assist": 0.5, "F_manual": 2.0, "F_release": 0.2})
+    clock = FakeClock()
+    session = Session(config, clock=clock)
+    clock.now += 0.05
+    start = np.asarray(session.frame()["x"])
+    session.grab, session.cursor = True, start + 0.03 * np.eye(start.shape[0])[0]
+    for _ in range(10):
+        clock.now += 0.02
+        state = session.frame()
+    assert state["fault"] == 0
+    F_h, dx = np.asarray(state["F_h"]), np.asarray(state["x_r"]) - np.asarray(state["x_d"])
+    assert F_h[0] > 0.1 and abs(F_h[1]) < F_h[0]  # the spring pulls along +x, towards the cursor (N)
+    assert dx[0] > 0  # and the admittance yields that way (m)
+    assert (state["mode"] is not None) == (cell["shaper"] == "stack")
+
+
+class FakeClock:
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self):
+        return self.now
 
 
 # --- the refusals and the table ------------------------------------------------------------
@@ -264,7 +305,8 @@ def table_markdown() -> str:
     lines = ["| cells | count | run by default |", "|---|---:|---:|"]
     for status, group in sorted(groups.items(), key=lambda kv: (kv[0] != "runs", kv[0])):
         default = sum(c["default"] for c in group) if status == "runs" else 0
-        lines.append(f"| {status} | {len(group)} | {default} |")
+        said = "runs: `test_matrix.py`" if status == "runs" else status
+        lines.append(f"| {said} | {len(group)} | {default} |")
     return "\n".join(lines)
 
 
