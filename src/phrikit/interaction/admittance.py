@@ -24,6 +24,8 @@ variant applies the same law to ``q`` with the human's joint torque
 from __future__ import annotations
 
 import abc
+import functools
+import inspect
 from collections.abc import Sequence
 from typing import ClassVar, NamedTuple
 
@@ -45,6 +47,7 @@ __all__ = [
     "JointReference",
     "Reference",
     "ReferenceGenerator",
+    "takes_measured",
 ]
 
 
@@ -86,7 +89,12 @@ class ReferenceGenerator(eqx.Module):
 
     @abc.abstractmethod
     def __call__(self, t, state, robot: Robot, human_force):
-        """Reference at ``t`` given the measured human force ``human_force`` (N)."""
+        """Reference at ``t`` given the measured human force ``human_force`` (N).
+
+        A generator may also take the keyword ``measured=(q, qdot)``, the measured joint state
+        (rad, rad/s; default None where a caller has none): the loop passes it to a generator
+        whose ``__call__`` names it (:func:`takes_measured`), and calls the others as above.
+        """
 
     def check(self, robot: Robot) -> None:
         """Raise :class:`ParameterError` if this generator does not fit ``robot``."""
@@ -318,15 +326,19 @@ class CartesianAdmittance(ReferenceGenerator):
         )
         return (*state[:-1], shaped)
 
-    def __call__(self, t, state, robot, human_force):
+    def __call__(self, t, state, robot, human_force, measured=None):
+        """The reference at ``t``; ``measured = (q, qdot)`` (rad, rad/s) is handed to the shapers
+        (:attr:`~phrikit.interaction.shaping.ShapingContext.q`), None where the caller has none."""
         ik = self.differential_ik(robot)
         if ik is not None:
-            return self._differential(ik, t, state, robot, human_force)
+            return self._differential(ik, t, state, robot, human_force, measured)
         dx, dxdot, branch = state[:3]
         x_d, xd_d, xdd_d = self.path.derivatives(t)
         x_r, xd_r = x_d + dx, xd_d + dxdot
         q_r, margin = robot.inverse_kinematics(x_r, branch)
-        dxddot, d_shapers, signals = self._acceleration(t, state, robot, human_force, x_d, xd_d, xdd_d, q_r)
+        dxddot, d_shapers, signals = self._acceleration(
+            t, state, robot, human_force, x_d, xd_d, xdd_d, q_r, measured
+        )
         xdd_r = xdd_d + dxddot
         qd_r = robot.solve_jacobian(q_r, xd_r)
         qdd_r = robot.solve_jacobian(q_r, xdd_r - robot.jacobian_dot(q_r, qd_r) @ qd_r)
@@ -334,10 +346,12 @@ class CartesianAdmittance(ReferenceGenerator):
         ref = Reference(q_r, qd_r, qdd_r, q_d, x_r, x_d, signals)
         return ref, (dxdot, dxddot, jnp.zeros_like(branch), *d_shapers), margin
 
-    def _differential(self, ik: DifferentialIK, t, state, robot, human_force):
+    def _differential(self, ik: DifferentialIK, t, state, robot, human_force, measured):
         dx, dxdot, q_r, q_d, held = state[:5]
         x_d, xd_d, xdd_d = self.path.derivatives(t)
-        dxddot, d_shapers, signals = self._acceleration(t, state, robot, human_force, x_d, xd_d, xdd_d, q_r)
+        dxddot, d_shapers, signals = self._acceleration(
+            t, state, robot, human_force, x_d, xd_d, xdd_d, q_r, measured
+        )
         x_r, xd_r, xdd_r = x_d + dx, xd_d + dxdot, xdd_d + dxddot
         qd_r, qdd_r, margin = ik.rates(q_r, x_r, xd_r, xdd_r, held, robot)
         qd_d = ik.velocity(q_d, x_d, xd_d, held, robot)
@@ -349,23 +363,36 @@ class CartesianAdmittance(ReferenceGenerator):
         deviation ``dx = x_r - x_d`` (m), its rate (m/s) and the human force (N)."""
         return self.Md_inv @ (human_force - self.desired_force - self.Cd @ dxdot - self.Gd @ dx)
 
-    def _context(self, t, state, robot, human_force, x_d, xd_d, xdd_d, q_r) -> ShapingContext:
+    def _context(self, t, state, robot, human_force, x_d, xd_d, xdd_d, q_r, measured=None) -> ShapingContext:
         """What the shapers see at ``t``: the reference before this instant's acceleration."""
         dx, dxdot = state[0], state[1]
-        return ShapingContext(t, x_d, xd_d, xdd_d, x_d + dx, xd_d + dxdot, dx, dxdot, human_force, q_r, robot, self)
+        q, qdot = (None, None) if measured is None else measured
+        return ShapingContext(
+            t, x_d, xd_d, xdd_d, x_d + dx, xd_d + dxdot, dx, dxdot, human_force, q_r, robot, self, q, qdot
+        )
 
-    def _acceleration(self, t, state, robot, human_force, x_d, xd_d, xdd_d, q_r):
+    def _acceleration(self, t, state, robot, human_force, x_d, xd_d, xdd_d, q_r, measured):
         """``(dxddot, (d shaper states,) or (), signals or None)``: the law (1), then the shapers in order."""
         dxddot = self.law(human_force, state[0], state[1])
         if not self.shapers:
             return dxddot, (), None
-        ctx = self._context(t, state, robot, human_force, x_d, xd_d, xdd_d, q_r)
+        ctx = self._context(t, state, robot, human_force, x_d, xd_d, xdd_d, q_r, measured)
         xdd_r, d_states, signals = xdd_d + dxddot, [], {}
         for shaper, s in zip(self.shapers, state[-1], strict=True):
             xdd_r, d_s, recorded = shaper(ctx, s, xdd_r)
             d_states.append(d_s)
             signals.update(recorded)
         return xdd_r - xdd_d, (tuple(d_states),), signals
+
+
+@functools.cache
+def _names_measured(cls: type) -> bool:
+    return "measured" in inspect.signature(cls.__call__).parameters
+
+
+def takes_measured(generator: ReferenceGenerator) -> bool:
+    """True where ``generator.__call__`` takes the ``measured=(q, qdot)`` keyword (cached per class)."""
+    return _names_measured(type(generator))
 
 
 def _inverse(M):

@@ -30,7 +30,10 @@ class ShapingContext(NamedTuple):
     reference before this instant's acceleration is applied; ``q_r`` its joint
     reference (closed-form inverse kinematics of ``x_r``, or the differential-IK
     state); ``admittance`` the :class:`~phrikit.interaction.CartesianAdmittance`
-    itself (its ``Md, Cd, Gd, Md_inv, desired_force``).
+    itself (its ``Md, Cd, Gd, Md_inv, desired_force``). ``q`` and ``qdot`` are the
+    measured joint state (rad, rad/s), so ``J(q) qdot`` is the port velocity the
+    arm really has; None where the caller passed none (a generator called without
+    ``measured``, and in :meth:`ReferenceShaper.decide`).
     """
 
     t: jax.Array
@@ -45,6 +48,8 @@ class ShapingContext(NamedTuple):
     q_r: jax.Array
     robot: Any
     admittance: Any
+    q: jax.Array | None = None
+    qdot: jax.Array | None = None
 
 
 class ReferenceShaper(eqx.Module):

@@ -24,7 +24,7 @@ import numpy as np
 
 from phrikit._xla import materialize
 from phrikit.controllers.base import ControlInfo, Controller, Measurement
-from phrikit.interaction.admittance import Reference, ReferenceGenerator
+from phrikit.interaction.admittance import Reference, ReferenceGenerator, takes_measured
 from phrikit.interaction.forces import Interaction
 from phrikit.robots.base import Robot
 
@@ -138,8 +138,18 @@ def initial_states(robot: Robot, controller: Controller, reference: ReferenceGen
     """``(controller_state, outer_state)`` at ``t0`` from the first measurement."""
     outer = reference.init(t0, q0, robot)
     outer = reference.latch(outer, reference.decide(t0, outer, robot, F_h))
-    ref, _, _ = reference(t0, outer, robot, F_h)
+    ref, _, _ = _outer_loop(reference, t0, outer, robot, F_h, q0, qdot0)
     return controller.init(t0, Measurement(q0, qdot0, tau_f), ref), outer
+
+
+def _outer_loop(reference: ReferenceGenerator, t, state, robot: Robot, F_h, q, qdot):
+    """``reference(t, state, robot, F_h)``, with ``measured=(q, qdot)`` (rad, rad/s) where it takes that keyword.
+
+    A generator written before the keyword existed keeps its four-argument call.
+    """
+    if takes_measured(reference):
+        return reference(t, state, robot, F_h, measured=(q, qdot))
+    return reference(t, state, robot, F_h)
 
 
 def dual_loop(
@@ -163,7 +173,7 @@ def dual_loop(
             decision = jax.tree.map(lambda h, now: jnp.where(use_held, h, now), held_decision, decision)
         outer_state = reference.latch(outer_state, decision)
     # Computed once each: the controller's many outputs would otherwise each recompute them.
-    ref, d_outer, margin = reference(t, outer_state, robot, F_h)
+    ref, d_outer, margin = _outer_loop(reference, t, outer_state, robot, F_h, q, qdot)
     # The joint references only: the Cartesian ones are for the record, and a
     # stored value that nothing reads would still be computed.
     q_r, qdot_r, qddot_r, q_d = materialize((ref.q_r, ref.qdot_r, ref.qddot_r, ref.q_d))

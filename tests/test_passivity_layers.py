@@ -1,0 +1,122 @@
+"""The passivity layers on the admittance port (phrikit.interaction.passivity) and the measured state the
+shapers see.
+
+The loop: the one-mass arm of tests/test_stability.py under a PD inner loop, a 1-D admittance and an
+operator whose arm is stiff enough that the oracle (phrikit.stability) calls the plain loop unstable.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import phrikit as pk
+from phrikit import stability
+from phrikit.controllers.base import ControlInfo, Controller
+from phrikit.interaction import ReferenceShaper
+from phrikit.interaction.passivity import EnergyTank, PassivityObserver
+from test_stability import PointMass
+
+K_HAND = 2e4  # N/m: the operator's arm stiffness
+OFFSET = 0.01  # m: the operator's intent, off the path
+T_FINAL = 1.0  # s
+TANK = EnergyTank(initial=1.0, lower=0.1, band=0.1, max_damping=1000.0)
+OBSERVER = PassivityObserver(max_damping=1000.0)
+
+
+class PD(Controller):
+    """``U = Kp (q_r - q) + Kd (qdot_r - qdot)``, N: an inner loop that lags its reference."""
+
+    Kp: float = 4000.0
+    Kd: float = 100.0
+
+    @property
+    def n_joints(self):
+        return 1
+
+    def init(self, t0, measurement, reference):
+        return ()
+
+    def __call__(self, t, state, measurement, reference, switching=None):
+        U = self.Kp * (reference.q_r - measurement.q) + self.Kd * (reference.qdot_r - measurement.qdot)
+        return U, (), ControlInfo(jnp.zeros(()), jnp.zeros(()))
+
+
+class Measured(ReferenceShaper):
+    """Records the measured joint state it is handed."""
+
+    def init(self, t0, robot, admittance):
+        return ()
+
+    def __call__(self, ctx, state, xddot_r):
+        return xddot_r, (), {"q_seen": ctx.q, "qdot_seen": ctx.qdot}
+
+
+def admittance(shapers=()):
+    return pk.CartesianAdmittance(pk.Constant([0.0]), 1.0, 5.0, 0.0, shapers=list(shapers))
+
+
+def operator():
+    return pk.Interaction(operator=pk.ImpedanceOperator(pk.Constant([OFFSET]), stiffness=K_HAND))
+
+
+def run(shapers=()):
+    return pk.simulate(PointMass(), PD(), admittance(shapers), q0=[0.0], interaction=operator(), t_final=T_FINAL,
+                       on_failure="ignore")
+
+
+@pytest.fixture(scope="module")
+def runs():
+    return {"plain": run(), "tank": run([TANK]), "observer": run([OBSERVER])}
+
+
+def port_energy(r):
+    """``int F_h . xdot dt`` (J) by the trapezoidal rule on the record (the path is still: ``xdot_d = 0``)."""
+    p = np.asarray(r.F_h)[:, 0] * np.asarray(r.qdot)[:, 0]
+    return np.concatenate([[0.0], np.cumsum(0.5 * (p[1:] + p[:-1]) * np.diff(r.t))])
+
+
+def test_shapers_see_the_measured_joint_state():
+    r = pk.simulate(PointMass(), PD(), admittance([Measured()]), q0=[0.0], interaction=operator(), t_final=0.05)
+    np.testing.assert_allclose(r.outer["q_seen"], r.q, atol=1e-12)
+    np.testing.assert_allclose(r.outer["qdot_seen"], r.qdot, atol=1e-12)
+
+
+def test_the_operator_destabilises_the_plain_loop(runs):
+    lin = stability.analyse(PointMass(), PD(), admittance(), q0=[0.0], interaction=operator(), settle=1.0)
+    assert lin.margin() > 1.0
+    assert np.max(np.abs(runs["plain"].q)) > 100 * OFFSET
+
+
+@pytest.mark.parametrize("layer", ["tank", "observer"])
+def test_the_stiff_operator_stays_bounded_with_the_layer_on(runs, layer):
+    r = runs[layer]
+    assert np.all(np.isfinite(r.q))
+    assert np.max(np.abs(r.q)) < 5 * OFFSET
+    # Settled: the last quarter moves less than a millimetre.
+    q = np.asarray(r.q)[3 * len(r.t) // 4:, 0]
+    assert np.ptp(q) < 1e-3
+
+
+def test_tank_energy_balance(runs):
+    o = runs["tank"].outer
+    filled, drained = o["tank_filled"][-1], o["tank_drained"][-1]
+    assert filled > 0.1 * TANK.initial and drained > TANK.initial  # both flows are far from rounding
+    balance = o["tank_level"] + o["tank_drained"] - o["tank_filled"]
+    np.testing.assert_allclose(balance, TANK.initial, rtol=1e-9)
+    # The tank emptied, and its gain and damping switched by its level, (T1) and (T3).
+    assert np.min(o["tank_gain"]) < 0.5 and np.max(o["tank_damping"]) > 0
+    empty = o["tank_level"] < float(TANK.lower)
+    np.testing.assert_array_equal(o["tank_gain"][empty], 0.0)
+    np.testing.assert_allclose(o["tank_damping"][empty], float(TANK.max_damping))
+
+
+def test_observer_energy_is_the_integral_of_the_port_power(runs):
+    r = runs["observer"]
+    expected = port_energy(r)
+    scale = np.max(np.abs(expected))
+    assert scale > 0.1
+    np.testing.assert_allclose(r.outer["observer_port_energy"], expected, atol=1e-3 * scale)
+    # E_obs = E_port - H (O2), H >= 0 the admittance's storage (P1).
+    assert np.all(r.outer["observer_energy"] <= r.outer["observer_port_energy"] + 1e-12)
