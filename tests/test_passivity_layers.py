@@ -14,8 +14,10 @@ import pytest
 import phrikit as pk
 from phrikit import stability
 from phrikit.controllers.base import ControlInfo, Controller
+from phrikit.experiments import ExperimentFileError, build, parse_experiment, resolve_experiment
 from phrikit.interaction import ReferenceShaper
 from phrikit.interaction.passivity import EnergyTank, PassivityObserver
+from phrikit.safety import SafetyLayer
 from test_stability import PointMass
 
 K_HAND = 2e4  # N/m: the operator's arm stiffness
@@ -120,3 +122,29 @@ def test_observer_energy_is_the_integral_of_the_port_power(runs):
     np.testing.assert_allclose(r.outer["observer_port_energy"], expected, atol=1e-3 * scale)
     # E_obs = E_port - H (O2), H >= 0 the admittance's storage (P1).
     assert np.all(r.outer["observer_energy"] <= r.outer["observer_port_energy"] + 1e-12)
+
+
+HRI_TEXT = resolve_experiment("paper_hri").read_text()
+PATH_KEY = "  path:  "
+
+
+def test_file_sections_build_the_chain_in_order():
+    text = HRI_TEXT.replace(PATH_KEY, "  tank:\n    initial: 2.0\n  observer: {}\n  safety:\n    speed_limit: 0.1\n"
+                            + PATH_KEY, 1)
+    tank, observer, safety = build(parse_experiment(text, "passive.yaml")).reference.shapers
+    assert isinstance(tank, EnergyTank) and float(tank.initial) == 2.0
+    assert isinstance(observer, PassivityObserver) and isinstance(safety, SafetyLayer)
+
+
+@pytest.mark.parametrize(("section", "expected"), [
+    ("  tank:\n    lower: -1\n", ["reference.tank.lower = -1", ">= 0"]),
+    ("  tank:\n    initial: 9\n", ["reference.tank.initial = 9", "upper"]),
+    ("  observer:\n    time_constant: 0\n", ["reference.observer.time_constant = 0", "> 0"]),
+])
+def test_bad_file_values_name_the_key(section, expected):
+    with pytest.raises(ExperimentFileError) as info:
+        parse_experiment(HRI_TEXT.replace(PATH_KEY, section + PATH_KEY, 1), "passive.yaml")
+    message = str(info.value)
+    assert "\n" not in message
+    for part in expected:
+        assert part in message, message

@@ -112,14 +112,20 @@ def build_reference(cfg) -> ReferenceGenerator:
 
 
 def build_shapers(cfg: s.CartesianAdmittanceConfig) -> list:
-    """The shaper chain of a Cartesian admittance: modes, then the safety layer, then the emergency stop."""
+    """The shaper chain of a Cartesian admittance: modes, the energy tank (which meters the modes' injection),
+    the passivity observer, the safety layer, the emergency stop (never faded by the tank)."""
     from phrikit.interaction.modes import CooperationModes
+    from phrikit.interaction.passivity import EnergyTank, PassivityObserver
     from phrikit.safety.estop import EmergencyStop
     from phrikit.safety.layer import SafetyLayer
 
     chain = []
     if cfg.modes is not None:
         chain.append(CooperationModes(**cfg.modes.model_dump()))
+    if cfg.tank is not None:
+        chain.append(EnergyTank(**cfg.tank.model_dump()))
+    if cfg.observer is not None:
+        chain.append(PassivityObserver(**cfg.observer.model_dump()))
     if cfg.safety is not None:
         chain.append(SafetyLayer(**cfg.safety.model_dump()))
     if cfg.emergency_stop is not None:

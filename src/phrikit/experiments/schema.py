@@ -468,6 +468,16 @@ def _safety_section() -> type[BaseModel]:
 _SafetySection = _safety_section()
 
 
+def _passivity_sections() -> tuple[type[BaseModel], type[BaseModel]]:
+    from phrikit.interaction.passivity import EnergyTank, PassivityObserver
+
+    return (_component_model(EnergyTank, "reference.tank"),
+            _component_model(PassivityObserver, "reference.observer"))
+
+
+_TankSection, _ObserverSection = _passivity_sections()
+
+
 class JointReferenceConfig(_Strict):
     """No admittance: ``q_r = q_d`` (Section 4.1)."""
 
@@ -510,6 +520,14 @@ class CartesianAdmittanceConfig(_Strict):
     safety: _SafetySection | None = Field(
         None, description="phrikit.safety.SafetyLayer: speed, power, kinetic-energy, joint and workspace-box limits "
         "on the reference (docs/model.md section 12); leave out for none"
+    )
+    tank: _TankSection | None = Field(
+        None, description="phrikit.interaction.passivity.EnergyTank (Ferraguti et al. 2013) on the port "
+        "(F_h, J qdot), after modes, before safety (docs/passivity.md); leave out for none"
+    )
+    observer: _ObserverSection | None = Field(
+        None, description="phrikit.interaction.passivity.PassivityObserver, the time-domain passivity observer "
+        "and controller (Hannaford and Ryu 2002; docs/passivity.md); leave out for none"
     )
 
 
