@@ -170,6 +170,8 @@ class BuiltExperiment:
     digital: Any = None
     #: ``jax.random.key(implementation.seed)`` for a digital loop, else None.
     key: Any = None
+    #: The :class:`phrikit.digital.MujocoPlant` of ``plant: {type: mujoco}``, else None (the JAX plant).
+    plant: Any = None
 
     def loop_for(self, name: str):
         """The digital loop for controller ``name``: without anti-windup when it has no integral (SMC, PD)."""
@@ -235,7 +237,17 @@ def build(config: s.Experiment) -> BuiltExperiment:
             raise ParameterError("simulation.save_every", config.simulation.save_every,
                                  f"a positive integer dividing the {round(periods):,} periods of the digital loop")
         key = jax.random.key(impl.seed)
-    built = BuiltExperiment(robot, reference, interaction, controllers, digital, key)
+    plant = None
+    if config.plant is not None:
+        try:
+            plant = config.plant.build()
+            if plant is not None:
+                plant.build(robot, config.simulation.dt)  # the file fits the arm (joints, end-effector)
+        except ParameterError as exc:
+            # MujocoPlant names its own keys plant.model and plant.end_effector; the planes are contact here.
+            field = exc.field if exc.field.startswith("plant.") else f"plant.{exc.field}"
+            raise ParameterError(field.replace("environment", "contact"), exc.value, exc.allowed) from None
+    built = BuiltExperiment(robot, reference, interaction, controllers, digital, key, plant)
     if digital is not None:
         for name, c in controllers.items():
             with _section("implementation"):
@@ -397,6 +409,7 @@ def run_experiment(
                 qdot0=np.asarray(init.qdot0), t_final=sim.t_final, dt=sim.dt, interaction=built.interaction,
                 metrics_window=sim.metrics_window, save_every=save_every,
                 **({} if built.digital is None else {"digital": built.loop_for(name), "key": built.key}),
+                plant=built.plant,
                 # An experiment run is a few seconds of compilation (or cache reading) and well under a
                 # second of simulation: the unrolled loop halves neither, while it doubles the code.
                 unroll=1,

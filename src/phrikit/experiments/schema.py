@@ -46,6 +46,7 @@ __all__ = [
     "CartesianAdmittanceConfig",
     "ConstantConfig",
     "ConstantPulseConfig",
+    "ContactPlaneConfig",
     "Experiment",
     "ExperimentFileError",
     "HalfSinePulseConfig",
@@ -53,10 +54,12 @@ __all__ = [
     "ImplementationConfig",
     "InitialState",
     "InteractionConfig",
+    "JaxPlantConfig",
     "JointAdmittanceConfig",
     "JointReferenceConfig",
     "MJCFArmConfig",
     "MinimumJerkConfig",
+    "MujocoPlantConfig",
     "PDConfig",
     "PolynomialConfig",
     "RBFConfig",
@@ -735,6 +738,69 @@ class _ImplementationBase(_Strict):
 ImplementationConfig = _implementation_model()
 
 
+# --- plant: the JAX equations or MuJoCo -------------------------------------------
+
+
+class ContactPlaneConfig(_Strict):
+    """A flat, frictionless surface the end-effector touches (``phrikit.digital.ContactPlane``)."""
+
+    point: _vec(3, description="a point of the plane, m, world frame")
+    normal: _vec(3, description="its normal, toward the free side (where the arm is); any non-zero length")
+    stiffness: _real(gt=0, description="normal force per metre of penetration, N/m")
+    damping: _real(ge=0, description="normal force per m/s of penetration rate, N s/m")
+
+    @model_validator(mode="after")
+    def _nonzero_normal(self):
+        if not any(x != 0 for x in self.normal):
+            raise field_problem("normal", self.normal, "a non-zero vector of length 3 (the side the arm is on)")
+        return self
+
+
+class JaxPlantConfig(_Strict):
+    """The arm's equations integrated by phrikit's RK4 (the default)."""
+
+    type: Literal["jax"]
+
+    def build(self):
+        return None
+
+
+class MujocoPlantConfig(_Strict):
+    """The arm stepped by MuJoCo, with contact planes (``phrikit.digital.MujocoPlant``); needs a digital loop."""
+
+    type: Literal["mujoco"]
+    model: Annotated[str, Field(strict=True, min_length=1, description=(
+        "a shipped arm's name (its MJCF file) or an MJCF file, absolute or relative to the experiment file; "
+        "default: the robot's own file"))] | None = None
+    end_effector: Annotated[str, Field(strict=True, min_length=1, description=(
+        "the site or body that takes the human force and carries the contact sphere; default: the robot's"
+    ))] | None = None
+    contact_radius: _real(gt=0, description="radius of the end-effector's contact sphere, m") = 0.01
+    contact: list[ContactPlaneConfig] = Field(default_factory=list, description="the planes; empty for free space")
+
+    @field_validator("model")
+    @classmethod
+    def _shipped_or_relative(cls, value: str | None, info: ValidationInfo) -> str | None:
+        from phrikit.robots import ARMS, model_path
+
+        if value is None or value in ARMS:
+            return None if value is None else str(model_path(value))
+        base = (info.context or {}).get("base_dir")
+        path = Path(value).expanduser()
+        return str(path if path.is_absolute() or base is None else Path(base) / path)
+
+    def build(self):
+        """The :class:`phrikit.digital.MujocoPlant` of this section."""
+        from phrikit.simulation.mujoco_plant import ContactPlane, MujocoPlant
+
+        planes = [ContactPlane(**c.model_dump()) for c in self.contact]
+        return MujocoPlant(self.model, environment=planes or None, end_effector=self.end_effector,
+                           contact_radius=self.contact_radius)
+
+
+PlantConfig = Annotated[JaxPlantConfig | MujocoPlantConfig, Field(discriminator="type")]
+
+
 # --- the file ----------------------------------------------------------------------
 
 
@@ -753,6 +819,18 @@ class Experiment(_Strict):
     implementation: ImplementationConfig | None = Field(
         None, description="continuous or digital loop; leave out for the continuous loop"
     )
+    plant: PlantConfig | None = Field(None, description="jax (the default) or mujoco (contact; needs a digital loop)")
+
+    @model_validator(mode="after")
+    def _mujoco_needs_a_digital_loop(self):
+        digital = self.implementation is not None and self.implementation.mode == "digital"
+        if isinstance(self.plant, MujocoPlantConfig) and not digital:
+            raise field_problem(
+                "plant.type", "mujoco",
+                "jax without implementation: {mode: digital, ...}: the MuJoCo plant runs the controller as a "
+                "digital loop (period: simulation.dt is an ideal zero-order hold)",
+            )
+        return self
 
     @model_validator(mode="after")
     def _dims(self):

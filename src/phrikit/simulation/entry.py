@@ -136,7 +136,6 @@ def simulate(
         # MuJoCo's C plant steps outside JAX: its host loop (it checks that digital= is given).
         from phrikit.simulation.mujoco_plant import simulate_mujoco
 
-        checks.no_operator(interaction)
         return simulate_mujoco(
             robot, controller, reference, q0=q0, qdot0=qdot0, t_final=t_final, dt=dt, interaction=interaction,
             t0=t0, save_every=save_every, metrics_window=metrics_window, on_failure=on_failure, unroll=unroll,
@@ -208,13 +207,21 @@ def simulate_batch(
     ``digital`` (a :class:`phrikit.digital.DigitalLoop`, or one per run of
     one structure) runs every run as a digital loop, as in :func:`simulate`;
     ``keys`` then holds one key per run (``jax.random.split(key, B)`` or B
-    seeds), and ``save_every`` counts periods. ``plant`` must be None (the
-    JAX plant): a MuJoCo plant runs one run per :func:`simulate` call.
+    seeds), and ``save_every`` counts periods.
+
+    ``plant`` (a :class:`phrikit.digital.MujocoPlant`, with ``digital``) runs
+    the batch on the MuJoCo plant by process parallelism: the runs are split
+    into ``workers`` equal chunks (default: one per CPU core), each simulated
+    run by run in a worker process started by ``spawn`` (JAX does not survive
+    ``fork``), which compiles the period once. Each run is bit for bit the
+    same :func:`simulate` call; the metrics are accumulated every period, as
+    on the JAX plant, and a run's samples after it stopped are NaN.
     """
     if plant is not None:
-        raise ParameterError(
-            "plant", plant, "None: simulate_batch runs the JAX plant (run a MuJoCo plant with simulate, one run a call)"
-        )
+        from phrikit.simulation import mujoco_plant
+
+        mujoco_plant.check_plant(plant)
+        mujoco_plant.needs_digital(digital)
     if keys is not None and digital is None:
         raise ParameterError("keys", "<keys>", "None without digital= (the continuous loop has no randomness)")
     q0, qdot0, system, axes, first = checks.batch_inputs(robot, controller, reference, interaction, q0, qdot0)
@@ -242,6 +249,20 @@ def simulate_batch(
         *first, q0[0], qdot0[0], t_final, step, t0, save_every, metrics_window, "ignore", unroll, runs=B,
         plant_dt=None if digital is None else dt_v,
     )
+    if plant is not None:
+        random = loop0.random if ax_d is None else any(d.random for d in digital)
+        keys = checks.prng_keys(keys, B, random)
+        cores = checks.usable_cores() if workers is None else checks.workers(workers)
+        members = [
+            dict(robot=_member(robot, i), controller=_member(controller, i), reference=_member(reference, i),
+                 interaction=_member(interaction, i), digital=_member(digital, i), q0=q0[i], qdot0=qdot0[i],
+                 t_final=t_final, dt=dt, t0=t0, save_every=save_every, metrics_window=metrics_window, unroll=unroll,
+                 plant=plant, key_data=np.asarray(jax.random.key_data(keys[i])),
+                 key_impl=str(jax.random.key_impl(keys[i])))
+            for i in range(B)
+        ]
+        key_list = np.asarray(jax.random.key_data(keys)).tolist()
+        return _mujoco_batch(mujoco_plant.run_members(members, cores), grid, key_list)
     t0_ = np.asarray(grid[0])
     if digital is None:
         stepper, stepper_axes = continuous_stepper(system, grid), ContinuousStepper(axes, None, None)
@@ -261,15 +282,41 @@ def simulate_batch(
         for i in range(B)
     ]
     q_final, qdot_final = stepper.joints(out.final_state)
-    return _batch_result(out, runs, grid, info, q_final, qdot_final)
-
-
-def _batch_result(out, runs, grid, info, q_final, qdot_final) -> BatchResult:
-    """The :class:`BatchResult` of a batch's output ``out`` and its runs' ``(status, message, n_valid)``."""
-    status = np.array([r[0] for r in runs])
     series = {k: np.asarray(getattr(out.samples, k)) for k in CHANNELS}
     series.update({OUTER_PREFIX + k: val for k, val in outer_series(out.samples).items()})
-    metrics = _batch_metrics(out, series, grid, status)
+    return _batch_result(series, out.acc, runs, grid, info, q_final, qdot_final)
+
+
+def _member(arg, i: int):
+    """Run ``i``'s object of a batch argument: its ``i``-th item, or the one object all runs share."""
+    return arg[i] if isinstance(arg, list | tuple) else arg
+
+
+def _mujoco_batch(outs, grid, keys: list) -> BatchResult:
+    """The :class:`BatchResult` of a MuJoCo batch's runs ``(result, accumulators)``: NaN after a run stopped."""
+    results = [r for r, _ in outs]
+    n_rows = checks.sample_times(grid).shape[0]
+
+    def padded(arrays):
+        out = np.full((len(arrays), n_rows, *arrays[0].shape[1:]), np.nan)
+        for b, a in enumerate(arrays):
+            out[b, : a.shape[0]] = a
+        return out
+
+    series = {k: padded([getattr(r, k) for r in results]) for k in CHANNELS}
+    series.update({OUTER_PREFIX + k: padded([r.outer[k] for r in results]) for k in results[0].outer})
+    acc = harness.Accumulators(*(np.stack(a) for a in zip(*(a for _, a in outs), strict=True)))
+    runs = [(r.status, r.message, r.t.shape[0]) for r in results]
+    info = {k: val for k, val in results[0].info.items() if k not in ("failure_time", "failure_period")}
+    info["key"] = keys
+    q_final = np.stack([r.q[-1] for r in results])
+    return _batch_result(series, acc, runs, grid, info, q_final, np.stack([r.qdot[-1] for r in results]))
+
+
+def _batch_result(series, acc, runs, grid, info, q_final, qdot_final) -> BatchResult:
+    """The :class:`BatchResult` of a batch's ``series``, accumulators and runs' ``(status, message, n_valid)``."""
+    status = np.array([r[0] for r in runs])
+    metrics = _batch_metrics(acc, series, grid, status)
     info = {**info, "n_valid": np.array([r[2] for r in runs])}
     return BatchResult(
         checks.sample_times(grid), series, status, metrics, np.asarray(q_final), np.asarray(qdot_final),
@@ -427,9 +474,9 @@ def _finite_rows(samples: Sample, n_valid: int) -> int:
     return n_valid
 
 
-def _batch_metrics(out, series, grid, status):
+def _batch_metrics(acc, series, grid, status):
     _, dt, _, n_steps, _ = grid
-    acc = jax.tree.map(np.asarray, out.acc)
+    acc = jax.tree.map(np.asarray, acc)
     Tf = n_steps * dt
     e0 = series["q"][:, 0] - series["q_r"][:, 0]
     eN = series["q"][:, -1] - series["q_r"][:, -1]

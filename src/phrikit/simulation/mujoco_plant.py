@@ -160,10 +160,16 @@ class MujocoPlant:
     value in QACC") are kept in the result's ``info["mujoco_warnings"]``
     instead of being printed and written to ``MUJOCO_LOG.TXT``.
 
-    With an environment the result's ``signals`` hold one more channel,
-    ``F_env`` (N, world frame): the planes' total force on the end-effector
-    at each recorded sample. This object never enters a compiled program
-    (it holds MuJoCo's C structures), so it is a plain class, not a pytree.
+    The result's ``signals`` hold one more channel, ``F_env`` (N, world
+    frame; zero without planes): the planes' total force on the
+    end-effector at each recorded sample, also :attr:`SimulationResult.F_env`.
+
+    With a simulated operator (``interaction.operator``) its hand is
+    integrated on the host beside each MuJoCo step, its force applied as
+    ``J^T F_h`` by Heun's scheme (:func:`_coupled_step`): second order in
+    ``dt``. This object never enters a compiled program
+    (it holds MuJoCo's C structures), so it is a plain class, not a pytree;
+    it pickles (for :func:`phrikit.simulate_batch`'s worker processes).
     """
 
     def __init__(
@@ -199,6 +205,27 @@ class MujocoPlant:
             raise ParameterError("end_effector", end_effector, "a site or body name, or None")
         self.end_effector = end_effector
         self.contact_radius = v.number("contact_radius", contact_radius, positive=True)
+
+    def __getstate__(self) -> dict[str, Any]:
+        # For simulate_batch's worker processes: MuJoCo's MjSpec cannot be pickled. A file is read
+        # again there, a spec travels as its MJCF text (assets must then resolve from the working
+        # folder), a compiled MjModel pickles as it is.
+        import mujoco
+
+        state = dict(self.__dict__)
+        if isinstance(self.model, mujoco.MjSpec):
+            from_file = self.source is not None and not self.source.startswith("<")
+            state["model"] = ("file", self.source) if from_file else ("xml", self.model.to_xml())
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        import mujoco
+
+        model = state["model"]
+        if isinstance(model, tuple):
+            kind, text = model
+            state["model"] = _parse(text, "plant.model") if kind == "file" else mujoco.MjSpec.from_string(text)
+        self.__dict__.update(state)
 
     def describe(self) -> dict[str, Any]:
         """The plant as plain JSON data (for the result's ``info``)."""
@@ -269,6 +296,7 @@ class _World:
     def __init__(self, m, d, site: int, body: int, source: str):
         self.m, self.d, self.site, self.body, self.source = m, d, site, body, source
         self.jacp = np.zeros((3, m.nv))
+        self.saved = None  # a second MjData, for the steps taken twice with an operator (_coupled_step)
 
     def jacobian(self, h: float):
         """The end-effector's position Jacobian at the middle of the coming step of ``h`` s, (3, nv).
@@ -420,11 +448,13 @@ class _Layout:
 
 
 def _tick(system: _NoPlant, key, S: core.DigitalState, n_sub: int):
-    """One period without the plant: ``(next state, (sample, signals), margin, h, F, f_d)``.
+    """One period without the plant: ``(next state, (sample, signals), margin, h, tau, F, f_d)``.
 
-    ``F`` (N) and ``f_d`` (N m) are the human force and the joint disturbance
-    averaged over each of the period's MuJoCo steps, ``(n_sub, dim)`` (``()``
-    where the interaction has none).
+    ``h`` is the length of the period's MuJoCo steps (s), ``tau`` the true
+    time of its start (s). ``F`` (N) and ``f_d`` (N m) are the scripted human
+    force and the joint disturbance averaged over each of the period's MuJoCo
+    steps, ``(n_sub, dim)`` (``()`` where the interaction has none; a
+    simulated operator's force is the host loop's, :func:`_hand_programs`).
     """
     c = system.closed
     S_next, row, margin = system.period(key, S, n_sub)
@@ -443,7 +473,51 @@ def _tick(system: _NoPlant, key, S: core.DigitalState, n_sub: int):
         F = step_mean(lambda t: c.interaction.force(t, c.robot.task_dim))
     if c.interaction.disturbance is not None:
         f_d = step_mean(lambda t: c.interaction.joint_disturbance(t, c.robot.n_joints))
-    return S_next, row, margin, h, F, f_d
+    return S_next, row, margin, h, tau_true, F, f_d
+
+
+def _hand_programs(system: _NoPlant):
+    """``(grasp, hand)``: a simulated operator's force and one step of its hand, on flat vectors.
+
+    ``grasp(t, z, q, qdot) -> F_h`` (N) is the operator's force at true time
+    ``t`` (s) with the hand state ``z`` (raveled) on the arm's state.
+    ``hand(t, h, z, q0, qdot0, q1, qdot1) -> (z1, F_h1)`` integrates the hand
+    over one MuJoCo step of ``h`` s by RK4, the end-effector moving along the
+    cubic Hermite curve through its positions and velocities at the step's
+    ends (``FK(q)``, ``J(q) qdot``: an error of ``O(h^4)`` in position), and
+    returns the force at the step's end. The host loop
+    (:func:`_coupled_steps`) alternates them with MuJoCo's steps.
+    """
+    c = system.closed
+    op = c.interaction.operator
+    unravel = system._operator_unravel()
+
+    def grasp(t, z, q, qdot):
+        return op.force(t, unravel(z), *c.end_effector(q, qdot))
+
+    def hand(t, h, z, q0, qdot0, q1, qdot1):
+        (p0, v0), (p1, v1) = c.end_effector(q0, qdot0), c.end_effector(q1, qdot1)
+
+        def ee(s):  # the cubic Hermite curve at s = 0, 1/2, 1 of the step
+            if s == 0:
+                return p0, v0
+            if s == 1:
+                return p1, v1
+            return (p0 + p1) / 2 + h * (v0 - v1) / 8, 1.5 * (p1 - p0) / h - (v0 + v1) / 4
+
+        def rate(s, y):
+            hand_state, (x, xdot) = unravel(y), ee(s)
+            F = op.force(t + s * h, hand_state, x, xdot)
+            return ravel_pytree(op.derivative(t + s * h, hand_state, x, xdot, F))[0]
+
+        k1 = rate(0, z)
+        k2 = rate(0.5, z + h / 2 * k1)
+        k3 = rate(0.5, z + h / 2 * k2)
+        k4 = rate(1, z + h * k3)
+        z1 = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return z1, grasp(t + h, z1, q1, qdot1)
+
+    return grasp, hand
 
 
 #: Compiled periods by problem structure (see :func:`_compile`); cleared when it reaches this many.
@@ -457,7 +531,7 @@ def _signature(tree):
 
 
 def _compile(system: _NoPlant, S0: core.DigitalState, key, n_sub: int):
-    """``(tick, output shapes, unravel_state, (system vector, state vector, key data))``.
+    """``(tick, output shapes, hand programs, unravel_state, (system vector, state vector, key data))``.
 
     ``tick(system vector, state vector, key data) -> packed output`` is the
     AOT-compiled period on flat vectors. It is compiled once per problem
@@ -465,6 +539,8 @@ def _compile(system: _NoPlant, S0: core.DigitalState, key, n_sub: int):
     parameters) and the key enter as vectors, so a second run of the same
     kind (other gains, another seed) reuses the program, and a call moves
     three arrays in and one out (no pytree flattening in Python per period).
+    With a simulated operator the hand programs (:func:`_hand_programs`,
+    taking the system vector first) are compiled beside it, else None.
     """
     sys_flat, unravel_system = ravel_pytree(system)
     state_flat, unravel_state = ravel_pytree(S0)
@@ -480,21 +556,46 @@ def _compile(system: _NoPlant, S0: core.DigitalState, key, n_sub: int):
 
     def packed(sys_vec, x, kd):
         s = unravel_system(sys_vec)
-        S_next, row, margin, h, F, f_d = _tick(s, jax.random.wrap_key_data(kd, impl=impl), unravel_state(x), n_sub)
-        parts = [ravel_pytree(S_next)[0], margin[None], jnp.asarray(h)[None], jnp.ravel(jnp.asarray(F)),
-                 jnp.ravel(jnp.asarray(f_d)), ravel_pytree(row)[0]]
+        S_next, row, margin, h, tau, F, f_d = _tick(
+            s, jax.random.wrap_key_data(kd, impl=impl), unravel_state(x), n_sub
+        )
+        parts = [ravel_pytree(S_next)[0], margin[None], jnp.asarray(h)[None], jnp.asarray(tau)[None],
+                 jnp.ravel(jnp.asarray(F)), jnp.ravel(jnp.asarray(f_d)), row[0].q, row[0].q_r, row[0].U,
+                 ravel_pytree(row)[0]]
         return jnp.concatenate([jnp.asarray(p, jnp.float64).ravel() for p in parts])
 
     shapes = jax.eval_shape(lambda: _tick(system, key, S0, n_sub))
     tick = jax.jit(packed).lower(sys_flat, state_flat, key_data).compile()
+    hand = None
+    if system.closed.interaction.operator is not None:
+        n = system.closed.robot.n_joints
+        z = np.asarray(state_flat)[2 * n : np.asarray(S0.x).size]
+        q, t = np.zeros(n), np.float64(0.0)
+
+        def on_flat(fn):
+            return lambda sys_vec, *args: fn(unravel_system(sys_vec))(*args)
+
+        grasp = jax.jit(on_flat(lambda s: _hand_programs(s)[0])).lower(sys_flat, t, z, q, q).compile()
+        step = jax.jit(on_flat(lambda s: _hand_programs(s)[1])).lower(sys_flat, t, t, z, q, q, q, q).compile()
+        hand = (grasp, step)
     if signature is not None:
         if len(_compiled) >= _CACHE_SIZE:
             _compiled.clear()
-        _compiled[signature] = (tick, shapes)
-    return tick, shapes, unravel_state, (sys_flat, state_flat, key_data)
+        _compiled[signature] = (tick, shapes, hand)
+    return tick, shapes, hand, unravel_state, (sys_flat, state_flat, key_data)
 
 
 # --- the run -------------------------------------------------------------------------
+
+
+def needs_digital(digital) -> None:
+    """Refuse the MuJoCo plant without a digital loop, in one line."""
+    if digital is None:
+        raise ParameterError(
+            "digital", None,
+            "a phrikit.digital.DigitalLoop: the MuJoCo plant runs the controller as a digital loop "
+            "(DigitalLoop(period=dt) is an ideal zero-order hold at dt)",
+        )
 
 
 def simulate_mujoco(
@@ -502,21 +603,31 @@ def simulate_mujoco(
     on_failure, unroll, digital, key, plant,
 ):
     """:func:`phrikit.simulate` with ``plant=`` a :class:`MujocoPlant` (see the module docstring)."""
+    return _simulate(
+        robot, controller, reference, q0=q0, qdot0=qdot0, t_final=t_final, dt=dt, interaction=interaction, t0=t0,
+        save_every=save_every, metrics_window=metrics_window, on_failure=on_failure, unroll=unroll, digital=digital,
+        key=key, plant=plant,
+    )[0]
+
+
+def _simulate(
+    robot, controller, reference, *, q0, qdot0, t_final, dt, interaction, t0, save_every, metrics_window,
+    on_failure, unroll, digital, key, plant,
+):
+    """``(result, accumulators)``: the run, and its :class:`~phrikit.simulation.harness.Accumulators`
+    (NumPy) of every period, as a JAX batch accumulates them."""
     plant = check_plant(plant)
-    if digital is None:
-        raise ParameterError(
-            "digital", None,
-            "a phrikit.digital.DigitalLoop: the MuJoCo plant runs the controller as a digital loop "
-            "(DigitalLoop(period=dt) is an ideal zero-order hold at dt)",
-        )
+    needs_digital(digital)
     loop, dt_v, n_sub, closed, q0, qdot0, grid = checks.prepare_digital(
         robot, controller, reference, q0=q0, qdot0=qdot0, t_final=t_final, dt=dt, interaction=interaction, t0=t0,
         save_every=save_every, metrics_window=metrics_window, on_failure=on_failure, unroll=unroll, digital=digital,
     )
     human = closed.interaction.human_force is not None
-    if human and robot.task_dim != 3:
+    if closed.interaction.has_force and robot.task_dim != 3:
+        field = "interaction.human_force" if human else "interaction.operator"
+        value = "<signal>" if human else type(closed.interaction.operator).__name__
         raise ParameterError(
-            "interaction.human_force", "<signal>",
+            field, value,
             f"None with the MuJoCo plant for a robot of task dimension {robot.task_dim}: the plant applies "
             "the human force at its end-effector point in 3-D",
         )
@@ -526,7 +637,7 @@ def simulate_mujoco(
     S0 = _init(system, key, np.float64(grid[0]), q0, qdot0)
     info = checks.digital_info(closed, loop, grid, dt_v, n_sub, np.asarray(jax.random.key_data(key)).tolist())
     info["plant"] = {**plant.describe(), "model": world.source}
-    return _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human, bool(plant.environment))
+    return _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human)
 
 
 @eqx.filter_jit
@@ -534,22 +645,26 @@ def _init(system, key, t0, q0, qdot0):
     return system.init(key, t0, q0, qdot0)
 
 
-def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human, environment):
+def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human):
     import mujoco
 
-    t0, T, _, n_periods, save_every = grid
+    t0, T, window_start, n_periods, save_every = grid
+    environment = world.m.npair > 0
     n = system.closed.robot.n_joints
-    tick, shapes, unravel_state, (sys_flat, state, key_data) = _compile(system, S0, key, n_sub)
+    tick, shapes, hand, unravel_state, (sys_flat, state, key_data) = _compile(system, S0, key, n_sub)
     state = np.array(state)
     L_state = _Layout(shapes[0])
     L_row = _Layout(shapes[1])
-    size_F = math.prod(shapes[4].shape) if human else 0
-    size_fd = math.prod(shapes[5].shape) if system.closed.interaction.disturbance is not None else 0
+    size_F = math.prod(shapes[5].shape) if human else 0
+    size_fd = math.prod(shapes[6].shape) if system.closed.interaction.disturbance is not None else 0
+    n_x = math.prod(shapes[0].x.shape)  # q, qdot and the operator's hand state (x is the state's first leaf)
     i_margin = L_state.size
     i_h = i_margin + 1
-    o_F = i_h + 1
+    i_tau = i_h + 1
+    o_F = i_tau + 1
     o_fd = o_F + size_F
-    o_row = o_fd + size_fd
+    o_acc = o_fd + size_fd  # the period's q, q_r and U, for the accumulators
+    o_row = o_acc + 3 * n
     # The torque the plant receives (DigitalState.held) and the count of lost packets, in the flat state.
     leaf = {name: k for k, name in enumerate(core.DigitalState._fields)}
     i_held = L_state.offsets[_leaf_index(shapes[0], "held", leaf)]
@@ -563,7 +678,8 @@ def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human
     mujoco.mj_forward(m, d)
     n_saved = n_periods // save_every
     rows = np.empty((n_saved + 1, L_row.size))
-    f_env = np.zeros((n_saved + 1, 3)) if environment else None
+    f_env = np.zeros((n_saved + 1, 3))
+    e2, U2, ema, e_max, U_max = (np.zeros(n) for _ in range(5))
     code, k_fail = harness.OK, -1
     warnings: list[str] = []
     previous = mujoco.get_mju_user_warning()
@@ -581,22 +697,37 @@ def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human
                 rows[k // save_every] = out[o_row:]
                 if environment:
                     f_env[k // save_every] = world.environment_force()
+            e, U = np.abs(out[o_acc : o_acc + n] - out[o_acc + n : o_acc + 2 * n]), out[o_acc + 2 * n : o_row]
+            e2 += e**2
+            U2 += U**2
+            if t0 + k * T >= window_start - T / 2:
+                ema = np.maximum(ema, e)
+            e_max, U_max = np.maximum(e_max, e), np.maximum(U_max, np.abs(U))
             applied = out[i_held : i_held + n]
             if jitter:
                 m.opt.timestep = out[i_h]
-            if human or size_fd:
+            nxt = out[:i_margin].copy()
+            if human or size_fd or hand is not None:
                 F = out[o_F : o_F + size_F].reshape(n_sub, -1) if human else None
                 f_d = out[o_fd : o_fd + size_fd].reshape(n_sub, n) if size_fd else None
+                h, t = m.opt.timestep, out[i_tau]
+                if hand is not None:
+                    z = state[2 * n : n_x]
+                    F_op = np.asarray(hand[0](sys_flat, t, z, d.qpos, d.qvel))
                 for i in range(n_sub):
                     force = applied if f_d is None else applied - f_d[i]
+                    if hand is not None:
+                        z, F_op = _coupled_step(world, hand, sys_flat, t + i * h, h, force, z, F_op)
+                        continue
                     if human:
-                        force = force + world.jacobian(m.opt.timestep).T @ F[i]
+                        force = force + world.jacobian(h).T @ F[i]
                     d.qfrc_applied[:] = force
                     mujoco.mj_step(m, d)
+                if hand is not None:
+                    nxt[2 * n : n_x] = z
             else:
                 d.qfrc_applied[:] = applied
                 mujoco.mj_step(m, d, n_sub)
-            nxt = out[:i_margin].copy()
             nxt[:n], nxt[n : 2 * n] = d.qpos, d.qvel
             if not np.isfinite(np.sum(nxt)):
                 code, k_fail = harness.NONFINITE, k
@@ -625,16 +756,48 @@ def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human
     sample, signals = L_row.stacked(rows[:n_valid])
     sample = _derive(system, sample)
     signals = {name: np.asarray(val) for name, val in signals._asdict().items()}
-    if environment:
-        signals["F_env"] = f_env[:n_valid]
+    signals["F_env"] = f_env[:n_valid]
     series = {name: np.asarray(getattr(sample, name)) for name in CHANNELS}
     result = DigitalResult(
         t=checks.sample_times(grid)[:n_valid], **series, status=status, message=message, info=info, signals=signals,
         outer=outer_series(sample),
     )
     if not result.completed:
-        harness.report(result, on_failure, stacklevel=4)
-    return result
+        harness.report(result, on_failure, stacklevel=5)
+    return result, harness.Accumulators(e2, U2, ema, e_max, U_max)
+
+
+def _coupled_step(world: _World, hand, sys_flat, t: float, h: float, base, z, F0):
+    """One MuJoCo step of ``h`` s (from true time ``t``) of the arm holding a simulated operator's hand.
+
+    Heun's scheme (the explicit trapezoidal rule) for the grasp force:
+    MuJoCo steps the arm once under ``base + J^T F0`` (``base``: the held
+    torque less the disturbance, N m; ``F0``: the force at the step's start,
+    N), the hand follows by RK4 (:func:`_hand_programs`) to the predicted
+    force ``F1``; then the step is taken again from the same data under
+    ``base + J^T (F0 + F1) / 2``, and the hand integrated along the corrected
+    arm. The force's impulse over the step is then the trapezoidal rule's
+    with an ``O(h^2)`` error in the predicted end, ``O(h^3)`` per step: the
+    coupled run is second order in ``h`` (tests/test_mujoco_operator.py),
+    where the held start force would be first. ``(z1, F1)``: the hand state
+    and the force at the step's end.
+    """
+    import mujoco
+
+    m, d = world.m, world.d
+    if world.saved is None:
+        world.saved = mujoco.MjData(m)
+    q0, qdot0 = d.qpos.copy(), d.qvel.copy()
+    J = world.jacobian(h).copy()
+    mujoco.mj_copyData(world.saved, m, d)
+    d.qfrc_applied[:] = base + J.T @ F0
+    mujoco.mj_step(m, d)
+    _, F1 = hand[1](sys_flat, t, h, z, q0, qdot0, d.qpos, d.qvel)
+    mujoco.mj_copyData(d, m, world.saved)
+    d.qfrc_applied[:] = base + J.T @ ((F0 + np.asarray(F1)) / 2)
+    mujoco.mj_step(m, d)
+    z1, F1 = hand[1](sys_flat, t, h, z, q0, qdot0, d.qpos, d.qvel)
+    return np.asarray(z1), np.asarray(F1)
 
 
 def _leaf_index(tree, field: str, fields: dict) -> int:
@@ -675,3 +838,50 @@ def _failure(code, k, good, bad, rows, L_row, n_valid, unravel_state, system, gr
         packet_limit=None if loss is None else int(np.asarray(loss.max_consecutive)),
     )
     return status, message + harness.kept(n_valid, t0, grid[4] * T)
+
+
+# --- batches: one process per worker ---------------------------------------------------
+
+
+def run_member(member: dict):
+    """``(result, accumulators)`` of one run of a MuJoCo batch (:func:`run_members`); in a worker process.
+
+    ``member`` holds :func:`phrikit.simulate`'s keyword arguments, with the
+    run's key as ``key_data`` and ``key_impl`` (a typed key does not pickle).
+    A :class:`ParameterError` comes back as its ``(field, value, allowed)``
+    (its one-argument pickled form cannot be rebuilt) and is raised again by
+    :func:`run_members`.
+    """
+    kw = dict(member)
+    data, impl = kw.pop("key_data"), kw.pop("key_impl")
+    kw["key"] = jax.random.wrap_key_data(np.asarray(data), impl=impl)
+    try:
+        return _simulate(**kw, on_failure="ignore")
+    except ParameterError as err:
+        return ParameterError, (err.field, repr(err.value) if not _plain(err.value) else err.value, err.allowed)
+
+
+def _plain(value) -> bool:
+    return value is None or isinstance(value, str | int | float | bool | list | tuple)
+
+
+def run_members(members: list[dict], workers: int) -> list:
+    """:func:`run_member` of each member, in ``min(workers, len(members))`` processes (in this one for 1).
+
+    JAX does not survive ``fork`` (its threads and compiled state), so the
+    processes are started by ``spawn``: each imports phrikit and compiles the
+    period once for its runs. ``pool.map`` keeps the members' order.
+    """
+    k = min(workers, len(members))
+    if k <= 1:
+        outs = [run_member(m) for m in members]
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(k, mp_context=multiprocessing.get_context("spawn")) as pool:
+            outs = list(pool.map(run_member, members, chunksize=-(-len(members) // k)))
+    for out in outs:
+        if out[0] is ParameterError:
+            raise ParameterError(*out[1])
+    return outs

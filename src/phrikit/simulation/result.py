@@ -95,6 +95,17 @@ class SimulationResult:
         return self.status == "completed"
 
     @property
+    def F_env(self) -> np.ndarray:
+        """``(T, 3)`` the environment's force on the end-effector, N, world frame, at each sample.
+
+        Recorded by the MuJoCo plant (``signals["F_env"]`` of its
+        :class:`DigitalResult`: the contact planes' total force); the JAX
+        plant has no environment, so it is zero there.
+        """
+        recorded = getattr(self, "signals", {}).get("F_env")
+        return np.zeros((self.t.shape[0], 3)) if recorded is None else recorded
+
+    @property
     def error(self) -> np.ndarray:
         """Tracking error ``e = q - q_r``, rad (the paper's (11))."""
         return self.q - self.q_r
@@ -180,7 +191,9 @@ class DigitalResult(SimulationResult):
     :data:`phrikit.digital.core.SIGNALS`): ``t_true``, ``q_meas``,
     ``qdot_meas``, ``F_meas``, ``tau_request``, ``tau_command``, ``excess``, ``lost``
     (the time the command was limited is ``T_s`` times the number of
-    samples where ``excess`` is not 0).
+    samples where ``excess`` is not 0), and on the MuJoCo plant ``F_env``
+    (N, world frame: the contact force, :attr:`SimulationResult.F_env`).
+    All are saved and loaded with the result (as ``digital_<name>``).
     """
 
     signals: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
