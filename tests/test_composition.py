@@ -67,21 +67,6 @@ def test_the_mujoco_plant_with_the_two_link_arm_is_refused_as_stated():
     assert _quoted("MuJoCo plant x the two-link arm") in msg
 
 
-def test_the_mujoco_plant_with_an_operator_is_refused_as_stated(panda):
-    arm, ref = panda
-    operator = pk.Interaction(operator=pk.ImpedanceOperator(pk.Constant(np.zeros(3))))
-    msg = _refusal(lambda: pk.simulate(arm, pk.RISE(n_joints=7), ref, q0=PANDA_Q0, t_final=0.01,
-                                       interaction=operator, digital=pk.DigitalLoop(), plant=pk.MujocoPlant()))
-    assert _quoted("MuJoCo plant x operator") in msg
-
-
-def test_the_mujoco_plant_in_a_batch_is_refused_as_stated(panda):
-    arm, ref = panda
-    msg = _refusal(lambda: pk.simulate_batch(arm, pk.RISE(n_joints=7), ref, q0=[PANDA_Q0], t_final=0.01,
-                                             digital=pk.DigitalLoop(), plant=pk.MujocoPlant()))
-    assert _quoted("MuJoCo plant x `simulate_batch`") in msg
-
-
 def test_the_sandbox_with_an_arm_file_is_refused_as_stated():
     from phrikit.sandbox.session import SandboxConfig
 

@@ -209,7 +209,7 @@ def simulate_batch(
     ``keys`` then holds one key per run (``jax.random.split(key, B)`` or B
     seeds), and ``save_every`` counts periods.
 
-    ``plant`` (a :class:`phrikit.digital.MujocoPlant`, with ``digital``) runs
+    ``plant`` (a :class:`phrikit.digital.MujocoPlant`, or one per run, with ``digital``) runs
     the batch on the MuJoCo plant by process parallelism: the runs are split
     into ``workers`` equal chunks (default: one per CPU core), each simulated
     run by run in a worker process started by ``spawn`` (JAX does not survive
@@ -220,7 +220,8 @@ def simulate_batch(
     if plant is not None:
         from phrikit.simulation import mujoco_plant
 
-        mujoco_plant.check_plant(plant)
+        for item in plant if isinstance(plant, list | tuple) else [plant]:
+            mujoco_plant.check_plant(item)
         mujoco_plant.needs_digital(digital)
     if keys is not None and digital is None:
         raise ParameterError("keys", "<keys>", "None without digital= (the continuous loop has no randomness)")
@@ -250,6 +251,8 @@ def simulate_batch(
         plant_dt=None if digital is None else dt_v,
     )
     if plant is not None:
+        if isinstance(plant, list | tuple) and len(plant) != B:
+            raise ParameterError("plant", f"<{len(plant)} plants>", f"one MujocoPlant, or B = {B} of them")
         random = loop0.random if ax_d is None else any(d.random for d in digital)
         keys = checks.prng_keys(keys, B, random)
         cores = checks.usable_cores() if workers is None else checks.workers(workers)
@@ -257,7 +260,7 @@ def simulate_batch(
             dict(robot=_member(robot, i), controller=_member(controller, i), reference=_member(reference, i),
                  interaction=_member(interaction, i), digital=_member(digital, i), q0=q0[i], qdot0=qdot0[i],
                  t_final=t_final, dt=dt, t0=t0, save_every=save_every, metrics_window=metrics_window, unroll=unroll,
-                 plant=plant, key_data=np.asarray(jax.random.key_data(keys[i])),
+                 plant=_member(plant, i), key_data=np.asarray(jax.random.key_data(keys[i])),
                  key_impl=str(jax.random.key_impl(keys[i])))
             for i in range(B)
         ]

@@ -192,7 +192,8 @@ def _make_plan(payload: ChunkPayload, controller: str) -> _Plan:
                 pts.append((p, L))
             for i, part in enumerate(leaves0):
                 for j, x0 in enumerate(part):
-                    if not np.issubdtype(x0.dtype, np.floating):
+                    # An infinite leaf (a joint without limits) has no slope: it must stay as it is.
+                    if not np.issubdtype(x0.dtype, np.floating) or not np.all(np.isfinite(x0)):
                         if any(L[i][j].shape != x0.shape or not np.array_equal(L[i][j], x0) for _, L in pts):
                             raise _NotAffine
                         continue
@@ -348,9 +349,12 @@ def run_chunk(payload: ChunkPayload, controller: str, indices, values) -> dict:
         kw = {}
         if digital is not None:
             period = float(np.asarray((digital[0] if isinstance(digital, list) else digital).period))
-            kw = {"digital": digital, "keys": seeds[rows], "save_every": round(sim["t_final"] / period)}
+            kw = {"digital": digital, "keys": seeds[rows].tolist(), "save_every": round(sim["t_final"] / period)}
         else:
             kw = {"save_every": n_steps}
+        if exps[good[0]].plant is not None and exps[good[0]].plant.type == "mujoco":
+            # Each run's own MuJoCo plant (a factor may move a contact plane): built from its experiment.
+            kw["plant"] = [exps[r].plant.build() for r in fill[rows]]
         res = pk.simulate_batch(
             robot, ctrl, ref, q0=q0[fill[rows]], qdot0=qdot0[fill[rows]], t_final=sim["t_final"], dt=sim["dt"],
             interaction=inter, metrics_window=sim["metrics_window"], workers=1, **kw,
