@@ -32,7 +32,7 @@ def test_a_mujoco_batch_in_two_processes_is_its_single_runs_bit_for_bit(model_fi
         single = pk.simulate(arm, ctrl, tracking, q0=q0[i], key=3 + i, on_failure="ignore", **kw)
         run = batch.run(i)
         assert run.status == single.status and run.message == single.message
-        for name in CHANNELS:
+        for name in (*CHANNELS, "F_env"):
             assert np.array_equal(getattr(run, name), getattr(single, name)), name
     # The online metrics are the JAX batch's: every period's error, here over the recorded (every) sample.
     good = batch.run(0)

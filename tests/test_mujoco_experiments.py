@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
 import pytest
-from conftest import invoke
-from test_mujoco_plant import TWO_LINK
 
+from conftest import invoke
 from phrikit.experiments import load_experiment, run_experiment
 from phrikit.experiments.schema import ExperimentFileError
+from phrikit.simulation.result import DigitalResult, SimulationResult
+from test_mujoco_plant import TWO_LINK
 
 #: The two-link file's arm pressed onto a table 0.6 m up: its tip (1.54, 0.84) at q0 would go to z = 0.35 m.
 EXPERIMENT = """\
@@ -44,12 +46,17 @@ def _variant(folder, old: str, new: str):
     return path
 
 
-def test_a_table_in_the_file_stops_the_arm_and_the_result_carries_its_force(folder):
+def test_a_table_in_the_file_stops_the_arm_and_the_result_carries_its_force(folder, tmp_path):
     run = run_experiment(load_experiment(folder / "table.yaml"))
     res = run.results["PD"]
     assert res.completed and res.info["plant"]["kind"] == "mujoco"
     assert res.x[-1, 2] > 0.6 and res.F_env[-1, 2] > 1.0  # held above the table, which pushes up
     assert np.all(res.F_env[0] == 0.0)
+    loaded = DigitalResult.load(res.save(tmp_path / "table"))
+    assert np.array_equal(loaded.F_env, res.F_env)
+    # The JAX plant has no environment: its results carry a zero contact force.
+    plain = SimulationResult(**{f.name: getattr(res, f.name) for f in dataclasses.fields(SimulationResult)})
+    assert plain.F_env.shape == (len(res.t), 3) and not np.any(plain.F_env)
 
 
 @pytest.mark.parametrize(("old", "new", "field"), [
@@ -76,8 +83,8 @@ def test_the_mujoco_plant_without_a_digital_loop_says_why(folder):
 
 
 def test_a_shipped_arms_name_is_its_file(folder):
-    from phrikit.robots import model_path
     from phrikit.experiments.schema import MujocoPlantConfig
+    from phrikit.robots import model_path
 
     assert MujocoPlantConfig(type="mujoco", model="ur5e").model == str(model_path("ur5e"))
 

@@ -308,6 +308,7 @@ def _mujoco_batch(outs, grid, keys: list) -> BatchResult:
 
     series = {k: padded([getattr(r, k) for r in results]) for k in CHANNELS}
     series.update({OUTER_PREFIX + k: padded([r.outer[k] for r in results]) for k in results[0].outer})
+    series["F_env"] = padded([r.F_env for r in results])
     acc = harness.Accumulators(*(np.stack(a) for a in zip(*(a for _, a in outs), strict=True)))
     runs = [(r.status, r.message, r.t.shape[0]) for r in results]
     info = {k: val for k, val in results[0].info.items() if k not in ("failure_time", "failure_period")}

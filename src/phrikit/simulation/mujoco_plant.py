@@ -167,7 +167,12 @@ class MujocoPlant:
     With a simulated operator (``interaction.operator``) its hand is
     integrated on the host beside each MuJoCo step, its force applied as
     ``J^T F_h`` by Heun's scheme (:func:`_coupled_step`): second order in
-    ``dt``. This object never enters a compiled program
+    ``dt``, where the JAX plant's coupled RK4 is fourth. A stiff grasp on a
+    light arm needs a finer ``dt`` than the JAX plant for the same accuracy
+    (tests/test_mujoco_operator.py: a 2 kg carriage pulled by the default
+    hand agrees with the JAX plant to 1 % of its motion at ``dt = 1e-3``,
+    0.06 % at ``dt = 2.5e-4``); each step costs two MuJoCo steps and two
+    calls of the compiled hand. This object never enters a compiled program
     (it holds MuJoCo's C structures), so it is a plain class, not a pytree;
     it pickles (for :func:`phrikit.simulate_batch`'s worker processes).
     """

@@ -221,7 +221,8 @@ class BatchResult:
     ----------
     t : (T,) saved sample times, s (shared by all runs)
     series : dict of (B, T, ...) arrays, the channels of :data:`CHANNELS`, and the outer loop's
-        signals (:attr:`SimulationResult.outer`) under ``"outer." + name``
+        signals (:attr:`SimulationResult.outer`) under ``"outer." + name``; on the MuJoCo plant
+        also ``"F_env"`` (the contact force, N, world frame; :attr:`SimulationResult.F_env`)
     status : (B,) status string per run
     metrics : dict of (B, n) arrays ``E2a_e, Ema, E2a_U, max_e, max_U``
         from full-resolution online accumulators (NaN for runs that stopped)
@@ -246,13 +247,15 @@ class BatchResult:
         return int(np.sum(self.status == "completed"))
 
     def run(self, i: int) -> SimulationResult:
-        """Run ``i`` as a :class:`SimulationResult` on the saved grid, cut if it stopped."""
+        """Run ``i`` as a :class:`SimulationResult` on the saved grid, cut if it stopped (a
+        :class:`DigitalResult` with the contact force in its ``signals`` on the MuJoCo plant)."""
         if not -len(self) <= i < len(self):
             raise ParameterError("i", i, f"an index in [0, {len(self)})")
         keep = int(self.info["n_valid"][i])
-        arrays = {k: v[i, :keep] for k, v in self.series.items() if not k.startswith(OUTER_PREFIX)}
+        arrays = {k: self.series[k][i, :keep] for k in CHANNELS}
         outer = {k[len(OUTER_PREFIX):]: v[i, :keep] for k, v in self.series.items() if k.startswith(OUTER_PREFIX)}
-        return SimulationResult(
-            t=self.t[:keep], **arrays, status=str(self.status[i]), message=self.messages[i],
-            info={k: val for k, val in self.info.items() if k != "n_valid"}, outer=outer,
-        )
+        kw = dict(t=self.t[:keep], **arrays, status=str(self.status[i]), message=self.messages[i],
+                  info={k: val for k, val in self.info.items() if k != "n_valid"}, outer=outer)
+        if "F_env" in self.series:
+            return DigitalResult(**kw, signals={"F_env": self.series["F_env"][i, :keep]})
+        return SimulationResult(**kw)
