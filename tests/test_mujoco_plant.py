@@ -79,8 +79,10 @@ def tracking():
 def assert_same_run(a, b, tol):
     for name in ("q", "qdot", "q_r", "U", "tau", "x", "F_h"):
         np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=tol, err_msg=name)
-    assert set(a.signals) == set(b.signals)
-    for name in a.signals:
+    # The MuJoCo plant records the contact force besides the JAX plant's signals: zero in free space, as there.
+    assert set(a.signals) - {"F_env"} == set(b.signals) - {"F_env"}
+    np.testing.assert_array_equal(a.F_env, b.F_env)
+    for name in b.signals:
         np.testing.assert_allclose(a.signals[name], b.signals[name], rtol=0, atol=tol, err_msg=name)
 
 

@@ -29,7 +29,7 @@ from phrikit.simulation.system import ClosedLoop
 
 __all__ = [
     "MAX_STEPS", "batch_inputs", "check_initial_reference", "check_loop", "check_record", "check_start",
-    "default_save_every", "digital_info", "first_of", "grid_block", "memory_limit", "no_operator", "prepare",
+    "default_save_every", "digital_info", "first_of", "grid_block", "memory_limit", "prepare",
     "prepare_digital", "prng_key", "prng_keys", "run_info", "sample_bytes", "sample_times", "stack", "usable_cores",
     "workers",
 ]
@@ -64,17 +64,6 @@ def batch_inputs(robot, controller, reference, interaction, q0, qdot0):
     interaction = Interaction() if interaction is None else interaction
     system = ClosedLoop(robot, controller, reference, interaction)
     return q0, qdot0, system, ClosedLoop(ax_r, ax_c, ax_g, ax_i), first
-
-
-def no_operator(interaction) -> None:
-    """Refuse a simulated operator on the MuJoCo plant (its hand is integrated with the JAX plants only)."""
-    for item in interaction if isinstance(interaction, list | tuple) else [interaction]:
-        if isinstance(item, Interaction) and item.operator is not None:
-            raise ParameterError(
-                "interaction.operator", type(item.operator).__name__,
-                "None with plant= (the MuJoCo plant steps the arm in C, where the hand's state is not "
-                "integrated; run the operator on the JAX plant, continuous or digital=)",
-            )
 
 
 def usable_cores() -> int:
