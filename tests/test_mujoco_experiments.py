@@ -52,8 +52,8 @@ def test_a_table_in_the_file_stops_the_arm_and_the_result_carries_its_force(fold
     assert res.completed and res.info["plant"]["kind"] == "mujoco"
     assert res.x[-1, 2] > 0.6 and res.F_env[-1, 2] > 1.0  # held above the table, which pushes up
     assert np.all(res.F_env[0] == 0.0)
-    loaded = DigitalResult.load(res.save(tmp_path / "table"))
-    assert np.array_equal(loaded.F_env, res.F_env)
+    loaded = SimulationResult.load(res.save(tmp_path / "table"))
+    assert isinstance(loaded, DigitalResult) and np.array_equal(loaded.F_env, res.F_env)
     # The JAX plant has no environment: its results carry a zero contact force.
     plain = SimulationResult(**{f.name: getattr(res, f.name) for f in dataclasses.fields(SimulationResult)})
     assert plain.F_env.shape == (len(res.t), 3) and not np.any(plain.F_env)

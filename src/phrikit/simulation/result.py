@@ -148,7 +148,7 @@ class SimulationResult:
 
     @classmethod
     def load(cls, path: str | Path) -> SimulationResult:
-        """Read a result written by :meth:`save`.
+        """Read a result written by :meth:`save`: a :class:`DigitalResult` where it has a digital run's signals.
 
         Anything else at ``path`` (nothing, a folder, a file that is not an
         ``.npz`` archive, an archive without phrikit's channels) is one
@@ -173,10 +173,14 @@ class SimulationResult:
             try:
                 arrays = {k: data[k] for k in ("t", *CHANNELS)}
                 outer = {k[len(OUTER_PREFIX):]: data[k] for k in data.files if k.startswith(OUTER_PREFIX)}
+                signals = {k[len("digital_"):]: data[k] for k in data.files if k.startswith("digital_")}
                 meta = json.loads(str(data["_meta"]))
                 status, message, info = meta["status"], meta["message"], meta["info"]
             except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile):
                 raise ParameterError("path", str(path), f"{wanted} (its contents are damaged)") from None
+        if signals or issubclass(cls, DigitalResult):
+            # A digital run's file keeps what the controller saw, and the MuJoCo plant's contact force.
+            return DigitalResult(**arrays, status=status, message=message, info=info, outer=outer, signals=signals)
         return cls(**arrays, status=status, message=message, info=info, outer=outer)
 
 
@@ -204,13 +208,6 @@ class DigitalResult(SimulationResult):
         arrays.update({f"digital_{k}": val for k, val in self.signals.items()})
         np.savez_compressed(path, **arrays, _meta=np.array(json.dumps(self._meta())))
         return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
-
-    @classmethod
-    def load(cls, path: str | Path) -> DigitalResult:
-        base = SimulationResult.load(path)
-        with np.load(Path(path), allow_pickle=False) as data:
-            signals = {k[len("digital_"):]: data[k] for k in data.files if k.startswith("digital_")}
-        return cls(**{f.name: getattr(base, f.name) for f in dataclasses.fields(SimulationResult)}, signals=signals)
 
 
 @dataclasses.dataclass(frozen=True)
