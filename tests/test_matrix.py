@@ -75,8 +75,6 @@ NOT_COMBINATIONS = {
 
 #: Cells not built yet, with what is missing: the table says so; each must go.
 PENDING = {
-    ("plant", "mujoco", "force", "operator"): "the operator on the MuJoCo plant",
-    ("plant", "mujoco", "entry", "simulate_batch"): "MuJoCo-plant batches",
     ("entry", "sandbox", "plant", "mujoco"): "the MuJoCo plant in the sandbox's real-time frames",
     ("entry", "sweep", "entry", "sweep"): "the sweep's cells",
 }
@@ -272,8 +270,11 @@ class FakeClock:
 
 @pytest.mark.parametrize("rule", list(REFUSALS), ids=lambda r: f"{r[1]}-{r[3]}")
 def test_refusals_raise_their_line(arms, rule):
-    """The cheapest cell of each refusal raises its line before anything compiles."""
-    cell = next(c for c in cells() if c["status"] == f'refused: "{REFUSALS[rule]}"' and c["entry"] == "simulate")
+    """A cell refused for this reason alone raises its line before anything compiles."""
+    def alone(c):
+        return [r for r in REFUSALS if c[r[0]] == r[1] and c[r[2]] == r[3]] == [rule]
+
+    cell = next(c for c in cells() if alone(c) and c["entry"] == "simulate")
     robot, controller, reference, interaction, q0, digital = _problem(arms, cell)
     with pytest.raises(pk.errors.ParameterError) as err:
         pk.simulate(robot, controller, reference, q0=q0, t_final=T_FINAL, interaction=interaction, **digital)

@@ -95,6 +95,17 @@ class SimulationResult:
         return self.status == "completed"
 
     @property
+    def F_env(self) -> np.ndarray:
+        """``(T, 3)`` the environment's force on the end-effector, N, world frame, at each sample.
+
+        Recorded by the MuJoCo plant (``signals["F_env"]`` of its
+        :class:`DigitalResult`: the contact planes' total force); the JAX
+        plant has no environment, so it is zero there.
+        """
+        recorded = getattr(self, "signals", {}).get("F_env")
+        return np.zeros((self.t.shape[0], 3)) if recorded is None else recorded
+
+    @property
     def error(self) -> np.ndarray:
         """Tracking error ``e = q - q_r``, rad (the paper's (11))."""
         return self.q - self.q_r
@@ -137,7 +148,7 @@ class SimulationResult:
 
     @classmethod
     def load(cls, path: str | Path) -> SimulationResult:
-        """Read a result written by :meth:`save`.
+        """Read a result written by :meth:`save`: a :class:`DigitalResult` where it has a digital run's signals.
 
         Anything else at ``path`` (nothing, a folder, a file that is not an
         ``.npz`` archive, an archive without phrikit's channels) is one
@@ -162,10 +173,14 @@ class SimulationResult:
             try:
                 arrays = {k: data[k] for k in ("t", *CHANNELS)}
                 outer = {k[len(OUTER_PREFIX):]: data[k] for k in data.files if k.startswith(OUTER_PREFIX)}
+                signals = {k[len("digital_"):]: data[k] for k in data.files if k.startswith("digital_")}
                 meta = json.loads(str(data["_meta"]))
                 status, message, info = meta["status"], meta["message"], meta["info"]
             except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile):
                 raise ParameterError("path", str(path), f"{wanted} (its contents are damaged)") from None
+        if signals or issubclass(cls, DigitalResult):
+            # A digital run's file keeps what the controller saw, and the MuJoCo plant's contact force.
+            return DigitalResult(**arrays, status=status, message=message, info=info, outer=outer, signals=signals)
         return cls(**arrays, status=status, message=message, info=info, outer=outer)
 
 
@@ -180,7 +195,9 @@ class DigitalResult(SimulationResult):
     :data:`phrikit.digital.core.SIGNALS`): ``t_true``, ``q_meas``,
     ``qdot_meas``, ``F_meas``, ``tau_request``, ``tau_command``, ``excess``, ``lost``
     (the time the command was limited is ``T_s`` times the number of
-    samples where ``excess`` is not 0).
+    samples where ``excess`` is not 0), and on the MuJoCo plant ``F_env``
+    (N, world frame: the contact force, :attr:`SimulationResult.F_env`).
+    All are saved and loaded with the result (as ``digital_<name>``).
     """
 
     signals: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
@@ -192,13 +209,6 @@ class DigitalResult(SimulationResult):
         np.savez_compressed(path, **arrays, _meta=np.array(json.dumps(self._meta())))
         return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
 
-    @classmethod
-    def load(cls, path: str | Path) -> DigitalResult:
-        base = SimulationResult.load(path)
-        with np.load(Path(path), allow_pickle=False) as data:
-            signals = {k[len("digital_"):]: data[k] for k in data.files if k.startswith("digital_")}
-        return cls(**{f.name: getattr(base, f.name) for f in dataclasses.fields(SimulationResult)}, signals=signals)
-
 
 @dataclasses.dataclass(frozen=True)
 class BatchResult:
@@ -208,7 +218,8 @@ class BatchResult:
     ----------
     t : (T,) saved sample times, s (shared by all runs)
     series : dict of (B, T, ...) arrays, the channels of :data:`CHANNELS`, and the outer loop's
-        signals (:attr:`SimulationResult.outer`) under ``"outer." + name``
+        signals (:attr:`SimulationResult.outer`) under ``"outer." + name``; on the MuJoCo plant
+        also ``"F_env"`` (the contact force, N, world frame; :attr:`SimulationResult.F_env`)
     status : (B,) status string per run
     metrics : dict of (B, n) arrays ``E2a_e, Ema, E2a_U, max_e, max_U``
         from full-resolution online accumulators (NaN for runs that stopped)
@@ -233,13 +244,15 @@ class BatchResult:
         return int(np.sum(self.status == "completed"))
 
     def run(self, i: int) -> SimulationResult:
-        """Run ``i`` as a :class:`SimulationResult` on the saved grid, cut if it stopped."""
+        """Run ``i`` as a :class:`SimulationResult` on the saved grid, cut if it stopped (a
+        :class:`DigitalResult` with the contact force in its ``signals`` on the MuJoCo plant)."""
         if not -len(self) <= i < len(self):
             raise ParameterError("i", i, f"an index in [0, {len(self)})")
         keep = int(self.info["n_valid"][i])
-        arrays = {k: v[i, :keep] for k, v in self.series.items() if not k.startswith(OUTER_PREFIX)}
+        arrays = {k: self.series[k][i, :keep] for k in CHANNELS}
         outer = {k[len(OUTER_PREFIX):]: v[i, :keep] for k, v in self.series.items() if k.startswith(OUTER_PREFIX)}
-        return SimulationResult(
-            t=self.t[:keep], **arrays, status=str(self.status[i]), message=self.messages[i],
-            info={k: val for k, val in self.info.items() if k != "n_valid"}, outer=outer,
-        )
+        kw = dict(t=self.t[:keep], **arrays, status=str(self.status[i]), message=self.messages[i],
+                  info={k: val for k, val in self.info.items() if k != "n_valid"}, outer=outer)
+        if "F_env" in self.series:
+            return DigitalResult(**kw, signals={"F_env": self.series["F_env"][i, :keep]})
+        return SimulationResult(**kw)
