@@ -106,7 +106,8 @@ REFUSED = {
     "springref with stiffness": (dict(j2='stiffness="5" springref="0.3"'), "joints.j2.stiffness", "springref"),
     "nonlinear stiffness": (dict(j2='stiffness="0 2"'), "joints.j2.stiffnesspoly", "nonlinear joint stiffness"),
     "nonlinear damping": (dict(j3='damping="0.3 1"'), "joints.j3.dampingpoly", "nonlinear joint damping"),
-    "frictionloss": (dict(j1='frictionloss="0.5"'), "joints.j1.frictionloss", 'pass frictionloss="ignore"'),
+    "frictionloss refused": (dict(j1='frictionloss="0.5"', load=dict(frictionloss="refuse")), "joints.j1.frictionloss",
+                             'frictionloss="refuse": pass frictionloss="model" .* frictionloss="ignore"'),
     "tendon stiffness": (dict(extra=TENDON.format('stiffness="3"')), "tendons.t.stiffness", "tendon springs"),
     "tendon damping": (dict(extra=TENDON.format('damping="3"')), "tendons.t.damping", "tendon damping"),
     "tendon armature": (dict(extra=TENDON.format('armature="0.2"')), "tendons.t.armature", "tendon armature"),
@@ -130,8 +131,10 @@ REFUSED = {
 @pytest.mark.parametrize("case", list(REFUSED))
 def test_each_unmodelled_feature_is_refused_in_one_line(tmp_path, case):
     parts, field, message = REFUSED[case]
+    parts = dict(parts)
+    load = parts.pop("load", {})
     with pytest.raises(ParameterError, match=message) as err:
-        from_mjcf(_write(tmp_path, _arm_xml(**parts)), "tcp")
+        from_mjcf(_write(tmp_path, _arm_xml(**parts)), "tcp", **load)
     assert err.value.field == field
     assert "\n" not in str(err.value)
 
@@ -147,6 +150,8 @@ MODELLED = {
     "frictionloss disabled": (dict(flags='<flag frictionloss="disable"/>', j1='frictionloss="0.5"'), {}, {}),
     "frictionloss ignored": (dict(j1='frictionloss="0.5"'), dict(frictionloss="ignore"),
                              dict(flags='<flag frictionloss="disable"/>')),
+    # Modelled in the plant only (Arm.joint_friction): the controllers' model is MuJoCo's without it.
+    "frictionloss modelled": (dict(j1='frictionloss="0.5"'), {}, dict(flags='<flag frictionloss="disable"/>')),
     "constraints disabled, with an equality": (
         dict(flags='<flag constraint="disable"/>', extra='<equality><joint joint1="j1" joint2="j2"/></equality>'),
         {}, {}),
@@ -303,7 +308,7 @@ def test_a_locked_hand_in_a_scene_agrees_with_mujoco_holding_the_fingers(tmp_pat
         (dict(joints="j1"), "joints", "a list of joint names"),
         (dict(lock={"j1": 0, "j2": 0, "j3": 0, "finger1": 0, "finger2": 0}), "joints", "at least one joint"),
         (dict(), "equality", "couple only locked joints"),
-        (dict(joints=["j1", "j2", "j3"]), "joints.j3.frictionloss", 'frictionloss="ignore"'),
+        (dict(joints=["j1", "j2", "j3"], frictionloss="refuse"), "joints.j3.frictionloss", 'frictionloss="ignore"'),
     ],
 )
 def test_bad_joint_selections_are_refused_in_one_line(tmp_path, kwargs, field, message):

@@ -160,8 +160,9 @@ class _ArmConfigBase(_Strict):
         "the controlled joints, in the file's order; the others are locked (a hand's fingers: a rigid payload)"
     ))] | None = None
     lock: dict[str, Real] | None = Field(None, description="joints welded into their link at a value, rad or m")
-    frictionloss: Literal["refuse", "ignore"] = Field("refuse", description=(
-        "'ignore' loads joints with frictionloss as frictionless (dry friction is not modelled)"))
+    frictionloss: Literal["model", "ignore", "refuse"] = Field("model", description=(
+        "the joints' dry friction: 'model' applies it in the plant (regularised Coulomb, unknown to the "
+        "controllers), 'ignore' loads the arm frictionless, 'refuse' rejects a file that has it"))
 
     def dims(self) -> tuple[int, int]:
         arm = self.build()

@@ -38,10 +38,18 @@ from phrikit._math import sincos
 from phrikit.errors import ParameterError
 from phrikit.robots.base import Robot
 
-__all__ = ["Arm"]
+__all__ = ["FRICTION_VELOCITY", "Arm"]
 
 #: Damping of :meth:`Arm.solve_jacobian`, m (``lambda`` in ``J^T (J J^T + lambda^2 I)^-1``).
 DLS_DAMPING = 1e-6
+
+#: Velocity scale ``v_s`` of the regularised dry friction :meth:`Arm.joint_friction`, rad/s (m/s on a slide).
+#: Below it the friction torque is a steep viscous one (slope ``f_loss / v_s``), above it within 4 % of
+#: ``f_loss`` from ``1.5 v_s`` on. Small enough that the FR3's friction is within 2 % of Coulomb's beyond
+#: 0.025 rad/s; large enough that the steep part stays inside RK4's stable step: the slope over the joint's
+#: smallest inertia, about ``1.137 / 0.01 / 0.2 = 570 1/s`` on the FR3, times ``dt = 1e-3`` s is 0.6,
+#: under RK4's 2.8.
+FRICTION_VELOCITY = 0.01
 
 
 def _cross(a, b):
@@ -114,6 +122,12 @@ class Arm(Robot):
     left_out : tuple of str
         Top bodies of the file's subtrees that are not part of the arm (free
         objects, other bodies of a scene); a MuJoCo plant keeps them (static).
+    frictionloss : (n,) array or None
+        Dry joint friction, N m (N on a slide): the file's ``frictionloss``,
+        applied by the plant through :meth:`joint_friction`; None for none.
+    friction_velocity : float
+        ``v_s`` of :meth:`joint_friction`, rad/s (m/s on a slide), static;
+        default :data:`FRICTION_VELOCITY`.
 
     Notes
     -----
@@ -160,6 +174,8 @@ class Arm(Robot):
     torque_limit_source: tuple[str, ...] = eqx.field(static=True, default=())
     locked: tuple[tuple[str, float], ...] = eqx.field(static=True, default=())
     left_out: tuple[str, ...] = eqx.field(static=True, default=())
+    frictionloss: jax.Array | None = None
+    friction_velocity: float = eqx.field(static=True, default=FRICTION_VELOCITY)
 
     @property
     def n_joints(self) -> int:
@@ -470,6 +486,24 @@ class Arm(Robot):
     def passive_torque(self, qdot):
         """Joint damping ``-damping * qdot``, N m (MuJoCo's ``qfrc_passive`` without springs)."""
         return -self.damping * qdot
+
+    def joint_friction(self, qdot):
+        """Dry joint friction on the plant, ``-f_loss tanh(qdot / v_s)``, (n,), N m (N on a slide).
+
+        A regularised Coulomb law: ``f_loss`` is :attr:`frictionloss` (the
+        file's ``frictionloss``), ``v_s`` :attr:`friction_velocity` (0.01
+        rad/s by default). MuJoCo bounds the same loss by a friction
+        constraint instead (a soft one, itself smooth near zero velocity);
+        the two agree where ``|qdot| >> v_s`` and differ while a joint
+        sticks or reverses (tests/test_friction.py states by how much). Not
+        part of :meth:`forward_dynamics`: that is the model the controllers
+        use, and friction is a disturbance they do not know, as on the real
+        arm; the plant adds it (:func:`phrikit.simulation.system.plant_rate`).
+        Exactly 0 (a constant) for an arm without friction.
+        """
+        if self.frictionloss is None:
+            return jnp.zeros_like(qdot)
+        return -self.frictionloss * jnp.tanh(qdot / self.friction_velocity)
 
     def forward_dynamics(self, q, qdot, tau):
         """``qddot = M^-1 (tau + passive_torque(qdot) - bias(q, qdot))`` for the net joint torque ``tau``.

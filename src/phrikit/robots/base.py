@@ -58,6 +58,14 @@ class Robot(eqx.Module):
     def forward_dynamics(self, q: jax.Array, qdot: jax.Array, tau: jax.Array) -> jax.Array:
         """Joint acceleration ``M^-1 (tau - C qdot - G)`` for net joint torque ``tau``."""
 
+    def joint_friction(self, qdot: jax.Array) -> jax.Array:
+        """Friction torque the plant adds to the joints, N m; none (zeros) unless a model has it.
+
+        Not in :meth:`forward_dynamics` (the controllers' model): see
+        :meth:`phrikit.robots.Arm.joint_friction`.
+        """
+        return jnp.zeros_like(qdot)
+
     @abc.abstractmethod
     def forward_kinematics(self, q: jax.Array) -> jax.Array:
         """End-effector position ``x = Psi(q)``, m."""

@@ -21,8 +21,11 @@ adds them), ``jnt_range`` (where limited), the custom numeric
 ``velocity_limit``, the keyframe ``home``, ``opt.gravity``, bodies'
 ``gravcomp`` (gravity acts on ``(1 - gravcomp)`` of each body's mass), the
 ``gravity``, ``damper``, ``spring``, ``frictionloss``, ``equality`` and
-``constraint`` disable flags (gravity, damping or the refused feature
-switched off). Torque limits: the smaller of the joint's ``actuatorfrcrange``
+``constraint`` disable flags (gravity, damping, friction or the refused
+feature switched off). Dry joint friction (``dof_frictionloss``) is modelled
+in the plant only, as a regularised Coulomb law
+(:meth:`~phrikit.robots.arm.Arm.joint_friction`), not exactly as MuJoCo's
+friction constraint; ``frictionloss="ignore"`` drops it. Torque limits: the smaller of the joint's ``actuatorfrcrange``
 and its actuators' ``forcerange`` (or a motor's ``ctrlrange`` times its gain)
 times ``gear``; ``Arm.torque_limit_source`` says which.
 
@@ -33,7 +36,7 @@ limits are not part of the dynamics (a run stops at a joint limit).
 
 What is refused, each with one :class:`~phrikit.errors.ParameterError`
 naming the feature: free and ball joints in the arm; joint springs;
-``frictionloss`` (unless ``frictionloss="ignore"``); nonlinear damping or
+``frictionloss`` with ``frictionloss="refuse"``; nonlinear damping or
 stiffness; tendons with stiffness, damping, armature, friction or limits
 acting on the arm's joints; fluid forces (``density``, ``viscosity``);
 sleeping; equality constraints on the arm's joints or bodies; armature or
@@ -54,12 +57,12 @@ import numpy as np
 
 from phrikit import _validation as v
 from phrikit.errors import ParameterError
-from phrikit.robots.arm import Arm
+from phrikit.robots.arm import FRICTION_VELOCITY, Arm
 
-__all__ = ["ARMS", "franka_fr3", "franka_panda", "from_mjcf", "kuka_iiwa14", "model_path", "ur5e"]
+__all__ = ["ARMS", "FRICTION_VELOCITY", "franka_fr3", "franka_panda", "from_mjcf", "kuka_iiwa14", "model_path", "ur5e"]
 
-#: What ``frictionloss=`` accepts: refuse a file with dry joint friction, or load it without.
-FRICTIONLOSS = ("refuse", "ignore")
+#: What ``frictionloss=`` accepts: model a file's dry joint friction in the plant, load the arm without it, or refuse.
+FRICTIONLOSS = ("model", "ignore", "refuse")
 
 
 def _names(model, kind: str, count: int) -> list[str]:
@@ -187,8 +190,8 @@ def _refuse_unmodelled(model, data, controlled, locked, top, in_arm, frictionlos
         if friction and frictionloss == "refuse" and model.dof_frictionloss[dof] != 0:
             raise ParameterError(
                 f"{field}.frictionloss", float(model.dof_frictionloss[dof]),
-                f'0 in {where}: dry joint friction is not modelled; pass frictionloss="ignore" to load the arm '
-                "without it (frictionless), or remove it from the file",
+                f'0 in {where} with frictionloss="refuse": pass frictionloss="model" to model the dry friction in '
+                'the plant, frictionloss="ignore" to load the arm without it, or remove it from the file',
             )
     # A tendon acts on the arm where its length changes with a controlled joint (its Jacobian column is not 0).
     qvel = np.zeros(model.nv)
@@ -349,7 +352,7 @@ def arm_from_model(
     *,
     joints: Sequence[str] | None = None,
     lock: Mapping[str, float] | None = None,
-    frictionloss: str = "refuse",
+    frictionloss: str = "model",
     torque_limit=None,
     velocity_limit=None,
     position_limit=None,
@@ -472,6 +475,13 @@ def arm_from_model(
             damping[link[target]] += gear2 * float(model.actuator_damping[a])
     if model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_DAMPER):
         damping[:] = 0.0
+    # Dry friction acts where MuJoCo's friction constraints would: neither the frictionloss nor the constraint
+    # flag disabled.
+    dsbl = mujoco.mjtDisableBit
+    friction_on = not model.opt.disableflags & int(dsbl.mjDSBL_FRICTIONLOSS | dsbl.mjDSBL_CONSTRAINT)
+    friction = np.array(model.dof_frictionloss[dof], dtype=float)
+    if frictionloss == "ignore" or not friction_on:
+        friction[:] = 0.0
 
     lo_hi = np.where(model.jnt_limited[controlled, None].astype(bool), model.jnt_range[controlled], [-np.inf, np.inf])
     tau_default, tau_source = _torque_limits(model, controlled)
@@ -531,6 +541,7 @@ def arm_from_model(
         torque_limit_source=tau_source,
         locked=tuple((_joint_name(model, j), float(locked[j])) for j in sorted(locked)),
         left_out=tuple(_body_name(model, b) for b in others),
+        frictionloss=f64(friction) if np.any(friction > 0) else None,
     )
 
 
@@ -540,7 +551,7 @@ def from_mjcf(
     *,
     joints: Sequence[str] | None = None,
     lock: Mapping[str, float] | None = None,
-    frictionloss: str = "refuse",
+    frictionloss: str = "model",
     torque_limit=None,
     velocity_limit=None,
     position_limit=None,
@@ -565,9 +576,14 @@ def from_mjcf(
         Joints welded into their link at a value, rad or m (within the joint's
         range; every joint of a body or none). An equality constraint that
         couples only locked joints is accepted where the values satisfy it.
-    frictionloss : {"refuse", "ignore"}
-        ``"ignore"`` loads a file whose joints have ``frictionloss`` as a
-        frictionless arm (dry friction is not modelled); ``"refuse"`` raises.
+    frictionloss : {"model", "ignore", "refuse"}
+        The joints' dry friction (``frictionloss``, N m or N). ``"model"``
+        (default): the plant applies it as the regularised Coulomb torque
+        ``-f_loss tanh(qdot / v_s)``, ``v_s = FRICTION_VELOCITY`` (0.01 rad/s
+        or m/s; :meth:`~phrikit.robots.arm.Arm.joint_friction`); the
+        controllers' model (``forward_dynamics``) does not contain it, as a
+        real arm's friction is unknown to its controller. ``"ignore"``: a
+        frictionless arm. ``"refuse"``: raise where a joint has it.
     torque_limit : float or (n,) array, optional
         N m (N for a slide); default the smaller of the joint's
         ``actuatorfrcrange`` and the sum of its actuators' ``forcerange`` (a

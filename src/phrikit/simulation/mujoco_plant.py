@@ -227,9 +227,10 @@ class MujocoPlant:
             m = _copy_model(model)
         else:
             spec = model.copy()
-            if self.environment:
-                _add_environment(spec, name, self.environment, self.contact_radius)
             try:
+                _weld_locked(spec, robot, source)
+                if self.environment:
+                    _add_environment(spec, name, self.environment, self.contact_radius)
                 m = spec.compile()
             except ValueError as err:
                 allowed = f"a model MuJoCo can compile ({_one_line(err)})"
@@ -238,7 +239,17 @@ class MujocoPlant:
         site, body = _end_effector(m, name)
         m.opt.timestep = dt
         m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
-        m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ACTUATION | mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+        m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_AUTORESET)
+        if np.any(m.jnt_actgravcomp):
+            # Actuation stays on so that MuJoCo keeps routing these joints' gravity compensation through the
+            # actuators (it drops it with actuation disabled); the actuators' own force is made 0 instead.
+            m.actuator_gainprm[:], m.actuator_biasprm[:] = 0.0, 0.0
+        else:
+            m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ACTUATION)
+        friction = getattr(robot, "frictionloss", False)
+        if friction is not False:
+            # The robot's friction, not the file's: 0 where it was loaded with frictionloss="ignore".
+            m.dof_frictionloss[:] = 0.0 if friction is None else np.asarray(friction)
         if self.environment:
             # Direct solref from the stated stiffness and damping (ContactPlane's Notes).
             w = float(m.body_invweight0[body, 0])
@@ -340,6 +351,88 @@ def _add_environment(spec, name: str, planes, radius: float) -> None:
         )
 
 
+def _weld_locked(spec, robot, source: str) -> None:
+    """Weld the robot's locked joints (``robot.locked``) into their bodies in ``spec``, at their lock values.
+
+    The joints are removed and each body's pose is moved by their displacement (MuJoCo's ``mj_kinematics``:
+    a hinge turns the body about its anchor by ``q - qpos0``, a slide shifts it along its axis), so the
+    compiled model has the robot's controlled joints only, the locked ones held exactly where
+    :func:`phrikit.robots.from_mjcf` welded them. What only those joints used goes with them: equality
+    constraints, tendons and the actuators and sensors on either; keyframes keep the other joints' values.
+    """
+    import mujoco
+
+    locked = dict(getattr(robot, "locked", ()))
+    if not locked:
+        return
+    m0 = spec.compile()
+    for name in locked:
+        if spec.joint(name) is None:
+            raise ParameterError("plant.model", source, f"a model with the robot's locked joint {name}")
+    J = mujoco.mjtJoint
+    gone_q = [int(m0.jnt_qposadr[m0.joint(name).id]) for name in locked]  # hinges and slides: one entry each
+    bodies = {int(m0.jnt_bodyid[m0.joint(name).id]) for name in locked}
+    R_j, quat = np.zeros(9), np.zeros(4)
+    for b in sorted(bodies):
+        R, t = np.eye(3), np.zeros(3)  # the joints' displacement in the body's own frame
+        for j in range(m0.body_jntadr[b], m0.body_jntadr[b] + m0.body_jntnum[b]):
+            axis, anchor = np.array(m0.jnt_axis[j]), np.array(m0.jnt_pos[j])
+            shift = locked[m0.joint(j).name] - float(m0.qpos0[m0.jnt_qposadr[j]])
+            if int(m0.jnt_type[j]) == int(J.mjJNT_HINGE):
+                mujoco.mju_axisAngle2Quat(quat, axis, shift)
+                mujoco.mju_quat2Mat(R_j, quat)
+                point = R @ anchor + t
+                R = R @ R_j.reshape(3, 3)
+                t = point - R @ anchor
+            else:
+                t = t + R @ axis * shift
+        body = spec.body(m0.body(b).name) if m0.body(b).name else spec.bodies[b - 1]
+        q_b = np.array(spec.resolve_orientation(spec.compiler.degree, spec.compiler.eulerseq, body.alt)
+                       if int(body.alt.type) != int(mujoco.mjtOrientation.mjORIENTATION_QUAT) else body.quat)
+        q_b /= np.linalg.norm(q_b)
+        R_b = np.zeros(9)
+        mujoco.mju_quat2Mat(R_b, q_b)
+        mujoco.mju_mat2Quat(quat, R.reshape(-1))
+        new_quat = np.zeros(4)
+        mujoco.mju_mulQuat(new_quat, q_b, quat)
+        body.pos = np.asarray(body.pos) + R_b.reshape(3, 3) @ t
+        body.alt.type = mujoco.mjtOrientation.mjORIENTATION_QUAT
+        body.quat = new_quat
+    gone_tendons = {t for t in range(m0.ntendon)
+                    for w in range(m0.tendon_adr[t], m0.tendon_adr[t] + m0.tendon_num[t])
+                    if int(m0.wrap_type[w]) == int(mujoco.mjtWrap.mjWRAP_JOINT)
+                    and m0.joint(int(m0.wrap_objid[w])).name in locked}
+    joint_trn = (int(mujoco.mjtTrn.mjTRN_JOINT), int(mujoco.mjtTrn.mjTRN_JOINTINPARENT))
+    gone_actuators = {a for a in range(m0.nu)
+                      if (int(m0.actuator_trntype[a]) in joint_trn
+                          and m0.joint(int(m0.actuator_trnid[a, 0])).name in locked)
+                      or (int(m0.actuator_trntype[a]) == int(mujoco.mjtTrn.mjTRN_TENDON)
+                          and int(m0.actuator_trnid[a, 0]) in gone_tendons)}
+    obj = mujoco.mjtObj
+    gone_sensors = [spec.sensors[i] for i in range(m0.nsensor)
+                    if (int(m0.sensor_objtype[i]) == int(obj.mjOBJ_JOINT)
+                        and m0.joint(int(m0.sensor_objid[i])).name in locked)
+                    or (int(m0.sensor_objtype[i]) == int(obj.mjOBJ_TENDON) and int(m0.sensor_objid[i]) in gone_tendons)
+                    or (int(m0.sensor_objtype[i]) == int(obj.mjOBJ_ACTUATOR)
+                        and int(m0.sensor_objid[i]) in gone_actuators)]
+    gone_eq = [spec.equalities[e] for e in range(m0.neq)
+               if (int(m0.eq_type[e]) == int(mujoco.mjtEq.mjEQ_JOINT)
+                   and any(o >= 0 and m0.joint(int(o)).name in locked for o in (m0.eq_obj1id[e], m0.eq_obj2id[e])))
+               or (int(m0.eq_type[e]) == int(mujoco.mjtEq.mjEQ_TENDON)
+                   and any(int(o) in gone_tendons for o in (m0.eq_obj1id[e], m0.eq_obj2id[e])))]
+    for element in [*gone_sensors, *gone_eq, *(spec.actuators[a] for a in sorted(gone_actuators)),
+                    *(spec.tendons[t] for t in sorted(gone_tendons)), *(spec.joint(n) for n in locked)]:
+        spec.delete(element)
+    gone_act = [int(m0.actuator_actadr[a]) + i for a in gone_actuators for i in range(int(m0.actuator_actnum[a]))]
+    for key in spec.keys:
+        if len(key.qpos) == m0.nq:
+            key.qpos = np.delete(np.asarray(key.qpos), gone_q)
+        if len(key.ctrl) == m0.nu:
+            key.ctrl = np.delete(np.asarray(key.ctrl), sorted(gone_actuators))
+        if len(key.act) == m0.na:
+            key.act = np.delete(np.asarray(key.act), gone_act)
+
+
 def _check_joints(m, robot, source: str) -> None:
     import mujoco
 
@@ -351,7 +444,10 @@ def _check_joints(m, robot, source: str) -> None:
             "plant.model", source, "a fixed-base arm: hinge and slide joints only (no free or ball joint)"
         )
     if m.nv != n:
-        raise ParameterError("plant.model", source, f"a model with the robot's {n} joints (it has {m.nv})")
+        locked = getattr(robot, "locked", ())
+        hint = (f" (the robot's locked joints {', '.join(k for k, _ in locked)} are welded only in an MJCF file "
+                "or MjSpec, not in a compiled MjModel)" if locked else "")
+        raise ParameterError("plant.model", source, f"a model with the robot's {n} joints (it has {m.nv}){hint}")
     names = getattr(robot, "joint_names", None)
     if names is not None:
         theirs = tuple(m.joint(i).name for i in range(m.njnt))

@@ -121,12 +121,14 @@ class Held(NamedTuple):
 def plant_rate(robot: Robot, q, qdot, tau, tau_f, f_d):
     """The plant (3) as a first-order system: ``d[q, qdot]/dt`` (rad/s, rad/s^2), the one plant equation.
 
-    ``M(q) qddot + C(q, qdot) qdot + G(q) + f_d = tau - tau_f`` (docs/model.md
+    ``M(q) qddot + C(q, qdot) qdot + G(q) + f_d = tau - tau_f + tau_fr(qdot)`` (docs/model.md
     eq. (3)): ``tau`` the actuator torque, ``tau_f = -J^T F_h`` the interaction
-    torque, ``f_d`` the joint disturbance, all N m. Every stepper's plant (the
-    continuous loop, the digital loop's sub-steps, the sandbox) is this.
+    torque, ``f_d`` the joint disturbance, ``tau_fr`` the joints' dry friction
+    (:meth:`~phrikit.robots.Robot.joint_friction`: 0 unless the arm's file has
+    it; the plant's only, the controllers do not model it), all N m. Every
+    stepper's plant (the continuous loop, the digital loop's sub-steps, the sandbox) is this.
     """
-    return jnp.concatenate([qdot, robot.forward_dynamics(q, qdot, tau - tau_f - f_d)])
+    return jnp.concatenate([qdot, robot.forward_dynamics(q, qdot, tau - tau_f - f_d + robot.joint_friction(qdot))])
 
 
 def interaction_torque(robot: Robot, q, F_h):

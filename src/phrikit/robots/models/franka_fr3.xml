@@ -13,8 +13,9 @@
   (0.73 kg, the end-effector load Franka's controller reports for the Franka Hand).
   Changed: meshes, materials, actuators (position servos: phrikit's torque replaces them) and the
   finger joints removed; the hand welded to the flange (pos 0 0 0.107, -45 deg about z) with the
-  fingers' 2 x 0.015 kg dropped; the dry friction removed (phrikit does not model it; the source's
-  frictionloss: 1.137 N m joints 1-4, 0.763, 0.44, 0.248 N m joints 5-7); an end-effector site
+  fingers' 2 x 0.015 kg dropped. Kept too: the dry friction (frictionloss 1.137 N m joints 1-4,
+  0.763, 0.44, 0.248 N m joints 5-7), which phrikit's plant applies as a regularised Coulomb
+  torque (from_mjcf's frictionloss="model"; "ignore" drops it); an end-effector site
   "tcp" added at the Franka Hand's tool centre point, 0.1034 m beyond the flange along the hand's
   z axis (Franka Control Interface documentation, "F_T_EE"); velocity limits (not in the source)
   from Franka's "Limits for Franka Research 3", 2.62 rad/s joints 1-4, 5.26, 4.18, 5.26 rad/s
@@ -33,7 +34,7 @@
   <option timestep="0.001" integrator="RK4"/>
 
   <default>
-    <joint armature="0.195" damping="0.21" axis="0 0 1" actuatorfrcrange="-87 87"/>
+    <joint armature="0.195" damping="0.21" frictionloss="1.137" axis="0 0 1" actuatorfrcrange="-87 87"/>
     <default class="wrist">
       <joint armature="0.074" actuatorfrcrange="-12 12"/>
     </default>
@@ -65,15 +66,15 @@
               <body name="fr3_link5" pos="-0.0825 0.384 0" quat="1 -1 0 0">
                 <inertial pos="-0.00160396 0.0292536 -0.0972966" quat="0.919031 0.125604 0.0751531 -0.366003"
                     mass="2.32712" diaginertia="0.0579335 0.0449144 0.0130634"/>
-                <joint name="fr3_joint5" class="wrist" range="-2.8065 2.8065"/>
+                <joint name="fr3_joint5" class="wrist" frictionloss="0.763" range="-2.8065 2.8065"/>
                 <body name="fr3_link6" quat="1 1 0 0">
                   <inertial pos="0.0597131 -0.0410295 -0.0101693" quat="0.621301 0.552665 0.510011 0.220081"
                       mass="1.81704" diaginertia="0.0175039 0.0161123 0.00193529"/>
-                  <joint name="fr3_joint6" class="wrist" range="0.5445 4.5169"/>
+                  <joint name="fr3_joint6" class="wrist" frictionloss="0.44" range="0.5445 4.5169"/>
                   <body name="fr3_link7" pos="0.088 0 0" quat="1 1 0 0">
                     <inertial pos="0.00452258 0.00862619 -0.0161633" quat="0.727579 0.0978688 -0.24906 0.63168"
                         mass="0.627143" diaginertia="0.000223836 0.000223642 5.64132e-07"/>
-                    <joint name="fr3_joint7" class="wrist" range="-3.0159 3.0159"/>
+                    <joint name="fr3_joint7" class="wrist" frictionloss="0.248" range="-3.0159 3.0159"/>
                     <body name="hand" pos="0 0 0.107" quat="0.9238795 0 0 -0.3826834">
                       <inertial mass="0.73" pos="-0.01 0 0.03" diaginertia="0.001 0.0025 0.0017"/>
                       <site name="tcp" pos="0 0 0.1034"/>
