@@ -12,13 +12,14 @@ kinematics); :class:`Arm` is any fixed-base arm read from an MJCF file by
 (:func:`franka_panda`, :func:`franka_fr3`, :func:`ur5e`, :func:`kuka_iiwa14`).
 """
 
-from phrikit.robots.arm import Arm
+from phrikit.robots.arm import FRICTION_VELOCITY, Arm
 from phrikit.robots.base import Robot
 from phrikit.robots.mjcf import ARMS, franka_fr3, franka_panda, from_mjcf, kuka_iiwa14, model_path, ur5e
 from phrikit.robots.two_link import TwoLinkArm
 
 __all__ = [
     "ARMS",
+    "FRICTION_VELOCITY",
     "Arm",
     "Robot",
     "TwoLinkArm",

@@ -57,9 +57,9 @@ import numpy as np
 
 from phrikit import _validation as v
 from phrikit.errors import ParameterError
-from phrikit.robots.arm import FRICTION_VELOCITY, Arm
+from phrikit.robots.arm import Arm
 
-__all__ = ["ARMS", "FRICTION_VELOCITY", "franka_fr3", "franka_panda", "from_mjcf", "kuka_iiwa14", "model_path", "ur5e"]
+__all__ = ["ARMS", "franka_fr3", "franka_panda", "from_mjcf", "kuka_iiwa14", "model_path", "ur5e"]
 
 #: What ``frictionloss=`` accepts: model a file's dry joint friction in the plant, load the arm without it, or refuse.
 FRICTIONLOSS = ("model", "ignore", "refuse")
