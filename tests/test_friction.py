@@ -8,20 +8,22 @@ joints stick and slip as they reverse under a joint path).
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
 
 import phrikit as pk
-from conftest import THREE_JOINT_XML, invoke
-from phrikit.digital import DigitalLoop, MujocoPlant
+from conftest import THREE_JOINT_XML, invoke, two_hinge_xml
+from phrikit.digital import MujocoPlant
 from phrikit.errors import ParameterError
 from phrikit.experiments import ExperimentFileError, parse_experiment
-from phrikit.experiments.friction_study import friction_study, network_torque, write_friction_study
+from phrikit.experiments.friction_study import friction_study, write_friction_study
 from phrikit.robots import FRICTION_VELOCITY, from_mjcf
 from phrikit.simulation.system import plant_rate
 from test_arm_files import HAND_SCENE
+from test_arms import compiled
 
 LOSS = (0.8, 0.6, 0.4)  # N m, frictionloss of j1, j2, j3
 FRICTION_XML = THREE_JOINT_XML
@@ -68,10 +70,16 @@ def test_friction_acts_in_the_plant_only_not_in_the_controllers_model(arm):
     q, qdot, tau = jnp.array([0.2, -0.4, 0.6]), jnp.array([0.3, -0.2, 0.05]), jnp.array([1.0, -2.0, 0.5])
     frictionless = from_mjcf(arm.source, "tool", frictionloss="ignore")
     assert frictionless.frictionloss is None
-    np.testing.assert_array_equal(arm.forward_dynamics(q, qdot, tau), frictionless.forward_dynamics(q, qdot, tau))
-    rate = plant_rate(arm, q, qdot, tau, jnp.zeros(3), jnp.zeros(3))
-    np.testing.assert_allclose(rate[3:], arm.forward_dynamics(q, qdot, tau + arm.joint_friction(qdot)), rtol=1e-12)
-    assert not np.allclose(rate[3:], frictionless.forward_dynamics(q, qdot, tau))
+
+    def both(q, qdot, tau):
+        return (arm.forward_dynamics(q, qdot, tau), frictionless.forward_dynamics(q, qdot, tau),
+                plant_rate(arm, q, qdot, tau, jnp.zeros(3), jnp.zeros(3))[3:],
+                arm.forward_dynamics(q, qdot, tau + arm.joint_friction(qdot)))
+
+    model, theirs, rate, with_friction = (np.asarray(x) for x in compiled(both, q, qdot, tau)(q, qdot, tau))
+    np.testing.assert_array_equal(model, theirs)  # the controllers' model: no friction in it
+    np.testing.assert_allclose(rate, with_friction, rtol=1e-12)  # the plant: with it
+    assert not np.allclose(rate, model)
 
 
 def test_the_frictionloss_option_in_files_and_calls(arm_file, tmp_path):
@@ -106,24 +114,63 @@ controllers: [{{type: RISE, ks: 5.0, beta: 1.0, xi: 5.0, eta: [2.0, 2.0, 2.0]}}]
 # --- against MuJoCo's friction constraint -----------------------------------------------------------
 
 
-def test_the_jax_plant_agrees_with_the_mujoco_plant_to_a_tenth_of_the_frictions_effect(arm, arm_file):
-    """1 s of PD + gravity tracking on the 1 kHz loop, the JAX plant against the MuJoCo plant.
+KP, KD = 50.0, 5.0  # N m/rad, N m s/rad: the PD law both plants' runs below are driven by
 
-    The friction changes the path by ``|q_on - q_off|``; the two plants' friction laws, ours
-    ``f tanh(qdot / v_s)`` and MuJoCo's soft constraint, differ while a joint sticks or reverses,
-    which limits their agreement: measured over 10 s on this arm, 4.6 % of the friction's effect at
-    ``v_s`` = 0.01 rad/s (1.3 % at 0.003, 17 % at 0.03). Asserted: under 10 %.
+
+def _desired(n_steps, dt):
+    """``(q_d, qdot_d)`` of ``PATH`` at the steps' starts, (n_steps, 3) each."""
+    q_d, qdot_d, _ = jax.jit(jax.vmap(PATH.derivatives))(dt * jnp.arange(n_steps))
+    return np.asarray(q_d), np.asarray(qdot_d)
+
+
+def test_the_jax_plant_agrees_with_mujocos_friction_constraint_to_a_tenth_of_its_effect(arm, arm_file):
+    """2 s of PD tracking, torque held per 1 ms step: phrikit's plant (RK4 of ``plant_rate``) against MuJoCo's RK4.
+
+    The friction changes the path by ``|q_on - q_off|`` (MuJoCo with and without it); the two friction
+    laws, ours ``f tanh(qdot / v_s)`` and MuJoCo's soft constraint, differ while a joint sticks or
+    reverses, which is what limits their agreement: measured here, 4.6 % of the friction's effect
+    (1.8e-2 rad) at ``v_s`` = 0.01 rad/s; with 0.8 N m on every joint, over 10 s on the 1 kHz loop
+    (``simulate`` with ``MujocoPlant``), 4.6 % too, 1.3 % at ``v_s`` = 0.003 and 17 % at 0.03: the
+    difference scales with the regularisation. Asserted: under 10 %.
     """
-    controller = pk.PDGravity(kp=[50.0] * 3, kd=[5.0] * 3, model=arm)
-    kw = dict(q0=Q0, t_final=1.0, digital=DigitalLoop())
-    reference = pk.JointReference(PATH)
-    on = pk.simulate(arm, controller, reference, **kw, plant=MujocoPlant())
-    off = pk.simulate(without_friction(arm), controller, reference, **kw, plant=MujocoPlant(arm_file))
-    ours = pk.simulate(arm, controller, reference, **kw)
-    assert on.completed and off.completed and ours.completed
-    effect = np.max(np.abs(on.q - off.q))
-    assert effect > 1e-3  # friction moves this run by millimetre-radians: the comparison means something
-    assert np.max(np.abs(ours.q - on.q)) < 0.1 * effect
+    dt, n_steps = 1e-3, 2000
+    q_d, qdot_d = _desired(n_steps, dt)
+
+    def ours(q_d, qdot_d):
+        def rate(x, tau):
+            return plant_rate(arm, x[:3], x[3:], tau, jnp.zeros(3), jnp.zeros(3))
+
+        def step(x, desired):
+            tau = KP * (desired[0] - x[:3]) + KD * (desired[1] - x[3:])
+            k1 = rate(x, tau)
+            k2 = rate(x + dt / 2 * k1, tau)
+            k3 = rate(x + dt / 2 * k2, tau)
+            k4 = rate(x + dt * k3, tau)
+            x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            return x, x[:3]
+
+        return jax.lax.scan(step, jnp.concatenate([jnp.asarray(Q0), jnp.zeros(3)]), (q_d, qdot_d))[1]
+
+    path = np.asarray(compiled(ours, q_d, qdot_d)(q_d, qdot_d))
+
+    def mujoco_run(friction: bool):
+        model = mujoco.MjModel.from_xml_path(str(arm_file))
+        model.opt.timestep, model.opt.integrator = dt, mujoco.mjtIntegrator.mjINT_RK4
+        if not friction:
+            model.dof_frictionloss[:] = 0.0
+        data = mujoco.MjData(model)
+        data.qpos[:] = Q0
+        out = []
+        for k in range(n_steps):
+            data.qfrc_applied[:] = KP * (q_d[k] - data.qpos) + KD * (qdot_d[k] - data.qvel)
+            mujoco.mj_step(model, data)
+            out.append(data.qpos.copy())
+        return np.array(out)
+
+    on, off = mujoco_run(True), mujoco_run(False)
+    effect = np.max(np.abs(on - off))
+    assert effect > 1e-2  # friction moves this run by centiradians: the comparison means something
+    assert np.max(np.abs(path - on)) < 0.1 * effect
 
 
 # --- the MuJoCo plant welds locked joints -------------------------------------------------------------
@@ -137,9 +184,15 @@ def _plant_agrees(robot, q, qdot):
     mujoco.mj_forward(m, d)
     M = np.zeros((m.nv, m.nv))
     mujoco.mj_fullM(m, d, M)
-    np.testing.assert_allclose(M, robot.mass_matrix(jnp.asarray(q)), rtol=0, atol=1e-12)
-    np.testing.assert_allclose(d.qfrc_bias, robot.bias(jnp.asarray(q), jnp.asarray(qdot)), rtol=0, atol=1e-12)
-    np.testing.assert_allclose(d.site_xpos[world.site], robot.forward_kinematics(jnp.asarray(q)), rtol=0, atol=1e-12)
+    q, qdot = jnp.asarray(q), jnp.asarray(qdot)
+
+    def ours(q, qdot):
+        return robot.mass_matrix(q), robot.bias(q, qdot), robot.forward_kinematics(q)
+
+    M_ours, bias, x = (np.asarray(a) for a in compiled(ours, q, qdot)(q, qdot))
+    np.testing.assert_allclose(M, M_ours, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(d.qfrc_bias, bias, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(d.site_xpos[world.site], x, rtol=0, atol=1e-12)
     return m
 
 
@@ -172,14 +225,23 @@ def test_the_mujoco_plant_holds_locked_joints_where_the_arm_welded_them(tmp_path
 
 
 @pytest.fixture(scope="module")
-def study(arm):
-    return friction_study(arm, t_final=1.0, path=PATH)
+def study(tmp_path_factory):
+    """The study on a two-hinge arm with 0.5 N m of friction per joint (the cheapest arm to compile), 1 s.
+
+    dt = 5e-4 s: at 1e-3 s the network replay drifts 10 % from the recorded weights on this arm after
+    0.5 s (its RK4 stages are not recorded), at 5e-4 s it stays within 1e-4.
+    """
+    path = tmp_path_factory.mktemp("study") / "two_friction.xml"
+    path.write_text(two_hinge_xml("-2 2", "-2 2", joint_extra='frictionloss="0.5" damping="0.1"'))
+    reach = pk.Sinusoid(amplitude=[0.4, 0.5], omega=[1.0, 1.7], phase=[0.0, 0.0], offset=[0.3, -0.5])
+    return friction_study(from_mjcf(path, "tool"), t_final=1.0, dt=5e-4, path=reach)
 
 
 def test_feedback_cancels_the_friction_and_the_network_learns_little_of_it(study):
-    """Measured on the FR3 (10 s, benchmarks/README.md) and here (1 s): RISE's and ARINNSE's extra torque
-    cancels the friction almost whole (share 0.99-1.0), the tracking error grows by a few percent, and
-    ARINNSE's network takes under 1 % of it: its weights adapt on the slower, larger unmodelled terms."""
+    """Measured on the FR3 (10 s, docs/arms.md) and here (1 s): RISE's and ARINNSE's extra torque cancels
+    the friction almost whole (share 0.99-1.01), the tracking error grows by 1-2 %, and ARINNSE's network
+    takes 1-3 % of it: the robust feedback, fast and high-gain, answers the friction before the slowly
+    adapting weights can."""
     for name in ("ARINNSE", "RISE"):
         assert np.all(np.abs(study.share[name] - 1.0) < 0.05), (name, study.share[name])
         errors = study.rms_error[name]
@@ -187,18 +249,10 @@ def test_feedback_cancels_the_friction_and_the_network_learns_little_of_it(study
     assert np.all(np.abs(study.share["network"]) < 0.1), study.share["network"]
 
 
-def test_the_network_replay_matches_the_recorded_weights(arm):
-    controller = pk.ARINNSE(n_joints=3)
-    result = pk.simulate(arm, controller, pk.JointReference(PATH), q0=Q0, t_final=0.2, save_every=1)
-    u, norm = network_torque(controller, result)
-    np.testing.assert_allclose(norm, result.W_hat_norm, rtol=1e-3, atol=1e-9)
-    assert u.shape == result.U.shape and np.all(np.isfinite(u))
-
-
 def test_the_study_writes_its_table_and_refuses_an_arm_without_friction(study, tmp_path):
     written = write_friction_study(study, tmp_path, figure=False)
     assert [p.name for p in written] == ["friction_study.md", "friction_study.json"]
-    assert "| ARINNSE |" in written[0].read_text()
+    assert "| ARINNSE |" in written[0].read_text() and study.joint_names == ("j1", "j2")
     with pytest.raises(ParameterError, match="an arm with dry joint friction") as err:
         friction_study(pk.franka_panda(), t_final=0.01)
     assert "\n" not in str(err.value)

@@ -32,7 +32,8 @@ def friction_study(
     (and ARINNSE's network alone) cancels. Writes friction_study.md, friction_study.json and
     friction_study.png into OUT.
     """
-    from phrikit.experiments.friction_study import friction_study as study, write_friction_study
+    from phrikit.experiments.friction_study import friction_study as study
+    from phrikit.experiments.friction_study import write_friction_study
 
     started = time.perf_counter()
     enable_cache(cache_dir, not no_cache)

@@ -51,7 +51,7 @@ class FrictionStudy:
     t_final: float
     rms_error: dict[str, dict[str, float]]  # controller -> {"off": rad, "on": rad}
     share: dict[str, np.ndarray]  # "ARINNSE", "RISE", "network": (n,) share of -tau_fr
-    network_correlation: np.ndarray  # (n,) correlation of du_nn with -tau_fr
+    network_correlation: np.ndarray  # (n,) correlation of du_nn with -tau_fr (nan where that torque is constant)
     t: np.ndarray
     friction: np.ndarray  # (T, n) -tau_fr along ARINNSE's friction run, N m
     network_delta: np.ndarray  # (T, n) du_nn, N m
@@ -59,7 +59,7 @@ class FrictionStudy:
 
 
 def network_torque(controller, result) -> tuple[np.ndarray, np.ndarray]:
-    """ARINNSE's network torque ``u_nn(t) = -integral W_hat^T Psi dt`` along ``result``: ``(u_nn (T, n), ||W_hat|| (T,))``.
+    """ARINNSE's network torque ``u_nn = -integral W_hat^T Psi dt`` along ``result``: ``(u_nn (T, n), ||W_hat|| (T,))``.
 
     The weights follow (26), ``W_hat_dot = kn (xi Psi gamma^T - kw ||gamma||_1 W_hat)``, whose
     inputs ``alpha = [q, qdot, q_r, qdot_r, qddot_r, U]`` and ``gamma`` are all recorded; the
