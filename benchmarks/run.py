@@ -61,6 +61,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import numpy as np
 
@@ -902,6 +903,52 @@ def bench_panda_run(repeats=3, inline_check=True, extras=True):
     return figure, extra
 
 
+def bench_fr3_run(repeats=3):
+    """The 20 s FR3 ARINNSE run with its dry friction on the ideal 1 kHz loop: JAX plant against MuJoCo, same process.
+
+    The FR3 as shipped (``pk.franka_fr3()``: friction modelled in the JAX plant as
+    ``f tanh(qdot / 0.01)``; the MuJoCo loop of :func:`mujoco_loop` runs the same file, whose
+    ``frictionloss`` MuJoCo applies as its friction constraint), ARINNSE tracking a 0.1 rad
+    sinusoid about home on every joint (each joint reverses, so the friction switches). Timing as
+    :func:`bench_panda_run`: one untimed first call each (``compile_s``: the JAX run's first call,
+    cold in this process, minus its median), then ``repeats`` alternating rounds, medians
+    compared. The two plants' friction laws differ (tests/test_friction.py), so their paths
+    differ by a stated amount, reported here, not by rounding.
+    """
+    arm = pk.franka_fr3()
+    home = np.asarray(arm.home)
+    ref = pk.JointReference(pk.Sinusoid(amplitude=0.1, omega=1.0, phase=0.3 * np.arange(7), offset=home))
+    q0 = home + 0.1 * np.sin(0.3 * np.arange(7))  # on the reference at t = 0
+    ctrl, loop, qdot0 = pk.ARINNSE(n_joints=7), pk.digital.DigitalLoop(period=DT), np.zeros(7)
+    mj = mujoco_loop(arm, ctrl, ref, loop, q0)
+
+    def jax_run():
+        return pk.simulate(arm, ctrl, ref, q0=q0, t_final=T_FINAL, dt=DT, digital=loop)
+
+    first_j, res = timed(jax_run)
+    first_m, (Q, _, _) = timed(lambda: mj(q0, qdot0, T_FINAL))
+    times = {"jax": [], "mujoco": []}
+    for _ in range(repeats):
+        times["jax"].append(timed(jax_run)[0])
+        times["mujoco"].append(timed(lambda: mj(q0, qdot0, T_FINAL))[0])
+    j, m = statistics.median(times["jax"]), statistics.median(times["mujoco"])
+    gap = float(np.max(np.abs(res.q - Q)))
+    # Friction 0 as a value, not None: the same compiled program.
+    no_friction = eqx.tree_at(lambda a: a.frictionloss, arm, jax.numpy.zeros(7))
+    frictionless = pk.simulate(no_friction, ctrl, ref, q0=q0, t_final=T_FINAL, dt=DT, digital=loop)
+    effect = float(np.max(np.abs(res.q - frictionless.q)))
+    load = os.getloadavg()[0]
+    log(f"fr3_run: JAX {j:.2f} s, MuJoCo loop {m:.2f} s ({m / j:.2f}x), compile {first_j - j:.1f} s, "
+        f"plants differ by {gap:.1e} rad (friction's effect {effect:.1e} rad), load {load:.2f}")
+    figure = {"jax_s": j, "mujoco_s": m, "ratio": m / j, "compile_s": first_j - j}
+    extra = {
+        "jax_times_s": times["jax"], "mujoco_times_s": times["mujoco"], "jax_first_call_s": first_j,
+        "mujoco_first_call_s": first_m, "max_abs_q_diff_rad": gap, "friction_effect_rad": effect,
+        "status": res.status, "load_average_1min": load, "max_abs_error_rad": float(np.max(np.abs(res.error))),
+    }
+    return figure, extra
+
+
 def bench_panda_batch(n_runs=256, t_final=PANDA_BATCH_T, seed=0, save_every=100, inline_check=True):
     """``n_runs`` perturbed Panda runs: one ``simulate_batch`` call against the same runs one by one in the MuJoCo loop.
 
@@ -1396,6 +1443,19 @@ def _panda_rows(res, extra, only):
                         f"{f['mujoco_s']:.2f} / {f['jax_s']:.2f} s = {f['ratio']:.2f}x "
                         f"(load {inline['extra']['load_average_1min']:.1f})",
                         "fresh process, every program inline", ""))
+    f = res.get("fr3_run")
+    if only in (None, "fr3_run") and f:
+        e = extra["fr3_run"]
+        out += [
+            ("fr3_run: JAX plant, FR3 ARINNSE 20 s, friction, 1 kHz", f"{f['jax_s']:.2f} s",
+             f"median of {len(e['jax_times_s'])}, {e['status']}", ""),
+            ("fr3_run: compile, cold", f"{f['compile_s']:.1f} s", "first call minus median", ""),
+            ("fr3_run: MuJoCo C loop (RealtimeLoop)", f"{f['mujoco_s']:.2f} s",
+             f"median of {len(e['mujoco_times_s'])}; paths differ by {e['max_abs_q_diff_rad']:.1e} rad "
+             f"(friction's effect {e['friction_effect_rad']:.1e} rad)", ""),
+            ("fr3_run: ratio MuJoCo / JAX", f"{f['ratio']:.2f}x (load {e['load_average_1min']:.1f})",
+             "must >= 1x, goal 5x", verdict(f["ratio"], 1.0, 5.0)),
+        ]
     b = res.get("panda_batch")
     if only in (None, "panda_batch") and b:
         e = extra["panda_batch"]
@@ -1489,7 +1549,7 @@ def machine_info():
 
 
 DIGITAL_KEYS = ("digital_run", "digital_batch", "digital_tick")
-PANDA_KEYS = ("panda_run", "panda_batch")
+PANDA_KEYS = ("panda_run", "panda_batch", "fr3_run")
 KEYS = (
     "single_run", "arinnse_run", "batch", "tick", "rbf_scaling", "reproduce", "first_result", "failure_cold",
     *DIGITAL_KEYS, *PANDA_KEYS, "sandbox", "safe_hri_run", "sweep",
@@ -1530,6 +1590,8 @@ def measure(key, quick):
         return bench_panda_run(1 if quick else 3)
     if key == "panda_batch":
         return bench_panda_batch(256, 0.5 if quick else PANDA_BATCH_T)
+    if key == "fr3_run":
+        return bench_fr3_run(1 if quick else 3)
     if key == "sandbox":
         return bench_sandbox(frames=120 if quick else 300, seconds=5.0 if quick else 10.0)
     if key == "safe_hri_run":
