@@ -44,11 +44,11 @@ __all__ = ["FRICTION_VELOCITY", "Arm"]
 DLS_DAMPING = 1e-6
 
 #: Velocity scale ``v_s`` of the regularised dry friction :meth:`Arm.joint_friction`, rad/s (m/s on a slide).
-#: Below it the friction torque is a steep viscous one (slope ``f_loss / v_s``), above it within 4 % of
-#: ``f_loss`` from ``1.5 v_s`` on. Small enough that the FR3's friction is within 2 % of Coulomb's beyond
-#: 0.025 rad/s; large enough that the steep part stays inside RK4's stable step: the slope over the joint's
-#: smallest inertia, about ``1.137 / 0.01 / 0.2 = 570 1/s`` on the FR3, times ``dt = 1e-3`` s is 0.6,
-#: under RK4's 2.8.
+#: Below it the friction torque is a steep viscous one (slope ``f_loss / v_s``), above it within 2 % of
+#: ``f_loss`` from ``2.3 v_s`` on (0.023 rad/s). Small, since the agreement with MuJoCo's friction constraint
+#: scales with it (tests/test_friction.py); large enough that the steep part stays inside RK4's stable
+#: step: the slope over the joint's inertia, about ``1.137 / 0.01 / 0.195 = 580 1/s`` on the FR3's joints
+#: 1-4 (their armature alone), times ``dt = 1e-3`` s is 0.6, under RK4's 2.8.
 FRICTION_VELOCITY = 0.01
 
 
