@@ -386,3 +386,16 @@ def test_the_fr3_is_the_reported_model():
                                                      + 0.73)
     x = np.asarray(fr3.forward_kinematics(np.zeros(7)))
     np.testing.assert_allclose(x, [0.088, 0.0, 0.333 + 0.316 + 0.384 - 0.107 - 0.1034], atol=1e-12)
+
+
+def test_fr3_hri_is_the_fr3_with_friction_on_libfrankas_loop():
+    """fr3_hri.yaml: the FR3 with its friction modelled, the safety layer, an operator, libfranka's 1 kHz limits."""
+    from phrikit.experiments import load_experiment, resolve_experiment
+
+    cfg = load_experiment(resolve_experiment("fr3_hri"))
+    built = build_robot(cfg.robot)
+    assert cfg.robot.type == "franka_fr3" and built.frictionloss is not None and built.locked == ()
+    impl = cfg.implementation
+    assert impl.mode == "digital" and impl.period == 1e-3 and impl.actuator.rate_limit == 1000.0
+    np.testing.assert_array_equal(impl.actuator.torque_limit, built.torque_limit)
+    assert cfg.reference.safety is not None and cfg.interaction.operator is not None

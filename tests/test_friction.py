@@ -238,7 +238,7 @@ def study(tmp_path_factory):
 
 
 def test_feedback_cancels_the_friction_and_the_network_learns_little_of_it(study):
-    """Measured on the FR3 (10 s, docs/arms.md) and here (1 s): RISE's and ARINNSE's extra torque cancels
+    """Measured on the FR3 (10 s, the README's arm section) and here (1 s): RISE's and ARINNSE's extra torque cancels
     the friction almost whole (share 0.99-1.01), the tracking error grows by 1-2 %, and ARINNSE's network
     takes 1-3 % of it: the robust feedback, fast and high-gain, answers the friction before the slowly
     adapting weights can."""
