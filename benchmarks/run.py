@@ -825,6 +825,28 @@ def mujoco_loop(arm, controller, reference, loop, q0):
     return run
 
 
+def jax_against_mujoco_loop(arm, ctrl, ref, loop, q0, repeats):
+    """``(JAX result, MuJoCo loop's (q, qdot, tau), times, first calls)`` of the same T_FINAL run on both plants.
+
+    Each is called once untimed (the JAX one compiles), then ``repeats`` rounds time one JAX run
+    (``simulate(digital=loop)``) and one :func:`mujoco_loop` run each, alternating, so both see the
+    same machine; ``times`` holds both lists (s).
+    """
+    qdot0 = np.zeros(arm.n_joints)
+    mj = mujoco_loop(arm, ctrl, ref, loop, q0)
+
+    def jax_run():
+        return pk.simulate(arm, ctrl, ref, q0=q0, t_final=T_FINAL, dt=DT, digital=loop)
+
+    first_j, res = timed(jax_run)
+    first_m, history = timed(lambda: mj(q0, qdot0, T_FINAL))
+    times = {"jax": [], "mujoco": []}
+    for _ in range(repeats):
+        times["jax"].append(timed(jax_run)[0])
+        times["mujoco"].append(timed(lambda: mj(q0, qdot0, T_FINAL))[0])
+    return res, history, times, (first_j, first_m)
+
+
 # bench_panda_run in a fresh process whose CPU programs all run in the calling thread.
 INLINE_PANDA = """
 import json, sys
@@ -866,18 +888,7 @@ def bench_panda_run(repeats=3, inline_check=True, extras=True):
     its fastest (the remedy ``RealtimeLoop.compile`` documents).
     """
     arm, ctrl, ref, loop, q0 = panda_problem()
-    qdot0 = np.zeros(7)
-    mj = mujoco_loop(arm, ctrl, ref, loop, q0)
-
-    def jax_run():
-        return pk.simulate(arm, ctrl, ref, q0=q0, t_final=T_FINAL, dt=DT, digital=loop)
-
-    first_j, res = timed(jax_run)
-    first_m, (Q, Qd, _) = timed(lambda: mj(q0, qdot0, T_FINAL))
-    times = {"jax": [], "mujoco": []}
-    for _ in range(repeats):
-        times["jax"].append(timed(jax_run)[0])
-        times["mujoco"].append(timed(lambda: mj(q0, qdot0, T_FINAL))[0])
+    res, (Q, Qd, _), times, (first_j, first_m) = jax_against_mujoco_loop(arm, ctrl, ref, loop, q0, repeats)
     j, m = statistics.median(times["jax"]), statistics.median(times["mujoco"])
     gap = float(max(np.max(np.abs(res.q[-1] - Q[-1])), np.max(np.abs(res.qdot[-1] - Qd[-1]))))
     load = os.getloadavg()[0]
@@ -919,18 +930,8 @@ def bench_fr3_run(repeats=3):
     home = np.asarray(arm.home)
     ref = pk.JointReference(pk.Sinusoid(amplitude=0.1, omega=1.0, phase=0.3 * np.arange(7), offset=home))
     q0 = home + 0.1 * np.sin(0.3 * np.arange(7))  # on the reference at t = 0
-    ctrl, loop, qdot0 = pk.ARINNSE(n_joints=7), pk.digital.DigitalLoop(period=DT), np.zeros(7)
-    mj = mujoco_loop(arm, ctrl, ref, loop, q0)
-
-    def jax_run():
-        return pk.simulate(arm, ctrl, ref, q0=q0, t_final=T_FINAL, dt=DT, digital=loop)
-
-    first_j, res = timed(jax_run)
-    first_m, (Q, _, _) = timed(lambda: mj(q0, qdot0, T_FINAL))
-    times = {"jax": [], "mujoco": []}
-    for _ in range(repeats):
-        times["jax"].append(timed(jax_run)[0])
-        times["mujoco"].append(timed(lambda: mj(q0, qdot0, T_FINAL))[0])
+    ctrl, loop = pk.ARINNSE(n_joints=7), pk.digital.DigitalLoop(period=DT)
+    res, (Q, _, _), times, (first_j, first_m) = jax_against_mujoco_loop(arm, ctrl, ref, loop, q0, repeats)
     j, m = statistics.median(times["jax"]), statistics.median(times["mujoco"])
     gap = float(np.max(np.abs(res.q - Q)))
     # Friction 0 as a value, not None: the same compiled program.
