@@ -87,6 +87,10 @@ def test_the_frictionloss_option_in_files_and_calls(arm_file, tmp_path):
     off = tmp_path / "off.xml"
     off.write_text(flagged)
     assert from_mjcf(off, "tool").frictionloss is None  # MuJoCo would apply none either
+    assert from_mjcf(arm_file, "tool", friction_velocity=0.003).friction_velocity == 0.003
+    with pytest.raises(ParameterError, match="friction_velocity = 0") as err:
+        from_mjcf(arm_file, "tool", friction_velocity=0)
+    assert "\n" not in str(err.value)
     assert pk.franka_fr3().frictionloss is not None and pk.franka_panda().frictionloss is None
     with pytest.raises(ParameterError, match="frictionloss = 'coulomb'") as err:
         from_mjcf(arm_file, "tool", frictionloss="coulomb")

@@ -57,7 +57,7 @@ import numpy as np
 
 from phrikit import _validation as v
 from phrikit.errors import ParameterError
-from phrikit.robots.arm import Arm
+from phrikit.robots.arm import FRICTION_VELOCITY, Arm
 
 __all__ = ["ARMS", "franka_fr3", "franka_panda", "from_mjcf", "kuka_iiwa14", "model_path", "ur5e"]
 
@@ -353,6 +353,7 @@ def arm_from_model(
     joints: Sequence[str] | None = None,
     lock: Mapping[str, float] | None = None,
     frictionloss: str = "model",
+    friction_velocity: float = FRICTION_VELOCITY,
     torque_limit=None,
     velocity_limit=None,
     position_limit=None,
@@ -365,6 +366,7 @@ def arm_from_model(
 
     where = source or "the model"
     v.choice("frictionloss", frictionloss, FRICTIONLOSS)
+    friction_velocity = v.number("friction_velocity", friction_velocity, positive=True)
     ee_body, ee_R, ee_t = _find_end_effector(model, end_effector, where)
     root = int(model.body_rootid[ee_body])
     in_arm = np.asarray(model.body_rootid) == root
@@ -542,6 +544,7 @@ def arm_from_model(
         locked=tuple((_joint_name(model, j), float(locked[j])) for j in sorted(locked)),
         left_out=tuple(_body_name(model, b) for b in others),
         frictionloss=f64(friction) if np.any(friction > 0) else None,
+        friction_velocity=friction_velocity,
     )
 
 
@@ -552,6 +555,7 @@ def from_mjcf(
     joints: Sequence[str] | None = None,
     lock: Mapping[str, float] | None = None,
     frictionloss: str = "model",
+    friction_velocity: float = FRICTION_VELOCITY,
     torque_limit=None,
     velocity_limit=None,
     position_limit=None,
@@ -584,6 +588,11 @@ def from_mjcf(
         controllers' model (``forward_dynamics``) does not contain it, as a
         real arm's friction is unknown to its controller. ``"ignore"``: a
         frictionless arm. ``"refuse"``: raise where a joint has it.
+    friction_velocity : float
+        ``v_s``, rad/s (m/s on a slide), > 0. Smaller follows MuJoCo's
+        friction constraint more closely (the agreement scales with it) but
+        steepens the law near rest: keep ``dt f_loss / (v_s I)`` under about
+        2.8 for RK4 (``I`` the joint's inertia, kg m^2; ``dt`` the plant step, s).
     torque_limit : float or (n,) array, optional
         N m (N for a slide); default the smaller of the joint's
         ``actuatorfrcrange`` and the sum of its actuators' ``forcerange`` (a
@@ -606,6 +615,7 @@ def from_mjcf(
         joints=joints,
         lock=lock,
         frictionloss=frictionloss,
+        friction_velocity=friction_velocity,
         torque_limit=torque_limit,
         velocity_limit=velocity_limit,
         position_limit=position_limit,
