@@ -18,9 +18,12 @@ fixtures: one per structure.
 
 Each cell compiles its own program (4-20 s on a 2-core machine; the Panda's
 about 20 s), more than the suite's time allows for 160 cells. So the
-default suite runs, in each column, the rows of :data:`COVERING`: every
+default suite runs the rows of :data:`COVERING` through ``simulate``: every
 pair of values of any two factors (arm, loop, plant, force, shaper) meets in
-at least one of them, and the last rows have everything on at once; every
+at least one of them, and the last rows have everything on at once. The
+other columns run those of the rows that are two-link cells (the batch, the
+sandbox: the Panda's sandbox program is compiled by
+tests/test_sandbox_browser.py) or that run at all (``RealtimeLoop``). Every
 other running cell is skipped with its reason, and
 ``PHRIKIT_FULL_MATRIX=1`` runs them all.
 """
@@ -110,6 +113,10 @@ def cells() -> list[dict]:
         cell = dict(arm=arm, loop=loop, plant=plant, force=force, shaper=shaper, entry=entry)
         cell["status"] = _status(cell)
         cell["default"] = (arm, loop, plant, force, shaper) in COVERING
+        if entry == "simulate_batch":
+            # A batch is simulate's program vectorised: the two-link rows cover its pairs of (loop, force,
+            # shaper); the Panda's batch programs (45-80 s each here) run with PHRIKIT_FULL_MATRIX=1.
+            cell["default"] = cell["default"] and arm == "two_link"
         if entry == "sandbox":
             # The sandbox's Panda program is compiled (about 50 s) by test_sandbox_browser.py's Panda session.
             cell["default"] = arm == "two_link"
@@ -210,7 +217,7 @@ def test_simulate_batch(arms, cell):
                               interaction=interaction, save_every=10, workers=1, **digital)
     single = _single(arms, cell)
     for b in range(2):
-        run = batch[b]
+        run = batch.run(b)
         _check_run(run, cell)
         # The same run alone and in a batch: one program's arithmetic, vectorised (about 1e-14 apart).
         np.testing.assert_allclose(run.q, single.q, rtol=0, atol=1e-10)
