@@ -20,6 +20,10 @@ Prints a table of figures against their targets and writes
                                                    the batch's RISE runs, digital (per-run keys) vs continuous
     digital_tick {continuous_p99_us, digital_p99_us, ratio}
                                                    RealtimeLoop tick with digital= (the firmware) vs without
+    franka_tick  {p50_us, p99_us, p999_us, max_us, period_mean_us, period_std_us, period_p99_us}
+                                                   phrikit's compute per tick inside the FR3 torque loop
+                                                   (franky-sim on loopback, 3 s hold, ARINNSE) vs the robot's
+                                                   300 us budget; the achieved period beside it
     panda_run    {jax_s, mujoco_s, ratio, compile_s}   the 20 s Panda ARINNSE run on the 1 kHz loop: JAX
                                                    plant vs MuJoCo's C library stepping under RealtimeLoop
     panda_batch  {N, jax_runs_per_s, mujoco_runs_per_s, ratio}
@@ -1230,6 +1234,41 @@ def _sweep_rows(res, extra, only):
     ]
 
 
+def bench_franka_tick(seconds=3.0):
+    """phrikit's compute per tick inside the FR3 torque loop (franky-sim on loopback), us; the achieved period.
+
+    Needs the [robot] extra. franky-sim steps in Python, so the achieved period here is the simulator's, not
+    a robot's; the compute time is phrikit's alone (reading the state, the compiled tick, publishing the torque).
+    """
+    from phrikit.hardware import run_on_robot
+    from phrikit.hardware.franka_sim import SimulatedFranka
+
+    with SimulatedFranka("127.0.0.9") as sim:
+        hold = HERE.parent / "tests" / "data" / "fr3_hold.yaml"
+        done = run_on_robot(hold, sim.host, duration=seconds, realtime=False)
+    t = done.result.info["timing"]
+    figure = {
+        "p50_us": t["compute_p50_us"], "p99_us": t["compute_p99_us"], "p999_us": t["compute_p999_us"],
+        "max_us": t["compute_max_us"], "period_mean_us": t["period_mean_us"], "period_std_us": t["period_std_us"],
+        "period_p99_us": t["period_p99_us"],
+    }
+    log(f"franka_tick: p99 {figure['p99_us']:.0f} us, period {figure['period_mean_us']:.0f} "
+        f"+- {figure['period_std_us']:.0f} us")
+    return figure, {"stop": done.stop}
+
+
+def _franka_rows(res):
+    t = res.get("franka_tick")
+    if not t:
+        return []
+    return [
+        ("franka_tick: compute p99", f"{t['p99_us']:.0f} us", "must <= 300 us, goal <= 50 us",
+         verdict(t["p99_us"], 300.0, 50.0, higher_is_better=False)),
+        ("franka_tick: period (info)", f"{t['period_mean_us']:.0f} +- {t['period_std_us']:.0f} us "
+         f"(p99 {t['period_p99_us']:.0f} us)", "1000 us", "info"),
+    ]
+
+
 def verdict(value, must, goal, higher_is_better=True):
     """``meets goal``, ``meets must`` or ``BELOW TARGET`` (``n/a`` for a missing value)."""
     if value is None:
@@ -1255,6 +1294,8 @@ def rows(res, extra, quick, only=None):
         return _safe_rows(res, extra)
     if only == "sweep":
         return _sweep_rows(res, extra, only)
+    if only == "franka_tick":
+        return _franka_rows(res)
     out = []
     for key, label in (("single_run", "RISE 20 s run"), ("arinnse_run", "ARINNSE 20 s run")):
         if only not in (None, key):
@@ -1492,7 +1533,7 @@ DIGITAL_KEYS = ("digital_run", "digital_batch", "digital_tick")
 PANDA_KEYS = ("panda_run", "panda_batch")
 KEYS = (
     "single_run", "arinnse_run", "batch", "tick", "rbf_scaling", "reproduce", "first_result", "failure_cold",
-    *DIGITAL_KEYS, *PANDA_KEYS, "sandbox", "safe_hri_run", "sweep",
+    *DIGITAL_KEYS, *PANDA_KEYS, "sandbox", "safe_hri_run", "sweep", "franka_tick",
 )
 
 
@@ -1536,6 +1577,8 @@ def measure(key, quick):
         return bench_safe_hri_run(3 if quick else 5)
     if key == "sweep":
         return bench_sweep(1_000 if quick else 10_000)
+    if key == "franka_tick":
+        return bench_franka_tick()
     return bench_failure_cold()
 
 

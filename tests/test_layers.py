@@ -28,7 +28,7 @@ LAYERS = {
     # A package imported whole is its __init__'s layer: what it re-exports.
     "digital.core": 5, "simulation.checks": 5, "digital": 5,
     "simulation.entry": 6, "simulation.realtime": 6, "simulation.mujoco_plant": 6, "simulation": 6,
-    "experiments": 8, "sweeps": 8, "sandbox": 8, "cli": 9,
+    "experiments": 8, "sweeps": 8, "sandbox": 8, "hardware": 8, "cli": 9,
 }
 
 

@@ -49,7 +49,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn
 from rich.table import Table
 from rich.text import Text
 
-from phrikit.cli import operator_study, sandbox, sweep
+from phrikit.cli import operator_study, robot, sandbox, sweep
 from phrikit.cli.common import (
     CacheDirOption,
     NoCacheOption,
@@ -721,6 +721,7 @@ def _summary(out: Path, pngs: list[Path], files: list[str], timings: dict[str, f
 sandbox.register(app)
 operator_study.register(app)
 sweep.register(app)
+robot.register(app)
 
 #: The name tests/test_cli.py imports the error handling by (it is cli/common.py's errors_to_exit).
 _errors_to_exit = errors_to_exit
