@@ -65,7 +65,9 @@ def sim_robot(franky, request):
 def run(sim, file, **kw):
     from phrikit.hardware import run_on_robot
 
-    return run_on_robot(file, sim.host, realtime=False, **kw)
+    # A 0.5 s watchdog, not the robot's 20 ms: franky-sim and this process share the CI machine's two cores,
+    # where a 20 ms gap between states is the machine's load, not a lost robot.
+    return run_on_robot(file, sim.host, realtime=False, watchdog=0.5, **kw)
 
 
 def test_joint_hold_tracks_and_matches_its_replay(sim_robot, tmp_path):

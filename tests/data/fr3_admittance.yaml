@@ -13,9 +13,9 @@ initial_state:
   qdot0: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 reference:
   type: cartesian_admittance
-  Md: [2.0, 2.0, 2.0]          # kg
-  Cd: [40.0, 40.0, 40.0]       # N s/m
-  Gd: [100.0, 100.0, 100.0]    # N/m: a 15 N push moves x_r up to 15 cm at rest
+  Md: [5.0, 5.0, 5.0]          # kg
+  Cd: [60.0, 60.0, 60.0]       # N s/m, damping ratio about 0.95
+  Gd: [200.0, 200.0, 200.0]    # N/m: a 15 N push moves x_r up to 7.5 cm at rest
   F_d: [0.0, 0.0, 0.0]
   path:
     type: constant

@@ -450,7 +450,8 @@ def _run(franky, robot, experiment, source, built, label, law, arm_type, duratio
     # Compile-time warm-up: the first call of a compiled program allocates; do it before the robot moves.
     x0 = tick.start(q0, qdot0)
     tick(x0, np.concatenate([q0, qdot0, np.zeros(d), np.zeros(n), np.zeros(n), [1e-3, use_observer]]))
-    motion = franky.SimpleTorqueMotion(np.zeros(7))
+    # franky ends the motion when no new torque arrives for signal_timeout: never before our own watchdog.
+    motion = franky.SimpleTorqueMotion(np.zeros(7), signal_timeout=max(0.05, 2 * watchdog))
     shared = {"k": 0, "x": x0, "stop": "", "last": time.perf_counter(), "tau_prev": np.zeros(n),
               "t_prev": None}
     zero = np.zeros(7)
@@ -494,7 +495,7 @@ def _run(franky, robot, experiment, source, built, label, law, arm_type, duratio
         compute[k] = shared["last"] - start
 
     motion.register_callback(callback)
-    stop = ""
+    stop, ended = "", False
     robot.move(motion, asynchronous=True)
     shared["last"] = time.perf_counter()
     try:
@@ -506,7 +507,9 @@ def _run(franky, robot, experiment, source, built, label, law, arm_type, duratio
             if shared["k"] >= n_max:
                 break
             if not robot.is_in_control and shared["k"] > 0:
+                # The robot ended the motion: join_motion below raises its reason, if it gave one.
                 stop = "libfranka: the motion ended without a reported error"
+                ended = True
                 break
             quiet = time.perf_counter() - shared["last"]
             # Before the first state the robot is starting the motion (libfranka's handshake): a second, not a tick.
@@ -525,10 +528,10 @@ def _run(franky, robot, experiment, source, built, label, law, arm_type, duratio
         robot.stop()
         try:
             robot.join_motion(1.0)
-        except franky.Exception as exc:
+        except (franky.Exception, franky.TorqueSignalTimeoutException) as exc:
             reported = str(exc)
             # Our own stop preempts the motion; anything else is the robot's reason.
-            if "preempted" not in reported and not stop:
+            if "preempted" not in reported and (not stop or ended):
                 stop = f"libfranka: {reported}"
     k = shared["k"]
     result = _result(DigitalResult, tick, experiment, source, label, arm_type, force, model_based, k, outputs, meas,
