@@ -23,7 +23,8 @@ pair of values of any two factors (arm, loop, plant, force, shaper) meets in
 at least one of them, and the last rows have everything on at once. The
 other columns run those of the rows that are two-link cells (the batch, the
 sandbox: the Panda's sandbox program is compiled by
-tests/test_sandbox_browser.py) or that run at all (``RealtimeLoop``). Every
+tests/test_sandbox_browser.py; the sweep: those with the shapers on) or
+that run at all (``RealtimeLoop``). Every
 other running cell is skipped with its reason, and
 ``PHRIKIT_FULL_MATRIX=1`` runs them all.
 """
@@ -33,10 +34,12 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import os
+import sqlite3
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 import phrikit as pk
 from phrikit.interaction.modes import CooperationModes
@@ -79,7 +82,6 @@ NOT_COMBINATIONS = {
 #: Cells not built yet, with what is missing: the table says so; each must go.
 PENDING = {
     ("entry", "sandbox", "plant", "mujoco"): "the MuJoCo plant in the sandbox's real-time frames",
-    ("entry", "sweep", "entry", "sweep"): "the sweep's cells",
 }
 
 
@@ -117,6 +119,9 @@ def cells() -> list[dict]:
             # A batch is simulate's program vectorised: the two-link rows cover its pairs of (loop, force,
             # shaper); the Panda's batch programs (45-80 s each here) run with PHRIKIT_FULL_MATRIX=1.
             cell["default"] = cell["default"] and arm == "two_link"
+        if entry == "sweep":
+            # A sweep runs its chunks through simulate_batch: the two-link rows with the shapers on.
+            cell["default"] = cell["default"] and arm == "two_link" and shaper == "stack"
         if entry == "sandbox":
             # The sandbox's Panda program is compiled (about 50 s) by test_sandbox_browser.py's Panda session.
             cell["default"] = arm == "two_link"
@@ -262,6 +267,63 @@ def test_sandbox(cell):
     assert F_h[0] > 0.1 and abs(F_h[1]) < F_h[0]  # the spring pulls along +x, towards the cursor (N)
     assert dx[0] > 0  # and the admittance yields that way (m)
     assert (state["mode"] is not None) == (cell["shaper"] == "stack")
+
+
+def _experiment_file(cell, folder: Path) -> Path:
+    """The cell as an experiment file: a shipped one (paper_hri or panda_hri) with the cell's sections."""
+    name = "paper_hri" if cell["arm"] == "two_link" else "panda_hri"
+    data = yaml.safe_load((ROOT / "src" / "phrikit" / "experiments" / "data" / f"{name}.yaml").read_text())
+    arm = pk.TwoLinkArm() if cell["arm"] == "two_link" else pk.franka_panda()
+    q0 = np.asarray(data["initial_state"]["q0"])
+    x0 = np.asarray(arm.forward_kinematics(q0))
+    d = x0.shape[0]
+    data["simulation"].update(t_final=T_FINAL, metrics_window=T_FINAL)
+    data["controllers"] = [c for c in data["controllers"] if c["type"] == "RISE"] or [
+        {"type": "RISE", "name": "RISE", "ks": 100.0, "beta": 5.8, "xi": 100.0, "eta": [1.5] * len(q0)}]
+    data["reference"]["path"] = {"type": "constant", "level": x0.tolist()}
+    push = [4.0] + [0.0] * (d - 1)
+    if cell["force"] == "scripted":
+        data["interaction"]["human_force"] = {"type": "half_sine_pulse", "amplitude": push, "t_start": 0.0,
+                                              "t_end": 2 * T_FINAL}
+    else:
+        data["interaction"]["human_force"] = None
+        data["interaction"]["operator"] = {
+            "type": "impedance", "mass": 1.5, "damping": 25.0, "stiffness": 300.0, "grasp_stiffness": 2.0e4,
+            "grasp_damping": 150.0, "intent": None,
+            "intent_offset": {"type": "constant", "level": [0.02] + [0.0] * (d - 1)},
+        }
+    if cell["shaper"] == "stack":
+        data["reference"]["safety"] = {"speed_limit": 0.5, "box_lower": (x0 - 0.2).tolist(),
+                                       "box_upper": (x0 + 0.2).tolist()}
+        data["reference"]["modes"] = {}
+        data["reference"]["emergency_stop"] = {}
+    if cell["loop"] == "digital":
+        data["implementation"] = {"mode": "digital", "period": 1e-3, "seed": 0}
+    if cell["plant"] == "mujoco":
+        data["plant"] = {"type": "mujoco"}
+    path = folder / "cell.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+@pytest.mark.parametrize("cell", _running("sweep"))
+def test_sweep(cell, tmp_path):
+    """A two-sample sweep of the cell's experiment file over Md, in this process: both runs complete."""
+    from phrikit.sweeps import load_sweep, run_sweep
+
+    base = _experiment_file(cell, tmp_path)
+    spec = tmp_path / "sweep.yaml"
+    spec.write_text(yaml.safe_dump({
+        "name": "cell", "base": str(base), "controllers": ["RISE"], "factors": {"reference.Md": {"relative": 10}},
+        "design": "random", "samples": 2, "chunk": 2, "seed": 0,
+    }, sort_keys=False))
+    progress = run_sweep(load_sweep(spec), tmp_path / "out", workers=0)
+    db = sqlite3.connect(tmp_path / "out" / "sweep.sqlite")
+    try:
+        rows = db.execute("SELECT status, message FROM runs").fetchall()
+    finally:
+        db.close()
+    assert len(rows) == 2 and all(status == "completed" for status, _ in rows), (rows, progress)
 
 
 class FakeClock:
