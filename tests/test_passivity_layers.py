@@ -17,6 +17,7 @@ from phrikit.controllers.base import ControlInfo, Controller
 from phrikit.experiments import ExperimentFileError, build, parse_experiment, resolve_experiment
 from phrikit.interaction import ReferenceShaper
 from phrikit.interaction.passivity import EnergyTank, PassivityObserver
+from phrikit.interaction.variable import VariableAdmittance
 from phrikit.safety import SafetyLayer
 from test_stability import PointMass
 
@@ -124,14 +125,37 @@ def test_observer_energy_is_the_integral_of_the_port_power(runs):
     assert np.all(r.outer["observer_energy"] <= r.outer["observer_port_energy"] + 1e-12)
 
 
+def test_intent_damping_lowers_the_human_effort_and_the_tank_still_balances():
+    """hri_operator's operator (1.5 kg hand, 300 N/m, 25 N s/m) and its 2.5 cm push, shortened to 1 s, on the
+    one-mass arm with the paper's admittance (Md = 10 kg, Cd = 10 N s/m, Gd = 1 N/m), tank after it."""
+    hand = pk.Interaction(operator=pk.ImpedanceOperator(pk.Constant([0.0]),
+                                                        intent_offset=pk.HalfSinePulse([0.025], 0.1, 1.1)))
+    tank = EnergyTank()
+    runs = {}
+    # min_ratio = max_ratio = 1 is the fixed admittance, in the same program (one compilation for both).
+    for name, ratios in (("fixed", (1.0, 1.0)), ("intent", (0.2, 2.0))):
+        ref = pk.CartesianAdmittance(pk.Constant([0.0]), 10.0, 10.0, 1.0,
+                                     shapers=[VariableAdmittance(0.1, *ratios), tank])
+        runs[name] = pk.simulate(PointMass(), PD(), ref, q0=[0.0], interaction=hand, t_final=1.5)
+    effort = {k: np.trapezoid(np.abs(r.F_h[:, 0]), r.t) for k, r in runs.items()}  # N s
+    intent = runs["intent"].outer["damping_ratio"]
+    assert np.all(runs["fixed"].outer["damping_ratio"] == 1.0)
+    assert np.min(intent) < 0.5 and np.max(intent) > 1.5  # lowered while speeding up, raised while braking
+    assert effort["intent"] < 0.95 * effort["fixed"]
+    for r in runs.values():
+        o = r.outer
+        np.testing.assert_allclose(o["tank_level"] + o["tank_drained"] - o["tank_filled"], tank.initial, rtol=1e-9)
+
+
 HRI_TEXT = resolve_experiment("paper_hri").read_text()
 PATH_KEY = "  path:  "
 
 
 def test_file_sections_build_the_chain_in_order():
     text = HRI_TEXT.replace(PATH_KEY, "  tank:\n    initial: 2.0\n  observer: {}\n  safety:\n    speed_limit: 0.1\n"
-                            + PATH_KEY, 1)
-    tank, observer, safety = build(parse_experiment(text, "passive.yaml")).reference.shapers
+                            "  variable_admittance:\n    min_ratio: 0.5\n" + PATH_KEY, 1)
+    variable, tank, observer, safety = build(parse_experiment(text, "passive.yaml")).reference.shapers
+    assert isinstance(variable, VariableAdmittance) and float(variable.min_ratio) == 0.5
     assert isinstance(tank, EnergyTank) and float(tank.initial) == 2.0
     assert isinstance(observer, PassivityObserver) and isinstance(safety, SafetyLayer)
 
@@ -140,6 +164,8 @@ def test_file_sections_build_the_chain_in_order():
     ("  tank:\n    lower: -1\n", ["reference.tank.lower = -1", ">= 0"]),
     ("  tank:\n    initial: 9\n", ["reference.tank.initial = 9", "upper"]),
     ("  observer:\n    time_constant: 0\n", ["reference.observer.time_constant = 0", "> 0"]),
+    ("  variable_admittance:\n    max_ratio: 0.5\n", ["reference.variable_admittance.max_ratio = 0.5", ">= 1"]),
+    ("  variable_admittance:\n    min_ratio: 2\n", ["reference.variable_admittance.min_ratio = 2", "0 to 1"]),
 ])
 def test_bad_file_values_name_the_key(section, expected):
     with pytest.raises(ExperimentFileError) as info:

@@ -112,16 +112,19 @@ def build_reference(cfg) -> ReferenceGenerator:
 
 
 def build_shapers(cfg: s.CartesianAdmittanceConfig) -> list:
-    """The shaper chain of a Cartesian admittance: modes, the energy tank (which meters the modes' injection),
-    the passivity observer, the safety layer, the emergency stop (never faded by the tank)."""
+    """The shaper chain of a Cartesian admittance: modes, the variable admittance, the energy tank (which meters
+    the injection of both), the passivity observer, the safety layer, the emergency stop (never faded by the tank)."""
     from phrikit.interaction.modes import CooperationModes
     from phrikit.interaction.passivity import EnergyTank, PassivityObserver
+    from phrikit.interaction.variable import VariableAdmittance
     from phrikit.safety.estop import EmergencyStop
     from phrikit.safety.layer import SafetyLayer
 
     chain = []
     if cfg.modes is not None:
         chain.append(CooperationModes(**cfg.modes.model_dump()))
+    if cfg.variable_admittance is not None:
+        chain.append(VariableAdmittance(**cfg.variable_admittance.model_dump()))
     if cfg.tank is not None:
         chain.append(EnergyTank(**cfg.tank.model_dump()))
     if cfg.observer is not None:

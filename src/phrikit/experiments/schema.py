@@ -468,14 +468,16 @@ def _safety_section() -> type[BaseModel]:
 _SafetySection = _safety_section()
 
 
-def _passivity_sections() -> tuple[type[BaseModel], type[BaseModel]]:
+def _passivity_sections() -> tuple[type[BaseModel], type[BaseModel], type[BaseModel]]:
     from phrikit.interaction.passivity import EnergyTank, PassivityObserver
+    from phrikit.interaction.variable import VariableAdmittance
 
-    return (_component_model(EnergyTank, "reference.tank"),
+    return (_component_model(VariableAdmittance, "reference.variable_admittance"),
+            _component_model(EnergyTank, "reference.tank"),
             _component_model(PassivityObserver, "reference.observer"))
 
 
-_TankSection, _ObserverSection = _passivity_sections()
+_VariableSection, _TankSection, _ObserverSection = _passivity_sections()
 
 
 class JointReferenceConfig(_Strict):
@@ -520,6 +522,11 @@ class CartesianAdmittanceConfig(_Strict):
     safety: _SafetySection | None = Field(
         None, description="phrikit.safety.SafetyLayer: speed, power, kinetic-energy, joint and workspace-box limits "
         "on the reference (docs/model.md section 12); leave out for none"
+    )
+    variable_admittance: _VariableSection | None = Field(
+        None, description="phrikit.interaction.variable.VariableAdmittance (Lecours et al. 2012): the damping "
+        "lowered while the human accelerates the motion, raised while it brakes it; after modes, before the tank, "
+        "which meters it (docs/passivity.md); leave out for none"
     )
     tank: _TankSection | None = Field(
         None, description="phrikit.interaction.passivity.EnergyTank (Ferraguti et al. 2013) on the port "

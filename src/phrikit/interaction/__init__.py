@@ -14,7 +14,9 @@
 - :mod:`~phrikit.interaction.shaping`: the interface of the stages (modes, the
   safety layer) that act on the admittance's reference acceleration;
   :mod:`~phrikit.interaction.latch` their discrete states (exact hysteresis) and
-  :mod:`~phrikit.interaction.modes` the cooperation modes with takeover.
+  :mod:`~phrikit.interaction.modes` the cooperation modes with takeover;
+  :mod:`~phrikit.interaction.passivity` the energy tank and the passivity observer,
+  :mod:`~phrikit.interaction.variable` the variable admittance (docs/passivity.md).
 """
 
 from phrikit.interaction.admittance import (

@@ -79,8 +79,10 @@ def _damping(power, vel, limit):
     return jnp.minimum(limit, jnp.maximum(power, 0.0) / (vel @ vel + V_FLOOR**2))
 
 
-def _not_cartesian(admittance) -> bool:
-    return not all(hasattr(admittance, k) for k in ("Md", "Cd", "Gd", "law", "desired_force"))
+def _cartesian_only(field: str, admittance) -> None:
+    """Raise :class:`ParameterError` naming ``field`` unless ``admittance`` is a Cartesian admittance."""
+    if not all(hasattr(admittance, k) for k in ("Md", "Cd", "Gd", "law", "desired_force")):
+        raise ParameterError(field, type(admittance).__name__, "a shaper of a CartesianAdmittance")
 
 
 class EnergyTank(ReferenceShaper):
@@ -164,8 +166,7 @@ class EnergyTank(ReferenceShaper):
         self.max_damping = v.scalar("max_damping", max_damping, nonnegative=True)
 
     def check(self, robot, admittance) -> None:
-        if _not_cartesian(admittance):
-            raise ParameterError("tank", type(admittance).__name__, "a shaper of a CartesianAdmittance")
+        _cartesian_only("tank", admittance)
 
     def init(self, t0, robot, admittance):
         zero = jnp.zeros(())
@@ -239,8 +240,7 @@ class PassivityObserver(ReferenceShaper):
         self.max_damping = v.scalar("max_damping", max_damping, nonnegative=True)
 
     def check(self, robot, admittance) -> None:
-        if _not_cartesian(admittance):
-            raise ParameterError("observer", type(admittance).__name__, "a shaper of a CartesianAdmittance")
+        _cartesian_only("observer", admittance)
 
     def init(self, t0, robot, admittance):
         return jnp.zeros(())
