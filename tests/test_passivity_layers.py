@@ -160,6 +160,35 @@ def test_file_sections_build_the_chain_in_order():
     assert isinstance(observer, PassivityObserver) and isinstance(safety, SafetyLayer)
 
 
+def test_a_file_with_a_tank_plots_its_level(runs, tmp_path):
+    import matplotlib.pyplot as plt
+    from matplotlib.image import imread
+
+    from phrikit.analysis.plots import new_figure
+    from phrikit.experiments import load_experiment
+    from phrikit.experiments.figure_plan import figure_plan
+    from phrikit.experiments.figures import hri_figures
+    from phrikit.experiments.passivity_figure import draw_passivity
+    from phrikit.experiments.runner import ExperimentRun
+
+    text = HRI_TEXT.replace(PATH_KEY, "  tank:\n    initial: 1.0\n" + PATH_KEY, 1)
+    config = parse_experiment(text, "tank.yaml")
+    assert any("passivity" in g.parts for g in figure_plan(config))
+    assert not any("passivity" in g.parts for g in figure_plan(load_experiment(resolve_experiment("paper_hri"))))
+    # The figure of the tank run above, drawn as `phrikit run` draws the file's.
+    run = ExperimentRun(config, {"ARINNSE": runs["tank"]}, 0.0, 0.0)
+    (path,) = hri_figures(run, tmp_path, first_number=None, parts=("passivity",))
+    assert path.name.endswith("_passivity.png") and imread(path).shape[0] > 100
+    fig = new_figure((11, 6))
+    bounds = config.reference.tank.model_dump()
+    top = draw_passivity(fig, runs["tank"], bounds)
+    level = np.asarray(runs["tank"].outer["tank_level"])
+    drawn = top.get_lines()[0].get_ydata()
+    assert (drawn.min(), drawn.max()) == (level.min(), level.max())  # the overdraft below 0 is on the figure
+    assert sorted(line.get_ydata()[0] for line in top.get_lines()[1:3]) == [bounds["lower"], bounds["upper"]]
+    plt.close(fig)
+
+
 @pytest.mark.parametrize(("section", "expected"), [
     ("  tank:\n    lower: -1\n", ["reference.tank.lower = -1", ">= 0"]),
     ("  tank:\n    initial: 9\n", ["reference.tank.initial = 9", "upper"]),

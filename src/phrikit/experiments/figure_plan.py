@@ -18,6 +18,8 @@ figures (for its progress display) without importing matplotlib.
   joint errors, torques against limits, poses), every controller in each.
 - Cooperation modes or an emergency stop (two-link arm) add, per controller,
   the ``"modes"`` figure (:mod:`phrikit.experiments.modes_figure`).
+- An energy tank, a passivity observer or a variable admittance (two-link arm) add,
+  per controller, the ``"passivity"`` figure (:mod:`phrikit.experiments.passivity_figure`).
 - A simulated operator (two-link arm) adds, per controller, the ``"operator"``
   figure: its intent against the reference and the arm, the safety layer's
   workspace box where there is one, and the force the operator exerts.
@@ -29,10 +31,10 @@ import dataclasses
 
 from phrikit.experiments import schema as s
 
-__all__ = ["FigureGroup", "figure_plan", "has_modes", "has_operator"]
+__all__ = ["FigureGroup", "figure_plan", "has_modes", "has_operator", "has_passivity"]
 
 #: Per-controller figure kinds, in drawing order.
-PARTS = ("joint", "cartesian", "errors", "control", "nn_weights", "beta", "modes", "operator")
+PARTS = ("joint", "cartesian", "errors", "control", "nn_weights", "beta", "modes", "passivity", "operator")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,6 +57,13 @@ def has_modes(config: s.Experiment) -> bool:
     """True where the reference has cooperation modes or an emergency stop (the ``"modes"`` figure)."""
     ref = config.reference
     return isinstance(ref, s.CartesianAdmittanceConfig) and (ref.modes is not None or ref.emergency_stop is not None)
+
+
+def has_passivity(config: s.Experiment) -> bool:
+    """True where the reference has an energy tank, a passivity observer or a variable admittance."""
+    ref = config.reference
+    return isinstance(ref, s.CartesianAdmittanceConfig) and any(
+        x is not None for x in (ref.tank, ref.observer, ref.variable_admittance))
 
 
 def has_operator(config: s.Experiment) -> bool:
@@ -86,6 +95,8 @@ def figure_plan(config: s.Experiment) -> list[FigureGroup]:
             parts += ["nn_weights", "beta"]
         if has_modes(config):
             parts.append("modes")
+        if has_passivity(config):
+            parts.append("passivity")
         if has_operator(config):
             parts.append("operator")
         if parts:

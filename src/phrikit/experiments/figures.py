@@ -35,7 +35,7 @@ from phrikit.analysis.plots import (
 )
 from phrikit.errors import ParameterError
 from phrikit.experiments import schema as s
-from phrikit.experiments.figure_plan import PARTS, FigureGroup, figure_plan, has_modes, has_operator
+from phrikit.experiments.figure_plan import PARTS, FigureGroup, figure_plan, has_modes, has_operator, has_passivity
 from phrikit.experiments.paper import FIGURE_GROUPS
 from phrikit.experiments.runner import ExperimentRun
 from phrikit.simulation import SimulationResult
@@ -350,7 +350,7 @@ def hri_figures(
     ``only`` draws just those figures of the group, as in :func:`tracking_figures`.
     ``parts`` (unnumbered figures only) draws just those kinds, a subset of
     ``"joint"``, ``"cartesian"``, ``"errors"``, ``"control"``, ``"nn_weights"``,
-    ``"beta"``, ``"modes"`` and ``"operator"`` (see :mod:`phrikit.experiments.figure_plan`); their file
+    ``"beta"``, ``"modes"``, ``"passivity"`` and ``"operator"`` (see :mod:`phrikit.experiments.figure_plan`); their file
     names carry the controller's label when ``controller`` is given and
     ``prefixed`` is true.
     """
@@ -407,6 +407,14 @@ def hri_figures(
         top = draw_modes(fig, r, *(None if c is None else c.model_dump() for c in (ref.modes, ref.emergency_stop)))
         emit(fig, top, "Cooperation mode and emergency stop on the measured force", "modes")
 
+    def passivity():
+        from phrikit.experiments.passivity_figure import draw_passivity
+
+        tank = run.config.reference.tank
+        fig = new_figure((11, 6))
+        top = draw_passivity(fig, r, None if tank is None else tank.model_dump())
+        emit(fig, top, "Passivity layers: energy tank level, observed energy, gain and damping ratio", "passivity")
+
     def operator():
         fig = new_figure((11, 7))
         top = _operator_panels(fig, run, r, window)
@@ -423,6 +431,7 @@ def hri_figures(
         ("beta", lambda: adaptation(r.beta, "reference", r"$\beta$",
                                     "Adaptive term β of the designed controller", "beta")),
         *((("modes", modes),) if has_modes(run.config) else ()),
+        *((("passivity", passivity),) if has_passivity(run.config) else ()),
         *((("operator", operator),) if has_operator(run.config) else ()),
     ]
     only = _selection(only, len(figures))
