@@ -76,8 +76,7 @@ def runs():
 
 def port_energy(r):
     """``int F_h . xdot dt`` (J) by the trapezoidal rule on the record (the path is still: ``xdot_d = 0``)."""
-    p = np.asarray(r.F_h)[:, 0] * np.asarray(r.qdot)[:, 0]
-    return np.concatenate([[0.0], np.cumsum(0.5 * (p[1:] + p[:-1]) * np.diff(r.t))])
+    return integral(r.t, np.asarray(r.F_h)[:, 0] * np.asarray(r.qdot)[:, 0])
 
 
 def test_shapers_see_the_measured_joint_state():
@@ -125,11 +124,22 @@ def test_observer_energy_is_the_integral_of_the_port_power(runs):
     assert np.all(r.outer["observer_energy"] <= r.outer["observer_port_energy"] + 1e-12)
 
 
+def pushing_hand(intent=0.0, push=0.025, stiffness=300.0):
+    """hri_operator's operator (1.5 kg hand, 300 N/m, 25 N s/m) with its half-sine push of ``push`` (m), shortened
+    to 0.1-1.1 s, its intent ``intent`` (m) off the path."""
+    return pk.Interaction(operator=pk.ImpedanceOperator(pk.Constant([intent]), stiffness=stiffness,
+                                                        intent_offset=pk.HalfSinePulse([push], 0.1, 1.1)))
+
+
+def integral(t, p):
+    """``int p dt`` (trapezoidal rule) at every sample."""
+    return np.concatenate([[0.0], np.cumsum(0.5 * (p[1:] + p[:-1]) * np.diff(t))])
+
+
 def test_intent_damping_lowers_the_human_effort_and_the_tank_still_balances():
-    """hri_operator's operator (1.5 kg hand, 300 N/m, 25 N s/m) and its 2.5 cm push, shortened to 1 s, on the
-    one-mass arm with the paper's admittance (Md = 10 kg, Cd = 10 N s/m, Gd = 1 N/m), tank after it."""
-    hand = pk.Interaction(operator=pk.ImpedanceOperator(pk.Constant([0.0]),
-                                                        intent_offset=pk.HalfSinePulse([0.025], 0.1, 1.1)))
+    """hri_operator's hand and push on the one-mass arm with the paper's admittance (Md = 10 kg, Cd = 10 N s/m,
+    Gd = 1 N/m), tank after it."""
+    hand = pushing_hand()
     tank = EnergyTank()
     runs = {}
     # min_ratio = max_ratio = 1 is the fixed admittance, in the same program (one compilation for both).
@@ -145,6 +155,38 @@ def test_intent_damping_lowers_the_human_effort_and_the_tank_still_balances():
     for r in runs.values():
         o = r.outer
         np.testing.assert_allclose(o["tank_level"] + o["tank_drained"] - o["tank_filled"], tank.initial, rtol=1e-9)
+
+
+def test_the_admittance_port_tank_bounds_that_port_only():
+    """Ferraguti's tank (port="admittance") keeps T >= T_min and -int F.v dt <= T(0) + H(0), also while an active
+    stage (negative damping) drains it; the measured port is not bounded by it."""
+    tank = EnergyTank(initial=0.002, lower=0.001, band=0.0005, port="admittance")
+    paper = pk.CartesianAdmittance(pk.Constant([0.0]), 10.0, 10.0, 1.0,
+                                   shapers=[VariableAdmittance(0.1, -1.0, 1.0), tank])
+    stiff = pk.CartesianAdmittance(pk.Constant([0.0]), 1.0, 5.0, 0.0,
+                                   shapers=[VariableAdmittance(0.1, 1.0, 1.0), tank])
+    # One structure (the stiff loop's push is 0), so both share one compiled program.
+    cases = {"assisted push": (paper, pushing_hand()),
+             "stiff operator": (stiff, pushing_hand(OFFSET, 0.0, K_HAND))}
+    runs = {name: pk.simulate(PointMass(), PD(), ref, q0=[0.0], interaction=hand, t_final=1.2, on_failure="ignore")
+            for name, (ref, hand) in cases.items()}
+    for name, r in runs.items():
+        adm, o = cases[name][0], r.outer
+        F, v, dx = (np.asarray(y)[:, 0] for y in (r.F_h, r.qdot_r, r.x_r))  # the path is still: v = xdot_r
+        H = 0.5 * float(adm.Md[0, 0]) * v**2 + 0.5 * float(adm.Gd[0, 0]) * dx**2
+        port_v = integral(r.t, F * v)
+        assert np.min(o["tank_level"]) >= float(tank.lower) - 1e-9, name
+        # (T7): H + T <= T(0) + int F.v dt, to the trapezoidal rule's error.
+        slack = port_v - (H + o["tank_level"] - float(tank.initial))
+        assert np.min(slack) >= -1e-5 * np.max(np.abs(port_v)), name
+    # The negative damping drained the tank into its band, where the fade (T1) and the damping (T3) engage.
+    assert np.min(runs["assisted push"].outer["tank_level"]) < float(tank.lower + tank.band)
+    assert np.min(runs["assisted push"].outer["tank_gain"]) < 0.99
+    # The stiff operator: the admittance port stays passive while the loop diverges and the measured port
+    # delivers far more than T(0) to the operator.
+    r = runs["stiff operator"]
+    assert np.max(np.abs(r.q)) > 100 * OFFSET
+    assert np.min(integral(r.t, np.asarray(r.F_h)[:, 0] * np.asarray(r.qdot)[:, 0])) < -1e3 * float(tank.initial)
 
 
 HRI_TEXT = resolve_experiment("paper_hri").read_text()
@@ -192,9 +234,10 @@ def test_a_file_with_a_tank_plots_its_level(runs, tmp_path):
 @pytest.mark.parametrize(("section", "expected"), [
     ("  tank:\n    lower: -1\n", ["reference.tank.lower = -1", ">= 0"]),
     ("  tank:\n    initial: 9\n", ["reference.tank.initial = 9", "upper"]),
+    ("  tank:\n    port: joint\n", ["reference.tank.port = 'joint'", "'measured' or 'admittance'"]),
     ("  observer:\n    time_constant: 0\n", ["reference.observer.time_constant = 0", "> 0"]),
     ("  variable_admittance:\n    max_ratio: 0.5\n", ["reference.variable_admittance.max_ratio = 0.5", ">= 1"]),
-    ("  variable_admittance:\n    min_ratio: 2\n", ["reference.variable_admittance.min_ratio = 2", "0 to 1"]),
+    ("  variable_admittance:\n    min_ratio: 2\n", ["reference.variable_admittance.min_ratio = 2", "-1 to 1"]),
 ])
 def test_bad_file_values_name_the_key(section, expected):
     with pytest.raises(ExperimentFileError) as info:

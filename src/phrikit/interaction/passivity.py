@@ -30,6 +30,7 @@ from __future__ import annotations
 
 from typing import ClassVar
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
@@ -43,6 +44,9 @@ __all__ = ["EnergyTank", "PassivityObserver", "port", "smoothstep"]
 #: Velocity floor (m/s) of the observer's damping law ``alpha = P / (|v|^2 + V_FLOOR^2)``: it dissipates
 #: ``P`` while ``|v| >> V_FLOOR`` and stays finite at rest, where no damping on ``v`` can dissipate anything.
 V_FLOOR = 1e-3
+
+#: The ports an :class:`EnergyTank` can meter: the measured one ``(F, w)`` or the admittance's own ``(F, v)``.
+PORTS = ("measured", "admittance")
 
 
 def smoothstep(z):
@@ -116,11 +120,23 @@ class EnergyTank(ReferenceShaper):
     (storage the outer loop does not see) still reach the port, and the tank
     records them as an overdraft (docs/passivity.md).
 
+    With ``port="admittance"`` the tank is Ferraguti's exactly: (T5) without the
+    active part ``F . (v - w)``, so
+
+        (T7)  d(H + T)/dt = F . v - (1 - sigma)(v^T Cd v + d |v|^2)
+
+    and since at ``T <= T_min`` the gain is 0 and ``dT/dt >= 0``, ``T >= T_min`` for
+    all time: the admittance's own port ``(F, v)`` is passive, ``-int F . v dt <=
+    T(0) - T_min + H(0)``. That is a guarantee about the virtual model only; the
+    measured port ``(F, w)`` is not bounded by it (a stiff operator still drives
+    the loop unstable through the inner loop's lag, which this tank does not see).
+
     Put the tank after the shapers whose injection it meters and before the safety
     layer and the emergency stop, whose actions must never be faded.
 
     Recorded: ``tank_level`` ``T`` (J); ``tank_filled`` ``int sigma (v^T Cd v + d |v|^2) dt``
-    and ``tank_drained`` ``int (gamma v^T Md da + F . (v - w)) dt`` (J), so that
+    and ``tank_drained`` ``int (gamma v^T Md da + F . (v - w)) dt`` (J; without ``F . (v - w)``
+    on the admittance port), so that
     ``tank_level + tank_drained - tank_filled = initial``; ``tank_gain`` ``gamma``;
     ``tank_damping`` ``d`` (N s/m).
 
@@ -137,6 +153,9 @@ class EnergyTank(ReferenceShaper):
     max_damping : float
         ``d_max``, the largest damping the tank adds, N s/m (>= 0, default 200). With
         explicit RK4 at step ``dt`` keep ``d_max dt / Md`` well under 2.8.
+    port : str
+        ``"measured"`` (default): drained by the active part of the measured port, (T5);
+        ``"admittance"``: by the shapers' injection only, (T7).
     """
 
     PARAMETERS: ClassVar = (
@@ -145,6 +164,7 @@ class EnergyTank(ReferenceShaper):
         Parameter("upper", "J", "a number >= lower + 2 band"),
         Parameter("band", "J", "a number > 0"),
         Parameter("max_damping", "N s/m", "a number >= 0"),
+        Parameter("port", "", "'measured' or 'admittance'"),
     )
 
     initial: jax.Array
@@ -152,8 +172,9 @@ class EnergyTank(ReferenceShaper):
     upper: jax.Array
     band: jax.Array
     max_damping: jax.Array
+    port: str = eqx.field(static=True)
 
-    def __init__(self, initial=1.0, lower=0.1, upper=5.0, band=0.1, max_damping=200.0):
+    def __init__(self, initial=1.0, lower=0.1, upper=5.0, band=0.1, max_damping=200.0, port="measured"):
         lo = v.number("lower", lower, nonnegative=True)
         width = v.number("band", band, positive=True)
         top = v.number("upper", upper, positive=True)
@@ -164,6 +185,9 @@ class EnergyTank(ReferenceShaper):
             raise ParameterError("initial", initial, f"a number > lower = {lo:g} J and <= upper = {top:g} J")
         self.initial, self.lower, self.upper, self.band = (jnp.asarray(x) for x in (start, lo, top, width))
         self.max_damping = v.scalar("max_damping", max_damping, nonnegative=True)
+        if port not in PORTS:
+            raise ParameterError("port", port, "'measured' or 'admittance'")
+        self.port = port
 
     def check(self, robot, admittance) -> None:
         _cartesian_only("tank", admittance)
@@ -181,7 +205,7 @@ class EnergyTank(ReferenceShaper):
         gain = smoothstep((level - self.lower) / self.band)
         keep = 1.0 - smoothstep((level - self.upper + self.band) / self.band)
         p_damp = vel @ adm.Cd @ vel
-        p_active = F @ (vel - w)
+        p_active = F @ (vel - w) if self.port == "measured" else jnp.zeros(())
         damping = (1.0 - gain) * self.max_damping
         filled = keep * (p_damp + damping * (vel @ vel))
         drained = gain * (vel @ adm.Md @ da) + p_active

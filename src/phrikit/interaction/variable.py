@@ -40,10 +40,13 @@ class VariableAdmittance(ReferenceShaper):
     ``s`` is the acceleration along the motion (positive: the human speeds it up).
     Against the admittance's storage ``H`` (docs/passivity.md, (P1)) the stage
     injects ``v^T Md da = (1 - lambda) v^T Cd v``: positive where the damping is
-    lowered, the power the nominal admittance would have dissipated. That is the
-    non-passive action an :class:`~phrikit.interaction.passivity.EnergyTank` after
-    it in the chain meters and, once empty, fades out (the chain then falls back to
-    the fixed admittance).
+    lowered, the power the nominal admittance would have dissipated. While
+    ``lambda >= 0`` the varied admittance still only dissipates; ``lambda_min < 0``
+    turns the damping into assistance (the robot pushes along the motion), an active
+    action. An :class:`~phrikit.interaction.passivity.EnergyTank` after it in the
+    chain meters the injection (filled by ``v^T Cd v``, drained by it, so only
+    ``lambda < 0`` empties it) and, once empty, fades the stage out: the chain falls
+    back to the fixed admittance.
 
     Recorded: ``damping_ratio`` ``lambda`` and ``intent`` ``s`` (m/s^2).
 
@@ -53,7 +56,7 @@ class VariableAdmittance(ReferenceShaper):
         ``a_ref``, the acceleration along the motion at which the damping would reach
         zero, m/s^2 (> 0, default 0.1): the law's sensitivity, ``alpha = Cd / a_ref``.
     min_ratio : float
-        ``lambda_min``, the lowest damping as a fraction of ``Cd`` (0 to 1, default 0.2).
+        ``lambda_min``, the lowest damping as a fraction of ``Cd`` (-1 to 1, default 0.2; below 0: assistance).
     max_ratio : float
         ``lambda_max``, the highest (>= 1, default 2). ``min_ratio = max_ratio = 1``
         is the fixed admittance.
@@ -61,7 +64,7 @@ class VariableAdmittance(ReferenceShaper):
 
     PARAMETERS: ClassVar = (
         Parameter("acceleration", "m/s^2", "a number > 0"),
-        Parameter("min_ratio", "", "a number from 0 to 1"),
+        Parameter("min_ratio", "", "a number from -1 to 1"),
         Parameter("max_ratio", "", "a number >= 1"),
     )
 
@@ -71,9 +74,9 @@ class VariableAdmittance(ReferenceShaper):
 
     def __init__(self, acceleration=0.1, min_ratio=0.2, max_ratio=2.0):
         self.acceleration = v.scalar("acceleration", acceleration, positive=True)
-        low = v.number("min_ratio", min_ratio, nonnegative=True)
-        if low > 1.0:
-            raise ParameterError("min_ratio", min_ratio, "a number from 0 to 1")
+        low = v.number("min_ratio", min_ratio)
+        if not -1.0 <= low <= 1.0:
+            raise ParameterError("min_ratio", min_ratio, "a number from -1 to 1")
         high = v.number("max_ratio", max_ratio, positive=True)
         if high < 1.0:
             raise ParameterError("max_ratio", max_ratio, "a number >= 1")
