@@ -30,6 +30,8 @@ Prints a table of figures against their targets and writes
                                                    extra: 50 WebSocket clients for 10 s (bench_sandbox)
     safe_hri_run {plain_s, safe_s, ratio}          the 30 s Section 4.2 HRI run (ARINNSE) with the safety
                                                    layer (barriers on) and the ISO/TS 15066 audit vs plain
+    passivity_run {plain_s, passive_s, ratio}      the same plain run with the energy tank and the passivity
+                                                   observer on its admittance port vs without
     sweep        {N, raw_runs_per_s, sweep_runs_per_s, ratio, rss_ratio}
                                                    a 10,000-run sweep of the Section 4.1 RISE run end to end
                                                    (store, progress) vs raw simulate_batch of the same runs;
@@ -632,6 +634,40 @@ def bench_safe_hri_run(repeats=5):
     extra = {"plain_times_s": times["plain"], "safe_times_s": times["safe"], "plain_first_call_s": first_p,
              "safe_first_call_s": first_s, "status": res.status, "fraction_active": on,
              "worst_iso_margin": found.worst_margin, "load_average_1min": os.getloadavg()[0]}
+    return figure, extra
+
+
+def bench_passivity_run(repeats=5):
+    """The 30 s HRI run of experiments/paper_hri.yaml with the energy tank and the passivity observer against
+    the same run without them, same process.
+
+    Both layers sit on the admittance's port (phrikit.interaction.passivity, default parameters, the
+    measured port): each evaluates ``J(q) qdot`` and its law every RK4 stage and records its signals.
+    Each form is called once untimed (compilation); then ``repeats`` alternating rounds; medians.
+    """
+    from phrikit.interaction.passivity import EnergyTank, PassivityObserver
+
+    (robot, ctrl, plain, inter, q0), _ = safe_hri_problem()
+    passive = pk.CartesianAdmittance(plain.path, plain.Md, plain.Cd, plain.Gd, plain.desired_force, plain.ik,
+                                     shapers=[*plain.shapers, EnergyTank(), PassivityObserver()])
+
+    def run(reference):
+        return pk.simulate(robot, ctrl, reference, q0=q0, t_final=30.0, dt=DT, interaction=inter)
+
+    first_p, _ = timed(lambda: run(plain))
+    first_s, res = timed(lambda: run(passive))
+    times = {"plain": [], "passive": []}
+    for _ in range(repeats):
+        times["plain"].append(timed(lambda: run(plain))[0])
+        times["passive"].append(timed(lambda: run(passive))[0])
+    p, q = statistics.median(times["plain"]), statistics.median(times["passive"])
+    log(f"passivity_run: plain {p * 1e3:.1f} ms, tank + observer {q * 1e3:.1f} ms ({q / p:.2f}x), {res.status}")
+    figure = {"plain_s": p, "passive_s": q, "ratio": q / p}
+    extra = {"plain_times_s": times["plain"], "passive_times_s": times["passive"], "plain_first_call_s": first_p,
+             "passive_first_call_s": first_s, "status": res.status,
+             "tank_level_min_J": float(np.min(res.outer["tank_level"])),
+             "observer_energy_min_J": float(np.min(res.outer["observer_energy"])),
+             "load_average_1min": os.getloadavg()[0]}
     return figure, extra
 
 
@@ -1253,6 +1289,8 @@ def rows(res, extra, quick, only=None):
         return _sandbox_rows(res, extra, only)
     if only == "safe_hri_run":
         return _safe_rows(res, extra)
+    if only == "passivity_run":
+        return _passivity_rows(res, extra)
     if only == "sweep":
         return _sweep_rows(res, extra, only)
     out = []
@@ -1308,7 +1346,7 @@ def rows(res, extra, quick, only=None):
     tail = (_cold_rows(res, extra, None) + _digital_rows(res, extra, None) + _panda_rows(res, extra, None)
             + _sandbox_rows(res, extra, None)
             + _sweep_rows(res, extra, None))
-    tail += _safe_rows(res, extra)
+    tail += _safe_rows(res, extra) + _passivity_rows(res, extra)
     return out + (tail if only is None else [])
 
 
@@ -1324,6 +1362,21 @@ def _safe_rows(res, extra):
         ("safe_hri_run: safety layer + audit", f"{r['safe_s'] * 1e3:.1f} ms", f"{e['status']}, active: {active}", ""),
         ("safe_hri_run: ratio", f"{r['ratio']:.2f}x (load {e['load_average_1min']:.1f})", "must <= 1.5x, goal 1.2x",
          verdict(r["ratio"], 1.5, 1.2, higher_is_better=False)),
+    ]
+
+
+def _passivity_rows(res, extra):
+    """Rows of ``passivity_run`` (if present)."""
+    r = res.get("passivity_run")
+    if not r:
+        return []
+    e = extra["passivity_run"]
+    return [
+        ("passivity_run: plain HRI 30 s", f"{r['plain_s'] * 1e3:.1f} ms", "median of 5", ""),
+        ("passivity_run: tank + observer", f"{r['passive_s'] * 1e3:.1f} ms",
+         f"{e['status']}, tank min {e['tank_level_min_J']:.3g} J", ""),
+        ("passivity_run: ratio", f"{r['ratio']:.2f}x (load {e['load_average_1min']:.1f})", "must <= 1.2x",
+         verdict(r["ratio"], 1.2, 1.2, higher_is_better=False)),
     ]
 
 
@@ -1492,7 +1545,7 @@ DIGITAL_KEYS = ("digital_run", "digital_batch", "digital_tick")
 PANDA_KEYS = ("panda_run", "panda_batch")
 KEYS = (
     "single_run", "arinnse_run", "batch", "tick", "rbf_scaling", "reproduce", "first_result", "failure_cold",
-    *DIGITAL_KEYS, *PANDA_KEYS, "sandbox", "safe_hri_run", "sweep",
+    *DIGITAL_KEYS, *PANDA_KEYS, "sandbox", "safe_hri_run", "passivity_run", "sweep",
 )
 
 
@@ -1534,6 +1587,8 @@ def measure(key, quick):
         return bench_sandbox(frames=120 if quick else 300, seconds=5.0 if quick else 10.0)
     if key == "safe_hri_run":
         return bench_safe_hri_run(3 if quick else 5)
+    if key == "passivity_run":
+        return bench_passivity_run(3 if quick else 5)
     if key == "sweep":
         return bench_sweep(1_000 if quick else 10_000)
     return bench_failure_cold()

@@ -367,8 +367,9 @@ class CartesianAdmittance(ReferenceGenerator):
         """What the shapers see at ``t``: the reference before this instant's acceleration."""
         dx, dxdot = state[0], state[1]
         q, qdot = (None, None) if measured is None else measured
+        xdot = None if measured is None else robot.jacobian(q) @ qdot
         return ShapingContext(
-            t, x_d, xd_d, xdd_d, x_d + dx, xd_d + dxdot, dx, dxdot, human_force, q_r, robot, self, q, qdot
+            t, x_d, xd_d, xdd_d, x_d + dx, xd_d + dxdot, dx, dxdot, human_force, q_r, robot, self, q, qdot, xdot
         )
 
     def _acceleration(self, t, state, robot, human_force, x_d, xd_d, xdd_d, q_r, measured):

@@ -63,7 +63,7 @@ def port(ctx: ShapingContext):
     vel = ctx.dxdot
     if ctx.q is None:
         return F, vel, vel
-    return F, vel, ctx.robot.jacobian(ctx.q) @ ctx.qdot - ctx.xdot_d
+    return F, vel, ctx.xdot - ctx.xdot_d
 
 
 def _storage(ctx: ShapingContext):

@@ -31,9 +31,11 @@ class ShapingContext(NamedTuple):
     reference (closed-form inverse kinematics of ``x_r``, or the differential-IK
     state); ``admittance`` the :class:`~phrikit.interaction.CartesianAdmittance`
     itself (its ``Md, Cd, Gd, Md_inv, desired_force``). ``q`` and ``qdot`` are the
-    measured joint state (rad, rad/s), so ``J(q) qdot`` is the port velocity the
-    arm really has; None where the caller passed none (a generator called without
-    ``measured``, and in :meth:`ReferenceShaper.decide`).
+    measured joint state (rad, rad/s) and ``xdot = J(q) qdot`` (m/s) the end-effector
+    velocity the arm really has (computed once for the whole chain; a chain that does
+    not read it does not compute it, XLA drops it); all three None where the caller
+    passed none (a generator called without ``measured``, and in
+    :meth:`ReferenceShaper.decide`).
     """
 
     t: jax.Array
@@ -50,6 +52,7 @@ class ShapingContext(NamedTuple):
     admittance: Any
     q: jax.Array | None = None
     qdot: jax.Array | None = None
+    xdot: jax.Array | None = None
 
 
 class ReferenceShaper(eqx.Module):
