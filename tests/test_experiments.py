@@ -413,6 +413,9 @@ def test_arm_experiments_run_on_a_short_horizon_and_draw_their_figures(name, tmp
     from phrikit.experiments.arm_figures import ARM_FIGURES
 
     config = load_experiment(SHIPPED[name])
+    # The file's first controller: each controller is one more 7-joint program to compile (20-40 s here),
+    # and every controller type runs on these arms elsewhere (test_arms.py, test_matrix.py).
+    config = config.model_copy(update={"controllers": config.controllers[:1]})
     run = run_experiment(config, t_final=0.02)
     robot = build(config).robot
     for label, r in run.results.items():

@@ -23,8 +23,9 @@ pair of values of any two factors (arm, loop, plant, force, shaper) meets in
 at least one of them, and the last rows have everything on at once. The
 other columns run those of the rows that are two-link cells (the batch, the
 sandbox: the Panda's sandbox program is compiled by
-tests/test_sandbox_browser.py; the sweep: those with the shapers on) or
-that run at all (``RealtimeLoop``). Every
+tests/test_sandbox_browser.py; the batch: those with the shapers on; the
+sweep: the digital one with the shapers on; ``RealtimeLoop``: those that
+run at all). Every
 other running cell is skipped with its reason, and
 ``PHRIKIT_FULL_MATRIX=1`` runs them all.
 """
@@ -116,12 +117,15 @@ def cells() -> list[dict]:
         cell["status"] = _status(cell)
         cell["default"] = (arm, loop, plant, force, shaper) in COVERING
         if entry == "simulate_batch":
-            # A batch is simulate's program vectorised: the two-link rows cover its pairs of (loop, force,
-            # shaper); the Panda's batch programs (45-80 s each here) run with PHRIKIT_FULL_MATRIX=1.
+            # A batch is simulate's program vectorised: the two-link rows with the shapers cover both loops
+            # and both forces; the Panda's batch programs (45-80 s each here) run with PHRIKIT_FULL_MATRIX=1.
+            cell["default"] = cell["default"] and arm == "two_link" and shaper == "stack"
+        if entry == "RealtimeLoop":
+            # The 7-joint tick (10 s to compile) runs in tests/test_franka.py: the FR3 through RealtimeLoop.
             cell["default"] = cell["default"] and arm == "two_link"
         if entry == "sweep":
-            # A sweep runs its chunks through simulate_batch: the two-link rows with the shapers on.
-            cell["default"] = cell["default"] and arm == "two_link" and shaper == "stack"
+            # A sweep runs its chunks through simulate_batch: the digital two-link row with the shapers on.
+            cell["default"] = cell["default"] and arm == "two_link" and shaper == "stack" and loop == "digital"
         if entry == "sandbox":
             # The sandbox's Panda program is compiled (about 50 s) by test_sandbox_browser.py's Panda session.
             cell["default"] = arm == "two_link"

@@ -207,7 +207,8 @@ def test_a_grasp_too_stiff_for_the_step_and_the_mujoco_plant_are_refused(robot):
         pk.simulate(robot, pk.ARINNSE(), ref, q0=[0.5, 0.9], t_final=0.01, interaction=stiff,
                     digital=pk.DigitalLoop(period=1e-3))
     ok = Interaction(operator=ImpedanceOperator(pk.paper_hri_path()))
-    with pytest.raises(ParameterError, match=r"^interaction\.operator = 'ImpedanceOperator'.*MuJoCo plant"):
+    # The MuJoCo plant takes an operator now (tests/test_mujoco_operator.py); the paper's arm has no model file.
+    with pytest.raises(ParameterError, match=r"^plant\.model = None.*TwoLinkArm has none"):
         pk.simulate(robot, pk.ARINNSE(), ref, q0=[0.5, 0.9], t_final=0.01, interaction=ok,
                     digital=pk.DigitalLoop(period=1e-3), plant=pk.MujocoPlant())
     wrong_dim = Interaction(operator=ImpedanceOperator(pk.Constant([0.0, 0.0, 0.0])))
