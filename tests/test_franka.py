@@ -121,9 +121,20 @@ def test_push_yields_and_the_observer_sees_it(sim_robot, tmp_path):
     applied = np.where(((t >= t0) & (t <= t1))[:, None], amplitude * np.sin(np.pi * (t - t0) / (t1 - t0))[:, None], 0.0)
     peak = (t > 0.8) & (t < 1.2)
     error = np.linalg.norm(r.signals["F_observer"][peak] - applied[peak], axis=1)
-    # Within 4 N (about a quarter of the push): franky-sim's joint friction (1.1 N m on joints 1-4, about 2 N at
-    # the TCP) is not in phrikit's model, and the observer lags the push by 1 / gain = 20 ms.
-    assert error.max() < 4.0
+    # What the observer cannot know, computed independently: franky-sim's joint friction (the FR3 file's
+    # frictionloss f_j, 0.25-1.14 N m) is not in its model; at the TCP a joint's loss is at most
+    # f_j |pinv(J^T) e_j| (N), all at once in the worst case (about 7.5 N at this pose). Its first-order lag
+    # (gain 50 1/s) adds at most |dF/dt|max / gain = 15 pi / 50 = 0.94 N.
+    import phrikit as pk
+
+    arm = pk.franka_fr3()
+    loss = np.asarray(arm.frictionloss)
+    bound = [np.sum(loss * np.linalg.norm(np.linalg.pinv(np.asarray(arm.jacobian(q)).T), axis=0))
+             for q in r.q[peak][::20]]
+    lag = np.pi * np.linalg.norm(amplitude) / (t1 - t0) / 50.0
+    assert error.max() < max(bound) + lag
+    # And the push is seen where it acts: along +y, most of its 15 N at the peak.
+    assert np.mean(r.signals["F_observer"][peak][:, 1]) > amplitude[1] - max(bound)
 
 
 def test_nan_reading_faults_and_stops_within_one_tick(sim_robot):

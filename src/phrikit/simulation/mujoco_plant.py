@@ -23,11 +23,15 @@ it), and a user who has a digital run adds one argument to the call they
 already have. ``robot`` stays what the controller knows (kinematics for
 ``J^T F``, the model SMC uses); the plant's dynamics are the MJCF file's.
 
-What MuJoCo adds: the file's joint limits act (MuJoCo's limit constraints)
-and an optional environment, planes the end-effector touches through a
-contact sphere (:class:`ContactPlane`). In free space and away from the
-limits the two plants integrate the same equations with the same RK4, and
-agree to rounding (tests/test_mujoco_plant.py: 1e-9 over 10 s).
+What MuJoCo adds: the file's joint limits act (MuJoCo's limit constraints),
+an optional environment, planes the end-effector touches through a
+contact sphere (:class:`ContactPlane`), and the rest of a scene file: a free
+object or another subtree that ``from_mjcf`` left out of the arm
+(``Arm.left_out``) stays in MuJoCo's world, at the file's pose, where it
+falls, rests and is pushed by the arm as MuJoCo's physics says. In free
+space and away from the limits the two plants integrate the same equations
+with the same RK4, and agree to rounding (tests/test_mujoco_plant.py: 1e-9
+over 10 s).
 """
 
 from __future__ import annotations
@@ -267,7 +271,7 @@ class MujocoPlant:
             except ValueError as err:
                 allowed = f"a model MuJoCo can compile ({_one_line(err)})"
                 raise ParameterError("plant.model", source, allowed) from None
-        _check_joints(m, robot, source)
+        qadr, vadr = _check_joints(m, robot, source)
         site, body = _end_effector(m, name)
         m.opt.timestep = dt
         m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
@@ -287,7 +291,7 @@ class MujocoPlant:
             w = float(m.body_invweight0[body, 0])
             for i, plane in enumerate(self.environment):
                 m.pair_solref[i] = (-plane.stiffness * (1 - IMPEDANCE) * w, -plane.damping * (1 - IMPEDANCE) * w)
-        return _World(m, mujoco.MjData(m), site, body, source)
+        return _World(m, mujoco.MjData(m), site, body, source, qadr, vadr)
 
 
 def _parse(path, field: str):
@@ -307,12 +311,36 @@ def _one_line(err) -> str:
 
 
 class _World:
-    """A compiled model, its data, the end-effector's ids (site id -1 when it is a body) and the model's source."""
+    """A compiled model, its data, the end-effector's ids (site id -1 when it is a body) and the model's source.
 
-    def __init__(self, m, d, site: int, body: int, source: str):
+    ``qadr`` and ``vadr`` are the arm's joints' addresses in ``qpos`` and in the
+    dofs, in the robot's order; the model's other joints (free bodies and other
+    subtrees of a scene) are MuJoCo's alone: they start at the file's ``qpos0``,
+    at rest, and move only as the world moves them (gravity, a touch of the arm).
+    """
+
+    def __init__(self, m, d, site: int, body: int, source: str, qadr, vadr):
         self.m, self.d, self.site, self.body, self.source = m, d, site, body, source
+        self.qadr, self.vadr = np.asarray(qadr, dtype=int), np.asarray(vadr, dtype=int)
         self.jacp = np.zeros((3, m.nv))
         self.saved = None  # a second MjData, for the steps taken twice with an operator (_coupled_step)
+
+    def q(self) -> np.ndarray:
+        """The arm's joint positions, rad (m for a slide)."""
+        return self.d.qpos[self.qadr]
+
+    def qdot(self) -> np.ndarray:
+        """The arm's joint velocities, rad/s."""
+        return self.d.qvel[self.vadr]
+
+    def set_arm(self, q, qdot) -> None:
+        """Set the arm's joint state (the other joints keep theirs)."""
+        self.d.qpos[self.qadr], self.d.qvel[self.vadr] = q, qdot
+
+    def apply(self, tau) -> None:
+        """``tau`` (N m) on the arm's dofs as ``qfrc_applied``; nothing on the other joints."""
+        self.d.qfrc_applied[:] = 0.0
+        self.d.qfrc_applied[self.vadr] = tau
 
     def jacobian(self, h: float):
         """The end-effector's position Jacobian at the middle of the coming step of ``h`` s, (3, nv).
@@ -323,7 +351,8 @@ class _World:
         import mujoco
 
         q = self.d.qpos.copy()
-        self.d.qpos[:] = q + (h / 2) * self.d.qvel
+        # Only the arm's joints are advanced: the end-effector's Jacobian does not depend on the others.
+        self.d.qpos[self.qadr] = q[self.qadr] + (h / 2) * self.d.qvel[self.vadr]
         mujoco.mj_kinematics(self.m, self.d)
         mujoco.mj_comPos(self.m, self.d)
         if self.site >= 0:
@@ -331,7 +360,7 @@ class _World:
         else:
             mujoco.mj_jacBody(self.m, self.d, self.jacp, None, self.body)
         self.d.qpos[:] = q  # mj_step recomputes everything from the state
-        return self.jacp
+        return self.jacp[:, self.vadr]
 
     def environment_force(self):
         """The planes' total force on the end-effector at the data's state, N (world frame)."""
@@ -466,26 +495,62 @@ def _weld_locked(spec, robot, source: str) -> None:
             key.act = np.delete(np.asarray(key.act), gone_act)
 
 
-def _check_joints(m, robot, source: str) -> None:
+def _check_joints(m, robot, source: str) -> tuple[np.ndarray, np.ndarray]:
+    """The arm's ``(qpos addresses, dof addresses)`` in the model, in the robot's joint order.
+
+    The arm's joints must be hinges or slides. A model may hold other joints
+    (a free object, another subtree of a scene) when none of them moves with
+    the arm (none is on a body below one of the arm's): they stay MuJoCo's.
+    """
     import mujoco
 
     n = robot.n_joints
-    allowed = (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE)
-    kinds = [int(t) for t in m.jnt_type]
-    if m.nq != m.nv or any(t not in [int(a) for a in allowed] for t in kinds):
-        raise ParameterError(
-            "plant.model", source, "a fixed-base arm: hinge and slide joints only (no free or ball joint)"
-        )
-    if m.nv != n:
+    allowed = {int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)}
+    names = getattr(robot, "joint_names", None)
+    if names is None:
+        # A robot that names no joints: the model's joints are its, in order.
+        if m.nq != m.nv or any(int(t) not in allowed for t in m.jnt_type):
+            raise ParameterError(
+                "plant.model", source, "a fixed-base arm: hinge and slide joints only (no free or ball joint)"
+            )
+        if m.nv != n:
+            raise ParameterError("plant.model", source, f"a model with the robot's {n} joints (it has {m.nv})")
+        return np.arange(n), np.arange(n)
+    theirs = tuple(m.joint(i).name for i in range(m.njnt))
+    missing = [j for j in names if j not in theirs]
+    if missing:
         locked = getattr(robot, "locked", ())
         hint = (f" (the robot's locked joints {', '.join(k for k, _ in locked)} are welded only in an MJCF file "
                 "or MjSpec, not in a compiled MjModel)" if locked else "")
-        raise ParameterError("plant.model", source, f"a model with the robot's {n} joints (it has {m.nv}){hint}")
-    names = getattr(robot, "joint_names", None)
-    if names is not None:
-        theirs = tuple(m.joint(i).name for i in range(m.njnt))
-        if tuple(names) != theirs:
-            raise ParameterError("plant.model", source, f"the robot's joints {tuple(names)} in order (it has {theirs})")
+        raise ParameterError("plant.model", source, f"a model with the robot's joints {tuple(names)} (it has "
+                             f"{theirs}; missing {', '.join(missing)}){hint}")
+    ids = [theirs.index(j) for j in names]
+    if ids != sorted(ids):
+        raise ParameterError("plant.model", source, f"the robot's joints {tuple(names)} in order (it has {theirs})")
+    for i in ids:
+        if int(m.jnt_type[i]) not in allowed:
+            raise ParameterError("plant.model", source, f"the arm's joint {theirs[i]!r} a hinge or a slide")
+    arm_bodies = {int(m.jnt_bodyid[i]) for i in ids}
+    locked = dict(getattr(robot, "locked", ()))
+    for j in range(m.njnt):
+        if j in ids:
+            continue
+        body = int(m.jnt_bodyid[j])
+        while body > 0:
+            if body in arm_bodies:
+                if theirs[j] in locked:
+                    raise ParameterError(
+                        "plant.model", source,
+                        f"a model without the robot's locked joint {theirs[j]!r}: locked joints are welded only in "
+                        "an MJCF file or MjSpec, not in a compiled MjModel",
+                    )
+                raise ParameterError(
+                    "plant.model", source,
+                    f"no joint moving with the arm beyond the robot's: {theirs[j]!r} is on the arm (control it "
+                    "with joints= or lock it with lock= when the robot is loaded)",
+                )
+            body = int(m.body_parentid[body])
+    return np.asarray(m.jnt_qposadr[ids], dtype=int), np.asarray(m.jnt_dofadr[ids], dtype=int)
 
 
 def _end_effector(m, name: str) -> tuple[int, int]:
@@ -776,7 +841,8 @@ def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human
     jitter = system.loop.jitter is not None
 
     m, d = world.m, world.d
-    d.qpos[:], d.qvel[:], d.time = q0, qdot0, t0
+    world.set_arm(q0, qdot0)
+    d.time = t0
     mujoco.mj_forward(m, d)
     n_saved = n_periods // save_every
     rows = np.empty((n_saved + 1, L_row.size))
@@ -815,7 +881,7 @@ def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human
                 h, t = m.opt.timestep, out[i_tau]
                 if hand is not None:
                     z = state[2 * n : n_x]
-                    F_op = np.asarray(hand[0](sys_flat, t, z, d.qpos, d.qvel))
+                    F_op = np.asarray(hand[0](sys_flat, t, z, world.q(), world.qdot()))
                 for i in range(n_sub):
                     force = applied if f_d is None else applied - f_d[i]
                     if hand is not None:
@@ -823,14 +889,14 @@ def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human
                         continue
                     if human:
                         force = force + world.jacobian(h).T @ F[i]
-                    d.qfrc_applied[:] = force
+                    world.apply(force)
                     mujoco.mj_step(m, d)
                 if hand is not None:
                     nxt[2 * n : n_x] = z
             else:
-                d.qfrc_applied[:] = applied
+                world.apply(applied)
                 mujoco.mj_step(m, d, n_sub)
-            nxt[:n], nxt[n : 2 * n] = d.qpos, d.qvel
+            nxt[:n], nxt[n : 2 * n] = world.q(), world.qdot()
             if not np.isfinite(np.sum(nxt)):
                 code, k_fail = harness.NONFINITE, k
                 break
@@ -889,16 +955,16 @@ def _coupled_step(world: _World, hand, sys_flat, t: float, h: float, base, z, F0
     m, d = world.m, world.d
     if world.saved is None:
         world.saved = mujoco.MjData(m)
-    q0, qdot0 = d.qpos.copy(), d.qvel.copy()
+    q0, qdot0 = world.q().copy(), world.qdot().copy()
     J = world.jacobian(h).copy()
     mujoco.mj_copyData(world.saved, m, d)
-    d.qfrc_applied[:] = base + J.T @ F0
+    world.apply(base + J.T @ F0)
     mujoco.mj_step(m, d)
-    _, F1 = hand[1](sys_flat, t, h, z, q0, qdot0, d.qpos, d.qvel)
+    _, F1 = hand[1](sys_flat, t, h, z, q0, qdot0, world.q(), world.qdot())
     mujoco.mj_copyData(d, m, world.saved)
-    d.qfrc_applied[:] = base + J.T @ ((F0 + np.asarray(F1)) / 2)
+    world.apply(base + J.T @ ((F0 + np.asarray(F1)) / 2))
     mujoco.mj_step(m, d)
-    z1, F1 = hand[1](sys_flat, t, h, z, q0, qdot0, d.qpos, d.qvel)
+    z1, F1 = hand[1](sys_flat, t, h, z, q0, qdot0, world.q(), world.qdot())
     return np.asarray(z1), np.asarray(F1)
 
 
