@@ -22,6 +22,7 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
+from phrikit.experiments.friction_study import friction_study
 from phrikit.experiments.operator_study import gain_study, stability_map
 from phrikit.experiments.runner import ExperimentRun, build, run_experiment
 from phrikit.experiments.schema import Experiment, ExperimentFileError, load_experiment, parse_experiment
@@ -31,6 +32,7 @@ __all__ = [
     "ExperimentFileError",
     "ExperimentRun",
     "build",
+    "friction_study",
     "gain_study",
     "load_experiment",
     "parse_experiment",

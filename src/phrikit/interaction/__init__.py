@@ -30,13 +30,16 @@ from phrikit.interaction.diffik import DifferentialIK
 from phrikit.interaction.forces import ConstantPulse, HalfSinePulse, HalfSinePulses, Interaction
 from phrikit.interaction.modes import CooperationModes
 from phrikit.interaction.operators import ImpedanceOperator, Operator, OperatorState
+from phrikit.interaction.passivity import EnergyTank, PassivityObserver
 from phrikit.interaction.shaping import ReferenceShaper, ShapingContext
+from phrikit.interaction.variable import VariableAdmittance
 
 __all__ = [
     "CartesianAdmittance",
     "ConstantPulse",
     "CooperationModes",
     "DifferentialIK",
+    "EnergyTank",
     "HalfSinePulse",
     "HalfSinePulses",
     "ImpedanceOperator",
@@ -45,8 +48,10 @@ __all__ = [
     "JointReference",
     "Operator",
     "OperatorState",
+    "PassivityObserver",
     "Reference",
     "ReferenceGenerator",
     "ReferenceShaper",
     "ShapingContext",
+    "VariableAdmittance",
 ]
