@@ -123,3 +123,16 @@ def two_hinge_xml(range1: str, range2: str, *, radian: bool = True, joint_extra:
   </worldbody>
 </mujoco>
 """
+
+
+#: The files that take longest (mostly compilation, measured on 2 cores), started first: with one file per
+#: worker (``--dist loadfile``), a long file started last is a tail that one worker runs alone.
+LONGEST_FIRST = (
+    "test_matrix.py", "test_experiments.py", "test_sandbox_browser.py", "test_mujoco_plant.py", "test_sweep.py",
+    "test_diffik.py", "test_arms.py", "test_digital_study.py", "test_safety_layer.py", "test_operator_digital.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keep their order
