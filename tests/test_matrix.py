@@ -252,6 +252,7 @@ def test_realtime_loop(arms, cell):
 def test_sandbox(cell):
     """A session of the cell's arm: the mouse drags the end-effector 3 cm along x through the spring."""
     from phrikit.sandbox.session import SandboxConfig, Session
+    from test_sandbox import FakeClock
 
     config = SandboxConfig.from_experiment("paper_hri" if cell["arm"] == "two_link" else "panda_hri")
     x0 = np.asarray(config.path.value(0.0))
@@ -328,14 +329,6 @@ def test_sweep(cell, tmp_path):
     finally:
         db.close()
     assert len(rows) == 2 and all(status == "completed" for status, _ in rows), (rows, progress)
-
-
-class FakeClock:
-    def __init__(self):
-        self.now = 0.0
-
-    def __call__(self):
-        return self.now
 
 
 # --- the refusals and the table ------------------------------------------------------------

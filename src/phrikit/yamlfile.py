@@ -20,7 +20,7 @@ from typing import Annotated, Any
 
 import annotated_types
 import yaml
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 from pydantic_core import PydanticCustomError
 
 __all__ = ["DuplicateKeyError", "Loader", "explain", "field_problem"]
@@ -225,3 +225,18 @@ def _lengths(field) -> tuple[int | None, int | None]:
         if isinstance(meta, annotated_types.MaxLen):
             hi = meta.max_length
     return lo, hi
+
+
+def tagged_union(names, made: dict, make, tag: str) -> Any:
+    """A pydantic union of one model per name, told apart by the field ``tag``.
+
+    ``made`` caches the models by name; ``make(name)`` builds a missing one.
+    The experiment schema (tag ``type``) and the sandbox's messages (tag
+    ``name``) make their controller unions with it from the controller registry.
+    """
+    for name in names:
+        if name not in made:
+            made[name] = make(name)
+    members = tuple(made[name] for name in names)
+    return Annotated[typing.Union[members], Field(discriminator=tag)]  # noqa: UP007 (a tuple of models)
+

@@ -19,7 +19,6 @@ keys instead of keeping the last one silently.
 
 import inspect
 import math
-import typing
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -39,7 +38,7 @@ from pydantic.fields import FieldInfo
 
 from phrikit._validation import Parameter
 from phrikit.errors import ParameterError
-from phrikit.yamlfile import DuplicateKeyError, Loader, explain, field_problem
+from phrikit.yamlfile import DuplicateKeyError, Loader, explain, field_problem, tagged_union
 
 __all__ = [
     "ARINNSEConfig",
@@ -681,11 +680,8 @@ _CONTROLLER_MODELS: dict[str, type[BaseModel]] = {}
 def _controller_union() -> Any:
     from phrikit.controllers import CONTROLLERS
 
-    for name, cls in CONTROLLERS.items():
-        if name not in _CONTROLLER_MODELS:
-            _CONTROLLER_MODELS[name] = _controller_model(name, cls)
-    models = tuple(_CONTROLLER_MODELS[name] for name in CONTROLLERS)
-    return Annotated[typing.Union[models], Field(discriminator="type")]  # noqa: UP007 (a tuple of models)
+    return tagged_union(CONTROLLERS, _CONTROLLER_MODELS, lambda name: _controller_model(name, CONTROLLERS[name]),
+                        "type")
 
 
 ControllerConfig = _controller_union()

@@ -23,11 +23,12 @@ task axis): the server checks the lengths against the session's arm.
 
 from __future__ import annotations
 
-import typing
 from typing import Annotated, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, TypeAdapter, create_model
 from pydantic_core import PydanticCustomError
+
+from phrikit.yamlfile import tagged_union
 
 __all__ = ["MAX_MESSAGE_BYTES", "SPEEDS", "ClientMessage", "ControllerMessage", "ShaperMessage", "parse"]
 
@@ -112,11 +113,8 @@ _CONTROLLER_MESSAGES: dict[str, type[ControllerMessage]] = {}
 def _controller_union():
     from phrikit.controllers import CONTROLLERS
 
-    for name, cls in CONTROLLERS.items():
-        if name not in _CONTROLLER_MESSAGES:
-            _CONTROLLER_MESSAGES[name] = _controller_message(name, cls)
-    members = tuple(_CONTROLLER_MESSAGES[n] for n in CONTROLLERS)
-    return Annotated[typing.Union[members], Field(discriminator="name")]  # noqa: UP007 (a tuple of models)
+    return tagged_union(CONTROLLERS, _CONTROLLER_MESSAGES,
+                        lambda name: _controller_message(name, CONTROLLERS[name]), "name")
 
 
 Controller = _controller_union()
