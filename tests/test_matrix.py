@@ -81,9 +81,7 @@ NOT_COMBINATIONS = {
 }
 
 #: Cells not built yet, with what is missing: the table says so; each must go.
-PENDING = {
-    ("entry", "sandbox", "plant", "mujoco"): "the MuJoCo plant in the sandbox's real-time frames",
-}
+PENDING: dict[tuple, str] = {}
 
 
 #: (arm, loop, plant, force, shaper) rows the default suite runs: a covering array of strength 2 over the cells
@@ -127,7 +125,8 @@ def cells() -> list[dict]:
             # A sweep runs its chunks through simulate_batch: the digital two-link row with the shapers on.
             cell["default"] = cell["default"] and arm == "two_link" and shaper == "stack" and loop == "digital"
         if entry == "sandbox":
-            # The sandbox's Panda program is compiled (about 50 s) by test_sandbox_browser.py's Panda session.
+            # The sandbox's Panda program is compiled (about 50 s) by test_sandbox_browser.py's Panda session;
+            # its MuJoCo plant runs a 3-joint file in tests/test_sandbox.py (against the JAX plant).
             cell["default"] = arm == "two_link"
         out.append(cell)
     return out
@@ -255,6 +254,8 @@ def test_sandbox(cell):
     from test_sandbox import FakeClock
 
     config = SandboxConfig.from_experiment("paper_hri" if cell["arm"] == "two_link" else "panda_hri")
+    if cell["plant"] == "mujoco":
+        config = dataclasses.replace(config, plant=pk.MujocoPlant())
     x0 = np.asarray(config.path.value(0.0))
     if cell["shaper"] == "stack":
         box = {"box_lower": (x0 - 0.2).tolist(), "box_upper": (x0 + 0.2).tolist()}

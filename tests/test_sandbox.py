@@ -538,3 +538,66 @@ def test_a_frame_that_raises_is_reported_not_silent(client, monkeypatch):
         assert ws.receive_json()["type"] == "hello"
         m = ws.receive_json()
         assert m["type"] == "error" and m["fatal"] and "RuntimeError: boom" in m["message"]
+
+
+# --- the MuJoCo plant -------------------------------------------------------------------------------------
+
+
+#: conftest's 3-joint MJCF arm in the sandbox on MuJoCo's plant (the path: its tool's point at q0).
+HOST_PLANT_FILE = """\
+name: sandbox_mujoco
+title: "a file's arm on MuJoCo in the sandbox"
+robot: {{type: mjcf, file: three.xml, end_effector: tool, torque_limit: [50.0, 50.0, 50.0],
+        velocity_limit: [5.0, 5.0, 5.0]}}
+simulation: {{t_final: 1.0, dt: 1.0e-3, metrics_window: 1.0}}
+initial_state: {{q0: [0.0, 0.6, 0.9], qdot0: [0.0, 0.0, 0.0]}}
+reference:
+  type: cartesian_admittance
+  path: {{type: constant, level: {x0}}}
+  Md: [2.0, 2.0, 2.0]
+  Cd: [20.0, 20.0, 20.0]
+  Gd: [50.0, 50.0, 50.0]
+  F_d: [0.0, 0.0, 0.0]
+interaction: {{disturbance: null, human_force: null}}
+controllers: [{{type: PD, name: PD, kp: [100.0, 100.0, 100.0], kd: [10.0, 10.0, 10.0]}}]
+implementation: {{mode: digital, seed: 0, period: 1.0e-3}}
+plant: {{type: mujoco}}
+"""
+
+
+def _dragged(config, frames=10):
+    """A session of ``config`` whose end-effector the mouse drags 5 cm along +x in the x-z view."""
+    clock = FakeClock()
+    session = Session(config, clock=clock)
+    clock.now += 0.05
+    start = np.asarray(session.frame()["x"])
+    session.point({"x": float(start[0]) + 0.05, "z": float(start[2])})
+    session.grab = True
+    for _ in range(frames):
+        clock.now += 0.02
+        state = session.frame()
+    return session, state
+
+
+def test_the_sandbox_runs_on_the_mujoco_plant_as_on_the_jax_plant(tmp_path):
+    import phrikit as pk
+    from conftest import THREE_JOINT_XML
+
+    (tmp_path / "three.xml").write_text(THREE_JOINT_XML)
+    x0 = np.asarray(pk.from_mjcf(tmp_path / "three.xml", end_effector="tool").forward_kinematics(
+        np.array([0.0, 0.6, 0.9])))
+    (tmp_path / "sandbox.yaml").write_text(HOST_PLANT_FILE.format(x0=x0.tolist()))
+    config = SandboxConfig.from_experiment(tmp_path / "sandbox.yaml")
+    assert config.plant is not None
+    mujoco_session, on_mujoco = _dragged(config)
+    _, on_jax = _dragged(dataclasses.replace(config, plant=None))
+    assert on_mujoco["fault"] == 0 and on_jax["fault"] == 0 and on_mujoco["t"] == on_jax["t"]
+    F_h, dx = np.asarray(on_mujoco["F_h"]), np.asarray(on_mujoco["x_r"]) - np.asarray(on_mujoco["x_d"])
+    assert F_h[0] > 0.1 and F_h[1] == 0.0 and dx[0] > 1e-3  # the spring pulls along +x and the admittance yields
+    # MuJoCo moved the arm: the session's state is MuJoCo's.
+    np.testing.assert_array_equal(mujoco_session.carry_tree().x[:3], mujoco_session.world.q())
+    # One model, two plants: they differ by the spring's zero-order hold over each 1 ms step on MuJoCo
+    # (the JAX plant evaluates it at each RK4 stage), O(dt) in the force and far less in the motion: measured
+    # 8.4e-7 rad and 1.1e-8 m after 0.2 s (2026-12-22); a plant that lost the spring or the gravity is 1e-3 off.
+    np.testing.assert_allclose(on_mujoco["q"], on_jax["q"], rtol=0, atol=1e-5)
+    np.testing.assert_allclose(on_mujoco["x_r"], on_jax["x_r"], rtol=0, atol=1e-6)

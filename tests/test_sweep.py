@@ -293,6 +293,14 @@ def _bad(tmp_path: Path, old: str, new: str) -> Path:
         ("{normal: [0.5, 0.01]}", "{normal: [0.5, -1.0]}", ["std > 0"]),
         ("{relative: 20}", "{relative: 20, uniform: [1, 2]}", ["exactly one of"]),
         ("design: sobol", "design: sobel", ["design", "grid"]),
+        # Bounds declared beside the controllers' too: the arm's, the admittance's, a signal's PARAMETERS.
+        ("robot.b1: {relative: 20}", "robot.b1: {uniform: [-1.0, 4.0]}",
+         ["factors.robot.b1", "within what TwoLinkArm's b1 allows, a number > 0 (this factor reaches -1)"]),
+        ("reference.Md: {relative: 50}", "reference.Md: {uniform: [-2.0, 10.0]}",
+         ["factors.reference.Md", "CartesianAdmittance's Md allows, numbers, one per task coordinate, each > 0"]),
+        ("interaction.disturbance.amplitude: {uniform: [0.0, 20.0]}",
+         "interaction.disturbance.omega: {uniform: [-1.0, 2.0]}",
+         ["factors.interaction.disturbance.omega", "Sinusoid's omega allows, a list of numbers, each >= 0"]),
     ],
 )
 def test_bad_sweep_file_is_one_line_exit_2(tmp_path, old, new, expected):

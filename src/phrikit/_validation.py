@@ -32,11 +32,14 @@ class Parameter(NamedTuple):
 
     - ``description``: what the parameter is (``"feedback gain"``), shown with its unit;
     - ``kind``: ``"real"`` (a number), ``"per_joint"`` (one number per joint; the class broadcasts
-      a number, a file gives the list), ``"integer"``, or ``"section"`` (a nested mapping whose
-      parameters are ``section``);
+      a number, a file gives the list), ``"per_axis"`` (one number per task coordinate),
+      ``"integer"``, ``"section"`` (a nested mapping whose parameters are ``section``), or, for
+      signals, ``"vector"`` (a list of numbers, one per coordinate of the signal: a file gives
+      every such key of one length) and ``"vectors"`` (a list of such lists);
     - ``gt``, ``ge``, ``lt``: strict lower, lower and strict upper bound;
     - ``ui_max``: the largest value an interactive page offers (the sandbox's upper bound, so a
-      1 kHz loop stays stable and a page cannot ask for absurd values), not a physical limit.
+      1 kHz loop stays stable and a page cannot ask for absurd values), not a physical limit;
+      ``ui_min`` the smallest, where stability needs one above the physical bound.
     """
 
     name: str
@@ -49,19 +52,23 @@ class Parameter(NamedTuple):
     lt: float | None = None
     ui_max: float | None = None
     section: tuple = ()
+    ui_min: float | None = None
 
     @property
     def what_is_allowed(self) -> str:
         """``allowed``, or the words for the bounds (``"a number > 0"``) when it is empty."""
         if self.allowed:
             return self.allowed
-        what = {"integer": "an integer", "per_joint": "numbers, one per joint", "section": "a mapping"}.get(
+        what = {"integer": "an integer", "per_joint": "numbers, one per joint", "section": "a mapping",
+                "per_axis": "numbers, one per task coordinate",
+                "vector": "a list of numbers", "vectors": "a list of lists of numbers"}.get(
             self.kind, "a number")
         bounds = [f"{op} {limit:g}" for op, limit in ((">", self.gt), (">=", self.ge), ("<", self.lt))
                   if limit is not None]
         if not bounds:
             return what
-        return f"{what} {' and '.join(bounds)}" if self.kind != "per_joint" else f"{what}, each {' and '.join(bounds)}"
+        each = self.kind in ("per_joint", "per_axis", "vector", "vectors")
+        return f"{what}, each {' and '.join(bounds)}" if each else f"{what} {' and '.join(bounds)}"
 
     def admits(self, value: float) -> bool:
         """Whether the number ``value`` is within the bounds (``gt``, ``ge``, ``lt``)."""

@@ -217,8 +217,13 @@ class DigitalSystem(eqx.Module):
         commands = jnp.broadcast_to(first, (d_a, *first.shape)) if d_a else ()
         return DigitalState(x, jnp.zeros(()), state, sensed, commands, first, jnp.asarray(0), () if u is None else u)
 
-    def _plant(self, tau_true, x, tau, h, n_sub):
-        """``n_sub`` RK4 steps of ``h`` from true time ``tau_true`` under the held torque ``tau``."""
+    def plant_step(self, tau_true, x, tau, h, n_sub):
+        """``n_sub`` RK4 steps of ``h`` from true time ``tau_true`` under the held torque ``tau``.
+
+        A host plant (MuJoCo's C library: :mod:`phrikit.simulation.mujoco_plant`, the sandbox's
+        :class:`~phrikit.sandbox.session.HostPlantSandbox`) overrides it with the identity and moves the
+        arm itself between two periods.
+        """
         c = self.closed
         n = c.robot.n_joints
 
@@ -271,7 +276,7 @@ class DigitalSystem(eqx.Module):
         applied = jnp.where(lost, S.held, arriving)
         lost_run = jnp.where(lost, S.lost_run + 1, 0)
         length = T if L.jitter is None else T * (1 + L.jitter.relative_error(u[m]))
-        x_next = self._plant(tau_true, S.x, applied, length / n_sub, n_sub)
+        x_next = self.plant_step(tau_true, S.x, applied, length / n_sub, n_sub)
         drift = S.drift if L.jitter is None else S.drift + (length - T)
         n = self.closed.robot.n_joints
         ref = out.reference

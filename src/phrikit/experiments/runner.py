@@ -29,19 +29,14 @@ from phrikit.errors import ParameterError
 from phrikit.experiments import schema as s
 from phrikit.interaction import (
     CartesianAdmittance,
-    ConstantPulse,
     DifferentialIK,
-    HalfSinePulse,
-    HalfSinePulses,
     Interaction,
     JointAdmittance,
     JointReference,
 )
 from phrikit.interaction.admittance import ReferenceGenerator
-from phrikit.robots import TwoLinkArm
 from phrikit.robots.base import Robot
 from phrikit.simulation import SimulationResult, simulate
-from phrikit.trajectories import Constant, Polynomial, Sinusoid, minimum_jerk
 from phrikit.trajectories.signals import Signal
 
 __all__ = [
@@ -72,30 +67,14 @@ COMPILE_EVENTS = (
 
 def build_robot(cfg: s.RobotConfig) -> Robot:
     """The arm of ``robot:``."""
-    if isinstance(cfg, s.TwoLinkConfig):
-        return TwoLinkArm(
-            b1=cfg.b1, b2=cfg.b2, b3=cfg.b3, g=cfg.g, l1=cfg.l1, l2=cfg.l2, singularity_margin=cfg.singularity_margin
-        )
     return cfg.build()
 
 
 def build_signal(cfg) -> Signal:
-    """A :class:`~phrikit.trajectories.signals.Signal` from a signal or force-profile section."""
-    if isinstance(cfg, s.SinusoidConfig):
-        return Sinusoid(cfg.amplitude, cfg.omega, cfg.phase, cfg.offset, dim=cfg.dim)
-    if isinstance(cfg, s.PolynomialConfig):
-        return Polynomial(cfg.coefficients)
-    if isinstance(cfg, s.MinimumJerkConfig):
-        return minimum_jerk(cfg.start, cfg.goal, cfg.duration)
-    if isinstance(cfg, s.ConstantConfig):
-        return Constant(cfg.level)
-    if isinstance(cfg, s.HalfSinePulseConfig):
-        return HalfSinePulse(cfg.amplitude, cfg.t_start, cfg.t_end)
-    if isinstance(cfg, s.ConstantPulseConfig):
-        return ConstantPulse(cfg.amplitude, cfg.t_start, cfg.t_end)
-    if isinstance(cfg, s.HalfSinePulsesConfig):
-        return HalfSinePulses(cfg.amplitudes, cfg.t_starts, cfg.t_ends)
-    raise ParameterError("signal", cfg, "a signal section of an experiment file")
+    """A :class:`~phrikit.trajectories.signals.Signal` from a signal or force-profile section (each section is
+    generated from its signal's ``PARAMETERS``: :data:`phrikit.trajectories.SIGNALS`,
+    :data:`phrikit.interaction.forces.FORCE_PROFILES`)."""
+    return cfg.build()
 
 
 def build_reference(cfg) -> ReferenceGenerator:

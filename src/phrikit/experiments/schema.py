@@ -17,11 +17,13 @@ The loader here reads it as the float a person means, and rejects duplicate
 keys instead of keeping the last one silently.
 """
 
+import functools
 import inspect
 import math
-from collections.abc import Mapping
+import operator
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 import yaml
 from pydantic import (
@@ -38,6 +40,10 @@ from pydantic.fields import FieldInfo
 
 from phrikit._validation import Parameter
 from phrikit.errors import ParameterError
+from phrikit.interaction.admittance import CartesianAdmittance, JointAdmittance
+from phrikit.interaction.forces import FORCE_PROFILES
+from phrikit.robots.two_link import TwoLinkArm
+from phrikit.trajectories.signals import SIGNALS
 from phrikit.yamlfile import DuplicateKeyError, Loader, explain, field_problem, tagged_union
 
 __all__ = [
@@ -127,32 +133,92 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
+def _declared_field(p: Parameter) -> Any:
+    """The pydantic annotation of one declared parameter (strict numbers, its bounds, its unit in the description)."""
+    desc = f"{p.description}, {p.unit}" if p.description and p.unit else (p.description or p.unit)
+    if p.kind in ("per_joint", "per_axis", "vector"):
+        return _vec(gt=p.gt, ge=p.ge, lt=p.lt, description=desc)
+    if p.kind == "vectors":
+        return Annotated[list[_vec(gt=p.gt, ge=p.ge, lt=p.lt)], Field(min_length=1, description=desc or None)]
+    if p.kind == "integer":
+        return Annotated[int, Field(strict=True, gt=p.gt, ge=p.ge, lt=p.lt, description=desc or None)]
+    return _real(gt=p.gt, ge=p.ge, lt=p.lt, description=desc)
+
+
+# --- sections generated from a class's PARAMETERS -----------------------------------
+
+
+class _Declared(_Strict):
+    """A section generated from a class's ``PARAMETERS`` (:func:`_declared_model`); ``component`` builds it."""
+
+    component: ClassVar[Callable[..., Any]]
+
+    def arguments(self) -> dict[str, Any]:
+        """The section's values as the class's keyword arguments."""
+        return self.model_dump(exclude={"type"})
+
+    def build(self) -> Any:
+        """The object the section describes (a signal, the two-link arm), built by its class."""
+        return self.component(**self.arguments())
+
+
+class _SignalSection(_Declared):
+    @property
+    def dim(self) -> int:
+        """Length of the signal's value."""
+        return self.build().dim
+
+
+def _declared_model(type_name: str, cls: Callable[..., Any], base: type[_Declared], optional: tuple = ()):
+    """The section ``{type: type_name, ...}`` of ``cls``, generated from ``cls.PARAMETERS``.
+
+    Every key is required but those in ``optional``, which take ``cls``'s
+    default. The keys of kind ``"vector"`` are one list per coordinate of the
+    signal, so a file gives them one length (the first one's); every other
+    rule between keys is the class's own, checked by building it, and its
+    :class:`~phrikit.errors.ParameterError` reported with the file's key.
+    """
+    name = "".join(part.title() for part in type_name.split("_")) + "Config"
+    if name in globals():
+        return globals()[name]
+    defaults = {k: p.default for k, p in inspect.signature(cls).parameters.items()}
+    fields: dict[str, Any] = {"type": (Literal[type_name], ...)}
+    for p in cls.PARAMETERS:
+        fields[p.name] = (_declared_field(p), defaults[p.name] if p.name in optional else ...)
+    same_length = [p.name for p in cls.PARAMETERS if p.kind == "vector"]
+
+    def _construct(self):
+        for key in same_length[1:]:
+            n = len(getattr(self, same_length[0]))
+            if len(getattr(self, key)) != n:
+                raise field_problem(key, getattr(self, key), f"a list of {n} numbers, like {same_length[0]}")
+        try:
+            self.build()
+        except ParameterError as exc:
+            raise field_problem(exc.field, exc.value, exc.allowed) from None
+        return self
+
+    doc = (inspect.getdoc(cls) or "").split("\n")[0]
+    model = create_model(name, __base__=base, __module__=__name__,
+                         __doc__=f"{doc} ({cls.__module__}.{cls.__qualname__})",
+                         __validators__={"_construct": model_validator(mode="after")(_construct)}, **fields)
+    model.component = staticmethod(cls)
+    # Module-level, so a run's config pickles (the figure workers receive it).
+    globals()[name] = model
+    return model
+
+
 # --- robot and run ------------------------------------------------------------------
 
 
-class TwoLinkConfig(_Strict):
-    """The paper's planar two-link arm (docs/model.md section 2)."""
-
-    type: Literal["two_link"]
-    b1: _real(gt=0, description="lumped inertia, kg m^2")
-    b2: _real(gt=0, description="lumped inertia, kg m^2")
-    b3: _real(ge=0, description="lumped inertia, kg m^2")
-    g: _real(ge=0, description="gravity, m/s^2")
-    l1: _real(gt=0, description="link 1 length, m")
-    l2: _real(gt=0, description="link 2 length, m")
-    singularity_margin: _real(gt=0, lt=1, description="smallest |sin q2| allowed on the reference") = 1e-2
-
-    @model_validator(mode="after")
-    def _positive_definite(self):
-        if not self.b3**2 < self.b1 * self.b2:
-            raise field_problem(
-                "b3", self.b3, f"b3^2 < b1*b2 = {self.b1 * self.b2:.6g} so that M(q) is positive definite"
-            )
-        return self
-
+class _TwoLinkSection(_Declared):
     def dims(self) -> tuple[int, int]:
         """``(n_joints, task_dim)``."""
         return N_JOINTS, N_JOINTS
+
+
+#: The paper's planar two-link arm (docs/model.md section 2), generated from ``TwoLinkArm.PARAMETERS``.
+TwoLinkConfig = _declared_model("two_link", TwoLinkArm, _TwoLinkSection, optional=("singularity_margin",))
 
 
 class _ArmConfigBase(_Strict):
@@ -254,139 +320,19 @@ class InitialState(_Strict):
 # --- signals -----------------------------------------------------------------------
 
 
-class SinusoidConfig(_Strict):
-    """``offset + amplitude * sin(omega t + phase)``, element-wise."""
-
-    type: Literal["sinusoid"]
-    amplitude: AnyVector
-    omega: Annotated[list[NonNegReal], Field(min_length=1, description="angular frequency, rad/s")]
-    phase: AnyVector
-    offset: AnyVector
-
-    @model_validator(mode="after")
-    def _same_length(self):
-        n = len(self.amplitude)
-        for key in ("omega", "phase", "offset"):
-            if len(getattr(self, key)) != n:
-                raise field_problem(key, getattr(self, key), f"a list of {n} numbers, like amplitude")
-        return self
-
-    @property
-    def dim(self) -> int:
-        return len(self.amplitude)
+def _signal_union(table: Mapping[str, Callable[..., Any]]) -> Any:
+    """The tagged union of the sections of ``table``'s signals (``phrikit.trajectories.SIGNALS`` and the like)."""
+    models = [_declared_model(kind, cls, _SignalSection) for kind, cls in table.items()]
+    return Annotated[functools.reduce(operator.or_, models), Field(discriminator="type")]
 
 
-class PolynomialConfig(_Strict):
-    """``s_i(t) = sum_k coefficients[i][k] t^k`` (ascending powers)."""
-
-    type: Literal["polynomial"]
-    coefficients: Annotated[
-        list[AnyVector], Field(min_length=1, description="one row of ascending-power coefficients per coordinate")
-    ]
-
-    @model_validator(mode="after")
-    def _rectangular(self):
-        widths = {len(row) for row in self.coefficients}
-        if len(widths) != 1:
-            raise field_problem("coefficients", self.coefficients, "rows of equal length (one per coordinate)")
-        return self
-
-    @property
-    def dim(self) -> int:
-        return len(self.coefficients)
-
-
-class MinimumJerkConfig(_Strict):
-    """Minimum-jerk move from ``start`` to ``goal`` in ``duration`` s."""
-
-    type: Literal["minimum_jerk"]
-    start: AnyVector
-    goal: AnyVector
-    duration: _real(gt=0, description="move duration, s")
-
-    @model_validator(mode="after")
-    def _same_length(self):
-        if len(self.goal) != len(self.start):
-            raise field_problem("goal", self.goal, f"a list of {len(self.start)} numbers, like start")
-        return self
-
-    @property
-    def dim(self) -> int:
-        return len(self.start)
-
-
-class ConstantConfig(_Strict):
-    """A constant signal."""
-
-    type: Literal["constant"]
-    level: AnyVector
-
-    @property
-    def dim(self) -> int:
-        return len(self.level)
-
-
-class _PulseConfig(_Strict):
-    amplitude: AnyVector
-    t_start: _real(ge=0, description="start of the push, s")
-    t_end: _real(ge=0, description="end of the push, s")
-
-    @model_validator(mode="after")
-    def _ordered(self):
-        if not self.t_end > self.t_start:
-            raise field_problem("t_end", self.t_end, f"a time > t_start = {self.t_start} s")
-        return self
-
-    @property
-    def dim(self) -> int:
-        return len(self.amplitude)
-
-
-class HalfSinePulseConfig(_PulseConfig):
-    """``amplitude sin(pi (t - t_start) / (t_end - t_start))`` on ``[t_start, t_end)``, N."""
-
-    type: Literal["half_sine_pulse"]
-
-
-class ConstantPulseConfig(_PulseConfig):
-    """``amplitude`` on ``[t_start, t_end)``, zero elsewhere, N."""
-
-    type: Literal["constant_pulse"]
-
-
-class HalfSinePulsesConfig(_Strict):
-    """A sequence of half-sine pulses, their sum (phrikit.interaction.HalfSinePulses), N."""
-
-    type: Literal["half_sine_pulses"]
-    amplitudes: Annotated[list[AnyVector], Field(min_length=1, description="peak force of each pulse, N")]
-    t_starts: Annotated[list[_real(ge=0)], Field(min_length=1, description="start of each pulse, s")]
-    t_ends: Annotated[list[_real(ge=0)], Field(min_length=1, description="end of each pulse, s")]
-
-    @model_validator(mode="after")
-    def _consistent(self):
-        k = len(self.amplitudes)
-        for key in ("t_starts", "t_ends"):
-            if len(getattr(self, key)) != k:
-                raise field_problem(key, getattr(self, key), f"a list of {k} times, one per pulse")
-        if any(len(a) != len(self.amplitudes[0]) for a in self.amplitudes):
-            raise field_problem("amplitudes", self.amplitudes, "force vectors of one length")
-        for i, (a, b) in enumerate(zip(self.t_starts, self.t_ends, strict=True)):
-            if not b > a:
-                raise field_problem(f"t_ends[{i}]", b, f"a time > t_starts[{i}] = {a} s")
-        return self
-
-    @property
-    def dim(self) -> int:
-        return len(self.amplitudes[0])
-
-
-SignalConfig = Annotated[
-    SinusoidConfig | PolynomialConfig | MinimumJerkConfig | ConstantConfig, Field(discriminator="type")
-]
-ForceConfig = Annotated[
-    HalfSinePulseConfig | ConstantPulseConfig | HalfSinePulsesConfig | SinusoidConfig | ConstantConfig,
-    Field(discriminator="type"),
-]
+SignalConfig = _signal_union(SIGNALS)
+ForceConfig = _signal_union(FORCE_PROFILES)
+# The generated sections by the names code imports (each also is ``globals()[f"{Type}Config"]``).
+SinusoidConfig, PolynomialConfig, MinimumJerkConfig, ConstantConfig = (
+    globals()[n] for n in ("SinusoidConfig", "PolynomialConfig", "MinimumJerkConfig", "ConstantConfig"))
+HalfSinePulseConfig, ConstantPulseConfig, HalfSinePulsesConfig = (
+    globals()[n] for n in ("HalfSinePulseConfig", "ConstantPulseConfig", "HalfSinePulsesConfig"))
 
 
 def _check_dim(key: str, signal, n: int, what: str) -> None:
@@ -490,25 +436,27 @@ class JointReferenceConfig(_Strict):
     trajectory: SignalConfig
 
 
-class JointAdmittanceConfig(_Strict):
-    """Joint-space admittance, the paper's (1) read literally."""
-
+class _JointAdmittanceSection(_Strict):
     type: Literal["joint_admittance"]
     trajectory: SignalConfig
-    Md: _vec(gt=0, description="diagonal virtual inertia, kg m^2")
-    Cd: _vec(ge=0, description="diagonal virtual damping, N m s/rad")
-    Gd: _vec(ge=0, description="diagonal virtual stiffness, N m/rad")
     tau_d: _vec(description="desired joint torque, N m")
 
 
-class CartesianAdmittanceConfig(_Strict):
-    """Cartesian admittance plus inverse kinematics (Section 4.2, docs/model.md eqs. (1) and (4))."""
+def _admittance_model(name: str, base: type[BaseModel], cls: type, doc: str) -> type[BaseModel]:
+    """``base`` with the admittance's ``Md``, ``Cd``, ``Gd``, generated from ``cls.PARAMETERS``."""
+    model = create_model(name, __base__=base, __module__=__name__, __doc__=doc,
+                         **{p.name: (_declared_field(p), ...) for p in cls.PARAMETERS})
+    globals()[name] = model
+    return model
 
+
+JointAdmittanceConfig = _admittance_model("JointAdmittanceConfig", _JointAdmittanceSection, JointAdmittance,
+                                          "Joint-space admittance, the paper's (1) read literally.")
+
+
+class _CartesianAdmittanceSection(_Strict):
     type: Literal["cartesian_admittance"]
     path: SignalConfig
-    Md: _vec(gt=0, description="diagonal virtual mass, kg")
-    Cd: _vec(ge=0, description="diagonal virtual damping, N s/m")
-    Gd: _vec(ge=0, description="diagonal virtual stiffness, N/m")
     F_d: _vec(description="desired contact force, N")
     ik: _DifferentialIKSection | None = Field(
         None, description="phrikit.interaction.DifferentialIK; leave out for the arm's default (closed form on "
@@ -539,6 +487,11 @@ class CartesianAdmittanceConfig(_Strict):
         None, description="phrikit.interaction.passivity.PassivityObserver, the time-domain passivity observer "
         "and controller (Hannaford and Ryu 2002; docs/passivity.md); leave out for none"
     )
+
+
+CartesianAdmittanceConfig = _admittance_model(
+    "CartesianAdmittanceConfig", _CartesianAdmittanceSection, CartesianAdmittance,
+    "Cartesian admittance plus inverse kinematics (Section 4.2, docs/model.md eqs. (1) and (4)).")
 
 
 ReferenceConfig = Annotated[
@@ -632,16 +585,6 @@ class _ControllerBase(_Strict):
     def parameters(self) -> dict[str, Any]:
         """The controller's values as keyword arguments of its ``for_robot`` (nested sections as dicts)."""
         return self.model_dump(exclude={"name", "type"})
-
-
-def _declared_field(p: Parameter) -> Any:
-    """The pydantic annotation of one declared parameter (a file states every value: none has a default)."""
-    desc = f"{p.description}, {p.unit}" if p.description and p.unit else (p.description or p.unit)
-    if p.kind == "per_joint":
-        return _vec(gt=p.gt, ge=p.ge, lt=p.lt, description=desc)
-    if p.kind == "integer":
-        return Annotated[int, Field(strict=True, gt=p.gt, ge=p.ge, lt=p.lt, description=desc or None)]
-    return _real(gt=p.gt, ge=p.ge, lt=p.lt, description=desc)
 
 
 def _section_model(p: Parameter, owner: str) -> type[BaseModel]:

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from phrikit import _validation as v
+from phrikit._validation import Parameter
 from phrikit.errors import ParameterError
 from phrikit.interaction.diffik import DifferentialIK
 from phrikit.interaction.shaping import ReferenceShaper, ShapingContext
@@ -169,6 +170,11 @@ class JointAdmittance(ReferenceGenerator):
     desired_torque: jax.Array
     Md_inv: jax.Array
     cartesian_from_joints: ClassVar[bool] = True
+    PARAMETERS: ClassVar = (
+        Parameter("Md", "kg m^2", description="diagonal virtual inertia", kind="per_joint", gt=0),
+        Parameter("Cd", "N m s/rad", description="diagonal virtual damping", kind="per_joint", ge=0),
+        Parameter("Gd", "N m/rad", description="diagonal virtual stiffness", kind="per_joint", ge=0),
+    )
 
     def __init__(self, trajectory: Signal, Md, Cd, Gd, desired_torque=0.0):
         if not isinstance(trajectory, Signal):
@@ -249,6 +255,12 @@ class CartesianAdmittance(ReferenceGenerator):
     Md_inv: jax.Array
     ik: DifferentialIK | None
     shapers: tuple[ReferenceShaper, ...]
+    # ui_min of Md: with Cd <= ui_max the 1 kHz explicit step of the admittance stays stable (dt Cd / Md < 2).
+    PARAMETERS: ClassVar = (
+        Parameter("Md", "kg", description="diagonal virtual mass", kind="per_axis", gt=0, ui_min=0.1, ui_max=100),
+        Parameter("Cd", "N s/m", description="diagonal virtual damping", kind="per_axis", ge=0, ui_max=100),
+        Parameter("Gd", "N/m", description="diagonal virtual stiffness", kind="per_axis", ge=0, ui_max=1000),
+    )
 
     def __init__(
         self, path: Signal, Md, Cd, Gd, desired_force=0.0, ik: DifferentialIK | None = None,

@@ -9,17 +9,21 @@ side: ``M qddot + C qdot + G + f_d = tau - tau_f``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import ClassVar
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
 from phrikit import _validation as v
 from phrikit._math import sincos
+from phrikit._validation import Parameter
 from phrikit.errors import ParameterError
 from phrikit.interaction.operators import Operator
-from phrikit.trajectories.signals import Signal
+from phrikit.trajectories.signals import Constant, Signal, Sinusoid
 
-__all__ = ["ConstantPulse", "HalfSinePulse", "HalfSinePulses", "Interaction"]
+__all__ = ["FORCE_PROFILES", "ConstantPulse", "HalfSinePulse", "HalfSinePulses", "Interaction"]
 
 
 class _Window(Signal):
@@ -28,6 +32,11 @@ class _Window(Signal):
     amplitude: jax.Array
     t_start: jax.Array
     t_end: jax.Array
+    PARAMETERS: ClassVar = (
+        Parameter("amplitude", "N", description="force while active", kind="vector"),
+        Parameter("t_start", "s", description="start of the push", ge=0),
+        Parameter("t_end", "s", description="end of the push", ge=0),
+    )
 
     def __init__(self, amplitude, t_start: float, t_end: float):
         self.amplitude = v.vector("amplitude", amplitude)
@@ -96,6 +105,11 @@ class HalfSinePulses(Signal):
     amplitudes: jax.Array
     t_starts: jax.Array
     t_ends: jax.Array
+    PARAMETERS: ClassVar = (
+        Parameter("amplitudes", "N", description="peak force of each pulse", kind="vectors"),
+        Parameter("t_starts", "s", description="start of each pulse", kind="vector", ge=0),
+        Parameter("t_ends", "s", description="end of each pulse", kind="vector", ge=0),
+    )
 
     def __init__(self, amplitudes, t_starts, t_ends):
         a = v.np_array("amplitudes", amplitudes)
@@ -123,6 +137,14 @@ class HalfSinePulses(Signal):
         s, c = sincos(w * (t - self.t_starts))
         gains = (jnp.where(on, s, 0.0), jnp.where(on, w * c, 0.0), jnp.where(on, -(w**2) * s, 0.0))
         return tuple(g @ self.amplitudes for g in gains)
+
+
+#: The force profiles an experiment file names by ``type:`` (the human force, the joint disturbance, an
+#: operator's intent offset), each with its ``PARAMETERS``: the schema's force sections are generated from it.
+FORCE_PROFILES: dict[str, Callable[..., Signal]] = {
+    "half_sine_pulse": HalfSinePulse, "constant_pulse": ConstantPulse, "half_sine_pulses": HalfSinePulses,
+    "sinusoid": Sinusoid, "constant": Constant,
+}
 
 
 class Interaction(eqx.Module):

@@ -18,11 +18,14 @@ angle-addition formulas, so one evaluation needs four transcendental calls.
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import jax
 import jax.numpy as jnp
 
 from phrikit import _validation as v
 from phrikit._math import sincos
+from phrikit._validation import Parameter
 from phrikit.errors import ParameterError
 from phrikit.robots.base import Robot
 
@@ -59,6 +62,16 @@ class TwoLinkArm(Robot):
     l1: jax.Array
     l2: jax.Array
     singularity_margin: jax.Array
+
+    PARAMETERS: ClassVar = (
+        Parameter("b1", "kg m^2", description="lumped inertia", gt=0),
+        Parameter("b2", "kg m^2", description="lumped inertia", gt=0),
+        Parameter("b3", "kg m^2", description="lumped inertia, b3^2 < b1 b2", ge=0),
+        Parameter("g", "m/s^2", description="gravity", ge=0),
+        Parameter("l1", "m", description="link 1 length", gt=0),
+        Parameter("l2", "m", description="link 2 length", gt=0),
+        Parameter("singularity_margin", "", description="smallest |sin q2| allowed on the reference", gt=0, lt=1),
+    )
 
     def __init__(
         self,

@@ -28,6 +28,7 @@ from typing import Annotated, Literal
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, TypeAdapter, create_model
 from pydantic_core import PydanticCustomError
 
+from phrikit.interaction.admittance import CartesianAdmittance
 from phrikit.yamlfile import tagged_union
 
 __all__ = ["MAX_MESSAGE_BYTES", "SPEEDS", "ClientMessage", "ControllerMessage", "ShaperMessage", "parse"]
@@ -120,14 +121,17 @@ def _controller_union():
 Controller = _controller_union()
 
 
-class Admittance(_Message):
-    """``Md (xddot_r - xddot_d) + Cd (xdot_r - xdot_d) + Gd (x_r - x_d) = F_h - F_d``, diagonal (kg, N s/m, N/m)."""
-
+class _AdmittanceBase(_Message):
     type: Literal["admittance"]
-    # Md >= 0.1 kg: with Cd <= 100 N s/m the 1 kHz Euler step of the admittance stays stable (dt Cd / Md < 2).
-    Md: _axes(ge=0.1, le=100)
-    Cd: _axes(ge=0, le=100)
-    Gd: _axes(ge=0, le=1000)
+
+
+#: ``Md (xddot_r - xddot_d) + Cd (xdot_r - xdot_d) + Gd (x_r - x_d) = F_h - F_d``, diagonal, one number per task
+#: axis: the keys, units and bounds of ``CartesianAdmittance.PARAMETERS`` (``ui_min``/``ui_max`` on the page).
+Admittance = create_model(
+    "Admittance", __base__=_AdmittanceBase, __module__=__name__,
+    __doc__="The admittance's diagonal Md (kg), Cd (N s/m), Gd (N/m), one number per task axis.",
+    **{p.name: (_axes(ge=p.ge if p.ui_min is None else p.ui_min, gt=p.gt if p.ui_min is None else None,
+                      le=p.ui_max), ...) for p in CartesianAdmittance.PARAMETERS})
 
 
 class Disturbance(_Message):

@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
-import threading
 import time
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -72,9 +71,11 @@ from phrikit.interaction.operators import Operator
 from phrikit.robots.base import Robot, torque_limits
 from phrikit.robots.two_link import TwoLinkArm
 from phrikit.safety.layer import SafetyLayer
+from phrikit.simulation import programs
+from phrikit.simulation.programs import FlatProgram
 from phrikit.simulation.realtime import Fault, FirmwareLoopState, RealtimeLoop
 from phrikit.simulation.result import CHANNELS, SimulationResult
-from phrikit.simulation.system import ClosedLoop
+from phrikit.simulation.system import ClosedLoop, interaction_torque
 from phrikit.trajectories.signals import Signal, Sinusoid
 
 __all__ = [
@@ -227,6 +228,14 @@ class SandboxSystem(DigitalSystem):
         return self.closed.robot
 
 
+class HostPlantSandbox(SandboxSystem):
+    """The sandbox's loop on a host plant (the file's ``plant: {type: mujoco}``): a tick runs the controller
+    side only, and the session steps MuJoCo's C library over the period (:meth:`Session.frame`)."""
+
+    def plant_step(self, tau_true, x, tau, h, n_sub):
+        return x
+
+
 def points(robot: Robot, q):
     """The arm to draw, ``(k, 3)`` m: the base, each link's origin, the end-effector (z = 0 for a planar arm)."""
     if isinstance(robot, TwoLinkArm):
@@ -275,79 +284,56 @@ def advance(sb: SandboxSystem, S: DigitalState, n):
     return unravel(x), rows, points(robot, last[1 : 1 + nj])
 
 
-class Program:
-    """:func:`advance` compiled for one loop structure, on flat vectors: the least call overhead from Python.
+def _with_inputs(sb: SandboxSystem, inputs) -> SandboxSystem:
+    """``sb`` with the frame's packed ``inputs = [cursor (m), axes (m), grab, n]`` written into the spring."""
+    m = sb.robot.task_dim
+    return eqx.tree_at(lambda s: (s.spring.cursor, s.spring.axes, s.spring.grab), sb,
+                       (inputs[:m], inputs[m : 2 * m], inputs[2 * m]))
 
-    ``program(p, c, inputs) -> (c_next, rows, points)`` where ``p`` is the
-    system's arrays raveled into one vector (gains, admittance, limits,
-    spring, disturbance), ``c`` the loop state raveled, and ``inputs`` the
-    frame's packed ``[cursor (m), axes (m), grab, n]``, written into the
-    spring's fields. A pytree call through ``eqx.filter_jit`` costs about
-    0.2 ms of flattening and dispatch per frame; this call a few tens of
-    microseconds. Compiled on the first call (a few seconds; about half a
-    minute for a 7-joint arm), then shared by every session with the same
-    structure (:func:`program_for`).
+
+def _frame(sb: SandboxSystem, carry: DigitalState, inputs):
+    """One frame of :func:`advance` (the compiled program's body)."""
+    return advance(_with_inputs(sb, inputs), carry, inputs[2 * sb.robot.task_dim + 1].astype(jnp.int32))
+
+
+def _host_tick(sb: HostPlantSandbox, carry: DigitalState, inputs):
+    """One tick of the controller side beside a host plant: ``(S, row, points, force)``.
+
+    ``force`` (N m) is what the host plant applies to the arm's joints over
+    the coming period, held: the torque the plant receives less the joint
+    disturbance ``f_d``, less ``tau_f = -J^T F_h`` of the mouse spring, both
+    at the tick's time and state (plant (3), docs/model.md section 2). The
+    spring is held over the period (the JAX plant evaluates it at each RK4
+    stage instead): a 1 kHz haptic loop's zero-order hold.
     """
-
-    def __init__(self, sb: SandboxSystem, carry: DigitalState):
-        dynamic, self.static = eqx.partition(sb, eqx.is_array)
-        _, self.unravel_params = ravel_pytree(dynamic)
-        flat, self.unravel_carry = ravel_pytree(carry)
-        self.n_carry = flat.shape[0]
-        n, self.m = sb.robot.n_joints, sb.robot.task_dim
-        self.columns = columns(n, self.m)
-        self.width = self.columns["mode"].stop
-        self.compiled = None
-        self._lock = threading.Lock()
-        self._templates = (self.params(sb), np.asarray(flat), np.zeros(2 * self.m + 2))
-
-    def params(self, sb: SandboxSystem) -> np.ndarray:
-        return np.asarray(ravel_pytree(eqx.filter(sb, eqx.is_array))[0])
-
-    def ravel(self, carry) -> np.ndarray:
-        return np.asarray(ravel_pytree(carry)[0])
-
-    def _run(self, p, c, inputs):
-        sb = eqx.combine(self.unravel_params(p), self.static)
-        m = self.m
-        sb = eqx.tree_at(lambda s: (s.spring.cursor, s.spring.axes, s.spring.grab), sb,
-                         (inputs[:m], inputs[m : 2 * m], inputs[2 * m]))
-        S, rows, pts = advance(sb, self.unravel_carry(c), inputs[2 * m + 1].astype(jnp.int32))
-        return jnp.concatenate([ravel_pytree(S)[0], rows.ravel(), pts.ravel()])
-
-    def compile(self) -> None:
-        with self._lock:  # two sessions may ask at once (the server compiles in worker threads)
-            if self.compiled is None:
-                self.compiled = jax.jit(self._run).lower(*self._templates).compile()
-
-    def __call__(self, p, c, inputs):
-        if self.compiled is None:
-            self.compile()
-        out = np.asarray(self.compiled(p, c, inputs))
-        end = self.n_carry + MAX_CATCH_UP * self.width
-        return out[: self.n_carry], out[self.n_carry : end].reshape(MAX_CATCH_UP, self.width), \
-            out[end:].reshape(-1, 3)
+    sb = _with_inputs(sb, inputs)
+    S, rows, pts = advance(sb, carry, 1)
+    n = sb.robot.n_joints
+    t = carry.firmware.t0 + carry.firmware.k * sb.loop.period
+    F_h = sb.true_force(t, carry.x)[0]
+    f_d = sb.closed.interaction.joint_disturbance(t, n)
+    return S, rows[0], pts, S.held - interaction_torque(sb.robot, carry.x[:n], F_h) - f_d
 
 
-def _structure(tree):
-    """What a compiled program depends on in ``tree``: its tree structure, its arrays' shapes and dtypes, and
-    its other leaves' values (constants of the program: eqx.partition puts them in its static part)."""
-    leaves = jax.tree.leaves(tree)
-    return (jax.tree.structure(tree),
-            tuple((np.shape(a), str(a.dtype)) if eqx.is_array(a) else ("value", a) for a in leaves))
+def program_for(sb: SandboxSystem, carry: DigitalState) -> FlatProgram:
+    """The frame program for the structure of ``(sb, carry)``, from phrikit's one program cache.
 
-
-_PROGRAMS: dict[Any, Program] = {}
-_PROGRAMS_LOCK = threading.Lock()
-
-
-def program_for(sb: SandboxSystem, carry) -> Program:
-    """The :class:`Program` for the structure of ``(sb, carry)``, made once per process."""
-    key = _structure((sb, carry))
-    with _PROGRAMS_LOCK:
-        if key not in _PROGRAMS:
-            _PROGRAMS[key] = Program(sb, carry)
-        return _PROGRAMS[key]
+    ``program(p, c, inputs)`` takes the system's arrays raveled into one
+    vector ``p`` (gains, admittance, limits, spring, disturbance), the loop
+    state raveled ``c`` and the frame's inputs, and returns one vector: the
+    next ``c``, then the :data:`MAX_CATCH_UP` rows, then the arm's points. A
+    pytree call through ``eqx.filter_jit`` costs about 0.2 ms of flattening
+    and dispatch per frame; this call a few tens of microseconds. Compiled on
+    the first call (a few seconds; about half a minute for a 7-joint arm),
+    then shared by every session with the same structure. On a host plant
+    (:class:`HostPlantSandbox`) the program is :func:`_host_tick`, one tick
+    a call, returning the next ``c``, the tick's row, the points and the
+    joint force for MuJoCo.
+    """
+    inputs = np.zeros(2 * sb.robot.task_dim + 2)
+    if isinstance(sb, HostPlantSandbox):  # one tick a call: the host plant moves the arm between two
+        return programs.program("sandbox.host_tick", _host_tick, (sb, carry, inputs))
+    return programs.program("sandbox.frame", _frame, (sb, carry, inputs))
 
 
 # --- configuration -----------------------------------------------------------------
@@ -395,6 +381,9 @@ class SandboxConfig:
     #: Per controller, the nested sections of the file's first controller of that type (ARINNSE's ``rbf``),
     #: passed to its ``for_robot`` as they are: the page has no controls for them.
     sections: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
+    #: The file's ``plant: {type: mujoco}`` (a :class:`~phrikit.simulation.MujocoPlant`: MuJoCo moves the arm,
+    #: with the file's contact planes), None for the JAX plant.
+    plant: Any = None
 
     @classmethod
     def from_experiment(cls, name_or_file: str | Path = "paper_hri") -> SandboxConfig:
@@ -459,7 +448,7 @@ class SandboxConfig:
             ik=None if ref.ik is None else DifferentialIK(**ref.ik.model_dump()),
             modes=None if ref.modes is None else {k: _plain(x) for k, x in ref.modes.model_dump().items()},
             safety=None if ref.safety is None else {k: _plain(x) for k, x in ref.safety.model_dump().items()},
-            emergency_stop=estop,
+            emergency_stop=estop, plant=None if config.plant is None else config.plant.build(),
             path_points=np.asarray(jax.vmap(signal.value)(jnp.linspace(0.0, t_end, 61))).tolist(),
         )
 
@@ -501,7 +490,7 @@ class SandboxConfig:
                              jnp.asarray(float(self.max_force)))
         disturbance = Sinusoid(self.amplitude, self.omega, dim=self.robot.n_joints)
         closed = ClosedLoop(self.robot, controller, reference, Interaction(disturbance=disturbance, operator=spring))
-        return SandboxSystem(closed, digital, guard)
+        return (SandboxSystem if self.plant is None else HostPlantSandbox)(closed, digital, guard)
 
     def view(self) -> dict[str, Any]:
         """Where the page's views look: the centre (m, 3-D) and the side of the square drawn (m)."""
@@ -619,7 +608,7 @@ class Session:
         """
         sandbox = config.build()  # raises ParameterError before anything is changed
         S = self.carry_tree()
-        if _structure(sandbox) == _structure(self.sandbox):
+        if _same(sandbox, self.sandbox):
             self.config = config  # same structure: every state carries on under the new values
             self._use(sandbox, S)
             return
@@ -638,14 +627,15 @@ class Session:
     def _use(self, sandbox: SandboxSystem, carry: DigitalState) -> None:
         self.sandbox = sandbox
         self.program = program_for(sandbox, carry)
-        self.params = self.program.params(sandbox)
-        self.carry = self.program.ravel(carry)
+        self.params = FlatProgram.vector(sandbox)
+        self.carry = FlatProgram.vector(carry)
+        self.columns = columns(sandbox.robot.n_joints, sandbox.robot.task_dim)
         self.last = None
         self.points = None
 
     def carry_tree(self) -> DigitalState:
         """The loop's :class:`~phrikit.digital.core.DigitalState` (plant state ``x = [q, qdot]``, controller side)."""
-        return self.program.unravel_carry(jnp.asarray(self.carry))
+        return self.program.unravel(1, self.carry)
 
     @property
     def t(self) -> float:
@@ -663,6 +653,10 @@ class Session:
         q0 = np.asarray(self.config.q0, dtype=float)
         sandbox = self.config.build()
         self._use(sandbox, sandbox.init(None, 0.0, jnp.asarray(q0), jnp.zeros_like(jnp.asarray(q0))))
+        #: MuJoCo's model and data of a host plant (a fresh one: free bodies back where the file has them).
+        self.world = None if self.config.plant is None else self.config.plant.build(self.config.robot, self.config.dt)
+        if self.world is not None:
+            self.world.set_arm(q0, np.zeros_like(q0))
         self.cursor = self._fk(q0)
         self.grab = False
         self._debt = 0.0
@@ -705,7 +699,7 @@ class Session:
             self.program.compile()  # not counted in the tick time
         if n:
             started = time.perf_counter()
-            self.carry, rows, self.points = self.program(self.params, self.carry, self._inputs(n))
+            self.carry, rows, self.points = self._run(n)
             self.tick_us = 1e6 * (time.perf_counter() - started) / n
             self.last = rows[n - 1]
             self.ticks += n
@@ -721,14 +715,38 @@ class Session:
 
     def _snapshot(self):
         # The sample at the current state without advancing: one tick run on a copy, its row kept.
-        _, rows, pts = self.program(self.params, self.carry, self._inputs(1))
+        _, rows, pts = self._run(1, move=False)
         return rows[0], pts
+
+    def _run(self, n: int, *, move: bool = True):
+        """``n`` ticks: the next carry, the tick rows, the arm's points (``move=False``: the host plant stays)."""
+        nc, width = self.carry.size, self.columns["mode"].stop
+        if self.world is None:  # one call of the compiled frame (views of one vector)
+            out = self.program(self.params, self.carry, self._inputs(n))
+            end = nc + MAX_CATCH_UP * width
+            return out[:nc], out[nc:end].reshape(MAX_CATCH_UP, width), out[end:].reshape(-1, 3)
+        import mujoco
+
+        nj, fault = self.config.robot.n_joints, self.columns["fault"].start
+        rows, carry, inputs = np.zeros((MAX_CATCH_UP, width)), self.carry, self._inputs(1)
+        for i in range(n):
+            out = self.program(self.params, carry, inputs)
+            carry, rows[i], pts, force = out[:nc].copy(), out[nc : nc + width], out[nc + width : -nj], out[-nj:]
+            if not move:
+                break
+            if rows[i, fault]:  # the brakes (see the module docstring): the arm held where it is, at rest
+                self.world.set_arm(carry[:nj], np.zeros(nj))
+            else:
+                self.world.apply(force)
+                mujoco.mj_step(self.world.m, self.world.d)
+            carry[:nj], carry[nj : 2 * nj] = self.world.q(), self.world.qdot()
+        return carry, rows, pts.reshape(-1, 3)
 
     def message(self) -> dict[str, Any]:
         """The streamed state: the last tick's signals, the arm's points, the clock and how well the machine
         keeps up."""
         row = self.last
-        col = self.program.columns
+        col = self.columns
 
         def get(name):
             return _finite(row[col[name]])
@@ -770,7 +788,7 @@ class Session:
         if not rows:
             return None
         data = np.asarray(rows)
-        col = self.program.columns
+        col = self.columns
         arrays = {name: data[:, col[name]] for name in CHANNELS}
         for name in ("W_hat_norm", "beta"):
             arrays[name] = arrays[name][:, 0]
@@ -801,4 +819,4 @@ def _copy(config: SandboxConfig) -> SandboxConfig:
 
 def _same(a, b) -> bool:
     """Whether two states have one structure: one carries on where the other was."""
-    return _structure(a) == _structure(b)
+    return programs.structure(a) == programs.structure(b)

@@ -36,6 +36,7 @@ over 10 s).
 
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 from typing import Any
@@ -49,7 +50,8 @@ from jax.flatten_util import ravel_pytree
 from phrikit import _validation as v
 from phrikit.digital import core
 from phrikit.errors import ParameterError
-from phrikit.simulation import checks, harness
+from phrikit.simulation import checks, harness, programs
+from phrikit.simulation.programs import FlatProgram
 from phrikit.simulation.result import CHANNELS, DigitalResult, outer_series
 
 __all__ = ["ContactPlane", "MujocoPlant", "simulate_mujoco"]
@@ -588,7 +590,7 @@ def check_plant(plant) -> MujocoPlant:
 class _NoPlant(core.DigitalSystem):
     """:class:`~phrikit.digital.core.DigitalSystem` whose period leaves the plant where it was: MuJoCo moves it."""
 
-    def _plant(self, tau_true, x, tau, h, n_sub):
+    def plant_step(self, tau_true, x, tau, h, n_sub):
         return x
 
 
@@ -686,69 +688,51 @@ def _hand_programs(system: _NoPlant):
     return grasp, hand
 
 
-#: Compiled periods by problem structure (see :func:`_compile`); cleared when it reaches this many.
-_CACHE_SIZE = 32
-_compiled: dict = {}
+def _period(system: _NoPlant, S: core.DigitalState, key_data, n_sub: int, impl: str):
+    """One period's outputs, in the order the host loop reads them from the packed vector (:func:`_run`).
+
+    ``(S_next, margin, h, tau, F, f_d, q, q_r, U, row)``: the next state, the
+    reference's margin, the MuJoCo step ``h`` (s) and true time ``tau`` (s)
+    of the period, the human force and the joint disturbance at each
+    sub-step, the period's ``q``, ``q_r`` and ``U`` for the accumulators, and
+    the recorded sample.
+    """
+    S_next, row, margin, h, tau, F, f_d = _tick(system, jax.random.wrap_key_data(key_data, impl=impl), S, n_sub)
+    return S_next, margin, h, tau, F, f_d, row[0].q, row[0].q_r, row[0].U, row
 
 
-def _signature(tree):
-    leaves, treedef = jax.tree.flatten(tree)
-    return treedef, tuple((tuple(np.shape(x)), str(np.asarray(x).dtype)) for x in leaves)
+def _grasp(system: _NoPlant, t, z, q, qdot):
+    return _hand_programs(system)[0](t[0], z, q, qdot)
+
+
+def _hand_step(system: _NoPlant, t, h, z, q0, qdot0, q1, qdot1):
+    return _hand_programs(system)[1](t[0], h[0], z, q0, qdot0, q1, qdot1)
 
 
 def _compile(system: _NoPlant, S0: core.DigitalState, key, n_sub: int):
-    """``(tick, output shapes, hand programs, unravel_state, (system vector, state vector, key data))``.
+    """``(tick, hand, (system vector, state vector, key data))`` from phrikit's one program cache.
 
     ``tick(system vector, state vector, key data) -> packed output`` is the
-    AOT-compiled period on flat vectors. It is compiled once per problem
-    structure, not per run: the system's values (gains, masses, reference
-    parameters) and the key enter as vectors, so a second run of the same
-    kind (other gains, another seed) reuses the program, and a call moves
-    three arrays in and one out (no pytree flattening in Python per period).
-    With a simulated operator the hand programs (:func:`_hand_programs`,
-    taking the system vector first) are compiled beside it, else None.
+    period (:func:`_period`) compiled on flat vectors
+    (:class:`~phrikit.simulation.programs.FlatProgram`): once per problem
+    structure, not per run, since the system's values (gains, masses,
+    reference parameters) and the key enter as vectors; a call moves three
+    arrays in and one out. With a simulated operator ``hand`` holds the
+    grasp force and hand step programs (:func:`_hand_programs`, taking the
+    system vector first, times as 1-vectors), else None.
     """
-    sys_flat, unravel_system = ravel_pytree(system)
-    state_flat, unravel_state = ravel_pytree(S0)
     key_data = np.asarray(jax.random.key_data(key))
-    impl = jax.random.key_impl(key)
-    try:
-        signature = (_signature(system), _signature(S0), str(impl), n_sub)
-        hit = _compiled.get(signature)
-    except TypeError:  # a static field that cannot be hashed: compile for this run only
-        signature, hit = None, None
-    if hit is not None:
-        return (*hit, unravel_state, (sys_flat, state_flat, key_data))
-
-    def packed(sys_vec, x, kd):
-        s = unravel_system(sys_vec)
-        S_next, row, margin, h, tau, F, f_d = _tick(
-            s, jax.random.wrap_key_data(kd, impl=impl), unravel_state(x), n_sub
-        )
-        parts = [ravel_pytree(S_next)[0], margin[None], jnp.asarray(h)[None], jnp.asarray(tau)[None],
-                 jnp.ravel(jnp.asarray(F)), jnp.ravel(jnp.asarray(f_d)), row[0].q, row[0].q_r, row[0].U,
-                 ravel_pytree(row)[0]]
-        return jnp.concatenate([jnp.asarray(p, jnp.float64).ravel() for p in parts])
-
-    shapes = jax.eval_shape(lambda: _tick(system, key, S0, n_sub))
-    tick = jax.jit(packed).lower(sys_flat, state_flat, key_data).compile()
+    tick = programs.program("mujoco.period", _period, (system, S0, key_data),
+                            (n_sub, str(jax.random.key_impl(key))))
+    vectors = tuple(FlatProgram.vector(tree) for tree in (system, S0, key_data))
     hand = None
     if system.closed.interaction.operator is not None:
         n = system.closed.robot.n_joints
-        z = np.asarray(state_flat)[2 * n : np.asarray(S0.x).size]
-        q, t = np.zeros(n), np.float64(0.0)
-
-        def on_flat(fn):
-            return lambda sys_vec, *args: fn(unravel_system(sys_vec))(*args)
-
-        grasp = jax.jit(on_flat(lambda s: _hand_programs(s)[0])).lower(sys_flat, t, z, q, q).compile()
-        step = jax.jit(on_flat(lambda s: _hand_programs(s)[1])).lower(sys_flat, t, t, z, q, q, q, q).compile()
-        hand = (grasp, step)
-    if signature is not None:
-        if len(_compiled) >= _CACHE_SIZE:
-            _compiled.clear()
-        _compiled[signature] = (tick, shapes, hand)
-    return tick, shapes, hand, unravel_state, (sys_flat, state_flat, key_data)
+        z = vectors[1][2 * n : np.asarray(S0.x).size]
+        q, t = np.zeros(n), np.zeros(1)
+        hand = (programs.program("mujoco.grasp", _grasp, (system, t, z, q, q)),
+                programs.program("mujoco.hand", _hand_step, (system, t, t, z, q, q, q, q)))
+    return tick, hand, vectors
 
 
 # --- the run -------------------------------------------------------------------------
@@ -818,12 +802,13 @@ def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human
     t0, T, window_start, n_periods, save_every = grid
     environment = world.m.npair > 0
     n = system.closed.robot.n_joints
-    tick, shapes, hand, unravel_state, (sys_flat, state, key_data) = _compile(system, S0, key, n_sub)
+    tick, hand, (sys_flat, state, key_data) = _compile(system, S0, key, n_sub)
     state = np.array(state)
+    shapes = tick.output
     L_state = _Layout(shapes[0])
-    L_row = _Layout(shapes[1])
-    size_F = math.prod(shapes[5].shape) if human else 0
-    size_fd = math.prod(shapes[6].shape) if system.closed.interaction.disturbance is not None else 0
+    L_row = _Layout(shapes[9])
+    size_F = math.prod(shapes[4].shape) if human else 0
+    size_fd = math.prod(shapes[5].shape) if system.closed.interaction.disturbance is not None else 0
     n_x = math.prod(shapes[0].x.shape)  # q, qdot and the operator's hand state (x is the state's first leaf)
     i_margin = L_state.size
     i_h = i_margin + 1
@@ -881,7 +866,7 @@ def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human
                 h, t = m.opt.timestep, out[i_tau]
                 if hand is not None:
                     z = state[2 * n : n_x]
-                    F_op = np.asarray(hand[0](sys_flat, t, z, world.q(), world.qdot()))
+                    F_op = hand[0](sys_flat, np.atleast_1d(t), z, world.q(), world.qdot())
                 for i in range(n_sub):
                     force = applied if f_d is None else applied - f_d[i]
                     if hand is not None:
@@ -919,7 +904,7 @@ def _run(system, S0, key, world, grid, n_sub, info, on_failure, q0, qdot0, human
             checks.check_initial_reference(system.closed, t0, q0)
         n_valid = k_fail // save_every + 1
         status, message = _failure(code, k_fail, state, nxt if code == harness.NONFINITE else None, rows, L_row,
-                                   n_valid, unravel_state, system, grid, info)
+                                   n_valid, functools.partial(tick.unravel, 1), system, grid, info)
         info = {**info, "failure_time": t0 + k_fail * T, "failure_period": k_fail}
     sample, signals = L_row.stacked(rows[:n_valid])
     sample = _derive(system, sample)
@@ -960,12 +945,13 @@ def _coupled_step(world: _World, hand, sys_flat, t: float, h: float, base, z, F0
     mujoco.mj_copyData(world.saved, m, d)
     world.apply(base + J.T @ F0)
     mujoco.mj_step(m, d)
-    _, F1 = hand[1](sys_flat, t, h, z, q0, qdot0, world.q(), world.qdot())
+    times = np.array([t]), np.array([h])
+    F1 = hand[1](sys_flat, *times, z, q0, qdot0, world.q(), world.qdot())[z.size :]
     mujoco.mj_copyData(d, m, world.saved)
-    world.apply(base + J.T @ ((F0 + np.asarray(F1)) / 2))
+    world.apply(base + J.T @ ((F0 + F1) / 2))
     mujoco.mj_step(m, d)
-    z1, F1 = hand[1](sys_flat, t, h, z, q0, qdot0, world.q(), world.qdot())
-    return np.asarray(z1), np.asarray(F1)
+    out = hand[1](sys_flat, *times, z, q0, qdot0, world.q(), world.qdot())
+    return out[: z.size], out[z.size :]
 
 
 def _leaf_index(tree, field: str, fields: dict) -> int:

@@ -126,7 +126,7 @@ class FlatProgram:
         """``fn``'s output tree as ``jax.ShapeDtypeStruct`` leaves (traced once, on first use)."""
         if self._layout is None:
             fn, dynamic, constant = self._examples
-            self._layout = jax.eval_shape(fn, *dynamic, *constant)
+            self._layout = eqx.filter_eval_shape(fn, *dynamic, *constant)
         return self._layout
 
     def unpack(self, out: np.ndarray):

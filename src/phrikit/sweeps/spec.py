@@ -524,32 +524,58 @@ def _check_path(source: str, field: str, key: str, base: dict) -> None:
 
 
 def _declarations(base: dict, parts: list) -> list[tuple[str, Any]]:
-    """``(controller type, Parameter)`` of each controller key ``parts`` names (``controllers[*].rbf.sigma``).
+    """``(owner, Parameter)`` of each declared key ``parts`` names: a controller's gain
+    (``controllers[*].rbf.sigma``), the two-link arm's (``robot.b1``), the admittance's ``Md``, ``Cd``, ``Gd``
+    (``reference.Md[0]``), a signal's or force profile's (``interaction.disturbance.omega``).
 
-    Only the controllers declare bounds as numbers (their ``PARAMETERS``); other keys are checked when
-    each run's experiment is validated.
+    Keys whose class declares no numbers (an MJCF file, the digital parts' words) are checked when each
+    run's experiment is validated.
     """
     from phrikit.controllers import CONTROLLERS
 
-    if len(parts) < 3 or parts[0] != "controllers" or not isinstance(parts[2], str):
-        return []
-    found = []
-    for i in _controller_index(base["controllers"], parts[1]):
-        kind = base["controllers"][i].get("type")
-        table = CONTROLLERS[kind].PARAMETERS if kind in CONTROLLERS else ()
-        for part in parts[2:]:
-            p = next((q for q in table if isinstance(part, str) and q.name == part), None)
-            if p is None:
-                break
-            table = p.section
-        else:
-            found.append((kind, p))
-    return found
+    if len(parts) >= 3 and parts[0] == "controllers" and isinstance(parts[2], str):
+        found = []
+        for i in _controller_index(base["controllers"], parts[1]):
+            kind = base["controllers"][i].get("type")
+            table = CONTROLLERS[kind].PARAMETERS if kind in CONTROLLERS else ()
+            for part in parts[2:]:
+                p = next((q for q in table if isinstance(part, str) and q.name == part), None)
+                if p is None:
+                    break
+                table = p.section
+            else:
+                found.append((kind, p))
+        return found
+    named = list(parts)
+    while named and not isinstance(named[-1], str):  # reference.Md[0]: the key is Md
+        named.pop()
+    section: Any = base
+    for part in named[:-1]:
+        section = section.get(part) if isinstance(section, dict) and isinstance(part, str) else None
+    owner = _declaring_class(named[:-1], section.get("type") if isinstance(section, dict) else None)
+    p = next((q for q in getattr(owner, "PARAMETERS", ()) if named and q.name == named[-1]), None)
+    return [] if p is None else [(getattr(owner, "__name__", str(owner)), p)]
+
+
+def _declaring_class(path: list, kind: Any):
+    """The class (or factory) whose ``PARAMETERS`` declare the keys of the section at ``path`` of type ``kind``."""
+    from phrikit.interaction.admittance import CartesianAdmittance, JointAdmittance
+    from phrikit.interaction.forces import FORCE_PROFILES
+    from phrikit.robots.two_link import TwoLinkArm
+    from phrikit.trajectories.signals import SIGNALS
+
+    if not isinstance(kind, str):
+        return None
+    if path == ["robot"]:
+        return TwoLinkArm if kind == "two_link" else None
+    if path == ["reference"]:
+        return {"joint_admittance": JointAdmittance, "cartesian_admittance": CartesianAdmittance}.get(kind)
+    return SIGNALS.get(kind) or FORCE_PROFILES.get(kind)
 
 
 def _check_bounds(source: str, key: str, fac: Factor, base: dict) -> None:
-    """Refuse at load a factor that would draw a gain outside its controller's declared bounds (every run of
-    it would fail), naming the bound."""
+    """Refuse at load a factor that would draw a value outside its declared bounds (every run of it would
+    fail), naming the bound."""
     parts = split_path(key)
     for kind, p in _declarations(base, parts):
         if p.gt is None and p.ge is None and p.lt is None:

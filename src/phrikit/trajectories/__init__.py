@@ -6,6 +6,7 @@ state (the admittance outer loop, inverse kinematics) lives in
 """
 
 from phrikit.trajectories.signals import (
+    SIGNALS,
     Constant,
     FunctionSignal,
     Polynomial,
@@ -17,6 +18,7 @@ from phrikit.trajectories.signals import (
 )
 
 __all__ = [
+    "SIGNALS",
     "Constant",
     "FunctionSignal",
     "Polynomial",

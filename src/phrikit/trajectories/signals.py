@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Callable
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -18,9 +19,11 @@ import numpy as np
 
 from phrikit import _validation as v
 from phrikit._math import sincos
+from phrikit._validation import Parameter
 from phrikit.errors import ParameterError
 
 __all__ = [
+    "SIGNALS",
     "Constant",
     "FunctionSignal",
     "Polynomial",
@@ -62,6 +65,12 @@ class Sinusoid(Signal):
     omega: jax.Array
     phase: jax.Array
     offset: jax.Array
+    PARAMETERS: ClassVar = (
+        Parameter("amplitude", "", description="amplitude, in the signal's unit", kind="vector"),
+        Parameter("omega", "rad/s", description="angular frequency", kind="vector", ge=0),
+        Parameter("phase", "rad", description="phase", kind="vector"),
+        Parameter("offset", "", description="offset, in the signal's unit", kind="vector"),
+    )
 
     def __init__(self, amplitude=1.0, omega=1.0, phase=0.0, offset=0.0, *, dim: int | None = None):
         sizes = {np.size(a) for a in (amplitude, omega, phase, offset)} - {1}
@@ -92,6 +101,10 @@ class Polynomial(Signal):
     """
 
     coefficients: jax.Array
+    PARAMETERS: ClassVar = (
+        Parameter("coefficients", "", description="one row of ascending-power coefficients per coordinate",
+                  kind="vectors"),
+    )
 
     def __init__(self, coefficients):
         allowed = "a 2-D array of real numbers (dim, degree + 1), ascending powers, every row the same length"
@@ -129,6 +142,7 @@ class Constant(Signal):
     """A constant signal; ``Constant(jnp.zeros(2))`` is "no disturbance"."""
 
     level: jax.Array
+    PARAMETERS: ClassVar = (Parameter("level", "", description="the value, in the signal's unit", kind="vector"),)
 
     def __init__(self, level):
         self.level = v.vector("level", level)
@@ -211,3 +225,17 @@ def minimum_jerk(start, goal, duration: float) -> Polynomial:
         [np.asarray(s0), zeros, zeros, 10 * d / T**3, -15 * d / T**4, 6 * d / T**5], axis=1
     )
     return Polynomial(coeffs)
+
+
+#: The parameters of :func:`minimum_jerk`, as a class declares its ``PARAMETERS``.
+minimum_jerk.PARAMETERS = (
+    Parameter("start", "", description="start point, in the signal's unit", kind="vector"),
+    Parameter("goal", "", description="goal point, in the signal's unit", kind="vector"),
+    Parameter("duration", "s", description="move duration", gt=0),
+)
+
+#: The signals an experiment file names by ``type:`` (trajectories, paths, the operator's intent), each
+#: with its ``PARAMETERS``: the schema's signal sections are generated from this table.
+SIGNALS: dict[str, Callable[..., Signal]] = {
+    "sinusoid": Sinusoid, "polynomial": Polynomial, "minimum_jerk": minimum_jerk, "constant": Constant,
+}
