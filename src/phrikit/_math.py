@@ -1,4 +1,4 @@
-"""``sincos``: float64 sine and cosine in plain arithmetic (internal).
+"""``sincos``: float64 sine and cosine in plain arithmetic; ``sign`` with an opt-in gradient surrogate (internal).
 
 Why not ``jnp.sin``: XLA:CPU calls the C library's ``sin`` and ``cos`` one
 element at a time, and for the plant's angles and the reference's phases in
@@ -20,13 +20,16 @@ beyond that the error grows like the rounding error ``x`` itself carries.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import math
+from collections.abc import Iterator
 
 import jax
 import jax.numpy as jnp
 from jax import lax
 
-__all__ = ["sincos"]
+__all__ = ["sign", "sign_surrogate", "sincos"]
 
 _TWO_OVER_PI = 0.6366197723675814
 # pi/2 = _PIO2_1 + _PIO2_2 + _PIO2_3 + O(1e-37); the first two have 33 significant bits.
@@ -66,3 +69,47 @@ def sincos(x):
     sin = select(q0, s, select(q1, c, select(q2, neg_s, neg_c)))
     cos = select(q0, c, select(q1, neg_s, select(q2, neg_c, s)))
     return sin, cos
+
+
+# --- sign, and its straight-through gradient for tuning ---------------------------------
+
+#: The width (in the units of the argument) of the tanh surrogate while :func:`sign_surrogate` is active; None:
+#: off. Read when a function is traced, so only programs traced inside the context take it.
+_SURROGATE_WIDTH: float | None = None
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def _sign_straight_through(x, width: float):
+    return jnp.sign(x)
+
+
+@_sign_straight_through.defjvp
+def _sign_jvp(width, primals, tangents):
+    (x,), (dx,) = primals, tangents
+    # d/dx tanh(x / width) = (1 - tanh^2) / width: the surrogate's slope, the forward value stays sign(x).
+    th = jnp.tanh(x / width)
+    return jnp.sign(x), dx * (1 - th * th) / width
+
+
+def sign(x):
+    """``jnp.sign(x)``; inside :func:`sign_surrogate` the same value with the derivative of ``tanh(x / width)``.
+
+    The controllers' discontinuous terms (``beta sign(gamma)`` of RISE and ARINNSE, SMC's ``sign(s)``) call
+    this. Outside the context it is ``jnp.sign`` itself (derivative 0), so every simulation, the stability
+    oracle's and differential IK's ``jacfwd`` and every golden value are unchanged.
+    """
+    if _SURROGATE_WIDTH is None:
+        return jnp.sign(x)
+    return _sign_straight_through(x, _SURROGATE_WIDTH)
+
+
+@contextlib.contextmanager
+def sign_surrogate(width: float) -> Iterator[None]:
+    """Trace :func:`sign` as a straight-through estimator: forward ``sign(x)`` exactly, backward the derivative
+    of ``tanh(x / width)`` (``width`` > 0, in the argument's units). Only the tuning pass enters it."""
+    global _SURROGATE_WIDTH
+    before, _SURROGATE_WIDTH = _SURROGATE_WIDTH, float(width)
+    try:
+        yield
+    finally:
+        _SURROGATE_WIDTH = before

@@ -49,7 +49,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn
 from rich.table import Table
 from rich.text import Text
 
-from phrikit.cli import friction_study, operator_study, robot, sandbox, sweep
+from phrikit.cli import friction_study, operator_study, robot, sandbox, sweep, tune
 from phrikit.cli.common import (
     CacheDirOption,
     NoCacheOption,
@@ -723,6 +723,7 @@ operator_study.register(app)
 sweep.register(app)
 friction_study.register(app)
 robot.register(app)
+tune.register(app)
 
 #: The name tests/test_cli.py imports the error handling by (it is cli/common.py's errors_to_exit).
 _errors_to_exit = errors_to_exit

@@ -41,6 +41,7 @@ import jax
 import jax.numpy as jnp
 
 from phrikit import _validation as v
+from phrikit._math import sign
 from phrikit._validation import Parameter
 from phrikit.controllers.base import ControlInfo, Controller
 from phrikit.controllers.rbf import RBFNetwork
@@ -172,7 +173,7 @@ class ARINNSE(Controller):
         W_hat = state.W_hat
         gamma_l1 = jnp.sum(jnp.abs(gamma))
         beta = gamma_l1 - jnp.sum(jnp.abs(state.gamma0)) + self.xi * state.beta_integral
-        d_integral = W_hat.T @ Psi + k * self.xi * gamma + beta * jnp.sign(gamma)
+        d_integral = W_hat.T @ Psi + k * self.xi * gamma + beta * sign(gamma)
         d_W = self.kn * (self.xi * jnp.outer(Psi, gamma) - self.kw * gamma_l1 * W_hat)
         d_beta = jnp.where(gamma_l1 > self.epsilon, gamma_l1, 0.0)
         info = ControlInfo(jnp.sqrt(jnp.sum(W_hat**2)), beta)

@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 
 from phrikit import _validation as v
+from phrikit._math import sign
 from phrikit._validation import Parameter
 from phrikit.controllers.base import ControlInfo, Controller
 
@@ -97,6 +98,6 @@ class RISE(Controller):
         _, gamma = filtered_error(measurement, reference, self.eta)
         k = self.ks + 1
         U = -k * (gamma - state.gamma0) - state.integral
-        d_integral = k * self.xi * gamma + self.beta * jnp.sign(gamma)
+        d_integral = k * self.xi * gamma + self.beta * sign(gamma)
         info = ControlInfo(jnp.zeros(()), self.beta)
         return U, RISEState(d_integral, jnp.zeros_like(gamma)), info

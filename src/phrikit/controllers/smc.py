@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 
 from phrikit import _validation as v
+from phrikit._math import sign
 from phrikit._validation import Parameter
 from phrikit.controllers.base import ControlInfo, Controller
 from phrikit.errors import ParameterError
@@ -91,7 +92,7 @@ class SMC(Controller):
         e = measurement.q - reference.q_r
         s = measurement.qdot - reference.qdot_r + self.lam * e
         phi = self.boundary_layer
-        return jnp.where(phi > 0, jnp.clip(s / jnp.where(phi > 0, phi, 1.0), -1, 1), jnp.sign(s))
+        return jnp.where(phi > 0, jnp.clip(s / jnp.where(phi > 0, phi, 1.0), -1, 1), sign(s))
 
     def __call__(self, t, state, measurement, reference, switching=None):
         q, qdot = measurement.q, measurement.qdot

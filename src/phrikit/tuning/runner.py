@@ -1,0 +1,305 @@
+"""Run a tuning: each controller's parameters optimised on the training scenarios, then the report.
+
+The optimisers move in unit coordinates: parameter ``k`` is ``p = lo + s (hi - lo)`` (transform ``affine``) or
+``p = lo (hi / lo)^s`` (``log``) with ``s`` in [0, 1], so the bounds hold whatever the step. The gradient
+methods take ``s = sigmoid(u)`` with ``u`` unbounded (Adam on ``u``; L-BFGS-B on ``u``); Optuna's TPE
+samples ``p`` in its own log or linear space between the bounds; CMA-ES searches ``s`` in the unit box.
+Every method evaluates the same objective (:class:`~phrikit.tuning.objective.Problem`); the gradient-free
+ones evaluate ``batch`` trials at a time in one vectorised call. Budget: gradient evaluations (adam,
+lbfgs) or trials (optuna, cmaes).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from phrikit.tuning.objective import Problem, problem, start_values
+from phrikit.tuning.spec import Tuning
+from phrikit.tuning.store import Step, TuneStore
+
+__all__ = ["Interrupted", "run_tuning", "tuning_hash"]
+
+
+class Interrupted(Exception):
+    """Raised by an ``on_step`` callback to stop a run after a committed step (what a kill leaves, cleanly)."""
+
+
+def tuning_hash(tuning: Tuning) -> str:
+    """SHA-256 of the file (title, description, method and budget aside) and its resolved scenario sets."""
+    canon = json.dumps({"file": tuning.file.model_dump(mode="json", exclude={"title", "description", "method",
+                                                                            "budget"}),
+                        "train": tuning.train.hash, "held_out": tuning.held_out.hash}, sort_keys=True)
+    return hashlib.sha256(canon.encode()).hexdigest()
+
+
+class _Transform:
+    """Unit coordinates ``s`` in [0, 1] <-> parameters ``p`` (physical units), and ``u = logit(s)``."""
+
+    def __init__(self, specs):
+        self.lo = np.array([s.bounds[0] for s in specs])
+        self.hi = np.array([s.bounds[1] for s in specs])
+        self.log = np.array([s.transform == "log" for s in specs])
+
+    def p(self, s):
+        s = np.asarray(s, float)
+        with np.errstate(divide="ignore"):
+            lin = self.lo + s * (self.hi - self.lo)
+            geo = self.lo * np.exp(s * np.log(np.where(self.log, self.hi / self.lo, 1.0)))
+        return np.where(self.log, geo, lin)
+
+    def s(self, p):
+        p = np.asarray(p, float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            geo = np.log(p / self.lo) / np.log(self.hi / self.lo)
+        return np.clip(np.where(self.log, geo, (p - self.lo) / (self.hi - self.lo)), 0.0, 1.0)
+
+    def dp_ds(self, s):
+        return np.where(self.log, self.p(s) * np.log(np.where(self.log, self.hi / self.lo, 1.0)), self.hi - self.lo)
+
+    @staticmethod
+    def sigmoid(u):
+        return 1.0 / (1.0 + np.exp(-np.asarray(u, float)))
+
+    @staticmethod
+    def logit(s):
+        s = np.clip(np.asarray(s, float), 1e-6, 1 - 1e-6)
+        return np.log(s / (1 - s))
+
+
+def _adam(pr: Problem, tr: _Transform, u0, budget: int, lr: float, store: TuneStore, controller: str, on_step):
+    b1, b2, eps = 0.9, 0.999, 1e-8
+    done = store.steps("adam", controller)
+    if done:
+        u, m, v = (np.asarray(x) for x in done[-1].state)
+    else:
+        u, m, v = np.asarray(u0, float), np.zeros(len(u0)), np.zeros(len(u0))
+    for k in range(len(done), budget):
+        started = time.perf_counter()
+        s = tr.sigmoid(u)
+        f, g_p, n_failed = pr.gradient(tr.p(s))
+        g = g_p * tr.dp_ds(s) * s * (1 - s)
+        m = b1 * m + (1 - b1) * g
+        v = b2 * v + (1 - b2) * g * g
+        step = lr * (m / (1 - b1 ** (k + 1))) / (np.sqrt(v / (1 - b2 ** (k + 1))) + eps)
+        store.add("adam", controller, Step(k, u.tolist(), f, float(np.linalg.norm(g)), n_failed,
+                                           ((u - step).tolist(), m.tolist(), v.tolist()),
+                                           time.perf_counter() - started))
+        u = u - step
+        on_step(k)
+
+
+def _lbfgs(pr: Problem, tr: _Transform, u0, budget: int, store: TuneStore, controller: str, on_step):
+    from scipy.optimize import minimize
+
+    done = store.steps("lbfgs", controller)
+    if done:  # L-BFGS-B keeps its curvature pairs in memory: a resumed run restarts from the best point
+        u0 = np.asarray(min(done, key=lambda r: r.cost).u)
+    k = len(done)
+    if k >= budget:
+        return
+
+    class _Spent(Exception):
+        pass
+
+    def fun(u):
+        nonlocal k
+        if k >= budget:
+            raise _Spent
+        started = time.perf_counter()
+        s = tr.sigmoid(u)
+        f, g_p, n_failed = pr.gradient(tr.p(s))
+        g = g_p * tr.dp_ds(s) * s * (1 - s)
+        store.add("lbfgs", controller, Step(k, np.asarray(u).tolist(), f, float(np.linalg.norm(g)), n_failed, None,
+                                            time.perf_counter() - started))
+        on_step(k)
+        k += 1
+        return f, g
+
+    try:
+        minimize(fun, np.asarray(u0, float), jac=True, method="L-BFGS-B",
+                 options={"maxfun": budget - k, "maxiter": budget, "gtol": 1e-12, "ftol": 1e-15})
+    except _Spent:
+        pass
+
+
+def _cmaes(pr: Problem, tr: _Transform, s0, budget: int, batch: int, seed: int, store: TuneStore, controller: str,
+           on_step):
+    from cmaes import CMA
+
+    done = store.steps("cmaes", controller)
+    if done:
+        opt = done[-1].state
+    else:
+        opt = CMA(mean=np.clip(np.asarray(s0, float), 0.01, 0.99), sigma=0.2, bounds=np.tile([0.0, 1.0], (len(s0), 1)),
+                  seed=seed, population_size=max(batch, 4 + math.floor(3 * math.log(len(s0)))))
+    k = len(done) * opt.population_size
+    g = len(done)
+    while k < budget:
+        started = time.perf_counter()
+        xs = [opt.ask() for _ in range(opt.population_size)]
+        values, _, metrics = pr.values(tr.p(np.array(xs)))
+        opt.tell(list(zip(xs, values.tolist(), strict=True)))
+        best = int(np.argmin(values))
+        # One row per generation: its best trial, and the optimiser after telling it the generation.
+        store.add("cmaes", controller, Step(g, tr.logit(xs[best]).tolist(), float(values[best]), None,
+                                            int(np.sum(metrics["failed"][best])), opt,
+                                            time.perf_counter() - started))
+        on_step(g)
+        g += 1
+        k += opt.population_size
+
+
+def _optuna(pr: Problem, tr: _Transform, tuning: Tuning, p0, budget: int, batch: int, seed: int, out: Path,
+            controller: str, ks: list[int], on_step):
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    storage = f"sqlite:///{(out / 'optuna.sqlite').resolve()}"
+    name = f"{tuning.name}.{controller}"
+    study = optuna.create_study(study_name=name, storage=storage, load_if_exists=True, direction="minimize",
+                                sampler=optuna.samplers.TPESampler(seed=seed))
+    state = optuna.trial.TrialState
+    for t in study.get_trials(deepcopy=False, states=(state.RUNNING,)):
+        study.tell(t.number, state=state.FAIL)  # a trial whose process was killed before its value was told
+    names = [tuning.paths[k] for k in ks]
+    if not study.trials:
+        study.enqueue_trial(dict(zip(names, (float(x) for x in p0), strict=True)))
+    dists = {n: optuna.distributions.FloatDistribution(tuning.specs[k].bounds[0], tuning.specs[k].bounds[1],
+                                                        log=tuning.specs[k].transform == "log")
+             for n, k in zip(names, ks, strict=True)}
+    while True:
+        complete = len(study.get_trials(deepcopy=False, states=(state.COMPLETE,)))
+        if complete >= budget:
+            return study
+        trials = [study.ask(dists) for _ in range(min(batch, budget - complete))]
+        P = np.array([[t.params[n] for n in names] for t in trials])
+        values, _, _ = pr.values(P)
+        for t, val in zip(trials, values, strict=True):
+            study.tell(t, float(val))
+        on_step(complete)
+
+
+def _history(method: str, store: TuneStore, controller: str, study, tr: _Transform, names) -> list[dict]:
+    if method == "optuna":
+        import optuna
+
+        rows = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+        return [{"step": t.number, "p": [t.params[n] for n in names], "cost": t.value, "grad_norm": None}
+                for t in rows]
+    return [{"step": r.step, "p": tr.p(tr.sigmoid(r.u)).tolist(), "cost": r.cost, "grad_norm": r.grad_norm,
+             "failed": r.failed, "wall_s": r.wall} for r in store.steps(method, controller)]
+
+
+def run_tuning(tuning: Tuning, out: str | Path, *, method: str | None = None, budget: int | None = None,
+               on_step: Callable[[str, int], None] | None = None) -> dict:
+    """Tune every controller of ``tuning`` into ``out`` (resuming what its store holds); returns the report.
+
+    Writes ``out/tune.sqlite`` (and ``optuna.sqlite``), ``out/tuned_<controller>.yaml`` (an experiment
+    file ``phrikit run`` runs), ``out/report.json`` and ``out/convergence.png``. ``on_step(controller, k)``
+    is called after each committed step (it may raise :class:`Interrupted`).
+    """
+    f = tuning.file
+    method = f.method if method is None else method
+    budget = f.budget if budget is None else budget
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    store = TuneStore(out, tuning_hash(tuning))
+    report = {"name": tuning.name, "method": method, "budget": budget, "objective": f.objective.model_dump(),
+              "failure_penalty": f.failure_penalty, "sign_width": f.sign_width, "controllers": {}}
+    try:
+        for c in tuning.controllers:
+            ks = tuning.parameters_of(c)
+            names = [tuning.paths[k] for k in ks]
+            tr = _Transform([tuning.specs[k] for k in ks])
+            p0 = start_values(tuning.train, names)
+            pr = problem(tuning, c, tuning.train, ks, p0)
+            step_cb = (lambda k, c=c: on_step(c, k)) if on_step is not None else (lambda k: None)
+            started = time.perf_counter()
+            study = None
+            s0 = tr.s(p0)
+            if method == "adam":
+                _adam(pr, tr, tr.logit(s0), budget, f.learning_rate, store, c, step_cb)
+            elif method == "lbfgs":
+                _lbfgs(pr, tr, tr.logit(s0), budget, store, c, step_cb)
+            elif method == "cmaes":
+                _cmaes(pr, tr, s0, budget, f.batch, f.seed, store, c, step_cb)
+            else:
+                study = _optuna(pr, tr, tuning, p0, budget, f.batch, f.seed, out, c, ks, step_cb)
+            wall = time.perf_counter() - started
+            history = _history(method, store, c, study, tr, names)
+            best = min(history, key=lambda r: r["cost"]) if history else {"p": p0.tolist()}
+            p_best = np.asarray(best["p"])
+            report["controllers"][c] = _compare(tuning, c, ks, pr, p0, p_best, names, history, wall, out)
+    finally:
+        store.close()
+    (out / "report.json").write_text(json.dumps(report, indent=1, default=float))
+    _figure(report, out / "convergence.png")
+    return report
+
+
+def _compare(tuning, c, ks, pr, p0, p_best, names, history, wall, out: Path) -> dict:
+    """Before/after on the training and held-out scenarios (paired, bootstrap intervals), and the tuned file."""
+    import yaml
+
+    from phrikit.sweeps.report import paired_bootstrap
+    from phrikit.sweeps.spec import set_path
+
+    held = problem(tuning, c, tuning.held_out, ks, p0, inj=pr.inj)
+    sets = {}
+    for label, prob in (("train", pr), ("held_out", held)):
+        obj, costs, metrics = prob.values(np.stack([p0, p_best]))
+        est, lo, hi = paired_bootstrap(costs[1], costs[0])
+        sets[label] = {
+            "objective_before": float(obj[0]), "objective_after": float(obj[1]),
+            "scenario_cost_difference": {"mean": est, "low": lo, "high": hi},
+            "failed_before": int(np.sum(metrics["failed"][0])), "failed_after": int(np.sum(metrics["failed"][1])),
+            "metrics_before": {k: np.mean(v[0], axis=0).tolist() for k, v in metrics.items() if k != "failed"},
+            "metrics_after": {k: np.mean(v[1], axis=0).tolist() for k, v in metrics.items() if k != "failed"},
+        }
+    data = tuning.train.for_controller(c)
+    for path, value in zip(names, p_best, strict=True):
+        set_path(data, path, float(value))
+    data["name"] = f"{tuning.name}_{c.lower()}"
+    data["title"] = f"{c} tuned by phrikit tune ({tuning.name})"
+    tuned = out / f"tuned_{c}.yaml"
+    tuned.write_text(yaml.safe_dump(data, sort_keys=False))
+    return {"parameters": names, "start": p0.tolist(), "tuned": p_best.tolist(), "wall_s": wall,
+            "tuned_file": str(tuned), "history": history, **sets}
+
+
+def _figure(report: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    for c, rep in report["controllers"].items():
+        h = rep["history"]
+        if not h:
+            continue
+        steps = [r["step"] for r in h]
+        cost = np.array([r["cost"] for r in h])
+        ax1.plot(steps, cost, ".", alpha=0.4, label=f"{c}: each step")
+        ax1.plot(steps, np.minimum.accumulate(cost), "-", label=f"{c}: best so far")
+        g = [r["grad_norm"] for r in h]
+        if all(x is not None for x in g):
+            ax2.semilogy(steps, np.maximum(g, 1e-300), label=c)
+    ax1.set_xlabel("step (gradient evaluation, or trial)")
+    ax1.set_ylabel("objective (training scenarios)")
+    ax1.legend(fontsize=7)
+    ax2.set_xlabel("step")
+    ax2.set_ylabel("|gradient| (unit coordinates)")
+    if ax2.lines:
+        ax2.legend(fontsize=7)
+    fig.suptitle(f"phrikit tune {report['name']}: {report['method']}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

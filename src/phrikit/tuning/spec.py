@@ -1,0 +1,268 @@
+"""Tuning files: a base experiment, the controllers to tune, bounded parameters, an objective, scenarios.
+
+A tuning file (YAML, ``docs/tuning.md``)::
+
+    name: tune_rise
+    base: paper_tracking            # a shipped experiment, or a path (relative to this file)
+    controllers: [RISE]             # each tuned on its own; labels of the base, or controller sections
+    set: {simulation.t_final: 2.0}  # fixed changes, key path -> value (the sweep files' syntax)
+    parameters:                     # key path -> bounds and the transform the optimiser works in
+      controllers[RISE].ks: {bounds: [1.0, 200.0], transform: log}
+      controllers[RISE].eta: {bounds: [0.5, 10.0], transform: affine}
+    objective:
+      terms: [{metric: E2a_e, weight: 1.0}, {metric: E2a_U, weight: 0.01}]
+      aggregate: mean               # or cvar (the mean of the worst 1 - alpha of the scenarios)
+    scenarios:                      # the training set, in the sweep files' syntax
+      factors: {robot.b1: {relative: 20}}
+      design: lhs
+      samples: 8
+      seed: 0
+    held_out: {samples: 8, seed: 1} # the same factors drawn with another seed
+    constraints: {torque_limit: {limit: 50.0, margin: 0.1, weight: 100.0}}
+
+Scenario sets and parameter paths are checked by the sweep files' own loader
+(:func:`phrikit.sweeps.spec.parse_sweep`): the same key-path syntax, the same
+"did you mean", the same controller bounds; every problem is one line naming
+the tuning file's key.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from phrikit.experiments.schema import ExperimentFileError, read_file
+from phrikit.sweeps.spec import Factor, Sweep, parse_sweep, split_path
+from phrikit.yamlfile import Loader, explain
+
+__all__ = ["METHODS", "METRICS", "Tuning", "TuningFile", "load_tuning", "parse_tuning"]
+
+#: Per-scenario metrics an objective term may name (docs/model.md section 6, plus the human force's peak).
+METRICS = ("E2a_e", "E2a_U", "Ema", "max_e", "max_U", "peak_F_h")
+METHODS = ("adam", "lbfgs", "optuna", "cmaes")
+
+_Num = Annotated[float, Field(strict=False, allow_inf_nan=False)]
+_Pos = Annotated[float, Field(strict=False, allow_inf_nan=False, gt=0)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ParameterSpec(_Model):
+    """One tuned value: its bounds and the coordinate the optimiser moves in (log needs low > 0)."""
+
+    bounds: Annotated[list[_Num], Field(min_length=2, max_length=2, description="[low, high], high > low")]
+    transform: Literal["log", "affine"] = "log"
+
+    @model_validator(mode="after")
+    def _order(self):
+        lo, hi = self.bounds
+        if not hi > lo:
+            raise ValueError(f"bounds: [low, high] with high > low (given {self.bounds})")
+        if self.transform == "log" and not lo > 0:
+            raise ValueError(f"bounds: low > 0 with transform log (given {self.bounds}; use transform: affine)")
+        return self
+
+
+class Term(_Model):
+    """``weight * metric``, of one joint (1-based) or summed over the joints."""
+
+    metric: Literal["E2a_e", "E2a_U", "Ema", "max_e", "max_U", "peak_F_h"]
+    weight: _Pos = 1.0
+    joint: Annotated[int, Field(strict=True, ge=1, description="1-based joint; left out: the sum over joints")] | None \
+        = None
+
+
+class Objective(_Model):
+    terms: Annotated[list[Term], Field(min_length=1, description="weighted metrics, summed")]
+    aggregate: Literal["mean", "cvar"] = "mean"
+    alpha: Annotated[float, Field(strict=False, gt=0, lt=1, description="CVaR level: the worst 1 - alpha")] = 0.8
+
+
+class Scenarios(_Model):
+    factors: Annotated[dict[str, Factor], Field(min_length=1, description="key path -> how it varies")]
+    design: Literal["grid", "random", "sobol", "lhs"] = "lhs"
+    samples: Annotated[int, Field(strict=True, ge=1, description="training scenarios")] | None = None
+    seed: Annotated[int, Field(strict=True, ge=0)] = 0
+
+
+class HeldOut(_Model):
+    samples: Annotated[int, Field(strict=True, ge=1, description="held-out scenarios")]
+    seed: Annotated[int, Field(strict=True, ge=0, description="a seed other than the training set's")]
+
+
+class TorqueLimit(_Model):
+    """Penalty ``weight * sum_j max(0, max|tau_j| / limit_j - (1 - margin))^2``."""
+
+    limit: _Pos | Annotated[list[_Pos], Field(min_length=1)]
+    margin: Annotated[float, Field(strict=False, ge=0, lt=1, description="fraction of the limit kept free")] = 0.1
+    weight: _Pos = 100.0
+
+
+class Constraints(_Model):
+    torque_limit: TorqueLimit | None = None
+
+
+class TuningFile(_Model):
+    """One tuning file, as written."""
+
+    name: Annotated[str, Field(pattern=r"^[a-z][a-z0-9_]*$", description="identifier: lowercase, digits, _")]
+    title: str = ""
+    description: str = ""
+    base: Annotated[str, Field(min_length=1, description="a shipped experiment name or a path to one")]
+    controllers: Annotated[
+        list[str | dict[str, Any]],
+        Field(min_length=1, description="labels of the base experiment's controllers, or controller sections"),
+    ] | None = None
+    set: dict[str, Any] = Field(default_factory=dict, description="fixed changes: key path -> value")
+    parameters: Annotated[dict[str, ParameterSpec], Field(min_length=1, description="key path -> bounds")]
+    objective: Objective
+    scenarios: Scenarios
+    held_out: HeldOut
+    constraints: Constraints = Field(default_factory=Constraints)
+    failure_penalty: Annotated[_Pos, Field(description="cost of a failed scenario")] = 1000.0
+    sign_width: Annotated[_Pos, Field(description="tanh width of the sign surrogate's gradient")] = 0.05
+    gradient: Literal["auto", "forward", "reverse"] = "auto"
+    method: Literal["adam", "lbfgs", "optuna", "cmaes"] = "adam"
+    budget: Annotated[int, Field(strict=True, ge=1, description="gradient steps or trials")] = 50
+    learning_rate: Annotated[_Pos, Field(description="Adam step in the unit coordinate")] = 0.05
+    batch: Annotated[int, Field(strict=True, ge=1, description="trials evaluated together (optuna, cmaes)")] = 8
+    seed: Annotated[int, Field(strict=True, ge=0)] = 0
+
+
+class Tuning:
+    """A validated tuning file: the file, its training and held-out scenario sets (as sweeps), the parameters.
+
+    Attributes
+    ----------
+    file : TuningFile
+    source : str
+    train, held_out : Sweep
+        The scenario sets: the base experiment (``set:`` applied, the tuned controllers only) and the
+        factor values of each scenario (``Sweep.values()``), drawn with the two seeds.
+    controllers : list of str
+        Labels of the tuned controllers.
+    paths : list of str
+        Parameter key paths, in file order.
+    """
+
+    def __init__(self, file: TuningFile, source: str, train: Sweep, held_out: Sweep, base_dir: str):
+        self.file, self.source, self.train, self.held_out, self.base_dir = file, source, train, held_out, base_dir
+        self.controllers = list(train.controllers)
+        self.paths = list(file.parameters)
+        self.specs = [file.parameters[p] for p in self.paths]
+
+    @property
+    def name(self) -> str:
+        return self.file.name
+
+    def applies(self, controller: str, path: str) -> bool:
+        """Whether parameter ``path`` names a value of ``controller`` (a key outside ``controllers`` always)."""
+        parts = split_path(path)
+        if parts[0] != "controllers":
+            return True
+        if parts[1] == "*":
+            return parts[2] in self.train.for_controller(controller)["controllers"][0]
+        return parts[1] == controller
+
+    def parameters_of(self, controller: str) -> list[int]:
+        """Indices of the parameters tuned for ``controller``."""
+        return [k for k, p in enumerate(self.paths) if self.applies(controller, p)]
+
+
+def load_tuning(path: str | Path) -> Tuning:
+    """Read and validate a tuning file; every problem is one :class:`ExperimentFileError` line."""
+    path = Path(path)
+    return parse_tuning(read_file(path, "a tuning file"), source=str(path), base_dir=path.resolve().parent)
+
+
+def parse_tuning(text: str, source: str = "<string>", *, base_dir: str | Path | None = None) -> Tuning:
+    """Validate tuning YAML given as text (see :func:`load_tuning`); ``base_dir``: where ``base:`` paths start."""
+    base_dir = Path(base_dir) if base_dir is not None else Path.cwd()
+    try:
+        data = yaml.load(text, Loader=Loader)
+    except Exception:  # a YAML syntax error or a duplicate key: the sweep loader words both
+        parse_sweep(text, source)
+        raise
+    if not isinstance(data, dict):
+        keys = ", ".join(TuningFile.model_fields)
+        raise ExperimentFileError(source, "(top level)", data, f"a mapping with the keys {keys}")
+    try:
+        file = TuningFile.model_validate(data)
+    except ValidationError as exc:
+        errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
+        field, value, allowed = explain(errors[0], TuningFile)
+        if errors[0]["type"] == "value_error":
+            allowed = str(errors[0]["msg"]).removeprefix("Value error, ")
+        raise ExperimentFileError(source, field, value, allowed) from None
+    sc = file.scenarios
+    common = {"name": file.name, "base": file.base, "set": file.set, "design": sc.design,
+              **({"controllers": file.controllers} if file.controllers is not None else {})}
+    train = _sweep(source, base_dir, {**common, "factors": _factors(sc.factors), "samples": sc.samples,
+                                      "seed": sc.seed}, "scenarios.")
+    if file.held_out.seed == sc.seed and sc.design != "grid":
+        raise ExperimentFileError(source, "held_out.seed", file.held_out.seed,
+                                  f"a seed other than scenarios.seed = {sc.seed} (the held-out set is drawn apart)")
+    held = _sweep(source, base_dir, {**common, "factors": _factors(sc.factors), "samples": file.held_out.samples,
+                                     "seed": file.held_out.seed, "design": "random" if sc.design == "grid"
+                                     else sc.design}, "held_out.")
+    # The parameters as uniform factors: the sweep loader checks each path, that it is a number, that it is
+    # outside simulation:, and that the bounds stay within what the controller declares.
+    _sweep(source, base_dir, {**common, "factors": {p: {"uniform": s.bounds} for p, s in file.parameters.items()},
+                              "samples": 1, "design": "random"}, "parameters.")
+    for path, spec in file.parameters.items():
+        if path in sc.factors:
+            raise ExperimentFileError(source, f"parameters.{path}", spec.bounds,
+                                      "a key path that is not also a scenario factor")
+        if "[*]" not in path:
+            value = train.base_value(path)
+            first = value[0] if isinstance(value, list) else value
+            lo, hi = spec.bounds
+            if not lo <= first <= hi:
+                raise ExperimentFileError(source, f"parameters.{path}", spec.bounds,
+                                          f"bounds around the base value {first:g} (the starting point)")
+    tuning = Tuning(file, source, train, held, train.base_dir)
+    for c in tuning.controllers:
+        if not tuning.parameters_of(c):
+            raise ExperimentFileError(source, "parameters", ", ".join(tuning.paths),
+                                      f"at least one key path of controller {c!r}")
+    base = train.base
+    if (base.get("implementation") or {}).get("mode", "continuous") == "digital" or \
+            (base.get("plant") or {}).get("type", "jax") != "jax":
+        raise ExperimentFileError(source, "base", file.base, "a continuous-loop experiment on the JAX plant "
+                                  "(tuning of the digital loop and of MuJoCo is not built yet)")
+    tl = file.constraints.torque_limit
+    n = len(base["initial_state"]["q0"])
+    if tl is not None and isinstance(tl.limit, list) and len(tl.limit) != n:
+        raise ExperimentFileError(source, "constraints.torque_limit.limit", tl.limit,
+                                  f"one number, or {n} (one per joint)")
+    for i, term in enumerate(file.objective.terms):
+        if term.joint is not None and term.joint > n:
+            raise ExperimentFileError(source, f"objective.terms[{i}].joint", term.joint, f"a joint 1 to {n}")
+    return tuning
+
+
+def _factors(factors: dict[str, Factor]) -> dict:
+    return {p: f.model_dump(exclude_none=True) for p, f in factors.items()}
+
+
+def _sweep(source: str, base_dir: Path, data: dict, prefix: str) -> Sweep:
+    """The sweep of ``data`` (a sweep file's dict), its errors renamed to the tuning file's keys."""
+    if data.get("samples") is None:
+        data = {k: val for k, val in data.items() if k != "samples"}
+    try:
+        return parse_sweep(yaml.safe_dump(data, sort_keys=False), source, base_dir=base_dir)
+    except ExperimentFileError as exc:
+        field = exc.field
+        if field.startswith("factors."):
+            field = prefix + field.removeprefix("factors.")
+        elif field in ("samples", "design", "seed", "factors"):
+            field = prefix + field
+        message = str(exc).split(": ", 1)[1]
+        if message.startswith(exc.field):
+            message = field + message[len(exc.field):]
+        raise ExperimentFileError(source, field, exc.value, exc.allowed, message=message) from None

@@ -1,0 +1,189 @@
+"""phrikit tune: gradients through the closed loop, a known optimum, resume, bad files (docs/tuning.md).
+
+Every test shares one tuning problem (PD on the paper's two-link arm, its damping tuned over 0.4 s, four
+scenarios of the inertia b1), so the value and gradient programs compile once for the file.
+"""
+
+from __future__ import annotations
+
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from conftest import assert_clean_failure, invoke
+from phrikit._math import sign, sign_surrogate
+from phrikit.experiments.schema import ExperimentFileError
+from phrikit.tuning import parse_tuning
+from phrikit.tuning.objective import problem, start_values
+from phrikit.tuning.runner import Interrupted, run_tuning
+
+W_U = 0.01  # the objective: sum_j E2a[e]_j + W_U sum_j E2a[U]_j, mean over scenarios
+
+FILE = f"""
+name: tune_pd
+base: paper_tracking
+controllers: [{{type: PD, name: PD, kp: [100.0, 100.0], kd: [20.0, 20.0]}}]
+set: {{simulation.t_final: 0.4, simulation.metrics_window: 0.4}}
+parameters:
+  controllers[PD].kd: {{bounds: [1.0, 400.0]}}
+objective:
+  terms: [{{metric: E2a_e}}, {{metric: E2a_U, weight: {W_U}}}]
+scenarios:
+  factors: {{robot.b1: {{relative: 20}}}}
+  samples: 4
+held_out: {{samples: 4, seed: 1}}
+learning_rate: 0.2
+batch: 2
+"""
+
+
+@pytest.fixture(scope="module")
+def tuning():
+    return parse_tuning(FILE)
+
+
+@pytest.fixture(scope="module")
+def train(tuning):
+    ks = tuning.parameters_of("PD")
+    return problem(tuning, "PD", tuning.train, ks, start_values(tuning.train, [tuning.paths[k] for k in ks]))
+
+
+def test_gradient_agrees_with_central_differences(train):
+    assert train.mode == "forward"  # one parameter: gradient auto takes jax.jacfwd
+    for kd in (20.0, 90.0):
+        f, g, failed = train.gradient(np.array([kd]))
+        h = 1e-4 * kd
+        fp, fm = train.values(np.array([[kd + h], [kd - h]]))[0]
+        assert failed == 0
+        assert f == pytest.approx(train.values(np.array([[kd]]))[0][0], rel=1e-13)  # forward is the true law
+        assert g[0] == pytest.approx((fp - fm) / (2 * h), rel=1e-5)
+
+
+@pytest.fixture(scope="module")
+def batch_cost(tuning):
+    """The objective at 9 dampings by simulate_batch (36 runs, one compiled program): ``J(kds) -> (cost, metrics)``."""
+    import phrikit as pk
+    from phrikit.experiments.runner import build
+    from phrikit.experiments.schema import Experiment
+
+    base = [build(Experiment.model_validate(tuning.train.experiment("PD", r))) for r in tuning.train.values()]
+
+    def J(kds):
+        ctrl = [pk.PDGravity(kp=100.0, kd=kd, model=b.robot) for kd in kds for b in base]
+        res = pk.simulate_batch([b.robot for _ in kds for b in base], ctrl, base[0].reference,
+                                q0=np.tile([0.0, 1.0], (len(ctrl), 1)), t_final=0.4, metrics_window=0.4, workers=1)
+        cost = res.metrics["E2a_e"].sum(1) + W_U * res.metrics["E2a_U"].sum(1)
+        return cost.reshape(len(kds), len(base)).mean(1), res.metrics
+
+    return J
+
+
+def test_objective_is_simulate_batchs_metrics(train, batch_cost):
+    """The objective's metrics are those simulate_batch accumulates for the same runs (one harness)."""
+    kds = np.linspace(10.0, 170.0, 9)
+    cost, metrics = batch_cost(kds)
+    obj, _, ours = train.values(kds[[2, 7], None])
+    for i, k in enumerate((2, 7)):
+        for name in ("E2a_e", "E2a_U"):
+            np.testing.assert_allclose(ours[name][i], metrics[name][4 * k: 4 * k + 4], rtol=1e-10)
+    np.testing.assert_allclose(obj, cost[[2, 7]], rtol=1e-10)
+
+
+def _independent_optimum(batch_cost) -> float:
+    """The best damping by simulate_batch on a grid, refined three times, then a parabola through the best three."""
+    grid = np.geomspace(1.0, 400.0, 9)
+    for _ in range(4):
+        cost = batch_cost(grid)[0]
+        i = int(np.clip(np.argmin(cost), 1, len(grid) - 2))
+        grid, best = np.linspace(grid[i - 1], grid[i + 1], 9), (grid[i - 1:i + 2], cost[i - 1:i + 2])
+    a, b, _ = np.polyfit(*best, 2)
+    return -b / (2 * a)
+
+
+def test_lbfgs_finds_the_known_optimum(tuning, batch_cost, tmp_path):
+    report = run_tuning(tuning, tmp_path, method="lbfgs", budget=25)
+    found = report["controllers"]["PD"]["tuned"][0]
+    assert found == pytest.approx(_independent_optimum(batch_cost), rel=0.01)
+    rep = report["controllers"]["PD"]
+    assert rep["train"]["objective_after"] < rep["train"]["objective_before"]
+    assert rep["held_out"]["objective_after"] < rep["held_out"]["objective_before"]
+    # The tuned experiment file is a valid experiment holding the tuned value.
+    from phrikit.experiments import load_experiment
+
+    exp = load_experiment(tmp_path / "tuned_PD.yaml")
+    assert exp.controllers[0].kd == [pytest.approx(found, rel=1e-12)] * 2
+    assert (tmp_path / "convergence.png").stat().st_size > 0
+
+
+def test_an_interrupted_run_resumes_exactly(tuning, tmp_path):
+    whole = run_tuning(tuning, tmp_path / "whole", method="adam", budget=5)
+
+    def stop(controller, k):
+        if k == 1:
+            raise Interrupted
+
+    with pytest.raises(Interrupted):
+        run_tuning(tuning, tmp_path / "cut", method="adam", budget=5, on_step=stop)
+    resumed = run_tuning(tuning, tmp_path / "cut", method="adam", budget=5)
+    a, b = whole["controllers"]["PD"]["history"], resumed["controllers"]["PD"]["history"]
+    assert [r["p"] for r in a] == [r["p"] for r in b]
+    assert [r["cost"] for r in a] == [r["cost"] for r in b]
+    assert len(a) == 5
+
+
+def test_gradient_free_methods_share_the_objective(tuning, tmp_path):
+    for method in ("cmaes", "optuna"):
+        rep = run_tuning(tuning, tmp_path / method, method=method, budget=8)["controllers"]["PD"]
+        assert len(rep["history"]) >= 1
+        assert rep["train"]["objective_after"] <= rep["train"]["objective_before"]
+    # Optuna resumes from its own storage: a larger budget adds trials to the same study.
+    rep = run_tuning(tuning, tmp_path / "optuna", method="optuna", budget=12)["controllers"]["PD"]
+    assert len(rep["history"]) == 12
+
+
+def test_sign_surrogate_is_opt_in_and_exact_forward():
+    x = jnp.array([-0.3, -1e-9, 0.0, 2e-3, 4.0])
+    assert jnp.array_equal(sign(x), jnp.sign(x))
+    assert jnp.all(jax.vmap(jax.grad(sign))(x) == 0)  # the true law: no derivative
+    with sign_surrogate(0.01):
+        assert jnp.array_equal(jax.jit(sign)(x), jnp.sign(x))
+        g = jax.vmap(jax.grad(sign))(x)
+    np.testing.assert_allclose(g, (1 - np.tanh(np.asarray(x) / 0.01) ** 2) / 0.01, rtol=1e-12)
+    assert jnp.all(jax.vmap(jax.grad(sign))(x) == 0)  # off again outside the context
+
+
+BAD = [
+    ("terms: [{metric: E2a_e}", "terms: [{metric: E2a_x}", "objective.terms[0].metric"),
+    ("controllers[PD].kd: {bounds: [1.0, 400.0]}", "controllers[PD].kd: {bounds: [400.0, 1.0]}",
+     "parameters.controllers[PD].kd"),
+    ("controllers[PD].kd: {bounds: [1.0, 400.0]}", "controllers[PD].kdd: {bounds: [1.0, 400.0]}",
+     "did you mean"),
+    ("controllers[PD].kd: {bounds: [1.0, 400.0]}", "controllers[PD].kd: {bounds: [30.0, 400.0]}",
+     "the starting point"),
+    ("robot.b1: {relative: 20}", "robot.b9: {relative: 20}", "scenarios.robot.b9"),
+    ("held_out: {samples: 4, seed: 1}", "held_out: {samples: 4, seed: 0}", "held_out.seed"),
+    ("learning_rate: 0.2", "learning_rat: 0.2", "did you mean 'learning_rate'"),
+    ("base: paper_tracking", "base: no_such_experiment", "base"),
+    ("set: {", "set: {simulation.dtt: 1.0, ", "set.simulation.dtt"),
+]
+
+
+@pytest.mark.parametrize(("old", "new", "named"), BAD)
+def test_bad_files_get_one_line(old, new, named, tmp_path):
+    assert old in FILE
+    path = tmp_path / "bad.yaml"
+    path.write_text(FILE.replace(old, new, 1))
+    with pytest.raises(ExperimentFileError) as err:
+        parse_tuning(path.read_text(), str(path))
+    assert named in str(err.value) and "\n" not in str(err.value)
+    assert_clean_failure(invoke("tune", path, "--out", tmp_path / "o"), named)
+
+
+def test_bad_cli_flags_get_one_line(tmp_path):
+    path = tmp_path / "t.yaml"
+    path.write_text(textwrap.dedent(FILE))
+    assert_clean_failure(invoke("tune", path, "--method", "newton"), "--method", "adam, lbfgs, optuna, cmaes")
+    assert_clean_failure(invoke("tune", path, "--budget", "0"), "--budget")
