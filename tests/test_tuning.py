@@ -17,7 +17,7 @@ from conftest import assert_clean_failure, invoke
 from phrikit._math import sign, sign_surrogate
 from phrikit.experiments.schema import ExperimentFileError
 from phrikit.tuning import parse_tuning
-from phrikit.tuning.objective import problem, start_values
+from phrikit.tuning.objective import problem
 from phrikit.tuning.runner import Interrupted, run_tuning
 
 W_U = 0.01  # the objective: sum_j E2a[e]_j + W_U sum_j E2a[U]_j, mean over scenarios
@@ -48,7 +48,7 @@ def tuning():
 @pytest.fixture(scope="module")
 def train(tuning):
     ks = tuning.parameters_of("PD")
-    return problem(tuning, "PD", tuning.train, ks, start_values(tuning.train, [tuning.paths[k] for k in ks]))
+    return problem(tuning, "PD", tuning.train, ks, np.array([tuning.start("PD", tuning.paths[k]) for k in ks]))
 
 
 def test_gradient_agrees_with_central_differences(train):

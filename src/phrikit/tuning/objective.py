@@ -70,6 +70,7 @@ class Config:
     terms: tuple[tuple[str, float, int], ...]  # (metric, weight, joint index or -1 for the sum)
     torque: tuple[tuple[float, ...], float, float] | None  # (limit per joint, margin, weight)
     penalty: float
+    sign_width: float  # the surrogate's tanh width in the gradient programs (part of their cache key)
 
 
 class _Acc(NamedTuple):
@@ -106,15 +107,6 @@ def _with(data: dict, paths: list[str], values) -> dict:
     for path, value in zip(paths, values, strict=True):
         set_path(data, path, float(value))
     return data
-
-
-def start_values(sweep: Sweep, paths: list[str]) -> np.ndarray:
-    """The base experiment's value of each parameter (a list's first item): the optimiser's starting point."""
-    out = []
-    for p in paths:
-        v = sweep.base_value(p)
-        out.append(float(v[0] if isinstance(v, list) else v))
-    return np.array(out)
 
 
 def injection(tuning: Tuning, controller: str, ks: list[int], p0: np.ndarray) -> Injection:
@@ -245,7 +237,8 @@ def _values(P, system, axes, q0, qdot0, t0, dt, cfg, inj):
 def _grads(p, system, axes, q0, qdot0, t0, dt, cfg, inj):
     """Per-scenario ``((cost, (failed, metrics)), d cost / d p)`` at one parameter vector."""
     g = jax.value_and_grad(functools.partial(scenario, cfg=cfg, inj=inj), has_aux=True)
-    return jax.vmap(g, in_axes=(None, axes, 0, 0, None, None))(p, system, q0, qdot0, t0, dt)
+    with sign_surrogate(cfg.sign_width):  # entered while tracing: the width is baked into this program
+        return jax.vmap(g, in_axes=(None, axes, 0, 0, None, None))(p, system, q0, qdot0, t0, dt)
 
 
 @eqx.filter_jit
@@ -254,7 +247,8 @@ def _jacobian(p, system, axes, q0, qdot0, t0, dt, cfg, inj):
     pass), which for a few parameters compiles in a fraction of the reverse program's time."""
     one = functools.partial(scenario, cfg=cfg, inj=inj)
     g = jax.jacfwd(lambda x, s, a, b: _pair(one(x, s, a, b, t0, dt)), has_aux=True)
-    jac, (cost, aux) = jax.vmap(g, in_axes=(None, axes, 0, 0))(p, system, q0, qdot0)
+    with sign_surrogate(cfg.sign_width):
+        jac, (cost, aux) = jax.vmap(g, in_axes=(None, axes, 0, 0))(p, system, q0, qdot0)
     return (cost, aux), jac
 
 
@@ -271,10 +265,10 @@ class Problem:
     """One controller's objective on one scenario set: costs and gradients at parameter values (physical units)."""
 
     def __init__(self, system, axes, q0, qdot0, t0: float, dt: float, cfg: Config, inj: Injection,
-                 aggregate: str, alpha: float, sign_width: float, mode: str = "reverse", rows: int = 1):
+                 aggregate: str, alpha: float, mode: str = "reverse", rows: int = 1):
         self.system, self.axes, self.q0, self.qdot0, self.mode, self.rows = system, axes, q0, qdot0, mode, rows
         self.t0, self.dt, self.cfg, self.inj = np.float64(t0), np.float64(dt), cfg, inj
-        self.aggregate, self.alpha, self.sign_width = aggregate, alpha, sign_width
+        self.aggregate, self.alpha = aggregate, alpha
 
     @property
     def n_scenarios(self) -> int:
@@ -313,10 +307,9 @@ class Problem:
         A failed scenario (or one whose gradient is not finite) adds the penalty and no gradient.
         """
         core = _grads if self.mode == "reverse" else _jacobian
-        with sign_surrogate(self.sign_width):
-            (costs, (failed, _)), g = jax.device_get(core(
-                jnp.asarray(p, dtype=jnp.float64), self.system, self.axes, self.q0, self.qdot0, self.t0, self.dt,
-                self.cfg, self.inj))
+        (costs, (failed, _)), g = jax.device_get(core(
+            jnp.asarray(p, dtype=jnp.float64), self.system, self.axes, self.q0, self.qdot0, self.t0, self.dt,
+            self.cfg, self.inj))
         costs, g, failed = np.asarray(costs), np.asarray(g), np.asarray(failed)
         dead = failed | ~np.all(np.isfinite(g), axis=-1)
         g = np.where(dead[:, None], 0.0, g)
@@ -351,7 +344,8 @@ def problem(tuning: Tuning, controller: str, sweep: Sweep, ks: list[int], p0: np
     torque = None if tl is None else (
         tuple(float(x) for x in (tl.limit if isinstance(tl.limit, list) else [tl.limit] * n)), float(tl.margin),
         float(tl.weight))
-    cfg = Config(n_steps, block, sim["t_final"], sim["metrics_window"], terms, torque, float(f.failure_penalty))
+    cfg = Config(n_steps, block, sim["t_final"], sim["metrics_window"], terms, torque, float(f.failure_penalty),
+                 float(f.sign_width))
     mode = f.gradient if f.gradient != "auto" else ("forward" if len(ks) <= FORWARD_UP_TO else "reverse")
     return Problem(stacked, axes, q0, qdot0, 0.0, sim["dt"], cfg, inj, f.objective.aggregate, f.objective.alpha,
-                   f.sign_width, mode, f.batch)
+                   mode, f.batch)

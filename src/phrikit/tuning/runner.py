@@ -14,13 +14,14 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from phrikit.tuning.objective import Problem, problem, start_values
+from phrikit.tuning.objective import Problem, problem
 from phrikit.tuning.spec import Tuning
 from phrikit.tuning.store import Step, TuneStore
 
@@ -218,7 +219,7 @@ def run_tuning(tuning: Tuning, out: str | Path, *, method: str | None = None, bu
             ks = tuning.parameters_of(c)
             names = [tuning.paths[k] for k in ks]
             tr = _Transform([tuning.specs[k] for k in ks])
-            p0 = start_values(tuning.train, names)
+            p0 = np.array([tuning.start(c, n) for n in names])
             pr = problem(tuning, c, tuning.train, ks, p0)
             step_cb = (lambda k, c=c: on_step(c, k)) if on_step is not None else (lambda k: None)
             started = time.perf_counter()
@@ -266,7 +267,7 @@ def _compare(tuning, c, ks, pr, p0, p_best, names, history, wall, out: Path) -> 
     data = tuning.train.for_controller(c)
     for path, value in zip(names, p_best, strict=True):
         set_path(data, path, float(value))
-    data["name"] = f"{tuning.name}_{c.lower()}"
+    data["name"] = f"{tuning.name}_{re.sub(r'[^a-z0-9_]', '_', c.lower())}"
     data["title"] = f"{c} tuned by phrikit tune ({tuning.name})"
     tuned = out / f"tuned_{c}.yaml"
     tuned.write_text(yaml.safe_dump(data, sort_keys=False))

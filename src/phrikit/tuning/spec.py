@@ -169,6 +169,11 @@ class Tuning:
             return parts[2] in self.train.for_controller(controller)["controllers"][0]
         return parts[1] == controller
 
+    def start(self, controller: str, path: str) -> float:
+        """The base value of parameter ``path`` for ``controller`` (a list's first item): the starting point."""
+        value = self.train.base_value(path.replace("controllers[*]", f"controllers[{controller}]"))
+        return float(value[0] if isinstance(value, list) else value)
+
     def parameters_of(self, controller: str) -> list[int]:
         """Indices of the parameters tuned for ``controller``."""
         return [k for k, p in enumerate(self.paths) if self.applies(controller, p)]
@@ -218,18 +223,17 @@ def parse_tuning(text: str, source: str = "<string>", *, base_dir: str | Path | 
         if path in sc.factors:
             raise ExperimentFileError(source, f"parameters.{path}", spec.bounds,
                                       "a key path that is not also a scenario factor")
-        if "[*]" not in path:
-            value = train.base_value(path)
-            first = value[0] if isinstance(value, list) else value
-            lo, hi = spec.bounds
-            if not lo <= first <= hi:
-                raise ExperimentFileError(source, f"parameters.{path}", spec.bounds,
-                                          f"bounds around the base value {first:g} (the starting point)")
     tuning = Tuning(file, source, train, held, train.base_dir)
     for c in tuning.controllers:
         if not tuning.parameters_of(c):
             raise ExperimentFileError(source, "parameters", ", ".join(tuning.paths),
                                       f"at least one key path of controller {c!r}")
+        for k in tuning.parameters_of(c):
+            first = tuning.start(c, tuning.paths[k])
+            lo, hi = tuning.specs[k].bounds
+            if not lo <= first <= hi:
+                raise ExperimentFileError(source, f"parameters.{tuning.paths[k]}", tuning.specs[k].bounds,
+                                          f"bounds around {c}'s base value {first:g} (the starting point)")
     base = train.base
     if (base.get("implementation") or {}).get("mode", "continuous") == "digital" or \
             (base.get("plant") or {}).get("type", "jax") != "jax":
