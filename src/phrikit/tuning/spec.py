@@ -29,13 +29,13 @@ the tuning file's key.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, model_validator
 
 from phrikit.experiments.schema import ExperimentFileError, read_file
-from phrikit.sweeps.spec import Factor, Sweep, parse_sweep, split_path
+from phrikit.sweeps.spec import Factor, Sweep, SweepFile, parse_sweep, split_path
 from phrikit.yamlfile import Loader, explain
 
 __all__ = ["METHODS", "METRICS", "Tuning", "TuningFile", "load_tuning", "parse_tuning"]
@@ -107,31 +107,31 @@ class Constraints(_Model):
     torque_limit: TorqueLimit | None = None
 
 
-class TuningFile(_Model):
-    """One tuning file, as written."""
+class _TuningOwn(_Model):
+    """The keys a tuning file has beyond the sweep file's ``name``, ``title``, ``description``, ``base``,
+    ``controllers`` and ``set`` (the same fields: see :data:`TuningFile`)."""
 
-    name: Annotated[str, Field(pattern=r"^[a-z][a-z0-9_]*$", description="identifier: lowercase, digits, _")]
-    title: str = ""
-    description: str = ""
-    base: Annotated[str, Field(min_length=1, description="a shipped experiment name or a path to one")]
-    controllers: Annotated[
-        list[str | dict[str, Any]],
-        Field(min_length=1, description="labels of the base experiment's controllers, or controller sections"),
-    ] | None = None
-    set: dict[str, Any] = Field(default_factory=dict, description="fixed changes: key path -> value")
     parameters: Annotated[dict[str, ParameterSpec], Field(min_length=1, description="key path -> bounds")]
     objective: Objective
     scenarios: Scenarios
     held_out: HeldOut
     constraints: Constraints = Field(default_factory=Constraints)
     failure_penalty: Annotated[_Pos, Field(description="cost of a failed scenario")] = 1000.0
-    sign_width: Annotated[_Pos, Field(description="tanh width of the sign surrogate's gradient")] = 0.05
+    sign_width: Annotated[_Pos, Field(description="tanh width of the sign surrogate's gradient")] = 0.01
     gradient: Literal["auto", "forward", "reverse"] = "auto"
     method: Literal["adam", "lbfgs", "optuna", "cmaes"] = "adam"
     budget: Annotated[int, Field(strict=True, ge=1, description="gradient steps or trials")] = 50
     learning_rate: Annotated[_Pos, Field(description="Adam step in the unit coordinate")] = 0.05
     batch: Annotated[int, Field(strict=True, ge=1, description="trials evaluated together (optuna, cmaes)")] = 8
     seed: Annotated[int, Field(strict=True, ge=0)] = 0
+
+
+#: One tuning file, as written: the sweep file's first six keys (their very fields) and :class:`_TuningOwn`'s.
+TuningFile = create_model(
+    "TuningFile", __base__=_TuningOwn, __doc__="One tuning file, as written.",
+    **{k: (SweepFile.model_fields[k].annotation, SweepFile.model_fields[k])
+       for k in ("name", "title", "description", "base", "controllers", "set")},
+)
 
 
 class Tuning:
@@ -150,7 +150,7 @@ class Tuning:
         Parameter key paths, in file order.
     """
 
-    def __init__(self, file: TuningFile, source: str, train: Sweep, held_out: Sweep, base_dir: str):
+    def __init__(self, file: _TuningOwn, source: str, train: Sweep, held_out: Sweep, base_dir: str):
         self.file, self.source, self.train, self.held_out, self.base_dir = file, source, train, held_out, base_dir
         self.controllers = list(train.controllers)
         self.paths = list(file.parameters)
