@@ -168,6 +168,8 @@ BAD = [
     ("learning_rate: 0.2", "learning_rat: 0.2", "did you mean 'learning_rate'"),
     ("base: paper_tracking", "base: no_such_experiment", "base"),
     ("set: {", "set: {simulation.dtt: 1.0, ", "set.simulation.dtt"),
+    ("name: tune_pd", "name: tune_pd\nname: again", "not valid YAML"),
+    ("{metric: E2a_e}", "{metric: E2a_e, joint: 3}", "objective.terms[0].joint"),
 ]
 
 
