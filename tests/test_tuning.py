@@ -62,6 +62,16 @@ def test_gradient_agrees_with_central_differences(train):
         assert g[0] == pytest.approx((fp - fm) / (2 * h), rel=1e-5)
 
 
+def test_a_diverged_scenario_costs_the_penalty_never_nan(train):
+    """kd = 1e9 N m s/rad makes RK4 at 1 ms unstable (outside the bounds: Problem takes any value)."""
+    obj, costs, metrics = train.values(np.array([[1e9], [20.0]]))
+    assert metrics["failed"][0].all() and not metrics["failed"][1].any()
+    assert np.all(costs[0] == 1000.0) and obj[0] == 1000.0  # failure_penalty's default
+    f, g, failed = train.gradient(np.array([1e9]))
+    assert (f, failed) == (1000.0, 4)
+    assert np.all(g == 0.0)
+
+
 @pytest.fixture(scope="module")
 def batch_cost(tuning):
     """The objective at 9 dampings by simulate_batch (36 runs, one compiled program): ``J(kds) -> (cost, metrics)``."""
