@@ -169,7 +169,7 @@ def _optuna(pr: Problem, tr: _Transform, tuning: Tuning, p0, budget: int, batch:
     state = optuna.trial.TrialState
     for t in study.get_trials(deepcopy=False, states=(state.RUNNING,)):
         study.tell(t.number, state=state.FAIL)  # a trial whose process was killed before its value was told
-    names = [tuning.paths[k] for k in ks]
+    names = [tuning.path_for(controller, tuning.paths[k]) for k in ks]
     if not study.trials:
         study.enqueue_trial(dict(zip(names, (float(x) for x in p0), strict=True)))
     dists = {n: optuna.distributions.FloatDistribution(tuning.specs[k].bounds[0], tuning.specs[k].bounds[1],
@@ -217,7 +217,7 @@ def run_tuning(tuning: Tuning, out: str | Path, *, method: str | None = None, bu
     try:
         for c in tuning.controllers:
             ks = tuning.parameters_of(c)
-            names = [tuning.paths[k] for k in ks]
+            names = [tuning.path_for(c, tuning.paths[k]) for k in ks]
             tr = _Transform([tuning.specs[k] for k in ks])
             p0 = np.array([tuning.start(c, n) for n in names])
             pr = problem(tuning, c, tuning.train, ks, p0)

@@ -169,9 +169,14 @@ class Tuning:
             return parts[2] in self.train.for_controller(controller)["controllers"][0]
         return parts[1] == controller
 
+    @staticmethod
+    def path_for(controller: str, path: str) -> str:
+        """``path`` with ``controllers[*]`` naming ``controller`` (``controllers[RISE].ks``)."""
+        return path.replace("controllers[*]", f"controllers[{controller}]")
+
     def start(self, controller: str, path: str) -> float:
         """The base value of parameter ``path`` for ``controller`` (a list's first item): the starting point."""
-        value = self.train.base_value(path.replace("controllers[*]", f"controllers[{controller}]"))
+        value = self.train.base_value(self.path_for(controller, path))
         return float(value[0] if isinstance(value, list) else value)
 
     def parameters_of(self, controller: str) -> list[int]:
