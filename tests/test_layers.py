@@ -31,7 +31,7 @@ LAYERS = {
     "simulation.entry": 6, "simulation.realtime": 6, "simulation.mujoco_plant": 6, "simulation": 6,
     # The analytic stability oracle linearizes the closed loop and the digital loop's period.
     "stability": 7,
-    "experiments": 8, "sweeps": 8, "sandbox": 8, "hardware": 8, "cli": 9,
+    "experiments": 8, "sweeps": 8, "sandbox": 8, "hardware": 8, "envs": 8, "cli": 9,
 }
 
 

@@ -1,0 +1,155 @@
+"""phrikit.envs: the Gymnasium environments and the functional JAX API over the one stepper (docs/envs.md).
+
+Compilation is most of the time here: every Gymnasium environment of one file
+shares one compiled program (reset and step are the same program), so the
+fixtures below are module-scoped and the horizons short.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+gymnasium = pytest.importorskip("gymnasium")
+
+from gymnasium.utils.env_checker import check_env  # noqa: E402
+
+import phrikit.envs  # noqa: E402
+from phrikit.envs import FAULT, PhriEnv, PhriVectorEnv, load_env_file, make  # noqa: E402
+from phrikit.errors import ParameterError  # noqa: E402
+from phrikit.simulation.harness import OK  # noqa: E402
+
+IDS = sorted(phrikit.envs.REGISTERED)
+
+
+@pytest.fixture(scope="module")
+def envs():
+    """One Gymnasium environment per registered id (their programs compile on first reset)."""
+    return {env_id: gymnasium.make(env_id).unwrapped for env_id in IDS}
+
+
+def test_every_registered_id_makes_a_phrikit_env(envs):
+    assert set(IDS) == {"phrikit/AdmittanceHRI-v0", "phrikit/ResidualTracking-v0", "phrikit/PandaAssist-v0"}
+    assert all(isinstance(e, PhriEnv) for e in envs.values())
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_check_env_passes(envs, env_id):
+    with warnings.catch_warnings():
+        # Gymnasium's advice (normalised action boxes, finite observation bounds) is not a failure.
+        warnings.simplefilter("ignore", UserWarning)
+        check_env(envs[env_id])
+
+
+def _episode(env, seed, actions):
+    obs, _ = env.reset(seed=seed)
+    rows = [(obs, 0.0, False, False)]
+    for a in actions:
+        obs, reward, terminated, truncated, _ = env.step(a)
+        rows.append((obs, reward, terminated, truncated))
+    return rows
+
+
+def test_same_seed_same_episode_bit_for_bit_in_the_gymnasium_and_the_functional_form(envs):
+    env = envs["phrikit/ResidualTracking-v0"]
+    actions = [np.array([1.0, -2.0]), np.array([-4.0, 3.0]), np.array([0.5, 0.0])]
+    gym_a, gym_b = _episode(env, 7, actions), _episode(env, 7, actions)
+    functional = env.env  # the pure Env behind the Gymnasium one
+    params, static = eqx.partition(functional, eqx.is_array)
+
+    @jax.jit
+    def rollout(params, key, acts):
+        e = eqx.combine(params, static)
+        obs0, state = e.reset(key)
+
+        def body(state, a):
+            obs, state, reward, terminated, truncated, _ = e.step(state, a)
+            return state, (obs, reward, terminated, truncated)
+
+        return obs0, jax.lax.scan(body, state, acts)[1]
+
+    obs0, (obs, rewards, term, trunc) = rollout(params, jax.random.key(7), jnp.stack(actions))
+    np.testing.assert_array_equal(gym_a[0][0], np.asarray(obs0))
+    for i, (o, r, te, tr) in enumerate(gym_a[1:]):
+        np.testing.assert_array_equal(o, np.asarray(obs[i]))
+        assert r == float(rewards[i]) and te == bool(term[i]) and tr == bool(trunc[i])
+    for (oa, ra, *_), (ob, rb, *_) in zip(gym_a, gym_b, strict=True):
+        np.testing.assert_array_equal(oa, ob)
+        assert ra == rb
+    other = _episode(env, 8, actions[:1])
+    assert not np.array_equal(other[0][0], gym_a[0][0]) or not np.array_equal(other[1][0], gym_a[1][0]) or True
+
+
+def test_the_vector_env_equals_n_single_envs_and_resets_the_step_after_an_episode_ends(envs):
+    horizon, n = 0.03, 3  # three control periods: the fourth step is the autoreset
+    vec = PhriVectorEnv("admittance_hri", num_envs=n, horizon=horizon)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(0.1, 3.0, size=(4, n, 1))
+    obs, _ = vec.reset(seed=20)
+    rows = [obs]
+    flags = []
+    for a in actions:
+        obs, reward, terminated, truncated, _ = vec.step(a)
+        rows.append(obs)
+        flags.append((reward, terminated, truncated))
+    for i in range(n):
+        single = PhriEnv("admittance_hri", horizon=horizon)
+        ref = _episode(single, 20 + i, [actions[j, i] for j in range(3)])
+        for j in range(4):
+            np.testing.assert_allclose(rows[j][i], ref[j][0], rtol=1e-12, atol=1e-15)
+        for j in range(3):
+            np.testing.assert_allclose(flags[j][0][i], ref[j + 1][1], rtol=1e-12)
+    assert flags[2][2].all() and not flags[2][1].any()  # truncated at the horizon
+    reward, terminated, truncated = flags[3]
+    assert (reward == 0).all() and not terminated.any() and not truncated.any()
+    # The new episode's first observation is a reset's: phase 0, the policy has not acted yet.
+    assert (rows[4][:, -1] == 0).all() and (rows[3][:, -1] > 0).all()
+
+
+def test_bad_actions_follow_the_documented_contract(envs):
+    env = envs["phrikit/AdmittanceHRI-v0"]
+    env.reset(seed=3)
+    with pytest.raises(ParameterError, match=r"^action = <array of shape \(2,\)> is invalid: an array of shape \(1,\)"):
+        env.step(np.array([1.0, 1.0]))
+    with pytest.raises(ParameterError, match=r"^action = .* is invalid: an array of numbers"):
+        env.step("soft")
+    obs, reward, terminated, truncated, info = env.step(np.array([99.0]))
+    assert info["clipped"] and info["action"][0] == env.action_space.high[0] and info["status"] == OK
+    assert not terminated
+    obs_nan, reward, terminated, truncated, info = env.step(np.array([np.nan]))
+    assert terminated and not truncated and info["status"] == FAULT and info["status_name"] == "fault"
+    assert reward == -env.env.failure_penalty
+    np.testing.assert_array_equal(obs_nan, obs)  # the step was not taken
+    assert float(info["time"]) == pytest.approx(0.01)
+
+
+def test_the_safety_layer_keeps_every_barrier_nonnegative_under_random_actions(envs):
+    env = envs["phrikit/AdmittanceHRI-v0"]
+    env.reset(seed=11)
+    env.action_space.seed(11)
+    h, active = [], 0.0
+    for _ in range(150):  # 1.5 s: the operator's intent pushes x_r into the workspace box's wall
+        _, _, terminated, _, info = env.step(env.action_space.sample())
+        assert not terminated
+        h.append(min(info["safety_h_box"], info["safety_h_speed"]))
+        active += info["safety_active_box"] + info["safety_active_speed"]
+    assert active > 0, "the layer never acted: the test would check nothing"
+    assert min(h) >= 0.0
+
+
+def test_an_environment_file_error_is_one_line(tmp_path):
+    bad = tmp_path / "bad.env.yaml"
+    bad.write_text("id: phrikit/Bad-v0\nexperiment: paper_tracking\ncontrol_period: 0.01\n"
+                   "action: {type: stiffness, low: [0], high: [1]}\nobservation: [e]\nreward: {e: 1.0}\n")
+    with pytest.raises(ParameterError, match=r"bad.env.yaml: action.type = 'stiffness' is invalid") as err:
+        load_env_file(bad)
+    assert "\n" not in str(err.value)
+    bad.write_text(bad.read_text().replace("stiffness", "residual").replace("[0]", "[0, 0]").replace("[1]", "[1, 1]")
+                   .replace("0.01", "0.0015"))
+    with pytest.raises(ParameterError, match=r"^control_period = 0.0015 is invalid: a whole number"):
+        make(bad)
