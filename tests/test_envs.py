@@ -81,15 +81,13 @@ def test_same_seed_same_episode_bit_for_bit_in_the_gymnasium_and_the_functional_
     for (oa, ra, *_), (ob, rb, *_) in zip(gym_a, gym_b, strict=True):
         np.testing.assert_array_equal(oa, ob)
         assert ra == rb
-    other = _episode(env, 8, actions[:1])
-    assert not np.array_equal(other[0][0], gym_a[0][0]) or not np.array_equal(other[1][0], gym_a[1][0]) or True
 
 
 def test_the_vector_env_equals_n_single_envs_and_resets_the_step_after_an_episode_ends(envs):
     horizon, n = 0.03, 3  # three control periods: the fourth step is the autoreset
-    vec = PhriVectorEnv("admittance_hri", num_envs=n, horizon=horizon)
+    vec = PhriVectorEnv("residual_tracking", num_envs=n, horizon=horizon)
     rng = np.random.default_rng(0)
-    actions = rng.uniform(0.1, 3.0, size=(4, n, 1))
+    actions = rng.uniform(-5.0, 5.0, size=(4, n, 2))
     obs, _ = vec.reset(seed=20)
     rows = [obs]
     flags = []
@@ -98,7 +96,7 @@ def test_the_vector_env_equals_n_single_envs_and_resets_the_step_after_an_episod
         rows.append(obs)
         flags.append((reward, terminated, truncated))
     for i in range(n):
-        single = PhriEnv("admittance_hri", horizon=horizon)
+        single = PhriEnv("residual_tracking", horizon=horizon)
         ref = _episode(single, 20 + i, [actions[j, i] for j in range(3)])
         for j in range(4):
             np.testing.assert_allclose(rows[j][i], ref[j][0], rtol=1e-12, atol=1e-15)

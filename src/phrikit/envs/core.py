@@ -159,28 +159,35 @@ class Env(eqx.Module):
             return eqx.tree_at(lambda s: s.system.closed, self.stepper, closed)
         return eqx.tree_at(lambda s: s.system, self.stepper, closed)
 
+    def _sample_shapes(self, stepper: Stepper, key) -> Sample:
+        """Zeros shaped as the stepper's recorded sample: one evaluation of the loop traced, none computed."""
+        if isinstance(stepper, DigitalStepper):
+            state = stepper.init(key, self.q0, self.qdot0)
+            shapes = jax.eval_shape(lambda: stepper.system.period(key, state, stepper.n_sub)[1][0])
+        else:
+            closed = stepper.system
+            shapes = jax.eval_shape(lambda: closed.evaluate(stepper.t0, closed.init(stepper.t0, self.q0,
+                                                                                     self.qdot0))[1])
+        return jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
+
     def signal_shapes(self) -> dict[str, jax.ShapeDtypeStruct]:
         """The shape of every signal an observation or a reward may name (tracing only, nothing computed)."""
-        def signals():
-            stepper = self._with(jnp.ones(self.rand_low.shape), self.default_action)
-            key = jax.random.key(0)
-            carry, unpack = stepper.pack(stepper.init(key, self.q0, self.qdot0))
-            _, (sample, _), _, _, _ = stepper.advance(key, carry, unpack, 0, 1, False, None, None)
-            return self.signals(stepper, sample, 0)
-
-        return jax.eval_shape(signals)
+        stepper = self._with(jnp.ones(self.rand_low.shape), self.default_action)
+        return jax.eval_shape(lambda: self.signals(stepper, self._sample_shapes(stepper, jax.random.key(0)), 0))
 
     def signals(self, stepper: Stepper, sample: Sample, k) -> dict[str, jax.Array]:
         """Every signal an observation or a reward may name, at the sample of loop step ``k``."""
         closed = _closed(stepper)
-        out = {name: jnp.atleast_1d(getattr(sample, name)) for name in SAMPLE}
+        # A joint reference records no Cartesian x_r, x_d (None): those signals are then absent.
+        out = {name: jnp.atleast_1d(getattr(sample, name)) for name in SAMPLE if getattr(sample, name) is not None}
         if sample.outer is not None:
             out.update({name: jnp.atleast_1d(v) for name, v in sample.outer.split(sample.outer.flat).items()})
         x, xdot = closed.end_effector(sample.q, sample.qdot)
         t = self._t0() + k * self._dt()
         out.update(x=x, xdot=xdot, e=sample.q - sample.q_r, edot=sample.qdot - sample.qdot_r,
-                   x_error=x - sample.x_d, x_r_error=sample.x_r - sample.x_d,
                    phase=jnp.atleast_1d(k / (self.inner * self.max_steps)))
+        if sample.x_d is not None:
+            out.update(x_error=x - sample.x_d, x_r_error=sample.x_r - sample.x_d)
         op = closed.interaction.operator
         if op is not None:
             out["intent_error"] = x - op.intended(t)[0]
@@ -255,8 +262,7 @@ class Env(eqx.Module):
             code_max = jnp.where(moving & (code_max == OK), code, code_max)
             return carry, margin_min, code_max, sample
 
-        shapes = jax.eval_shape(lambda: stepper.advance(loop_key, carry0, unpack, k0, 1, False, None, None)[1][0])
-        sample0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
+        sample0 = self._sample_shapes(stepper, loop_key)
         carry, margin, code, sample = jax.lax.fori_loop(
             0, moves + 1, one, (carry0, jnp.asarray(jnp.inf), jnp.asarray(OK), sample0))
         status = jnp.where(finite, self._classify(stepper, unpack, carry, margin, code), FAULT)

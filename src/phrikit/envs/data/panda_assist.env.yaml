@@ -1,15 +1,15 @@
-# phrikit/PandaAssist-v0 (docs/envs.md): the Panda guided by an impedance operator; the policy sets the
-# admittance's damping ratio every 10 ms (10 RK4 steps). Units: SI (s, m, N).
+# phrikit/PandaAssist-v0 (docs/envs.md): the Panda holding its posture while an impedance operator pulls
+# its TCP; the policy adds a residual joint torque every 10 ms (10 RK4 steps). Units: SI (s, m, N, N m).
 id: phrikit/PandaAssist-v0
 experiment: panda_assist.yaml
 controller: PD
 control_period: 0.01              # s
 action:
-  type: damping
-  low: [0.1]
-  high: [3.0]
-observation: [x_error, xdot, x_r_error, F_h, phase]   # 13 numbers
-reward:
+  type: residual                  # N m, one per joint, added to PD's U
+  low: [-10.0, -10.0, -10.0, -10.0, -2.0, -2.0, -2.0]
+  high: [10.0, 10.0, 10.0, 10.0, 2.0, 2.0, 2.0]
+observation: [e, qdot, F_h, phase]   # rad, rad/s, N, 1: 18 numbers
+reward:                           # -0.01 s * (|F_h|^2 + 1e4 |x - x_i|^2): the operator's effort, intent tracking
   F_h: 1.0
   intent_error: 1.0e4
 randomize:
