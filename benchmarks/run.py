@@ -40,6 +40,9 @@ Prints a table of figures against their targets and writes
                                                    a 10,000-run sweep of the Section 4.1 RISE run end to end
                                                    (store, progress) vs raw simulate_batch of the same runs;
                                                    rss_ratio: peak RSS of a 100,000-run vs a 1,000-run sweep
+    env_steps    {single_steps_per_s, single_x_realtime, vector_steps_per_s, vector_x_realtime, gym_x_realtime}
+                                                   phrikit/AdmittanceHRI-v0 (100 Hz control, 10 RK4 steps each):
+                                                   one jitted episode, 4,096 vmapped, the Gymnasium loop
 
 ``--only KEY`` measures one key and merges it into the stored files
 (the other keys keep their figures; ``results_extra.json`` records the
@@ -674,6 +677,77 @@ def bench_passivity_run(repeats=5):
              "observer_energy_min_J": float(np.min(res.outer["observer_energy"])),
              "load_average_1min": os.getloadavg()[0]}
     return figure, extra
+
+
+def bench_env_steps(n_vector=4096, vector_steps=100):
+    """Environment steps per second of ``phrikit/AdmittanceHRI-v0`` (functional form, jitted), one and vmapped.
+
+    Single: one 4 s episode (400 steps) in one ``lax.scan``; vector: ``n_vector``
+    environments, ``vector_steps`` steps each, one ``lax.scan`` over ``vmap``; both
+    after compile, median of 3. ``gym``: ``PhriEnv.step`` called from Python (one
+    dispatch per step). Real time: steps/s times the 0.01 s control period.
+    """
+    from phrikit.envs import PhriEnv, make
+
+    env, _ = make("admittance_hri")
+    params, static = eqx.partition(env, eqx.is_array)
+    period = env.control_period
+
+    def rollout(p, key, n):
+        e = eqx.combine(p, static)
+        _, state = e.reset(key)
+
+        def body(state, _):
+            _, state, reward, *_ = e.step(state, e.default_action)
+            return state, reward
+
+        return jax.lax.scan(body, state, None, length=n)[1]
+
+    single = jax.jit(lambda p, key: rollout(p, key, int(env.max_steps)))
+    vector = jax.jit(lambda p, keys: jax.vmap(lambda k: rollout(p, k, vector_steps))(keys))
+    keys = jax.random.split(jax.random.key(0), n_vector)
+    first_single, _ = timed(lambda: jax.block_until_ready(single(params, jax.random.key(0))))
+    first_vector, _ = timed(lambda: jax.block_until_ready(vector(params, keys)))
+    t_single = median_time(lambda: jax.block_until_ready(single(params, jax.random.key(1))), 3)
+    t_vector = median_time(lambda: jax.block_until_ready(vector(params, keys)), 3)
+    gym_env = PhriEnv("admittance_hri")
+    gym_env.reset(seed=0)
+    action = np.asarray(env.default_action)
+    gym_env.step(action)
+    start = time.perf_counter()
+    for _ in range(200):
+        gym_env.step(action)
+    t_gym = (time.perf_counter() - start) / 200
+    single_rate = int(env.max_steps) / t_single
+    vector_rate = n_vector * vector_steps / t_vector
+    figure = {
+        "single_steps_per_s": single_rate, "single_x_realtime": single_rate * period,
+        "vector_steps_per_s": vector_rate, "vector_x_realtime": vector_rate * period,
+        "gym_x_realtime": period / t_gym,
+    }
+    extra = {"n_vector": n_vector, "vector_steps": vector_steps, "single_steps": int(env.max_steps),
+             "control_period_s": period, "inner_steps": env.inner, "single_first_call_s": first_single,
+             "vector_first_call_s": first_vector, "gym_step_us": t_gym * 1e6,
+             "load_average_1min": os.getloadavg()[0]}
+    log(f"env_steps: single {single_rate:.0f} steps/s ({single_rate * period:.0f}x real time), "
+        f"{n_vector} vmapped {vector_rate:.0f} steps/s ({vector_rate * period:.0f}x), gym {period / t_gym:.0f}x")
+    return figure, extra
+
+
+def _env_rows(res, extra):
+    """Rows of ``env_steps`` (if present)."""
+    r = res.get("env_steps")
+    if not r:
+        return []
+    e = extra["env_steps"]
+    return [
+        ("env_steps: single env (jitted episode)", f"{r['single_x_realtime']:.0f}x real time",
+         "must >= 25x, goal 200x", verdict(r["single_x_realtime"], 25, 200)),
+        (f"env_steps: {e['n_vector']:,} envs (vmap)", f"{r['vector_x_realtime']:.3g}x real time",
+         "must >= 1e4x, goal 1e5x", verdict(r["vector_x_realtime"], 1e4, 1e5)),
+        ("env_steps: Gymnasium step from Python", f"{r['gym_x_realtime']:.0f}x real time",
+         f"{e['gym_step_us']:.0f} us/step (load {e['load_average_1min']:.1f})", "info"),
+    ]
 
 
 def bench_digital_batch(n_runs, seed=0, save_every=1000):
@@ -1382,6 +1456,8 @@ def rows(res, extra, quick, only=None):
         return _sweep_rows(res, extra, only)
     if only == "franka_tick":
         return _franka_rows(res)
+    if only == "env_steps":
+        return _env_rows(res, extra)
     out = []
     for key, label in (("single_run", "RISE 20 s run"), ("arinnse_run", "ARINNSE 20 s run")):
         if only not in (None, key):
@@ -1436,6 +1512,7 @@ def rows(res, extra, quick, only=None):
             + _sandbox_rows(res, extra, None)
             + _sweep_rows(res, extra, None))
     tail += _safe_rows(res, extra) + _passivity_rows(res, extra)
+    tail += _env_rows(res, extra)
     return out + (tail if only is None else [])
 
 
@@ -1648,6 +1725,7 @@ PANDA_KEYS = ("panda_run", "panda_batch", "fr3_run")
 KEYS = (
     "single_run", "arinnse_run", "batch", "tick", "rbf_scaling", "reproduce", "first_result", "failure_cold",
     *DIGITAL_KEYS, *PANDA_KEYS, "sandbox", "safe_hri_run", "passivity_run", "sweep", "franka_tick",
+    "env_steps",
 )
 
 
@@ -1697,6 +1775,8 @@ def measure(key, quick):
         return bench_sweep(1_000 if quick else 10_000)
     if key == "franka_tick":
         return bench_franka_tick()
+    if key == "env_steps":
+        return bench_env_steps(1024 if quick else 4096)
     return bench_failure_cold()
 
 
