@@ -708,8 +708,8 @@ def bench_env_steps(n_vector=4096, vector_steps=100):
     keys = jax.random.split(jax.random.key(0), n_vector)
     first_single, _ = timed(lambda: jax.block_until_ready(single(params, jax.random.key(0))))
     first_vector, _ = timed(lambda: jax.block_until_ready(vector(params, keys)))
-    t_single = median_time(lambda: jax.block_until_ready(single(params, jax.random.key(1))), 3)
-    t_vector = median_time(lambda: jax.block_until_ready(vector(params, keys)), 3)
+    t_single, single_times = median_time(lambda: jax.block_until_ready(single(params, jax.random.key(1))), 3)
+    t_vector, vector_times = median_time(lambda: jax.block_until_ready(vector(params, keys)), 3)
     gym_env = PhriEnv("admittance_hri")
     gym_env.reset(seed=0)
     action = np.asarray(env.default_action)
@@ -727,7 +727,8 @@ def bench_env_steps(n_vector=4096, vector_steps=100):
     }
     extra = {"n_vector": n_vector, "vector_steps": vector_steps, "single_steps": int(env.max_steps),
              "control_period_s": period, "inner_steps": env.inner, "single_first_call_s": first_single,
-             "vector_first_call_s": first_vector, "gym_step_us": t_gym * 1e6,
+             "vector_first_call_s": first_vector, "single_times_s": single_times,
+             "vector_times_s": vector_times, "gym_step_us": t_gym * 1e6,
              "load_average_1min": os.getloadavg()[0]}
     log(f"env_steps: single {single_rate:.0f} steps/s ({single_rate * period:.0f}x real time), "
         f"{n_vector} vmapped {vector_rate:.0f} steps/s ({vector_rate * period:.0f}x), gym {period / t_gym:.0f}x")

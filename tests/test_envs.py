@@ -22,7 +22,7 @@ from gymnasium.utils.env_checker import check_env  # noqa: E402
 import phrikit.envs  # noqa: E402
 from phrikit.envs import FAULT, PhriEnv, PhriVectorEnv, load_env_file, make  # noqa: E402
 from phrikit.errors import ParameterError  # noqa: E402
-from phrikit.simulation.harness import OK  # noqa: E402
+from phrikit.simulation.harness import NONFINITE, OK  # noqa: E402
 
 IDS = sorted(phrikit.envs.REGISTERED)
 
@@ -151,3 +151,16 @@ def test_an_environment_file_error_is_one_line(tmp_path):
                    .replace("0.01", "0.0015"))
     with pytest.raises(ParameterError, match=r"^control_period = 0.0015 is invalid: a whole number"):
         make(bad)
+
+
+def test_a_failure_status_of_the_harness_ends_the_episode(envs):
+    """A state gone non-finite is the harness's ``diverged``: the episode terminates, the bad step undone."""
+    env = envs["phrikit/ResidualTracking-v0"]
+    env.reset(seed=1)
+    env.step(np.zeros(2))
+    good = env._state
+    env._state = good._replace(carry=good.carry.at[0].set(np.nan))  # q_1 becomes NaN
+    _, reward, terminated, truncated, info = env.step(np.zeros(2))
+    assert terminated and not truncated and info["status"] == NONFINITE and info["status_name"] == "diverged"
+    assert reward == -env.env.failure_penalty
+    assert int(env._state.k) == int(good.k)  # the loop did not advance

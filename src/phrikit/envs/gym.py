@@ -57,8 +57,20 @@ def _host_info(info: dict) -> dict[str, Any]:
     return out
 
 
-class _Spaces:
+class _Base:
+    """What the single and the vector environment share: their spaces, the reset call, the action check."""
+
     env: Env
+
+    def _begin(self, template, actions, keys, new):
+        out = self._fn(self._params, template, actions, keys, new)
+        obs, self._state = out[0], out[1]
+        return np.asarray(obs), _host_info(out[5])
+
+    def _checked(self, action) -> np.ndarray:
+        if self._state is None:
+            raise ParameterError("step", "before reset", "call reset() first")
+        return _action(action, self.action_space.shape)
 
     def _spaces(self):
         obs = spaces.Box(-np.inf, np.inf, (self.env.observation_dim,), np.float64)
@@ -66,7 +78,7 @@ class _Spaces:
         return obs, act
 
 
-class PhriEnv(_Spaces, gymnasium.Env):
+class PhriEnv(_Base, gymnasium.Env):
     """One phrikit environment as a :class:`gymnasium.Env` (``gymnasium.make("phrikit/AdmittanceHRI-v0")``).
 
     ``env_file``: a shipped environment's stem (``admittance_hri``) or a path;
@@ -88,21 +100,16 @@ class PhriEnv(_Spaces, gymnasium.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         seed = int(self.np_random.integers(2**31)) if seed is None else seed
-        out = self._fn(self._params, self._template, self.env.default_action, jax.random.key(seed),
-                       jnp.asarray(True))
-        obs, self._state = out[0], out[1]
-        return np.asarray(obs), _host_info(out[5])
+        return self._begin(self._template, self.env.default_action, jax.random.key(seed), jnp.asarray(True))
 
     def step(self, action):
-        if self._state is None:
-            raise ParameterError("step", "before reset", "call reset() first")
-        a = _action(action, self.action_space.shape)
+        a = self._checked(action)
         obs, self._state, reward, terminated, truncated, info = self._fn(
             self._params, self._state, a, self._state.key, jnp.asarray(False))
         return np.asarray(obs), float(reward), bool(terminated), bool(truncated), _host_info(info)
 
 
-class PhriVectorEnv(_Spaces, VectorEnv):
+class PhriVectorEnv(_Base, VectorEnv):
     """``num_envs`` copies of one environment stepped together by ``jax.vmap``, with next-step autoreset.
 
     The step after an episode ends starts a new one in that slot (reward 0,
@@ -137,14 +144,10 @@ class PhriVectorEnv(_Spaces, VectorEnv):
         keys = jnp.stack([jax.random.key(s) for s in seeds])
         template = jax.tree.map(lambda a: jnp.broadcast_to(a, (self.num_envs, *a.shape)), self.env._template())
         actions = jnp.broadcast_to(self.env.default_action, (self.num_envs, self.env.action_dim))
-        out = self._fn(self._params, template, actions, keys, jnp.ones(self.num_envs, bool))
-        obs, self._state = out[0], out[1]
-        return np.asarray(obs), _host_info(out[5])
+        return self._begin(template, actions, keys, jnp.ones(self.num_envs, bool))
 
     def step(self, actions):
-        if self._state is None:
-            raise ParameterError("step", "before reset", "call reset() first")
-        a = _action(actions, self.action_space.shape)
+        a = self._checked(actions)
         if a.shape != self.action_space.shape:
             raise ParameterError("actions", f"<array of shape {a.shape}>",
                                  f"an array of shape {self.action_space.shape}")
