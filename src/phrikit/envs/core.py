@@ -139,6 +139,7 @@ class Env(eqx.Module):
     randomize: tuple[str, ...] = eqx.field(static=True)
     shaper_index: int = eqx.field(static=True, default=-1)
     observation_dim: int = eqx.field(static=True, default=0)
+    compact: bool = eqx.field(static=True, default=False)
 
     # --- the closed loop under an action ------------------------------------------------
 
@@ -257,7 +258,7 @@ class Env(eqx.Module):
             carry, margin_min, code_max, _ = c
             moving = j < moves
             carry, (sample, _), margin, code, _ = stepper.advance(loop_key, carry, unpack, k0 + j, 1, moving,
-                                                                  None, None)
+                                                                  None, None, compact=self.compact)
             margin_min = jnp.where(moving, jnp.minimum(margin_min, margin), margin_min)
             code_max = jnp.where(moving & (code_max == OK), code, code_max)
             return carry, margin_min, code_max, sample
@@ -395,7 +396,7 @@ def make(env_file, *, horizon: float | None = None) -> tuple[Env, EnvFile]:
         jnp.asarray([spec.randomize[p][0] for p in rand], float), jnp.asarray([spec.randomize[p][1] for p in rand],
                                                                               float),
         float(spec.failure_penalty), float(spec.control_period), jnp.asarray(max_steps), inner, spec.action.type,
-        tuple(spec.observation), tuple(spec.reward.items()), rand, shaper_index,
+        tuple(spec.observation), tuple(spec.reward.items()), rand, shaper_index, compact=spec.compact,
     )
     shapes = env.signal_shapes()
     for field, given in (("observation", spec.observation), ("reward", list(spec.reward))):

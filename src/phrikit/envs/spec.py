@@ -54,6 +54,9 @@ class EnvFile(_Strict):
         "a closed-loop leaf (dotted path, e.g. interaction.operator.stiffness) -> [low, high]: the leaf "
         "times a factor drawn uniformly per episode"))
     failure_penalty: float = Field(10.0, ge=0, description="reward of the step on which the episode fails")
+    compact: bool = Field(False, description=(
+        "step the loop in its one-copy layout (Stepper.advance's compact): a third less compile time for a "
+        "large loop (the Panda's), slower steps"))
 
 
 def shipped_envs() -> dict[str, Path]:

@@ -16,3 +16,4 @@ randomize:
   interaction.operator.stiffness: [0.5, 2.0]
   interaction.operator.intent_offset.amplitude: [0.2, 1.0]
 failure_penalty: 10.0
+compact: true                     # one copy of the Panda's loop: 9 s to compile instead of 14 s here
