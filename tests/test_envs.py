@@ -164,3 +164,18 @@ def test_a_failure_status_of_the_harness_ends_the_episode(envs):
     assert terminated and not truncated and info["status"] == NONFINITE and info["status_name"] == "diverged"
     assert reward == -env.env.failure_penalty
     assert int(env._state.k) == int(good.k)  # the loop did not advance
+
+
+def test_a_residual_on_a_digital_loop_keeps_its_anti_windup(tmp_path):
+    """The residual wrapper forwards the law's integral, so a digital loop's anti-windup still fits it."""
+    from phrikit.digital.core import DigitalStepper
+
+    path = tmp_path / "digital.env.yaml"
+    path.write_text("id: phrikit/DigitalTracking-v0\nexperiment: digital_loop\ncontroller: ARINNSE\n"
+                    "control_period: 0.01\naction: {type: residual, low: [-5.0, -5.0], high: [5.0, 5.0]}\n"
+                    "observation: [e, edot, phase]\nreward: {e: 100.0}\n")
+    env, _ = make(path)
+    assert isinstance(env.stepper, DigitalStepper) and env.inner == 10  # 10 periods of 1 ms per step
+    assert env.stepper.system.loop.anti_windup is not None
+    wrapped = env.stepper.system.closed.controller
+    assert wrapped.windup_integral == wrapped.inner.windup_integral is not None

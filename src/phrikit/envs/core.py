@@ -72,6 +72,15 @@ class ResidualTorque(Controller):
     def n_joints(self) -> int:
         return self.inner.n_joints
 
+    # The state is the inner law's, so the digital loop's anti-windup corrects the same fields.
+    @property
+    def windup_integral(self):
+        return self.inner.windup_integral
+
+    @property
+    def windup_adaptation(self):
+        return self.inner.windup_adaptation
+
     def init(self, t0, measurement, reference):
         return self.inner.init(t0, measurement, reference)
 
