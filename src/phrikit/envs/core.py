@@ -251,15 +251,23 @@ class Env(eqx.Module):
         finite = jnp.all(jnp.isfinite(action)) | new
         applied = jnp.clip(jnp.where(finite & ~new, action, self.default_action), self.low, self.high)
         clipped = jnp.any(applied != action) & finite & ~new
-        k_draw, k_loop = jax.random.split(key)
-        drawn = jax.random.uniform(k_draw, self.rand_low.shape, minval=self.rand_low, maxval=self.rand_high)
-        factors = jnp.where(new, drawn, state.factors)
-        loop_key = jax.random.wrap_key_data(jnp.where(new, jax.random.key_data(k_loop),
-                                                      jax.random.key_data(state.key)))
+
+        def fresh():
+            k_draw, k_loop = jax.random.split(key)
+            factors = jax.random.uniform(k_draw, self.rand_low.shape, minval=self.rand_low, maxval=self.rand_high)
+            start = self._with(factors, applied)
+            carry = start.pack(start.init(k_loop, self.q0, self.qdot0))[0]
+            return carry, factors, jax.random.key_data(k_loop)
+
+        def kept():
+            return state.carry, state.factors, jax.random.key_data(state.key)
+
+        # A branch, not a select: a step from Python (new false at run time) does not pay the initialisation.
+        carry0, factors, key_data = jax.lax.cond(new, fresh, kept)
+        loop_key = jax.random.wrap_key_data(key_data)
         stepper = self._with(factors, applied)
-        fresh, unpack = stepper.pack(stepper.init(loop_key, self.q0, self.qdot0))
-        pick = lambda a, b: jnp.where(new, a, b)  # noqa: E731
-        carry0 = jax.tree.map(pick, fresh, state.carry)
+        shapes = jax.eval_shape(stepper.init, loop_key, self.q0, self.qdot0)
+        unpack = stepper.pack(jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes))[1]
         k0 = jnp.where(new, 0, state.k)
         moves = jnp.where(new | ~finite, 0, self.inner)
 
