@@ -49,7 +49,7 @@ from phrikit.errors import ParameterError
 from phrikit.experiments.schema import Experiment, ExperimentFileError, read_file
 from phrikit.yamlfile import Loader, explain
 
-__all__ = ["Factor", "Sweep", "SweepFile", "load_sweep", "parse_sweep", "set_path", "split_path"]
+__all__ = ["Factor", "Sweep", "SweepFile", "load_sweep", "parse_sweep", "set_path", "split_path", "validate_yaml"]
 
 #: Designs that draw from the unit cube; ``grid`` is the product of listed values.
 DESIGNS = ("grid", "random", "sobol", "lhs")
@@ -390,11 +390,9 @@ def load_sweep(path: str | Path) -> Sweep:
     return parse_sweep(read_file(path, "a sweep file"), source=str(path), base_dir=path.resolve().parent)
 
 
-def parse_sweep(text: str, source: str = "<string>", *, base_dir: str | Path | None = None) -> Sweep:
-    """Validate sweep YAML given as text (see :func:`load_sweep`); ``base_dir``: where ``base:`` paths start."""
-    from phrikit.experiments import load_experiment, resolve_experiment
-
-    base_dir = Path(base_dir) if base_dir is not None else Path.cwd()
+def validate_yaml(text: str, source: str, model: type[BaseModel]) -> Any:
+    """``text`` (YAML) validated as ``model`` (a sweep file, a tuning file); each problem one
+    :class:`ExperimentFileError` line, an unknown key first (a typo usually names the missing one)."""
     try:
         data = yaml.load(text, Loader=Loader)  # a SafeLoader
     except yaml.YAMLError as exc:
@@ -404,16 +402,24 @@ def parse_sweep(text: str, source: str = "<string>", *, base_dir: str | Path | N
     except Exception as exc:  # the loader's duplicate-key error
         raise ExperimentFileError(source, "yaml", None, "", message=f"not valid YAML ({exc})") from None
     if not isinstance(data, dict):
-        keys = ", ".join(SweepFile.model_fields)
+        keys = ", ".join(model.model_fields)
         raise ExperimentFileError(source, "(top level)", data, f"a mapping with the keys {keys}")
     try:
-        file = SweepFile.model_validate(data)
+        return model.model_validate(data)
     except ValidationError as exc:
         errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
-        field, value, allowed = explain(errors[0], SweepFile)
+        field, value, allowed = explain(errors[0], model)
         if errors[0]["type"] == "value_error":
             allowed = str(errors[0]["msg"]).removeprefix("Value error, ")
         raise ExperimentFileError(source, field, value, allowed) from None
+
+
+def parse_sweep(text: str, source: str = "<string>", *, base_dir: str | Path | None = None) -> Sweep:
+    """Validate sweep YAML given as text (see :func:`load_sweep`); ``base_dir``: where ``base:`` paths start."""
+    from phrikit.experiments import load_experiment, resolve_experiment
+
+    base_dir = Path(base_dir) if base_dir is not None else Path.cwd()
+    file = validate_yaml(text, source, SweepFile)
     if file.design == "grid":
         lists = [p for p, fac in file.factors.items() if fac.values is None]
         if lists:

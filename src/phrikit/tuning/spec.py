@@ -32,11 +32,10 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, model_validator
+from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 
 from phrikit.experiments.schema import ExperimentFileError, read_file
-from phrikit.sweeps.spec import Factor, Sweep, SweepFile, parse_sweep, split_path
-from phrikit.yamlfile import Loader, explain
+from phrikit.sweeps.spec import Factor, Sweep, SweepFile, parse_sweep, split_path, validate_yaml
 
 __all__ = ["METHODS", "METRICS", "Tuning", "TuningFile", "load_tuning", "parse_tuning"]
 
@@ -193,22 +192,7 @@ def load_tuning(path: str | Path) -> Tuning:
 def parse_tuning(text: str, source: str = "<string>", *, base_dir: str | Path | None = None) -> Tuning:
     """Validate tuning YAML given as text (see :func:`load_tuning`); ``base_dir``: where ``base:`` paths start."""
     base_dir = Path(base_dir) if base_dir is not None else Path.cwd()
-    try:
-        data = yaml.load(text, Loader=Loader)
-    except Exception:  # a YAML syntax error or a duplicate key: the sweep loader words both
-        parse_sweep(text, source)
-        raise
-    if not isinstance(data, dict):
-        keys = ", ".join(TuningFile.model_fields)
-        raise ExperimentFileError(source, "(top level)", data, f"a mapping with the keys {keys}")
-    try:
-        file = TuningFile.model_validate(data)
-    except ValidationError as exc:
-        errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
-        field, value, allowed = explain(errors[0], TuningFile)
-        if errors[0]["type"] == "value_error":
-            allowed = str(errors[0]["msg"]).removeprefix("Value error, ")
-        raise ExperimentFileError(source, field, value, allowed) from None
+    file = validate_yaml(text, source, TuningFile)
     sc = file.scenarios
     common = {"name": file.name, "base": file.base, "set": file.set, "design": sc.design,
               **({"controllers": file.controllers} if file.controllers is not None else {})}
