@@ -9,6 +9,8 @@ files too.
 
 from __future__ import annotations
 
+import signal
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -16,6 +18,11 @@ import pytest
 import phrikit as pk
 from phrikit.controllers import ControlInfo, Controller
 from phrikit.simulation import CHANNELS
+
+# A shell's background job (bash without job control: `.ci/run &`) starts with SIGINT ignored, and every process
+# it starts inherits that; the Ctrl-C tests (test_cli.py, test_sweep.py) need it handled, as in a terminal.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 #: The short horizon most simulator tests use (s) and the default step.
 T_SHORT = 2.0

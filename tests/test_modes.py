@@ -235,7 +235,7 @@ def test_pulse_sequence_is_the_sum_of_its_pulses():
     ],
 )
 def test_bad_values_name_the_parameter(make, field):
-    with pytest.raises(ParameterError, match="^" + re.escape(field) + " "):
+    with pytest.raises(ParameterError, match="^" + re.escape(field) + r"(\[\d+\])? "):  # an entry: its index
         make()
 
 

@@ -35,7 +35,8 @@ class Parameter(NamedTuple):
       a number, a file gives the list), ``"per_axis"`` (one number per task coordinate),
       ``"integer"``, ``"section"`` (a nested mapping whose parameters are ``section``), or, for
       signals, ``"vector"`` (a list of numbers, one per coordinate of the signal: a file gives
-      every such key of one length) and ``"vectors"`` (a list of such lists);
+      every such key of one length), ``"vectors"`` (a list of such lists) and ``"per_pulse"`` (a list
+      of numbers, one per row of the ``"vectors"`` key: the class checks the count);
     - ``gt``, ``ge``, ``lt``: strict lower, lower and strict upper bound;
     - ``ui_max``: the largest value an interactive page offers (the sandbox's upper bound, so a
       1 kHz loop stays stable and a page cannot ask for absurd values), not a physical limit;
@@ -61,13 +62,14 @@ class Parameter(NamedTuple):
             return self.allowed
         what = {"integer": "an integer", "per_joint": "numbers, one per joint", "section": "a mapping",
                 "per_axis": "numbers, one per task coordinate",
-                "vector": "a list of numbers", "vectors": "a list of lists of numbers"}.get(
+                "vector": "a list of numbers", "vectors": "a list of lists of numbers",
+                "per_pulse": "numbers, one per pulse"}.get(
             self.kind, "a number")
         bounds = [f"{op} {limit:g}" for op, limit in ((">", self.gt), (">=", self.ge), ("<", self.lt))
                   if limit is not None]
         if not bounds:
             return what
-        each = self.kind in ("per_joint", "per_axis", "vector", "vectors")
+        each = self.kind in ("per_joint", "per_axis", "vector", "vectors", "per_pulse")
         return f"{what}, each {' and '.join(bounds)}" if each else f"{what} {' and '.join(bounds)}"
 
     def admits(self, value: float) -> bool:

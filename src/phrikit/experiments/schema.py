@@ -136,7 +136,7 @@ class _Strict(BaseModel):
 def _declared_field(p: Parameter) -> Any:
     """The pydantic annotation of one declared parameter (strict numbers, its bounds, its unit in the description)."""
     desc = f"{p.description}, {p.unit}" if p.description and p.unit else (p.description or p.unit)
-    if p.kind in ("per_joint", "per_axis", "vector"):
+    if p.kind in ("per_joint", "per_axis", "vector", "per_pulse"):
         return _vec(gt=p.gt, ge=p.ge, lt=p.lt, description=desc)
     if p.kind == "vectors":
         return Annotated[list[_vec(gt=p.gt, ge=p.ge, lt=p.lt)], Field(min_length=1, description=desc or None)]

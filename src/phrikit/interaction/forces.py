@@ -107,8 +107,8 @@ class HalfSinePulses(Signal):
     t_ends: jax.Array
     PARAMETERS: ClassVar = (
         Parameter("amplitudes", "N", description="peak force of each pulse", kind="vectors"),
-        Parameter("t_starts", "s", description="start of each pulse", kind="vector", ge=0),
-        Parameter("t_ends", "s", description="end of each pulse", kind="vector", ge=0),
+        Parameter("t_starts", "s", description="start of each pulse", kind="per_pulse", ge=0),
+        Parameter("t_ends", "s", description="end of each pulse", kind="per_pulse", ge=0),
     )
 
     def __init__(self, amplitudes, t_starts, t_ends):
@@ -118,10 +118,11 @@ class HalfSinePulses(Signal):
         k = a.shape[0]
         starts = v.np_vector("t_starts", t_starts, k)
         ends = v.np_vector("t_ends", t_ends, k)
-        if not (starts >= 0).all():
-            raise ParameterError("t_starts", t_starts, "times >= 0 s")
-        if not (ends > starts).all():
-            raise ParameterError("t_ends", t_ends, "times each > its pulse's t_start")
+        for i, (a, b) in enumerate(zip(starts, ends, strict=True)):
+            if not a >= 0:
+                raise ParameterError(f"t_starts[{i}]", float(a), "a time >= 0 s")
+            if not b > a:
+                raise ParameterError(f"t_ends[{i}]", float(b), f"a time > t_starts[{i}] = {float(a):g} s")
         self.amplitudes, self.t_starts, self.t_ends = (jnp.asarray(x) for x in (a, starts, ends))
 
     @property
