@@ -1,4 +1,5 @@
-"""What the ``phrikit`` command files share: options, error handling, the cache switch, the stderr console.
+"""What the ``phrikit`` command files share: options, error handling, the cache switch, the stderr console,
+the notices of long compilations.
 
 Every command file (``cli/main.py``, ``cli/sweep.py``, ``cli/operator_study.py``,
 ``cli/sandbox.py``) imports from here and from no other command file;
@@ -25,6 +26,7 @@ from rich.text import Text
 
 __all__ = [
     "CacheDirOption",
+    "CompileNotices",
     "NoCacheOption",
     "OutOption",
     "check_out",
@@ -74,6 +76,99 @@ def enable_cache(cache_dir: Path | None, enabled: bool) -> Path | None:
         jax.config.update("jax_enable_compilation_cache", False)
         return None
     return enable_compilation_cache(Path(cache_dir) if cache_dir is not None else default_cache_dir())
+
+
+#: jax.monitoring's events around one program's compilation: lowering ends, then (with the persistent cache
+#: on) a cache request is recorded and, if the cache holds the program, a hit; then the backend "compile"
+#: (the cache read, or XLA) ends. A miss is only recorded once the compiled program is written.
+_LOWERED = "/jax/core/compile/jaxpr_to_mlir_module_duration"
+_COMPILED = "/jax/core/compile/backend_compile_duration"
+_REQUEST, _HIT = "/jax/compilation_cache/compile_requests_use_cache", "/jax/compilation_cache/cache_hits"
+_SAVED = "/jax/compilation_cache/compile_time_saved_sec"
+
+
+class _Pending:
+    """One program between its lowering and the end of its compilation, on the thread compiling it."""
+
+    def __init__(self, label: str):
+        self.label, self.cache, self.said, self.done = label, None, False, False
+        self.lock = threading.Lock()
+        self.timer: threading.Timer | None = None
+
+
+class CompileNotices:
+    """While active, say on ``console`` what a long compilation is for and whether the persistent cache served it.
+
+    A program whose compilation (or cache read) is still going after ``after_s`` seconds prints
+    "compiling LABEL (not in the compilation cache) ..." at that moment, and "compiled LABEL in
+    X s" once done; a cache read that saved at least ``after_s`` of compiling prints "LABEL: read
+    from the compilation cache (saved X s of compiling)". ``label`` is what the command is doing
+    (set it as it moves on). The signals are JAX's ``jax.monitoring`` events (the cache's request and
+    hit events, the lowering and backend-compile durations); they come from the thread that
+    compiles, so several threads may compile at once.
+    """
+
+    def __init__(self, console: Console, label: str = "", after_s: float = 1.0):
+        self.console, self.label, self.after_s = console, label, after_s
+        self._local = threading.local()  # .pending: the compiling thread's program in flight
+        self._timers: set[threading.Timer] = set()
+        self._timers_lock = threading.Lock()
+
+    def _event(self, event: str, **_: Any) -> None:
+        pending = getattr(self._local, "pending", None)
+        if pending is not None and event in (_REQUEST, _HIT):
+            pending.cache = "hit" if event == _HIT else "miss"  # asked, and (so far) not found
+
+    def _duration(self, event: str, duration: float, **_: Any) -> None:
+        pending = getattr(self._local, "pending", None)
+        if event == _LOWERED:
+            pending = self._local.pending = _Pending(self.label)
+            pending.timer = threading.Timer(self.after_s, self._compiling, args=(pending,))
+            pending.timer.daemon = True
+            with self._timers_lock:
+                self._timers.add(pending.timer)
+            pending.timer.start()
+        elif pending is None:
+            return
+        elif event == _SAVED and duration >= self.after_s:
+            self._say(f"{pending.label}: read from the compilation cache (saved {duration:.1f} s of compiling)")
+        elif event == _COMPILED:
+            pending.timer.cancel()
+            with self._timers_lock:
+                self._timers.discard(pending.timer)
+            self._local.pending = None
+            with pending.lock:
+                said, pending.done = pending.said, True
+            if said:
+                self._say(f"compiled {pending.label} in {duration:.1f} s")
+
+    def _compiling(self, pending: _Pending) -> None:
+        with pending.lock:
+            if pending.done:
+                return
+            pending.said = True
+        where = {"miss": "not in the compilation cache", "hit": "reading the compilation cache"}.get(
+            pending.cache, "compilation cache off")
+        self._say(f"compiling {pending.label} [{where}] ...")
+
+    def _say(self, text: str) -> None:
+        self.console.print(Text(text, style="dim"), soft_wrap=True)
+
+    def __enter__(self) -> CompileNotices:
+        import jax
+
+        jax.monitoring.register_event_listener(self._event)
+        jax.monitoring.register_event_duration_secs_listener(self._duration)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import jax
+
+        with self._timers_lock:  # nothing said after the command is over (or interrupted)
+            for timer in self._timers:
+                timer.cancel()
+        jax.monitoring.unregister_event_duration_listener(self._duration)
+        jax.monitoring.unregister_event_listener(self._event)
 
 
 def stderr() -> Console:

@@ -49,9 +49,10 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn
 from rich.table import Table
 from rich.text import Text
 
-from phrikit.cli import friction_study, operator_study, robot, sandbox, sweep
+from phrikit.cli import friction_study, operator_study, robot, sandbox, sweep, warmup
 from phrikit.cli.common import (
     CacheDirOption,
+    CompileNotices,
     NoCacheOption,
     OutOption,
     check_out,
@@ -92,7 +93,7 @@ def _options(
 
 
 class _Steps:
-    """A rich progress display of the runs and figures of one command."""
+    """A rich progress display of the runs and figures of one command, with notices of long compilations."""
 
     def __init__(self, console: Console, total: int):
         self.progress = Progress(
@@ -100,16 +101,20 @@ class _Steps:
             TimeElapsedColumn(), console=console, transient=False,
         )
         self.task = self.progress.add_task("starting", total=total)
+        self.notices = CompileNotices(console, "starting")
 
     def __enter__(self) -> _Steps:
         self.progress.__enter__()
+        self.notices.__enter__()
         return self
 
     def __exit__(self, *exc) -> None:
+        self.notices.__exit__(*exc)
         self.progress.__exit__(*exc)
 
     def start(self, text: str) -> None:
         self.progress.update(self.task, description=text)
+        self.notices.label = text
 
     def done(self, n: int = 1) -> None:
         self.progress.advance(self.task, n)
@@ -723,6 +728,7 @@ operator_study.register(app)
 sweep.register(app)
 friction_study.register(app)
 robot.register(app)
+warmup.register(app)
 
 #: The name tests/test_cli.py imports the error handling by (it is cli/common.py's errors_to_exit).
 _errors_to_exit = errors_to_exit
