@@ -14,7 +14,7 @@ from typing import Annotated
 import typer
 from rich.text import Text
 
-from phrikit.cli.common import errors_to_exit, stderr
+from phrikit.cli.common import CompileNotices, errors_to_exit, stderr
 from phrikit.errors import ParameterError
 
 __all__ = ["MAX_RECORDINGS", "MAX_RECORD_MB", "WS_MAX_SIZE", "bind", "register", "sandbox"]
@@ -95,9 +95,10 @@ def sandbox(
     # Bound first, so that a port in use is said at once (not after the compile) and before any URL is printed.
     sock = bind(host, port)
     try:
-        app = create_app(experiment=experiment, max_sessions=max_sessions, record_dir=record_dir,
-                         max_recordings=max_recordings, max_record_mb=max_record_mb)
         console = stderr()
+        with CompileNotices(console, "the sandbox's first session"):
+            app = create_app(experiment=experiment, max_sessions=max_sessions, record_dir=record_dir,
+                             max_recordings=max_recordings, max_record_mb=max_record_mb)
         if not _loopback(host):
             console.print(Text(f"warning: listening on {host}: the sandbox page has no authentication; anyone who "
                                "can reach this port can drive a simulation on this machine.", style="bold yellow"),

@@ -17,7 +17,15 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from typer.core import TyperGroup
 
-from phrikit.cli.common import CacheDirOption, NoCacheOption, check_out, enable_cache, errors_to_exit, stderr
+from phrikit.cli.common import (
+    CacheDirOption,
+    CompileNotices,
+    NoCacheOption,
+    check_out,
+    enable_cache,
+    errors_to_exit,
+    stderr,
+)
 
 __all__ = ["register", "sweep_app"]
 
@@ -81,7 +89,7 @@ def run_cmd(
         progress.update(task, completed=p.done, rate=f"{p.rate:.0f}", failed=p.failed)
 
     started = time.perf_counter()
-    with progress:
+    with progress, CompileNotices(console, f"{sweep.name} (this process's programs)"):
         prog = run_sweep(sweep, out, scheduler=scheduler, workers=workers,
                          cache_dir=str(cache) if cache is not None else None, on_progress=show)
     wall = time.perf_counter() - started
