@@ -316,7 +316,7 @@ def bench_reproduce(quick):
     :func:`quick_flags`). Returns ``(figure, extra)``; values are None when
     the CLI is missing or fails.
     """
-    empty = dict.fromkeys(("cold_s", "warm_s", "compile_s", "simulate_s", "plot_s"))
+    empty = dict.fromkeys(("cold_s", "warm_s", "compile_s", "simulate_s", "plot_s", "naive_six_s", "cold_ratio"))
     cmd, help_text = phrikit_command()
     if cmd is None:
         log("reproduce: `phrikit reproduce` unavailable")
@@ -342,12 +342,15 @@ def bench_reproduce(quick):
                 return empty, extra
             runs[label] = (wall, json.loads(timings_path.read_text()))
     (cold_s, cold_t), (warm_s, warm_t) = runs["cold"], runs["warm"]
+    naive_six_s = None if flags else naive_paper_runs(("tracking", "hri"))  # the same six runs, full length
     figure = {
         "cold_s": cold_s,
         "warm_s": warm_s,
         "compile_s": warm_t.get("compile_s"),
         "simulate_s": warm_t.get("simulate_s"),
         "plot_s": warm_t.get("plot_s"),
+        "naive_six_s": naive_six_s,
+        "cold_ratio": None if naive_six_s is None else cold_s / naive_six_s,
     }
     extra.update(cold_timings=cold_t, warm_timings=warm_t)
     return figure, extra
@@ -400,6 +403,96 @@ except pk.errors.SimulationError as err:
 """
 
 FAILURE_EXPECTED = {"normal": "completed", "singular": "ReferenceSingularityError", "diverged": "DivergenceError"}
+
+
+def naive_paper_runs(sections=("tracking",)):
+    """Wall time of the naive NumPy loops of the paper's runs (s): three 20 s tracking runs, three 30 s HRI runs.
+
+    ``benchmarks/naive.py`` has RISE and ARINNSE for Section 4.1 and ARINNSE for Section 4.2: SMC's
+    tracking run is timed as a second RISE run and the HRI runs of SMC and RISE as ARINNSE's (the
+    loop, its RK4 and its linear solves cost the same; the law is a few array operations more or less).
+    """
+    net = naive_network(pk.ARINNSE().network)
+    hri_net = naive_network(pk.ARINNSE(ks=100, xi=100).network)
+    runs = {"tracking": [lambda: naive.simulate_rise(), lambda: naive.simulate_arinnse(net),
+                         lambda: naive.simulate_rise()],
+            "hri": [lambda: naive.simulate_hri(hri_net)] * 3}
+    return sum(timed(run)[0] for section in sections for run in runs[section])
+
+
+def bench_run_end_to_end(repeats=1):
+    """``phrikit run paper_tracking`` with the persistent cache warm, figures included, against the naive loops.
+
+    A first ``phrikit run`` (untimed) fills a new cache folder; then ``repeats`` fresh processes are
+    timed end to end (interpreter start to exit) and the median compared with :func:`naive_paper_runs`
+    of the same three 20 s runs (no figures). ``speedup`` = naive / phrikit (must >= 3, goal 10).
+    """
+    cmd, help_text = phrikit_command()
+    if cmd is None:
+        return dict.fromkeys(("phrikit_s", "naive_s", "speedup")), {"available": False, "reason": help_text[-2000:]}
+    naive_s = naive_paper_runs(("tracking",))
+    walls = []
+    with tempfile.TemporaryDirectory(prefix="phrikit-bench-") as tmp:
+        env = {**os.environ, "PHRIKIT_CACHE_DIR": str(Path(tmp) / "jax-cache")}
+        for i in range(repeats + 1):
+            out = Path(tmp) / f"out-{i}"
+            wall, proc = timed(lambda out=out: subprocess.run(
+                [*cmd, "run", "paper_tracking", "--out", str(out)], capture_output=True, text=True, env=env,
+                timeout=1800, check=False))
+            if proc.returncode != 0:
+                return dict.fromkeys(("phrikit_s", "naive_s", "speedup")), {
+                    "available": False, "reason": (proc.stdout + proc.stderr)[-2000:]}
+            walls.append(wall)
+            timings = json.loads((out / "timings.json").read_text())
+    phrikit_s = statistics.median(walls[1:])
+    log(f"run_end_to_end: warm phrikit run {phrikit_s:.2f} s, naive {naive_s:.2f} s ({naive_s / phrikit_s:.2f}x)")
+    return ({"phrikit_s": phrikit_s, "naive_s": naive_s, "speedup": naive_s / phrikit_s},
+            {"filling_run_s": walls[0], "warm_runs_s": walls[1:], "last_timings": timings, "available": True})
+
+
+def bench_panda_first_result():
+    """Cold ``phrikit run panda_hri`` to its ``results.json``, against the MuJoCo C loop of the same runs.
+
+    The command runs in a fresh process with an empty cache folder (its figure workers too); the
+    time is from its start to the moment ``results.json`` exists (written before the figures).
+    The MuJoCo loop (:func:`mujoco_loop`: MuJoCo's C library stepping the arm's own MJCF file, one
+    compiled tick per period) runs each of the file's controllers for the file's 20 s with its
+    reference (admittance and differential IK), without its push and disturbance (forces cost
+    MuJoCo nothing measurable). ``ratio`` = phrikit / MuJoCo (must <= 3, goal <= 1).
+    """
+    from phrikit.experiments import load_experiment, shipped_experiments
+    from phrikit.experiments.runner import build
+
+    empty = dict.fromkeys(("first_result_s", "mujoco_s", "ratio"))
+    cmd, help_text = phrikit_command()
+    if cmd is None:
+        return empty, {"available": False, "reason": help_text[-2000:]}
+    config = load_experiment(shipped_experiments()["panda_hri"])
+    built = build(config)
+    q0 = np.asarray(config.initial_state.q0)
+    mujoco_s = 0.0
+    for name, controller in built.controllers.items():
+        run = mujoco_loop(built.robot, controller, built.reference, pk.digital.DigitalLoop(period=DT), q0)
+        wall, _ = timed(lambda run=run: run(q0, np.zeros(len(q0)), config.simulation.t_final))
+        log(f"panda_first_result: MuJoCo loop, {name}: {wall:.2f} s")
+        mujoco_s += wall
+    with tempfile.TemporaryDirectory(prefix="phrikit-bench-") as tmp:
+        env = {**os.environ, "PHRIKIT_CACHE_DIR": str(Path(tmp) / "jax-cache")}
+        out = Path(tmp) / "out"
+        start = time.perf_counter()
+        proc = subprocess.Popen([*cmd, "run", "panda_hri", "--out", str(out)], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, env=env)
+        while not (out / "results.json").exists() and proc.poll() is None:
+            time.sleep(0.05)
+        first = time.perf_counter() - start
+        stdout, stderr = proc.communicate(timeout=1800)
+        total = time.perf_counter() - start
+    if proc.returncode != 0:
+        return empty, {"available": False, "reason": (stdout + stderr)[-2000:]}
+    log(f"panda_first_result: cold results.json after {first:.1f} s (process {total:.1f} s), "
+        f"MuJoCo loop {mujoco_s:.1f} s ({first / mujoco_s:.2f}x)")
+    return ({"first_result_s": first, "mujoco_s": mujoco_s, "ratio": first / mujoco_s},
+            {"process_wall_s": total, "stderr_notices": stderr[-4000:], "available": True})
 
 
 def cold_env(tmp):
@@ -1382,6 +1475,8 @@ def rows(res, extra, quick, only=None):
         return _sweep_rows(res, extra, only)
     if only == "franka_tick":
         return _franka_rows(res)
+    if only in COMPILE_KEYS:
+        return _compile_rows(res, only)
     out = []
     for key, label in (("single_run", "RISE 20 s run"), ("arinnse_run", "ARINNSE 20 s run")):
         if only not in (None, key):
@@ -1432,11 +1527,36 @@ def rows(res, extra, quick, only=None):
              target, warm_verdict),
             ("reproduce: warm split", _split(rp), "(info)", ""),
         ]
+        if rp.get("cold_ratio") is not None:
+            ratio = rp["cold_ratio"]
+            out.append(("reproduce: cold / naive six runs", f"{ratio:.2f}x ({rp['naive_six_s']:.1f} s naive)",
+                        "must <= 0.5x, goal 0.2x", verdict(ratio, 0.5, 0.2, higher_is_better=False)))
     tail = (_cold_rows(res, extra, None) + _digital_rows(res, extra, None) + _panda_rows(res, extra, None)
             + _sandbox_rows(res, extra, None)
             + _sweep_rows(res, extra, None))
-    tail += _safe_rows(res, extra) + _passivity_rows(res, extra)
+    tail += _safe_rows(res, extra) + _passivity_rows(res, extra) + _compile_rows(res, None)
     return out + (tail if only is None else [])
+
+
+def _compile_rows(res, only):
+    """Rows of ``run_end_to_end`` and ``panda_first_result`` (those present)."""
+    out = []
+    r = res.get("run_end_to_end")
+    if only in (None, "run_end_to_end") and r and r.get("speedup") is not None:
+        out += [
+            ("run_end_to_end: phrikit run paper_tracking, warm", f"{r['phrikit_s']:.1f} s", "figures included", ""),
+            ("run_end_to_end: naive NumPy, 3 runs", f"{r['naive_s']:.1f} s", "no figures", ""),
+            ("run_end_to_end: speedup", f"{r['speedup']:.2f}x", "must >= 3x, goal 10x", verdict(r["speedup"], 3, 10)),
+        ]
+    r = res.get("panda_first_result")
+    if only in (None, "panda_first_result") and r and r.get("ratio") is not None:
+        out += [
+            ("panda_first_result: cold run to results.json", f"{r['first_result_s']:.1f} s", "panda_hri", ""),
+            ("panda_first_result: MuJoCo C loop, 3 runs", f"{r['mujoco_s']:.1f} s", "same controllers", ""),
+            ("panda_first_result: ratio", f"{r['ratio']:.2f}x", "must <= 3x, goal <= 1x",
+             verdict(r["ratio"], 3, 1, higher_is_better=False)),
+        ]
+    return out
 
 
 def _safe_rows(res, extra):
@@ -1645,9 +1765,11 @@ def machine_info():
 
 DIGITAL_KEYS = ("digital_run", "digital_batch", "digital_tick")
 PANDA_KEYS = ("panda_run", "panda_batch", "fr3_run")
+COMPILE_KEYS = ("run_end_to_end", "panda_first_result")
 KEYS = (
     "single_run", "arinnse_run", "batch", "tick", "rbf_scaling", "reproduce", "first_result", "failure_cold",
     *DIGITAL_KEYS, *PANDA_KEYS, "sandbox", "safe_hri_run", "passivity_run", "sweep", "franka_tick",
+    *COMPILE_KEYS,
 )
 
 
@@ -1697,6 +1819,10 @@ def measure(key, quick):
         return bench_sweep(1_000 if quick else 10_000)
     if key == "franka_tick":
         return bench_franka_tick()
+    if key == "run_end_to_end":
+        return bench_run_end_to_end()
+    if key == "panda_first_result":
+        return bench_panda_first_result()
     return bench_failure_cold()
 
 
