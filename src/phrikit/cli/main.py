@@ -101,7 +101,7 @@ class _Steps:
             TimeElapsedColumn(), console=console, transient=False,
         )
         self.task = self.progress.add_task("starting", total=total)
-        self.notices = CompileNotices(console, "starting")
+        self.notices = CompileNotices(console, "the first programs")
 
     def __enter__(self) -> _Steps:
         self.progress.__enter__()
