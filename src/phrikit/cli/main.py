@@ -405,7 +405,7 @@ def run(
     check_out(out)
     n = len(config.controllers) * (2 if check else 1)
     plan = figure_plan(config) if figures else []
-    with _Steps(console, n + sum(g.count for g in plan) + 1) as steps, FigurePool(1 if plan else 0) as pool:
+    with _Steps(console, n + sum(g.count for g in plan) + 1) as steps, FigurePool(2 if plan else 0) as pool:
         results = []
         for c in (config, check_cfg):
             if c is None:
@@ -417,8 +417,8 @@ def run(
                 on_done=lambda *_: steps.done(),
             ))
             if c is config:
-                for group in plan:
-                    pool.submit("phrikit.experiments.figures:experiment_figures", results[0], out, group)
+                for target, kwargs in _figure_jobs(plan):
+                    pool.submit(f"phrikit.experiments.figures:{target}", results[0], out, **kwargs)
         main_run, fine = results[0], (results[1] if len(results) > 1 else None)
         _write_outputs(
             steps, out, run_document(main_run), run_markdown(main_run, fine),
@@ -426,6 +426,28 @@ def run(
             results, started,
         )
     _fail_if_cut({config.name: main_run, **({f"step check, {config.name}": fine} if fine is not None else {})}, out)
+
+
+def _figure_jobs(plan) -> list[tuple[str, dict]]:
+    """The figure groups of ``plan`` as jobs of about equal size, so that both figure workers draw.
+
+    The figures are drawn once every run is done, so the two workers have both cores. A group of
+    several parts is split by parts, the comparison group (all controllers) by figure, as
+    ``reproduce`` splits its groups; the arm's figures stay one job.
+    """
+    import dataclasses
+
+    jobs = []
+    for group in plan:
+        if group.controller is None and not group.parts:  # experiment_figures' comparison group
+            jobs += [("tracking_figures", {"first_number": None, "only": tuple(range(half, group.count, 2))})
+                     for half in (0, 1) if half < group.count]
+        elif group.controller is not None and len(group.parts) > 1:
+            jobs += [("experiment_figures", {"group": dataclasses.replace(group, parts=group.parts[half::2])})
+                     for half in (0, 1)]
+        else:
+            jobs.append(("experiment_figures", {"group": group}))
+    return jobs
 
 
 @app.command(name="digital-study")
