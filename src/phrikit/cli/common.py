@@ -100,9 +100,10 @@ class CompileNotices:
     """While active, say on ``console`` what a long compilation is for and whether the persistent cache served it.
 
     A program whose compilation (or cache read) is still going after ``after_s`` seconds prints
-    "compiling LABEL (not in the compilation cache) ..." at that moment, and "compiled LABEL in
-    X s" once done; a cache read that saved at least ``after_s`` of compiling prints "LABEL: read
-    from the compilation cache (saved X s of compiling)". ``label`` is what the command is doing
+    "compiling LABEL [not in the compilation cache] ..." at that moment (or "[compilation cache
+    off]", "[reading the compilation cache]"), and "compiled LABEL in X s" once done; a cache
+    read that saved at least ``after_s`` of compiling prints "LABEL: read from the compilation
+    cache (saved X s of compiling)". ``label`` is what the command is doing
     (set it as it moves on). The signals are JAX's ``jax.monitoring`` events (the cache's request and
     hit events, the lowering and backend-compile durations); they come from the thread that
     compiles, so several threads may compile at once.
@@ -140,7 +141,8 @@ class CompileNotices:
             with pending.lock:
                 said, pending.done = pending.said, True
             if said:
-                self._say(f"compiled {pending.label} in {duration:.1f} s")
+                verb = "read" if pending.cache == "hit" else "compiled"
+                self._say(f"{verb} {pending.label} in {duration:.1f} s")
 
     def _compiling(self, pending: _Pending) -> None:
         with pending.lock:
