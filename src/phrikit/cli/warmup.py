@@ -47,8 +47,8 @@ def warmup(
 
     A program depends on the step, the run length and the structure of the
     loop (not on gains): give the --dt and --t-final that `phrikit run` will
-    be given. Prints one line per file: the programs added to the cache and
-    those it already held.
+    be given. Prints one line per file: its runs, the time they took and the
+    programs they added to the cache (0 when it held them all already).
     """
     from phrikit.errors import ParameterError
     from phrikit.experiments import load_experiment, run_experiment
