@@ -161,21 +161,8 @@ CACHE_ENV = "PHRIKIT_TEST_JAX_CACHE"
 _OWN_CACHE: list[str | None] = [None]
 
 
-#: XLA:CPU's LLVM optimisation level for the suite's programs (``XLA_FLAGS``, before JAX starts its CPU client).
-OPT_LEVEL_FLAG = "--xla_backend_optimization_level=0"
-
-
 def pytest_configure(config):
     from phrikit._xla import enable_compilation_cache
-
-    # Most of the suite's time is XLA compiling programs that then run for milliseconds: at LLVM's -O0 they
-    # compile in about 40 % less time and run about 3x slower, their results alike to the last ulp or two
-    # (benchmarks/README.md, "Compile time"). Not for -m realtime, whose ticks must be fast; a user's own
-    # level is left alone. Set here, before any test makes JAX start its CPU client; workers inherit it.
-    flags = os.environ.get("XLA_FLAGS", "")
-    realtime = "realtime" in config.option.markexpr and "not realtime" not in config.option.markexpr
-    if not realtime and "xla_backend_optimization_level" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} {OPT_LEVEL_FLAG}".strip()
 
     if CACHE_ENV not in os.environ:  # pytest's main process, before it starts the workers (which inherit it)
         # One folder per run, so two runs in one checkout neither share nor delete each other's.
