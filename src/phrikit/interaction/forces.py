@@ -118,11 +118,11 @@ class HalfSinePulses(Signal):
         k = a.shape[0]
         starts = v.np_vector("t_starts", t_starts, k)
         ends = v.np_vector("t_ends", t_ends, k)
-        for i, (a, b) in enumerate(zip(starts, ends, strict=True)):
-            if not a >= 0:
-                raise ParameterError(f"t_starts[{i}]", float(a), "a time >= 0 s")
-            if not b > a:
-                raise ParameterError(f"t_ends[{i}]", float(b), f"a time > t_starts[{i}] = {float(a):g} s")
+        for i, (start, end) in enumerate(zip(starts, ends, strict=True)):
+            if not start >= 0:
+                raise ParameterError(f"t_starts[{i}]", float(start), "a time >= 0 s")
+            if not end > start:
+                raise ParameterError(f"t_ends[{i}]", float(end), f"a time > t_starts[{i}] = {float(start):g} s")
         self.amplitudes, self.t_starts, self.t_ends = (jnp.asarray(x) for x in (a, starts, ends))
 
     @property
