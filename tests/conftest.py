@@ -5,22 +5,11 @@ compiled cores are cached per process by ``eqx.filter_jit``, keyed on the
 pytree structure and the static grid (``dt``, ``t_final``, ``save_every``,
 ...), so tests that share the constants below share compilations across
 files too.
-
-Across processes, the two xdist workers (and the ``phrikit`` subprocesses
-some tests start) share one persistent compilation cache per run, in a new
-folder under ``.pytest_cache`` (removed at the end, so every run compiles
-from cold as CI does; set ``PHRIKIT_TEST_JAX_CACHE`` to a folder of your own
-to keep one across runs): a program one process compiled is read, not
-compiled, by the others.
 """
 
 from __future__ import annotations
 
-import os
-import shutil
 import signal
-import tempfile
-from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -75,16 +64,6 @@ def assert_results_close(a, b, rtol=1e-12, channels=("t", *CHANNELS)):
         assert x.shape == y.shape, f"{name}: shape {x.shape} != {y.shape}"
         scale = max(float(np.max(np.abs(y), initial=0.0)), 1e-300)
         np.testing.assert_allclose(x, y, rtol=rtol, atol=rtol * scale, err_msg=name)
-
-
-@pytest.fixture(scope="session")
-def cache_dir() -> Path:
-    """The run's persistent compilation cache (see pytest_configure), for the commands' ``--cache-dir``.
-
-    This process writes every program there whatever folder a command names (JAX opens its cache once
-    per process), so a ``phrikit`` subprocess given this folder reads what the test process compiled.
-    """
-    return Path(os.environ[CACHE_ENV])
 
 
 @pytest.fixture(scope="session")
@@ -159,30 +138,6 @@ LONGEST_FIRST = (
     "test_matrix.py", "test_experiments.py", "test_sandbox_browser.py", "test_mujoco_plant.py", "test_sweep.py",
     "test_diffik.py", "test_arms.py", "test_digital_study.py", "test_safety_layer.py", "test_operator_digital.py",
 )
-
-
-#: The environment variable that hands the run's cache folder from pytest's main process to its workers.
-CACHE_ENV = "PHRIKIT_TEST_JAX_CACHE"
-#: The folder this process made for the run (pytest's main process only), removed when the run ends.
-_OWN_CACHE: list[str | None] = [None]
-
-
-def pytest_configure(config):
-    from phrikit._xla import enable_compilation_cache
-
-    if CACHE_ENV not in os.environ:  # pytest's main process, before it starts the workers (which inherit it)
-        # One folder per run, so two runs in one checkout neither share nor delete each other's.
-        parent = Path(config.rootpath) / ".pytest_cache"
-        parent.mkdir(exist_ok=True)
-        os.environ[CACHE_ENV] = _OWN_CACHE[0] = tempfile.mkdtemp(prefix="jax-", dir=parent)
-    # The CLI's default folder too, for the commands tests run in-process or as subprocesses without --cache-dir.
-    os.environ["PHRIKIT_CACHE_DIR"] = os.environ[CACHE_ENV]
-    enable_compilation_cache(os.environ[CACHE_ENV])
-
-
-def pytest_unconfigure(config):
-    if _OWN_CACHE[0] is not None:
-        shutil.rmtree(_OWN_CACHE[0], ignore_errors=True)
 
 
 def pytest_collection_modifyitems(config, items):

@@ -3,9 +3,8 @@
 ``reproduce --t-final-scale 0.1`` (2 s and 3 s runs) writes every file once
 for the whole module; its step check uses ``--check-dt 0.001`` (the run's
 own step), which exercises the check and its report without compiling a
-second set of simulators. The commands use the run's persistent compilation
-cache (the ``cache_dir`` fixture of tests/conftest.py), so a subprocess reads
-what this process compiled.
+second set of simulators. JAX's persistent compilation cache lives in
+pytest's cache folder, so reruns of this file skip XLA compilation.
 """
 
 from __future__ import annotations
@@ -30,6 +29,14 @@ FIGURES = [
     "figure17_hri_nn_weights", "figure18_hri_beta",
 ]
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def cache_dir(request, tmp_path_factory) -> Path:
+    cache = getattr(request.config, "cache", None)  # absent under -p no:cacheprovider
+    if cache is None:
+        return tmp_path_factory.mktemp("phrikit-jax-cache")
+    return Path(cache.mkdir("phrikit-jax-cache"))
 
 
 

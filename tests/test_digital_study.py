@@ -5,6 +5,7 @@ from __future__ import annotations
 import inspect
 import json
 import os
+from pathlib import Path
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
@@ -163,6 +164,14 @@ def test_the_paragraph_on_a_final_error_a_stopped_run_and_compounding_effects():
 
 
 # --- the study end to end ----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def cache_dir(request, tmp_path_factory) -> Path:
+    cache = getattr(request.config, "cache", None)
+    if cache is None:
+        return tmp_path_factory.mktemp("phrikit-jax-cache")
+    return Path(cache.mkdir("phrikit-jax-cache"))
 
 
 def test_the_study_writes_its_table_figures_and_paragraph(tmp_path, cache_dir):

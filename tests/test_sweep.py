@@ -56,9 +56,8 @@ def _write(folder: Path, samples: int = 8, design: str = "sobol", name: str = "t
 
 
 @pytest.fixture(scope="module")
-def cache(cache_dir) -> str:
-    # The run's shared cache (tests/conftest.py), which this process writes to: the workers read what it compiled.
-    return str(cache_dir)
+def cache(tmp_path_factory) -> str:
+    return str(tmp_path_factory.mktemp("sweep-jax-cache"))
 
 
 @pytest.fixture(scope="module")
