@@ -122,9 +122,6 @@ def _vec(n: int | None = None, *, gt: float | None = None, ge: float | None = No
 
 
 Real = _real()
-PositiveReal = _real(gt=0)
-NonNegReal = _real(ge=0)
-AnyVector = Annotated[list[Annotated[float, Field(strict=True, allow_inf_nan=False)]], Field(min_length=1)]
 
 
 class _Strict(BaseModel):
