@@ -6,7 +6,7 @@ the math costs (benchmarks/README.md, "Where the time goes"). Neither changes
 a result: the states agree bit for bit, except that ``-0.0`` may come out as
 ``0.0``.
 
-- :func:`configure_small_loops` (called once, from ``phrikit/__init__``)
+- :func:`configure_small_loops` (called once, from ``phrikit/__init__``, before JAX is imported)
   raises XLA:CPU's ``xla_cpu_small_while_loop_byte_threshold``. XLA then
   compiles a whole ``lax.scan`` into one native function instead of
   dispatching each fused kernel of each step from its runtime, which is most
@@ -28,10 +28,8 @@ persistent compilation cache on (for the CLI's commands and for sweep workers).
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
-
-import jax.numpy as jnp
-from jax.flatten_util import ravel_pytree
 
 SMALL_LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold"
 # Bytes one loop iteration may touch and still be compiled as one function.
@@ -43,6 +41,8 @@ SMALL_LOOP_BYTES = 1 << 20
 
 
 def _backend_started() -> bool:
+    if "jax" not in sys.modules:  # no JAX, no client (and importing JAX here would cost phrikit's start-up)
+        return False
     try:
         from jax._src import xla_bridge
 
@@ -69,6 +69,9 @@ def materialize(tree):
     per leaf: leaves that share a computation (the sine and cosine of one
     angle) would otherwise each recompute it in their own kernel.
     """
+    import jax.numpy as jnp
+    from jax.flatten_util import ravel_pytree
+
     flat, unravel = ravel_pytree(tree)
     if flat.size == 0:
         return tree
