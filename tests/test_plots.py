@@ -1,8 +1,9 @@
-"""Plot helpers: the min/max decimation keeps each bucket's extremes, as a per-bucket loop finds them;
-the experiment figures show what the run did (no stale limits, every panel's time axis labelled, the data
-at its own scale, an emergency stop only where it is engaged)."""
+"""Plot helpers: a long series is drawn from its pixel columns' envelope (each column's extremes as a
+per-column loop finds them, the same column extents on screen as the full series), a figure laid out once
+is the same PNG as ``savefig``'s; the experiment figures show what the run did (no stale limits, every
+panel's time axis labelled, the data at its own scale, an emergency stop only where it is engaged)."""
 
-import itertools
+import io
 import os
 from pathlib import Path
 
@@ -13,51 +14,105 @@ import pytest
 
 import phrikit as pk
 from conftest import THREE_JOINT_XML
-from phrikit.analysis.plots import decimate
+from phrikit.analysis.plots import column_envelope, plot_series, save_png
 
 
-def _loop_decimate(t, y, max_points):
-    """Independent reference: argmin and argmax of each bucket, in a Python loop."""
-    n = t.shape[0]
-    edges = np.linspace(0, n, max_points // 2 + 1).astype(int)
-    idx = [0, n - 1]
-    for a, b in itertools.pairwise(edges):
-        idx += [a + int(np.argmin(y[a:b])), a + int(np.argmax(y[a:b]))]
-    idx = np.unique(idx)
-    return t[idx], y[idx]
+def _loop_envelope(x_px, y):
+    """Independent reference: first, last, argmin and argmax of each pixel column, in a Python loop."""
+    columns = np.floor(x_px).astype(int)
+    idx = set()
+    for c in np.unique(columns):
+        members = np.flatnonzero(columns == c)
+        seg = y[members]
+        idx |= {members[0], members[-1], members[int(np.argmin(seg))], members[int(np.argmax(seg))]}
+    return np.array(sorted(idx))
 
 
-@pytest.mark.parametrize("n", [4001, 4002, 12345, 20001])
-@pytest.mark.parametrize("kind", ["noise", "chattering", "ties"])
-def test_decimate_matches_loop(n, kind):
+def _long_series(kind, n=20001):
     rng = np.random.default_rng(n)
-    t = np.arange(n) * 1e-3
-    y = {
+    t = np.linspace(0.0, 20.0, n)
+    return t, {
         "noise": rng.standard_normal(n),
-        "chattering": np.sign(np.sin(50 * t)),  # long runs of equal values: the first index must win
-        "ties": np.round(rng.standard_normal(n)),
+        "chattering": np.sign(np.sin(97 * t)) * (1 + 0.1 * t),  # long runs of equal values: the first wins
+        "spike": np.sin(t) + (np.abs(t - 7.3) < 0.0015),  # three samples high, one pixel column wide
     }[kind]
-    td, yd = decimate(t, y, 4000)
-    tr, yr = _loop_decimate(t, y, 4000)
-    np.testing.assert_array_equal(td, tr)
-    np.testing.assert_array_equal(yd, yr)
-    assert len(td) <= 4002
-    # The envelope is exact: the extremes of the thinned series are those of the series.
-    assert yd.min() == y.min() and yd.max() == y.max()
 
 
-def test_decimate_short_series_untouched():
-    t = np.arange(100.0)
-    td, yd = decimate(t, t**2, 4000)
-    assert td is t and np.array_equal(yd, t**2)  # returned as is, not copied
+@pytest.mark.parametrize("kind", ["noise", "chattering", "spike"])
+@pytest.mark.parametrize("columns", [997, 1650])
+def test_column_envelope_keeps_each_columns_first_last_min_and_max(kind, columns):
+    t, y = _long_series(kind)
+    x_px = 12.3 + t / t[-1] * columns  # pixel columns do not start at a sample
+    kept = column_envelope(x_px, y)
+    np.testing.assert_array_equal(kept, _loop_envelope(x_px, y))
+    assert len(kept) <= 4 * (columns + 1)
 
 
-def test_decimate_nan_bucket_keeps_a_point():
-    t = np.arange(10_000.0)
-    y = np.sin(t)
-    y[5000] = np.nan
-    td, _ = decimate(t, y, 4000)
-    assert 5000 in td or np.any((td >= 4995) & (td <= 5005))
+def test_column_envelope_keeps_non_finite_samples_and_their_neighbours():
+    t, y = _long_series("noise", 5000)
+    y[2000:2003] = np.nan
+    kept = column_envelope(t * 100, y)  # 5 samples a column
+    assert {1999, 2000, 2001, 2002, 2003} <= set(kept.tolist())
+
+
+def _ink_extents(image):
+    """Per pixel column, the top and bottom row of the line's ink (dark pixels)."""
+    ink = np.any(image[..., :3] < 128, axis=-1)
+    rows = np.arange(ink.shape[0])[:, None]
+    return np.where(ink, rows, ink.shape[0]).min(axis=0), np.where(ink, rows, -1).max(axis=0)
+
+
+def _render(t, y, envelope, **style):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 3), dpi=150)  # the figures' width and dpi: about 1500 columns for 20,001 samples
+    ax = fig.add_axes((0.05, 0.05, 0.9, 0.9))
+    line = plot_series(ax, t, y, color="black", lw=1.2, **style) if envelope else \
+        ax.plot(t, y, color="black", lw=1.2, **style)[0]
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba()).copy(), line
+
+
+@pytest.mark.parametrize("kind", ["noise", "chattering", "spike"])
+def test_the_envelope_draws_each_pixel_columns_extent_of_the_full_series(kind):
+    t, y = _long_series(kind)
+    full, _ = _render(t, y, envelope=False, antialiased=False)
+    drawn, line = _render(t, y, envelope=True, antialiased=False)
+    for got, want in zip(_ink_extents(drawn), _ink_extents(full), strict=True):
+        np.testing.assert_array_equal(got, want)
+    # The line keeps every sample (autoscaling, get_data, a zoom in an interactive window).
+    assert len(line.get_xdata()) == len(t)
+
+
+def test_save_png_is_savefigs_picture(tmp_path):
+    """Laid out once, then drawn: the same pixels as savefig, which lays out inside a draw of its own."""
+    import matplotlib as mpl
+    from PIL import Image
+
+    from phrikit.analysis.plots import STYLE, new_figure
+
+    def figure():
+        fig = new_figure((6, 3.5))
+        top, low = fig.subplots(2, 1)
+        t, y = _long_series("noise", 3000)
+        plot_series(top, t, y, label="$q_{d,1}$ noise")
+        plot_series(low, t, np.abs(y) + 1e-3, ls="--")
+        low.set_yscale("log")
+        top.set_title("left", loc="left")
+        fig.suptitle("Figure 0: a title")
+        fig.legend(loc="outside lower center", frameon=False)
+        return fig
+
+    with mpl.rc_context(STYLE):
+        save_png(figure(), tmp_path / "once.png")
+        buffer = io.BytesIO()
+        figure().savefig(buffer, format="png")
+    once = np.asarray(Image.open(tmp_path / "once.png"))
+    twice = np.asarray(Image.open(buffer))
+    assert once.shape == twice.shape == (525, 900, 4)
+    np.testing.assert_array_equal(once, twice)
 
 
 @pytest.mark.parametrize(("group", "only", "stems"), [

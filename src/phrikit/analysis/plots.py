@@ -1,7 +1,7 @@
 """Plots of simulation results, and the drawing helpers the paper figures share.
 
 :func:`plot_result` draws one run (``SimulationResult.plot`` calls it). The
-helpers (colours, min/max decimation, the shaded human-force window, a
+helpers (colours, the per-pixel-column envelope of long series, the shaded human-force window, a
 zoom panel) are used by :mod:`phrikit.experiments.figures` to redraw the
 paper's Figures 5-18. Everything works on plain NumPy arrays and
 matplotlib objects; nothing here runs a simulation.
@@ -21,6 +21,7 @@ import matplotlib as mpl
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
 from phrikit.errors import ParameterError
 
@@ -28,11 +29,12 @@ __all__ = [
     "CONTROLLER_COLORS",
     "ROLE_COLORS",
     "STYLE",
+    "column_envelope",
     "controller_color",
-    "decimate",
     "new_figure",
     "plot_result",
     "plot_series",
+    "save_png",
     "shade_window",
 ]
 
@@ -78,39 +80,104 @@ def new_figure(figsize: tuple[float, float], *, pyplot: bool = False) -> Figure:
     return Figure(figsize=figsize, layout="constrained")
 
 
-def decimate(t: np.ndarray, y: np.ndarray, max_points: int = 4000) -> tuple[np.ndarray, np.ndarray]:
-    """Thin a 1-D series to about ``max_points`` points, keeping each bucket's min and max.
+def save_png(fig: Figure, path, *, dpi: float | None = None) -> None:
+    """Write ``fig`` to the PNG ``path`` at ``dpi`` (default ``savefig.dpi``), laid out once.
 
-    Plain striding would alias a chattering signal into a smooth-looking
-    line; keeping both extremes of every bucket (the first index of each,
-    as ``np.argmin``) draws its true envelope. The ends are always kept.
+    ``Figure.savefig`` on a figure with a layout engine first draws every
+    artist without rendering, only to run the layout inside that draw, then
+    draws them again for the file (benchmarks/README.md, "Figures"). Here
+    the constrained layout runs alone, at the file's dpi and on the Agg
+    renderer that then draws the file, and Agg's ``print_png`` draws and
+    writes it once: the same PNG, pixel for pixel (tests/test_plots.py).
+    zlib level 1: a third of the encoding time of the default 6, for files
+    about 1.3x larger.
     """
-    t, y = np.asarray(t), np.asarray(y)
-    n = t.shape[0]
-    buckets = max_points // 2
-    if n <= max_points or buckets < 1:
-        return t, y
-    starts = np.linspace(0, n, buckets + 1).astype(int)[:-1]  # n > 2 * buckets: no bucket is empty
-    bucket = np.repeat(np.arange(buckets), np.diff(np.append(starts, n)))
-    keep = [np.array([0, n - 1])]
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig.dpi = mpl.rcParams["savefig.dpi"] if dpi is None else dpi
+    canvas = FigureCanvasAgg(fig)
+    engine = fig.get_layout_engine()
+    if engine is not None:
+        engine.execute(fig)
+        fig.set_layout_engine("none")  # done: the draw below must not redo it
+    canvas.print_png(path, pil_kwargs={"compress_level": 1})
+
+
+def column_envelope(x_px: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Indices of the samples a line needs to look the same: per pixel column, its first, last, lowest
+    and highest sample (M4, Jugel et al., "M4: a visualization-oriented time series data aggregation",
+    PVLDB 7(10), 2014).
+
+    ``x_px`` are the samples' horizontal display coordinates (pixels), in
+    drawing order and non-decreasing (a time axis). A polyline through these
+    samples covers, in every column, the same vertical span as the polyline
+    through all of them, and enters and leaves each column where it did;
+    plain striding would alias a chattering signal into a smooth-looking
+    line. Non-finite samples, which break a line, are kept with their
+    neighbours. At most 4 samples per column, whatever the run's length.
+    """
+    x_px, y = np.asarray(x_px), np.asarray(y)
+    n = y.shape[0]
+    if n <= 2:
+        return np.arange(n)
+    column = np.floor(x_px).astype(np.int64)
+    starts = np.flatnonzero(np.r_[True, column[1:] != column[:-1]])
+    ends = np.r_[starts[1:], n] - 1
+    run = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, n]))
+    keep = [starts, ends]
+    finite = np.isfinite(y)
+    clean = np.where(finite, y, 0.0)
     for extreme in (np.minimum, np.maximum):
-        hit = np.flatnonzero(y == extreme.reduceat(y, starts)[bucket])
-        # The first hit of each bucket; a bucket with a NaN has none, and keeps its first point.
-        first = np.full(buckets, -1)
-        first[bucket[hit][::-1]] = hit[::-1]
-        keep.append(np.where(first >= 0, first, starts))
-    idx = np.unique(np.concatenate(keep))
-    return t[idx], y[idx]
+        hit = np.flatnonzero(clean == extreme.reduceat(clean, starts)[run])
+        first = np.full(starts.size, -1)
+        first[run[hit][::-1]] = hit[::-1]  # the first extreme sample of each column
+        keep.append(first)
+    if not finite.all():
+        bad = np.flatnonzero(~finite)
+        keep.append(np.clip(np.concatenate([bad - 1, bad, bad + 1]), 0, n - 1))
+    return np.unique(np.concatenate(keep))
 
 
-def plot_series(ax: Axes, t, y, *, t_range: tuple[float, float] | None = None, **kwargs) -> None:
-    """``ax.plot`` of one series, cut to ``t_range`` and decimated (see :func:`decimate`)."""
+class _EnvelopeLine(Line2D):
+    """A line that keeps all its samples (autoscaling, ``get_data``) but draws only
+    :func:`column_envelope`'s, found at draw time from the pixel columns of that draw."""
+
+    #: Below this many samples per column drawing all of them costs nothing worth saving.
+    min_samples_per_column = 4
+
+    def draw(self, renderer) -> None:
+        x, y = self.get_xdata(orig=True), self.get_ydata(orig=True)
+        x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+        if not self.get_visible() or x.shape[0] < 16:
+            return super().draw(renderer)
+        x_px = self.get_transform().transform(np.column_stack([x, np.where(np.isfinite(y), y, 0.0)]))[:, 0]
+        span = abs(float(np.nanmax(x_px) - np.nanmin(x_px))) if np.isfinite(x_px).any() else 0.0
+        if x.shape[0] < self.min_samples_per_column * max(span, 1.0) or not np.all(np.diff(x_px) >= 0):
+            return super().draw(renderer)
+        keep = column_envelope(x_px, y)
+        self.set_data(x[keep], y[keep])
+        try:
+            super().draw(renderer)
+        finally:
+            self.set_data(x, y)
+
+
+def plot_series(ax: Axes, t, y, *, t_range: tuple[float, float] | None = None, **kwargs) -> Line2D:
+    """``ax.plot`` of one series, cut to ``t_range``, drawn from its pixel columns' envelope.
+
+    The line holds every sample; each draw passes Agg only
+    :func:`column_envelope`'s (at most 4 a pixel column), so a 20,001-sample
+    run costs a few thousand vertices and looks as drawn from all of them
+    (tests/test_plots.py compares the pixels).
+    """
     t, y = np.asarray(t), np.asarray(y)
     if t_range is not None:
         keep = (t >= t_range[0] - 1e-12) & (t <= t_range[1] + 1e-12)
         t, y = t[keep], y[keep]
-    td, yd = decimate(t, y)
-    ax.plot(td, yd, **kwargs)
+    (line,) = ax.plot(t, y, **kwargs)
+    # Made by ax.plot (colour cycle, autoscaling, legend as usual), drawn by the subclass.
+    line.__class__ = _EnvelopeLine
+    return line
 
 
 def shade_window(

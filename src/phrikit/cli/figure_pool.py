@@ -42,6 +42,18 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def start_early() -> None:
+    """Start the forkserver and its imports now, so they overlap this process's own (JAX's above all).
+
+    A command that will draw calls this first thing; :class:`FigurePool` then finds the
+    forkserver running. A no-op where there is no ``forkserver``.
+    """
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(PRELOAD)
+        _start_forkserver(ctx)
+
+
 def _start_forkserver(ctx) -> None:
     """Start the forkserver now, with SIGINT ignored, so it and its children inherit that."""
     from multiprocessing import forkserver

@@ -281,10 +281,13 @@ def reproduce(
     """
     started = time.perf_counter()
     console = stderr()
+    from phrikit.cli.figure_pool import FigurePool, start_early
+
+    if figures:
+        start_early()  # the workers' imports overlap this process's
     enable_cache(cache_dir, not no_cache)
 
     import phrikit
-    from phrikit.cli.figure_pool import FigurePool
     from phrikit.experiments import load_experiment, shipped_experiments
     from phrikit.experiments.paper import EXPERIMENTS, FIGURE_GROUPS
     from phrikit.experiments.report import results_document, tables_markdown
@@ -383,9 +386,12 @@ def run(
     """
     started = time.perf_counter()
     console = stderr()
+    from phrikit.cli.figure_pool import FigurePool, start_early
+
+    if figures:
+        start_early()  # the workers' imports overlap this process's
     enable_cache(cache_dir, not no_cache)
 
-    from phrikit.cli.figure_pool import FigurePool
     from phrikit.experiments import load_experiment
     from phrikit.experiments.figure_plan import figure_plan
     from phrikit.experiments.report import run_document, run_markdown

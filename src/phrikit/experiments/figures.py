@@ -31,6 +31,7 @@ from phrikit.analysis.plots import (
     controller_color,
     new_figure,
     plot_series,
+    save_png,
     shade_window,
 )
 from phrikit.errors import ParameterError
@@ -60,8 +61,7 @@ def _title(number: int | None, text: str, prefix: str) -> str:
 
 def _save(fig: Figure, out_dir: Path, name: str) -> Path:
     path = out_dir / f"{name}.png"
-    # zlib level 1: a third of the encoding time of the default 6, for files about 1.3x larger.
-    fig.savefig(path, pil_kwargs={"compress_level": 1})
+    save_png(fig, path)
     return path
 
 
