@@ -44,12 +44,15 @@ print(json.dumps({"before": before, "dtype": str(jnp.ones(1).dtype), "missing": 
 """)
     assert got == {"before": False, "dtype": "float64", "missing": [], "digital": "DigitalLoop", "dir": True}
     # JAX imported before phrikit: switched on at phrikit's import, as before.
-    assert _fresh("""
+    assert (
+        _fresh("""
 import json
 import jax, jax.numpy as jnp
 import phrikit
 print(json.dumps(str(jnp.ones(1).dtype)))
-""") == "float64"
+""")
+        == "float64"
+    )
 
 
 def test_unknown_attribute_is_a_plain_attribute_error():

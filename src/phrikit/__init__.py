@@ -32,19 +32,56 @@ _EXPORTS = {
     "performance_indices": "phrikit.analysis.metrics",
     **dict.fromkeys(("ARINNSE", "RISE", "SMC", "PDGravity", "RBFNetwork"), "phrikit.controllers"),
     **dict.fromkeys(("ContactPlane", "DigitalLoop", "MujocoPlant"), "phrikit.digital"),
-    **dict.fromkeys(("DivergenceError", "JointLimitError", "PacketLossError", "ParameterError", "PhrikitError",
-                     "ReferenceSingularityError", "SimulationError"), "phrikit.errors"),
-    **dict.fromkeys(("CartesianAdmittance", "ConstantPulse", "CooperationModes", "DifferentialIK", "HalfSinePulse",
-                     "HalfSinePulses", "ImpedanceOperator", "Interaction", "JointAdmittance", "JointReference"),
-                    "phrikit.interaction"),
-    **dict.fromkeys(("ARMS", "Arm", "Robot", "TwoLinkArm", "franka_fr3", "franka_panda", "from_mjcf", "kuka_iiwa14",
-                     "ur5e"), "phrikit.robots"),
-    **dict.fromkeys(("AuditResult", "EmergencyStop", "SafetyIndices", "SafetyLayer", "audit", "safety_indices"),
-                    "phrikit.safety"),
-    **dict.fromkeys(("BatchResult", "RealtimeLoop", "SimulationResult", "SimulationWarning", "simulate",
-                     "simulate_batch"), "phrikit.simulation"),
-    **dict.fromkeys(("Constant", "FunctionSignal", "Polynomial", "Sinusoid", "minimum_jerk", "paper_hri_path",
-                     "paper_tracking_trajectory"), "phrikit.trajectories"),
+    **dict.fromkeys(
+        (
+            "DivergenceError",
+            "JointLimitError",
+            "PacketLossError",
+            "ParameterError",
+            "PhrikitError",
+            "ReferenceSingularityError",
+            "SimulationError",
+        ),
+        "phrikit.errors",
+    ),
+    **dict.fromkeys(
+        (
+            "CartesianAdmittance",
+            "ConstantPulse",
+            "CooperationModes",
+            "DifferentialIK",
+            "HalfSinePulse",
+            "HalfSinePulses",
+            "ImpedanceOperator",
+            "Interaction",
+            "JointAdmittance",
+            "JointReference",
+        ),
+        "phrikit.interaction",
+    ),
+    **dict.fromkeys(
+        ("ARMS", "Arm", "Robot", "TwoLinkArm", "franka_fr3", "franka_panda", "from_mjcf", "kuka_iiwa14", "ur5e"),
+        "phrikit.robots",
+    ),
+    **dict.fromkeys(
+        ("AuditResult", "EmergencyStop", "SafetyIndices", "SafetyLayer", "audit", "safety_indices"), "phrikit.safety"
+    ),
+    **dict.fromkeys(
+        ("BatchResult", "RealtimeLoop", "SimulationResult", "SimulationWarning", "simulate", "simulate_batch"),
+        "phrikit.simulation",
+    ),
+    **dict.fromkeys(
+        (
+            "Constant",
+            "FunctionSignal",
+            "Polynomial",
+            "Sinusoid",
+            "minimum_jerk",
+            "paper_hri_path",
+            "paper_tracking_trajectory",
+        ),
+        "phrikit.trajectories",
+    ),
 }
 
 
