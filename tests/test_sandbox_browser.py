@@ -186,14 +186,25 @@ def _drag(url, tmp_path, view, metres, setup=None, hold_after_ms=3000):
             page.evaluate("window.scrollTo(0, 0)")  # clicking Apply may have scrolled the canvas away
             page.wait_for_timeout(500)
             box = page.locator(canvas).bounding_box()
-            before = page.evaluate("window.phrikit.state")
-            ex, ey = page.evaluate(f"(x) => window.phrikit.toPixelsIn('{view}', x[0], x[{b}])", before["x"])
             dx = page.evaluate(f"window.phrikit.toPixelsIn('{view}', {metres}, 0)[0] - "
                                f"window.phrikit.toPixelsIn('{view}', 0, 0)[0]")
             scale = box["width"] / 640  # canvas pixels to CSS pixels
-            x0, y0 = box["x"] + ex * scale, box["y"] + ey * scale
-            page.mouse.move(x0, y0)
-            page.mouse.down()
+            # The arm follows its reference while the page is read: on a loaded machine the end-effector can
+            # move off the pixel read a moment before the press, and the press then grabs nothing. So press
+            # where the latest state has it and, if the page did not grab, release and press again there.
+            for _attempt in range(5):
+                before = page.evaluate("window.phrikit.state")
+                ex, ey = page.evaluate(f"(x) => window.phrikit.toPixelsIn('{view}', x[0], x[{b}])", before["x"])
+                x0, y0 = box["x"] + ex * scale, box["y"] + ey * scale
+                page.mouse.move(x0, y0)
+                page.mouse.down()
+                page.mouse.move(x0 + 0.5, y0)
+                try:
+                    page.wait_for_function("window.phrikit.state.grab", timeout=2_000)
+                    break
+                except Exception:  # playwright's TimeoutError: not grabbed, try again where the arm is now
+                    page.mouse.up()
+                    page.wait_for_timeout(200)
             for k in range(1, 11):
                 page.mouse.move(x0 + dx * scale * k / 10, y0)
                 page.wait_for_timeout(30)
