@@ -779,6 +779,13 @@ def bench_env_steps(n_vector=4096, vector_steps=100):
     environments, ``vector_steps`` steps each, one ``lax.scan`` over ``vmap``; both
     after compile, median of 3. ``gym``: ``PhriEnv.step`` called from Python (one
     dispatch per step). Real time: steps/s times the 0.01 s control period.
+
+    The extra also holds what does not depend on the machine's load: the CPU
+    seconds (all threads, ``getrusage``) per environment step of each form,
+    the real-time multiple one idle core would give at that cost
+    (``*_x_realtime_per_core``), and XLA's operation count of one evaluation of
+    the closed loop (``cost_analysis``: flops, transcendentals), of which one
+    environment step runs ``4 (inner + 1)`` (docs/envs.md, "Speed").
     """
     from phrikit.envs import PhriEnv, make
 
@@ -803,6 +810,9 @@ def bench_env_steps(n_vector=4096, vector_steps=100):
     first_vector, _ = timed(lambda: jax.block_until_ready(vector(params, keys)))
     t_single, single_times = median_time(lambda: jax.block_until_ready(single(params, jax.random.key(1))), 3)
     t_vector, vector_times = median_time(lambda: jax.block_until_ready(vector(params, keys)), 3)
+    cpu_single = _env_cpu_time(lambda: jax.block_until_ready(single(params, jax.random.key(1)))) / int(env.max_steps)
+    cpu_vector = _env_cpu_time(lambda: jax.block_until_ready(vector(params, keys))) / (n_vector * vector_steps)
+    cost = _env_evaluation_cost(env)
     gym_env = PhriEnv("admittance_hri")
     gym_env.reset(seed=0)
     action = np.asarray(env.default_action)
@@ -822,10 +832,42 @@ def bench_env_steps(n_vector=4096, vector_steps=100):
              "control_period_s": period, "inner_steps": env.inner, "single_first_call_s": first_single,
              "vector_first_call_s": first_vector, "single_times_s": single_times,
              "vector_times_s": vector_times, "gym_step_us": t_gym * 1e6,
+             "single_cpu_us_per_step": cpu_single * 1e6, "vector_cpu_us_per_step": cpu_vector * 1e6,
+             "single_x_realtime_per_core": period / cpu_single, "vector_x_realtime_per_core": period / cpu_vector,
+             "evaluations_per_step": 4 * (env.inner + 1), **cost,
              "load_average_1min": os.getloadavg()[0]}
     log(f"env_steps: single {single_rate:.0f} steps/s ({single_rate * period:.0f}x real time), "
         f"{n_vector} vmapped {vector_rate:.0f} steps/s ({vector_rate * period:.0f}x), gym {period / t_gym:.0f}x")
     return figure, extra
+
+
+def _env_cpu_time(fn):
+    """CPU seconds (user + system, every thread of this process) of one call of ``fn``."""
+    import resource
+
+    def cpu():
+        r = resource.getrusage(resource.RUSAGE_SELF)
+        return r.ru_utime + r.ru_stime
+
+    start = cpu()
+    fn()
+    return cpu() - start
+
+
+def _env_evaluation_cost(env):
+    """XLA's ``cost_analysis`` of one evaluation of ``env``'s closed loop (its rates at the initial state).
+
+    The count is the compiled program's: a branch of the safety layer's QP counts
+    once, as if taken (under ``vmap`` it is, whenever one environment of the batch needs it).
+    """
+    from jax.flatten_util import ravel_pytree
+
+    closed = env.closed_loop
+    x, unravel = ravel_pytree(closed.init(env.stepper.t0, env.q0, env.qdot0))
+    analysis = jax.jit(lambda t, x: closed.evaluate(t, unravel(x))[0]).lower(0.6, x).compile().cost_analysis()
+    analysis = analysis[0] if isinstance(analysis, list) else analysis
+    return {"evaluation_flops": float(analysis.get("flops", float("nan"))),
+            "evaluation_transcendentals": float(analysis.get("transcendentals", float("nan")))}
 
 
 def _env_rows(res, extra):
@@ -841,7 +883,11 @@ def _env_rows(res, extra):
          "must >= 1e4x, goal 1e5x", verdict(r["vector_x_realtime"], 1e4, 1e5)),
         ("env_steps: Gymnasium step from Python", f"{r['gym_x_realtime']:.0f}x real time",
          f"{e['gym_step_us']:.0f} us/step (load {e['load_average_1min']:.1f})", "info"),
-    ]
+    ] + ([
+        ("env_steps: CPU per env step, single / vmapped",
+         f"{e['single_cpu_us_per_step']:.0f} / {e['vector_cpu_us_per_step']:.0f} us",
+         f"{e['evaluations_per_step']} evaluations of {e['evaluation_flops']:.0f} flops each", "info"),
+    ] if "vector_cpu_us_per_step" in e else [])
 
 
 def bench_digital_batch(n_runs, seed=0, save_every=1000):

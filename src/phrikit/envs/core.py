@@ -328,6 +328,11 @@ class Env(eqx.Module):
         return self.core(state, action, jax.random.split(state.key)[1], state.done)
 
     @property
+    def closed_loop(self) -> ClosedLoop:
+        """The experiment's closed loop behind the stepper (the digital loop's plant side where digital)."""
+        return _closed(self.stepper)
+
+    @property
     def action_dim(self) -> int:
         return int(self.low.shape[0])
 
