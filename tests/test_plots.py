@@ -86,8 +86,10 @@ def test_the_envelope_draws_each_pixel_columns_extent_of_the_full_series(kind):
     assert len(line.get_xdata()) == len(t)
 
 
-def test_save_png_is_savefigs_picture(tmp_path):
-    """Laid out once, then drawn: the same pixels as savefig, which lays out inside a draw of its own."""
+@pytest.mark.parametrize("panel", ["2d", "3d"])
+def test_save_png_is_savefigs_picture(tmp_path, panel):
+    """Laid out once, then drawn: the same pixels as savefig, which lays out inside a draw of its own
+    (with a 3-D panel too, as the arm figures have, whose projection is set up at draw time)."""
     import matplotlib as mpl
     from PIL import Image
 
@@ -97,7 +99,14 @@ def test_save_png_is_savefigs_picture(tmp_path):
         fig = new_figure((6, 3.5))
         top, low = fig.subplots(2, 1)
         t, y = _long_series("noise", 3000)
-        plot_series(top, t, y, label="$q_{d,1}$ noise")
+        if panel == "3d":
+            top.remove()
+            top = fig.add_subplot(2, 1, 1, projection="3d")
+            top.plot(np.sin(t), np.cos(t), 0.01 * t, label="path")
+            top.set_zlabel("z (m)")
+            assert type(plot_series(top, t, y)).__name__ == "Line3D"  # a 3-D line is left as it is
+        else:
+            plot_series(top, t, y, label="$q_{d,1}$ noise")
         plot_series(low, t, np.abs(y) + 1e-3, ls="--")
         low.set_yscale("log")
         top.set_title("left", loc="left")

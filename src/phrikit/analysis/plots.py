@@ -175,8 +175,10 @@ def plot_series(ax: Axes, t, y, *, t_range: tuple[float, float] | None = None, *
         keep = (t >= t_range[0] - 1e-12) & (t <= t_range[1] + 1e-12)
         t, y = t[keep], y[keep]
     (line,) = ax.plot(t, y, **kwargs)
-    # Made by ax.plot (colour cycle, autoscaling, legend as usual), drawn by the subclass.
-    line.__class__ = _EnvelopeLine
+    # Made by ax.plot (colour cycle, autoscaling, legend as usual), drawn by the subclass; a 3-D
+    # axes' Line3D (or any other subclass) is left as it is.
+    if type(line) is Line2D:
+        line.__class__ = _EnvelopeLine
     return line
 
 

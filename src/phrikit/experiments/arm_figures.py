@@ -24,7 +24,7 @@ import jax
 import matplotlib as mpl
 import numpy as np
 
-from phrikit.analysis.plots import ROLE_COLORS, STYLE, controller_color, new_figure, plot_series, shade_window
+from phrikit.analysis.plots import ROLE_COLORS, STYLE, controller_color, new_figure, plot_series, save_png, shade_window
 from phrikit.experiments.runner import ExperimentRun, build_robot
 
 __all__ = ["ARM_FIGURES", "arm_figures"]
@@ -38,7 +38,7 @@ POSE_FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
 
 def _save(fig, out_dir: Path, name: str) -> Path:
     path = out_dir / f"{name}.png"
-    fig.savefig(path, pil_kwargs={"compress_level": 1})
+    save_png(fig, path)  # laid out once (the same pixels as savefig, 3-D panels included: tests/test_plots.py)
     return path
 
 
