@@ -1,12 +1,16 @@
-"""Start-up: ``phrikit --help`` imports no JAX, every public name still resolves, and float64 is still on.
+"""Start-up and exit: ``phrikit --help`` imports no JAX, every public name still resolves, float64 is still on,
+and the figure workers' forkserver ends without the interpreter's teardown.
 
 ``phrikit/__init__`` imports its parts on first use (PEP 562); these run in
 fresh interpreters, since the test process has long imported everything.
 """
 
 import json
+import os
 import subprocess
 import sys
+
+import pytest
 
 HEAVY = ("jax", "jaxlib", "equinox", "matplotlib", "mujoco", "dask", "optuna", "scipy", "pydantic")
 
@@ -64,3 +68,25 @@ except AttributeError as exc:
     print(json.dumps(str(exc)))
 """)
     assert got == "module 'phrikit' has no attribute 'no_such_name'"
+
+
+@pytest.mark.parametrize("fast_exit", [True, False])
+def test_the_figure_forkserver_ends_without_the_interpreters_teardown(tmp_path, fast_exit):
+    """Its last preload ends it with ``os._exit`` (it would otherwise tear down JAX and matplotlib while
+    holding the command's stdout open): a teardown handler registered before it never runs; without it, it does."""
+    (tmp_path / "teardown_marker.py").write_text(
+        "import atexit, os\natexit.register(lambda: open(os.environ['MARKER'], 'w').write('torn down'))\n"
+    )
+    marker = tmp_path / "torn_down"
+    code = f"""
+import phrikit.cli.figure_pool as fp
+fp.PRELOAD = ["teardown_marker", *[m for m in fp.PRELOAD if {fast_exit!r} or not m.endswith("_forkserver_exit")]]
+with fp.FigurePool(1) as pool:
+    pool.submit("builtins:list")
+    print(pool.collect())
+"""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), *sys.path]), "MARKER": str(marker)}
+    # capture_output: returns once every holder of the pipes, the forkserver included, has ended.
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    assert out.returncode == 0 and out.stdout.strip() == "[]", out.stderr
+    assert marker.exists() is not fast_exit

@@ -28,7 +28,8 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-PRELOAD = ["phrikit.cli.figure_pool", "phrikit.experiments.figures"]
+# The last one makes the forkserver end without the interpreter's teardown (see its docstring).
+PRELOAD = ["phrikit.cli.figure_pool", "phrikit.experiments.figures", "phrikit.cli._forkserver_exit"]
 
 
 def _timed(target: str, args: tuple, kwargs: dict) -> tuple[list[Path], float]:
