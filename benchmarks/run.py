@@ -43,6 +43,9 @@ Prints a table of figures against their targets and writes
     env_steps    {single_steps_per_s, single_x_realtime, vector_steps_per_s, vector_x_realtime, gym_x_realtime}
                                                    phrikit/AdmittanceHRI-v0 (100 Hz control, 10 RK4 steps each):
                                                    one jitted episode, 4,096 vmapped, the Gymnasium loop
+    tune         {trials, optuna_s, gradient_s, ratio, optuna_held_out, gradient_held_out}
+                                                   Section 4.2 ARINNSE tuning (2 s, 4 scenarios): L-BFGS-B's
+                                                   time to TPE's best after 500 trials vs TPE's (--quick 100)
 
 ``--only KEY`` measures one key and merges it into the stored files
 (the other keys keep their figures; ``results_extra.json`` records the
@@ -1521,6 +1524,116 @@ def _franka_rows(res):
     ]
 
 
+# --- tune (issue #25): the gradient method against Optuna's TPE, same objective, same process -------------
+
+#: The Section 4.2 task shortened so that 500 TPE trials take minutes on this 2-core machine: its first
+#: 2 s (the push at 10-15 s is outside), 4 training scenarios of experiments/tuning/section42.yaml's
+#: factors (b1, b2, b3, the disturbance's amplitude), 8 held-out ones.
+TUNE_T_FINAL = 2.0
+TUNE_SCENARIOS = 4
+TUNE_HELD_OUT = 8
+TUNE_METHOD = "lbfgs"
+
+
+def tune_problem(t_final=TUNE_T_FINAL, scenarios=TUNE_SCENARIOS, held_out=TUNE_HELD_OUT):
+    """experiments/tuning/section42.yaml for ARINNSE alone (its parameters ``ks``, ``xi``, ``kn``, their bounds,
+    the objective, the torque-limit constraint and the factors as shipped), shortened: a ``Tuning``."""
+    import yaml
+
+    from phrikit.tuning import parse_tuning
+
+    folder = HERE.parent / "experiments" / "tuning"
+    data = yaml.safe_load((folder / "section42.yaml").read_text())
+    data["set"]["simulation.t_final"] = t_final
+    data["scenarios"]["samples"] = scenarios
+    data["held_out"]["samples"] = held_out
+    data["controllers"] = ["ARINNSE"]
+    data["parameters"] = {k: p for k, p in data["parameters"].items() if not k.startswith("controllers[RISE]")}
+    return parse_tuning(yaml.safe_dump(data, sort_keys=False), "section42.yaml (benchmark)", base_dir=folder)
+
+
+def bench_tune(trials=500, steps=40, method=TUNE_METHOD):
+    """Wall time of the gradient method to reach Optuna TPE's best cost after ``trials`` trials, against TPE's
+    own wall time for those trials, both through ``run_tuning`` in this process on :func:`tune_problem`.
+
+    Each method's programs are compiled first (a one-step run each, untimed; their times are recorded):
+    the figure compares optimisation, not compilation. TPE evaluates the file's ``batch`` (16) trials per
+    vectorised call; the gradient method one forward-mode gradient (3 tangents) per step. The gradient
+    method's time to reach is from the start of its first evaluation to the end of the step whose cost is
+    at most TPE's best (the store's writes included); ``None`` if ``steps`` steps do not reach it.
+    """
+    from phrikit.tuning.runner import run_tuning
+
+    tuning = tune_problem()
+    c = "ARINNSE"
+    with tempfile.TemporaryDirectory() as tmp:
+        compile_s = {}
+        for m in ("optuna", method):
+            compile_s[m], _ = timed(lambda m=m: run_tuning(tuning, Path(tmp) / f"warm_{m}", method=m, budget=1))
+        log(f"tune: compiled ({', '.join(f'{m} {t:.0f} s' for m, t in compile_s.items())}); {trials} TPE trials")
+        batches = []  # (trials done, time) after each batch of TPE trials
+        t_tpe = time.perf_counter()
+        tpe = run_tuning(tuning, Path(tmp) / "optuna", method="optuna", budget=trials,
+                         on_step=lambda _c, done: batches.append(time.perf_counter()))["controllers"][c]
+        stamps = []
+        grad = run_tuning(tuning, Path(tmp) / method, method=method, budget=steps,
+                          on_step=lambda _c, _k: stamps.append(time.perf_counter()))["controllers"][c]
+    tpe_costs = np.array([r["cost"] for r in tpe["history"]])
+    target = float(tpe_costs.min())
+    costs = np.array([r["cost"] for r in grad["history"]])
+    hit = next((k for k, cost in enumerate(costs) if cost <= target), None)
+    start = stamps[0] - grad["history"][0]["wall_s"]
+    reach_s = None if hit is None else stamps[hit] - start
+    best_so_far = np.minimum.accumulate(tpe_costs)
+    # The other way round: TPE's time to reach the gradient method's best (its batch's end; from the call).
+    batch = tuning.file.batch
+    first = next((n for n, cost in enumerate(tpe_costs) if cost <= costs.min()), None)
+    tpe_reach_s = None if first is None else batches[min(first // batch, len(batches) - 1)] - t_tpe
+    figure = {
+        "trials": trials, "optuna_s": tpe["wall_s"], "gradient_s": reach_s,
+        "ratio": None if reach_s is None else reach_s / tpe["wall_s"],
+        "optuna_held_out": tpe["held_out"]["objective_after"], "gradient_held_out": grad["held_out"]["objective_after"],
+    }
+    extra = {
+        "method": method, "t_final_s": TUNE_T_FINAL, "scenarios": TUNE_SCENARIOS, "held_out_scenarios": TUNE_HELD_OUT,
+        "parameters": grad["parameters"], "compile_s": compile_s, "optuna_best": target, "optuna_best_p": tpe["tuned"],
+        "optuna_best_after": {str(n): float(best_so_far[n - 1]) for n in (16, 64, 128, 256, trials) if n <= trials},
+        "gradient_steps_to_reach": None if hit is None else hit + 1, "gradient_steps": len(costs),
+        "gradient_best": float(costs.min()), "gradient_best_p": grad["tuned"], "gradient_costs": costs.tolist(),
+        "gradient_wall_s": grad["wall_s"], "start_objective": float(costs[0]),
+        "optuna_trials_to_gradient_best": None if first is None else first + 1,
+        "optuna_s_to_gradient_best": tpe_reach_s,
+        "gradient_s_to_within_1_percent": next((stamps[k] - start for k, cost in enumerate(costs)
+                                                 if cost <= 1.01 * target), None),
+        "load_average_1min": os.getloadavg()[0],
+    }
+    log(f"tune: TPE {trials} trials {tpe['wall_s']:.1f} s, best {target:.6g}; {method} "
+        + (f"reached it in {reach_s:.1f} s ({hit + 1} steps)" if hit is not None else
+           f"did not reach it in {len(costs)} steps (best {costs.min():.6g})"))
+    return figure, extra
+
+
+def _tune_rows(res, extra):
+    t = res.get("tune")
+    if not t:
+        return []
+    e = extra["tune"]
+    n = f"{e['scenarios']} scenarios x {e['t_final_s']:g} s"
+    reach = ("not reached" if t["gradient_s"] is None else
+             f"{t['gradient_s']:.1f} s ({e['gradient_steps_to_reach']} gradient evaluations)")
+    return [
+        (f"tune: Optuna TPE, {t['trials']} trials ({n})", f"{t['optuna_s']:.1f} s",
+         f"best {e['optuna_best']:.6g}, held-out {t['optuna_held_out']:.6g}", ""),
+        (f"tune: {e['method']} to TPE's best", reach,
+         f"best {e['gradient_best']:.6g}, held-out {t['gradient_held_out']:.6g}", ""),
+        ("tune: ratio gradient / TPE", "not reached" if t["ratio"] is None else
+         f"{t['ratio']:.3f} (load {e['load_average_1min']:.1f})", "must <= 1/5, goal 1/20",
+         "BELOW TARGET" if t["ratio"] is None else verdict(t["ratio"], 0.2, 0.05, higher_is_better=False)),
+        (f"tune: TPE to {e['method']}'s best (info)", "not reached" if e["optuna_s_to_gradient_best"] is None else
+         f"{e['optuna_s_to_gradient_best']:.1f} s ({e['optuna_trials_to_gradient_best']} trials)", "", ""),
+    ]
+
+
 def verdict(value, must, goal, higher_is_better=True):
     """``meets goal``, ``meets must`` or ``BELOW TARGET`` (``n/a`` for a missing value)."""
     if value is None:
@@ -1554,6 +1667,8 @@ def rows(res, extra, quick, only=None):
         return _env_rows(res, extra)
     if only in COMPILE_KEYS:
         return _compile_rows(res, only)
+    if only == "tune":
+        return _tune_rows(res, extra)
     out = []
     for key, label in (("single_run", "RISE 20 s run"), ("arinnse_run", "ARINNSE 20 s run")):
         if only not in (None, key):
@@ -1613,6 +1728,7 @@ def rows(res, extra, quick, only=None):
             + _sweep_rows(res, extra, None))
     tail += _safe_rows(res, extra) + _passivity_rows(res, extra) + _compile_rows(res, None)
     tail += _env_rows(res, extra)
+    tail += _tune_rows(res, extra)
     return out + (tail if only is None else [])
 
 
@@ -1849,6 +1965,7 @@ KEYS = (
     *DIGITAL_KEYS, *PANDA_KEYS, "sandbox", "safe_hri_run", "passivity_run", "sweep", "franka_tick",
     "env_steps",
     *COMPILE_KEYS,
+    "tune",
 )
 
 
@@ -1904,6 +2021,8 @@ def measure(key, quick):
         return bench_run_end_to_end()
     if key == "panda_first_result":
         return bench_panda_first_result()
+    if key == "tune":
+        return bench_tune(100 if quick else 500)
     return bench_failure_cold()
 
 

@@ -1,7 +1,10 @@
-"""phrikit tune: gradients through the closed loop, a known optimum, resume, bad files (docs/tuning.md).
+"""phrikit tune: gradients through the closed loop, a known optimum, constraints, resume, bad files
+(docs/tuning.md).
 
 Every test shares one tuning problem (PD on the paper's two-link arm, its damping tuned over 0.4 s, four
-scenarios of the inertia b1), so the value and gradient programs compile once for the file.
+scenarios of the inertia b1, a scripted 5 N push from 0.1 s to 0.3 s, a torque limit and the ISO margin
+as constraints that do not bind at these numbers), so the value and gradient programs compile once for the
+file: the constraints' numbers are traced, so a file that makes them bind runs the same programs.
 """
 
 from __future__ import annotations
@@ -20,13 +23,17 @@ from phrikit.tuning import parse_tuning
 from phrikit.tuning.objective import problem
 from phrikit.tuning.runner import Interrupted, run_tuning
 
+REGIONS = "hands_fingers, chest"  # the ISO margin's body regions
 W_U = 0.01  # the objective: sum_j E2a[e]_j + W_U sum_j E2a[U]_j, mean over scenarios
 
 FILE = f"""
 name: tune_pd
 base: paper_tracking
 controllers: [{{type: PD, name: PD, kp: [100.0, 100.0], kd: [20.0, 20.0]}}]
-set: {{simulation.t_final: 0.4, simulation.metrics_window: 0.4}}
+set:
+  simulation.t_final: 0.4
+  simulation.metrics_window: 0.4
+  interaction.human_force: {{type: half_sine_pulse, amplitude: [5.0, 0.0], t_start: 0.1, t_end: 0.3}}
 parameters:
   controllers[PD].kd: {{bounds: [1.0, 400.0]}}
 objective:
@@ -35,6 +42,9 @@ scenarios:
   factors: {{robot.b1: {{relative: 20}}}}
   samples: 4
 held_out: {{samples: 4, seed: 1}}
+constraints:
+  torque_limit: {{limit: 1000.0, margin: 0.0}}
+  iso: {{margin: 0.0, regions: [{REGIONS}]}}
 learning_rate: 0.2
 batch: 2
 """
@@ -74,7 +84,8 @@ def test_a_diverged_scenario_costs_the_penalty_never_nan(train):
 
 @pytest.fixture(scope="module")
 def batch_cost(tuning):
-    """The objective at 9 dampings by simulate_batch (36 runs, one compiled program): ``J(kds) -> (cost, metrics)``."""
+    """The objective at dampings by simulate_batch (4 runs each, one compiled program): ``J(kds) -> (cost, result)``,
+    every step recorded."""
     import phrikit as pk
     from phrikit.experiments.runner import build
     from phrikit.experiments.schema import Experiment
@@ -84,22 +95,83 @@ def batch_cost(tuning):
     def J(kds):
         ctrl = [pk.PDGravity(kp=100.0, kd=kd, model=b.robot) for kd in kds for b in base]
         res = pk.simulate_batch([b.robot for _ in kds for b in base], ctrl, base[0].reference,
-                                q0=np.tile([0.0, 1.0], (len(ctrl), 1)), t_final=0.4, metrics_window=0.4, workers=1)
+                                q0=np.tile([0.0, 1.0], (len(ctrl), 1)), t_final=0.4, metrics_window=0.4, workers=1,
+                                interaction=base[0].interaction, save_every=1)
         cost = res.metrics["E2a_e"].sum(1) + W_U * res.metrics["E2a_U"].sum(1)
-        return cost.reshape(len(kds), len(base)).mean(1), res.metrics
+        return cost.reshape(len(kds), len(base)).mean(1), res
 
     return J
 
 
-def test_objective_is_simulate_batchs_metrics(train, batch_cost):
-    """The objective's metrics are those simulate_batch accumulates for the same runs (one harness)."""
+@pytest.fixture(scope="module")
+def recorded(train, batch_cost):
+    """Nine dampings' runs by simulate_batch (every step recorded), and the objective of two of them:
+    ``(kds, batch cost, batch result, objective, objective's metrics)``, ``kds[[2, 7]]`` the two."""
     kds = np.linspace(10.0, 170.0, 9)
-    cost, metrics = batch_cost(kds)
+    cost, res = batch_cost(kds)
     obj, _, ours = train.values(kds[[2, 7], None])
+    return kds, cost, res, obj, ours
+
+
+def test_objective_is_simulate_batchs_metrics(recorded):
+    """The objective's metrics are those simulate_batch accumulates for the same runs (one harness)."""
+    _, cost, res, obj, ours = recorded
     for i, k in enumerate((2, 7)):
         for name in ("E2a_e", "E2a_U"):
-            np.testing.assert_allclose(ours[name][i], metrics[name][4 * k: 4 * k + 4], rtol=1e-10)
+            np.testing.assert_allclose(ours[name][i], res.metrics[name][4 * k: 4 * k + 4], rtol=1e-10)
     np.testing.assert_allclose(obj, cost[[2, 7]], rtol=1e-10)
+
+
+def test_human_force_metrics_are_those_of_the_record(recorded, tuning):
+    """Interaction energy (J) and human effort (N) against the trapezoid rule on the recorded F_h, q, qdot."""
+    from phrikit.experiments.runner import build
+    from phrikit.experiments.schema import Experiment
+
+    _, _, res, _, ours = recorded
+    robots = [build(Experiment.model_validate(tuning.train.experiment("PD", r))).robot for r in tuning.train.values()]
+    for i, k in enumerate((2, 7)):
+        for j, robot in enumerate(robots):
+            run = res.run(4 * k + j)
+            xdot = np.einsum("tij,tj->ti", np.asarray(jax.vmap(robot.jacobian)(jnp.asarray(run.q))), run.qdot)
+            power = np.abs(np.sum(run.F_h * xdot, axis=1))
+            assert ours["interaction_energy"][i, j] == pytest.approx(np.trapezoid(power, run.t), rel=1e-10)
+            effort = np.sqrt(np.trapezoid(np.sum(run.F_h**2, axis=1), run.t) / 0.4)
+            assert ours["human_effort"][i, j] == pytest.approx(effort, rel=1e-10)
+    assert ours["interaction_energy"].min() > 1e-4  # the push does work on the arm
+
+
+def test_iso_margin_is_the_audits(recorded, tuning):
+    """The ISO margin the penalty reads is phrikit.safety.audit's worst margin of the same run (every step)."""
+    from phrikit.experiments.runner import build
+    from phrikit.experiments.schema import Experiment
+    from phrikit.safety import audit
+
+    _, _, res, _, ours = recorded
+    robots = [build(Experiment.model_validate(tuning.train.experiment("PD", r))).robot for r in tuning.train.values()]
+    for i, k in enumerate((2, 7)):
+        for j, robot in enumerate(robots):
+            worst = audit(res.run(4 * k + j), robot, regions=REGIONS.split(", ")).worst_margin
+            assert ours["iso_margin"][i, j] == pytest.approx(worst, rel=1e-12)
+    assert not np.allclose(ours["iso_margin"][0], ours["iso_margin"][1], rtol=1e-3)  # it depends on kd
+
+
+@pytest.fixture(scope="module")
+def lbfgs(tuning, tmp_path_factory):
+    """The file tuned by L-BFGS-B (25 gradient evaluations): ``(report, out folder)``."""
+    out = tmp_path_factory.mktemp("lbfgs")
+    return run_tuning(tuning, out, method="lbfgs", budget=25), out
+
+
+def test_a_binding_constraint_moves_the_optimum_onto_its_bound(lbfgs, train, tmp_path):
+    """A torque limit the unconstrained optimum exceeds: the tuned damping keeps max|tau| at (1 - margin) limit."""
+    free = lbfgs[0]["controllers"]["PD"]["tuned"][0]
+    bound = parse_tuning(FILE.replace("limit: 1000.0, margin: 0.0", "limit: 100.0, margin: 0.1"))
+    rep = run_tuning(bound, tmp_path / "bound", method="lbfgs", budget=15)["controllers"]["PD"]
+    tuned = rep["tuned"][0]
+    peak = [train.values(np.array([[kd]]))[2]["max_tau"][0].max() for kd in (free, tuned)]
+    assert peak[0] > 100.0  # the free optimum needs more than the limit
+    assert tuned < free
+    assert 0.9 * 100.0 * 0.99 < peak[1] < 0.9 * 100.0 * 1.01  # on the bound, within the penalty's give
 
 
 def _independent_optimum(batch_cost) -> float:
@@ -113,8 +185,8 @@ def _independent_optimum(batch_cost) -> float:
     return -b / (2 * a)
 
 
-def test_lbfgs_finds_the_known_optimum(tuning, batch_cost, tmp_path):
-    report = run_tuning(tuning, tmp_path, method="lbfgs", budget=25)
+def test_lbfgs_finds_the_known_optimum(lbfgs, batch_cost):
+    report, tmp_path = lbfgs
     found = report["controllers"]["PD"]["tuned"][0]
     assert found == pytest.approx(_independent_optimum(batch_cost), rel=0.01)
     rep = report["controllers"]["PD"]
@@ -154,6 +226,65 @@ def test_gradient_free_methods_share_the_objective(tuning, tmp_path):
     assert len(rep["history"]) == 12
 
 
+DIGITAL = """
+name: tune_pd_digital
+base: digital_base.yaml
+controllers: [{type: PD, name: PD, kp: [100.0, 100.0], kd: [20.0, 20.0]}]
+set: {simulation.t_final: 0.4, simulation.metrics_window: 0.4}
+parameters:
+  controllers[PD].kd: {bounds: [1.0, 400.0]}
+objective:
+  terms: [{metric: E2a_e}, {metric: E2a_U, weight: 0.01}]
+scenarios:
+  factors: {robot.b1: {relative: 20}}
+  samples: 4
+held_out: {samples: 4, seed: 1}
+"""
+
+
+@pytest.fixture(scope="module")
+def digital_folder(tmp_path_factory):
+    """A folder with ``digital_base.yaml``: the shipped digital_loop (1 kHz, one period of actuation delay, the
+    velocity and actuator low-passes, the force sensor's noise, jitter, packet loss 1 %) without its encoder,
+    torque and rate limits (a smooth loop; its random effects drawn from fixed keys)."""
+    import yaml
+
+    from phrikit.experiments import shipped_experiments
+
+    base = yaml.safe_load(open(shipped_experiments()["digital_loop"]).read())
+    impl = base["implementation"]
+    impl["encoder"] = None
+    impl["actuator"].update(torque_limit=None, rate_limit=None)
+    impl["packet_loss"]["probability"] = 0.01
+    folder = tmp_path_factory.mktemp("digital")
+    (folder / "digital_base.yaml").write_text(yaml.safe_dump(base))
+    return folder
+
+
+def test_digital_loop_gradient_agrees_with_central_differences(digital_folder):
+    """jax.jacfwd through the digital stepper (random effects with fixed keys) against central differences of
+    the same program's values (forward mode's value is the true law's)."""
+    tuning = parse_tuning(DIGITAL, base_dir=digital_folder)
+    pr = problem(tuning, "PD", tuning.train, [0], np.array([20.0]))
+    assert pr.cfg.n_sub == 1 and pr.keys is not None  # one RK4 sub-step per 1 ms period; random effects on
+    for kd in (15.0, 30.0):
+        _, g, failed = pr.gradient(np.array([kd]))
+        h = 1e-4 * kd
+        fp, fm = (pr.gradient(np.array([kd + d]))[0] for d in (h, -h))
+        assert failed == 0
+        assert g[0] == pytest.approx((fp - fm) / (2 * h), rel=1e-5)
+
+
+def test_an_encoder_refuses_the_gradient_methods_in_one_line(digital_folder, tmp_path):
+    """The encoder rounds q to counts (derivative 0 almost everywhere): adam and lbfgs refuse it, one line."""
+    tuning = parse_tuning(DIGITAL.replace("digital_base.yaml", "digital_loop"), base_dir=digital_folder)
+    for method in ("adam", "lbfgs"):
+        with pytest.raises(ExperimentFileError) as err:
+            run_tuning(tuning, tmp_path, method=method, budget=1)
+        assert "implementation.encoder" in str(err.value) and method in str(err.value)
+        assert "\n" not in str(err.value)
+
+
 def test_sign_surrogate_is_opt_in_and_exact_forward():
     x = jnp.array([-0.3, -1e-9, 0.0, 2e-3, 4.0])
     assert jnp.array_equal(sign(x), jnp.sign(x))
@@ -177,10 +308,30 @@ BAD = [
     ("held_out: {samples: 4, seed: 1}", "held_out: {samples: 4, seed: 0}", "held_out.seed"),
     ("learning_rate: 0.2", "learning_rat: 0.2", "did you mean 'learning_rate'"),
     ("base: paper_tracking", "base: no_such_experiment", "base"),
-    ("set: {", "set: {simulation.dtt: 1.0, ", "set.simulation.dtt"),
+    ("set:\n", "set:\n  simulation.dtt: 1.0\n", "set.simulation.dtt"),
     ("name: tune_pd", "name: tune_pd\nname: again", "not valid YAML"),
     ("{metric: E2a_e}", "{metric: E2a_e, joint: 3}", "objective.terms[0].joint"),
 ]
+
+#: Bad files of the metrics and constraints: the same one-line errors (parse only; the CLI path is BAD's).
+BAD_PARSE = [
+    ("{metric: E2a_e}", "{metric: peak_F_h, joint: 1}", "objective.terms[0].joint"),
+    ("{metric: E2a_e}", "{metric: intent_error}", "objective.terms[0].metric"),
+    ("  interaction.human_force: {type", "  interaction.human_forc: {type", "set.interaction.human_forc"),
+    (f"regions: [{REGIONS}]", "regions: [elbows]", "constraints.iso.regions"),
+    (f"regions: [{REGIONS}]", "regions: [face]", "constraints.iso.regions"),
+    ("iso: {margin: 0.0,", "iso: {margin: 1.0,", "constraints.iso.margin"),
+    ("  iso: {", "  safety: {margin: {box: 0.01}}\n  iso: {", "constraints.safety"),
+    ("  iso: {", "  safety: {margin: {boxx: 0.01}}\n  iso: {", "constraints.safety.margin"),
+]
+
+
+@pytest.mark.parametrize(("old", "new", "named"), BAD_PARSE)
+def test_bad_metric_and_constraint_files_get_one_line(old, new, named):
+    assert old in FILE
+    with pytest.raises(ExperimentFileError) as err:
+        parse_tuning(FILE.replace(old, new, 1))
+    assert named in str(err.value) and "\n" not in str(err.value)
 
 
 @pytest.mark.parametrize(("old", "new", "named"), BAD)

@@ -58,6 +58,12 @@ def tune(
             f"objective train {tr['objective_before']:.6g} -> {tr['objective_after']:.6g}, held-out "
             f"{ho['objective_before']:.6g} -> {ho['objective_after']:.6g}; {rep['tuned_file']}",
             soft_wrap=True, highlight=False)
+    comparison = report.get("comparison")
+    for c, row in (comparison or {}).get("controllers", {}).items():
+        o = row["objective_after"]
+        console.print(f"held-out, tuned: {c} / {comparison['reference']} objective {o['ratio']:.4g}x, difference "
+                      f"{o['difference']:.4g} (95 % paired bootstrap {o['low']:.4g} to {o['high']:.4g})",
+                      soft_wrap=True, highlight=False)
     console.print(f"wrote {out / 'report.json'}, {out / 'convergence.png'} in {time.perf_counter() - started:.1f} s",
                   soft_wrap=True, highlight=False)
 

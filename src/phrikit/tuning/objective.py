@@ -11,8 +11,14 @@ writes the traced values there.
 
 Per scenario the metrics of docs/model.md section 6 are accumulated at every
 step (the trapezoid rule of ``simulate_batch``'s online metrics), plus the
-peak human force and the peak actuator torque, and the cost is the weighted
-sum of the file's terms plus the torque-limit penalty. A scenario that fails
+peak human force and the peak actuator torque; with a human force also the
+interaction energy ``int |F_h . xdot| dt`` (J) and the human effort
+``sqrt(int |F_h|^2 dt / T)`` (N), with a simulated operator its intent error
+``sqrt(int |x - x_i|^2 dt / T)`` (m). The cost is the weighted sum of the
+file's terms plus the constraints' penalties, each ``weight * max(0,
+required - achieved)^2`` on a margin: the torque margin ``1 - max|tau_j| /
+limit_j`` per joint, the ISO/TS 15066 audit's worst margin ``1 - v / v_max``
+(:func:`_extras`), the safety layer's smallest barrier value ``h`` per group. A scenario that fails
 (a bad reference margin, a non-finite state, a joint outside its range)
 freezes at its last good state and costs the file's ``failure_penalty``; its
 gradient is 0 (the penalty is a constant), never NaN.
@@ -40,16 +46,20 @@ import numpy as np
 from jax import lax
 
 from phrikit._math import sign_surrogate
+from phrikit.digital.core import DigitalStepper, DigitalSystem
+from phrikit.digital.loop import substeps
 from phrikit.errors import ParameterError
 from phrikit.experiments.schema import ExperimentFileError
-from phrikit.simulation.checks import batch_inputs
-from phrikit.simulation.harness import outside_limits
+from phrikit.safety.iso15066 import select_regions
+from phrikit.safety.layer import GROUPS
+from phrikit.simulation.checks import batch_inputs, stack
+from phrikit.simulation.harness import OK, outside_limits
 from phrikit.simulation.integrate import ContinuousStepper
 from phrikit.simulation.system import ClosedLoop
 from phrikit.sweeps.spec import Sweep, set_path
 from phrikit.tuning.spec import Tuning
 
-__all__ = ["Config", "Injection", "Problem", "injection", "problem"]
+__all__ = ["Config", "Injection", "Limits", "Problem", "injection", "limits", "problem"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,16 +71,42 @@ class Injection:
 
 @dataclasses.dataclass(frozen=True)
 class Config:
-    """What shapes a scenario's cost (static: hashable): grid, terms, torque penalty, failure cost."""
+    """What shapes a scenario's cost (static: hashable): grid, terms, which constraints, failure cost.
+
+    The constraints' numbers (limits, required margins, weights) are :class:`Limits`, traced, so files that
+    differ only in them share one compiled program.
+    """
 
     n_steps: int
     block: int
     t_final: float
     window: float
     terms: tuple[tuple[str, float, int], ...]  # (metric, weight, joint index or -1 for the sum)
-    torque: tuple[tuple[float, ...], float, float] | None  # (limit per joint, margin, weight)
+    torque: bool  # the torque-limit penalty
     penalty: float
     sign_width: float  # the surrogate's tanh width in the gradient programs (part of their cache key)
+    iso_regions: int = 0  # ISO/TS 15066 regions of the audit-margin penalty (0: none)
+    safety_groups: tuple[str, ...] = ()  # safety-layer groups of the barrier penalty
+    energy: bool = False  # a human force: accumulate the interaction energy and the human effort
+    operator: bool = False  # a simulated operator: accumulate the intent error
+    n_sub: int = 0  # the digital loop's plant sub-steps per period (0: the continuous loop)
+
+
+class Limits(NamedTuple):
+    """The constraints' numbers (traced): torque limit per joint (N m), ISO regions' ``F_max`` (N), ``k`` (N/m),
+    ``m_H`` (kg), the payload (kg), the safety groups' required ``h``; each penalty's required margin and weight."""
+
+    torque_limit: jax.Array
+    torque_margin: jax.Array
+    torque_weight: jax.Array
+    iso_force: jax.Array
+    iso_k: jax.Array
+    iso_mass: jax.Array
+    iso_payload: jax.Array
+    iso_margin: jax.Array
+    iso_weight: jax.Array
+    safety_margin: jax.Array
+    safety_weight: jax.Array
 
 
 class _Acc(NamedTuple):
@@ -82,10 +118,28 @@ class _Acc(NamedTuple):
     tau_max: jax.Array
     F_max: jax.Array
     ok: jax.Array
+    energy: jax.Array  # trapezoid sum of |F_h . xdot| (J / dt)
+    F2: jax.Array  # of |F_h|^2
+    i2: jax.Array  # of |x - x_i|^2
+    iso2: jax.Array  # (R,) max over time of (v / v_max)^2 per region
+    h_min: jax.Array  # (G,) smallest barrier value per safety group
 
 
-def _parts(tuning: Tuning, data: dict) -> tuple[ClosedLoop, np.ndarray, np.ndarray, dict]:
-    """The closed loop, ``q0``, ``qdot0`` and simulation section of one experiment dict."""
+#: Speeds at or below this count as no motion in the ISO margin, m/s (the audit's default ``rest_speed``).
+REST_SPEED = 1e-6
+
+
+class _Parts(NamedTuple):
+    system: ClosedLoop
+    q0: np.ndarray
+    qdot0: np.ndarray
+    sim: dict
+    loop: object  # the digital loop (mode digital), else None
+    key: object  # jax.random.key(implementation.seed) for a digital loop, else None
+
+
+def _parts(tuning: Tuning, data: dict) -> _Parts:
+    """The closed loop, ``q0``, ``qdot0``, simulation section and digital loop of one experiment dict."""
     from pydantic import ValidationError
 
     from phrikit.experiments.runner import build
@@ -100,7 +154,8 @@ def _parts(tuning: Tuning, data: dict) -> tuple[ClosedLoop, np.ndarray, np.ndarr
     (label,) = b.controllers
     system = ClosedLoop(b.robot, b.controllers[label], b.reference, b.interaction)
     sim = {k: float(getattr(exp.simulation, k)) for k in ("t_final", "dt", "metrics_window")}
-    return system, np.asarray(exp.initial_state.q0, float), np.asarray(exp.initial_state.qdot0, float), sim
+    return _Parts(system, np.asarray(exp.initial_state.q0, float), np.asarray(exp.initial_state.qdot0, float), sim,
+                  b.loop_for(label), b.key)
 
 
 def _with(data: dict, paths: list[str], values) -> dict:
@@ -118,15 +173,15 @@ def injection(tuning: Tuning, controller: str, ks: list[int], p0: np.ndarray) ->
     """
     paths = [tuning.paths[k] for k in ks]
     base = tuning.train.for_controller(controller)
-    leaves_a = [np.asarray(x) for x in jax.tree.leaves(_parts(tuning, _with(base, paths, p0))[0])]
+    leaves_a = [np.asarray(x) for x in jax.tree.leaves(_parts(tuning, _with(base, paths, p0)).system)]
     slots = []
     for i, k in enumerate(ks):
         lo, hi = tuning.specs[k].bounds
         b = lo + 0.618 * (hi - lo) if not math.isclose(p0[i], lo + 0.618 * (hi - lo)) else lo + 0.382 * (hi - lo)
         values = p0.copy()
         values[i] = b
-        leaves_b = [np.asarray(x) for x in
-                    jax.tree.leaves(_parts(tuning, _with(tuning.train.for_controller(controller), paths, values))[0])]
+        changed = _parts(tuning, _with(tuning.train.for_controller(controller), paths, values)).system
+        leaves_b = [np.asarray(x) for x in jax.tree.leaves(changed)]
         found = False
         for j, (la, lb) in enumerate(zip(leaves_a, leaves_b, strict=True)):
             if la.shape != lb.shape or not np.issubdtype(la.dtype, np.floating):
@@ -162,10 +217,44 @@ def inject(system: ClosedLoop, p, inj: Injection) -> ClosedLoop:
     return jax.tree.unflatten(treedef, leaves)
 
 
-def _add(acc: _Acc, s, w, in_window, live) -> _Acc:
-    """One sample ``s`` added with trapezoid weight ``w``, where the scenario is still ``live``."""
+def _extras(system: ClosedLoop, s, t, cfg: Config, lim: Limits):
+    """Per sample: ``(|F_h . xdot| (W), |F_h|^2, |x - x_i|^2, (v / v_max)^2 per ISO region, h per safety group)``.
+
+    The ISO ratio is the audit's (:func:`phrikit.safety.audit`): ``v = |xdot|``, ``xdot = J qdot``,
+    ``m_R = 1 / (u^T A u) + payload`` along ``u = xdot / v`` with ``A = J M^-1 J^T``, ``mu = (1/m_H +
+    1/m_R)^-1`` and ``(v / v_max)^2 = mu v^2 k / F_max^2``, written with ``w = xdot^T A xdot = v^2 u^T A u``
+    as ``mu v^2 = v^2 (v^2 + p w) / ((v^2 + p w) / m_H + w)``, which is smooth in ``xdot`` away from rest.
+    """
+    zero = jnp.zeros(())
+    power, F2, i2 = zero, zero, zero
+    iso2, h = jnp.zeros(cfg.iso_regions), jnp.zeros(len(cfg.safety_groups))
+    if cfg.energy or cfg.operator or cfg.iso_regions:
+        x, xdot = system.end_effector(s.q, s.qdot)
+        if cfg.energy:
+            power, F2 = jnp.abs(jnp.dot(s.F_h, xdot)), jnp.sum(s.F_h**2)
+        if cfg.operator:
+            i2 = jnp.sum((x - system.interaction.operator.intended(t)[0]) ** 2)
+        if cfg.iso_regions:
+            robot = system.robot
+            J = robot.jacobian(s.q)
+            A = J @ jnp.linalg.solve(robot.mass_matrix(s.q), J.T)
+            w, v2 = xdot @ A @ xdot, xdot @ xdot
+            moving = v2 > REST_SPEED**2
+            pw = v2 + lim.iso_payload * w
+            den = jnp.where(moving, pw / lim.iso_mass + w, 1.0)
+            mu_v2 = jnp.where(moving, v2 * pw / den, 0.0)
+            iso2 = mu_v2 * lim.iso_k / lim.iso_force**2
+    if cfg.safety_groups:
+        signals = s.outer.split(s.outer.flat)
+        h = jnp.stack([signals[f"safety_h_{g}"] for g in cfg.safety_groups])
+    return power, F2, i2, iso2, h
+
+
+def _add(acc: _Acc, s, ex, w, in_window, live) -> _Acc:
+    """One sample ``s`` (and its :func:`_extras` ``ex``) added with trapezoid weight ``w``, where ``live``."""
     e = jnp.abs(s.q - s.q_r)
     keep = live.astype(e.dtype)
+    power, F2, i2, iso2, h = ex
     return _Acc(
         acc.e2 + keep * w * e**2,
         acc.U2 + keep * w * s.U**2,
@@ -175,80 +264,117 @@ def _add(acc: _Acc, s, w, in_window, live) -> _Acc:
         jnp.where(live, jnp.maximum(acc.tau_max, jnp.abs(s.tau)), acc.tau_max),
         jnp.where(live, jnp.maximum(acc.F_max, jnp.sqrt(jnp.sum(s.F_h**2) + 1e-300)), acc.F_max),
         acc.ok,
+        acc.energy + keep * w * power,
+        acc.F2 + keep * w * F2,
+        acc.i2 + keep * w * i2,
+        jnp.where(live, jnp.maximum(acc.iso2, iso2), acc.iso2),
+        jnp.where(live, jnp.minimum(acc.h_min, h), acc.h_min),
     )
 
 
-def scenario(p, system: ClosedLoop, q0, qdot0, t0, dt, cfg: Config, inj: Injection):
-    """``(cost, (failed, metrics))`` of one scenario at parameters ``p`` (physical units); pure JAX."""
+def _shortfall(required, achieved):
+    """``max(0, required - achieved)^2``: the penalties' one shape (0 while the margin holds)."""
+    return jnp.maximum(required - achieved, 0.0) ** 2
+
+
+def scenario(p, system: ClosedLoop, q0, qdot0, t0, dt, lim: Limits, loop, key, cfg: Config, inj: Injection):
+    """``(cost, (failed, metrics))`` of one scenario at parameters ``p`` (physical units); pure JAX.
+
+    ``loop`` None: the continuous loop, one RK4 step of ``dt`` a step. A :class:`~phrikit.digital.DigitalLoop`:
+    the digital loop, one period ``dt = T_s`` a step (``cfg.n_sub`` RK4 sub-steps), its random effects drawn
+    from ``key``, the scenario's own and fixed, so that every parameter value sees the same draws.
+    """
     system = inject(system, p, inj)
-    stepper = ContinuousStepper(system, t0, dt)
-    x0, unpack = stepper.pack(stepper.init(None, q0, qdot0))
+    if loop is None:
+        stepper = ContinuousStepper(system, t0, dt)
+    else:
+        stepper = DigitalStepper(DigitalSystem(system, loop), t0, cfg.n_sub)
+    x0, unpack = stepper.pack(stepper.init(key, q0, qdot0))
     n = q0.shape[-1]
-    z = jnp.zeros(n)
-    acc0 = _Acc(z, z, z, z, z, z, jnp.zeros(()), jnp.asarray(True))
+    z, zero = jnp.zeros(n), jnp.zeros(())
+    acc0 = _Acc(z, z, z, z, z, z, zero, jnp.asarray(True), zero, zero, zero, jnp.zeros(cfg.iso_regions),
+                jnp.full(len(cfg.safety_groups), jnp.inf))
     limits = outside_limits(system.robot, q0) is not None
     window_start = t0 + cfg.t_final - cfg.window
 
     def step(c, k):
         x, acc = c
-        x1, (s, _), margin, _, _ = stepper.advance(None, x, unpack, k, 1, True, None, None)
-        bad = (margin <= 0) | ~stepper.finite(x1)
+        x1, (s, _), margin, code, _ = stepper.advance(key, x, unpack, k, 1, True, None, None)
+        bad = (margin <= 0) | ~stepper.finite(x1) | (code != OK)
         if limits:
-            bad = bad | outside_limits(system.robot, unpack(x1).q)
+            bad = bad | outside_limits(system.robot, stepper.joints(unpack(x1))[0])
         t = t0 + k * dt
-        acc = _add(acc, s, jnp.where(k == 0, 0.5, 1.0), t >= window_start - dt / 2, acc.ok)
+        acc = _add(acc, s, _extras(system, s, t, cfg, lim), jnp.where(k == 0, 0.5, 1.0),
+                   t >= window_start - dt / 2, acc.ok)
         ok = acc.ok & ~bad
-        return (jnp.where(ok, x1, x), acc._replace(ok=ok)), None
+        return (jax.tree.map(lambda a, b: jnp.where(ok, a, b), x1, x), acc._replace(ok=ok)), None
 
     def block(c, ks):
         return lax.scan(step, c, ks)[0], None
 
     ks = jnp.arange(cfg.n_steps).reshape(-1, cfg.block)
     (x, acc), _ = lax.scan(jax.checkpoint(block), (x0, acc0), ks)
-    _, (s, _), _, _, _ = stepper.advance(None, x, unpack, cfg.n_steps, 1, False, None, None)
-    acc = _add(acc, s, 0.5, jnp.asarray(True), acc.ok)
+    _, (s, _), _, _, _ = stepper.advance(key, x, unpack, cfg.n_steps, 1, False, None, None)
+    acc = _add(acc, s, _extras(system, s, t0 + cfg.n_steps * dt, cfg, lim), 0.5, jnp.asarray(True), acc.ok)
     tf = cfg.t_final
+
+    def rms(sum_sq):
+        return jnp.sqrt(jnp.maximum(dt * sum_sq / tf, 1e-300))
+
     metrics = {
-        "E2a_e": jnp.sqrt(jnp.maximum(dt * acc.e2 / tf, 1e-300)),
-        "E2a_U": jnp.sqrt(jnp.maximum(dt * acc.U2 / tf, 1e-300)),
+        "E2a_e": rms(acc.e2), "E2a_U": rms(acc.U2),
         "Ema": acc.ema, "max_e": acc.e_max, "max_U": acc.U_max, "peak_F_h": acc.F_max, "max_tau": acc.tau_max,
     }
+    if cfg.energy:
+        metrics["interaction_energy"], metrics["human_effort"] = dt * acc.energy, rms(acc.F2)
+    if cfg.operator:
+        metrics["intent_error"] = rms(acc.i2)
     cost = jnp.zeros(())
     for name, weight, joint in cfg.terms:
         m = metrics[name]
-        cost = cost + weight * (m if name == "peak_F_h" else (jnp.sum(m) if joint < 0 else m[joint]))
-    if cfg.torque is not None:
-        limit, margin, weight = cfg.torque
-        excess = jnp.maximum(acc.tau_max / jnp.asarray(limit) - (1 - margin), 0.0)
-        cost = cost + weight * jnp.sum(excess**2)
+        cost = cost + weight * (jnp.sum(m) if joint < 0 else m[joint])
+    if cfg.torque:
+        cost = cost + lim.torque_weight * jnp.sum(_shortfall(lim.torque_margin, 1 - acc.tau_max / lim.torque_limit))
+    if cfg.iso_regions:
+        metrics["iso_margin"] = 1 - jnp.sqrt(jnp.maximum(jnp.max(acc.iso2), 1e-300))
+        cost = cost + lim.iso_weight * _shortfall(lim.iso_margin, metrics["iso_margin"])
+    if cfg.safety_groups:
+        metrics["safety_h"] = acc.h_min
+        cost = cost + lim.safety_weight * jnp.sum(_shortfall(lim.safety_margin, acc.h_min))
     failed = ~acc.ok | ~jnp.isfinite(cost)
     return jnp.where(failed, cfg.penalty, cost), (failed, metrics)
 
 
 @eqx.filter_jit
-def _values(P, system, axes, q0, qdot0, t0, dt, cfg, inj):
+def _values(P, system, axes, q0, qdot0, t0, dt, lim, loop, keys, cfg, inj):
     """Costs of ``P`` parameter vectors (rows) on every scenario: ``(P, S)`` costs, failures and metrics."""
     one = functools.partial(scenario, cfg=cfg, inj=inj)
-    per_scenario = jax.vmap(one, in_axes=(None, axes, 0, 0, None, None))
-    return jax.vmap(per_scenario, in_axes=(0, None, None, None, None, None))(P, system, q0, qdot0, t0, dt)
+    per_scenario = jax.vmap(one, in_axes=(None, axes, 0, 0, None, None, None, loop[1], _key_axis(keys)))
+    return jax.vmap(per_scenario, in_axes=(0,) + (None,) * 8)(P, system, q0, qdot0, t0, dt, lim, loop[0], keys)
+
+
+def _key_axis(keys):
+    return None if keys is None else 0
 
 
 @eqx.filter_jit
-def _grads(p, system, axes, q0, qdot0, t0, dt, cfg, inj):
+def _grads(p, system, axes, q0, qdot0, t0, dt, lim, loop, keys, cfg, inj):
     """Per-scenario ``((cost, (failed, metrics)), d cost / d p)`` at one parameter vector."""
     g = jax.value_and_grad(functools.partial(scenario, cfg=cfg, inj=inj), has_aux=True)
     with sign_surrogate(cfg.sign_width):  # entered while tracing: the width is baked into this program
-        return jax.vmap(g, in_axes=(None, axes, 0, 0, None, None))(p, system, q0, qdot0, t0, dt)
+        return jax.vmap(g, in_axes=(None, axes, 0, 0, None, None, None, loop[1], _key_axis(keys)))(
+            p, system, q0, qdot0, t0, dt, lim, loop[0], keys)
 
 
 @eqx.filter_jit
-def _jacobian(p, system, axes, q0, qdot0, t0, dt, cfg, inj):
+def _jacobian(p, system, axes, q0, qdot0, t0, dt, lim, loop, keys, cfg, inj):
     """:func:`_grads` by forward mode (``jax.jacfwd``: one tangent per parameter, nothing stored for a reverse
     pass), which for a few parameters compiles in a fraction of the reverse program's time."""
     one = functools.partial(scenario, cfg=cfg, inj=inj)
-    g = jax.jacfwd(lambda x, s, a, b: _pair(one(x, s, a, b, t0, dt)), has_aux=True)
+    g = jax.jacfwd(lambda x, s, a, b, d, k: _pair(one(x, s, a, b, t0, dt, lim, d, k)), has_aux=True)
     with sign_surrogate(cfg.sign_width):
-        jac, (cost, aux) = jax.vmap(g, in_axes=(None, axes, 0, 0))(p, system, q0, qdot0)
+        jac, (cost, aux) = jax.vmap(g, in_axes=(None, axes, 0, 0, loop[1], _key_axis(keys)))(
+            p, system, q0, qdot0, loop[0], keys)
     return (cost, aux), jac
 
 
@@ -264,9 +390,10 @@ FORWARD_UP_TO = 8
 class Problem:
     """One controller's objective on one scenario set: costs and gradients at parameter values (physical units)."""
 
-    def __init__(self, system, axes, q0, qdot0, t0: float, dt: float, cfg: Config, inj: Injection,
-                 aggregate: str, alpha: float, mode: str = "reverse", rows: int = 1):
+    def __init__(self, system, axes, q0, qdot0, t0: float, dt: float, lim: Limits, cfg: Config, inj: Injection,
+                 aggregate: str, alpha: float, mode: str = "reverse", rows: int = 1, loop=(None, None), keys=None):
         self.system, self.axes, self.q0, self.qdot0, self.mode, self.rows = system, axes, q0, qdot0, mode, rows
+        self.lim, self.loop, self.keys = lim, loop, keys  # loop: (the digital loop or None, its vmap axes)
         self.t0, self.dt, self.cfg, self.inj = np.float64(t0), np.float64(dt), cfg, inj
         self.aggregate, self.alpha = aggregate, alpha
 
@@ -293,7 +420,8 @@ class Problem:
         # trials', the report's) is then one compiled program.
         padded = np.concatenate([P, np.repeat(P[-1:], -n % self.rows, axis=0)])
         outs = [jax.device_get(_values(jnp.asarray(padded[i:i + self.rows]), self.system, self.axes, self.q0,
-                                       self.qdot0, self.t0, self.dt, self.cfg, self.inj))
+                                       self.qdot0, self.t0, self.dt, self.lim, self.loop, self.keys, self.cfg,
+                                       self.inj))
                 for i in range(0, len(padded), self.rows)]
         costs, (failed, metrics) = jax.tree.map(lambda *x: np.concatenate(x)[:n], *outs)
         metrics = {"failed": failed, **metrics}
@@ -309,7 +437,7 @@ class Problem:
         core = _grads if self.mode == "reverse" else _jacobian
         (costs, (failed, _)), g = jax.device_get(core(
             jnp.asarray(p, dtype=jnp.float64), self.system, self.axes, self.q0, self.qdot0, self.t0, self.dt,
-            self.cfg, self.inj))
+            self.lim, self.loop, self.keys, self.cfg, self.inj))
         costs, g, failed = np.asarray(costs), np.asarray(g), np.asarray(failed)
         dead = failed | ~np.all(np.isfinite(g), axis=-1)
         g = np.where(dead[:, None], 0.0, g)
@@ -323,29 +451,76 @@ def problem(tuning: Tuning, controller: str, sweep: Sweep, ks: list[int], p0: np
     f = tuning.file
     paths = [tuning.paths[k] for k in ks]
     inj = injection(tuning, controller, ks, p0) if inj is None else inj
-    systems, q0s, qdot0s, sim = [], [], [], None
+    parts = []
     for i, row in enumerate(sweep.values()):
         try:
-            system, q0, qdot0, sim = _parts(tuning, _with(sweep.experiment(controller, row), paths, p0))
+            parts.append(_parts(tuning, _with(sweep.experiment(controller, row), paths, p0)))
         except ParameterError as exc:
             raise ExperimentFileError(tuning.source, "scenarios", f"<scenario {i}>",
                                       f"scenarios every experiment accepts ({exc})") from None
-        systems.append(system)
-        q0s.append(q0)
-        qdot0s.append(qdot0)
+    systems, q0s, qdot0s, sim = [x.system for x in parts], [x.q0 for x in parts], [x.qdot0 for x in parts], \
+        parts[0].sim
     q0, qdot0, stacked, axes, _ = batch_inputs([s.robot for s in systems], [s.controller for s in systems],
                                                 [s.reference for s in systems], [s.interaction for s in systems],
                                                 np.stack(q0s), np.stack(qdot0s))
-    n_steps = round(sim["t_final"] / sim["dt"])
+    loop, keys, dt, n_sub = (None, None), None, sim["dt"], 0
+    if parts[0].loop is not None:
+        first = parts[0].loop
+        loop = stack("digital", [x.loop for x in parts], len(parts))
+        dt, n_sub = float(first.period), substeps(first, sim["dt"])
+        # The random effects with fixed keys: scenario i draws from fold_in(key(seed), i), whatever p is.
+        keys = jnp.stack([jax.random.fold_in(parts[0].key, i) for i in range(len(parts))]) if first.random \
+            else None
+    n_steps = round(sim["t_final"] / dt)
     block = max(d for d in range(1, math.isqrt(n_steps) + 1) if n_steps % d == 0)
     n = q0.shape[1]
     terms = tuple((t.metric, float(t.weight), -1 if t.joint is None else t.joint - 1) for t in f.objective.terms)
-    tl = f.constraints.torque_limit
-    torque = None if tl is None else (
-        tuple(float(x) for x in (tl.limit if isinstance(tl.limit, list) else [tl.limit] * n)), float(tl.margin),
-        float(tl.weight))
-    cfg = Config(n_steps, block, sim["t_final"], sim["metrics_window"], terms, torque, float(f.failure_penalty),
-                 float(f.sign_width))
+    lim, structure = limits(tuning, n)
+    # The human force's metrics are accumulated wherever there is one (the report shows them), named or not.
+    inter = systems[0].interaction
+    cfg = Config(n_steps, block, sim["t_final"], sim["metrics_window"], terms, f.constraints.torque_limit is not None,
+                 float(f.failure_penalty), float(f.sign_width), energy=bool(inter.has_force),
+                 operator=inter.operator is not None, n_sub=n_sub, **structure)
+    if cfg.safety_groups:
+        _check_groups(tuning, systems[0], q0[0], qdot0[0], sim["dt"], cfg.safety_groups, parts[0])
     mode = f.gradient if f.gradient != "auto" else ("forward" if len(ks) <= FORWARD_UP_TO else "reverse")
-    return Problem(stacked, axes, q0, qdot0, 0.0, sim["dt"], cfg, inj, f.objective.aggregate, f.objective.alpha,
-                   mode, f.batch)
+    return Problem(stacked, axes, q0, qdot0, 0.0, dt, lim, cfg, inj, f.objective.aggregate,
+                   f.objective.alpha, mode, f.batch, loop, keys)
+
+
+def limits(tuning: Tuning, n_joints: int) -> tuple[Limits, dict]:
+    """The file's constraints as :class:`Limits` (traced) and the :class:`Config` fields that shape them."""
+    c = tuning.file.constraints
+    a = functools.partial(jnp.asarray, dtype=jnp.float64)
+    none = a(np.zeros(0))
+    tl = c.torque_limit
+    torque = (a(tl.limit if isinstance(tl.limit, list) else [tl.limit] * n_joints), a(tl.margin), a(tl.weight)) \
+        if tl is not None else (a(np.ones(n_joints)), a(0.0), a(0.0))
+    iso, regions = c.iso, ()
+    if iso is not None:
+        regions = [r for r in select_regions(iso.regions) if r.max_force(iso.contact) > 0]
+        iso_part = (a([r.max_force(iso.contact) for r in regions]), a([r.spring_constant for r in regions]),
+                    a([r.effective_mass for r in regions]), a(iso.payload), a(iso.margin), a(iso.weight))
+    else:
+        iso_part = (none, none, none, a(0.0), a(0.0), a(0.0))
+    sf = c.safety
+    groups = tuple(g for g in GROUPS if sf is not None and g in sf.margin)
+    safety = (a([sf.margin[g] for g in groups]), a(sf.weight)) if groups else (none, a(0.0))
+    return Limits(*torque, *iso_part, *safety), {"iso_regions": len(regions), "safety_groups": groups}
+
+
+def _check_groups(tuning: Tuning, system: ClosedLoop, q0, qdot0, dt: float, groups, part: _Parts) -> None:
+    """Each safety group of the penalty is one the base's safety layer records (its rows exist)."""
+    if part.loop is None:
+        stepper = ContinuousStepper(system, 0.0, dt)
+    else:
+        stepper = DigitalStepper(DigitalSystem(system, part.loop), 0.0, substeps(part.loop, dt))
+    x0, unpack = stepper.pack(stepper.init(part.key, q0, qdot0))
+    _, (s, _), _, _, _ = jax.eval_shape(lambda x: stepper.advance(part.key, x, unpack, 0, 1, False, None, None), x0)
+    have = [n.removeprefix("safety_h_") for n in (s.outer.names if s.outer is not None else ())
+            if n.startswith("safety_h_")]
+    for g in groups:
+        if g not in have:
+            raise ExperimentFileError(tuning.source, f"constraints.safety.margin.{g}",
+                                      tuning.file.constraints.safety.margin[g],
+                                      f"a group the base's safety layer configures ({', '.join(have) or 'none'})")

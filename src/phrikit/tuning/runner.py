@@ -1,8 +1,8 @@
 """Run a tuning: each controller's parameters optimised on the training scenarios, then the report.
 
 The optimisers move in unit coordinates: parameter ``k`` is ``p = lo + s (hi - lo)`` (transform ``affine``) or
-``p = lo (hi / lo)^s`` (``log``) with ``s`` in [0, 1], so the bounds hold whatever the step. The gradient
-methods take ``s = sigmoid(u)`` with ``u`` unbounded (Adam on ``u``; L-BFGS-B on ``u``); Optuna's TPE
+``p = lo (hi / lo)^s`` (``log``) with ``s`` in [0, 1], so the bounds hold whatever the step. Adam takes
+``s = sigmoid(u)`` with ``u`` unbounded; L-BFGS-B moves ``s`` itself with the box as its bounds; Optuna's TPE
 samples ``p`` in its own log or linear space between the bounds; CMA-ES searches ``s`` in the unit box.
 Every method evaluates the same objective (:class:`~phrikit.tuning.objective.Problem`); the gradient-free
 ones evaluate ``batch`` trials at a time in one vectorised call. Budget: gradient evaluations (adam,
@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from phrikit.tuning.objective import Problem, problem
-from phrikit.tuning.spec import Tuning
+from phrikit.tuning.spec import Tuning, check_gradient
 from phrikit.tuning.store import Step, TuneStore
 
-__all__ = ["Interrupted", "run_tuning", "tuning_hash"]
+__all__ = ["Interrupted", "compare_controllers", "run_tuning", "tuning_hash"]
 
 
 class Interrupted(Exception):
@@ -69,8 +69,8 @@ class _Transform:
         return 1.0 / (1.0 + np.exp(-np.asarray(u, float)))
 
     @staticmethod
-    def logit(s):
-        s = np.clip(np.asarray(s, float), 1e-6, 1 - 1e-6)
+    def logit(s, edge: float = 1e-6):
+        s = np.clip(np.asarray(s, float), edge, 1 - edge)
         return np.log(s / (1 - s))
 
 
@@ -96,12 +96,14 @@ def _adam(pr: Problem, tr: _Transform, u0, budget: int, lr: float, store: TuneSt
         on_step(k)
 
 
-def _lbfgs(pr: Problem, tr: _Transform, u0, budget: int, store: TuneStore, controller: str, on_step):
+def _lbfgs(pr: Problem, tr: _Transform, s0, budget: int, store: TuneStore, controller: str, on_step):
+    """L-BFGS-B on the unit coordinates ``s`` with the box [0, 1] as its bounds, so an optimum on a bound is
+    reached exactly (through ``sigmoid(u)`` the gradient vanishes there). Stored as ``u = logit(s)``, to 1e-15."""
     from scipy.optimize import minimize
 
     done = store.steps("lbfgs", controller)
     if done:  # L-BFGS-B keeps its curvature pairs in memory: a resumed run restarts from the best point
-        u0 = np.asarray(min(done, key=lambda r: r.cost).u)
+        s0 = tr.sigmoid(min(done, key=lambda r: r.cost).u)
     k = len(done)
     if k >= budget:
         return
@@ -109,25 +111,30 @@ def _lbfgs(pr: Problem, tr: _Transform, u0, budget: int, store: TuneStore, contr
     class _Spent(Exception):
         pass
 
-    def fun(u):
+    def fun(s):
         nonlocal k
         if k >= budget:
             raise _Spent
         started = time.perf_counter()
-        s = tr.sigmoid(u)
+        s = np.clip(s, 0.0, 1.0)
         f, g_p, n_failed = pr.gradient(tr.p(s))
-        g = g_p * tr.dp_ds(s) * s * (1 - s)
-        store.add("lbfgs", controller, Step(k, np.asarray(u).tolist(), f, float(np.linalg.norm(g)), n_failed, None,
-                                            time.perf_counter() - started))
+        g = g_p * tr.dp_ds(s)
+        store.add("lbfgs", controller, Step(k, tr.logit(s, LBFGS_EDGE).tolist(), f, float(np.linalg.norm(g)),
+                                            n_failed, None, time.perf_counter() - started))
         on_step(k)
         k += 1
         return f, g
 
     try:
-        minimize(fun, np.asarray(u0, float), jac=True, method="L-BFGS-B",
+        minimize(fun, np.clip(np.asarray(s0, float), 0.0, 1.0), jac=True, method="L-BFGS-B",
+                 bounds=[(0.0, 1.0)] * len(s0),
                  options={"maxfun": budget - k, "maxiter": budget, "gtol": 1e-12, "ftol": 1e-15})
     except _Spent:
         pass
+
+
+#: How close to a bound L-BFGS-B's stored ``u = logit(s)`` keeps ``s`` (it may sit on the bound itself).
+LBFGS_EDGE = 1e-15
 
 
 def _cmaes(pr: Problem, tr: _Transform, s0, budget: int, batch: int, seed: int, store: TuneStore, controller: str,
@@ -209,6 +216,7 @@ def run_tuning(tuning: Tuning, out: str | Path, *, method: str | None = None, bu
     f = tuning.file
     method = f.method if method is None else method
     budget = f.budget if budget is None else budget
+    check_gradient(tuning, method)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     store = TuneStore(out, tuning_hash(tuning))
@@ -228,7 +236,7 @@ def run_tuning(tuning: Tuning, out: str | Path, *, method: str | None = None, bu
             if method == "adam":
                 _adam(pr, tr, tr.logit(s0), budget, f.learning_rate, store, c, step_cb)
             elif method == "lbfgs":
-                _lbfgs(pr, tr, tr.logit(s0), budget, store, c, step_cb)
+                _lbfgs(pr, tr, s0, budget, store, c, step_cb)
             elif method == "cmaes":
                 _cmaes(pr, tr, s0, budget, f.batch, f.seed, store, c, step_cb)
             else:
@@ -240,9 +248,39 @@ def run_tuning(tuning: Tuning, out: str | Path, *, method: str | None = None, bu
             report["controllers"][c] = _compare(tuning, c, ks, pr, p0, p_best, names, history, wall, out)
     finally:
         store.close()
+    if len(report["controllers"]) > 1:
+        report["comparison"] = compare_controllers(report)
     (out / "report.json").write_text(json.dumps(report, indent=1, default=float))
     _figure(report, out / "convergence.png")
     return report
+
+
+def compare_controllers(report: dict) -> dict:
+    """Each tuned controller against the first, on the held-out scenarios (the same for all: paired).
+
+    Per controller: the mean held-out objective difference ``controller - first`` before and after tuning
+    and ``E2a_e`` per joint after, each with its paired bootstrap 95 % interval
+    (:func:`phrikit.sweeps.report.paired_bootstrap`), and the ratio of the means.
+    """
+    from phrikit.sweeps.report import paired_bootstrap
+
+    names = list(report["controllers"])
+    ref = report["controllers"][names[0]]["held_out"]
+    out = {"reference": names[0], "set": "held_out", "controllers": {}}
+    for c in names[1:]:
+        h = report["controllers"][c]["held_out"]
+        row = {}
+        for when in ("before", "after"):
+            a, b = np.asarray(h[f"costs_{when}"]), np.asarray(ref[f"costs_{when}"])
+            est, lo, hi = paired_bootstrap(a, b)
+            row[f"objective_{when}"] = {"difference": est, "low": lo, "high": hi, "ratio": float(a.mean() / b.mean())}
+        a, b = np.asarray(h["E2a_e_after"]), np.asarray(ref["E2a_e_after"])
+        row["E2a_e_after"] = [
+            {"joint": j + 1, "ratio": float(a[:, j].mean() / b[:, j].mean()),
+             **dict(zip(("difference", "low", "high"), paired_bootstrap(a[:, j], b[:, j]), strict=True))}
+            for j in range(a.shape[1])]
+        out["controllers"][c] = row
+    return out
 
 
 def _compare(tuning, c, ks, pr, p0, p_best, names, history, wall, out: Path) -> dict:
@@ -263,6 +301,9 @@ def _compare(tuning, c, ks, pr, p0, p_best, names, history, wall, out: Path) -> 
             "failed_before": int(np.sum(metrics["failed"][0])), "failed_after": int(np.sum(metrics["failed"][1])),
             "metrics_before": {k: np.mean(v[0], axis=0).tolist() for k, v in metrics.items() if k != "failed"},
             "metrics_after": {k: np.mean(v[1], axis=0).tolist() for k, v in metrics.items() if k != "failed"},
+            # Per scenario (the same scenarios for every controller: pairs for the comparison).
+            "costs_before": costs[0].tolist(), "costs_after": costs[1].tolist(),
+            "E2a_e_before": metrics["E2a_e"][0].tolist(), "E2a_e_after": metrics["E2a_e"][1].tolist(),
         }
     data = tuning.train.for_controller(c)
     for path, value in zip(names, p_best, strict=True):

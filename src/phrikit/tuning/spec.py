@@ -18,7 +18,10 @@ A tuning file (YAML, ``docs/tuning.md``)::
       samples: 8
       seed: 0
     held_out: {samples: 8, seed: 1} # the same factors drawn with another seed
-    constraints: {torque_limit: {limit: 50.0, margin: 0.1, weight: 100.0}}
+    constraints:                    # penalties weight * max(0, required - achieved margin)^2
+      torque_limit: {limit: 50.0, margin: 0.1, weight: 100.0}
+      iso: {margin: 0.3, regions: [hands_fingers], weight: 100.0}   # ISO/TS 15066 audit margin
+      safety: {margin: {box: 0.002}, weight: 1.0e4}                # the safety layer's barrier h, per group
 
 Scenario sets and parameter paths are checked by the sweep files' own loader
 (:func:`phrikit.sweeps.spec.parse_sweep`): the same key-path syntax, the same
@@ -34,13 +37,25 @@ from typing import Annotated, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 
+from phrikit.errors import ParameterError
 from phrikit.experiments.schema import ExperimentFileError, read_file
+from phrikit.safety.iso15066 import select_regions
+from phrikit.safety.layer import GROUPS
 from phrikit.sweeps.spec import Factor, Sweep, SweepFile, parse_sweep, split_path, validate_yaml
 
-__all__ = ["METHODS", "METRICS", "Tuning", "TuningFile", "load_tuning", "parse_tuning"]
+__all__ = ["FORCE_METRICS", "GRADIENT_BLOCKERS", "JOINT_METRICS", "METHODS", "METRICS", "OPERATOR_METRICS",
+           "Tuning", "TuningFile", "check_gradient", "load_tuning", "parse_tuning"]
 
-#: Per-scenario metrics an objective term may name (docs/model.md section 6, plus the human force's peak).
-METRICS = ("E2a_e", "E2a_U", "Ema", "max_e", "max_U", "peak_F_h")
+#: Per-joint metrics (docs/model.md section 6): a term takes one joint or their sum.
+JOINT_METRICS = ("E2a_e", "E2a_U", "Ema", "max_e", "max_U")
+#: Metrics of the human force (scripted, or a simulated operator's): the energy exchanged, J, and the
+#: human effort (RMS |F_h|), N.
+FORCE_METRICS = ("interaction_energy", "human_effort")
+#: Metrics that need a simulated operator (``interaction.operator``): how well its intent is followed, m.
+OPERATOR_METRICS = ("intent_error",)
+#: Per-scenario metrics an objective term may name: the per-joint ones, the human force's peak (N) and the
+#: human force's and the operator's.
+METRICS = (*JOINT_METRICS, "peak_F_h", *FORCE_METRICS, *OPERATOR_METRICS)
 METHODS = ("adam", "lbfgs", "optuna", "cmaes")
 
 _Num = Annotated[float, Field(strict=False, allow_inf_nan=False)]
@@ -70,7 +85,7 @@ class ParameterSpec(_Model):
 class Term(_Model):
     """``weight * metric``, of one joint (1-based) or summed over the joints."""
 
-    metric: Literal["E2a_e", "E2a_U", "Ema", "max_e", "max_U", "peak_F_h"]
+    metric: Literal[METRICS]
     weight: _Pos = 1.0
     joint: Annotated[int, Field(strict=True, ge=1, description="1-based joint; left out: the sum over joints")] | None \
         = None
@@ -102,8 +117,30 @@ class TorqueLimit(_Model):
     weight: _Pos = 100.0
 
 
+class IsoMargin(_Model):
+    """Penalty ``weight * max(0, margin - m)^2``, ``m`` the ISO/TS 15066 audit's worst margin ``1 - v / v_max``
+    over the run and the chosen regions (:func:`phrikit.safety.audit`)."""
+
+    margin: Annotated[float, Field(strict=False, ge=0, lt=1, description="required worst margin 1 - v/v_max")] = 0.2
+    regions: Annotated[list[str], Field(min_length=1)] | None = None
+    contact: Literal["transient", "quasi_static"] = "transient"
+    payload: Annotated[float, Field(strict=False, ge=0, allow_inf_nan=False, description="kg")] = 0.0
+    weight: _Pos = 100.0
+
+
+class SafetyMargin(_Model):
+    """Penalty ``weight * sum_g max(0, margin_g - min_t h_g)^2`` on the safety layer's barrier values ``h_g``
+    (``safety_h_<group>``, in the group's unit: m/s, W, J, rad/s, rad, m)."""
+
+    margin: Annotated[dict[Literal[GROUPS], Annotated[float, Field(strict=False, ge=0, allow_inf_nan=False)]],
+                      Field(min_length=1, description="group -> required smallest h")]
+    weight: _Pos = 100.0
+
+
 class Constraints(_Model):
     torque_limit: TorqueLimit | None = None
+    iso: IsoMargin | None = None
+    safety: SafetyMargin | None = None
 
 
 class _TuningOwn(_Model):
@@ -183,6 +220,28 @@ class Tuning:
         return [k for k, p in enumerate(self.paths) if self.applies(controller, p)]
 
 
+#: Digital-loop components that block the gradient methods (adam, lbfgs), and why.
+GRADIENT_BLOCKERS = {
+    "encoder": "it rounds q to whole counts (round() has derivative 0 almost everywhere, so every gradient "
+               "through the sensed q would be cut)",
+}
+
+
+def check_gradient(tuning: Tuning, method: str) -> None:
+    """Refuse, in one line, a gradient method on a base whose digital loop has a component in
+    :data:`GRADIENT_BLOCKERS` (Optuna and CMA-ES need no derivative and run it)."""
+    if method not in ("adam", "lbfgs"):
+        return
+    impl = tuning.train.base.get("implementation") or {}
+    if impl.get("mode", "continuous") != "digital":
+        return
+    for name, why in GRADIENT_BLOCKERS.items():
+        if impl.get(name) is not None:
+            raise ExperimentFileError(
+                tuning.source, f"base: implementation.{name}", impl[name],
+                f"null for --method {method}: {why}; tune this loop with optuna or cmaes, or without the {name}")
+
+
 def load_tuning(path: str | Path) -> Tuning:
     """Read and validate a tuning file; every problem is one :class:`ExperimentFileError` line."""
     path = Path(path)
@@ -224,18 +283,42 @@ def parse_tuning(text: str, source: str = "<string>", *, base_dir: str | Path | 
                 raise ExperimentFileError(source, f"parameters.{tuning.paths[k]}", tuning.specs[k].bounds,
                                           f"bounds around {c}'s base value {first:g} (the starting point)")
     base = train.base
-    if (base.get("implementation") or {}).get("mode", "continuous") == "digital" or \
-            (base.get("plant") or {}).get("type", "jax") != "jax":
-        raise ExperimentFileError(source, "base", file.base, "a continuous-loop experiment on the JAX plant "
-                                  "(tuning of the digital loop and of MuJoCo is not built yet)")
+    if (base.get("plant") or {}).get("type", "jax") != "jax":
+        raise ExperimentFileError(source, "base", file.base, "an experiment on the JAX plant (MuJoCo's C plant "
+                                  "steps outside JAX, so neither a gradient nor a vectorised trial runs through it)")
     tl = file.constraints.torque_limit
     n = len(base["initial_state"]["q0"])
     if tl is not None and isinstance(tl.limit, list) and len(tl.limit) != n:
         raise ExperimentFileError(source, "constraints.torque_limit.limit", tl.limit,
                                   f"one number, or {n} (one per joint)")
+    operator = (base.get("interaction") or {}).get("operator") is not None
+    force = operator or (base.get("interaction") or {}).get("human_force") is not None
     for i, term in enumerate(file.objective.terms):
+        if term.joint is not None and term.metric not in JOINT_METRICS:
+            raise ExperimentFileError(source, f"objective.terms[{i}].joint", term.joint,
+                                      f"no joint for {term.metric} (a per-joint metric: {', '.join(JOINT_METRICS)})")
         if term.joint is not None and term.joint > n:
             raise ExperimentFileError(source, f"objective.terms[{i}].joint", term.joint, f"a joint 1 to {n}")
+        if term.metric in FORCE_METRICS and not force:
+            raise ExperimentFileError(source, f"objective.terms[{i}].metric", term.metric,
+                                      "a metric of this base (it has no human force: interaction.human_force "
+                                      "and interaction.operator are null)")
+        if term.metric in OPERATOR_METRICS and not operator:
+            raise ExperimentFileError(source, f"objective.terms[{i}].metric", term.metric,
+                                      "a metric of this base (intent_error needs a simulated operator, "
+                                      "interaction.operator)")
+    iso = file.constraints.iso
+    if iso is not None:
+        try:
+            regions = select_regions(iso.regions)
+        except ParameterError as exc:
+            raise ExperimentFileError(source, "constraints.iso.regions", iso.regions, exc.allowed) from None
+        if not any(r.max_force(iso.contact) > 0 for r in regions):
+            raise ExperimentFileError(source, "constraints.iso.regions", iso.regions,
+                                      f"at least one region that allows {iso.contact} contact")
+    if file.constraints.safety is not None and not (base.get("reference") or {}).get("safety"):
+        raise ExperimentFileError(source, "constraints.safety", "<no safety layer>",
+                                  "a base whose reference has a safety: section (the barriers h are its)")
     return tuning
 
 

@@ -33,12 +33,12 @@ scenarios:                        # a subset of experiments/sweeps/robustness.ya
     robot.b3: {uniform: [0.1936, 0.3872]}                      # kg m^2
     interaction.disturbance.amplitude: {uniform: [0.0, 20.0]}  # N m
   design: lhs
-  samples: 16
+  samples: 8
   seed: 0
-held_out: {samples: 32, seed: 1}
+held_out: {samples: 8, seed: 1}   # as many as the training set: the same compiled program evaluates both
 constraints:
   torque_limit: {limit: 200.0, margin: 0.1, weight: 100.0}     # N m per joint
-method: adam
-budget: 60
+method: lbfgs                     # L-BFGS-B in the box: ks and xi end on a bound in the benchmark's 2 s problem
+budget: 30                        # gradient evaluations per controller
 learning_rate: 0.1
 batch: 16
