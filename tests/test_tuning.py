@@ -18,6 +18,7 @@ import pytest
 
 from conftest import assert_clean_failure, invoke
 from phrikit._math import sign, sign_surrogate
+from phrikit.errors import ParameterError
 from phrikit.experiments.schema import ExperimentFileError
 from phrikit.tuning import parse_tuning
 from phrikit.tuning.objective import problem
@@ -155,6 +156,21 @@ def test_iso_margin_is_the_audits(recorded, tuning):
     assert not np.allclose(ours["iso_margin"][0], ours["iso_margin"][1], rtol=1e-3)  # it depends on kd
 
 
+def test_a_loop_that_rings_past_the_torque_limit_counts_as_failed(tuning, train):
+    """fail_above: a scenario whose max|tau| passes fail_above x limit costs the failure penalty (the same
+    compiled program: the limits are traced)."""
+    P = np.array([[5.0], [400.0]])
+    peak = train.values(P)[2]["max_tau"].max(axis=-1)  # (2 values, 4 scenarios), N m
+    limit = float(np.median(peak)) / 2
+    ring = parse_tuning(FILE.replace("limit: 1000.0, margin: 0.0", f"limit: {limit}, margin: 0.0, fail_above: 2.0"))
+    ks = ring.parameters_of("PD")
+    _, costs, m = problem(ring, "PD", ring.train, ks, np.array([20.0])).values(P)
+    expected = peak > 2 * limit
+    assert expected.any() and not expected.all()
+    assert (m["failed"] == expected).all()
+    assert (costs[expected] == ring.file.failure_penalty).all() and (costs[~expected] < 100).all()
+
+
 @pytest.fixture(scope="module")
 def lbfgs(tuning, tmp_path_factory):
     """The file tuned by L-BFGS-B (25 gradient evaluations): ``(report, out folder)``."""
@@ -201,19 +217,39 @@ def test_lbfgs_finds_the_known_optimum(lbfgs, batch_cost):
 
 
 def test_an_interrupted_run_resumes_exactly(tuning, tmp_path):
-    whole = run_tuning(tuning, tmp_path / "whole", method="adam", budget=5)
+    """Adam from two starts (budget 6: both screened, then 2 and 2 more steps), cut inside the first start's
+    run: the rerun continues exactly (its moments replayed from the stored gradients)."""
+    whole = run_tuning(tuning, tmp_path / "whole", method="adam", budget=6, starts=2)
 
     def stop(controller, k):
-        if k == 1:
+        if k == 2:
             raise Interrupted
 
     with pytest.raises(Interrupted):
-        run_tuning(tuning, tmp_path / "cut", method="adam", budget=5, on_step=stop)
-    resumed = run_tuning(tuning, tmp_path / "cut", method="adam", budget=5)
+        run_tuning(tuning, tmp_path / "cut", method="adam", budget=6, starts=2, on_step=stop)
+    resumed = run_tuning(tuning, tmp_path / "cut", method="adam", budget=6, starts=2)
     a, b = whole["controllers"]["PD"]["history"], resumed["controllers"]["PD"]["history"]
     assert [r["p"] for r in a] == [r["p"] for r in b]
     assert [r["cost"] for r in a] == [r["cost"] for r in b]
-    assert len(a) == 5
+    assert len(a) == 6
+    with pytest.raises(ParameterError, match=r"--starts.*began with 2 starts"):
+        run_tuning(tuning, tmp_path / "cut", method="adam", budget=8, starts=3)
+
+
+def test_multistart_screens_a_latin_hypercube_then_polishes_the_best_first(tuning, tmp_path):
+    """lbfgs from 3 starts: steps 0-2 are the base value and 2 Latin-hypercube points; L-BFGS-B then runs
+    from the lowest of them first, each start given its share of the budget."""
+    from phrikit.tuning.runner import start_points
+
+    rep = run_tuning(tuning, tmp_path / "ms", method="lbfgs", budget=12, starts=3)
+    h = rep["controllers"]["PD"]["history"]
+    pts = start_points([np.log(20.0) / np.log(400.0)], 3, 0)  # kd 20 in [1, 400], log transform
+    assert [r["p"][0] for r in h[:3]] == pytest.approx(list(400.0 ** pts[:, 0]), rel=1e-9)
+    assert len(h) <= 12 and rep["starts"] == 3
+    assert min(r["cost"] for r in h) < min(r["cost"] for r in h[:3])
+    assert [r["start"] for r in h[:3]] == [0, 1, 2]
+    assert h[3]["start"] == int(np.argmin([r["cost"] for r in h[:3]]))  # the lowest start is polished first
+    assert len({r["start"] for r in h[3:]}) >= 2  # and the budget reaches another
 
 
 def test_gradient_free_methods_share_the_objective(tuning, tmp_path):

@@ -26,6 +26,10 @@ def tune(
     budget: Annotated[
         int | None, typer.Option("--budget", help="Gradient evaluations or trials (default: the file's).")
     ] = None,
+    starts: Annotated[
+        int | None, typer.Option("--starts", help="Starts of adam and lbfgs: the base values, then a Latin "
+                                 "hypercube (default: the file's, 1).")
+    ] = None,
     cache_dir: CacheDirOption = None,
     no_cache: NoCacheOption = False,
 ) -> None:
@@ -43,13 +47,15 @@ def tune(
         raise ParameterError("--method", method, ", ".join(METHODS))
     if budget is not None and budget < 1:
         raise ParameterError("--budget", budget, "a number of steps or trials >= 1")
+    if starts is not None and starts < 1:
+        raise ParameterError("--starts", starts, "a number of starts >= 1")
     enable_cache(cache_dir, not no_cache)
     tuning = load_tuning(file)
     out = Path("tuning") / tuning.name if out is None else out
     check_out(out)
     console = stderr()
     started = time.perf_counter()
-    report = run_tuning(tuning, out, method=method, budget=budget,
+    report = run_tuning(tuning, out, method=method, budget=budget, starts=starts,
                         on_step=lambda c, k: console.print(f"{c}: step {k}", highlight=False))
     for c, rep in report["controllers"].items():
         tr, ho = rep["train"], rep["held_out"]

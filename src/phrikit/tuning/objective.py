@@ -107,6 +107,7 @@ class Limits(NamedTuple):
     iso_weight: jax.Array
     safety_margin: jax.Array
     safety_weight: jax.Array
+    torque_fail: jax.Array  # a scenario whose max|tau_j| passes torque_fail * torque_limit_j has failed (inf: never)
 
 
 class _Acc(NamedTuple):
@@ -341,7 +342,9 @@ def scenario(p, system: ClosedLoop, q0, qdot0, t0, dt, lim: Limits, loop, key, c
     if cfg.safety_groups:
         metrics["safety_h"] = acc.h_min
         cost = cost + lim.safety_weight * jnp.sum(_shortfall(lim.safety_margin, acc.h_min))
-    failed = ~acc.ok | ~jnp.isfinite(cost)
+    # A loop that rings without diverging (torques far past the limit, every state finite) fails too, so that
+    # an optimiser's line search meets the failure penalty there and backs off (docs/tuning.md).
+    failed = ~acc.ok | ~jnp.isfinite(cost) | jnp.any(acc.tau_max > lim.torque_fail * lim.torque_limit)
     return jnp.where(failed, cfg.penalty, cost), (failed, metrics)
 
 
@@ -506,7 +509,8 @@ def limits(tuning: Tuning, n_joints: int) -> tuple[Limits, dict]:
     sf = c.safety
     groups = tuple(g for g in GROUPS if sf is not None and g in sf.margin)
     safety = (a([sf.margin[g] for g in groups]), a(sf.weight)) if groups else (none, a(0.0))
-    return Limits(*torque, *iso_part, *safety), {"iso_regions": len(regions), "safety_groups": groups}
+    fail = a(tl.fail_above if tl is not None and tl.fail_above is not None else np.inf)
+    return Limits(*torque, *iso_part, *safety, fail), {"iso_regions": len(regions), "safety_groups": groups}
 
 
 def _check_groups(tuning: Tuning, system: ClosedLoop, q0, qdot0, dt: float, groups, part: _Parts) -> None:

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from phrikit.errors import ParameterError
 from phrikit.tuning.objective import Problem, problem
 from phrikit.tuning.spec import Tuning, check_gradient
 from phrikit.tuning.store import Step, TuneStore
@@ -74,63 +75,132 @@ class _Transform:
         return np.log(s / (1 - s))
 
 
-def _adam(pr: Problem, tr: _Transform, u0, budget: int, lr: float, store: TuneStore, controller: str, on_step):
-    b1, b2, eps = 0.9, 0.999, 1e-8
-    done = store.steps("adam", controller)
-    if done:
-        u, m, v = (np.asarray(x) for x in done[-1].state)
-    else:
-        u, m, v = np.asarray(u0, float), np.zeros(len(u0)), np.zeros(len(u0))
-    for k in range(len(done), budget):
-        started = time.perf_counter()
-        s = tr.sigmoid(u)
-        f, g_p, n_failed = pr.gradient(tr.p(s))
-        g = g_p * tr.dp_ds(s) * s * (1 - s)
-        m = b1 * m + (1 - b1) * g
-        v = b2 * v + (1 - b2) * g * g
-        step = lr * (m / (1 - b1 ** (k + 1))) / (np.sqrt(v / (1 - b2 ** (k + 1))) + eps)
-        store.add("adam", controller, Step(k, u.tolist(), f, float(np.linalg.norm(g)), n_failed,
-                                           ((u - step).tolist(), m.tolist(), v.tolist()),
-                                           time.perf_counter() - started))
-        u = u - step
-        on_step(k)
+def start_points(s0, n: int, seed: int) -> np.ndarray:
+    """The gradient methods' ``n`` starts in unit coordinates: the file's base values ``s0``, then ``n - 1``
+    points of a Latin hypercube in the unit box (``scipy.stats.qmc``, seeded by the file's ``seed``)."""
+    s0 = np.clip(np.asarray(s0, float), 0.0, 1.0)
+    if n == 1:
+        return s0[None]
+    from scipy.stats import qmc
+
+    return np.vstack([s0, qmc.LatinHypercube(d=len(s0), seed=seed).random(n - 1)])
 
 
-def _lbfgs(pr: Problem, tr: _Transform, s0, budget: int, store: TuneStore, controller: str, on_step):
-    """L-BFGS-B on the unit coordinates ``s`` with the box [0, 1] as its bounds, so an optimum on a bound is
-    reached exactly (through ``sigmoid(u)`` the gradient vanishes there). Stored as ``u = logit(s)``, to 1e-15."""
-    from scipy.optimize import minimize
+class _Spent(Exception):
+    pass
 
-    done = store.steps("lbfgs", controller)
-    if done:  # L-BFGS-B keeps its curvature pairs in memory: a resumed run restarts from the best point
-        s0 = tr.sigmoid(min(done, key=lambda r: r.cost).u)
-    k = len(done)
-    if k >= budget:
-        return
 
-    class _Spent(Exception):
-        pass
+def _multistart(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed: int, store: TuneStore,
+                method: str, controller: str, on_step, to_su, run_one):
+    """Multi-start: every start evaluated once (steps ``0 .. n-1``, start ``i`` at step ``i``), then the method
+    run from each, the lowest first, until the budget (gradient evaluations, those ``n`` included) is spent.
 
-    def fun(s):
+    Start ``j`` in that order gets ``(budget - spent before it) // (starts left)`` evaluations, its first
+    included: one that stops early leaves the rest to those after it. Each step's state holds its start, its
+    point ``s`` and its gradient in ``s``, so a resumed run finds where it was from the store alone.
+    ``to_su(point) -> (s, u)`` places a start in the method's coordinates; ``run_one(s, rows, evaluate)``
+    runs the method from start point ``s`` (``rows``: the start's steps so far), calling
+    ``evaluate(s, u=None) -> (f, g)`` until it raises :class:`_Spent`.
+    """
+    n = min(starts, budget)
+    first = int(store.remember(f"starts.{method}.{controller}", str(n)))
+    if first != n:
+        raise ParameterError("--starts", starts, f"{first} (this --out's {method} run of {controller} began with "
+                             f"{first} starts; another number draws other starts: choose another --out)")
+    points = [to_su(x) for x in start_points(s0, n, seed)]
+    rows = store.steps(method, controller)
+    k = len(rows)
+    cache = {np.asarray(r.state["s"]).tobytes(): (r.cost, np.asarray(r.state["g"])) for r in rows}
+    count = {i: sum(1 for r in rows if r.state["start"] == i) for i in range(n)}
+    allowed = {"start": 0, "n": budget}
+
+    def evaluate(s, u=None):
         nonlocal k
-        if k >= budget:
+        s = np.clip(np.asarray(s, float), 0.0, 1.0)
+        hit = cache.get(s.tobytes())
+        if hit is not None:  # L-BFGS-B's first call at its start: the screening's evaluation, served again
+            return hit
+        i = allowed["start"]
+        if k >= budget or count[i] >= allowed["n"]:
             raise _Spent
         started = time.perf_counter()
-        s = np.clip(s, 0.0, 1.0)
         f, g_p, n_failed = pr.gradient(tr.p(s))
         g = g_p * tr.dp_ds(s)
-        store.add("lbfgs", controller, Step(k, tr.logit(s, LBFGS_EDGE).tolist(), f, float(np.linalg.norm(g)),
-                                            n_failed, None, time.perf_counter() - started))
+        u = tr.logit(s, LBFGS_EDGE) if u is None else np.asarray(u, float)
+        store.add(method, controller, Step(k, u.tolist(), f, float(np.linalg.norm(g)), n_failed,
+                                           {"start": i, "s": s.tolist(), "g": g.tolist()},
+                                           time.perf_counter() - started))
+        cache[s.tobytes()] = (f, g)
+        count[i] += 1
         on_step(k)
         k += 1
         return f, g
 
-    try:
-        minimize(fun, np.clip(np.asarray(s0, float), 0.0, 1.0), jac=True, method="L-BFGS-B",
-                 bounds=[(0.0, 1.0)] * len(s0),
-                 options={"maxfun": budget - k, "maxiter": budget, "gtol": 1e-12, "ftol": 1e-15})
-    except _Spent:
-        pass
+    for i in range(k, n):  # the screening: each start's first evaluation
+        allowed["start"] = i
+        evaluate(*points[i])
+    rows = store.steps(method, controller)
+    order = sorted(range(n), key=lambda i: rows[i].cost)
+    later = [order.index(r.state["start"]) for r in rows[n:]]
+    for j in range(max(later, default=0), n):
+        i = order[j]
+        allowed["start"] = i
+        allowed["n"] = (budget - sum(count[order[m]] for m in range(j))) // (n - j)
+        if count[i] >= allowed["n"]:
+            continue
+        try:
+            run_one(points[i][0], [r for r in store.steps(method, controller) if r.state["start"] == i], evaluate)
+        except _Spent:
+            pass
+
+
+def _adam(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed: int, lr: float, store: TuneStore,
+          controller: str, on_step):
+    """Adam on ``u = logit(s)`` from each start (:func:`_multistart`); its moments replayed from the stored
+    gradients on a resume, so a resumed run continues exactly."""
+    b1, b2, eps = 0.9, 0.999, 1e-8
+
+    def run_one(_s, rows, evaluate):
+        m = v = np.zeros(len(s0))
+        u, t = None, 0
+
+        def update(u_k, g_s):
+            nonlocal m, v, t
+            s = tr.sigmoid(u_k)
+            g = g_s * s * (1 - s)
+            m = b1 * m + (1 - b1) * g
+            v = b2 * v + (1 - b2) * g * g
+            t += 1
+            return u_k - lr * (m / (1 - b1 ** t)) / (np.sqrt(v / (1 - b2 ** t)) + eps)
+
+        for r in rows:
+            u = update(np.asarray(r.u), np.asarray(r.state["g"]))
+        while True:
+            u = update(u, evaluate(tr.sigmoid(u), u)[1])
+
+    def to_su(x):
+        u = tr.logit(x)
+        return tr.sigmoid(u), u
+
+    _multistart(pr, tr, s0, budget, starts, seed, store, "adam", controller, on_step, to_su, run_one)
+
+
+def _lbfgs(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed: int, store: TuneStore, controller: str,
+           on_step):
+    """L-BFGS-B on the unit coordinates ``s`` with the box [0, 1] as its bounds, so an optimum on a bound is
+    reached exactly (through ``sigmoid(u)`` the gradient vanishes there), from each start (:func:`_multistart`).
+    Stored as ``u = logit(s)``, to 1e-15. L-BFGS-B keeps its curvature pairs in memory: a start resumed
+    mid-run restarts from its best point."""
+    from scipy.optimize import minimize
+
+    def run_one(s, rows, evaluate):
+        if len(rows) > 1:
+            s = np.asarray(min(rows, key=lambda r: r.cost).state["s"])
+        minimize(evaluate, s, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * len(s),
+                 options={"maxfun": budget, "maxiter": budget, "gtol": 1e-12, "ftol": 1e-15})
+
+    _multistart(pr, tr, s0, budget, starts, seed, store, "lbfgs", controller, on_step,
+                lambda x: (np.clip(x, 0.0, 1.0), None), run_one)
 
 
 #: How close to a bound L-BFGS-B's stored ``u = logit(s)`` keeps ``s`` (it may sit on the bound itself).
@@ -202,11 +272,13 @@ def _history(method: str, store: TuneStore, controller: str, study, tr: _Transfo
         return [{"step": t.number, "p": [t.params[n] for n in names], "cost": t.value, "grad_norm": None}
                 for t in rows]
     return [{"step": r.step, "p": tr.p(tr.sigmoid(r.u)).tolist(), "cost": r.cost, "grad_norm": r.grad_norm,
-             "failed": r.failed, "wall_s": r.wall} for r in store.steps(method, controller)]
+             "failed": r.failed, "wall_s": r.wall, **({"start": r.state["start"]} if method in ("adam", "lbfgs")
+                                                      else {})}
+            for r in store.steps(method, controller)]
 
 
 def run_tuning(tuning: Tuning, out: str | Path, *, method: str | None = None, budget: int | None = None,
-               on_step: Callable[[str, int], None] | None = None) -> dict:
+               starts: int | None = None, on_step: Callable[[str, int], None] | None = None) -> dict:
     """Tune every controller of ``tuning`` into ``out`` (resuming what its store holds); returns the report.
 
     Writes ``out/tune.sqlite`` (and ``optuna.sqlite``), ``out/tuned_<controller>.yaml`` (an experiment
@@ -216,11 +288,14 @@ def run_tuning(tuning: Tuning, out: str | Path, *, method: str | None = None, bu
     f = tuning.file
     method = f.method if method is None else method
     budget = f.budget if budget is None else budget
+    starts = f.starts if starts is None else starts
     check_gradient(tuning, method)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     store = TuneStore(out, tuning_hash(tuning))
-    report = {"name": tuning.name, "method": method, "budget": budget, "objective": f.objective.model_dump(),
+    report = {"name": tuning.name, "method": method, "budget": budget,
+              **({"starts": min(starts, budget)} if method in ("adam", "lbfgs") else {}),
+              "objective": f.objective.model_dump(),
               "failure_penalty": f.failure_penalty, "sign_width": f.sign_width, "controllers": {}}
     try:
         for c in tuning.controllers:
@@ -234,9 +309,9 @@ def run_tuning(tuning: Tuning, out: str | Path, *, method: str | None = None, bu
             study = None
             s0 = tr.s(p0)
             if method == "adam":
-                _adam(pr, tr, tr.logit(s0), budget, f.learning_rate, store, c, step_cb)
+                _adam(pr, tr, s0, budget, starts, f.seed, f.learning_rate, store, c, step_cb)
             elif method == "lbfgs":
-                _lbfgs(pr, tr, s0, budget, store, c, step_cb)
+                _lbfgs(pr, tr, s0, budget, starts, f.seed, store, c, step_cb)
             elif method == "cmaes":
                 _cmaes(pr, tr, s0, budget, f.batch, f.seed, store, c, step_cb)
             else:

@@ -110,11 +110,14 @@ class HeldOut(_Model):
 
 
 class TorqueLimit(_Model):
-    """Penalty ``weight * sum_j max(0, max|tau_j| / limit_j - (1 - margin))^2``."""
+    """Penalty ``weight * sum_j max(0, max|tau_j| / limit_j - (1 - margin))^2``; a scenario whose
+    ``max|tau_j|`` passes ``fail_above * limit_j`` has failed (a loop that rings without diverging)."""
 
     limit: _Pos | Annotated[list[_Pos], Field(min_length=1)]
     margin: Annotated[float, Field(strict=False, ge=0, lt=1, description="fraction of the limit kept free")] = 0.1
     weight: _Pos = 100.0
+    fail_above: Annotated[float, Field(strict=False, gt=1, allow_inf_nan=False,
+                                       description="multiple of the limit past which a scenario fails")] | None = 10.0
 
 
 class IsoMargin(_Model):
@@ -157,6 +160,8 @@ class _TuningOwn(_Model):
     gradient: Literal["auto", "forward", "reverse"] = "auto"
     method: Literal["adam", "lbfgs", "optuna", "cmaes"] = "adam"
     budget: Annotated[int, Field(strict=True, ge=1, description="gradient steps or trials")] = 50
+    starts: Annotated[int, Field(strict=True, ge=1, description="starts of the gradient methods (adam, lbfgs): "
+                                 "the base values, then a Latin hypercube in the unit box")] = 1
     learning_rate: Annotated[_Pos, Field(description="Adam step in the unit coordinate")] = 0.05
     batch: Annotated[int, Field(strict=True, ge=1, description="trials evaluated together (optuna, cmaes)")] = 8
     seed: Annotated[int, Field(strict=True, ge=0)] = 0

@@ -65,5 +65,11 @@ class TuneStore:
         return [Step(s, json.loads(u), c, g, f, None if st is None else pickle.loads(st), w)
                 for s, u, c, g, f, st, w in rows]
 
+    def remember(self, key: str, value: str) -> str:
+        """The value stored under ``key``, ``value`` stored first if there is none."""
+        with self.db:
+            self.db.execute("INSERT OR IGNORE INTO meta VALUES (?, ?)", (key, value))
+        return self.db.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()[0]
+
     def close(self) -> None:
         self.db.close()
