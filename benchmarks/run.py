@@ -1533,6 +1533,7 @@ TUNE_T_FINAL = 2.0
 TUNE_SCENARIOS = 4
 TUNE_HELD_OUT = 8
 TUNE_METHOD = "lbfgs"
+TUNE_STARTS = 8  # the gradient method's starts: the paper's gains, then 7 Latin-hypercube points
 
 
 def tune_problem(t_final=TUNE_T_FINAL, scenarios=TUNE_SCENARIOS, held_out=TUNE_HELD_OUT):
@@ -1552,9 +1553,11 @@ def tune_problem(t_final=TUNE_T_FINAL, scenarios=TUNE_SCENARIOS, held_out=TUNE_H
     return parse_tuning(yaml.safe_dump(data, sort_keys=False), "section42.yaml (benchmark)", base_dir=folder)
 
 
-def bench_tune(trials=500, steps=40, method=TUNE_METHOD):
+def bench_tune(trials=500, steps=120, method=TUNE_METHOD, starts=TUNE_STARTS):
     """Wall time of the gradient method to reach Optuna TPE's best cost after ``trials`` trials, against TPE's
     own wall time for those trials, both through ``run_tuning`` in this process on :func:`tune_problem`.
+    The gradient method runs from ``starts`` starts (docs/tuning.md, "Multi-start"), ``steps`` evaluations
+    in all.
 
     Each method's programs are compiled first (a one-step run each, untimed; their times are recorded):
     the figure compares optimisation, not compilation. TPE evaluates the file's ``batch`` (16) trials per
@@ -1576,7 +1579,7 @@ def bench_tune(trials=500, steps=40, method=TUNE_METHOD):
         tpe = run_tuning(tuning, Path(tmp) / "optuna", method="optuna", budget=trials,
                          on_step=lambda _c, done: batches.append(time.perf_counter()))["controllers"][c]
         stamps = []
-        grad = run_tuning(tuning, Path(tmp) / method, method=method, budget=steps,
+        grad = run_tuning(tuning, Path(tmp) / method, method=method, budget=steps, starts=starts,
                           on_step=lambda _c, _k: stamps.append(time.perf_counter()))["controllers"][c]
     tpe_costs = np.array([r["cost"] for r in tpe["history"]])
     target = float(tpe_costs.min())
@@ -1595,7 +1598,8 @@ def bench_tune(trials=500, steps=40, method=TUNE_METHOD):
         "optuna_held_out": tpe["held_out"]["objective_after"], "gradient_held_out": grad["held_out"]["objective_after"],
     }
     extra = {
-        "method": method, "t_final_s": TUNE_T_FINAL, "scenarios": TUNE_SCENARIOS, "held_out_scenarios": TUNE_HELD_OUT,
+        "method": method, "starts": starts, "gradient_starts": [r["start"] for r in grad["history"]],
+        "t_final_s": TUNE_T_FINAL, "scenarios": TUNE_SCENARIOS, "held_out_scenarios": TUNE_HELD_OUT,
         "parameters": grad["parameters"], "compile_s": compile_s, "optuna_best": target, "optuna_best_p": tpe["tuned"],
         "optuna_best_after": {str(n): float(best_so_far[n - 1]) for n in (16, 64, 128, 256, trials) if n <= trials},
         "gradient_steps_to_reach": None if hit is None else hit + 1, "gradient_steps": len(costs),

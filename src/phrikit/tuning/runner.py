@@ -194,14 +194,33 @@ def _lbfgs(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed: int,
     from scipy.optimize import minimize
 
     def run_one(s, rows, evaluate):
-        if len(rows) > 1:
-            s = np.asarray(min(rows, key=lambda r: r.cost).state["s"])
-        minimize(evaluate, s, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * len(s),
-                 options={"maxfun": budget, "maxiter": budget, "gtol": 1e-12, "ftol": 1e-15})
+        best = min(rows, key=lambda r: r.cost)
+        best = [best.cost, np.asarray(best.state["s"])]
+
+        def fun(x):
+            f, g = evaluate(x)
+            if f < best[0]:
+                best[:] = [f, np.clip(np.asarray(x, float), 0.0, 1.0)]
+            return f, g
+
+        radius = 1.0
+        while radius >= LBFGS_SMALLEST_BOX:
+            s = best[1]
+            minimize(fun, s, jac=True, method="L-BFGS-B",
+                     bounds=list(zip(np.maximum(s - radius, 0.0), np.minimum(s + radius, 1.0), strict=True)),
+                     options={"maxfun": budget, "maxiter": budget, "gtol": 1e-12, "ftol": 1e-15})
+            radius /= LBFGS_SHRINK
 
     _multistart(pr, tr, s0, budget, starts, seed, store, "lbfgs", controller, on_step,
                 lambda x: (np.clip(x, 0.0, 1.0), None), run_one)
 
+
+#: When L-BFGS-B stops with evaluations left to its start (a line search that met a failed point, or
+#: convergence), it restarts from the start's best point in a box of half-width ``radius`` around it, the
+#: radius divided by ``LBFGS_SHRINK`` each time (1, 1/4, 1/16, ...) down to ``LBFGS_SMALLEST_BOX``: the steps
+#: shrink toward an optimum that lies against a cliff (a gain past which the loop rings and fails).
+LBFGS_SHRINK = 4.0
+LBFGS_SMALLEST_BOX = 1e-3
 
 #: How close to a bound L-BFGS-B's stored ``u = logit(s)`` keeps ``s`` (it may sit on the bound itself).
 LBFGS_EDGE = 1e-15

@@ -34,5 +34,6 @@ held_out: {samples: 4, seed: 1}
 constraints:
   safety: {margin: {box: 0.002}, weight: 1.0e6}    # m: the reference kept 2 mm inside the box
 method: lbfgs
-budget: 20
+budget: 24
+starts: 3                                          # the base values, then 2 Latin-hypercube points
 batch: 4

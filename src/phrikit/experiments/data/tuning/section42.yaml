@@ -2,7 +2,8 @@
 # disturbance, human push) over the robustness sweep's model and disturbance factors, each controller on the
 # same scenarios (common random numbers), compared on a held-out set drawn with another seed.
 # Run: phrikit tune experiments/tuning/section42.yaml --out tuning/section42 [--method adam|lbfgs|optuna|cmaes]
-# See docs/tuning.md. The first 12 s of the move (the push at 10 s to 15 s starts inside it).
+# See docs/tuning.md. Shortened so that the study takes minutes on a 2-core machine: the first 6 s of the
+# 30 s move (about one period of the 1 rad/s joint disturbance; the push at 10-15 s is outside it).
 name: section42
 title: "ARINNSE and RISE tuned on the Section 4.2 task"
 base: ../paper_hri.yaml
@@ -15,7 +16,7 @@ controllers:
     xi: 100.0
     eta: [1.5, 1.5]
 set:
-  simulation.t_final: 12.0        # s
+  simulation.t_final: 6.0         # s
 parameters:                       # log transform: the optimiser moves in log(gain) between the bounds
   controllers[*].ks: {bounds: [5.0, 500.0]}      # N m s/rad
   controllers[*].xi: {bounds: [5.0, 500.0]}      # 1/s
@@ -39,6 +40,7 @@ held_out: {samples: 8, seed: 1}   # as many as the training set: the same compil
 constraints:
   torque_limit: {limit: 200.0, margin: 0.1, weight: 100.0}     # N m per joint
 method: lbfgs                     # L-BFGS-B in the box: ks and xi end on a bound in the benchmark's 2 s problem
-budget: 30                        # gradient evaluations per controller
+budget: 24                        # gradient evaluations per controller, the starts' screening included
+starts: 4                         # the paper's gains, then 3 Latin-hypercube points
 learning_rate: 0.1
 batch: 16
