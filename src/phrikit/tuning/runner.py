@@ -94,9 +94,10 @@ def _multistart(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed:
                 method: str, controller: str, on_step, to_su, run_one):
     """Multi-start: every start evaluated once (steps ``0 .. n-1``, start ``i`` at step ``i``), then the method
     run from each, the lowest first, until the budget (gradient evaluations, those ``n`` included) is spent.
+    A start where a scenario failed is screened only (unless all are).
 
-    Start ``j`` in that order gets ``(budget - spent before it) // (starts left)`` evaluations, its first
-    included: one that stops early leaves the rest to those after it. Each step's state holds its start, its
+    Start ``j`` in that order gets ``(budget left) // (starts left)`` evaluations, its first included: one
+    that stops early leaves the rest to those after it. Each step's state holds its start, its
     point ``s`` and its gradient in ``s``, so a resumed run finds where it was from the store alone.
     ``to_su(point) -> (s, u)`` places a start in the method's coordinates; ``run_one(s, rows, evaluate)``
     runs the method from start point ``s`` (``rows``: the start's steps so far), calling
@@ -140,12 +141,15 @@ def _multistart(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed:
         allowed["start"] = i
         evaluate(*points[i])
     rows = store.steps(method, controller)
-    order = sorted(range(n), key=lambda i: rows[i].cost)
+    # The lowest first; a start where a scenario failed is not run on (its gradient is only the live
+    # scenarios', toward a region that fails), unless every start failed somewhere.
+    order = sorted((i for i in range(n) if rows[i].failed == 0), key=lambda i: rows[i].cost) or \
+        sorted(range(n), key=lambda i: rows[i].cost)
     later = [order.index(r.state["start"]) for r in rows[n:]]
-    for j in range(max(later, default=0), n):
+    for j in range(max(later, default=0), len(order)):
         i = order[j]
         allowed["start"] = i
-        allowed["n"] = (budget - sum(count[order[m]] for m in range(j))) // (n - j)
+        allowed["n"] = (budget - n + len(order) - sum(count[order[m]] for m in range(j))) // (len(order) - j)
         if count[i] >= allowed["n"]:
             continue
         try:

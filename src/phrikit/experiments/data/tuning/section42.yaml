@@ -40,7 +40,7 @@ held_out: {samples: 8, seed: 1}   # as many as the training set: the same compil
 constraints:
   torque_limit: {limit: 200.0, margin: 0.1, weight: 100.0}     # N m per joint
 method: lbfgs                     # L-BFGS-B in the box: ks and xi end on a bound in the benchmark's 2 s problem
-budget: 24                        # gradient evaluations per controller, the starts' screening included
+budget: 32                        # gradient evaluations per controller, the starts' screening included
 starts: 4                         # the paper's gains, then 3 Latin-hypercube points
 learning_rate: 0.1
 batch: 16
