@@ -101,7 +101,7 @@ def _multistart(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed:
     point ``s`` and its gradient in ``s``, so a resumed run finds where it was from the store alone.
     ``to_su(point) -> (s, u)`` places a start in the method's coordinates; ``run_one(s, rows, evaluate)``
     runs the method from start point ``s`` (``rows``: the start's steps so far), calling
-    ``evaluate(s, u=None) -> (f, g, failed scenarios)`` until it raises :class:`_Spent`.
+    ``evaluate(s, u=None) -> (f, g)`` until it raises :class:`_Spent`.
     """
     n = min(starts, budget)
     first = int(store.remember(f"starts.{method}.{controller}", str(n)))
@@ -111,7 +111,7 @@ def _multistart(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed:
     points = [to_su(x) for x in start_points(s0, n, seed)]
     rows = store.steps(method, controller)
     k = len(rows)
-    cache = {np.asarray(r.state["s"]).tobytes(): (r.cost, np.asarray(r.state["g"]), r.failed) for r in rows}
+    cache = {np.asarray(r.state["s"]).tobytes(): (r.cost, np.asarray(r.state["g"])) for r in rows}
     count = {i: sum(1 for r in rows if r.state["start"] == i) for i in range(n)}
     allowed = {"start": 0, "n": budget}
 
@@ -131,11 +131,11 @@ def _multistart(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed:
         store.add(method, controller, Step(k, u.tolist(), f, float(np.linalg.norm(g)), n_failed,
                                            {"start": i, "s": s.tolist(), "g": g.tolist()},
                                            time.perf_counter() - started))
-        cache[s.tobytes()] = (f, g, n_failed)
+        cache[s.tobytes()] = (f, g)
         count[i] += 1
         on_step(k)
         k += 1
-        return f, g, n_failed
+        return f, g
 
     for i in range(k, n):  # the screening: each start's first evaluation
         allowed["start"] = i
@@ -201,38 +201,28 @@ def _lbfgs(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed: int,
         best = min(rows, key=lambda r: r.cost)
         best = [best.cost, np.asarray(best.state["s"])]
 
-        class _Failed(Exception):
-            pass
-
         def fun(x):
-            x = np.clip(np.asarray(x, float), 0.0, 1.0)
-            f, g, failed = evaluate(x)
-            if failed:
-                raise _Failed(x)
+            f, g = evaluate(x)
             if f < best[0]:
-                best[:] = [f, x]
+                best[:] = [f, np.clip(np.asarray(x, float), 0.0, 1.0)]
             return f, g
 
         radius = 1.0
         while radius >= LBFGS_SMALLEST_BOX:
             s = best[1]
-            try:
-                minimize(fun, s, jac=True, method="L-BFGS-B",
-                         bounds=list(zip(np.maximum(s - radius, 0.0), np.minimum(s + radius, 1.0), strict=True)),
-                         options={"maxfun": budget, "maxiter": budget, "gtol": 1e-12, "ftol": 1e-15})
-                radius /= LBFGS_SHRINK
-            except _Failed as exc:  # a trial failed: again from the best point, in half the distance to it
-                radius = min(radius, float(np.max(np.abs(exc.args[0] - s)))) / 2
+            minimize(fun, s, jac=True, method="L-BFGS-B",
+                     bounds=list(zip(np.maximum(s - radius, 0.0), np.minimum(s + radius, 1.0), strict=True)),
+                     options={"maxfun": budget, "maxiter": budget, "gtol": 1e-12, "ftol": 1e-15})
+            radius /= LBFGS_SHRINK
 
     _multistart(pr, tr, s0, budget, starts, seed, store, "lbfgs", controller, on_step,
                 lambda x: (np.clip(x, 0.0, 1.0), None), run_one)
 
 
-#: L-BFGS-B within a start: when a trial has a failed scenario, it restarts from the start's best point in
-#: a box (intersected with the unit box) of half-width half the distance (max norm) to the failed trial;
-#: when it stops by itself with evaluations left, in a box ``LBFGS_SHRINK`` times smaller; down to
-#: ``LBFGS_SMALLEST_BOX``. A bisection toward an optimum that lies against a cliff (gains past which the
-#: loop rings and fails) instead of a line search that meets the flat failure cost and stalls.
+#: When L-BFGS-B stops with evaluations left to its start (a line search that met a failed point, or
+#: convergence), it restarts from the start's best point in a box of half-width ``radius`` around it, the
+#: radius divided by ``LBFGS_SHRINK`` each time (1, 1/4, 1/16, ...) down to ``LBFGS_SMALLEST_BOX``: the steps
+#: shrink toward an optimum that lies against a cliff (a gain past which the loop rings and fails).
 LBFGS_SHRINK = 4.0
 LBFGS_SMALLEST_BOX = 1e-3
 
