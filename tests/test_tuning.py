@@ -386,3 +386,17 @@ def test_bad_cli_flags_get_one_line(tmp_path):
     path.write_text(textwrap.dedent(FILE))
     assert_clean_failure(invoke("tune", path, "--method", "newton"), "--method", "adam, lbfgs, optuna, cmaes")
     assert_clean_failure(invoke("tune", path, "--budget", "0"), "--budget")
+    assert_clean_failure(invoke("tune", path, "--starts", "0"), "--starts")
+
+
+@pytest.mark.parametrize("name", ["section42", "operator_admittance"])
+def test_shipped_study_files_load(name):
+    """The two studies' files (docs/tuning.md, "Studies") load as shipped, with the starts they state."""
+    from pathlib import Path
+
+    import phrikit
+    from phrikit.tuning import load_tuning
+
+    tuning = load_tuning(Path(phrikit.__file__).parent / "experiments" / "data" / "tuning" / f"{name}.yaml")
+    assert (tuning.file.method, tuning.file.starts) == ("lbfgs", {"section42": 4, "operator_admittance": 3}[name])
+    assert tuning.controllers == {"section42": ["ARINNSE", "RISE"], "operator_admittance": ["ARINNSE"]}[name]
