@@ -81,12 +81,14 @@ def test_joint_hold_tracks_and_matches_its_replay(sim_robot, tmp_path):
     done = run(sim_robot, HOLD, out=tmp_path)
     assert done.stop == "" and done.result.status == "completed", done.stop
     log = DigitalResult.load(done.path)
-    assert len(log.t) == 2000
+    # 2 s on the robot's clock; one tick per period while the loop keeps up (a loaded machine misses some).
+    assert 1.998 <= log.t[-1] < 2.0 and len(log.t) + log.info["timing"]["missed"] == 2000
+    np.testing.assert_allclose(log.t, log.signals["t_true"])
     # Holding still: the error stays under 5 mrad (the controller's own resolution on this arm).
     assert np.abs(log.q - log.q_r).max() < 5e-3
     timing = log.info["timing"]
     assert {"compute_p50_us", "compute_p99_us", "compute_p999_us", "compute_max_us", "period_mean_us"} <= set(timing)
-    assert log.signals["compute_s"].shape == (2000,)
+    assert log.signals["compute_s"].shape == log.t.shape
     assert log.info["gravity"].startswith("model-free")
     _, report = replay(done.path)
     # Same metric within 5 mrad: friction (franky-sim's, not in phrikit's model) and timing are the differences.
@@ -115,8 +117,8 @@ def test_push_yields_and_the_observer_sees_it(sim_robot, tmp_path):
     assert r.status == "completed", done.stop
     yielded = r.x_r[:, 1] - r.x_d[:, 1]
     assert yielded.max() > 0.02 and yielded.min() > -0.01
-    # The applied push at the observer's time (motion time = tick), compared around the pulse's peak.
-    t = np.arange(len(r.t)) * 1e-3
+    # The applied push at the observer's time (the robot's clock: motion time), compared around the pulse's peak.
+    t = r.t
     amplitude, t0, t1 = np.asarray(PUSH[0]), PUSH[1], PUSH[2]
     applied = np.where(((t >= t0) & (t <= t1))[:, None], amplitude * np.sin(np.pi * (t - t0) / (t1 - t0))[:, None], 0.0)
     peak = (t > 0.8) & (t < 1.2)

@@ -38,6 +38,7 @@ Units: SI (rad, rad/s, N m, N, s).
 from __future__ import annotations
 
 import dataclasses
+import gc
 import math
 import time
 from collections.abc import Callable
@@ -98,6 +99,8 @@ COLLISION_FORCE = 30.0
 #: Default missed-tick watchdog, s: 20 periods without a robot state end the run (libfranka itself stops the
 #: motion after 50 ms without a command).
 WATCHDOG = 0.02
+#: Calls of the compiled tick before the motion (its first calls allocate); the later half is timed.
+WARM_UP = 400
 #: Longest wait for the first robot state after the motion is started, s.
 START_TIMEOUT = 2.0
 FORCE_SOURCES = ("robot", "observer")
@@ -124,17 +127,40 @@ class RobotRun:
     stop: str
 
 
-def timing_summary(compute_s: np.ndarray, period_s: np.ndarray) -> dict[str, float]:
-    """Per-tick compute time (p50, p99, p99.9, max, us) and the achieved period (mean, std, p99, max, us)."""
-    c = np.asarray(compute_s, dtype=float) * 1e6
+def timing_summary(compute_s, period_s, *, cpu_s=None, tick_s=None, t_robot=None, alone_s=None) -> dict[str, float]:
+    """The loop's timing, us: the compute per tick and the achieved period.
+
+    ``compute_s`` is each tick's wall time inside the callback (reading the state, the compiled tick,
+    publishing the torque): p50, p99, p99.9, max. ``cpu_s`` the same ticks' thread CPU time (the wall time
+    less what the scheduler took away: what a quiet real-time core would give), ``tick_s`` the compiled
+    tick's call alone (JAX's dispatch included), each with its p50, p99 and max. ``period_s`` the wall time
+    between ticks: mean, std, p99, max. ``t_robot`` the robot's time of each tick, s: ``missed`` counts the
+    robot periods no tick answered (the loop was late and went on from the newest state). ``alone_s``
+    the compiled tick called in a tight loop before the motion (``tick_alone``: no robot, no Python around).
+    """
+    out: dict[str, float] = {}
+
+    def spread(name, values, full=False):
+        x = np.asarray(values, dtype=float) * 1e6
+        if x.size:
+            out.update({f"{name}_p50_us": float(np.percentile(x, 50)), f"{name}_p99_us": float(np.percentile(x, 99)),
+                        f"{name}_max_us": float(x.max())})
+            if full:
+                out[f"{name}_p999_us"] = float(np.percentile(x, 99.9))
+
+    spread("compute", compute_s, full=True)
+    if cpu_s is not None:
+        spread("compute_cpu", cpu_s)
+    if tick_s is not None:
+        spread("tick", tick_s)
+    if alone_s is not None:
+        spread("tick_alone", alone_s)
     p = np.asarray(period_s, dtype=float)[1:] * 1e6
-    out = {}
-    if c.size:
-        out.update(compute_p50_us=float(np.percentile(c, 50)), compute_p99_us=float(np.percentile(c, 99)),
-                   compute_p999_us=float(np.percentile(c, 99.9)), compute_max_us=float(c.max()))
     if p.size:
         out.update(period_mean_us=float(p.mean()), period_std_us=float(p.std()),
                    period_p99_us=float(np.percentile(p, 99)), period_max_us=float(p.max()))
+    if t_robot is not None and len(t_robot) > 1:
+        out["missed"] = float(np.sum(np.round(np.diff(np.asarray(t_robot, dtype=float)) / 1e-3) - 1))
     return out
 
 
@@ -445,57 +471,88 @@ def _run(franky, robot, experiment, source, built, label, law, arm_type, duratio
     robot_time = np.zeros(n_max)
     entered = np.zeros(n_max)
     compute = np.zeros(n_max)
+    compute_cpu = np.zeros(n_max)
+    tick_s = np.zeros(n_max)
     F_robot = np.zeros((n_max, d))
     g_log = np.zeros((n_max, n))
-    # Compile-time warm-up: the first call of a compiled program allocates; do it before the robot moves.
+    # Warm-up, before the robot moves: the first calls of a compiled program allocate. Timed, they are the
+    # compiled tick alone on this machine (no robot, no Python around it), for the log's timing.
     x0 = tick.start(q0, qdot0)
-    tick(x0, np.concatenate([q0, qdot0, np.zeros(d), np.zeros(n), np.zeros(n), [1e-3, use_observer]]))
+    warm = np.concatenate([q0, qdot0, np.zeros(d), np.zeros(n), np.zeros(n), [1e-3, use_observer]])
+    alone = np.zeros(WARM_UP)
+    for i in range(WARM_UP):
+        before = time.perf_counter()
+        tick(x0, warm)
+        alone[i] = time.perf_counter() - before
     # franky ends the motion when no new torque arrives for signal_timeout: never before our own watchdog.
     motion = franky.SimpleTorqueMotion(np.zeros(7), signal_timeout=max(0.05, 2 * watchdog))
-    shared = {"k": 0, "x": x0, "stop": "", "last": time.perf_counter(), "tau_prev": np.zeros(n),
-              "t_prev": None}
+    # The run ends on the robot's clock, after ``duration`` s: one tick per period while the loop keeps up.
+    shared = {"k": 0, "x": x0, "stop": "", "last": time.perf_counter(), "t_prev": -math.inf, "t_end": math.inf,
+              "done": False}
+    last_tick = (n_max - 1) * 1e-3 - 1e-9
     zero = np.zeros(7)
+    clock, cpu_clock = time.perf_counter, time.thread_time
+    i_tau, i_g, i_F = slice(2 * n + d, 3 * n + d), slice(3 * n + d, 4 * n + d), slice(2 * n, 2 * n + d)
 
     def callback(rs, dt, rel_time, abs_time, signal):
-        start = time.perf_counter()
+        start, cpu = clock(), cpu_clock()
         k = shared["k"]
-        if shared["stop"] or k >= n_max:
+        if shared["stop"] or shared["done"]:
             motion.set_torque(zero)
             return
         try:
-            q, dq = rs.q, rs.dq
-            g_robot = model.gravity(rs, gravity)
-            F_src = np.asarray(force(rs, k), dtype=float) if callable(force) else rs.O_F_ext_hat_K[:d]
+            # The newest state, not the one franky queued for this call. franky runs the callback from a queue
+            # of states, one after another, while its control loop answers every state with the last torque
+            # set: a callback that falls behind (a late tick, a loaded machine) would answer states ever older,
+            # a delay that grows by each late tick until the arm goes unstable (the push test's velocity
+            # fault). libfranka's own loop takes the newest state; so does this one, and skips what it passed.
+            rs = robot.state
             t_robot = rs.time.to_sec()
-            step = 1e-3 if shared["t_prev"] is None else max(t_robot - shared["t_prev"], 1e-3)
+            if t_robot <= shared["t_prev"]:
+                return
+            if k == 0:
+                shared["t_end"] = t_robot + last_tick
+            step = 1e-3 if k == 0 else t_robot - shared["t_prev"]
+            t = t_robot - shared["t_end"] + last_tick
+            g_robot = model.gravity(rs, gravity)
+            F_ext = rs.O_F_ext_hat_K
             row = meas[k]
-            row[:n], row[n:2 * n], row[2 * n:2 * n + d] = q, dq, F_src
+            row[:n], row[n:2 * n] = rs.q, rs.dq
+            row[i_F] = force(rs, k) if callable(force) else F_ext[:d]
             # The torque the motors applied over the last period: the command the robot received plus its gravity.
-            row[2 * n + d:3 * n + d] = np.asarray(rs.tau_J_d) + g_robot
-            row[3 * n + d:4 * n + d], row[-2], row[-1] = g_robot, step, use_observer
+            row[i_tau] = rs.tau_J_d
+            row[i_tau] += g_robot
+            row[i_g], row[-2], row[-1] = g_robot, step, use_observer
+            before = clock()
             o = tick(shared["x"], row)
-            command = o[:n]
-            motion.set_torque(command)
+            tick_s[k] = clock() - before
+            motion.set_torque(o[:n])
             outputs[k] = o
             shared["x"] = o[n:n + width]
-            robot_time[k], entered[k], F_robot[k], g_log[k] = t_robot, start, rs.O_F_ext_hat_K[:d], g_robot
-            shared["t_prev"], shared["k"] = t_robot, k + 1
+            robot_time[k], entered[k], F_robot[k], g_log[k] = t_robot, start, F_ext[:d], g_robot
+            shared["t_prev"], shared["k"], shared["done"] = t_robot, k + 1, k + 1 >= n_max or t_robot >= shared["t_end"]
             code = int(o[tick.fault_index])
             if code:
-                shared["stop"] = f"fault: {loop.fault_reason(code)} (tick {k}, t = {k * 1e-3:.3f} s)"
+                shared["stop"] = f"fault: {loop.fault_reason(code)} (tick {k}, t = {t:.3f} s)"
             elif o[tick.estop_index] >= 1:
                 shared["stop"] = (f"emergency stop: |F_h| reached the emergency stop's F_stop (tick {k}, "
-                                  f"t = {k * 1e-3:.3f} s)")
+                                  f"t = {t:.3f} s)")
             if shared["stop"]:
                 motion.set_torque(zero)
         except Exception as exc:  # whatever it is, the robot must get a zero torque
             motion.set_torque(zero)
             shared["stop"] = f"fault: the tick raised {type(exc).__name__}: {exc}"
-        shared["last"] = time.perf_counter()
-        compute[k] = shared["last"] - start
+        shared["last"] = clock()
+        compute[k], compute_cpu[k] = shared["last"] - start, cpu_clock() - cpu
 
     motion.register_callback(callback)
     stop, ended = "", False
+    # No cyclic garbage collection while the robot moves: a full collection of a process that holds JAX's
+    # programs takes tens of ms, a late tick; the tick's own garbage has no cycles and goes by reference count.
+    collecting = gc.isenabled()
+    gc.collect()
+    gc.freeze()
+    gc.disable()
     robot.move(motion, asynchronous=True)
     shared["last"] = time.perf_counter()
     try:
@@ -504,7 +561,7 @@ def _run(franky, robot, experiment, source, built, label, law, arm_type, duratio
             if shared["stop"]:
                 stop = shared["stop"]
                 break
-            if shared["k"] >= n_max:
+            if shared["done"]:
                 break
             if not robot.is_in_control and shared["k"] > 0:
                 # The robot ended the motion: join_motion below raises its reason, if it gave one.
@@ -533,23 +590,30 @@ def _run(franky, robot, experiment, source, built, label, law, arm_type, duratio
             # Our own stop preempts the motion; anything else is the robot's reason.
             if "preempted" not in reported and (not stop or ended):
                 stop = f"libfranka: {reported}"
+        gc.unfreeze()
+        if collecting:
+            gc.enable()
     k = shared["k"]
     result = _result(DigitalResult, tick, experiment, source, label, arm_type, force, model_based, k, outputs, meas,
-                     robot_time, entered, compute, F_robot, g_log, stop, q0, qdot0)
+                     robot_time, entered, (compute, compute_cpu, tick_s), F_robot, g_log, stop, q0, qdot0, alone)
     path = None
     if out is not None:
         path = result.save(Path(out) / f"robot_{label}.npz")
     timing = result.info["timing"]
-    say(stop or f"completed {k} ticks ({k * 1e-3:.3f} s)")
+    span = float(result.t[-1]) + 1e-3 if k else 0.0
+    say(stop or f"completed {k} ticks in {span:.3f} s of robot time")
     say("compute per tick: p50 {compute_p50_us:.0f} us, p99 {compute_p99_us:.0f} us, p99.9 {compute_p999_us:.0f} us, "
         "max {compute_max_us:.0f} us; period {period_mean_us:.0f} +- {period_std_us:.0f} us "
-        "(p99 {period_p99_us:.0f} us, max {period_max_us:.0f} us)".format(**timing) if k > 2 else "too few ticks")
+        "(p99 {period_p99_us:.0f} us, max {period_max_us:.0f} us), {missed:.0f} robot periods missed; thread CPU p99 "
+        "{compute_cpu_p99_us:.0f} us, the compiled tick alone p99 {tick_p99_us:.0f} us".format(**timing)
+        if k > 2 else "too few ticks")
     return RobotRun(result, path, [], stop)
 
 
 def _result(DigitalResult, tick, experiment, source, label, arm_type, force, model_based, k, outputs, meas,
-            robot_time, entered, compute, F_robot, g_log, stop, q0, qdot0):
+            robot_time, entered, timing, F_robot, g_log, stop, q0, qdot0, alone):
     n = tick.n
+    compute, compute_cpu, tick_s = (a[:k] for a in timing)
     rec = tick.split(outputs[:k, n + tick.size:])
     m = meas[:k]
     period = np.diff(entered[:k], prepend=entered[0] if k else 0.0)
@@ -559,19 +623,22 @@ def _result(DigitalResult, tick, experiment, source, label, arm_type, force, mod
         "F_meas": rec["F_h"], "tau_request": rec["tau_request"], "tau_command": rec["tau"],
         "excess": rec["excess"], "lost": np.zeros(k, dtype=bool), "F_robot": F_robot[:k],
         "F_observer": rec["F_observer"], "tau_ext": rec["tau_ext"], "tau_sent": outputs[:k, :n],
-        "g_robot": g_log[:k], "fault": rec["fault"].astype(np.int32), "compute_s": compute[:k], "period_s": period,
+        "g_robot": g_log[:k], "fault": rec["fault"].astype(np.int32), "compute_s": compute,
+        "compute_cpu_s": compute_cpu, "tick_s": tick_s, "period_s": period,
     }
     status = "completed" if not stop else ("fault" if stop.startswith(("fault", "watchdog", "libfranka"))
                                            else "stopped")
     info = {
         "mode": "robot", "robot": arm_type, "controller": label, "experiment": experiment.name,
-        "experiment_file": source, "dt": 1e-3, "t_final": k * 1e-3, "force_source": force if isinstance(force, str)
-        else "callable", "gravity": "model-based: command = tau - g_robot(q)" if model_based
+        "experiment_file": source, "dt": 1e-3, "t_final": float(signals["t_true"][-1]) + 1e-3 if k else 0.0,
+        "force_source": force if isinstance(force, str) else "callable",
+        "gravity": "model-based: command = tau - g_robot(q)" if model_based
         else "model-free: command = tau (the robot adds g_robot(q))", "q0": q0.tolist(), "qdot0": qdot0.tolist(),
-        "timing": timing_summary(compute[:k], period),
+        "timing": timing_summary(compute, period, cpu_s=compute_cpu, tick_s=tick_s,
+                                 t_robot=robot_time[:k], alone_s=alone[WARM_UP // 2:]),
     }
     return DigitalResult(
-        t=np.arange(k) * 1e-3, q=m[:, :n], qdot=m[:, n:2 * n], q_r=rec["q_r"], qdot_r=rec["qdot_r"],
+        t=signals["t_true"], q=m[:, :n], qdot=m[:, n:2 * n], q_r=rec["q_r"], qdot_r=rec["qdot_r"],
         qddot_r=rec["qddot_r"], q_d=rec["q_d"], x=rec["x"], x_r=rec["x_r"], x_d=rec["x_d"], U=rec["U"],
         tau=rec["tau"], F_h=rec["F_h"], W_hat_norm=rec["W_hat_norm"], beta=rec["beta"], status=status,
         message=stop or "completed", info=info, outer=outer, signals=signals,
@@ -615,24 +682,27 @@ def replay(log, experiment=None):
     model = mujoco.MjModel.from_xml_path(built.robot.source)
     if not _model_based(law):
         model.opt.gravity[:] = 0.0
-    t_final = round(len(log.t) / 10) * 10 * 1e-3
+    t_final = math.ceil((float(log.t[-1]) + 1e-3) / 1e-2) * 1e-2
     sim = simulate(built.robot, law, built.reference, q0=np.asarray(log.info["q0"]),
                    qdot0=np.asarray(log.info["qdot0"]), t_final=t_final, dt=1e-3, digital=loop,
                    key=jax.random.key(0), plant=MujocoPlant(model), on_failure="ignore")
-    k = min(len(sim.t), len(log.t))
+    # The log's ticks on the replay's 1 ms grid: a tick the robot's loop missed has no sample in the log.
+    at = np.round(np.asarray(log.t) / 1e-3).astype(int)
+    keep = at < len(sim.t)
+    at, k = at[keep], int(keep.sum())
 
-    def tracking(r):
-        e = np.abs(r.q[:k] - r.q_r[:k])
+    def tracking(q, q_r):
+        e = np.abs(q - q_r)
         return float(np.sqrt(np.mean(e**2))), float(e.max())
 
-    robot_rms, robot_max = tracking(log)
-    replay_rms, replay_max = tracking(sim)
+    robot_rms, robot_max = tracking(log.q[:k], log.q_r[:k])
+    replay_rms, replay_max = tracking(sim.q[at], sim.q_r[at])
     timing = log.info.get("timing", {})
     report = {
         "samples": k, "tracking_rms_robot": robot_rms, "tracking_max_robot": robot_max,
         "tracking_rms_replay": replay_rms, "tracking_max_replay": replay_max,
-        "U_rms_difference": float(np.sqrt(np.mean((log.U[:k] - sim.U[:k]) ** 2))),
-        "q_rms_difference": float(np.sqrt(np.mean((log.q[:k] - sim.q[:k]) ** 2))),
+        "U_rms_difference": float(np.sqrt(np.mean((log.U[:k] - sim.U[at]) ** 2))),
+        "q_rms_difference": float(np.sqrt(np.mean((log.q[:k] - sim.q[at]) ** 2))),
         "period_mean_us_robot": timing.get("period_mean_us", float("nan")), "period_us_replay": 1e3,
         "compute_p99_us_robot": timing.get("compute_p99_us", float("nan")),
     }
