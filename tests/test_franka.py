@@ -10,7 +10,13 @@ them out and .ci/run runs them alone after it (``-m realtime -n 0``).
 
 from __future__ import annotations
 
+import json
 import os
+import signal
+import subprocess
+import sys
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -94,6 +100,29 @@ def test_joint_hold_tracks_and_matches_its_replay(sim_robot, tmp_path):
     # Same metric within 5 mrad: friction (franky-sim's, not in phrikit's model) and timing are the differences.
     assert abs(report["tracking_max_robot"] - report["tracking_max_replay"]) < 5e-3
     assert report["q_rms_difference"] < 5e-3
+    # The log is a result phrikit audit reads: its TCP speed is |J(q) qdot| of the logged samples, computed here
+    # with the FR3 model on its own.
+    import jax
+    from typer.testing import CliRunner
+
+    import phrikit as pk
+    from phrikit.cli.main import app
+
+    audited = CliRunner().invoke(app, ["audit", str(done.path), "--robot", str(HOLD), "--out", str(tmp_path / "audit"),
+                                       "--no-figures"])
+    assert audited.exit_code == 0, audited.output
+    audit = json.loads((tmp_path / "audit" / "audit.json").read_text())["runs"]["ARINNSE"]
+    assert audit["status"] == "completed"
+    arm = pk.franka_fr3()
+    speed = np.linalg.norm(np.einsum("kij,kj->ki", np.asarray(jax.vmap(arm.jacobian)(log.q)), log.qdot), axis=1)
+    np.testing.assert_allclose(audit["audit"]["peak_speed_m_s"], speed.max(), rtol=1e-9)
+    # And the figures and the report's indices (on the robot's clock, which a missed period leaves uneven).
+    from phrikit.analysis.metrics import performance_indices
+    from phrikit.analysis.plots import plot_result
+
+    assert len(plot_result(log, "overview").axes) > 1
+    for joint in performance_indices(log, window=1.0).values():
+        assert np.isfinite(list(joint.values())).all() and joint["E2a_e"] <= joint["max_e"]
 
 
 def test_model_based_law_gets_the_robot_gravity_subtracted(sim_robot):
@@ -173,3 +202,71 @@ def test_preflight_refuses_a_start_outside_the_limits(sim_robot, tmp_path):
     assert "start pose: joint 4 at -0.200 rad" in result.output
     assert "error: preflight failed" in result.output
     assert not list(tmp_path.glob("*.npz"))  # no motion, so no log
+
+
+def test_missed_states_trip_the_watchdog(sim_robot):
+    """The robot's states stop (the simulator frozen, as a cut cable): the watchdog ends the run with its line."""
+    resume = threading.Timer(1.5, sim_robot.resume)  # libfranka's own stop needs the robot back to answer
+
+    def source(state, k):
+        if k == 200:
+            sim_robot.pause()
+            resume.start()
+        return np.zeros(3)
+
+    try:
+        done = run(sim_robot, HOLD, force=source, duration=3.0)
+    finally:
+        resume.cancel()
+    r = done.result
+    assert done.stop.startswith("watchdog: no robot state for") and "after tick 201" in done.stop, done.stop
+    assert r.status == "fault" and len(r.t) == 201  # the run so far, up to the last state the robot sent
+    assert r.info["tau_at_stop"] == [0.0] * 7
+
+
+def test_a_lost_connection_is_libfranka_s_stop(sim_robot):
+    """The robot's server dies mid-run: libfranka ends the motion and its reason is the stop line."""
+
+    def source(state, k):
+        if k == 200:
+            os.kill(sim_robot.pid, signal.SIGKILL)
+        return np.zeros(3)
+
+    # A watchdog longer than libfranka's own reaction, so the connection's loss is libfranka's to report.
+    from phrikit.hardware import run_on_robot
+
+    done = run_on_robot(HOLD, sim_robot.host, realtime=False, watchdog=5.0, force=source, duration=3.0)
+    r = done.result
+    assert done.stop.startswith("libfranka: ") and r.status == "fault", done.stop
+    assert 201 <= len(r.t) < 260 and r.info["tau_at_stop"] == [0.0] * 7
+
+
+def test_ctrl_c_stops_the_robot_saves_the_run_and_leaves_no_process(sim_robot, tmp_path):
+    """SIGINT to `phrikit robot run`: zero torque, the robot's stop, the log so far, one line, exit 130."""
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "from phrikit.cli.main import main; main()", "robot", "run", str(HOLD),
+         "--robot-ip", sim_robot.host, "--no-realtime", "--controller", "PD", "--duration", "60", "--out",
+         str(tmp_path)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        lines = []
+        while not any("runs for 60 s on the robot" in line for line in lines):
+            line = proc.stderr.readline()
+            assert line, "".join(lines) + proc.stderr.read()
+            lines.append(line)
+        time.sleep(0.5)  # half a second of motion
+        proc.send_signal(signal.SIGINT)
+        _, rest = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    err = "".join(lines) + rest
+    assert proc.returncode == 130, err
+    assert err.count("stopped by Ctrl-C") == 1 and "Traceback" not in err, err
+    from phrikit.simulation import DigitalResult
+
+    log = DigitalResult.load(tmp_path / "robot_PD.npz")
+    assert log.status == "stopped" and log.message == "stopped by Ctrl-C" and 0.1 < log.t[-1] < 30
+    assert log.info["tau_at_stop"] == [0.0] * 7

@@ -49,6 +49,7 @@ def run_cmd(
     import jax
 
     from phrikit.hardware import PreflightError, run_on_robot
+    from phrikit.hardware.franka import CTRL_C
 
     # Every compiled tick runs in the calling thread (the control loop's), not in JAX's thread pool.
     jax.config.update("jax_cpu_enable_async_dispatch", False)
@@ -65,6 +66,8 @@ def run_cmd(
         raise typer.Exit(2) from None
     if run.path is not None:
         console.print(f"log: {run.path}", soft_wrap=True)
+    if run.stop == CTRL_C:
+        raise typer.Exit(130)  # as every phrikit command ends on Ctrl-C
     if run.stop:
         raise typer.Exit(1)
 

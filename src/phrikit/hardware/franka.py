@@ -104,6 +104,8 @@ WARM_UP = 400
 #: Longest wait for the first robot state after the motion is started, s.
 START_TIMEOUT = 2.0
 FORCE_SOURCES = ("robot", "observer")
+#: The stop line of a run ended by Ctrl-C (SIGINT).
+CTRL_C = "stopped by Ctrl-C"
 _TICKS: dict = {}
 GRAVITY = (0.0, 0.0, -9.81)
 
@@ -553,6 +555,7 @@ def _run(franky, robot, experiment, source, built, label, law, arm_type, duratio
     gc.collect()
     gc.freeze()
     gc.disable()
+    say(f"preflight passed; {label} runs for {duration:g} s on the robot (Ctrl-C stops it)")
     robot.move(motion, asynchronous=True)
     shared["last"] = time.perf_counter()
     try:
@@ -578,24 +581,33 @@ def _run(franky, robot, experiment, source, built, label, law, arm_type, duratio
                         f"tick {shared['k']}")
                 break
     except KeyboardInterrupt:
-        stop = "stopped by Ctrl-C"
+        stop = CTRL_C
     finally:
         shared["stop"] = shared["stop"] or stop or "done"
         motion.set_torque(zero)
-        robot.stop()
-        try:
+        # The robot's own stop, then the motion's end. Either may raise when the connection is gone (the
+        # watchdog's case): the first cause found stays the stop line; libfranka's reason is the line when
+        # it ended the motion itself.
+        # When the robot ended the motion, its reason comes from the join; our stop after it is bookkeeping.
+        def join():
             robot.join_motion(1.0)
-        except (franky.Exception, franky.TorqueSignalTimeoutException) as exc:
-            reported = str(exc)
-            # Our own stop preempts the motion; anything else is the robot's reason.
-            if "preempted" not in reported and (not stop or ended):
-                stop = f"libfranka: {reported}"
+
+        for finish in ((join, robot.stop) if ended else (robot.stop, join)):
+            try:
+                finish()
+            except (franky.Exception, franky.TorqueSignalTimeoutException) as exc:
+                reported = str(exc)
+                # Our own stop preempts the motion; anything else is the robot's reason.
+                if "preempted" not in reported and (not stop or ended):
+                    stop, ended = f"libfranka: {reported.removeprefix('libfranka: ')}", False
         gc.unfreeze()
         if collecting:
             gc.enable()
+    tau_at_stop = np.asarray(motion.get_torque(), dtype=float)
     k = shared["k"]
     result = _result(DigitalResult, tick, experiment, source, label, arm_type, force, model_based, k, outputs, meas,
                      robot_time, entered, (compute, compute_cpu, tick_s), F_robot, g_log, stop, q0, qdot0, alone)
+    result.info["tau_at_stop"] = tau_at_stop.tolist()
     path = None
     if out is not None:
         path = result.save(Path(out) / f"robot_{label}.npz")
