@@ -20,7 +20,7 @@ Prints a table of figures against their targets and writes
                                                    the batch's RISE runs, digital (per-run keys) vs continuous
     digital_tick {continuous_p99_us, digital_p99_us, ratio}
                                                    RealtimeLoop tick with digital= (the firmware) vs without
-    franka_tick  {p50_us, p99_us, p999_us, max_us, period_mean_us, period_std_us, period_p99_us}
+    franka_tick  {p50_us, p99_us, p999_us, max_us, cpu_p*_us, tick_p*_us, alone_p*_us, overhead_p50_us, period_*}
                                                    phrikit's compute per tick inside the FR3 torque loop
                                                    (franky-sim on loopback, 3 s hold, ARINNSE) vs the robot's
                                                    300 us budget; the achieved period beside it
@@ -1489,24 +1489,42 @@ def _sweep_rows(res, extra, only):
 def bench_franka_tick(seconds=3.0):
     """phrikit's compute per tick inside the FR3 torque loop (franky-sim on loopback), us; the achieved period.
 
-    Needs the [robot] extra. franky-sim steps in Python, so the achieved period here is the simulator's, not
-    a robot's; the compute time is phrikit's alone (reading the state, the compiled tick, publishing the torque).
+    Needs the [robot] extra. ``phrikit robot run`` in a fresh process, as a user runs it (every compiled tick
+    in the control thread: ``jax_cpu_enable_async_dispatch`` off before JAX's first use), the 3 s ARINNSE hold
+    of tests/data/fr3_hold.yaml against franky-sim in another process. The figures split the tick: ``p*_us``
+    the callback's wall time (the newest robot state read, the compiled tick, the torque published: what the
+    robot's 300 us budget is for), ``cpu_p*_us`` its thread CPU time (the wall time less what the scheduler
+    took: a quiet real-time core's figure), ``tick_p*_us`` the compiled tick's call alone inside the loop,
+    ``alone_p*_us`` the same program in a tight loop before the motion, ``overhead_p50_us`` the callback's
+    p50 less the tick's (Python and franky). franky-sim steps in Python, so the achieved period is the
+    simulator's, not a robot's; ``missed`` the robot periods no tick answered.
     """
-    from phrikit.hardware import run_on_robot
     from phrikit.hardware.franka_sim import SimulatedFranka
+    from phrikit.simulation import DigitalResult
 
-    with SimulatedFranka("127.0.0.9") as sim:
-        hold = HERE.parent / "tests" / "data" / "fr3_hold.yaml"
-        done = run_on_robot(hold, sim.host, duration=seconds, realtime=False)
-    t = done.result.info["timing"]
+    hold = HERE.parent / "tests" / "data" / "fr3_hold.yaml"
+    with tempfile.TemporaryDirectory() as out, SimulatedFranka("127.0.0.9") as sim:
+        done = subprocess.run(
+            [sys.executable, "-c", "from phrikit.cli.main import main; main()", "robot", "run", str(hold),
+             "--robot-ip", sim.host, "--no-realtime", "--duration", str(seconds), "--out", out],
+            capture_output=True, text=True, timeout=600,
+        )
+        if done.returncode != 0:
+            raise RuntimeError(f"phrikit robot run failed ({done.returncode}): {done.stderr.strip()[-400:]}")
+        result = DigitalResult.load(Path(out) / "robot_ARINNSE.npz")
+    t = result.info["timing"]
     figure = {
         "p50_us": t["compute_p50_us"], "p99_us": t["compute_p99_us"], "p999_us": t["compute_p999_us"],
-        "max_us": t["compute_max_us"], "period_mean_us": t["period_mean_us"], "period_std_us": t["period_std_us"],
-        "period_p99_us": t["period_p99_us"],
+        "max_us": t["compute_max_us"], "cpu_p50_us": t["compute_cpu_p50_us"], "cpu_p99_us": t["compute_cpu_p99_us"],
+        "tick_p50_us": t["tick_p50_us"], "tick_p99_us": t["tick_p99_us"], "alone_p50_us": t["tick_alone_p50_us"],
+        "alone_p99_us": t["tick_alone_p99_us"], "overhead_p50_us": t["compute_p50_us"] - t["tick_p50_us"],
+        "period_mean_us": t["period_mean_us"], "period_std_us": t["period_std_us"],
+        "period_p99_us": t["period_p99_us"], "missed": t["missed"], "ticks": len(result.t),
     }
-    log(f"franka_tick: p99 {figure['p99_us']:.0f} us, period {figure['period_mean_us']:.0f} "
-        f"+- {figure['period_std_us']:.0f} us")
-    return figure, {"stop": done.stop}
+    log(f"franka_tick: p99 {figure['p99_us']:.0f} us (thread CPU p99 {figure['cpu_p99_us']:.0f} us, the tick alone "
+        f"p50 {figure['alone_p50_us']:.0f} us), period {figure['period_mean_us']:.0f} "
+        f"+- {figure['period_std_us']:.0f} us, {figure['missed']:.0f} periods missed")
+    return figure, {"stop": result.message, "lines": done.stderr.strip().splitlines()[-3:]}
 
 
 def _franka_rows(res):
@@ -1516,8 +1534,13 @@ def _franka_rows(res):
     return [
         ("franka_tick: compute p99", f"{t['p99_us']:.0f} us", "must <= 300 us, goal <= 50 us",
          verdict(t["p99_us"], 300.0, 50.0, higher_is_better=False)),
+        ("franka_tick: thread CPU p50 / p99 (info)", f"{t['cpu_p50_us']:.0f} / {t['cpu_p99_us']:.0f} us", "", "info"),
+        ("franka_tick: compiled tick alone p50 / p99 (info)", f"{t['alone_p50_us']:.0f} / {t['alone_p99_us']:.0f} us",
+         "", "info"),
+        ("franka_tick: Python + franky per tick, p50 (info)", f"{t['overhead_p50_us']:.0f} us", "", "info"),
         ("franka_tick: period (info)", f"{t['period_mean_us']:.0f} +- {t['period_std_us']:.0f} us "
-         f"(p99 {t['period_p99_us']:.0f} us)", "1000 us", "info"),
+         f"(p99 {t['period_p99_us']:.0f} us), {t['missed']:.0f} of {t['ticks'] + t['missed']:.0f} missed", "1000 us",
+         "info"),
     ]
 
 

@@ -40,6 +40,7 @@ from __future__ import annotations
 import dataclasses
 import gc
 import math
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -101,6 +102,9 @@ COLLISION_FORCE = 30.0
 WATCHDOG = 0.02
 #: Calls of the compiled tick before the motion (its first calls allocate); the later half is timed.
 WARM_UP = 400
+#: Longest sleep of the main thread between its looks at the watchdog and the robot, s (a quarter of the
+#: watchdog when that is shorter).
+POLL = 0.01
 #: Longest wait for the first robot state after the motion is started, s.
 START_TIMEOUT = 2.0
 FORCE_SOURCES = ("robot", "observer")
@@ -493,6 +497,7 @@ def _run(franky, robot, experiment, source, built, label, law, arm_type, duratio
               "done": False}
     last_tick = (n_max - 1) * 1e-3 - 1e-9
     zero = np.zeros(7)
+    wake = threading.Event()
     clock, cpu_clock = time.perf_counter, time.thread_time
     i_tau, i_g, i_F = slice(2 * n + d, 3 * n + d), slice(3 * n + d, 4 * n + d), slice(2 * n, 2 * n + d)
 
@@ -532,7 +537,10 @@ def _run(franky, robot, experiment, source, built, label, law, arm_type, duratio
             outputs[k] = o
             shared["x"] = o[n:n + width]
             robot_time[k], entered[k], F_robot[k], g_log[k] = t_robot, start, F_ext[:d], g_robot
-            shared["t_prev"], shared["k"], shared["done"] = t_robot, k + 1, k + 1 >= n_max or t_robot >= shared["t_end"]
+            shared["t_prev"], shared["k"] = t_robot, k + 1
+            if k + 1 >= n_max or t_robot >= shared["t_end"]:
+                shared["done"] = True
+                wake.set()
             code = int(o[tick.fault_index])
             if code:
                 shared["stop"] = f"fault: {loop.fault_reason(code)} (tick {k}, t = {t:.3f} s)"
@@ -541,9 +549,11 @@ def _run(franky, robot, experiment, source, built, label, law, arm_type, duratio
                                   f"t = {t:.3f} s)")
             if shared["stop"]:
                 motion.set_torque(zero)
+                wake.set()
         except Exception as exc:  # whatever it is, the robot must get a zero torque
             motion.set_torque(zero)
             shared["stop"] = f"fault: the tick raised {type(exc).__name__}: {exc}"
+            wake.set()
         shared["last"] = clock()
         compute[k], compute_cpu[k] = shared["last"] - start, cpu_clock() - cpu
 
@@ -558,9 +568,13 @@ def _run(franky, robot, experiment, source, built, label, law, arm_type, duratio
     say(f"preflight passed; {label} runs for {duration:g} s on the robot (Ctrl-C stops it)")
     robot.move(motion, asynchronous=True)
     shared["last"] = time.perf_counter()
+    # The main thread sleeps on an event the callback sets when it stops or finishes, and wakes every
+    # ``poll`` s for the watchdog and the robot's own end: each wake takes the GIL (and franky's lock, for
+    # is_in_control) from the control thread, so no more often than the watchdog needs.
+    poll = min(watchdog / 4, POLL)
     try:
         while True:
-            time.sleep(0.002)
+            wake.wait(poll)
             if shared["stop"]:
                 stop = shared["stop"]
                 break
