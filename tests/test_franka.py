@@ -135,6 +135,29 @@ def test_model_based_law_gets_the_robot_gravity_subtracted(sim_robot):
     np.testing.assert_allclose(sent, tau - g, atol=1e-9)
 
 
+def test_admittance_tracks_and_robot_compare_replays_it(sim_robot, tmp_path):
+    """2 s task-space admittance with ARINNSE, no push: bounded errors; `phrikit robot compare`'s replay agrees."""
+    from typer.testing import CliRunner
+
+    from phrikit.cli.main import app
+
+    done = run(sim_robot, ADMITTANCE, out=tmp_path)
+    r = done.result
+    assert r.status == "completed", done.stop
+    # franky-sim's O_F_ext_hat_K is zero: the reference stays at the path, the TCP within 1 mm of it.
+    assert np.abs(r.x_r - r.x_d).max() < 1e-9
+    assert np.abs(r.x - r.x_d).max() < 1e-3 and np.abs(r.q - r.q_r).max() < 2e-3
+    compared = CliRunner().invoke(app, ["robot", "compare", str(done.path)])
+    assert compared.exit_code == 0, compared.output
+    report = {k: float(x) for k, x in (line.split(": ") for line in compared.output.strip().splitlines())}
+    # The same metrics within 1 mrad (measured 0.13 mrad on the robot, 0.06 in the replay, 0.03 mrad RMS apart:
+    # franky-sim's joint friction, not in phrikit's model, and its missed periods are the difference), and the
+    # control effort within 0.5 N m RMS (measured 0.08 N m).
+    assert report["samples"] == len(r.t)  # every logged tick compared
+    assert abs(report["tracking_max_robot"] - report["tracking_max_replay"]) < 1e-3
+    assert report["q_rms_difference"] < 1e-3 and report["U_rms_difference"] < 0.5
+
+
 PUSH = ([0.0, 15.0, 0.0], 0.5, 1.5)
 
 
