@@ -156,6 +156,10 @@ def test_admittance_tracks_and_robot_compare_replays_it(sim_robot, tmp_path):
     assert report["samples"] == len(r.t)  # every logged tick compared
     assert abs(report["tracking_max_robot"] - report["tracking_max_replay"]) < 1e-3
     assert report["q_rms_difference"] < 1e-3 and report["U_rms_difference"] < 0.5
+    # The report carries the robot run's timing: compute p50 to max, the achieved period, the missed periods.
+    for key in ("compute_p50_us", "compute_p99_us", "compute_p999_us", "compute_max_us", "period_mean_us",
+                "period_std_us", "missed"):
+        assert report[f"{key}_robot"] == pytest.approx(r.info["timing"][key], rel=1e-5)
 
 
 PUSH = ([0.0, 15.0, 0.0], 0.5, 1.5)

@@ -681,7 +681,8 @@ def replay(log, experiment=None):
     loop has one period of actuation delay. A model-free law ran on a gravity-compensated arm: its replay's
     plant has gravity switched off. The comparison holds the tracking error ``|q - q_r|`` (RMS and max over
     joints and time, rad) of each, the RMS of the difference of the two ``U`` (N m) and of the two ``q``
-    (rad), and the robot's achieved period against the replay's nominal 1 ms.
+    (rad), and the robot's achieved period against the replay's nominal 1 ms, with the robot run's
+    timing (``info["timing"]``, each key suffixed ``_robot``).
     """
     import mujoco
 
@@ -731,5 +732,8 @@ def replay(log, experiment=None):
         "q_rms_difference": float(np.sqrt(np.mean((log.q[:k] - sim.q[at]) ** 2))),
         "period_mean_us_robot": timing.get("period_mean_us", float("nan")), "period_us_replay": 1e3,
         "compute_p99_us_robot": timing.get("compute_p99_us", float("nan")),
+        # The robot run's whole timing (compute p50 to max, its thread CPU, the tick's, the period, the missed
+        # periods), each key of info["timing"] with "_robot" after it.
+        **{f"{key}_robot": float(value) for key, value in timing.items()},
     }
     return sim, report
