@@ -126,13 +126,23 @@ def test_joint_hold_tracks_and_matches_its_replay(sim_robot, tmp_path):
 
 
 def test_model_based_law_gets_the_robot_gravity_subtracted(sim_robot):
-    """PD + gravity holds only if its model gravity is not added twice (the robot adds its own)."""
-    done = run(sim_robot, HOLD, controller="PD", duration=1.0)
+    """PD + gravity holds only if its model gravity is not added twice (the robot adds its own).
+
+    Run without the momentum observer (``observer=False``): its channels are NaN, the rest is as always.
+    """
+    from phrikit.errors import ParameterError
+    from phrikit.hardware import run_on_robot
+
+    with pytest.raises(ParameterError, match="observer"):
+        run_on_robot(HOLD, sim_robot.host, force="observer", observer=False)
+    done = run(sim_robot, HOLD, controller="PD", duration=1.0, observer=False)
     assert done.result.status == "completed", done.stop
     assert done.result.info["gravity"].startswith("model-based")
     assert np.abs(done.result.q - done.result.q_r).max() < 5e-3
     sent, tau, g = (done.result.signals[k] for k in ("tau_sent", "tau_command", "g_robot"))
     np.testing.assert_allclose(sent, tau - g, atol=1e-9)
+    assert done.result.info["observer"] is False
+    assert np.isnan(done.result.signals["F_observer"]).all() and np.isnan(done.result.signals["tau_ext"]).all()
 
 
 def test_admittance_tracks_and_robot_compare_replays_it(sim_robot, tmp_path):

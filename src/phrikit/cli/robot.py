@@ -44,6 +44,9 @@ def run_cmd(
     no_realtime: Annotated[
         bool, typer.Option("--no-realtime", help="Do not ask for real-time scheduling (a simulator only).")
     ] = False,
+    no_observer: Annotated[
+        bool, typer.Option("--no-observer", help="Skip the momentum observer (not with --force observer).")
+    ] = False,
 ) -> None:
     """Run the preflight, then the experiment's controller on the robot; the log goes into OUT."""
     import jax
@@ -59,7 +62,8 @@ def run_cmd(
         check_out(out)
     try:
         run = run_on_robot(path, robot_ip, controller=controller, duration=duration, out=None if dry_run else out,
-                           dry_run=dry_run, force=force, realtime=not no_realtime, echo=console.print)
+                           dry_run=dry_run, force=force, realtime=not no_realtime, observer=not no_observer,
+                           echo=console.print)
     except PreflightError:
         # Its lines are printed already, one per problem.
         console.print(Text("error: preflight failed; the robot did not move", style="bold red"), soft_wrap=True)

@@ -23,7 +23,10 @@ phrikit's ``F_h``), ``"observer"`` phrikit's generalized-momentum observer
 (:class:`~phrikit.hardware.observer.MomentumObserver`, from the torque applied,
 ``q``, ``qdot`` and the experiment's arm model), or a callable
 ``(franky.RobotState, k) -> (3,)`` (an F/T sensor read by the caller). The
-observer runs and is logged whatever the source.
+observer runs and is logged whatever the source, unless ``observer=False``
+(the robot's estimate or a callable as the source): then ``F_observer`` and
+``tau_ext`` are logged as NaN and the tick skips the observer's dynamics (the
+mass matrix, its derivative and a Newton-Euler pass: about 40 us of CPU here).
 
 Stops: a fault of the loop's guard (docs/faults.md), a reflex or communication
 error libfranka reports, the missed-tick watchdog (no robot state for
@@ -272,7 +275,8 @@ class _Tick:
     ``[command, x_next, record]``, ``record`` the logged channels in :attr:`fields` order.
     """
 
-    def __init__(self, loop, observer: MomentumObserver, model_based: bool, torque_limit, q, qdot):
+    def __init__(self, loop, observer: MomentumObserver, model_based: bool, torque_limit, q, qdot,
+                 with_observer: bool = True):
         robot = loop.robot
         n, d = robot.n_joints, robot.task_dim
         self.n, self.d = n, d
@@ -286,8 +290,11 @@ class _Tick:
             loop_state, obs = unravel(state)
             q, qdot, F_src = meas[:n], meas[n:2 * n], meas[2 * n:2 * n + d]
             tau_applied, g_robot, dt = meas[2 * n + d:3 * n + d], meas[3 * n + d:4 * n + d], meas[-2]
-            obs = observer.update(obs, q, qdot, tau_applied, dt)
-            F_obs = observer.force(q, obs.r)
+            if with_observer:
+                obs = observer.update(obs, q, qdot, tau_applied, dt)
+                F_obs, r_obs = observer.force(q, obs.r), obs.r
+            else:  # not computed: the log says so with NaN
+                F_obs, r_obs = jnp.full(d, jnp.nan), jnp.full(n, jnp.nan)
             F = jnp.where(meas[-1] > 0.5, F_obs, F_src)
             tick, (ref, U, info) = loop.recorded_step(loop_state, q, qdot, F)
             faulted = tick.fault != 0
@@ -299,7 +306,7 @@ class _Tick:
             rows = {
                 "q_r": ref.q_r, "qdot_r": ref.qdot_r, "qddot_r": ref.qddot_r, "q_d": ref.q_d,
                 "x": robot.forward_kinematics(q), "x_r": ref.x_r, "x_d": ref.x_d, "U": U, "tau": tick.tau, "F_h": F,
-                "W_hat_norm": info.W_hat_norm, "beta": info.beta, "F_observer": F_obs, "tau_ext": obs.r,
+                "W_hat_norm": info.W_hat_norm, "beta": info.beta, "F_observer": F_obs, "tau_ext": r_obs,
                 "tau_request": request, "excess": jnp.where(faulted, 0.0, request - tick.tau),
                 "margin": tick.margin, "fault": tick.fault.astype(jnp.float64), "estop": jnp.asarray(estop, float),
                 **{f"outer.{k}": jnp.asarray(val, float) for k, val in sorted(signals.items())},
@@ -354,6 +361,7 @@ def run_on_robot(
     force="robot",
     realtime: bool = True,
     observer_gain: float = 50.0,
+    observer: bool = True,
     collision_torque=COLLISION_TORQUE,
     collision_force=COLLISION_FORCE,
     payload_mass: float = 0.0,
@@ -381,6 +389,9 @@ def run_on_robot(
         simulator on an ordinary kernel.
     observer_gain : float
         The momentum observer's bandwidth, 1/s.
+    observer : bool
+        Run the momentum observer and log its estimate (default); False skips it when it is not the force
+        source (``F_observer`` and ``tau_ext`` logged as NaN; a shorter tick).
     collision_torque, collision_force : float or array_like
         Collision thresholds sent to the robot (N m per joint, N and N m Cartesian).
     payload_mass : float
@@ -407,6 +418,8 @@ def run_on_robot(
         source = str(Path(experiment).resolve())
         experiment = load_experiment(experiment)
     force = _force_source(force)
+    if not observer and force == "observer":
+        raise ParameterError("observer", observer, "True when the human force comes from the observer")
     watchdog = v.number("watchdog", watchdog, positive=True)
     built = build(experiment)
     label = controller if controller is not None else next(iter(built.controllers))
@@ -446,11 +459,11 @@ def run_on_robot(
         say("preflight passed; dry run: the robot did not move")
         return RobotRun(None, None, [], "")
     return _run(franky, robot, experiment, source, built, label, law, arm_type, duration, out, force, observer_gain,
-                watchdog, say, RealtimeLoop)
+                watchdog, say, RealtimeLoop, with_observer=observer or force == "observer")
 
 
 def _run(franky, robot, experiment, source, built, label, law, arm_type, duration, out, force, observer_gain,
-         watchdog, say, RealtimeLoop) -> RobotRun:
+         watchdog, say, RealtimeLoop, with_observer=True) -> RobotRun:
     from phrikit.digital import DigitalLoop
     from phrikit.simulation import DigitalResult
 
@@ -464,9 +477,9 @@ def _run(franky, robot, experiment, source, built, label, law, arm_type, duratio
     q0, qdot0 = np.asarray(state.q, dtype=float), np.asarray(state.dq, dtype=float)
     model_based = _model_based(law)
     # One compiled tick per experiment, controller and observer gain in this process (a run compiles it once).
-    key = (experiment.model_dump_json(), label, float(observer_gain))
+    key = (experiment.model_dump_json(), label, float(observer_gain), bool(with_observer))
     if key not in _TICKS:
-        _TICKS[key] = _Tick(loop, observer, model_based, limit, q0, qdot0)
+        _TICKS[key] = _Tick(loop, observer, model_based, limit, q0, qdot0, with_observer)
     tick = _TICKS[key]
     n, d = tick.n, tick.d
     use_observer = 1.0 if force == "observer" else 0.0
@@ -622,6 +635,7 @@ def _run(franky, robot, experiment, source, built, label, law, arm_type, duratio
     result = _result(DigitalResult, tick, experiment, source, label, arm_type, force, model_based, k, outputs, meas,
                      robot_time, entered, (compute, compute_cpu, tick_s), F_robot, g_log, stop, q0, qdot0, alone)
     result.info["tau_at_stop"] = tau_at_stop.tolist()
+    result.info["observer"] = bool(with_observer)
     path = None
     if out is not None:
         path = result.save(Path(out) / f"robot_{label}.npz")
