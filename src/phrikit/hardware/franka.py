@@ -645,7 +645,8 @@ def _run(franky, robot, experiment, source, built, label, law, arm_type, duratio
     say("compute per tick: p50 {compute_p50_us:.0f} us, p99 {compute_p99_us:.0f} us, p99.9 {compute_p999_us:.0f} us, "
         "max {compute_max_us:.0f} us; period {period_mean_us:.0f} +- {period_std_us:.0f} us "
         "(p99 {period_p99_us:.0f} us, max {period_max_us:.0f} us), {missed:.0f} robot periods missed; thread CPU p99 "
-        "{compute_cpu_p99_us:.0f} us, the compiled tick alone p99 {tick_p99_us:.0f} us".format(**timing)
+        "{compute_cpu_p99_us:.0f} us; the compiled tick p99 {tick_p99_us:.0f} us in the loop, "
+        "{tick_alone_p99_us:.0f} us alone".format(**timing)
         if k > 2 else "too few ticks")
     return RobotRun(result, path, [], stop)
 
