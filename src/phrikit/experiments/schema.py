@@ -23,7 +23,7 @@ import math
 import operator
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Annotated, Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal, get_args
 
 import yaml
 from pydantic import (
@@ -443,6 +443,7 @@ def _admittance_model(name: str, base: type[BaseModel], cls: type, doc: str) -> 
     """``base`` with the admittance's ``Md``, ``Cd``, ``Gd``, generated from ``cls.PARAMETERS``."""
     model = create_model(name, __base__=base, __module__=__name__, __doc__=doc,
                          **{p.name: (_declared_field(p), ...) for p in cls.PARAMETERS})
+    model.component = cls
     globals()[name] = model
     return model
 
@@ -972,3 +973,29 @@ def parse_experiment(
         except ParameterError as exc:
             raise ExperimentFileError(source, exc.field, exc.value, exc.allowed) from None
     return experiment
+
+
+def _section_models(annotation: Any) -> list[type[BaseModel]]:
+    """The section models an annotation allows (through ``Annotated``, unions and ``None``)."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return [annotation]
+    return [m for arg in get_args(annotation) for m in _section_models(arg)]
+
+
+def section_component(path: list[str], kind: Any) -> Any:
+    """The class whose ``PARAMETERS`` declare the keys of the file's section at ``path``, or None.
+
+    ``path`` is the section's keys from the file's top (``["interaction", "disturbance"]``), ``kind`` its
+    ``type`` (None for a section without one, such as ``reference.safety``). Read from :class:`Experiment`'s
+    own fields, so a section added to the schema is found here with no second table (the sweeps' bound
+    checks use it).
+    """
+    models: list[type[BaseModel]] = [Experiment]
+    for part in path:
+        models = [m for model in models if (f := model.model_fields.get(part)) is not None
+                  for m in _section_models(f.annotation)]
+    for model in models:
+        declared = model.model_fields.get("type")
+        if (kind in get_args(declared.annotation)) if declared is not None else kind is None:
+            return getattr(model, "component", None)
+    return None

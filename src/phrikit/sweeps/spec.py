@@ -46,7 +46,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from phrikit.errors import ParameterError
-from phrikit.experiments.schema import Experiment, ExperimentFileError, read_file
+from phrikit.experiments.schema import Experiment, ExperimentFileError, read_file, section_component
 from phrikit.yamlfile import Loader, explain
 
 __all__ = ["Factor", "Sweep", "SweepFile", "load_sweep", "parse_sweep", "set_path", "split_path", "validate_yaml"]
@@ -532,7 +532,9 @@ def _check_path(source: str, field: str, key: str, base: dict) -> None:
 def _declarations(base: dict, parts: list) -> list[tuple[str, Any]]:
     """``(owner, Parameter)`` of each declared key ``parts`` names: a controller's gain
     (``controllers[*].rbf.sigma``), the two-link arm's (``robot.b1``), the admittance's ``Md``, ``Cd``, ``Gd``
-    (``reference.Md[0]``), a signal's or force profile's (``interaction.disturbance.omega``).
+    (``reference.Md[0]``), a signal's or force profile's (``interaction.disturbance.omega``), a shaper's
+    (``reference.safety.v_max``) or the operator's: any section the schema generates from a class
+    (:func:`~phrikit.experiments.schema.section_component`).
 
     Keys whose class declares no numbers (an MJCF file, the digital parts' words) are checked when each
     run's experiment is validated.
@@ -558,25 +560,9 @@ def _declarations(base: dict, parts: list) -> list[tuple[str, Any]]:
     section: Any = base
     for part in named[:-1]:
         section = section.get(part) if isinstance(section, dict) and isinstance(part, str) else None
-    owner = _declaring_class(named[:-1], section.get("type") if isinstance(section, dict) else None)
+    owner = section_component(named[:-1], section.get("type") if isinstance(section, dict) else None)
     p = next((q for q in getattr(owner, "PARAMETERS", ()) if named and q.name == named[-1]), None)
     return [] if p is None else [(getattr(owner, "__name__", str(owner)), p)]
-
-
-def _declaring_class(path: list, kind: Any):
-    """The class (or factory) whose ``PARAMETERS`` declare the keys of the section at ``path`` of type ``kind``."""
-    from phrikit.interaction.admittance import CartesianAdmittance, JointAdmittance
-    from phrikit.interaction.forces import FORCE_PROFILES
-    from phrikit.robots.two_link import TwoLinkArm
-    from phrikit.trajectories.signals import SIGNALS
-
-    if not isinstance(kind, str):
-        return None
-    if path == ["robot"]:
-        return TwoLinkArm if kind == "two_link" else None
-    if path == ["reference"]:
-        return {"joint_admittance": JointAdmittance, "cartesian_admittance": CartesianAdmittance}.get(kind)
-    return SIGNALS.get(kind) or FORCE_PROFILES.get(kind)
 
 
 def _check_bounds(source: str, key: str, fac: Factor, base: dict) -> None:
