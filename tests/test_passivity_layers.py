@@ -246,3 +246,69 @@ def test_bad_file_values_name_the_key(section, expected):
     assert "\n" not in message
     for part in expected:
         assert part in message, message
+
+
+# --- the operator-study map with each layer (phrikit.experiments.operator_study.layer_study) ---------
+
+LAYER_MD, LAYER_K = [1.0, 10.0], [300.0, 1.0e4]  # kg, N/m: the stiff cell at 1 kg is lost by the plain loop
+
+
+@pytest.fixture(scope="module")
+def layer_maps():
+    """The map with and without the tank on a 2 x 2 grid of paper_hri, 2.4 s (the shortest the criterion allows)."""
+    from phrikit.experiments.operator_study import layer_study
+
+    return layer_study(LAYER_MD, LAYER_K, layers=["tank"], t_final=2.4, analytic=False, workers=1)
+
+
+def test_a_cell_the_plain_map_loses_stays_bounded_with_the_tank(layer_maps):
+    plain, tank = layer_maps.maps[("none", None)], layer_maps.maps[("tank", None)]
+    assert plain.status[0, 1] != "completed" and plain.unstable[0, 1]  # 1 kg against 10 kN/m: thrown out
+    assert tank.status[0, 1] == "completed" and not tank.unstable[0, 1]
+    assert tank.peak_late[0, 1] < 5.0  # N: the hand's force settles instead of growing
+    assert layer_maps.counts("none") == (int(plain.unstable.sum()), int((plain.status != "completed").sum()), 4)
+    assert layer_maps.counts("tank")[0] < layer_maps.counts("none")[0]
+
+
+def test_the_side_by_side_maps_are_the_single_maps(layer_maps, tmp_path):
+    from phrikit.experiments.operator_study import stability_map, write_layer_study
+
+    # The same program as the study's tank map (one structure), run on its own.
+    single = stability_map(LAYER_MD, LAYER_K, layer="tank", t_final=2.4, workers=1)
+    study = layer_maps.maps[("tank", None)]
+    np.testing.assert_array_equal(single.unstable, study.unstable)
+    np.testing.assert_allclose(single.effort, study.effort, rtol=1e-12)
+    # The transparency against an independent computation from the two maps' records.
+    plain = layer_maps.maps[("none", None)]
+    ok = ~plain.unstable & (study.status == "completed")
+    cost = layer_maps.transparency("tank")
+    assert cost["cells"] == int(ok.sum()) >= 2
+    assert cost["effort_rise"] == pytest.approx(np.median(study.effort[ok] / plain.effort[ok] - 1.0), rel=1e-12)
+    png, md = write_layer_study(layer_maps, tmp_path)
+    assert png.stat().st_size > 10_000
+    text = md.read_text()
+    assert "| continuous loop | energy tank | " in text and f"{cost['effort_rise']:+.1%}" in text
+
+
+@pytest.mark.parametrize(("flags", "expected"), [
+    (("--layers", "none,damper"), "error: --layers = 'none,damper' is invalid: comma-separated names of none, "
+                                  "tank, observer, variable"),
+    (("--delays-ms", "0,7"), "error: --delays-ms = '0,7' is invalid: comma-separated delays from 0 to 5 ms"),
+    (("--delays-ms", "two"), "error: --delays-ms = 'two' is invalid: comma-separated delays from 0 to 5 ms"),
+])
+def test_operator_study_refuses_bad_layer_flags_with_one_line(flags, expected, tmp_path):
+    from conftest import invoke
+
+    res = invoke("operator-study", "--out", tmp_path / "out", *flags)
+    assert res.exit_code == 2
+    assert res.output.strip().splitlines() == [expected]
+
+
+def test_layer_names_and_delays_are_checked():
+    from phrikit.experiments.operator_study import digital_loop, layer_shapers
+
+    with pytest.raises(pk.ParameterError, match=r"^layer = 'damper' is invalid: one of none, tank"):
+        layer_shapers("damper")
+    with pytest.raises(pk.ParameterError, match=r"^delay = 0.01 is invalid: a delay from 0 to 0.005 s"):
+        digital_loop(0.01)
+    assert digital_loop(None) is None and digital_loop(3e-3).actuation_delay == 3

@@ -184,3 +184,45 @@ def test_operator_study_agreement_leaves_out_the_band_and_counts_the_rest(tmp_pa
     assert smap.agreement() == (pytest.approx(4 / 5), 5)
     text = write_stability_map(smap, tmp_path)[1].read_text()
     assert "80.0% of the 5 cells" in text
+
+
+# --- the sign term as a relay (phrikit.stability.relay) ----------------------------------------------
+# RISE on the mass, q_r = 0, the sign channel closed through a gain n: m s^3 + (b + k) s^2 + (k eta + k xi + n) s
+# + (k xi + n) eta, k = ks + 1. By Routh it is unstable for n > n* = k ((b + k)(eta + xi) - m xi eta) / (m eta
+# - (b + k)) where m eta > b + k, and stable for every n where m eta < b + k.
+
+KS, XI = 1.0, 1.0  # N m s/rad, 1/s
+
+
+def relay_loop(eta, beta=1.0):
+    from phrikit.interaction import Interaction
+    from phrikit.simulation.system import ClosedLoop
+
+    controller = pk.RISE(ks=KS, beta=beta, xi=XI, eta=eta, n_joints=1)
+    loop = ClosedLoop(PointMass(), controller, REFERENCE, Interaction())
+    return controller, loop, stability.operating_point(loop, [0.0], settle=0.0)
+
+
+def test_the_sign_channels_critical_gain_is_rouths():
+    from phrikit.stability.relay import critical_gain, sign_channel
+
+    k, eta = KS + 1, 10.0
+    _, loop, X = relay_loop(eta)
+    expected = k * ((B + k) * (eta + XI) - M * XI * eta) / (M * eta - (B + k))
+    assert critical_gain(sign_channel(loop, X)) == pytest.approx(expected, rel=1e-5)
+    _, loop, X = relay_loop(1.0)  # m eta < b + k: no gain destabilises it
+    assert critical_gain(sign_channel(loop, X)) == np.inf
+
+
+def test_the_relays_limit_cycle_has_the_describing_functions_amplitude():
+    from phrikit.stability.relay import critical_gain, limit_cycle_amplitude, sign_channel
+
+    eta = 10.0
+    controller, loop, X = relay_loop(eta, beta=1.0)
+    amplitude = limit_cycle_amplitude(1.0, critical_gain(sign_channel(loop, X)))  # (R3), rad/s
+    run = pk.simulate(PointMass(), controller, REFERENCE, q0=[0.01], t_final=15.0, dt=1e-3)
+    gamma = np.asarray(run.qdot)[:, 0] + eta * np.asarray(run.q)[:, 0]
+    late = gamma[len(gamma) // 2:]
+    # The cycle the simulation settles on, against the first-harmonic prediction (0.3 % here: the loop
+    # filters the relay's odd harmonics).
+    assert 0.5 * np.ptp(late) == pytest.approx(amplitude, rel=0.02)

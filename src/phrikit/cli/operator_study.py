@@ -31,6 +31,15 @@ def operator_study(
         bool, typer.Option("--analytic/--no-analytic", help="Also linearize every cell (phrikit.stability), draw "
                            "the analytic boundary over the map and report the agreement.")
     ] = True,
+    layers: Annotated[
+        str, typer.Option("--layers", help="Passivity layers on the admittance port, comma-separated: none, tank, "
+                          "observer, variable (variable admittance + tank). More than 'none' draws one map per "
+                          "layer side by side (operator_layers.png/.md; the plain map is always run).")
+    ] = "none",
+    delays_ms: Annotated[
+        str, typer.Option("--delays-ms", help="Also run the 1 kHz digital loop with these actuation delays, ms "
+                          "(comma-separated, 0 to 5), one row of maps each, beside the continuous loop.")
+    ] = "",
     cache_dir: CacheDirOption = None,
     no_cache: NoCacheOption = False,
 ) -> None:
@@ -43,17 +52,46 @@ def operator_study(
     map, its boundary, the paper's setting marked) and operator_stability.md
     (the classification table) into OUT. With --analytic (the default) the
     analytic oracle's boundary is drawn over the map and the table reports the
-    agreement outside a band around it (docs/passivity.md).
+    agreement outside a band around it (docs/passivity.md). With --layers or
+    --delays-ms it runs one map per layer and loop and writes them side by
+    side (operator_layers.png) with each map's unstable cells and each layer's
+    transparency cost (operator_layers.md).
     """
     import numpy as np
 
-    from phrikit.experiments.operator_study import stability_map, write_stability_map
+    from phrikit.errors import ParameterError
+    from phrikit.experiments.operator_study import (
+        LAYERS,
+        MAX_DELAY,
+        layer_study,
+        stability_map,
+        write_layer_study,
+        write_stability_map,
+    )
 
     started = time.perf_counter()
+    chosen = [x.strip() for x in layers.split(",") if x.strip()]
+    for name in chosen:
+        if name not in LAYERS:
+            raise ParameterError("--layers", layers, f"comma-separated names of {', '.join(LAYERS)}")
+    try:
+        delays = [float(x) * 1e-3 for x in delays_ms.split(",") if x.strip()]
+    except ValueError:
+        raise ParameterError("--delays-ms", delays_ms, "comma-separated delays from 0 to 5 ms") from None
+    if any(not 0.0 <= d <= MAX_DELAY + 1e-12 for d in delays):
+        raise ParameterError("--delays-ms", delays_ms, "comma-separated delays from 0 to 5 ms")
     enable_cache(cache_dir, not no_cache)
     check_out(out)
-    smap = stability_map(np.geomspace(0.1, 20.0, grid), np.geomspace(100.0, 3.0e4, grid), t_final=t_final,
-                         analytic=analytic)
+    axes = (np.geomspace(0.1, 20.0, grid), np.geomspace(100.0, 3.0e4, grid))
+    if set(chosen) - {"none"} or delays:
+        study = layer_study(*axes, layers=chosen, delays=[None, *delays], t_final=t_final, analytic=analytic)
+        written = write_layer_study(study, out)
+        counts = ", ".join(f"{name} {study.counts(name, d)[0]}" + ("" if d is None else f" ({1e3 * d:g} ms)")
+                           for d in study.delays for name in study.layers)
+        typer.echo(f"Wrote {', '.join(p.name for p in written)} to {out}/ in {time.perf_counter() - started:.1f} s "
+                   f"({len(study.maps)} maps of {grid * grid} runs; unstable cells: {counts}).")
+        return
+    smap = stability_map(*axes, t_final=t_final, analytic=analytic)
     written = write_stability_map(smap, out)
     n_bad = int(np.sum(smap.unstable))
     agreement = ""

@@ -42,15 +42,18 @@ import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from phrikit import _validation as v
 from phrikit.errors import ParameterError
 
 __all__ = [
-    "AGREEMENT_BAND", "PAPER_MD", "TYPICAL_STIFFNESS", "GainStudy", "StabilityMap", "analytic_margin", "gain_study",
-    "plot_gain_study", "plot_operator_run", "plot_stability_map", "stability_map", "write_gain_study",
-    "write_stability_map",
+    "AGREEMENT_BAND", "LAYERS", "PAPER_MD", "TYPICAL_STIFFNESS", "GainStudy", "LayerStudy", "StabilityMap",
+    "analytic_margin", "digital_loop", "gain_study", "layer_shapers", "layer_study", "plot_gain_study",
+    "plot_layer_study", "plot_operator_run", "plot_stability_map", "stability_map", "write_gain_study",
+    "write_layer_study", "write_stability_map",
 ]
 
 #: The paper's virtual mass, kg (docs/model.md section 8).
@@ -89,6 +92,16 @@ class StabilityMap:
     analytic : np.ndarray or None
         The analytic oracle's ``max Re(lambda)`` per cell, 1/s (> 0 unstable; :func:`analytic_margin`),
         None where it was not computed.
+    effort : np.ndarray or None
+        The human's effort ``int |F_h| dt`` over the run, N s (NaN for a failed run).
+    intent_rms : np.ndarray or None
+        The intent tracking: RMS over the run of ``|x - x_i|``, the arm's distance from the operator's
+        intent, m (NaN for a failed run).
+    relay_gain : np.ndarray or None
+        The oracle's critical gain ``n*`` of the controller's sign channel (N m/s per rad/s;
+        :mod:`phrikit.stability.relay`), None where not computed.
+    beta_push : np.ndarray or None
+        The adaptive robust gain ``beta`` where the push leaves it (at its end), N m/s.
     """
 
     Md: np.ndarray
@@ -100,12 +113,37 @@ class StabilityMap:
     unstable: np.ndarray
     settings: dict
     analytic: np.ndarray | None = None
+    effort: np.ndarray | None = None
+    intent_rms: np.ndarray | None = None
+    relay_gain: np.ndarray | None = None
+    beta_push: np.ndarray | None = None
 
-    def agreement(self, band: float = AGREEMENT_BAND) -> tuple[float, int]:
+    @property
+    def drift(self) -> np.ndarray | None:
+        """Where the sign term's limit cycle at the gain the push left exceeds the adaptive gain's dead zone,
+        ``4 beta / (pi n*) > epsilon`` (:func:`phrikit.stability.relay.drifts`): ``beta`` then drifts up
+        and the oscillation with it. None without :attr:`relay_gain`."""
+        if self.relay_gain is None or self.beta_push is None:
+            return None
+        from phrikit.stability.relay import drifts
+
+        eps = self.settings.get("epsilon", 0.0)
+        return np.vectorize(lambda b, n: drifts(b, n, eps), otypes=[bool])(self.beta_push, self.relay_gain)
+
+    def predicted(self, relay: bool = True) -> np.ndarray | None:
+        """The oracle's class per cell: unstable where ``analytic > 0``, or (``relay``, where computed) where
+        the robust gain drifts (:attr:`drift`). None without :attr:`analytic`."""
+        if self.analytic is None:
+            return None
+        drift = self.drift if relay else None
+        return (self.analytic > 0) | (False if drift is None else drift)
+
+    def agreement(self, band: float = AGREEMENT_BAND, relay: bool = False) -> tuple[float, int]:
         """``(fraction, cells)``: how many cells outside the band agree with the oracle, and how many there are.
 
-        The band is ``0 < analytic <= band`` (1/s, :data:`AGREEMENT_BAND`); the analytic class is unstable
-        where ``analytic > 0``. NaN and 0 cells without :attr:`analytic`.
+        The band is ``0 < analytic <= band`` (1/s, :data:`AGREEMENT_BAND`); the analytic class is
+        :meth:`predicted` (``relay`` False: the linearization at rest alone). NaN and 0 cells without
+        :attr:`analytic`.
         """
         if self.analytic is None:
             return float("nan"), 0
@@ -113,7 +151,7 @@ class StabilityMap:
         n = int(np.sum(outside))
         if n == 0:
             return float("nan"), 0
-        return float(np.mean((self.analytic[outside] > 0) == self.unstable[outside])), n
+        return float(np.mean(self.predicted(relay)[outside] == self.unstable[outside])), n
 
     def is_unstable(self, Md: float, stiffness: float) -> bool:
         """The classification of the grid point nearest (in log scale) to ``(Md, stiffness)``."""
@@ -130,6 +168,63 @@ class StabilityMap:
             for m, row in zip(self.Md, self.unstable, strict=True)
         ]
         return "\n".join([head, rule, *rows])
+
+
+#: The passivity layers a map can run with (:func:`layer_shapers`).
+LAYERS = ("none", "tank", "observer", "variable")
+#: What each layer is, for tables and figures.
+LAYER_LABELS = {
+    "none": "plain loop",
+    "tank": "energy tank",
+    "observer": "passivity observer + controller",
+    "variable": "variable admittance + tank",
+}
+#: The digital loop's period of the maps with a delay, s (1 kHz).
+DIGITAL_PERIOD = 1e-3
+#: The largest actuation delay a map runs, s (the issue's 0-5 ms).
+MAX_DELAY = 5e-3
+
+
+#: The layers' largest damping as a step ratio, ``d_max dt / Md``: the strongest damping the admittance's
+#: explicit integration renders without ringing (RK4 is stable on a damper to 2.79, Euler to 2), with margin.
+DAMPING_STEP = 1.0
+
+
+def layer_shapers(layer: str, Md: float = PAPER_MD, dt: float = 1e-3) -> list:
+    """The shapers of ``layer`` (one of :data:`LAYERS`) for virtual mass ``Md`` (kg) at step ``dt`` (s).
+
+    ``"tank"``: :class:`~phrikit.interaction.passivity.EnergyTank` on the measured port (T1)-(T6);
+    ``"observer"``: :class:`~phrikit.interaction.passivity.PassivityObserver` (O1)-(O4);
+    ``"variable"``: :class:`~phrikit.interaction.variable.VariableAdmittance` (V1)-(V3) metered by the
+    same tank; ``"none"``: no shaper. Each with its defaults (docs/passivity.md) but the largest damping,
+    ``d_max = DAMPING_STEP Md / dt`` (:data:`DAMPING_STEP`): the defaults' 200 N s/m is a few percent of what
+    a stiff operator's force needs at ``Md`` of 10 kg, and more than the integration renders at 0.1 kg.
+    """
+    from phrikit.interaction.passivity import EnergyTank, PassivityObserver
+    from phrikit.interaction.variable import VariableAdmittance
+
+    if layer not in LAYERS:
+        raise ParameterError("layer", layer, f"one of {', '.join(LAYERS)}")
+    d_max = DAMPING_STEP * v.number("Md", Md, positive=True) / v.number("dt", dt, positive=True)
+    if layer == "none":
+        return []
+    if layer == "observer":
+        return [PassivityObserver(max_damping=d_max)]
+    tank = EnergyTank(max_damping=d_max)
+    return [tank] if layer == "tank" else [VariableAdmittance(), tank]
+
+
+def digital_loop(delay: float | None):
+    """None for ``delay`` None (the continuous loop), else the ideal 1 kHz :class:`~phrikit.digital.DigitalLoop`
+    with ``delay`` (s, 0 to :data:`MAX_DELAY`) of actuation delay in whole periods."""
+    from phrikit.digital import DigitalLoop
+
+    if delay is None:
+        return None
+    d = v.number("delay", delay, nonnegative=True)
+    if d > MAX_DELAY + 1e-12:
+        raise ParameterError("delay", delay, f"a delay from 0 to {MAX_DELAY:g} s")
+    return DigitalLoop(period=DIGITAL_PERIOD, actuation_delay=round(d / DIGITAL_PERIOD))
 
 
 def _grid(name: str, values) -> np.ndarray:
@@ -152,6 +247,8 @@ def stability_map(
     experiment=None,
     workers: int | None = None,
     analytic: bool = False,
+    layer: str = "none",
+    delay: float | None = None,
 ) -> StabilityMap:
     """Classify the coupled loop over the grid ``Md x stiffness`` (one batch; see the module docstring).
 
@@ -176,6 +273,12 @@ def stability_map(
         As in :func:`phrikit.simulate_batch`.
     analytic : bool
         Also linearize every cell (:func:`analytic_margin`) into :attr:`StabilityMap.analytic`.
+    layer : str
+        The passivity layer on the admittance port, one of :data:`LAYERS` (:func:`layer_shapers`; default
+        ``"none"``, the plain loop).
+    delay : float, optional
+        None (default): the continuous loop. A number: the 1 kHz digital loop (:data:`DIGITAL_PERIOD`) with
+        this actuation delay, s (rounded to whole periods, 0 to :data:`MAX_DELAY`).
     """
     import phrikit as pk
     from phrikit.experiments import load_experiment, shipped_experiments
@@ -195,6 +298,8 @@ def stability_map(
         raise ParameterError("push", push, "t_end > t_start")
     if not t_final >= 2 * t1:
         raise ParameterError("t_final", t_final, f"a run at least twice as long as the push's end, >= {2 * t1} s")
+    layer_shapers(layer)  # one clear line for a bad name before anything runs
+    digital = digital_loop(delay)
     if experiment is None:
         experiment = load_experiment(shipped_experiments()["paper_hri"])
     built = build(experiment)
@@ -210,18 +315,27 @@ def stability_map(
     intent_offset = HalfSinePulse(offset * direction, t0, t1)
     for md in Md_arr:
         for k in K_arr:
-            refs.append(CartesianAdmittance(ref0.path, float(md), ref0.Cd, ref0.Gd, desired_force=ref0.desired_force))
+            refs.append(CartesianAdmittance(ref0.path, float(md), ref0.Cd, ref0.Gd, desired_force=ref0.desired_force,
+                                            shapers=layer_shapers(layer, float(md), dt)))
             op = ImpedanceOperator(ref0.path, stiffness=float(k), intent_offset=intent_offset)
             interactions.append(Interaction(disturbance=built.interaction.disturbance, operator=op))
     B = len(refs)
     q0 = np.tile(np.asarray(experiment.initial_state.q0), (B, 1))
     qdot0 = np.tile(np.asarray(experiment.initial_state.qdot0), (B, 1))
+    keys = None if digital is None else jax.random.split(jax.random.key(0), B)  # an ideal loop: keys unused
+    save_every = _save_every(t_final, dt)
     result = pk.simulate_batch(
         robot, controller, refs, q0=q0, qdot0=qdot0, t_final=t_final, dt=dt, interaction=interactions,
-        save_every=_save_every(t_final, dt), workers=workers,
+        save_every=save_every, workers=workers, digital=digital, keys=keys,
     )
     with np.errstate(over="ignore", invalid="ignore"):  # a failed run's record ends in huge values
         F = np.linalg.norm(result.series["F_h"], axis=-1)  # (B, samples)
+        # The human's effort and how far the arm is from the intent (the same intent in every cell).
+        t_rec = np.asarray(result.t)
+        x_i = np.asarray(jax.vmap(lambda s: interactions[0].operator.intended(s)[0])(jnp.asarray(t_rec)))
+        miss = np.linalg.norm(result.series["x"] - x_i[None], axis=-1)
+        effort = np.trapezoid(F, t_rec, axis=1)
+        intent_rms = np.sqrt(np.trapezoid(miss**2, t_rec, axis=1) / (t_rec[-1] - t_rec[0]))
     n = F.shape[1]
     late = np.max(F[:, 3 * n // 4:], axis=1)
     before = np.max(F[:, n // 2: 3 * n // 4], axis=1)
@@ -232,32 +346,61 @@ def stability_map(
     unstable = failed | ((late > growth * before) & (late > floor))
     shape = (len(Md_arr), len(K_arr))
     margin = None
+    relay = beta_push = None
     if analytic:
-        margin = analytic_margin(robot, controller, refs, interactions, experiment.initial_state.q0).reshape(shape)
+        margin, relay = analytic_margin(robot, controller, refs, interactions, experiment.initial_state.q0,
+                                        digital=digital, dt=dt, relay=True)
+        margin = margin.reshape(shape)
+        relay = None if relay is None else relay.reshape(shape)
+        # The adaptive gain where the push leaves it (the last sample at or before its end), N m/s.
+        at = int(np.searchsorted(t_rec, t1, side="right")) - 1
+        beta_push = np.asarray(result.series["beta"])[:, at].reshape(shape)
     return StabilityMap(
         Md_arr, K_arr, result.status.reshape(shape), np.where(failed, np.nan, late).reshape(shape),
         np.where(failed, np.nan, before).reshape(shape), ratio.reshape(shape), unstable.reshape(shape),
         {"t_final": t_final, "dt": dt, "offset": offset, "push": (t0, t1), "growth": growth, "floor": floor,
-         "controller": names[0], "experiment": experiment.name}, margin,
+         "controller": names[0], "experiment": experiment.name, "layer": layer, "delay": delay,
+         "epsilon": float(getattr(controller, "epsilon", 0.0))}, margin,
+        np.where(failed, np.nan, effort).reshape(shape), np.where(failed, np.nan, intent_rms).reshape(shape),
+        relay, beta_push,
     )
 
 
-def analytic_margin(robot, controller, references, interactions, q0, t: float = 0.0) -> np.ndarray:
+def analytic_margin(robot, controller, references, interactions, q0, t: float = 0.0, *, digital=None,
+                    dt: float = 1e-3, relay: bool = False):
     """The oracle's ``max Re(lambda)`` (1/s) for each pair of ``references`` and ``interactions``.
 
     Each loop is linearized (:mod:`phrikit.stability`) at its rest point with time frozen at ``t`` (s;
     the paper's path starts at rest, so at ``t = 0`` it is an equilibrium of the frozen loop), the operator's
-    hand on the end-effector and its intent there. The loops share one structure, so one compiled settling
-    and one compiled Jacobian serve them all.
+    hand on the end-effector and its intent there. With ``digital`` (a :class:`~phrikit.digital.DigitalLoop`,
+    plant sub-step ``dt``, s) one period of the sampled loop is linearized and its eigenvalues ``z`` are
+    given as continuous rates, ``max Re(log z) / T_s`` (1/s), so one band serves both forms. The loops
+    share one structure, so one compiled settling and one compiled Jacobian serve them all.
+
+    With ``relay`` it returns ``(margin, n_star)``: also the critical gain of the sign channel
+    (:func:`phrikit.stability.relay.critical_gain`, N m/s per rad/s) of each continuous loop whose controller
+    is RISE-type, ``n_star`` None where it is not (or with ``digital``).
     """
     from phrikit.simulation.system import ClosedLoop
-    from phrikit.stability import linearize, operating_point
+    from phrikit.stability import analyse, linearize, operating_point
+    from phrikit.stability.relay import critical_gain, sign_channel
 
-    out = []
+    with_relay = relay and digital is None and hasattr(controller, "eta") and hasattr(controller, "ks")
+    out, gains = [], []
     for ref, interaction in zip(references, interactions, strict=True):
-        loop = ClosedLoop(robot, controller, ref, interaction)
-        out.append(linearize(loop, operating_point(loop, q0, t=t), t=t).margin())
-    return np.asarray(out)
+        if digital is None:
+            loop = ClosedLoop(robot, controller, ref, interaction)
+            state = operating_point(loop, q0, t=t, dt=dt)
+            lam = linearize(loop, state, t=t).eigenvalues()
+            if with_relay:
+                gains.append(critical_gain(sign_channel(loop, state, t=t)))
+        else:
+            lam = analyse(robot, controller, ref, q0=q0, interaction=interaction, digital=digital, t=t,
+                          dt=dt).continuous_equivalent()
+        out.append(float(np.max(lam.real)) if lam.size else -np.inf)
+    if not relay:
+        return np.asarray(out)
+    return np.asarray(out), (np.asarray(gains) if with_relay else None)
 
 
 def _save_every(t_final: float, dt: float) -> int:
@@ -269,25 +412,27 @@ def _save_every(t_final: float, dt: float) -> int:
     return k
 
 
-def plot_stability_map(smap: StabilityMap, path: str | Path) -> Path:
-    """Draw the map: the growth of ``|F_h|`` over (``Md``, ``K_h``), the boundary, the paper's setting marked."""
-    import matplotlib
+def _loop_name(delay) -> str:
+    """``"continuous loop"`` or ``"1 kHz digital loop, N ms delay"``."""
+    if delay is None:
+        return "continuous loop"
+    return f"{1 / DIGITAL_PERIOD / 1e3:g} kHz digital loop, {1e3 * delay:g} ms delay"
 
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
 
-    path = Path(path)
-    # Colour: the force left over the last quarter (a settled loop leaves hundredths of a newton);
-    # failed runs at the top of the scale.
+def _draw_map(fig, ax, smap: StabilityMap, top: float | None = None, colorbar: bool = True):
+    """One map on ``ax``: ``log10`` of the late peak ``|F_h|`` (failed runs at the top of the scale), the
+    simulated boundary, the unstable cells, the oracle's boundary where computed, the paper's setting."""
+    # Colour: the force left over the last quarter (a settled loop leaves hundredths of a newton).
     with np.errstate(divide="ignore"):
         level = np.log10(np.maximum(smap.peak_late, 1e-4))
-    top = max(2.0, float(np.nanmax(level)) if np.any(np.isfinite(level)) else 2.0)
+    if top is None:
+        top = max(2.0, float(np.nanmax(level)) if np.any(np.isfinite(level)) else 2.0)
     shown = np.where(np.isnan(level), top, level)
-    fig, ax = plt.subplots(figsize=(6.4, 4.8))
     K, M = smap.stiffness, smap.Md
     mesh = ax.pcolormesh(K, M, shown, shading="nearest", cmap="magma_r", vmin=-3.0, vmax=top)
-    fig.colorbar(mesh, ax=ax, label="log10 peak |F_h| over the last quarter (N); failed runs at the top")
-    if len(K) > 1 and len(M) > 1:
+    if colorbar:
+        fig.colorbar(mesh, ax=ax, label="log10 peak |F_h| over the last quarter (N); failed runs at the top")
+    if len(K) > 1 and len(M) > 1 and np.any(smap.unstable) and not np.all(smap.unstable):
         ax.contour(K, M, smap.unstable.astype(float), levels=[0.5], colors="tab:cyan", linewidths=2.0)
     if smap.analytic is not None and len(K) > 1 and len(M) > 1:
         ax.contour(K, M, smap.analytic, levels=[0.0], colors="tab:green", linewidths=2.0, linestyles="--")
@@ -300,8 +445,22 @@ def plot_stability_map(smap: StabilityMap, path: str | Path) -> Path:
     ax.set_yscale("log")
     ax.set_xlabel("operator arm stiffness K_h (N/m)")
     ax.set_ylabel("virtual mass Md (kg)")
+    return mesh
+
+
+def plot_stability_map(smap: StabilityMap, path: str | Path) -> Path:
+    """Draw the map: the growth of ``|F_h|`` over (``Md``, ``K_h``), the boundary, the paper's setting marked."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    fig, ax = plt.subplots(figsize=(6.4, 4.8))
+    _draw_map(fig, ax, smap)
     s = smap.settings
-    ax.set_title(f"Coupled stability, {s['controller']} (continuous loop, {s['t_final']:g} s)", fontsize=10)
+    ax.set_title(f"Coupled stability, {s['controller']} ({_loop_name(s.get('delay'))}, {s['t_final']:g} s)",
+                 fontsize=10)
     ax.legend(loc="lower left", fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -345,10 +504,167 @@ def _analytic_table(smap: StabilityMap) -> str:
     return "\n".join([head, rule, *rows])
 
 
+# --- the map with each passivity layer ---------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class LayerStudy:
+    """The result of :func:`layer_study`: one :class:`StabilityMap` per (layer, loop).
+
+    Attributes
+    ----------
+    layers : tuple of str
+        The layers run (of :data:`LAYERS`), ``"none"`` first.
+    delays : tuple
+        The loops: None for the continuous loop, else the 1 kHz digital loop's actuation delay, s.
+    maps : dict
+        ``(layer, delay) -> StabilityMap``; the plain (``"none"``) maps carry the oracle's margin.
+    """
+
+    layers: tuple[str, ...]
+    delays: tuple
+    maps: dict
+
+    def counts(self, layer: str, delay=None) -> tuple[int, int, int]:
+        """``(unstable, failed, cells)`` of one map: cells the criterion calls unstable, of those how many
+        runs failed outright (diverged or thrown out of the workspace), and the grid's size."""
+        m = self.maps[(layer, delay)]
+        return int(np.sum(m.unstable)), int(np.sum(m.status != "completed")), int(m.unstable.size)
+
+    def transparency(self, layer: str, delay=None) -> dict:
+        """What ``layer`` costs where the plain loop (same loop) is stable and both runs completed.
+
+        ``cells``; ``effort_rise`` and ``effort_rise_max``: the median and the largest relative rise of the
+        human's effort ``int |F_h| dt`` against the plain run of the same cell (0.1 = 10 % more);
+        ``intent_rise``: the median relative rise of the RMS distance from the intent; ``lost``: stable plain
+        cells that ``layer`` makes unstable.
+        """
+        plain, m = self.maps[("none", delay)], self.maps[(layer, delay)]
+        ok = ~plain.unstable & (plain.status == "completed") & (m.status == "completed")
+        cells = int(np.sum(ok))
+        lost = int(np.sum(~plain.unstable & m.unstable))
+        if cells == 0:
+            return {"cells": 0, "effort_rise": np.nan, "effort_rise_max": np.nan, "intent_rise": np.nan,
+                    "lost": lost}
+        rise = m.effort[ok] / plain.effort[ok] - 1.0
+        intent = m.intent_rms[ok] / plain.intent_rms[ok] - 1.0
+        return {"cells": cells, "effort_rise": float(np.median(rise)), "effort_rise_max": float(np.max(rise)),
+                "intent_rise": float(np.median(intent)), "lost": lost}
+
+    def table_markdown(self) -> str:
+        """Per layer and loop: unstable and failed cells, and the transparency cost, as Markdown."""
+        head = ("| loop | layer | unstable cells | of which failed | effort rise, median / max | "
+                "intent RMS rise, median | stable cells lost |")
+        rows = [head, "|---|---|---:|---:|---:|---:|---:|"]
+        for delay in self.delays:
+            for layer in self.layers:
+                bad, failed, n = self.counts(layer, delay)
+                price = "- | - | -"
+                if layer != "none":
+                    c = self.transparency(layer, delay)
+                    price = (f"{c['effort_rise']:+.1%} / {c['effort_rise_max']:+.1%} | {c['intent_rise']:+.1%} "
+                             f"| {c['lost']}")
+                rows.append(f"| {_loop_name(delay)} | {LAYER_LABELS[layer]} | {bad} / {n} | {failed} | {price} |")
+        return "\n".join(rows)
+
+
+def layer_study(
+    Md: Sequence[float] = DEFAULT_MD,
+    stiffness: Sequence[float] = DEFAULT_STIFFNESS,
+    *,
+    layers: Sequence[str] = LAYERS,
+    delays: Sequence = (None,),
+    analytic: bool = True,
+    **kwargs,
+) -> LayerStudy:
+    """:func:`stability_map` with each passivity layer of ``layers`` on each loop of ``delays`` (side by side).
+
+    ``layers`` (of :data:`LAYERS`; ``"none"``, the plain loop, is always run, first: it is the reference of
+    the transparency and carries the oracle's margin where ``analytic``); ``delays`` as
+    :func:`stability_map`'s ``delay`` (None: continuous). ``kwargs`` go to :func:`stability_map` (the grid's
+    run length, push and criterion are the same for every map). One batch (and one compilation) per map.
+    """
+    chosen = ["none"] + [name for name in layers if name != "none"]
+    for name in chosen:
+        layer_shapers(name)  # one clear line for a bad name before anything runs
+    loops = tuple(None if d is None else v.number("delay", d, nonnegative=True) for d in delays) or (None,)
+    for d in loops:
+        digital_loop(d)
+    maps = {}
+    for delay in loops:
+        for name in chosen:
+            maps[(name, delay)] = stability_map(Md, stiffness, layer=name, delay=delay,
+                                                analytic=analytic and name == "none", **kwargs)
+    return LayerStudy(tuple(chosen), loops, maps)
+
+
+def plot_layer_study(study: LayerStudy, path: str | Path) -> Path:
+    """The maps side by side: a column per layer, a row per loop, one colour scale; the oracle's boundary on
+    the plain maps."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    rows, cols = len(study.delays), len(study.layers)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols + 1.2, 3.2 * rows), squeeze=False,
+                             sharex=True, sharey=True)
+    levels = [np.log10(np.maximum(m.peak_late, 1e-4)) for m in study.maps.values()]
+    finite = [float(np.nanmax(x)) for x in levels if np.any(np.isfinite(x))]
+    top = max([2.0, *finite])
+    mesh = None
+    for i, delay in enumerate(study.delays):
+        for j, layer in enumerate(study.layers):
+            ax = axes[i, j]
+            m = study.maps[(layer, delay)]
+            mesh = _draw_map(fig, ax, m, top=top, colorbar=False)
+            bad, _, n = study.counts(layer, delay)
+            ax.set_title(f"{LAYER_LABELS[layer]}\n{_loop_name(delay)}: {bad}/{n} unstable", fontsize=9)
+            if i < rows - 1:
+                ax.set_xlabel("")
+            if j > 0:
+                ax.set_ylabel("")
+    axes[0, 0].legend(loc="lower left", fontsize=7)
+    fig.colorbar(mesh, ax=axes, label="log10 peak |F_h| over the last quarter (N); failed runs at the top")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_layer_study(study: LayerStudy, out: str | Path) -> list[Path]:
+    """``operator_layers.png`` (the maps side by side) and ``operator_layers.md`` (counts, transparency, each
+    map's table) into ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    fig = plot_layer_study(study, out / "operator_layers.png")
+    first = next(iter(study.maps.values()))
+    s = first.settings
+    text = (
+        f"# Coupled stability with each passivity layer: admittance + {s['controller']} with an impedance "
+        f"operator\n\nTask {s['experiment']}; {len(first.Md)} x {len(first.stiffness)} grid (Md "
+        f"{first.Md.min():.3g}-{first.Md.max():.3g} kg, K_h {first.stiffness.min():.3g}-"
+        f"{first.stiffness.max():.3g} N/m); intent offset {s['offset']} m along x on {s['push'][0]:g}-"
+        f"{s['push'][1]:g} s; {s['t_final']:g} s at dt = {s['dt']:g} s. Unstable: failed, or peak |F_h| over "
+        f"the last quarter > {s['growth']:g} x the quarter before and > {s['floor']:g} N. Transparency: over the "
+        f"cells where the plain loop is stable, the rise of int |F_h| dt and of the RMS distance from the "
+        f"operator's intent against the plain run of the same cell.\n\n" + study.table_markdown() + "\n"
+    )
+    for (layer, delay), m in study.maps.items():
+        text += f"\n## {LAYER_LABELS[layer]}, {_loop_name(delay)}\n\n" + m.table_markdown() + "\n"
+        if m.analytic is not None:
+            fraction, cells = m.agreement()
+            text += (f"\nAnalytic oracle: agrees in {fraction:.1%} of the {cells} cells outside its band.\n\n"
+                     + _analytic_table(m) + "\n")
+    table = out / "operator_layers.md"
+    table.write_text(text)
+    return [fig, table]
+
+
 def plot_operator_run(result, operator, path: str | Path, axis: int = 0) -> Path:
     """One run with an operator: its intent ``x_i``, the reference ``x_r``, the arm ``x`` and ``x_d`` along
     ``axis`` (top, mm from ``x_d``), and ``F_h`` (bottom, N)."""
-    import jax
     import matplotlib
 
     matplotlib.use("Agg", force=False)
