@@ -226,3 +226,25 @@ def test_the_relays_limit_cycle_has_the_describing_functions_amplitude():
     # The cycle the simulation settles on, against the first-harmonic prediction (0.3 % here: the loop
     # filters the relay's odd harmonics).
     assert 0.5 * np.ptp(late) == pytest.approx(amplitude, rel=0.02)
+
+
+def test_operator_study_counts_a_drifting_gain_as_unstable(tmp_path):
+    from phrikit.experiments.operator_study import StabilityMap, write_stability_map
+
+    eps = 1e-3
+    unstable = np.array([[True, False, True]])
+    analytic = np.array([[-1.0, -1.0, 5.0]])  # the linearization at rest: stable, stable, unstable
+    n_star = np.array([[100.0, 100.0, 0.0]])
+    # 4 beta / (pi n*) against epsilon: 2.5x above it (drifts), 0.5x (stays); the third is unstable at rest.
+    beta = np.pi * n_star * eps / 4 * np.array([[2.5, 0.5, 1.0]])
+    shape = unstable.shape
+    smap = StabilityMap(np.array([0.2]), np.array([1e2, 1e3, 1e4]), np.full(shape, "completed"), np.ones(shape),
+                        np.ones(shape), np.zeros(shape), unstable, {
+                            "t_final": 1.0, "dt": 1e-3, "offset": 0.02, "push": (0.2, 0.4), "growth": 1.25,
+                            "floor": 0.05, "controller": "ARINNSE", "experiment": "x", "epsilon": eps}, analytic,
+                        relay_gain=n_star, beta_push=beta)
+    np.testing.assert_array_equal(smap.drift, [[True, False, True]])
+    assert smap.agreement() == (pytest.approx(2 / 3), 3)
+    assert smap.agreement(relay=True) == (1.0, 3)
+    text = write_stability_map(smap, tmp_path)[1].read_text()
+    assert "agrees in 100.0% of the same 3 cells" in text and " D |" in text

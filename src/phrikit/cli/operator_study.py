@@ -98,6 +98,8 @@ def operator_study(
     if analytic:
         fraction, cells = smap.agreement()
         agreement = f"; the analytic oracle agrees in {fraction:.0%} of the {cells} cells outside its band"
+        if smap.drift is not None:
+            agreement += f", {smap.agreement(relay=True)[0]:.0%} with the sign term's relay"
     typer.echo(f"Wrote {', '.join(p.name for p in written)} to {out}/ in {time.perf_counter() - started:.1f} s "
                f"({smap.unstable.size} runs, {n_bad} unstable; paper setting Md = 10 kg, K_h = 300 N/m: "
                f"{'unstable' if smap.is_unstable(10.0, 300.0) else 'stable'}{agreement}).")

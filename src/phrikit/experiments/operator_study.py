@@ -374,8 +374,8 @@ def analytic_margin(robot, controller, references, interactions, q0, t: float = 
     the paper's path starts at rest, so at ``t = 0`` it is an equilibrium of the frozen loop), the operator's
     hand on the end-effector and its intent there. With ``digital`` (a :class:`~phrikit.digital.DigitalLoop`,
     plant sub-step ``dt``, s) one period of the sampled loop is linearized and its eigenvalues ``z`` are
-    given as continuous rates, ``max Re(log z) / T_s`` (1/s), so one band serves both forms. The loops
-    share one structure, so one compiled settling and one compiled Jacobian serve them all.
+    given as continuous rates, ``max Re(log z) / T_s = log(rho) / T_s`` (1/s), so one band serves both
+    forms. The loops share one structure, so one compiled settling and one compiled Jacobian serve them all.
 
     With ``relay`` it returns ``(margin, n_star)``: also the critical gain of the sign channel
     (:func:`phrikit.stability.relay.critical_gain`, N m/s per rad/s) of each continuous loop whose controller
@@ -395,8 +395,11 @@ def analytic_margin(robot, controller, references, interactions, q0, t: float = 
             if with_relay:
                 gains.append(critical_gain(sign_channel(loop, state, t=t)))
         else:
-            lam = analyse(robot, controller, ref, q0=q0, interaction=interaction, digital=digital, t=t,
-                          dt=dt).continuous_equivalent()
+            # max Re(log z) / T_s = log(rho) / T_s (a delay buffer's z = 0 is -inf: it never grows).
+            lin = analyse(robot, controller, ref, q0=q0, interaction=interaction, digital=digital, t=t, dt=dt)
+            rho = max(float(np.max(np.abs(lin.eigenvalues()))) if lin.matrix.size else 0.0, 1e-300)
+            out.append(float(np.log(rho) / lin.period))
+            continue
         out.append(float(np.max(lam.real)) if lam.size else -np.inf)
     if not relay:
         return np.asarray(out)
@@ -490,6 +493,14 @@ def write_stability_map(smap: StabilityMap, out: str | Path) -> list[Path]:
             f"(docs/passivity.md explains the others).\n\n"
             + _analytic_table(smap) + "\n"
         )
+        if smap.drift is not None:
+            fraction, cells = smap.agreement(relay=True)
+            text += (
+                f"\nWith the sign term as a relay (phrikit.stability.relay: unstable also where the limit cycle "
+                f"4 beta / (pi n*) at the gain beta the push leaves exceeds the dead zone epsilon = "
+                f"{s['epsilon']:g} rad/s, so beta drifts): agrees in {fraction:.1%} of the same {cells} cells. "
+                f"D: drifts.\n\n" + _drift_table(smap) + "\n"
+            )
     table = out / "operator_stability.md"
     table.write_text(text)
     return [fig, table]
@@ -501,6 +512,16 @@ def _analytic_table(smap: StabilityMap) -> str:
     rule = "|" + "---|" * (len(smap.stiffness) + 1)
     rows = [f"| {m:.3g} | " + " | ".join(f"{x:.3g}" for x in row) + " |"
             for m, row in zip(smap.Md, smap.analytic, strict=True)]
+    return "\n".join([head, rule, *rows])
+
+
+def _drift_table(smap: StabilityMap) -> str:
+    """Per cell ``n*`` (N m/s per rad/s) / ``beta`` after the push (N m/s), D where the gain drifts."""
+    head = "| Md (kg) \\ K_h (N/m) | " + " | ".join(f"{k:.3g}" for k in smap.stiffness) + " |"
+    rule = "|" + "---|" * (len(smap.stiffness) + 1)
+    rows = [f"| {m:.3g} | " + " | ".join(f"{n:.3g} / {b:.3g}{' D' if d else ''}" for n, b, d in zip(nr, br, dr,
+                                                                                                  strict=True)) + " |"
+            for m, nr, br, dr in zip(smap.Md, smap.relay_gain, smap.beta_push, smap.drift, strict=True)]
     return "\n".join([head, rule, *rows])
 
 
@@ -655,8 +676,9 @@ def write_layer_study(study: LayerStudy, out: str | Path) -> list[Path]:
         text += f"\n## {LAYER_LABELS[layer]}, {_loop_name(delay)}\n\n" + m.table_markdown() + "\n"
         if m.analytic is not None:
             fraction, cells = m.agreement()
-            text += (f"\nAnalytic oracle: agrees in {fraction:.1%} of the {cells} cells outside its band.\n\n"
-                     + _analytic_table(m) + "\n")
+            text += (f"\nAnalytic oracle: agrees in {fraction:.1%} of the {cells} cells outside its band"
+                     + ("" if m.drift is None else f", {m.agreement(relay=True)[0]:.1%} with the sign term's relay")
+                     + ".\n\n" + _analytic_table(m) + "\n")
     table = out / "operator_layers.md"
     table.write_text(text)
     return [fig, table]
