@@ -31,7 +31,9 @@ unstable above about 10 kN/m; at ``Md`` of 1-2 kg the boundary drops to
 about 3-6 kN/m, the stiffness of a co-contracted arm. Near ``Md = 0.2 kg``
 (a virtual mass lighter than the 1.5 kg hand) a slow growing oscillation
 appears even with a relaxed arm, which the linearization at rest does not
-predict (docs/passivity.md: not RK4's step, not a linear resonance). The inner
+predict: ARINNSE's adaptive robust gain drifts on the limit cycle its sign
+term sustains, which :mod:`phrikit.stability.relay` predicts (the
+``--analytic`` report's second agreement; docs/passivity.md). The inner
 loop's tracking lag alone destabilises the loop: no sampling or sensing
 delay is needed.
 """
