@@ -631,8 +631,8 @@ def plot_layer_study(study: LayerStudy, path: str | Path) -> Path:
 
     path = Path(path)
     rows, cols = len(study.delays), len(study.layers)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols + 1.2, 3.2 * rows), squeeze=False,
-                             sharex=True, sharey=True)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols + 1.2, 3.2 * rows), squeeze=False,
+                             sharex=True, sharey=True, layout="constrained")
     levels = [np.log10(np.maximum(m.peak_late, 1e-4)) for m in study.maps.values()]
     finite = [float(np.nanmax(x)) for x in levels if np.any(np.isfinite(x))]
     top = max([2.0, *finite])
@@ -643,7 +643,8 @@ def plot_layer_study(study: LayerStudy, path: str | Path) -> Path:
             m = study.maps[(layer, delay)]
             mesh = _draw_map(fig, ax, m, top=top, colorbar=False)
             bad, _, n = study.counts(layer, delay)
-            ax.set_title(f"{LAYER_LABELS[layer]}\n{_loop_name(delay)}: {bad}/{n} unstable", fontsize=9)
+            loop = "continuous" if delay is None else f"1 kHz, {1e3 * delay:g} ms delay"
+            ax.set_title(f"{LAYER_LABELS[layer]}\n{loop}: {bad}/{n} unstable", fontsize=8)
             if i < rows - 1:
                 ax.set_xlabel("")
             if j > 0:
