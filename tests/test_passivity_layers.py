@@ -255,10 +255,11 @@ LAYER_MD, LAYER_K = [1.0, 10.0], [300.0, 1.0e4]  # kg, N/m: the stiff cell at 1 
 
 @pytest.fixture(scope="module")
 def layer_maps():
-    """The map with and without the tank on a 2 x 2 grid of paper_hri, 2.4 s (the shortest the criterion allows)."""
+    """The map with and without the tank on a 2 x 2 grid of paper_hri, 3 s: the plain map is tests/test_operators.py's
+    ``stiff_map`` (one program, compiled once where both run in one process)."""
     from phrikit.experiments.operator_study import layer_study
 
-    return layer_study(LAYER_MD, LAYER_K, layers=["tank"], t_final=2.4, analytic=False, workers=1)
+    return layer_study(LAYER_MD, LAYER_K, layers=["tank"], t_final=3.0, analytic=False, workers=1)
 
 
 def test_a_cell_the_plain_map_loses_stays_bounded_with_the_tank(layer_maps):
@@ -274,7 +275,7 @@ def test_the_side_by_side_maps_are_the_single_maps(layer_maps, tmp_path):
     from phrikit.experiments.operator_study import stability_map, write_layer_study
 
     # The same program as the study's tank map (one structure), run on its own.
-    single = stability_map(LAYER_MD, LAYER_K, layer="tank", t_final=2.4, workers=1)
+    single = stability_map(LAYER_MD, LAYER_K, layer="tank", t_final=3.0, workers=1)
     study = layer_maps.maps[("tank", None)]
     np.testing.assert_array_equal(single.unstable, study.unstable)
     np.testing.assert_allclose(single.effort, study.effort, rtol=1e-12)
