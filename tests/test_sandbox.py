@@ -116,6 +116,119 @@ def test_session_matches_the_digital_simulator_on_an_ideal_loop(config):
                                    err_msg=name)
 
 
+#: The energy tank turned on half way up its switch band (T1): gain 0.5 and damping d_max / 2 = 100 N s/m
+#: (beside the paper's Cd = 10) from the start, filled by what that damping dissipates.
+TANK = {"initial": 0.15, "lower": 0.1, "band": 0.1}
+
+
+def _with_tank(tmp_path, values):
+    """experiments/paper_hri.yaml with ``reference.tank: values`` (the file's form of the page's tank)."""
+    from phrikit.experiments import resolve_experiment
+
+    text = resolve_experiment("paper_hri").read_text()
+    line = "  F_d: [0.0, 0.0]"
+    assert text.count(line) == 1
+    path = tmp_path / "paper_hri_tank.yaml"
+    path.write_text(text.replace(line, line + "\n  tank: " + json.dumps(values)))
+    return path
+
+
+def test_turning_the_tank_on_changes_the_session_as_simulate_runs_the_files_tank(config, tmp_path):
+    """A 0.5 s pull of the mouse spring (5 cm at 20 N/m: 1 N along +x) with the energy tank turned on by the
+    page's ``tank`` message is phrikit.simulate's ideal 1 kHz digital run of paper_hri with that
+    ``reference.tank`` (built from the file by the experiment runner) and the same spring as its operator, to
+    1e-9 m and 1e-9 J; the tank acts (its damping holds x_r back to under half of the plain session's yield),
+    its balance ``level + drained - filled = initial`` holds to 1e-9, and the page gets its level."""
+    import phrikit as pk
+    from phrikit.digital import DigitalLoop
+    from phrikit.experiments import load_experiment
+    from phrikit.experiments.runner import build_reference
+    from phrikit.interaction import Interaction
+    from phrikit.sandbox.session import LAYER_SIGNALS, MouseSpring
+    from phrikit.trajectories import Sinusoid
+
+    runs = {}
+    for on in (False, True):
+        clock = FakeClock()
+        s = Session(config, clock=clock)
+        if on:
+            reply = apply(s, msg.parse(json.dumps({"type": "tank", "enabled": True, **TANK})), None)
+            assert reply["config"]["shapers"]["tank"] == {**reply["config"]["shapers"]["tank"], "enabled": True}
+        pull = s.cursor + np.array([0.05, 0.0])
+        s.grab, s.cursor = True, pull
+        s.start_recording()
+        state = run_frames(s, clock, 5, step=0.1)  # 500 ticks
+        runs[on] = (s, s.stop_recording(), state)
+    s, rec, state = runs[True]
+    plain, plain_state = runs[False][1], runs[False][2]
+    spring = MouseSpring(pull, np.ones(2), np.asarray(1.0), np.asarray(config.stiffness),
+                         np.asarray(config.max_force))
+    reference = build_reference(load_experiment(_with_tank(tmp_path, TANK)).reference)
+    assert [type(x).__name__ for x in reference.shapers] == ["EnergyTank"]
+    result = pk.simulate(
+        config.robot, s.sandbox.guard.controller, reference, q0=config.q0, qdot0=np.zeros(2), t_final=0.5,
+        dt=1e-3, interaction=Interaction(disturbance=Sinusoid(10.0, 1.0, dim=2), operator=spring),
+        digital=DigitalLoop(period=1e-3),
+    )
+    assert rec.t.shape == (500,) and result.status == "completed"
+    for name in ("q", "x_r", "F_h"):
+        np.testing.assert_allclose(getattr(rec, name), getattr(result, name)[:500], rtol=0, atol=1e-9, err_msg=name)
+    assert set(rec.outer) == {k for k in LAYER_SIGNALS if k.startswith("tank_")}
+    for name in rec.outer:
+        np.testing.assert_allclose(rec.outer[name], result.outer[name][:500], rtol=1e-9, atol=1e-9, err_msg=name)
+    o = rec.outer
+    np.testing.assert_allclose(o["tank_level"] + o["tank_drained"] - o["tank_filled"], TANK["initial"], rtol=1e-9)
+    assert np.max(o["tank_gain"]) < 0.6 and np.min(o["tank_damping"]) > 80.0  # acting all along
+    yielded = {k: np.max(r.x_r[:, 0] - r.x_d[:, 0]) for k, r in (("plain", plain), ("tank", rec))}
+    assert yielded["plain"] > 1e-4 and yielded["tank"] < 0.5 * yielded["plain"], yielded
+    # The page's stream: the tank's signals where it is on, null for the layers that are off.
+    assert state["layers"]["tank_level"] == pytest.approx(o["tank_level"][-1], abs=1e-12)
+    assert state["layers"]["observer_energy"] is None and set(plain_state["layers"].values()) == {None}
+    assert plain.outer == {}
+    json.dumps(state, allow_nan=False)
+
+
+@pytest.mark.parametrize(("body", "said"), [
+    ({"type": "tank", "enabled": True, "initial": 9.5},
+     "tank.initial = 9.5 is invalid: a number > lower = 0.1 J and <= upper = 5 J"),
+    ({"type": "tank", "enabled": True, "upper": 0.2},
+     "tank.upper = 0.2 is invalid: a number >= lower + 2 band = 0.3 J"),
+    ({"type": "tank", "enabled": True, "port": "both"}, "tank.port = 'both' is invalid: 'measured' or 'admittance'"),
+    ({"type": "observer", "enabled": True, "time_constant": -0.5},
+     "observer.time_constant = -0.5 is invalid: a number > 0"),
+    ({"type": "variable_admittance", "enabled": True, "min_ratio": -2.5},
+     "variable_admittance.min_ratio = -2.5 is invalid: a number from -1 to 1"),
+])
+def test_a_bad_layer_value_is_one_message_naming_field_value_and_range(config, body, said):
+    s = Session(config)
+    program, before = s.program, s.config
+    with pytest.raises(ParameterError) as err:
+        apply(s, msg.parse(json.dumps(body)), None)
+    assert str(err.value).startswith(said) and "\n" not in str(err.value), str(err.value)
+    assert s.program is program and s.config is before and getattr(s.config, body["type"]) is None
+
+
+def test_the_layer_controls_are_the_components_parameters(config):
+    """The page's controls for the passivity layers (config.shapers) are each component's PARAMETERS, with
+    their units, allowed values and ``__init__`` defaults: nothing written twice."""
+    import inspect as ins
+
+    from phrikit.interaction import EnergyTank, PassivityObserver, VariableAdmittance
+
+    shapers = config.describe()["shapers"]
+    assert list(shapers) == ["modes", "variable_admittance", "tank", "observer", "safety"]  # the files' chain order
+    for name, cls in (("tank", EnergyTank), ("observer", PassivityObserver), ("variable_admittance",
+                                                                             VariableAdmittance)):
+        taken = ins.signature(cls.__init__).parameters
+        c = shapers[name]
+        assert not c["enabled"] and c["component"].endswith(cls.__name__)
+        assert c["values"] == {p.name: taken[p.name].default for p in cls.PARAMETERS}
+        assert c["units"] == {p.name: p.unit for p in cls.PARAMETERS}
+        assert c["allowed"] == {p.name: p.what_is_allowed for p in cls.PARAMETERS}
+        fields = set(getattr(msg, f"{cls.__name__}Message").model_fields) - {"type", "enabled"}
+        assert fields == {p.name for p in cls.PARAMETERS}
+
+
 def faulting_session(config):
     """Issue #20 item 10: Md = 0.1 kg, Cd = Gd = 0 and a 500 N/m, 50 N mouse spring (all within the bounds),
     pulled 20 cm in +x: the loop faults within a few tens of milliseconds."""
@@ -288,6 +401,8 @@ def test_every_message_type_parses():
         "spring": {"stiffness": 20, "max_force": 5},
         "digital": {"enabled": True},
         "safety": {"enabled": True, "speed_limit": 0.5, "box_upper": [0.3, 0.5]}, "modes": {"enabled": False},
+        "tank": {"enabled": True, "initial": 0.5, "port": "admittance"}, "observer": {"enabled": False},
+        "variable_admittance": {"enabled": True, "min_ratio": 0.5},
         "pause": {}, "resume": {}, "reset": {}, "speed": {"value": 0.5}, "record": {"action": "start"}, "ping": {},
     }
     assert set(good) == set(msg.TYPES)

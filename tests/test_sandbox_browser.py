@@ -160,11 +160,13 @@ def _serve(app):
     return f"http://127.0.0.1:{port}/", srv, thread
 
 
-def _drag(url, tmp_path, view, metres, setup=None, hold_after_ms=3000):
+def _drag(url, tmp_path, view, metres, setup=None, hold_after_ms=3000, chart=None):
     """Open the page at ``url``, drag the end-effector ``metres`` in +x in ``view`` ("xy" or "xz"), release.
 
     ``setup(page)`` runs once the state streams. Returns the states before, during (1.5 s into the drag)
     and after (``hold_after_ms`` after the release) and the page's errors; a screenshot is taken mid-drag.
+    With ``chart`` (a chart canvas's id), ``during["chart_pixels"]`` counts its pixels drawn in the first
+    series' colour (#1565c0) mid-drag.
     """
     _need_browser()
     from playwright.sync_api import sync_playwright
@@ -210,6 +212,12 @@ def _drag(url, tmp_path, view, metres, setup=None, hold_after_ms=3000):
                 page.wait_for_timeout(30)
             page.wait_for_timeout(1500)
             during = page.evaluate("window.phrikit.state")
+            if chart is not None:
+                during["chart_pixels"] = page.evaluate(
+                    f"(() => {{ const c = document.getElementById('{chart}'); "
+                    "const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; let n = 0; "
+                    "for (let i = 0; i < d.length; i += 4) if (d[i] < 60 && d[i + 2] > 150 && d[i + 3] > 0) n++; "
+                    "return n; })()")
             page.screenshot(path=str(tmp_path / "sandbox.png"))
             page.mouse.up()
             page.wait_for_function("!window.phrikit.state.grab", timeout=10_000)
@@ -233,8 +241,19 @@ def test_drag_moves_x_r_and_release_returns_it(server, tmp_path):
                 page.fill(f"#admittance-{name}-{i}", str(value))
         page.click("#apply-admittance")
         page.wait_for_function("window.phrikit.config.admittance.Gd[0] === 10", timeout=10_000)
+        # The energy tank, on by its own generated control (its defaults: T(0) = 1 J, which a 5 cm pull does
+        # not empty, so the drag below is the plain one); its level is then streamed and drawn.
+        assert page.locator("#tank-set legend").inner_text().startswith("Energy tank")
+        assert page.input_value("#tank-initial") == "1" and page.input_value("#tank-port") == '"measured"'
+        page.check("#tank-enabled")
+        page.click("#apply-tank")
+        page.wait_for_function("window.phrikit.state.layers.tank_level !== null", timeout=120_000)
 
-    before, during, after = _drag(server["two_link"], tmp_path, "xy", 0.05, setup=stiffer)
+    before, during, after = _drag(server["two_link"], tmp_path, "xy", 0.05, setup=stiffer,
+                                  chart="chart-layers")
+    # The tank's level streamed (1 J, the default, less what the pull drained) and drawn in its chart.
+    assert 0.5 < during["layers"]["tank_level"] <= 1.0 + 1e-9 and during["layers"]["observer_energy"] is None
+    assert during["chart_pixels"] > 50
     # The spring pulls +x: F_h along +x, and the admittance yields: x_r moved +x from where x_d has it.
     assert during["F_h"][0] > 0.1
     pushed = during["x_r"][0] - during["x_d"][0]

@@ -12,17 +12,21 @@ second time by constructing the :mod:`phrikit.digital` components, whose
 ``PARAMETERS`` tables state what they allow (a cutoff under the Nyquist
 frequency, for instance).
 
-The safety layer's and the cooperation modes' messages (:class:`ShaperMessage`)
-are generated from :class:`~phrikit.safety.SafetyLayer`'s and
-:class:`~phrikit.interaction.CooperationModes`' ``PARAMETERS``: each
-parameter a field taking a number, a list of numbers, a boolean or null,
-checked by constructing the class (their ``PARAMETERS`` state what they
-allow in words). Lists are as long as the arm needs (one per joint or per
-task axis): the server checks the lengths against the session's arm.
+The shapers' messages (:class:`ShaperMessage`: ``modes``, ``variable_admittance``,
+``tank``, ``observer``, ``safety``, one per entry of
+:data:`phrikit.sandbox.session.SHAPERS`) are generated from each class's
+``PARAMETERS``: each parameter a field taking a number, a list of numbers, a
+boolean or null (a word where the class's default is one: the tank's
+``port``), checked by constructing the class (their ``PARAMETERS`` state what
+they allow in words). Lists are as long as the arm needs (one per joint or
+per task axis): the server checks the lengths against the session's arm.
 """
 
 from __future__ import annotations
 
+import functools
+import inspect
+import operator
 from typing import Annotated, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, TypeAdapter, create_model
@@ -165,8 +169,9 @@ class Digital(_Message):
 class ShaperMessage(_Message):
     """Turn a reference shaper on (with any of its parameters; those left out keep the session's) or off.
 
-    One subclass per shaper the page controls (``safety``: the safety layer;
-    ``modes``: the cooperation modes), generated from its ``PARAMETERS``.
+    One subclass per shaper the page controls (:data:`phrikit.sandbox.session.SHAPERS`: the cooperation
+    modes, the variable admittance, the energy tank, the passivity observer, the safety layer), generated
+    from its ``PARAMETERS``.
     """
 
     enabled: Annotated[bool, Field(strict=True)]
@@ -174,10 +179,14 @@ class ShaperMessage(_Message):
 
 #: What a shaper parameter may be given as; its class's constructor checks the value.
 _VALUE = Annotated[bool, Field(strict=True)] | _real() | _list() | None
+#: A parameter whose default is a word (the tank's ``port``): a short string, checked by the class.
+_WORD = Annotated[str, Field(strict=True, max_length=32)]
 
 
 def _shaper_message(kind: str, cls: type):
-    fields = {p.name: (_VALUE, None) for p in cls.PARAMETERS}
+    defaults = inspect.signature(cls.__init__).parameters
+    fields = {p.name: (_WORD if isinstance(defaults[p.name].default, str) else _VALUE, None)
+              for p in cls.PARAMETERS}
     model = create_model(f"{cls.__name__}Message", __base__=ShaperMessage, __module__=__name__,
                          __doc__=f"The page's {kind} control: {cls.__qualname__}'s PARAMETERS (SI units).",
                          type=(Literal[kind], ...), **fields)
@@ -186,13 +195,14 @@ def _shaper_message(kind: str, cls: type):
 
 
 def _shapers():
-    from phrikit.interaction.modes import CooperationModes
-    from phrikit.safety.layer import SafetyLayer
+    from phrikit.sandbox.session import SHAPERS
 
-    return _shaper_message("safety", SafetyLayer), _shaper_message("modes", CooperationModes)
+    return tuple(_shaper_message(kind, cls) for kind, cls in SHAPERS.items())
 
 
-Safety, Modes = _shapers()
+#: The shapers' messages, in the order of :data:`phrikit.sandbox.session.SHAPERS`, and their union.
+SHAPER_MESSAGES = _shapers()
+Shaper = functools.reduce(operator.or_, SHAPER_MESSAGES)
 
 
 class Pause(_Message):
@@ -240,7 +250,7 @@ class Ping(_Message):
 
 def _client_message():
     return Annotated[
-        Pointer | Controller | Admittance | Disturbance | Spring | Digital | Safety | Modes | Pause | Resume | Reset
+        Pointer | Controller | Admittance | Disturbance | Spring | Digital | Shaper | Pause | Resume | Reset
         | Speed | Record | Ping,
         Field(discriminator="type"),
     ]
@@ -267,8 +277,9 @@ def _subscribe() -> None:
 _subscribe()
 
 #: The message types, for the error reply and the tests.
-TYPES = ("pointer", "controller", "admittance", "disturbance", "spring", "digital", "safety", "modes", "pause",
-         "resume", "reset", "speed", "record", "ping")
+TYPES = ("pointer", "controller", "admittance", "disturbance", "spring", "digital",
+         *(m.model_fields["type"].annotation.__args__[0] for m in SHAPER_MESSAGES), "pause", "resume", "reset",
+         "speed", "record", "ping")
 
 
 def parse(text: str | bytes):

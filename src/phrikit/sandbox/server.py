@@ -116,8 +116,10 @@ def _sized(field: str, values, size: int, what: str) -> None:
 
 
 def _shaper(c: SandboxConfig, m) -> dict[str, Any] | None:
-    """The shaper settings of a ``safety`` or ``modes`` message: the session's (or the class's defaults),
-    updated with the fields given; None when it turns the shaper off."""
+    """The shaper settings of a shaper's message (``modes``, ``variable_admittance``, ``tank``, ``observer``,
+    ``safety``): the session's (or the class's defaults), updated with the fields given; None when it turns the
+    shaper off. A value the class refuses is one :class:`ParameterError` naming ``type.field``, the value and
+    what is allowed (the class's words, with the bound it broke)."""
     if not m.enabled:
         return None
     cls = SHAPERS[m.type]

@@ -68,6 +68,8 @@ from phrikit.interaction.diffik import DifferentialIK
 from phrikit.interaction.forces import Interaction
 from phrikit.interaction.modes import CooperationModes
 from phrikit.interaction.operators import Operator
+from phrikit.interaction.passivity import EnergyTank, PassivityObserver
+from phrikit.interaction.variable import VariableAdmittance
 from phrikit.robots.base import Robot, torque_limits
 from phrikit.robots.two_link import TwoLinkArm
 from phrikit.safety.layer import SafetyLayer
@@ -79,8 +81,8 @@ from phrikit.simulation.system import ClosedLoop, interaction_torque
 from phrikit.trajectories.signals import Signal, Sinusoid
 
 __all__ = [
-    "FAULT_HINTS", "MAX_CATCH_UP", "MAX_FORCE", "MAX_RECORD_S", "SPRING_STIFFNESS", "MouseSpring", "SandboxConfig",
-    "SandboxSystem", "Session", "advance", "default_gains",
+    "FAULT_HINTS", "LAYER_SIGNALS", "MAX_CATCH_UP", "MAX_FORCE", "MAX_RECORD_S", "SHAPERS", "SPRING_STIFFNESS",
+    "MouseSpring", "SandboxConfig", "SandboxSystem", "Session", "advance", "default_gains",
 ]
 
 #: Default stiffness of the mouse spring, N/m: a 5 cm pull is 1 N, which moves
@@ -105,19 +107,29 @@ FAULT_HINTS = {
 }
 #: The modes' names by their recorded code (phrikit.interaction.modes), streamed as ``mode``.
 MODE_NAMES = ("manual", "assistive", "autonomous")
+#: The passivity layers' recorded signals (phrikit.interaction.passivity, .variable; docs/passivity.md), one
+#: number each, streamed under ``layers`` and kept by a recording as its ``outer`` signals; NaN while off.
+LAYER_SIGNALS = ("tank_level", "tank_filled", "tank_drained", "tank_gain", "tank_damping", "observer_energy",
+                 "observer_port_energy", "observer_damping", "damping_ratio", "intent")
 
 
 def columns(n: int, m: int) -> dict[str, slice]:
     """Columns of one recorded tick for ``n`` joints and ``m`` task axes: t, the channels of
-    :class:`SimulationResult` in order, then margin, fault and mode (-1 without cooperation modes)."""
+    :class:`SimulationResult` in order, then margin, fault, mode (-1 without cooperation modes) and the
+    :data:`LAYER_SIGNALS` (NaN where the layer is off)."""
     widths = {"q": n, "qdot": n, "q_r": n, "qdot_r": n, "qddot_r": n, "q_d": n, "x": m, "x_r": m, "x_d": m,
               "U": n, "tau": n, "F_h": m, "W_hat_norm": 1, "beta": 1}
     assert tuple(widths) == tuple(CHANNELS)
     out, i = {"t": slice(0, 1)}, 1
-    for name, w in (*widths.items(), ("margin", 1), ("fault", 1), ("mode", 1)):
+    for name, w in (*widths.items(), ("margin", 1), ("fault", 1), ("mode", 1), *((k, 1) for k in LAYER_SIGNALS)):
         out[name] = slice(i, i + w)
         i += w
     return out
+
+
+def row_width(cols: dict[str, slice]) -> int:
+    """The width of one recorded tick of :func:`columns`."""
+    return max(c.stop for c in cols.values())
 
 
 #: The columns for the two-link arm (two joints, two task axes).
@@ -269,15 +281,16 @@ def advance(sb: SandboxSystem, S: DigitalState, n):
         nxt = nxt._replace(x=jnp.where(fault != Fault.OK, braked, nxt.x))
         signals = {} if sample.outer is None else sample.outer.split(sample.outer.flat)
         mode = signals.get("mode", jnp.asarray(-1.0))
+        layers = [jnp.reshape(signals.get(k, jnp.asarray(jnp.nan)), (1,)).astype(jnp.float64) for k in LAYER_SIGNALS]
         row = jnp.concatenate([
             (S.firmware.t0 + S.firmware.k * sb.loop.period)[None], sample.q, sample.qdot, sample.q_r,
             sample.qdot_r, sample.qddot_r, sample.q_d, robot.forward_kinematics(sample.q), sample.x_r, sample.x_d,
             sample.U, sample.tau, sample.F_h, sample.W_hat_norm[None], sample.beta[None], margin[None],
-            fault[None].astype(jnp.float64), jnp.reshape(mode, (1,)),
+            fault[None].astype(jnp.float64), jnp.reshape(mode, (1,)), *layers,
         ])
         return ravel_pytree(nxt)[0], rows.at[i].set(row)
 
-    width = columns(nj, robot.task_dim)["mode"].stop
+    width = row_width(columns(nj, robot.task_dim))
     n = jnp.minimum(n, MAX_CATCH_UP)
     x, rows = lax.fori_loop(0, n, tick, (flat, jnp.zeros((MAX_CATCH_UP, width))))
     last = lax.dynamic_index_in_dim(rows, jnp.maximum(n - 1, 0), keepdims=False)
@@ -338,14 +351,23 @@ def program_for(sb: SandboxSystem, carry: DigitalState) -> FlatProgram:
 
 # --- configuration -----------------------------------------------------------------
 
-#: The shapers the page has controls for, by message type: their class and the file's key.
-SHAPERS: dict[str, type] = {"modes": CooperationModes, "safety": SafetyLayer}
+#: The shapers the page has controls for, by message type (also the file's key under ``reference`` and the
+#: :class:`SandboxConfig` field), in the chain's order as the experiment files build it
+#: (:func:`phrikit.experiments.runner.build_shapers`): modes, the variable admittance, the energy tank (which
+#: meters the injection of both), the passivity observer, the safety layer (never faded by the tank).
+SHAPERS: dict[str, type] = {"modes": CooperationModes, "variable_admittance": VariableAdmittance,
+                            "tank": EnergyTank, "observer": PassivityObserver, "safety": SafetyLayer}
 
 
 def shaper_defaults(cls: type) -> dict[str, Any]:
     """The ``__init__`` defaults of a shaper's ``PARAMETERS`` (what the page starts from when a file has none)."""
     taken = inspect.signature(cls.__init__).parameters
     return {p.name: _plain(taken[p.name].default) for p in cls.PARAMETERS}
+
+
+def shaper_title(cls: type) -> str:
+    """The first line of a shaper's docstring, the page's heading of its controls."""
+    return (inspect.getdoc(cls) or cls.__name__).splitlines()[0].rstrip(".").replace("``", "")
 
 
 @dataclasses.dataclass
@@ -370,9 +392,12 @@ class SandboxConfig:
     source: str = ""
     #: The file's differential IK (``reference.ik``; None for the two-link arm's closed form).
     ik: DifferentialIK | None = None
-    #: The cooperation modes' and the safety layer's parameters (``reference.modes``, ``reference.safety``;
-    #: None: off), set live by the page's ``modes`` and ``safety`` messages.
+    #: The parameters of each shaper of :data:`SHAPERS` (the file's ``reference.modes``, ``.variable_admittance``,
+    #: ``.tank``, ``.observer``, ``.safety``; None: off), set live by the page's message of that name.
     modes: dict[str, Any] | None = None
+    variable_admittance: dict[str, Any] | None = None
+    tank: dict[str, Any] | None = None
+    observer: dict[str, Any] | None = None
     safety: dict[str, Any] | None = None
     #: The file's emergency stop (``reference.emergency_stop``), run as the file states it: no controls.
     emergency_stop: Any = None
@@ -446,15 +471,15 @@ class SandboxConfig:
             controller=next((c.type for c in config.controllers if c.type in CONTROLLERS), "ARINNSE"),
             amplitude=amplitude, omega=omega, digital=digital, dt=float(config.simulation.dt), source=str(path),
             ik=None if ref.ik is None else DifferentialIK(**ref.ik.model_dump()),
-            modes=None if ref.modes is None else {k: _plain(x) for k, x in ref.modes.model_dump().items()},
-            safety=None if ref.safety is None else {k: _plain(x) for k, x in ref.safety.model_dump().items()},
+            **{name: None if (part := getattr(ref, name)) is None else
+               {k: _plain(x) for k, x in part.model_dump().items()} for name in SHAPERS},
             emergency_stop=estop, plant=None if config.plant is None else config.plant.build(),
             path_points=np.asarray(jax.vmap(signal.value)(jnp.linspace(0.0, t_end, 61))).tolist(),
         )
 
     @property
     def shapers(self) -> tuple:
-        """The reference's shaper chain, as the experiment files order it: modes, safety layer, emergency stop."""
+        """The reference's shaper chain, as the experiment files order it (:data:`SHAPERS`), then the emergency stop."""
         chain = [cls(**getattr(self, name)) for name, cls in SHAPERS.items() if getattr(self, name) is not None]
         return tuple(chain) + (() if self.emergency_stop is None else (self.emergency_stop,))
 
@@ -512,7 +537,8 @@ class SandboxConfig:
             "spring": {"stiffness": self.stiffness, "max_force": self.max_force},
             "digital": default_digital(r) if self.digital is None else dict(self.digital),
             "shapers": {
-                name: {"enabled": getattr(self, name) is not None,
+                name: {"enabled": getattr(self, name) is not None, "title": shaper_title(cls),
+                       "component": f"{cls.__module__}.{cls.__name__}",
                        "values": dict(getattr(self, name) or shaper_defaults(cls)),
                        "units": {p.name: p.unit for p in cls.PARAMETERS},
                        "allowed": {p.name: p.what_is_allowed for p in cls.PARAMETERS}}
@@ -557,7 +583,7 @@ def _finite(values: np.ndarray) -> list[float | None]:
 
 
 def _plain(value):
-    if value is None or isinstance(value, bool):
+    if value is None or isinstance(value, bool | str):
         return value
     return [float(a) for a in value] if isinstance(value, list | tuple) else float(value)
 
@@ -720,7 +746,7 @@ class Session:
 
     def _run(self, n: int, *, move: bool = True):
         """``n`` ticks: the next carry, the tick rows, the arm's points (``move=False``: the host plant stays)."""
-        nc, width = self.carry.size, self.columns["mode"].stop
+        nc, width = self.carry.size, row_width(self.columns)
         if self.world is None:  # one call of the compiled frame (views of one vector)
             out = self.program(self.params, self.carry, self._inputs(n))
             end = nc + MAX_CATCH_UP * width
@@ -760,6 +786,8 @@ class Session:
             "beta": get("beta")[0], "W_hat_norm": get("W_hat_norm")[0],
             "points": [_finite(p) for p in self.points],
             "mode": MODE_NAMES[mode] if mode >= 0 else None,
+            # The passivity layers' signals (J, N s/m, m/s^2; docs/passivity.md), None while a layer is off.
+            "layers": {k: get(k)[0] for k in LAYER_SIGNALS},
             "fault": fault, "fault_reason": RealtimeLoop.fault_reason(fault) if fault else "",
             "fault_hint": FAULT_HINTS.get(fault, "") if fault else "",
             "cursor": self.cursor.tolist(), "axes": self.axes.tolist(), "grab": self.grab, "paused": self.paused,
@@ -793,6 +821,8 @@ class Session:
         for name in ("W_hat_norm", "beta"):
             arrays[name] = arrays[name][:, 0]
         faults = data[:, col["fault"]][:, 0]
+        # The passivity layers' signals, as phrikit.simulate records them (SimulationResult.outer): those on.
+        outer = {k: data[:, col[k]][:, 0] for k in LAYER_SIGNALS if not np.all(np.isnan(data[:, col[k]]))}
         status, message = "completed", f"sandbox session, {data.shape[0]} ticks of {self.config.dt:g} s"
         if np.any(faults != 0):
             first = int(np.argmax(faults != 0))
@@ -804,7 +834,7 @@ class Session:
             "spring_stiffness": self.config.stiffness, "max_force": self.config.max_force,
             "digital": bool(self.config.digital and self.config.digital.get("enabled")),
         }
-        return SimulationResult(t=data[:, 0], **arrays, status=status, message=message, info=info)
+        return SimulationResult(t=data[:, 0], **arrays, status=status, message=message, info=info, outer=outer)
 
 
 def _copy(config: SandboxConfig) -> SandboxConfig:
@@ -812,8 +842,7 @@ def _copy(config: SandboxConfig) -> SandboxConfig:
     return dataclasses.replace(
         config, gains={k: dict(g) for k, g in config.gains.items()},
         digital=None if config.digital is None else dict(config.digital),
-        modes=None if config.modes is None else dict(config.modes),
-        safety=None if config.safety is None else dict(config.safety),
+        **{name: None if getattr(config, name) is None else dict(getattr(config, name)) for name in SHAPERS},
     )
 
 

@@ -290,6 +290,10 @@ const CHARTS = [
   ["chart-F", "F_h (N)", (m) => m.F_h],
   ["chart-beta", "beta", (m) => [m.beta]],
   ["chart-W", "||W_hat||", (m) => [m.W_hat_norm]],
+  // The passivity layers (docs/passivity.md): the energy tank's level T (T5) and the observer's E_obs (O2);
+  // a layer that is off streams null, no line. Red dashes: the tank's lower bound T_min.
+  ["chart-layers", "tank level T, observer E_obs (J)", (m) => [m.layers.tank_level, m.layers.observer_energy],
+    (c) => (c.shapers.tank && c.shapers.tank.enabled ? [c.shapers.tank.values.lower] : [])],
 ];
 const COLORS = ["#1565c0", "#ef6c00"];
 function drawCharts() {
@@ -297,7 +301,7 @@ function drawCharts() {
   if (!h.length) return;
   const t1 = h[h.length - 1].t;
   const t0 = t1 - HISTORY_S;
-  for (const [id, title, get] of CHARTS) {
+  for (const [id, title, get, guides] of CHARTS) {
     const cv = document.getElementById(id);
     const g = cv.getContext("2d");
     g.clearRect(0, 0, cv.width, cv.height);
@@ -306,6 +310,10 @@ function drawCharts() {
     let hi = -Infinity;
     // null: a value that was NaN or inf (a faulted law's U): left out, a gap in the line.
     series.forEach((v) => v.forEach((a) => { if (a !== null) { lo = Math.min(lo, a); hi = Math.max(hi, a); } }));
+    const off = !(hi >= lo); // every value null: nothing to draw (a layer that is off)
+    const lines = guides && phrikit.config ? guides(phrikit.config).filter((v) => typeof v === "number") : [];
+    if (!off) lines.forEach((v) => { lo = Math.min(lo, v); hi = Math.max(hi, v); });
+    if (off) { lo = 0; hi = 1; }
     if (!(hi > lo)) { hi = lo + 1e-9; lo -= 1e-9; }
     const pad = 0.1 * (hi - lo);
     lo -= pad; hi += pad;
@@ -323,9 +331,16 @@ function drawCharts() {
       });
       g.stroke();
     }
+    if (!off) {
+      g.save();
+      g.setLineDash([4, 3]);
+      g.strokeStyle = "#c62828";
+      for (const v of lines) { g.beginPath(); g.moveTo(0, Y(v)); g.lineTo(cv.width, Y(v)); g.stroke(); }
+      g.restore();
+    }
     g.fillStyle = "#333";
     g.font = "11px sans-serif";
-    g.fillText(`${title}   [${lo.toPrecision(3)}, ${hi.toPrecision(3)}]`, 4, cv.height - 2);
+    g.fillText(off ? `${title}   (off)` : `${title}   [${lo.toPrecision(3)}, ${hi.toPrecision(3)}]`, 4, cv.height - 2);
   }
 }
 
@@ -377,8 +392,33 @@ const UNITS = {
   stiffness: "N/m", max_force: "N", velocity_cutoff: "Hz", torque_limit: "N m", rate_limit: "N m/s",
   actuator_cutoff: "Hz",
 };
-// A shaper's parameters (config.shapers: the safety layer's and the modes' PARAMETERS), one text field each
-// holding a JSON value: a number, a list of numbers, true/false, or null (off / the arm's own).
+// A shaper's parameters (config.shapers: each shaper's PARAMETERS, in the chain's order), one text field each
+// holding a JSON value: a number, a list of numbers, true/false, a word ("measured"), or null (off / the arm's
+// own). Its fieldset (heading, on/off, fields, Apply) is built here: the page lists no shaper by name.
+function shaperFieldset(name, shaper) {
+  let set = document.getElementById(`${name}-set`);
+  if (!set) {
+    set = document.createElement("fieldset");
+    set.id = `${name}-set`;
+    const legend = document.createElement("legend");
+    legend.textContent = shaper.title;
+    const on = document.createElement("label");
+    const box = document.createElement("input");
+    box.type = "checkbox";
+    box.id = `${name}-enabled`;
+    on.append(box, ` on (${shaper.component})`);
+    const grid = document.createElement("div");
+    grid.className = "grid shaper";
+    grid.id = name;
+    const apply = document.createElement("button");
+    apply.id = `apply-${name}`;
+    apply.textContent = "Apply";
+    apply.onclick = () => send(readShaper(name));
+    set.append(legend, on, grid, apply);
+    document.getElementById("shapers").appendChild(set);
+  }
+  shaperFields(name, shaper);
+}
 function shaperFields(name, shaper) {
   const box = document.getElementById(name);
   box.innerHTML = "";
@@ -422,7 +462,7 @@ function buildControls(c) {
   document.getElementById("digital-enabled").checked = !!d.enabled;
   delete d.enabled;
   fields("digital", d, UNITS);
-  for (const name of ["safety", "modes"]) shaperFields(name, c.shapers[name]);
+  for (const [name, shaper] of Object.entries(c.shapers)) shaperFieldset(name, shaper);
 }
 document.getElementById("controller").addEventListener("change", (e) => {
   fields("gains", phrikit.config.gains[e.target.value], phrikit.config.gain_units[e.target.value]);
@@ -434,9 +474,6 @@ document.getElementById("apply-disturbance").onclick = () => send({ type: "distu
 document.getElementById("apply-spring").onclick = () => send({ type: "spring", ...read("spring") });
 document.getElementById("apply-digital").onclick = () =>
   send({ type: "digital", enabled: document.getElementById("digital-enabled").checked, ...read("digital") });
-for (const name of ["safety", "modes"]) {
-  document.getElementById(`apply-${name}`).onclick = () => send(readShaper(name));
-}
 document.getElementById("pause").onclick = (e) => {
   const paused = phrikit.state && phrikit.state.paused;
   send({ type: paused ? "resume" : "pause" });
