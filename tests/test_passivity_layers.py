@@ -71,7 +71,8 @@ def run(shapers=()):
 
 @pytest.fixture(scope="module")
 def runs():
-    return {"plain": run(), "tank": run([TANK]), "observer": run([OBSERVER])}
+    return {"plain": run(), "tank": run([TANK]), "observer": run([OBSERVER]),
+            "variable": run([VariableAdmittance(), TANK])}
 
 
 def port_energy(r):
@@ -91,7 +92,7 @@ def test_the_operator_destabilises_the_plain_loop(runs):
     assert np.max(np.abs(runs["plain"].q)) > 100 * OFFSET
 
 
-@pytest.mark.parametrize("layer", ["tank", "observer"])
+@pytest.mark.parametrize("layer", ["tank", "observer", "variable"])
 def test_the_stiff_operator_stays_bounded_with_the_layer_on(runs, layer):
     r = runs[layer]
     assert np.all(np.isfinite(r.q))
