@@ -242,7 +242,7 @@ def test_drag_moves_x_r_and_release_returns_it(server, tmp_path):
         page.click("#apply-admittance")
         page.wait_for_function("window.phrikit.config.admittance.Gd[0] === 10", timeout=10_000)
         # The energy tank, on by its own generated control (its defaults: T(0) = 1 J, which a 5 cm pull does
-        # not empty, so the drag below is the plain one); its level is then streamed and drawn.
+        # not empty: gain 1, no damping, so the drag below is the plain one); its level is streamed and drawn.
         assert page.locator("#tank-set legend").inner_text().startswith("Energy tank")
         assert page.input_value("#tank-initial") == "1" and page.input_value("#tank-port") == '"measured"'
         page.check("#tank-enabled")
@@ -251,8 +251,10 @@ def test_drag_moves_x_r_and_release_returns_it(server, tmp_path):
 
     before, during, after = _drag(server["two_link"], tmp_path, "xy", 0.05, setup=stiffer,
                                   chart="chart-layers")
-    # The tank's level streamed (1 J, the default, less what the pull drained) and drawn in its chart.
-    assert 0.5 < during["layers"]["tank_level"] <= 1.0 + 1e-9 and during["layers"]["observer_energy"] is None
+    # The tank's level streamed (T(0) = 1 J plus what the admittance's damping dissipated during the pull, less
+    # the active part it drained: it moved, below its upper bound of 5 J) and drawn in its chart.
+    level = during["layers"]["tank_level"]
+    assert 1e-4 < abs(level - 1.0) and 0.5 < level < 5.0 and during["layers"]["observer_energy"] is None, level
     assert during["chart_pixels"] > 50
     # The spring pulls +x: F_h along +x, and the admittance yields: x_r moved +x from where x_d has it.
     assert during["F_h"][0] > 0.1
