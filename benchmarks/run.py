@@ -20,7 +20,7 @@ Prints a table of figures against their targets and writes
                                                    the batch's RISE runs, digital (per-run keys) vs continuous
     digital_tick {continuous_p99_us, digital_p99_us, ratio}
                                                    RealtimeLoop tick with digital= (the firmware) vs without
-    franka_tick  {p50_us, p99_us, p999_us, max_us, period_mean_us, period_std_us, period_p99_us}
+    franka_tick  {p50_us, p99_us, p999_us, max_us, cpu_p*_us, tick_p*_us, alone_p*_us, overhead_p50_us, period_*}
                                                    phrikit's compute per tick inside the FR3 torque loop
                                                    (franky-sim on loopback, 3 s hold, ARINNSE) vs the robot's
                                                    300 us budget; the achieved period beside it
@@ -782,6 +782,13 @@ def bench_env_steps(n_vector=4096, vector_steps=100):
     environments, ``vector_steps`` steps each, one ``lax.scan`` over ``vmap``; both
     after compile, median of 3. ``gym``: ``PhriEnv.step`` called from Python (one
     dispatch per step). Real time: steps/s times the 0.01 s control period.
+
+    The extra also holds what does not depend on the machine's load: the CPU
+    seconds (all threads, ``getrusage``) per environment step of each form,
+    the real-time multiple one idle core would give at that cost
+    (``*_x_realtime_per_core``), and XLA's operation count of one evaluation of
+    the closed loop (``cost_analysis``: flops, transcendentals), of which one
+    environment step runs ``4 (inner + 1)`` (docs/envs.md, "Speed").
     """
     from phrikit.envs import PhriEnv, make
 
@@ -806,6 +813,9 @@ def bench_env_steps(n_vector=4096, vector_steps=100):
     first_vector, _ = timed(lambda: jax.block_until_ready(vector(params, keys)))
     t_single, single_times = median_time(lambda: jax.block_until_ready(single(params, jax.random.key(1))), 3)
     t_vector, vector_times = median_time(lambda: jax.block_until_ready(vector(params, keys)), 3)
+    cpu_single = _env_cpu_time(lambda: jax.block_until_ready(single(params, jax.random.key(1)))) / int(env.max_steps)
+    cpu_vector = _env_cpu_time(lambda: jax.block_until_ready(vector(params, keys))) / (n_vector * vector_steps)
+    cost = _env_evaluation_cost(env)
     gym_env = PhriEnv("admittance_hri")
     gym_env.reset(seed=0)
     action = np.asarray(env.default_action)
@@ -825,10 +835,42 @@ def bench_env_steps(n_vector=4096, vector_steps=100):
              "control_period_s": period, "inner_steps": env.inner, "single_first_call_s": first_single,
              "vector_first_call_s": first_vector, "single_times_s": single_times,
              "vector_times_s": vector_times, "gym_step_us": t_gym * 1e6,
+             "single_cpu_us_per_step": cpu_single * 1e6, "vector_cpu_us_per_step": cpu_vector * 1e6,
+             "single_x_realtime_per_core": period / cpu_single, "vector_x_realtime_per_core": period / cpu_vector,
+             "evaluations_per_step": 4 * (env.inner + 1), **cost,
              "load_average_1min": os.getloadavg()[0]}
     log(f"env_steps: single {single_rate:.0f} steps/s ({single_rate * period:.0f}x real time), "
         f"{n_vector} vmapped {vector_rate:.0f} steps/s ({vector_rate * period:.0f}x), gym {period / t_gym:.0f}x")
     return figure, extra
+
+
+def _env_cpu_time(fn):
+    """CPU seconds (user + system, every thread of this process) of one call of ``fn``."""
+    import resource
+
+    def cpu():
+        r = resource.getrusage(resource.RUSAGE_SELF)
+        return r.ru_utime + r.ru_stime
+
+    start = cpu()
+    fn()
+    return cpu() - start
+
+
+def _env_evaluation_cost(env):
+    """XLA's ``cost_analysis`` of one evaluation of ``env``'s closed loop (its rates at the initial state).
+
+    The count is the compiled program's: a branch of the safety layer's QP counts
+    once, as if taken (under ``vmap`` it is, whenever one environment of the batch needs it).
+    """
+    from jax.flatten_util import ravel_pytree
+
+    closed = env.closed_loop
+    x, unravel = ravel_pytree(closed.init(env.stepper.t0, env.q0, env.qdot0))
+    analysis = jax.jit(lambda t, x: closed.evaluate(t, unravel(x))[0]).lower(0.6, x).compile().cost_analysis()
+    analysis = analysis[0] if isinstance(analysis, list) else analysis
+    return {"evaluation_flops": float(analysis.get("flops", float("nan"))),
+            "evaluation_transcendentals": float(analysis.get("transcendentals", float("nan")))}
 
 
 def _env_rows(res, extra):
@@ -844,7 +886,11 @@ def _env_rows(res, extra):
          "must >= 1e4x, goal 1e5x", verdict(r["vector_x_realtime"], 1e4, 1e5)),
         ("env_steps: Gymnasium step from Python", f"{r['gym_x_realtime']:.0f}x real time",
          f"{e['gym_step_us']:.0f} us/step (load {e['load_average_1min']:.1f})", "info"),
-    ]
+    ] + ([
+        ("env_steps: CPU per env step, single / vmapped",
+         f"{e['single_cpu_us_per_step']:.0f} / {e['vector_cpu_us_per_step']:.0f} us",
+         f"{e['evaluations_per_step']} evaluations of {e['evaluation_flops']:.0f} flops each", "info"),
+    ] if "vector_cpu_us_per_step" in e else [])
 
 
 def bench_digital_batch(n_runs, seed=0, save_every=1000):
@@ -1492,24 +1538,42 @@ def _sweep_rows(res, extra, only):
 def bench_franka_tick(seconds=3.0):
     """phrikit's compute per tick inside the FR3 torque loop (franky-sim on loopback), us; the achieved period.
 
-    Needs the [robot] extra. franky-sim steps in Python, so the achieved period here is the simulator's, not
-    a robot's; the compute time is phrikit's alone (reading the state, the compiled tick, publishing the torque).
+    Needs the [robot] extra. ``phrikit robot run`` in a fresh process, as a user runs it (every compiled tick
+    in the control thread: ``jax_cpu_enable_async_dispatch`` off before JAX's first use), the 3 s ARINNSE hold
+    of tests/data/fr3_hold.yaml against franky-sim in another process. The figures split the tick: ``p*_us``
+    the callback's wall time (the newest robot state read, the compiled tick, the torque published: what the
+    robot's 300 us budget is for), ``cpu_p*_us`` its thread CPU time (the wall time less what the scheduler
+    took: a quiet real-time core's figure), ``tick_p*_us`` the compiled tick's call alone inside the loop,
+    ``alone_p*_us`` the same program in a tight loop before the motion, ``overhead_p50_us`` the callback's
+    p50 less the tick's (Python and franky). franky-sim steps in Python, so the achieved period is the
+    simulator's, not a robot's; ``missed`` the robot periods no tick answered.
     """
-    from phrikit.hardware import run_on_robot
     from phrikit.hardware.franka_sim import SimulatedFranka
+    from phrikit.simulation import DigitalResult
 
-    with SimulatedFranka("127.0.0.9") as sim:
-        hold = HERE.parent / "tests" / "data" / "fr3_hold.yaml"
-        done = run_on_robot(hold, sim.host, duration=seconds, realtime=False)
-    t = done.result.info["timing"]
+    hold = HERE.parent / "tests" / "data" / "fr3_hold.yaml"
+    with tempfile.TemporaryDirectory() as out, SimulatedFranka("127.0.0.9") as sim:
+        done = subprocess.run(
+            [sys.executable, "-c", "from phrikit.cli.main import main; main()", "robot", "run", str(hold),
+             "--robot-ip", sim.host, "--no-realtime", "--duration", str(seconds), "--out", out],
+            capture_output=True, text=True, timeout=600,
+        )
+        if done.returncode != 0:
+            raise RuntimeError(f"phrikit robot run failed ({done.returncode}): {done.stderr.strip()[-400:]}")
+        result = DigitalResult.load(Path(out) / "robot_ARINNSE.npz")
+    t = result.info["timing"]
     figure = {
         "p50_us": t["compute_p50_us"], "p99_us": t["compute_p99_us"], "p999_us": t["compute_p999_us"],
-        "max_us": t["compute_max_us"], "period_mean_us": t["period_mean_us"], "period_std_us": t["period_std_us"],
-        "period_p99_us": t["period_p99_us"],
+        "max_us": t["compute_max_us"], "cpu_p50_us": t["compute_cpu_p50_us"], "cpu_p99_us": t["compute_cpu_p99_us"],
+        "tick_p50_us": t["tick_p50_us"], "tick_p99_us": t["tick_p99_us"], "alone_p50_us": t["tick_alone_p50_us"],
+        "alone_p99_us": t["tick_alone_p99_us"], "overhead_p50_us": t["compute_p50_us"] - t["tick_p50_us"],
+        "period_mean_us": t["period_mean_us"], "period_std_us": t["period_std_us"],
+        "period_p99_us": t["period_p99_us"], "missed": t["missed"], "ticks": len(result.t),
     }
-    log(f"franka_tick: p99 {figure['p99_us']:.0f} us, period {figure['period_mean_us']:.0f} "
-        f"+- {figure['period_std_us']:.0f} us")
-    return figure, {"stop": done.stop}
+    log(f"franka_tick: p99 {figure['p99_us']:.0f} us (thread CPU p99 {figure['cpu_p99_us']:.0f} us, the tick alone "
+        f"p50 {figure['alone_p50_us']:.0f} us), period {figure['period_mean_us']:.0f} "
+        f"+- {figure['period_std_us']:.0f} us, {figure['missed']:.0f} periods missed")
+    return figure, {"stop": result.message, "lines": done.stderr.strip().splitlines()[-3:]}
 
 
 def _franka_rows(res):
@@ -1519,8 +1583,13 @@ def _franka_rows(res):
     return [
         ("franka_tick: compute p99", f"{t['p99_us']:.0f} us", "must <= 300 us, goal <= 50 us",
          verdict(t["p99_us"], 300.0, 50.0, higher_is_better=False)),
+        ("franka_tick: thread CPU p50 / p99 (info)", f"{t['cpu_p50_us']:.0f} / {t['cpu_p99_us']:.0f} us", "", "info"),
+        ("franka_tick: compiled tick alone p50 / p99 (info)", f"{t['alone_p50_us']:.0f} / {t['alone_p99_us']:.0f} us",
+         "", "info"),
+        ("franka_tick: Python + franky per tick, p50 (info)", f"{t['overhead_p50_us']:.0f} us", "", "info"),
         ("franka_tick: period (info)", f"{t['period_mean_us']:.0f} +- {t['period_std_us']:.0f} us "
-         f"(p99 {t['period_p99_us']:.0f} us)", "1000 us", "info"),
+         f"(p99 {t['period_p99_us']:.0f} us), {t['missed']:.0f} of {t['ticks'] + t['missed']:.0f} missed", "1000 us",
+         "info"),
     ]
 
 

@@ -44,11 +44,15 @@ def run_cmd(
     no_realtime: Annotated[
         bool, typer.Option("--no-realtime", help="Do not ask for real-time scheduling (a simulator only).")
     ] = False,
+    no_observer: Annotated[
+        bool, typer.Option("--no-observer", help="Skip the momentum observer (not with --force observer).")
+    ] = False,
 ) -> None:
     """Run the preflight, then the experiment's controller on the robot; the log goes into OUT."""
     import jax
 
     from phrikit.hardware import PreflightError, run_on_robot
+    from phrikit.hardware.franka import CTRL_C
 
     # Every compiled tick runs in the calling thread (the control loop's), not in JAX's thread pool.
     jax.config.update("jax_cpu_enable_async_dispatch", False)
@@ -58,13 +62,16 @@ def run_cmd(
         check_out(out)
     try:
         run = run_on_robot(path, robot_ip, controller=controller, duration=duration, out=None if dry_run else out,
-                           dry_run=dry_run, force=force, realtime=not no_realtime, echo=console.print)
+                           dry_run=dry_run, force=force, realtime=not no_realtime, observer=not no_observer,
+                           echo=console.print)
     except PreflightError:
         # Its lines are printed already, one per problem.
         console.print(Text("error: preflight failed; the robot did not move", style="bold red"), soft_wrap=True)
         raise typer.Exit(2) from None
     if run.path is not None:
         console.print(f"log: {run.path}", soft_wrap=True)
+    if run.stop == CTRL_C:
+        raise typer.Exit(130)  # as every phrikit command ends on Ctrl-C
     if run.stop:
         raise typer.Exit(1)
 
