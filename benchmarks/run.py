@@ -1622,7 +1622,7 @@ def tune_problem(t_final=TUNE_T_FINAL, scenarios=TUNE_SCENARIOS, held_out=TUNE_H
     return parse_tuning(yaml.safe_dump(data, sort_keys=False), "section42.yaml (benchmark)", base_dir=folder)
 
 
-def bench_tune(trials=500, steps=120, method=TUNE_METHOD, starts=TUNE_STARTS):
+def bench_tune(trials=500, steps=160, method=TUNE_METHOD, starts=TUNE_STARTS):
     """Wall time of the gradient method to reach Optuna TPE's best cost after ``trials`` trials, against TPE's
     own wall time for those trials, both through ``run_tuning`` in this process on :func:`tune_problem`.
     The gradient method runs from ``starts`` starts (docs/tuning.md, "Multi-start"), ``steps`` evaluations
