@@ -20,7 +20,7 @@ Prints a table of figures against their targets and writes
                                                    the batch's RISE runs, digital (per-run keys) vs continuous
     digital_tick {continuous_p99_us, digital_p99_us, ratio}
                                                    RealtimeLoop tick with digital= (the firmware) vs without
-    franka_tick  {p50_us, p99_us, p999_us, max_us, period_mean_us, period_std_us, period_p99_us}
+    franka_tick  {p50_us, p99_us, p999_us, max_us, cpu_p*_us, tick_p*_us, alone_p*_us, overhead_p50_us, period_*}
                                                    phrikit's compute per tick inside the FR3 torque loop
                                                    (franky-sim on loopback, 3 s hold, ARINNSE) vs the robot's
                                                    300 us budget; the achieved period beside it
@@ -43,6 +43,9 @@ Prints a table of figures against their targets and writes
     env_steps    {single_steps_per_s, single_x_realtime, vector_steps_per_s, vector_x_realtime, gym_x_realtime}
                                                    phrikit/AdmittanceHRI-v0 (100 Hz control, 10 RK4 steps each):
                                                    one jitted episode, 4,096 vmapped, the Gymnasium loop
+    tune         {trials, optuna_s, gradient_s, ratio, optuna_held_out, gradient_held_out}
+                                                   Section 4.2 ARINNSE tuning (2 s, 4 scenarios): L-BFGS-B's
+                                                   time to TPE's best after 500 trials vs TPE's (--quick 100)
 
 ``--only KEY`` measures one key and merges it into the stored files
 (the other keys keep their figures; ``results_extra.json`` records the
@@ -1535,24 +1538,42 @@ def _sweep_rows(res, extra, only):
 def bench_franka_tick(seconds=3.0):
     """phrikit's compute per tick inside the FR3 torque loop (franky-sim on loopback), us; the achieved period.
 
-    Needs the [robot] extra. franky-sim steps in Python, so the achieved period here is the simulator's, not
-    a robot's; the compute time is phrikit's alone (reading the state, the compiled tick, publishing the torque).
+    Needs the [robot] extra. ``phrikit robot run`` in a fresh process, as a user runs it (every compiled tick
+    in the control thread: ``jax_cpu_enable_async_dispatch`` off before JAX's first use), the 3 s ARINNSE hold
+    of tests/data/fr3_hold.yaml against franky-sim in another process. The figures split the tick: ``p*_us``
+    the callback's wall time (the newest robot state read, the compiled tick, the torque published: what the
+    robot's 300 us budget is for), ``cpu_p*_us`` its thread CPU time (the wall time less what the scheduler
+    took: a quiet real-time core's figure), ``tick_p*_us`` the compiled tick's call alone inside the loop,
+    ``alone_p*_us`` the same program in a tight loop before the motion, ``overhead_p50_us`` the callback's
+    p50 less the tick's (Python and franky). franky-sim steps in Python, so the achieved period is the
+    simulator's, not a robot's; ``missed`` the robot periods no tick answered.
     """
-    from phrikit.hardware import run_on_robot
     from phrikit.hardware.franka_sim import SimulatedFranka
+    from phrikit.simulation import DigitalResult
 
-    with SimulatedFranka("127.0.0.9") as sim:
-        hold = HERE.parent / "tests" / "data" / "fr3_hold.yaml"
-        done = run_on_robot(hold, sim.host, duration=seconds, realtime=False)
-    t = done.result.info["timing"]
+    hold = HERE.parent / "tests" / "data" / "fr3_hold.yaml"
+    with tempfile.TemporaryDirectory() as out, SimulatedFranka("127.0.0.9") as sim:
+        done = subprocess.run(
+            [sys.executable, "-c", "from phrikit.cli.main import main; main()", "robot", "run", str(hold),
+             "--robot-ip", sim.host, "--no-realtime", "--duration", str(seconds), "--out", out],
+            capture_output=True, text=True, timeout=600,
+        )
+        if done.returncode != 0:
+            raise RuntimeError(f"phrikit robot run failed ({done.returncode}): {done.stderr.strip()[-400:]}")
+        result = DigitalResult.load(Path(out) / "robot_ARINNSE.npz")
+    t = result.info["timing"]
     figure = {
         "p50_us": t["compute_p50_us"], "p99_us": t["compute_p99_us"], "p999_us": t["compute_p999_us"],
-        "max_us": t["compute_max_us"], "period_mean_us": t["period_mean_us"], "period_std_us": t["period_std_us"],
-        "period_p99_us": t["period_p99_us"],
+        "max_us": t["compute_max_us"], "cpu_p50_us": t["compute_cpu_p50_us"], "cpu_p99_us": t["compute_cpu_p99_us"],
+        "tick_p50_us": t["tick_p50_us"], "tick_p99_us": t["tick_p99_us"], "alone_p50_us": t["tick_alone_p50_us"],
+        "alone_p99_us": t["tick_alone_p99_us"], "overhead_p50_us": t["compute_p50_us"] - t["tick_p50_us"],
+        "period_mean_us": t["period_mean_us"], "period_std_us": t["period_std_us"],
+        "period_p99_us": t["period_p99_us"], "missed": t["missed"], "ticks": len(result.t),
     }
-    log(f"franka_tick: p99 {figure['p99_us']:.0f} us, period {figure['period_mean_us']:.0f} "
-        f"+- {figure['period_std_us']:.0f} us")
-    return figure, {"stop": done.stop}
+    log(f"franka_tick: p99 {figure['p99_us']:.0f} us (thread CPU p99 {figure['cpu_p99_us']:.0f} us, the tick alone "
+        f"p50 {figure['alone_p50_us']:.0f} us), period {figure['period_mean_us']:.0f} "
+        f"+- {figure['period_std_us']:.0f} us, {figure['missed']:.0f} periods missed")
+    return figure, {"stop": result.message, "lines": done.stderr.strip().splitlines()[-3:]}
 
 
 def _franka_rows(res):
@@ -1562,8 +1583,127 @@ def _franka_rows(res):
     return [
         ("franka_tick: compute p99", f"{t['p99_us']:.0f} us", "must <= 300 us, goal <= 50 us",
          verdict(t["p99_us"], 300.0, 50.0, higher_is_better=False)),
+        ("franka_tick: thread CPU p50 / p99 (info)", f"{t['cpu_p50_us']:.0f} / {t['cpu_p99_us']:.0f} us", "", "info"),
+        ("franka_tick: compiled tick alone p50 / p99 (info)", f"{t['alone_p50_us']:.0f} / {t['alone_p99_us']:.0f} us",
+         "", "info"),
+        ("franka_tick: Python + franky per tick, p50 (info)", f"{t['overhead_p50_us']:.0f} us", "", "info"),
         ("franka_tick: period (info)", f"{t['period_mean_us']:.0f} +- {t['period_std_us']:.0f} us "
-         f"(p99 {t['period_p99_us']:.0f} us)", "1000 us", "info"),
+         f"(p99 {t['period_p99_us']:.0f} us), {t['missed']:.0f} of {t['ticks'] + t['missed']:.0f} missed", "1000 us",
+         "info"),
+    ]
+
+
+# --- tune (issue #25): the gradient method against Optuna's TPE, same objective, same process -------------
+
+#: The Section 4.2 task shortened so that 500 TPE trials take minutes on this 2-core machine: its first
+#: 2 s (the push at 10-15 s is outside), 4 training scenarios of experiments/tuning/section42.yaml's
+#: factors (b1, b2, b3, the disturbance's amplitude), 8 held-out ones.
+TUNE_T_FINAL = 2.0
+TUNE_SCENARIOS = 4
+TUNE_HELD_OUT = 8
+TUNE_METHOD = "lbfgs"
+TUNE_STARTS = 8  # the gradient method's starts: the paper's gains, then 7 Latin-hypercube points
+
+
+def tune_problem(t_final=TUNE_T_FINAL, scenarios=TUNE_SCENARIOS, held_out=TUNE_HELD_OUT):
+    """experiments/tuning/section42.yaml for ARINNSE alone (its parameters ``ks``, ``xi``, ``kn``, their bounds,
+    the objective, the torque-limit constraint and the factors as shipped), shortened: a ``Tuning``."""
+    import yaml
+
+    from phrikit.tuning import parse_tuning
+
+    folder = HERE.parent / "experiments" / "tuning"
+    data = yaml.safe_load((folder / "section42.yaml").read_text())
+    data["set"]["simulation.t_final"] = t_final
+    data["scenarios"]["samples"] = scenarios
+    data["held_out"]["samples"] = held_out
+    data["controllers"] = ["ARINNSE"]
+    data["parameters"] = {k: p for k, p in data["parameters"].items() if not k.startswith("controllers[RISE]")}
+    return parse_tuning(yaml.safe_dump(data, sort_keys=False), "section42.yaml (benchmark)", base_dir=folder)
+
+
+def bench_tune(trials=500, steps=160, method=TUNE_METHOD, starts=TUNE_STARTS):
+    """Wall time of the gradient method to reach Optuna TPE's best cost after ``trials`` trials, against TPE's
+    own wall time for those trials, both through ``run_tuning`` in this process on :func:`tune_problem`.
+    The gradient method runs from ``starts`` starts (docs/tuning.md, "Multi-start"), ``steps`` evaluations
+    in all.
+
+    Each method's programs are compiled first (a one-step run each, untimed; their times are recorded):
+    the figure compares optimisation, not compilation. TPE evaluates the file's ``batch`` (16) trials per
+    vectorised call; the gradient method one forward-mode gradient (3 tangents) per step. The gradient
+    method's time to reach is from the start of its first evaluation to the end of the step whose cost is
+    at most TPE's best (the store's writes included); ``None`` if ``steps`` steps do not reach it.
+    """
+    from phrikit.tuning.runner import run_tuning
+
+    tuning = tune_problem()
+    c = "ARINNSE"
+    with tempfile.TemporaryDirectory() as tmp:
+        compile_s = {}
+        for m in ("optuna", method):
+            compile_s[m], _ = timed(lambda m=m: run_tuning(tuning, Path(tmp) / f"warm_{m}", method=m, budget=1))
+        log(f"tune: compiled ({', '.join(f'{m} {t:.0f} s' for m, t in compile_s.items())}); {trials} TPE trials")
+        batches = []  # (trials done, time) after each batch of TPE trials
+        t_tpe = time.perf_counter()
+        tpe = run_tuning(tuning, Path(tmp) / "optuna", method="optuna", budget=trials,
+                         on_step=lambda _c, done: batches.append(time.perf_counter()))["controllers"][c]
+        stamps = []
+        grad = run_tuning(tuning, Path(tmp) / method, method=method, budget=steps, starts=starts,
+                          on_step=lambda _c, _k: stamps.append(time.perf_counter()))["controllers"][c]
+    tpe_costs = np.array([r["cost"] for r in tpe["history"]])
+    target = float(tpe_costs.min())
+    costs = np.array([r["cost"] for r in grad["history"]])
+    hit = next((k for k, cost in enumerate(costs) if cost <= target), None)
+    start = stamps[0] - grad["history"][0]["wall_s"]
+    reach_s = None if hit is None else stamps[hit] - start
+    best_so_far = np.minimum.accumulate(tpe_costs)
+    # The other way round: TPE's time to reach the gradient method's best (its batch's end; from the call).
+    batch = tuning.file.batch
+    first = next((n for n, cost in enumerate(tpe_costs) if cost <= costs.min()), None)
+    tpe_reach_s = None if first is None else batches[min(first // batch, len(batches) - 1)] - t_tpe
+    figure = {
+        "trials": trials, "optuna_s": tpe["wall_s"], "gradient_s": reach_s,
+        "ratio": None if reach_s is None else reach_s / tpe["wall_s"],
+        "optuna_held_out": tpe["held_out"]["objective_after"], "gradient_held_out": grad["held_out"]["objective_after"],
+    }
+    extra = {
+        "method": method, "starts": starts, "gradient_starts": [r["start"] for r in grad["history"]],
+        "t_final_s": TUNE_T_FINAL, "scenarios": TUNE_SCENARIOS, "held_out_scenarios": TUNE_HELD_OUT,
+        "parameters": grad["parameters"], "compile_s": compile_s, "optuna_best": target, "optuna_best_p": tpe["tuned"],
+        "optuna_best_after": {str(n): float(best_so_far[n - 1]) for n in (16, 64, 128, 256, trials) if n <= trials},
+        "gradient_steps_to_reach": None if hit is None else hit + 1, "gradient_steps": len(costs),
+        "gradient_best": float(costs.min()), "gradient_best_p": grad["tuned"], "gradient_costs": costs.tolist(),
+        "gradient_wall_s": grad["wall_s"], "start_objective": float(costs[0]),
+        "optuna_trials_to_gradient_best": None if first is None else first + 1,
+        "optuna_s_to_gradient_best": tpe_reach_s,
+        "gradient_s_to_within_1_percent": next((stamps[k] - start for k, cost in enumerate(costs)
+                                                 if cost <= 1.01 * target), None),
+        "load_average_1min": os.getloadavg()[0],
+    }
+    log(f"tune: TPE {trials} trials {tpe['wall_s']:.1f} s, best {target:.6g}; {method} "
+        + (f"reached it in {reach_s:.1f} s ({hit + 1} steps)" if hit is not None else
+           f"did not reach it in {len(costs)} steps (best {costs.min():.6g})"))
+    return figure, extra
+
+
+def _tune_rows(res, extra):
+    t = res.get("tune")
+    if not t:
+        return []
+    e = extra["tune"]
+    n = f"{e['scenarios']} scenarios x {e['t_final_s']:g} s"
+    reach = ("not reached" if t["gradient_s"] is None else
+             f"{t['gradient_s']:.1f} s ({e['gradient_steps_to_reach']} gradient evaluations)")
+    return [
+        (f"tune: Optuna TPE, {t['trials']} trials ({n})", f"{t['optuna_s']:.1f} s",
+         f"best {e['optuna_best']:.6g}, held-out {t['optuna_held_out']:.6g}", ""),
+        (f"tune: {e['method']} to TPE's best", reach,
+         f"best {e['gradient_best']:.6g}, held-out {t['gradient_held_out']:.6g}", ""),
+        ("tune: ratio gradient / TPE", "not reached" if t["ratio"] is None else
+         f"{t['ratio']:.3f} (load {e['load_average_1min']:.1f})", "must <= 1/5, goal 1/20",
+         "BELOW TARGET" if t["ratio"] is None else verdict(t["ratio"], 0.2, 0.05, higher_is_better=False)),
+        (f"tune: TPE to {e['method']}'s best (info)", "not reached" if e["optuna_s_to_gradient_best"] is None else
+         f"{e['optuna_s_to_gradient_best']:.1f} s ({e['optuna_trials_to_gradient_best']} trials)", "", ""),
     ]
 
 
@@ -1600,6 +1740,8 @@ def rows(res, extra, quick, only=None):
         return _env_rows(res, extra)
     if only in COMPILE_KEYS:
         return _compile_rows(res, only)
+    if only == "tune":
+        return _tune_rows(res, extra)
     out = []
     for key, label in (("single_run", "RISE 20 s run"), ("arinnse_run", "ARINNSE 20 s run")):
         if only not in (None, key):
@@ -1659,6 +1801,7 @@ def rows(res, extra, quick, only=None):
             + _sweep_rows(res, extra, None))
     tail += _safe_rows(res, extra) + _passivity_rows(res, extra) + _compile_rows(res, None)
     tail += _env_rows(res, extra)
+    tail += _tune_rows(res, extra)
     return out + (tail if only is None else [])
 
 
@@ -1895,6 +2038,7 @@ KEYS = (
     *DIGITAL_KEYS, *PANDA_KEYS, "sandbox", "safe_hri_run", "passivity_run", "sweep", "franka_tick",
     "env_steps",
     *COMPILE_KEYS,
+    "tune",
 )
 
 
@@ -1950,6 +2094,8 @@ def measure(key, quick):
         return bench_run_end_to_end()
     if key == "panda_first_result":
         return bench_panda_first_result()
+    if key == "tune":
+        return bench_tune(100 if quick else 500)
     return bench_failure_cold()
 
 

@@ -26,6 +26,10 @@ def tune(
     budget: Annotated[
         int | None, typer.Option("--budget", help="Gradient evaluations or trials (default: the file's).")
     ] = None,
+    starts: Annotated[
+        int | None, typer.Option("--starts", help="Starts of adam and lbfgs: the base values, then a Latin "
+                                 "hypercube (default: the file's, 1).")
+    ] = None,
     cache_dir: CacheDirOption = None,
     no_cache: NoCacheOption = False,
 ) -> None:
@@ -43,13 +47,15 @@ def tune(
         raise ParameterError("--method", method, ", ".join(METHODS))
     if budget is not None and budget < 1:
         raise ParameterError("--budget", budget, "a number of steps or trials >= 1")
+    if starts is not None and starts < 1:
+        raise ParameterError("--starts", starts, "a number of starts >= 1")
     enable_cache(cache_dir, not no_cache)
     tuning = load_tuning(file)
     out = Path("tuning") / tuning.name if out is None else out
     check_out(out)
     console = stderr()
     started = time.perf_counter()
-    report = run_tuning(tuning, out, method=method, budget=budget,
+    report = run_tuning(tuning, out, method=method, budget=budget, starts=starts,
                         on_step=lambda c, k: console.print(f"{c}: step {k}", highlight=False))
     for c, rep in report["controllers"].items():
         tr, ho = rep["train"], rep["held_out"]
@@ -58,6 +64,12 @@ def tune(
             f"objective train {tr['objective_before']:.6g} -> {tr['objective_after']:.6g}, held-out "
             f"{ho['objective_before']:.6g} -> {ho['objective_after']:.6g}; {rep['tuned_file']}",
             soft_wrap=True, highlight=False)
+    comparison = report.get("comparison")
+    for c, row in (comparison or {}).get("controllers", {}).items():
+        o = row["objective_after"]
+        console.print(f"held-out, tuned: {c} / {comparison['reference']} objective {o['ratio']:.4g}x, difference "
+                      f"{o['difference']:.4g} (95 % paired bootstrap {o['low']:.4g} to {o['high']:.4g})",
+                      soft_wrap=True, highlight=False)
     console.print(f"wrote {out / 'report.json'}, {out / 'convergence.png'} in {time.perf_counter() - started:.1f} s",
                   soft_wrap=True, highlight=False)
 

@@ -1,8 +1,8 @@
 """Run a tuning: each controller's parameters optimised on the training scenarios, then the report.
 
 The optimisers move in unit coordinates: parameter ``k`` is ``p = lo + s (hi - lo)`` (transform ``affine``) or
-``p = lo (hi / lo)^s`` (``log``) with ``s`` in [0, 1], so the bounds hold whatever the step. The gradient
-methods take ``s = sigmoid(u)`` with ``u`` unbounded (Adam on ``u``; L-BFGS-B on ``u``); Optuna's TPE
+``p = lo (hi / lo)^s`` (``log``) with ``s`` in [0, 1], so the bounds hold whatever the step. Adam takes
+``s = sigmoid(u)`` with ``u`` unbounded; L-BFGS-B moves ``s`` itself with the box as its bounds; Optuna's TPE
 samples ``p`` in its own log or linear space between the bounds; CMA-ES searches ``s`` in the unit box.
 Every method evaluates the same objective (:class:`~phrikit.tuning.objective.Problem`); the gradient-free
 ones evaluate ``batch`` trials at a time in one vectorised call. Budget: gradient evaluations (adam,
@@ -21,11 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
+from phrikit.errors import ParameterError
 from phrikit.tuning.objective import Problem, problem
-from phrikit.tuning.spec import Tuning
+from phrikit.tuning.spec import Tuning, check_gradient
 from phrikit.tuning.store import Step, TuneStore
 
-__all__ = ["Interrupted", "run_tuning", "tuning_hash"]
+__all__ = ["Interrupted", "compare_controllers", "run_tuning", "tuning_hash"]
 
 
 class Interrupted(Exception):
@@ -69,65 +70,164 @@ class _Transform:
         return 1.0 / (1.0 + np.exp(-np.asarray(u, float)))
 
     @staticmethod
-    def logit(s):
-        s = np.clip(np.asarray(s, float), 1e-6, 1 - 1e-6)
+    def logit(s, edge: float = 1e-6):
+        s = np.clip(np.asarray(s, float), edge, 1 - edge)
         return np.log(s / (1 - s))
 
 
-def _adam(pr: Problem, tr: _Transform, u0, budget: int, lr: float, store: TuneStore, controller: str, on_step):
-    b1, b2, eps = 0.9, 0.999, 1e-8
-    done = store.steps("adam", controller)
-    if done:
-        u, m, v = (np.asarray(x) for x in done[-1].state)
-    else:
-        u, m, v = np.asarray(u0, float), np.zeros(len(u0)), np.zeros(len(u0))
-    for k in range(len(done), budget):
-        started = time.perf_counter()
-        s = tr.sigmoid(u)
-        f, g_p, n_failed = pr.gradient(tr.p(s))
-        g = g_p * tr.dp_ds(s) * s * (1 - s)
-        m = b1 * m + (1 - b1) * g
-        v = b2 * v + (1 - b2) * g * g
-        step = lr * (m / (1 - b1 ** (k + 1))) / (np.sqrt(v / (1 - b2 ** (k + 1))) + eps)
-        store.add("adam", controller, Step(k, u.tolist(), f, float(np.linalg.norm(g)), n_failed,
-                                           ((u - step).tolist(), m.tolist(), v.tolist()),
-                                           time.perf_counter() - started))
-        u = u - step
-        on_step(k)
+def start_points(s0, n: int, seed: int) -> np.ndarray:
+    """The gradient methods' ``n`` starts in unit coordinates: the file's base values ``s0``, then ``n - 1``
+    points of a Latin hypercube in the unit box (``scipy.stats.qmc``, seeded by the file's ``seed``)."""
+    s0 = np.clip(np.asarray(s0, float), 0.0, 1.0)
+    if n == 1:
+        return s0[None]
+    from scipy.stats import qmc
+
+    return np.vstack([s0, qmc.LatinHypercube(d=len(s0), seed=seed).random(n - 1)])
 
 
-def _lbfgs(pr: Problem, tr: _Transform, u0, budget: int, store: TuneStore, controller: str, on_step):
-    from scipy.optimize import minimize
+class _Spent(Exception):
+    pass
 
-    done = store.steps("lbfgs", controller)
-    if done:  # L-BFGS-B keeps its curvature pairs in memory: a resumed run restarts from the best point
-        u0 = np.asarray(min(done, key=lambda r: r.cost).u)
-    k = len(done)
-    if k >= budget:
-        return
 
-    class _Spent(Exception):
-        pass
+def _multistart(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed: int, store: TuneStore,
+                method: str, controller: str, on_step, to_su, run_one):
+    """Multi-start: every start evaluated once (steps ``0 .. n-1``, start ``i`` at step ``i``), then the method
+    run from each, the lowest first, until the budget (gradient evaluations, those ``n`` included) is spent.
+    A start where a scenario failed is screened only (unless all are).
 
-    def fun(u):
+    Start ``j`` in that order gets ``(budget left) // (starts left)`` evaluations, its first included: one
+    that stops early leaves the rest to those after it. Each step's state holds its start, its
+    point ``s`` and its gradient in ``s``, so a resumed run finds where it was from the store alone.
+    ``to_su(point) -> (s, u)`` places a start in the method's coordinates; ``run_one(s, rows, evaluate)``
+    runs the method from start point ``s`` (``rows``: the start's steps so far), calling
+    ``evaluate(s, u=None) -> (f, g)`` until it raises :class:`_Spent`.
+    """
+    n = min(starts, budget)
+    first = int(store.remember(f"starts.{method}.{controller}", str(n)))
+    if first != n:
+        raise ParameterError("--starts", starts, f"{first} (this --out's {method} run of {controller} began with "
+                             f"{first} starts; another number draws other starts: choose another --out)")
+    points = [to_su(x) for x in start_points(s0, n, seed)]
+    rows = store.steps(method, controller)
+    k = len(rows)
+    cache = {np.asarray(r.state["s"]).tobytes(): (r.cost, np.asarray(r.state["g"])) for r in rows}
+    count = {i: sum(1 for r in rows if r.state["start"] == i) for i in range(n)}
+    allowed = {"start": 0, "n": budget}
+
+    def evaluate(s, u=None):
         nonlocal k
-        if k >= budget:
+        s = np.clip(np.asarray(s, float), 0.0, 1.0)
+        hit = cache.get(s.tobytes())
+        if hit is not None:  # L-BFGS-B's first call at its start: the screening's evaluation, served again
+            return hit
+        i = allowed["start"]
+        if k >= budget or count[i] >= allowed["n"]:
             raise _Spent
         started = time.perf_counter()
-        s = tr.sigmoid(u)
         f, g_p, n_failed = pr.gradient(tr.p(s))
-        g = g_p * tr.dp_ds(s) * s * (1 - s)
-        store.add("lbfgs", controller, Step(k, np.asarray(u).tolist(), f, float(np.linalg.norm(g)), n_failed, None,
-                                            time.perf_counter() - started))
+        g = g_p * tr.dp_ds(s)
+        u = tr.logit(s, LBFGS_EDGE) if u is None else np.asarray(u, float)
+        store.add(method, controller, Step(k, u.tolist(), f, float(np.linalg.norm(g)), n_failed,
+                                           {"start": i, "s": s.tolist(), "g": g.tolist()},
+                                           time.perf_counter() - started))
+        cache[s.tobytes()] = (f, g)
+        count[i] += 1
         on_step(k)
         k += 1
         return f, g
 
-    try:
-        minimize(fun, np.asarray(u0, float), jac=True, method="L-BFGS-B",
-                 options={"maxfun": budget - k, "maxiter": budget, "gtol": 1e-12, "ftol": 1e-15})
-    except _Spent:
-        pass
+    for i in range(k, n):  # the screening: each start's first evaluation
+        allowed["start"] = i
+        evaluate(*points[i])
+    rows = store.steps(method, controller)
+    # The lowest first; a start where a scenario failed is not run on (its gradient is only the live
+    # scenarios', toward a region that fails), unless every start failed somewhere.
+    order = sorted((i for i in range(n) if rows[i].failed == 0), key=lambda i: rows[i].cost) or \
+        sorted(range(n), key=lambda i: rows[i].cost)
+    later = [order.index(r.state["start"]) for r in rows[n:]]
+    for j in range(max(later, default=0), len(order)):
+        i = order[j]
+        allowed["start"] = i
+        allowed["n"] = (budget - n + len(order) - sum(count[order[m]] for m in range(j))) // (len(order) - j)
+        if count[i] >= allowed["n"]:
+            continue
+        try:
+            run_one(points[i][0], [r for r in store.steps(method, controller) if r.state["start"] == i], evaluate)
+        except _Spent:
+            pass
+
+
+def _adam(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed: int, lr: float, store: TuneStore,
+          controller: str, on_step):
+    """Adam on ``u = logit(s)`` from each start (:func:`_multistart`); its moments replayed from the stored
+    gradients on a resume, so a resumed run continues exactly."""
+    b1, b2, eps = 0.9, 0.999, 1e-8
+
+    def run_one(_s, rows, evaluate):
+        m = v = np.zeros(len(s0))
+        u, t = None, 0
+
+        def update(u_k, g_s):
+            nonlocal m, v, t
+            s = tr.sigmoid(u_k)
+            g = g_s * s * (1 - s)
+            m = b1 * m + (1 - b1) * g
+            v = b2 * v + (1 - b2) * g * g
+            t += 1
+            return u_k - lr * (m / (1 - b1 ** t)) / (np.sqrt(v / (1 - b2 ** t)) + eps)
+
+        for r in rows:
+            u = update(np.asarray(r.u), np.asarray(r.state["g"]))
+        while True:
+            u = update(u, evaluate(tr.sigmoid(u), u)[1])
+
+    def to_su(x):
+        u = tr.logit(x)
+        return tr.sigmoid(u), u
+
+    _multistart(pr, tr, s0, budget, starts, seed, store, "adam", controller, on_step, to_su, run_one)
+
+
+def _lbfgs(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed: int, store: TuneStore, controller: str,
+           on_step):
+    """L-BFGS-B on the unit coordinates ``s`` with the box [0, 1] as its bounds, so an optimum on a bound is
+    reached exactly (through ``sigmoid(u)`` the gradient vanishes there), from each start (:func:`_multistart`).
+    Stored as ``u = logit(s)``, to 1e-15. L-BFGS-B keeps its curvature pairs in memory: a start resumed
+    mid-run restarts from its best point."""
+    from scipy.optimize import minimize
+
+    def run_one(s, rows, evaluate):
+        best = min(rows, key=lambda r: r.cost)
+        best = [best.cost, np.asarray(best.state["s"])]
+
+        def fun(x):
+            f, g = evaluate(x)
+            if f < best[0]:
+                best[:] = [f, np.clip(np.asarray(x, float), 0.0, 1.0)]
+            return f, g
+
+        radius = 1.0
+        while radius >= LBFGS_SMALLEST_BOX:
+            s = best[1]
+            minimize(fun, s, jac=True, method="L-BFGS-B",
+                     bounds=list(zip(np.maximum(s - radius, 0.0), np.minimum(s + radius, 1.0), strict=True)),
+                     options={"maxfun": budget, "maxiter": budget, "gtol": 1e-12, "ftol": 1e-15})
+            radius /= LBFGS_SHRINK
+
+    _multistart(pr, tr, s0, budget, starts, seed, store, "lbfgs", controller, on_step,
+                lambda x: (np.clip(x, 0.0, 1.0), None), run_one)
+
+
+#: When L-BFGS-B stops with evaluations left to its start (a line search that met a failed point, or
+#: convergence), it restarts from the start's best point in a box of half-width ``radius`` around it, the
+#: radius divided by ``LBFGS_SHRINK`` each time (1, 1/4, 1/16, ...) down to ``LBFGS_SMALLEST_BOX``: the steps
+#: shrink toward an optimum that lies against a cliff (a gain past which the loop rings and fails).
+LBFGS_SHRINK = 4.0
+LBFGS_SMALLEST_BOX = 1e-3
+
+#: How close to a bound L-BFGS-B's stored ``u = logit(s)`` keeps ``s`` (it may sit on the bound itself).
+LBFGS_EDGE = 1e-15
 
 
 def _cmaes(pr: Problem, tr: _Transform, s0, budget: int, batch: int, seed: int, store: TuneStore, controller: str,
@@ -195,11 +295,13 @@ def _history(method: str, store: TuneStore, controller: str, study, tr: _Transfo
         return [{"step": t.number, "p": [t.params[n] for n in names], "cost": t.value, "grad_norm": None}
                 for t in rows]
     return [{"step": r.step, "p": tr.p(tr.sigmoid(r.u)).tolist(), "cost": r.cost, "grad_norm": r.grad_norm,
-             "failed": r.failed, "wall_s": r.wall} for r in store.steps(method, controller)]
+             "failed": r.failed, "wall_s": r.wall, **({"start": r.state["start"]} if method in ("adam", "lbfgs")
+                                                      else {})}
+            for r in store.steps(method, controller)]
 
 
 def run_tuning(tuning: Tuning, out: str | Path, *, method: str | None = None, budget: int | None = None,
-               on_step: Callable[[str, int], None] | None = None) -> dict:
+               starts: int | None = None, on_step: Callable[[str, int], None] | None = None) -> dict:
     """Tune every controller of ``tuning`` into ``out`` (resuming what its store holds); returns the report.
 
     Writes ``out/tune.sqlite`` (and ``optuna.sqlite``), ``out/tuned_<controller>.yaml`` (an experiment
@@ -209,10 +311,14 @@ def run_tuning(tuning: Tuning, out: str | Path, *, method: str | None = None, bu
     f = tuning.file
     method = f.method if method is None else method
     budget = f.budget if budget is None else budget
+    starts = f.starts if starts is None else starts
+    check_gradient(tuning, method)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     store = TuneStore(out, tuning_hash(tuning))
-    report = {"name": tuning.name, "method": method, "budget": budget, "objective": f.objective.model_dump(),
+    report = {"name": tuning.name, "method": method, "budget": budget,
+              **({"starts": min(starts, budget)} if method in ("adam", "lbfgs") else {}),
+              "objective": f.objective.model_dump(),
               "failure_penalty": f.failure_penalty, "sign_width": f.sign_width, "controllers": {}}
     try:
         for c in tuning.controllers:
@@ -226,9 +332,9 @@ def run_tuning(tuning: Tuning, out: str | Path, *, method: str | None = None, bu
             study = None
             s0 = tr.s(p0)
             if method == "adam":
-                _adam(pr, tr, tr.logit(s0), budget, f.learning_rate, store, c, step_cb)
+                _adam(pr, tr, s0, budget, starts, f.seed, f.learning_rate, store, c, step_cb)
             elif method == "lbfgs":
-                _lbfgs(pr, tr, tr.logit(s0), budget, store, c, step_cb)
+                _lbfgs(pr, tr, s0, budget, starts, f.seed, store, c, step_cb)
             elif method == "cmaes":
                 _cmaes(pr, tr, s0, budget, f.batch, f.seed, store, c, step_cb)
             else:
@@ -240,9 +346,39 @@ def run_tuning(tuning: Tuning, out: str | Path, *, method: str | None = None, bu
             report["controllers"][c] = _compare(tuning, c, ks, pr, p0, p_best, names, history, wall, out)
     finally:
         store.close()
+    if len(report["controllers"]) > 1:
+        report["comparison"] = compare_controllers(report)
     (out / "report.json").write_text(json.dumps(report, indent=1, default=float))
     _figure(report, out / "convergence.png")
     return report
+
+
+def compare_controllers(report: dict) -> dict:
+    """Each tuned controller against the first, on the held-out scenarios (the same for all: paired).
+
+    Per controller: the mean held-out objective difference ``controller - first`` before and after tuning
+    and ``E2a_e`` per joint after, each with its paired bootstrap 95 % interval
+    (:func:`phrikit.sweeps.report.paired_bootstrap`), and the ratio of the means.
+    """
+    from phrikit.sweeps.report import paired_bootstrap
+
+    names = list(report["controllers"])
+    ref = report["controllers"][names[0]]["held_out"]
+    out = {"reference": names[0], "set": "held_out", "controllers": {}}
+    for c in names[1:]:
+        h = report["controllers"][c]["held_out"]
+        row = {}
+        for when in ("before", "after"):
+            a, b = np.asarray(h[f"costs_{when}"]), np.asarray(ref[f"costs_{when}"])
+            est, lo, hi = paired_bootstrap(a, b)
+            row[f"objective_{when}"] = {"difference": est, "low": lo, "high": hi, "ratio": float(a.mean() / b.mean())}
+        a, b = np.asarray(h["E2a_e_after"]), np.asarray(ref["E2a_e_after"])
+        row["E2a_e_after"] = [
+            {"joint": j + 1, "ratio": float(a[:, j].mean() / b[:, j].mean()),
+             **dict(zip(("difference", "low", "high"), paired_bootstrap(a[:, j], b[:, j]), strict=True))}
+            for j in range(a.shape[1])]
+        out["controllers"][c] = row
+    return out
 
 
 def _compare(tuning, c, ks, pr, p0, p_best, names, history, wall, out: Path) -> dict:
@@ -263,6 +399,9 @@ def _compare(tuning, c, ks, pr, p0, p_best, names, history, wall, out: Path) -> 
             "failed_before": int(np.sum(metrics["failed"][0])), "failed_after": int(np.sum(metrics["failed"][1])),
             "metrics_before": {k: np.mean(v[0], axis=0).tolist() for k, v in metrics.items() if k != "failed"},
             "metrics_after": {k: np.mean(v[1], axis=0).tolist() for k, v in metrics.items() if k != "failed"},
+            # Per scenario (the same scenarios for every controller: pairs for the comparison).
+            "costs_before": costs[0].tolist(), "costs_after": costs[1].tolist(),
+            "E2a_e_before": metrics["E2a_e"][0].tolist(), "E2a_e_after": metrics["E2a_e"][1].tolist(),
         }
     data = tuning.train.for_controller(c)
     for path, value in zip(names, p_best, strict=True):
