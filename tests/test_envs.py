@@ -179,3 +179,65 @@ def test_a_residual_on_a_digital_loop_keeps_its_anti_windup(tmp_path):
     assert env.stepper.system.loop.anti_windup is not None
     wrapped = env.stepper.system.closed.controller
     assert wrapped.windup_integral == wrapped.inner.windup_integral is not None
+
+
+GAINS_ENV = """\
+id: phrikit/GainsTest-v0
+experiment: {experiment}
+controller: ARINNSE
+control_period: 0.01
+action: {{type: gains, gains: [ks, eta], low: [5.0, 0.5, 0.5], high: [40.0, 4.0, 4.0]}}
+observation: [q, qdot]
+reward: {{e: 100.0}}
+"""
+
+
+def _gains_file(tmp_path, action=None):
+    from phrikit.envs.spec import DATA
+
+    text = GAINS_ENV.format(experiment=DATA / "residual_tracking.yaml")
+    if action is not None:
+        text = text.replace("{type: gains, gains: [ks, eta], low: [5.0, 0.5, 0.5], high: [40.0, 4.0, 4.0]}", action)
+    path = tmp_path / "gains.env.yaml"
+    path.write_text(text)
+    return path
+
+
+def test_a_gains_action_runs_the_loop_the_experiment_runs_with_those_gains(tmp_path):
+    """Gains held at (ks, eta) = (40, [3, 0.75]) for 0.1 s: the state `simulate` reaches with the file so changed."""
+    from phrikit.envs.spec import DATA
+    from phrikit.experiments import load_experiment, run_experiment
+
+    env, _ = make(_gains_file(tmp_path), horizon=0.1)
+    assert env.action_dim == 3
+    np.testing.assert_array_equal(env.default_action, [20.0, 1.5, 1.5])  # the file's gains
+    action = jnp.array([40.0, 3.0, 0.75])
+
+    def rollout(key):
+        obs, state = env.reset(key)
+        for _ in range(10):
+            obs, state, *_ = env.step(state, action)
+        return obs
+
+    obs = np.asarray(jax.jit(rollout)(jax.random.key(0)))
+    config = load_experiment(DATA / "residual_tracking.yaml")
+    changed = [c.model_copy(update={"ks": 40.0, "eta": [3.0, 0.75]}) if c.label == "ARINNSE" else c
+               for c in config.controllers]
+    result = run_experiment(config.model_copy(update={"controllers": changed}), t_final=0.1,
+                            controllers=["ARINNSE"]).results["ARINNSE"]
+    # Same RK4 steps from the same state; two programs, so agreement to rounding, not bits.
+    np.testing.assert_allclose(obs, np.concatenate([result.q[-1], result.qdot[-1]]), rtol=0, atol=1e-9)
+    assert np.abs(obs[:2] - np.asarray(jax.jit(lambda k: env.reset(k)[0])(jax.random.key(0)))[:2]).max() > 1e-4
+
+
+@pytest.mark.parametrize(("action", "said"), [
+    ("{type: gains, gains: [ks, nope], low: [1, 1], high: [2, 2]}", "action.gains"),
+    ("{type: gains, gains: [ks, eta], low: [5.0, 0.5], high: [40.0, 4.0]}",
+     "3 numbers, one per entry of ks (1), eta (2)"),
+    ("{type: gains, gains: [ks], low: [-1.0], high: [40.0]}", "action.low = [-1.0] is invalid: values ARINNSE's gains "
+     "accept (ks: "),
+])
+def test_a_bad_gains_action_is_one_line(tmp_path, action, said):
+    with pytest.raises(ParameterError) as err:
+        make(_gains_file(tmp_path, action), horizon=0.1)
+    assert said in str(err.value) and "\n" not in str(err.value), str(err.value)

@@ -6,8 +6,8 @@ An environment is an experiment's closed loop behind one of phrikit's steppers
 :class:`~phrikit.digital.core.DigitalStepper`, through their
 :class:`~phrikit.simulation.harness.Stepper` contract) plus an action mapping.
 One environment step applies the action to the closed loop's pytree (the
-variable admittance's damping ratio, or a residual torque on the controller's
-``U``), advances the stepper ``inner`` steps (``control_period / dt``) and
+variable admittance's damping ratio, a residual torque on the controller's
+``U``, or the controller's gains), advances the stepper ``inner`` steps (``control_period / dt``) and
 evaluates the loop once at the new state, without advancing it, for the
 observation and the reward. Nothing here integrates or models anything: the
 plant, the loops and the safety layer are the stepper's.
@@ -29,6 +29,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from pydantic import ValidationError
 
 from phrikit.controllers.base import Controller
 from phrikit.digital.core import DigitalStepper, DigitalSystem
@@ -149,6 +150,8 @@ class Env(eqx.Module):
     shaper_index: int = eqx.field(static=True, default=-1)
     observation_dim: int = eqx.field(static=True, default=0)
     compact: bool = eqx.field(static=True, default=False)
+    #: ``gains`` actions: each gain's name and shape in the controller, in the action's order.
+    gains: tuple[tuple[str, tuple[int, ...]], ...] = eqx.field(static=True, default=())
 
     # --- the closed loop under an action ------------------------------------------------
 
@@ -163,6 +166,11 @@ class Env(eqx.Module):
             i = self.shaper_index
             closed = eqx.tree_at(lambda c: (c.reference.shapers[i].min_ratio, c.reference.shapers[i].max_ratio),
                                  closed, (action[0], action[0]))
+        elif self.action_type == "gains":
+            sizes = np.cumsum([int(np.prod(shape)) for _, shape in self.gains])[:-1]
+            values = [piece.reshape(shape) for piece, (_, shape) in zip(jnp.split(action, sizes), self.gains,
+                                                                        strict=True)]
+            closed = eqx.tree_at(lambda c: [getattr(c.controller, name) for name, _ in self.gains], closed, values)
         else:
             closed = eqx.tree_at(lambda c: c.controller.residual, closed, action)
         if isinstance(self.stepper, DigitalStepper):
@@ -365,8 +373,10 @@ def make(env_file, *, horizon: float | None = None) -> tuple[Env, EnvFile]:
     controller = built.controllers[name]
     n = built.robot.n_joints
     low, high = np.asarray(spec.action.low, float), np.asarray(spec.action.high, float)
-    shaper_index = -1
-    if spec.action.type == "residual":
+    shaper_index, gains = -1, ()
+    if spec.action.type == "gains":
+        gains, default = _gains_action(config, name, controller, spec.action, low, high)
+    elif spec.action.type == "residual":
         if low.shape != (n,):
             raise ParameterError("action.low", spec.action.low, f"{n} numbers (one residual torque per joint, N m)")
         controller = ResidualTorque(controller, jnp.zeros(n))
@@ -418,7 +428,7 @@ def make(env_file, *, horizon: float | None = None) -> tuple[Env, EnvFile]:
         jnp.asarray([spec.randomize[p][0] for p in rand], float), jnp.asarray([spec.randomize[p][1] for p in rand],
                                                                               float),
         float(spec.failure_penalty), float(spec.control_period), jnp.asarray(max_steps), inner, spec.action.type,
-        tuple(spec.observation), tuple(spec.reward.items()), rand, shaper_index, compact=spec.compact,
+        tuple(spec.observation), tuple(spec.reward.items()), rand, shaper_index, compact=spec.compact, gains=gains,
     )
     shapes = env.signal_shapes()
     for field, given in (("observation", spec.observation), ("reward", list(spec.reward))):
@@ -427,3 +437,38 @@ def make(env_file, *, horizon: float | None = None) -> tuple[Env, EnvFile]:
                 raise ParameterError(field, name, f"a signal of this loop: {', '.join(sorted(shapes))}")
     n_obs = sum(int(np.prod(shapes[name].shape)) for name in spec.observation)
     return dataclasses.replace(env, observation_dim=n_obs), spec
+
+
+def _gains_action(config, name: str, controller, action, low: np.ndarray, high: np.ndarray):
+    """``(gains, default)`` of a ``gains`` action: each named gain's shape, and the file's values clipped.
+
+    The bounds are checked by the controller's own class: the experiment is built with every gain at its
+    ``low``, then at its ``high`` (a gain the class refuses at either end is one line naming it).
+    """
+    declared = [p.name for p in type(controller).PARAMETERS if p.kind in ("real", "per_joint")]
+    names = action.gains or []
+    if not names or len(set(names)) != len(names) or any(g not in declared for g in names):
+        raise ParameterError("action.gains", action.gains, f"distinct gain names of {name}: {', '.join(declared)}")
+    shapes = tuple((g, tuple(np.shape(getattr(controller, g)))) for g in names)
+    sizes = [int(np.prod(shape)) for _, shape in shapes]
+    if low.shape != (sum(sizes),):
+        said = ", ".join(f"{g} ({k})" for g, k in zip(names, sizes, strict=True))
+        raise ParameterError("action.low", action.low, f"{sum(sizes)} numbers, one per entry of {said}")
+    index = next(i for i, c in enumerate(config.controllers) if c.label == name)
+    section = config.controllers[index]
+    for field, ends in (("action.low", low), ("action.high", high)):
+        pieces = np.split(ends, np.cumsum(sizes)[:-1])
+        values = {g: (float(x[0]) if shape == () else x.tolist()) for (g, shape), x in zip(shapes, pieces, strict=True)}
+        try:
+            changed = type(section).model_validate({**section.model_dump(), **values})
+            build(config.model_copy(update={"controllers": [*config.controllers[:index], changed,
+                                                            *config.controllers[index + 1:]]}))
+        except (ValidationError, ParameterError) as exc:
+            if isinstance(exc, ParameterError):
+                why = exc.args[0]
+            else:
+                first = exc.errors()[0]
+                why = f"{'.'.join(map(str, first['loc']))}: {first['msg']}"
+            raise ParameterError(field, ends.tolist(), f"values {name}'s gains accept ({why})") from None
+    default = np.clip(np.concatenate([np.ravel(getattr(controller, g)) for g in names]), low, high)
+    return shapes, default

@@ -30,9 +30,13 @@ class _Strict(BaseModel):
 class ActionConfig(_Strict):
     """How the action vector enters the closed loop, and its bounds (clipped there)."""
 
-    type: Literal["damping", "residual"] = Field(description=(
+    type: Literal["damping", "residual", "gains"] = Field(description=(
         "damping: the variable admittance's damping ratio (a fraction of Cd, one number); residual: a joint "
-        "torque added to the controller's U, N m, one per joint"))
+        "torque added to the controller's U, N m, one per joint; gains: the controller's gains named in "
+        "`gains`, in their own units"))
+    gains: list[str] | None = Field(None, min_length=1, description=(
+        "gains only: the controller's gain names the action sets, in order (a number each, or one per joint "
+        "for a per-joint gain such as eta or kp)"))
     low: list[float] = Field(min_length=1, description="lower bound of each action entry (the action's unit)")
     high: list[float] = Field(min_length=1, description="upper bound of each action entry")
 
