@@ -45,7 +45,7 @@ import numpy as np
 
 from phrikit.errors import ParameterError
 from phrikit.simulation.system import ClosedLoop, SimState
-from phrikit.stability.oracle import _split
+from phrikit.stability.oracle import _jacobian_continuous, _split
 
 __all__ = ["SignChannel", "critical_gain", "drifts", "limit_cycle_amplitude", "sign_channel"]
 
@@ -80,18 +80,16 @@ class SignChannel:
 
 
 @eqx.filter_jit
-def _jacobians(closed: ClosedLoop, t, X: SimState):
+def _gamma_jacobian(closed: ClosedLoop, t, X: SimState):
+    """``d gamma / d X``, ``gamma = (qdot - qdot_r) + eta (q - q_r)``; ``A`` itself is the oracle's Jacobian."""
     flat, rebuild, _ = _split(X)
     eta = closed.controller.eta
-
-    def f(y):
-        return _split(closed.rhs(t, rebuild(y))[0])[0]
 
     def gamma(y):
         s = closed.rhs(t, rebuild(y))[1]
         return s.qdot - s.qdot_r + eta * (s.q - s.q_r)
 
-    return jax.jacfwd(f)(flat), jax.jacfwd(gamma)(flat)
+    return jax.jacfwd(gamma)(flat)
 
 
 def sign_channel(closed: ClosedLoop, state: SimState, *, t=0.0) -> SignChannel:
@@ -101,7 +99,9 @@ def sign_channel(closed: ClosedLoop, state: SimState, *, t=0.0) -> SignChannel:
     ctrl = closed.controller
     if not (hasattr(ctrl, "eta") and hasattr(state.controller, "integral")):
         raise ParameterError("controller", type(ctrl).__name__, "a RISE-type controller (RISE, ARINNSE)")
-    J, G = (np.asarray(x) for x in _jacobians(closed, jnp.asarray(t, jnp.float64), state))
+    t = jnp.asarray(t, jnp.float64)
+    # The oracle's own compiled Jacobian of the right-hand side (one program for both, shared per structure).
+    J, G = np.asarray(_jacobian_continuous(closed, t, state)[0]), np.asarray(_gamma_jacobian(closed, t, state))
     names = _split(state)[2]
     # The integral term's entries: the pytree path of the controller state's `integral` field.
     inputs = [i for i, name in enumerate(names) if ".controller" in name and ".integral" in name

@@ -533,7 +533,7 @@ def _declarations(base: dict, parts: list) -> list[tuple[str, Any]]:
     """``(owner, Parameter)`` of each declared key ``parts`` names: a controller's gain
     (``controllers[*].rbf.sigma``), the two-link arm's (``robot.b1``), the admittance's ``Md``, ``Cd``, ``Gd``
     (``reference.Md[0]``), a signal's or force profile's (``interaction.disturbance.omega``), a shaper's
-    (``reference.safety.v_max``) or the operator's: any section the schema generates from a class
+    (``reference.safety.speed_limit``) or the operator's: any section the schema generates from a class
     (:func:`~phrikit.experiments.schema.section_component`).
 
     Keys whose class declares no numbers (an MJCF file, the digital parts' words) are checked when each
