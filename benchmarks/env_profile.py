@@ -24,15 +24,14 @@ from __future__ import annotations
 import argparse
 import collections
 import os
-import resource
 import time
 
-import equinox as eqx
 import jax
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from phrikit.envs import make
+from run import cpu_seconds, env_evaluation_cost, env_rollout  # benchmarks/run.py: this folder is first on sys.path
 
 #: Primitives counted as arithmetic (by output size; reductions by input size, dots by multiply-adds x 2).
 ARITHMETIC = {"mul", "add", "sub", "div", "neg", "exp", "sin", "cos", "atan2", "sqrt", "rsqrt", "integer_pow",
@@ -41,28 +40,12 @@ ARITHMETIC = {"mul", "add", "sub", "div", "neg", "exp", "sin", "cos", "atan2", "
 GLUE = ("simulation/", "envs/", "_xla.py")
 
 
-def cpu_seconds() -> float:
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
-
-
 def per_step(env, n_envs: int, steps: int) -> dict:
     """Wall and CPU microseconds per environment step of ``n_envs`` vmapped rollouts of ``steps`` steps."""
-    params, static = eqx.partition(env, eqx.is_array)
-
-    def rollout(p, key):
-        e = eqx.combine(p, static)
-        _, state = e.reset(key)
-
-        def body(state, _):
-            _, state, reward, *_ = e.step(state, e.default_action)
-            return state, reward
-
-        return jax.lax.scan(body, state, None, length=steps)[1]
-
+    params, rollout = env_rollout(env)
     keys = jax.random.split(jax.random.key(0), n_envs)
     start = time.perf_counter()
-    compiled = jax.jit(jax.vmap(rollout, in_axes=(None, 0))).lower(params, keys).compile()
+    compiled = jax.jit(jax.vmap(lambda p, k: rollout(p, k, steps), in_axes=(None, 0))).lower(params, keys).compile()
     compile_s = time.perf_counter() - start
     jax.block_until_ready(compiled(params, keys))
     runs = []
@@ -117,9 +100,7 @@ def breakdown(env, t: float = 0.6) -> tuple[collections.Counter, dict]:
     x, unravel = ravel_pytree(closed.init(env.stepper.t0, env.q0, env.qdot0))
     parts: collections.Counter = collections.Counter()
     _count(jax.make_jaxpr(lambda t, x: closed.evaluate(t, unravel(x)))(t, x).jaxpr, parts)
-    cost = jax.jit(lambda t, x: closed.evaluate(t, unravel(x))[0]).lower(t, x).compile().cost_analysis()
-    cost = cost[0] if isinstance(cost, list) else cost
-    return parts, {k: float(cost[k]) for k in ("flops", "transcendentals") if k in cost}
+    return parts, env_evaluation_cost(env, t)
 
 
 def main(argv=None):

@@ -793,18 +793,8 @@ def bench_env_steps(n_vector=4096, vector_steps=100):
     from phrikit.envs import PhriEnv, make
 
     env, _ = make("admittance_hri")
-    params, static = eqx.partition(env, eqx.is_array)
+    params, rollout = env_rollout(env)
     period = env.control_period
-
-    def rollout(p, key, n):
-        e = eqx.combine(p, static)
-        _, state = e.reset(key)
-
-        def body(state, _):
-            _, state, reward, *_ = e.step(state, e.default_action)
-            return state, reward
-
-        return jax.lax.scan(body, state, None, length=n)[1]
 
     single = jax.jit(lambda p, key: rollout(p, key, int(env.max_steps)))
     vector = jax.jit(lambda p, keys: jax.vmap(lambda k: rollout(p, k, vector_steps))(keys))
@@ -815,7 +805,7 @@ def bench_env_steps(n_vector=4096, vector_steps=100):
     t_vector, vector_times = median_time(lambda: jax.block_until_ready(vector(params, keys)), 3)
     cpu_single = _env_cpu_time(lambda: jax.block_until_ready(single(params, jax.random.key(1)))) / int(env.max_steps)
     cpu_vector = _env_cpu_time(lambda: jax.block_until_ready(vector(params, keys))) / (n_vector * vector_steps)
-    cost = _env_evaluation_cost(env)
+    cost = env_evaluation_cost(env)
     gym_env = PhriEnv("admittance_hri")
     gym_env.reset(seed=0)
     action = np.asarray(env.default_action)
@@ -844,21 +834,46 @@ def bench_env_steps(n_vector=4096, vector_steps=100):
     return figure, extra
 
 
-def _env_cpu_time(fn):
-    """CPU seconds (user + system, every thread of this process) of one call of ``fn``."""
+def env_rollout(env):
+    """``(params, rollout)`` of an environment: ``rollout(params, key, n)`` resets it from ``key`` and takes
+    ``n`` steps (a Python int) under its default action in one ``lax.scan``, returning the rewards.
+
+    ``params`` are the environment's arrays (traced, so one compile serves any values), the rest is static.
+    The rollout of ``env_steps`` and of benchmarks/env_profile.py.
+    """
+    params, static = eqx.partition(env, eqx.is_array)
+
+    def rollout(p, key, n):
+        e = eqx.combine(p, static)
+        _, state = e.reset(key)
+
+        def body(state, _):
+            _, state, reward, *_ = e.step(state, e.default_action)
+            return state, reward
+
+        return jax.lax.scan(body, state, None, length=n)[1]
+
+    return params, rollout
+
+
+def cpu_seconds() -> float:
+    """CPU seconds (user + system, every thread) this process has used."""
     import resource
 
-    def cpu():
-        r = resource.getrusage(resource.RUSAGE_SELF)
-        return r.ru_utime + r.ru_stime
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
-    start = cpu()
+
+def _env_cpu_time(fn):
+    """CPU seconds (user + system, every thread of this process) of one call of ``fn``."""
+    start = cpu_seconds()
     fn()
-    return cpu() - start
+    return cpu_seconds() - start
 
 
-def _env_evaluation_cost(env):
-    """XLA's ``cost_analysis`` of one evaluation of ``env``'s closed loop (its rates at the initial state).
+def env_evaluation_cost(env, t: float = 0.6) -> dict[str, float]:
+    """XLA's ``cost_analysis`` of one evaluation of ``env``'s closed loop (its rates at the initial state, at
+    time ``t``, s).
 
     The count is the compiled program's: a branch of the safety layer's QP counts
     once, as if taken (under ``vmap`` it is, whenever one environment of the batch needs it).
@@ -867,7 +882,7 @@ def _env_evaluation_cost(env):
 
     closed = env.closed_loop
     x, unravel = ravel_pytree(closed.init(env.stepper.t0, env.q0, env.qdot0))
-    analysis = jax.jit(lambda t, x: closed.evaluate(t, unravel(x))[0]).lower(0.6, x).compile().cost_analysis()
+    analysis = jax.jit(lambda t, x: closed.evaluate(t, unravel(x))[0]).lower(t, x).compile().cost_analysis()
     analysis = analysis[0] if isinstance(analysis, list) else analysis
     return {"evaluation_flops": float(analysis.get("flops", float("nan"))),
             "evaluation_transcendentals": float(analysis.get("transcendentals", float("nan")))}
