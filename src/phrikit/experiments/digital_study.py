@@ -463,6 +463,8 @@ def study_figures(numbers: StudyNumbers, out: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from phrikit.analysis.plots import save_png
+
     paths = []
     for kind, data, xlabel in (("rate", numbers.rates, "sampling rate (Hz)"),
                                ("delay", numbers.delays, "actuation delay (periods)")):
@@ -492,7 +494,7 @@ def study_figures(numbers: StudyNumbers, out: Path) -> list[Path]:
             f"ideal {numbers.settings.get('period', 1e-3) * 1e3:g} ms loop plus a pure actuation delay"
         fig.suptitle(f"{test}: {what}")
         path = out / f"digital_{kind}.png"
-        fig.savefig(path, dpi=110)
+        save_png(fig, path, dpi=110)  # laid out once (its constrained layout)
         plt.close(fig)
         paths.append(path)
     if numbers.torque:
@@ -517,7 +519,7 @@ def study_figures(numbers: StudyNumbers, out: Path) -> list[Path]:
         fig.suptitle(f"{numbers.settings.get('tests', ['?'])[0]}: the torque sent, with and without the actuator "
                      "limits and anti-windup (first 3 s)")
         path = out / "digital_torque.png"
-        fig.savefig(path, dpi=110)
+        save_png(fig, path, dpi=110)  # laid out once (its constrained layout)
         plt.close(fig)
         paths.append(path)
     return paths

@@ -260,6 +260,8 @@ def plot_friction_study(study: FrictionStudy, path: str | Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from phrikit.analysis.plots import save_png
+
     n = len(study.joint_names)
     fig, axes = plt.subplots(n + 1, 1, figsize=(8, 1.6 * (n + 1)), sharex=True, constrained_layout=True)
     for i, ax in enumerate(axes[:n]):
@@ -274,6 +276,6 @@ def plot_friction_study(study: FrictionStudy, path: str | Path) -> Path:
     ax.set_ylabel(r"$\|q - q_r\|$, rad", fontsize=8)
     ax.set_xlabel("t, s")
     ax.legend(fontsize=7, ncol=2, loc="upper right")
-    fig.savefig(path, dpi=110)
+    save_png(fig, path, dpi=110)  # laid out once (its constrained layout)
     plt.close(fig)
     return Path(path)

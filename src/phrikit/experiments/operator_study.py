@@ -629,6 +629,8 @@ def plot_layer_study(study: LayerStudy, path: str | Path) -> Path:
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
+    from phrikit.analysis.plots import save_png
+
     path = Path(path)
     rows, cols = len(study.delays), len(study.layers)
     fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols + 1.2, 3.2 * rows), squeeze=False,
@@ -652,7 +654,7 @@ def plot_layer_study(study: LayerStudy, path: str | Path) -> Path:
     axes[0, 0].legend(loc="lower left", fontsize=7)
     fig.colorbar(mesh, ax=axes, label="log10 peak |F_h| over the last quarter (N); failed runs at the top")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    save_png(fig, path, dpi=110)  # laid out once (its constrained layout)
     plt.close(fig)
     return path
 
