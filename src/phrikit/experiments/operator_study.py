@@ -652,7 +652,8 @@ def plot_layer_study(study: LayerStudy, path: str | Path) -> Path:
             if j > 0:
                 ax.set_ylabel("")
     axes[0, 0].legend(loc="lower left", fontsize=7)
-    fig.colorbar(mesh, ax=axes, label="log10 peak |F_h| over the last quarter (N); failed runs at the top")
+    # Shorter than the single map's label, which ran off a one-row figure (failed runs: the top of the scale).
+    fig.colorbar(mesh, ax=axes, label="log10 peak |F_h|, last quarter (N)")
     path.parent.mkdir(parents=True, exist_ok=True)
     save_png(fig, path, dpi=110)  # laid out once (its constrained layout)
     plt.close(fig)
