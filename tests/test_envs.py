@@ -34,7 +34,8 @@ def envs():
 
 
 def test_every_registered_id_makes_a_phrikit_env(envs):
-    assert set(IDS) == {"phrikit/AdmittanceHRI-v0", "phrikit/ResidualTracking-v0", "phrikit/PandaAssist-v0"}
+    assert set(IDS) == {"phrikit/AdmittanceHRI-v0", "phrikit/ResidualTracking-v0", "phrikit/PandaAssist-v0",
+                        "phrikit/TakeoverHRI-v0"}
     assert all(isinstance(e, PhriEnv) for e in envs.values())
 
 

@@ -7,17 +7,18 @@
   action mapping, a control period, observations and a reward).
 - :mod:`~phrikit.envs.gym`: :class:`PhriEnv` and :class:`PhriVectorEnv`, the
   Gymnasium interfaces (``[envs]`` extra), registered on import as
-  ``phrikit/AdmittanceHRI-v0``, ``phrikit/ResidualTracking-v0`` and
-  ``phrikit/PandaAssist-v0`` when Gymnasium is installed.
+  ``phrikit/AdmittanceHRI-v0``, ``phrikit/ResidualTracking-v0``,
+  ``phrikit/PandaAssist-v0`` and ``phrikit/TakeoverHRI-v0`` when Gymnasium is installed.
 """
 
 from __future__ import annotations
 
-from phrikit.envs.core import FAULT, STATUSES, Env, EnvState, ResidualTorque, make
+from phrikit.envs.core import FAULT, MODE_CODES, STATUSES, Env, EnvState, ResidualTorque, make
 from phrikit.envs.spec import EnvFile, load_env_file, shipped_envs
 
 __all__ = [
     "FAULT",
+    "MODE_CODES",
     "STATUSES",
     "Env",
     "EnvFile",
@@ -35,6 +36,7 @@ REGISTERED = {
     "phrikit/AdmittanceHRI-v0": "admittance_hri",
     "phrikit/ResidualTracking-v0": "residual_tracking",
     "phrikit/PandaAssist-v0": "panda_assist",
+    "phrikit/TakeoverHRI-v0": "takeover_hri",
 }
 
 

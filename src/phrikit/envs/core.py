@@ -7,7 +7,8 @@ An environment is an experiment's closed loop behind one of phrikit's steppers
 :class:`~phrikit.simulation.harness.Stepper` contract) plus an action mapping.
 One environment step applies the action to the closed loop's pytree (the
 variable admittance's damping ratio, a residual torque on the controller's
-``U``, or the controller's gains), advances the stepper ``inner`` steps (``control_period / dt``) and
+``U``, the controller's gains, or a request to the cooperation modes' takeover
+latch), advances the stepper ``inner`` steps (``control_period / dt``) and
 evaluates the loop once at the new state, without advancing it, for the
 observation and the reward. Nothing here integrates or models anything: the
 plant, the loops and the safety layer are the stepper's.
@@ -36,18 +37,21 @@ from phrikit.digital.core import DigitalStepper, DigitalSystem
 from phrikit.envs.spec import EnvFile, load_env_file
 from phrikit.errors import ParameterError
 from phrikit.experiments import build, load_experiment
+from phrikit.interaction.modes import NO_REQUEST, CooperationModes
 from phrikit.interaction.variable import VariableAdmittance
 from phrikit.simulation import checks
 from phrikit.simulation.harness import JOINT_LIMIT, NONFINITE, OK, SINGULAR, STATUS, Stepper, outside_limits
 from phrikit.simulation.integrate import ContinuousStepper
 from phrikit.simulation.system import ClosedLoop, Sample
 
-__all__ = ["FAULT", "STATUSES", "Env", "EnvState", "ResidualTorque", "make"]
+__all__ = ["FAULT", "MODE_CODES", "STATUSES", "Env", "EnvState", "ResidualTorque", "make"]
 
 #: The status of a step refused for a non-finite action (the harness's codes are below it).
 FAULT = max(STATUS) + 1
 #: Every status code an environment step reports in ``info["status"]``, by code.
 STATUSES = {**STATUS, FAULT: "fault"}
+#: A ``mode`` action's codes (phrikit.interaction.modes: the first three are the recorded ``mode`` signal's).
+MODE_CODES = {0: "manual", 1: "assistive", 2: "autonomous", NO_REQUEST: "no request"}
 
 #: Signals an observation or a reward may name besides the Sample's fields and the outer loop's recorded ones.
 DERIVED = {
@@ -161,7 +165,12 @@ class Env(eqx.Module):
         for i, path in enumerate(self.randomize):
             get = _leaf_getter(path)
             closed = eqx.tree_at(get, closed, get(closed) * factors[i])
-        if self.action_type == "damping":
+        if self.action_type == "mode":
+            # The request the takeover latch reads at every decision instant of the step (a traced leaf).
+            i = self.shaper_index
+            closed = eqx.tree_at(lambda c: c.reference.shapers[i], closed,
+                                 closed.reference.shapers[i].with_request(action))
+        elif self.action_type == "damping":
             # min_ratio = max_ratio: the law's clip collapses to the chosen ratio, lambda Cd (docs/passivity.md (V2)).
             i = self.shaper_index
             closed = eqx.tree_at(lambda c: (c.reference.shapers[i].min_ratio, c.reference.shapers[i].max_ratio),
@@ -251,14 +260,21 @@ class Env(eqx.Module):
         stepper steps whose last does not move, so reset and step share one
         compiled program (compile time is most of a short test's time).
         """
-        action = jnp.asarray(action, dtype=jnp.float64)
-        if action.shape != self.low.shape:
-            raise ParameterError("action", f"<array of shape {action.shape}>",
-                                 f"an array of shape {self.low.shape} ({self.action_type}: docs/envs.md)")
         new = jnp.asarray(new_episode)
-        finite = jnp.all(jnp.isfinite(action)) | new
-        applied = jnp.clip(jnp.where(finite & ~new, action, self.default_action), self.low, self.high)
-        clipped = jnp.any(applied != action) & finite & ~new
+        if self.action_type == "mode":
+            action = self._mode_code(action)
+            # A code outside 0-3 cannot be refused inside jit: like a non-finite number, it is a fault.
+            finite = ((action >= 0) & (action <= NO_REQUEST)) | new
+            applied = jnp.where(finite & ~new, action, self.default_action)
+            clipped = jnp.asarray(False)
+        else:
+            action = jnp.asarray(action, dtype=jnp.float64)
+            if action.shape != self.low.shape:
+                raise ParameterError("action", f"<array of shape {action.shape}>",
+                                     f"an array of shape {self.low.shape} ({self.action_type}: docs/envs.md)")
+            finite = jnp.all(jnp.isfinite(action)) | new
+            applied = jnp.clip(jnp.where(finite & ~new, action, self.default_action), self.low, self.high)
+            clipped = jnp.any(applied != action) & finite & ~new
 
         def fresh():
             k_draw, k_loop = jax.random.split(key)
@@ -307,6 +323,16 @@ class Env(eqx.Module):
         nxt = EnvState(carry, k, steps, loop_key, factors, obs, terminated | truncated)
         return obs, nxt, reward, terminated, truncated, info
 
+    @staticmethod
+    def _mode_code(action) -> jax.Array:
+        """A ``mode`` action as an int64 scalar; another shape, or a dtype that is not an integer, is one line."""
+        action = jnp.asarray(action)
+        if action.shape != () or not jnp.issubdtype(action.dtype, jnp.integer):
+            raise ParameterError("action", f"<array of shape {action.shape}, {action.dtype}>",
+                                 "an integer of shape () (mode: 0 manual, 1 assistive, 2 autonomous, 3 no request; "
+                                 "docs/envs.md)")
+        return action.astype(jnp.int64)
+
     def reset(self, key) -> tuple[jax.Array, EnvState]:
         """``(obs, state)`` of a new episode; ``key`` a typed PRNG key (``jax.random.key(seed)``)."""
         obs, state, *_ = self.core(self._template(), self.default_action, key, True)
@@ -318,7 +344,9 @@ class Env(eqx.Module):
         The action contract (docs/envs.md): shape ``(action_dim,)`` (else one
         ParameterError, at trace time); each entry clipped to ``[low, high]``
         (``info["clipped"]``); a non-finite entry makes the step a fault (not
-        taken, ``terminated``, status :data:`FAULT`). ``info["status"]`` is the
+        taken, ``terminated``, status :data:`FAULT`). A ``mode`` action is an
+        integer scalar (:data:`MODE_CODES`; another shape or a float dtype is one
+        ParameterError at trace time), a code outside 0-3 a fault. ``info["status"]`` is the
         step's code (:data:`STATUSES`), ``info["time"]`` the loop's time (s),
         ``info["action"]`` what was applied, and the safety layer's signals
         (``safety_h_<group>``, ``safety_active_<group>``, ``safety_rows``,
@@ -342,7 +370,8 @@ class Env(eqx.Module):
 
     @property
     def action_dim(self) -> int:
-        return int(self.low.shape[0])
+        """Entries of the action: 1 for a ``mode`` action (one integer code, shape ``()``)."""
+        return int(self.low.shape[0]) if self.low.ndim else 1
 
 
 
@@ -372,9 +401,17 @@ def make(env_file, *, horizon: float | None = None) -> tuple[Env, EnvFile]:
         raise ParameterError("controller", name, f"one of the experiment's controllers: {', '.join(names)}")
     controller = built.controllers[name]
     n = built.robot.n_joints
-    low, high = np.asarray(spec.action.low, float), np.asarray(spec.action.high, float)
+    low, high = (np.asarray([] if b is None else b, float) for b in (spec.action.low, spec.action.high))
     shaper_index, gains = -1, ()
-    if spec.action.type == "gains":
+    if spec.action.type == "mode":
+        found = [i for i, s in enumerate(getattr(built.reference, "shapers", ())) if isinstance(s, CooperationModes)]
+        if not found:
+            raise ParameterError("action.type", "mode", "an experiment with reference.modes (the cooperation modes "
+                                 "whose takeover latch a mode request acts on), or damping, residual or gains")
+        shaper_index = found[0]
+        # Integer codes: the bounds of Gymnasium's Discrete(4), not clipped (a code outside them is a fault).
+        low, high, default = np.asarray(0), np.asarray(NO_REQUEST), np.asarray(NO_REQUEST)
+    elif spec.action.type == "gains":
         gains, default = _gains_action(config, name, controller, spec.action, low, high)
     elif spec.action.type == "residual":
         if low.shape != (n,):

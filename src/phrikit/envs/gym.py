@@ -21,7 +21,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from phrikit.envs.core import STATUSES, Env, make
+from phrikit.envs.core import MODE_CODES, STATUSES, Env, make
 from phrikit.errors import ParameterError
 
 __all__ = ["PhriEnv", "PhriVectorEnv"]
@@ -50,6 +50,17 @@ def _action(action, shape: tuple[int, ...]) -> np.ndarray:
         raise ParameterError("action", action, f"an array of numbers of shape {shape}") from None
 
 
+def _mode_actions(action, shape: tuple[int, ...]) -> np.ndarray:
+    """``mode`` actions as int64 (shape ``shape``); a float, a bool, a code outside 0-3 or another shape is one line."""
+    a = np.asarray(action) if not isinstance(action, str) else None
+    if (a is None or a.shape != shape or not np.issubdtype(a.dtype, np.integer)
+            or not ((a >= 0) & (a < len(MODE_CODES))).all()):
+        codes = ", ".join(f"{k} {name}" for k, name in MODE_CODES.items())
+        what = "an integer" if shape == () else f"integers, shape {shape}"
+        raise ParameterError("action", action, f"{what}: a mode code ({codes}; docs/envs.md)")
+    return a.astype(np.int64)
+
+
 def _host_info(info: dict) -> dict[str, Any]:
     out = {name: np.asarray(v) for name, v in info.items()}
     out["status_name"] = np.vectorize(STATUSES.get, otypes=[object])(out["status"]) if out["status"].ndim else \
@@ -70,10 +81,14 @@ class _Base:
     def _checked(self, action) -> np.ndarray:
         if self._state is None:
             raise ParameterError("step", "before reset", "call reset() first")
+        if self.env.action_type == "mode":
+            return _mode_actions(action, self.action_space.shape)
         return _action(action, self.action_space.shape)
 
     def _spaces(self):
         obs = spaces.Box(-np.inf, np.inf, (self.env.observation_dim,), np.float64)
+        if self.env.action_type == "mode":
+            return obs, spaces.Discrete(len(MODE_CODES))  # MODE_CODES: 0 manual ... 3 no request
         act = spaces.Box(np.asarray(self.env.low), np.asarray(self.env.high), dtype=np.float64)
         return obs, act
 
@@ -143,7 +158,7 @@ class PhriVectorEnv(_Base, VectorEnv):
                 raise ParameterError("seed", seed, f"an integer, or a list of {self.num_envs} integers")
         keys = jnp.stack([jax.random.key(s) for s in seeds])
         template = jax.tree.map(lambda a: jnp.broadcast_to(a, (self.num_envs, *a.shape)), self.env._template())
-        actions = jnp.broadcast_to(self.env.default_action, (self.num_envs, self.env.action_dim))
+        actions = jnp.broadcast_to(self.env.default_action, (self.num_envs, *self.env.default_action.shape))
         return self._begin(template, actions, keys, jnp.ones(self.num_envs, bool))
 
     def step(self, actions):

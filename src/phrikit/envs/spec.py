@@ -30,15 +30,17 @@ class _Strict(BaseModel):
 class ActionConfig(_Strict):
     """How the action vector enters the closed loop, and its bounds (clipped there)."""
 
-    type: Literal["damping", "residual", "gains"] = Field(description=(
+    type: Literal["damping", "residual", "gains", "mode"] = Field(description=(
         "damping: the variable admittance's damping ratio (a fraction of Cd, one number); residual: a joint "
         "torque added to the controller's U, N m, one per joint; gains: the controller's gains named in "
-        "`gains`, in their own units"))
+        "`gains`, in their own units; mode: a request to the cooperation modes' takeover latch, a discrete "
+        "code (0 manual, 1 assistive, 2 autonomous, 3 no request), no bounds"))
     gains: list[str] | None = Field(None, min_length=1, description=(
         "gains only: the controller's gain names the action sets, in order (a number each, or one per joint "
         "for a per-joint gain such as eta or kp)"))
-    low: list[float] = Field(min_length=1, description="lower bound of each action entry (the action's unit)")
-    high: list[float] = Field(min_length=1, description="upper bound of each action entry")
+    low: list[float] | None = Field(None, min_length=1, description=(
+        "lower bound of each action entry (the action's unit); every type but mode"))
+    high: list[float] | None = Field(None, min_length=1, description="upper bound of each action entry")
 
 
 class EnvFile(_Strict):
@@ -90,7 +92,17 @@ def load_env_file(path: str | Path) -> tuple[EnvFile, Path]:
         env = EnvFile.model_validate(data)
     except ValidationError as exc:
         raise ExperimentFileError(source, *explain(exc.errors()[0], EnvFile)) from None
-    if len(env.action.low) != len(env.action.high) or any(
+    action = env.action
+    if action.type == "mode":
+        for key in ("low", "high", "gains"):
+            if getattr(action, key) is not None:
+                raise ExperimentFileError(source, f"action.{key}", getattr(action, key),
+                                          "absent: a mode action is a code 0-3 (0 manual, 1 assistive, 2 autonomous, "
+                                          "3 no request), it has no bounds")
+    elif action.low is None or action.high is None:
+        key = "action.low" if action.low is None else "action.high"
+        raise ExperimentFileError(source, key, None, f"a list of numbers: a {action.type} action's bounds")
+    elif len(env.action.low) != len(env.action.high) or any(
             lo > hi for lo, hi in zip(env.action.low, env.action.high, strict=False)):
         raise ExperimentFileError(source, "action.high", env.action.high,
                                   f"as many numbers as action.low = {env.action.low}, each >= its low")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import ClassVar, NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
@@ -19,10 +20,12 @@ from phrikit.errors import ParameterError
 from phrikit.interaction.latch import Hysteresis, hysteresis, is_level
 from phrikit.interaction.shaping import ReferenceShaper, ShapingContext
 
-__all__ = ["ASSISTIVE", "AUTONOMOUS", "MANUAL", "CooperationModes", "ModesState"]
+__all__ = ["ASSISTIVE", "AUTONOMOUS", "MANUAL", "NO_REQUEST", "CooperationModes", "ModesState"]
 
 #: The recorded ``mode`` signal's coding.
 MANUAL, ASSISTIVE, AUTONOMOUS = 0, 1, 2
+#: The mode-request code that requests nothing (:attr:`CooperationModes.request`): the takeover latch alone decides.
+NO_REQUEST = 3
 
 
 class ModesState(NamedTuple):
@@ -59,6 +62,19 @@ class CooperationModes(ReferenceShaper):
     force has stayed ``<= F_release`` for ``T_dwell`` it returns to autonomous (from
     either human mode). Between the thresholds the mode is kept (hysteresis).
 
+    Mode request (a policy's or a supervisor's, :attr:`request`; the ``mode`` action of
+    :mod:`phrikit.envs`): a code ``r`` (0 manual, 1 assistive, 2 autonomous, 3 =
+    :data:`NO_REQUEST`) read at each decision instant. The active mode is the more
+    human-led of the two, ``mode = min(h, r)``, with ``h`` the takeover policy's mode
+    above (whose latch runs as it would without a request) and ``r = 3`` leaving ``h``.
+    So the human keeps priority: a push ``>= F_manual`` (``h = 0``) is manual whatever
+    is requested; while the human is engaged (``h = 1``) a request for autonomous is
+    refused (the mode stays assistive), one for manual is granted; only with the human
+    released (``h = 2``) does the request set the mode alone. Withdrawing a request
+    hands back to ``h``. A switch a request causes blends like any other (``T_blend``).
+    ``request`` None (every file, the sandbox: the default) is no request, and the
+    latch's program is the one it was without the field.
+
     Blending: after a switch at ``t_s`` the output is
     ``w a_new + (1 - w) a_old`` with ``w = 3 u^2 - 2 u^3``, ``u = min((t - t_s) / T_blend, 1)``
     (``w = 1`` for ``T_blend = 0``), ``a_new`` and ``a_old`` the laws of the new and the
@@ -82,6 +98,13 @@ class CooperationModes(ReferenceShaper):
         Blending time after a switch, s (default 0.2; 0: switch at once).
     omega : float
         Bandwidth of the autonomous law, rad/s (default 10).
+
+    Attributes
+    ----------
+    request : jax.Array or None
+        The requested mode, a float code read by comparison (0, 1, 2; 3 or anything else:
+        none), traced like any leaf, so every value shares one compile; None: no request
+        input at all. Set it with :meth:`with_request`.
     """
 
     PARAMETERS: ClassVar = (
@@ -99,6 +122,7 @@ class CooperationModes(ReferenceShaper):
     T_dwell: jax.Array
     T_blend: jax.Array
     omega: jax.Array
+    request: jax.Array | None = None
 
     def __init__(self, F_assist=5.0, F_manual=15.0, F_release=2.0, T_dwell=0.5, T_blend=0.2, omega=10.0):
         release = v.number("F_release", F_release, nonnegative=True)
@@ -112,6 +136,12 @@ class CooperationModes(ReferenceShaper):
         self.T_dwell = v.scalar("T_dwell", T_dwell, nonnegative=True)
         self.T_blend = v.scalar("T_blend", T_blend, nonnegative=True)
         self.omega = v.scalar("omega", omega, positive=True)
+        self.request = None
+
+    def with_request(self, code) -> CooperationModes:
+        """This stage with the mode request ``code`` (0 manual, 1 assistive, 2 autonomous, 3 none; may be traced)."""
+        code = jnp.asarray(code, dtype=float)
+        return eqx.tree_at(lambda s: s.request, self, code, is_leaf=lambda x: x is None)
 
     def init(self, t0, robot, admittance) -> ModesState:
         t0 = jnp.asarray(t0, dtype=float)
@@ -124,6 +154,12 @@ class CooperationModes(ReferenceShaper):
         on = is_level(engaged.on, 1)
         manual = on & (is_level(state.manual, 1) | (force >= self.F_manual))
         mode = jnp.where(on, jnp.where(manual, MANUAL, ASSISTIVE), AUTONOMOUS).astype(float)
+        if self.request is not None:
+            # The more human-led of the latch's mode and the request (3: none): the human keeps priority.
+            r = self.request
+            asked = jnp.where(is_level(r, MANUAL), MANUAL, jnp.where(
+                is_level(r, ASSISTIVE), ASSISTIVE, jnp.where(is_level(r, AUTONOMOUS), AUTONOMOUS, NO_REQUEST)))
+            mode = jnp.minimum(mode, asked).astype(float)
         switched = ~is_level(mode, state.mode)
         return ModesState(
             engaged, manual.astype(float), mode,
