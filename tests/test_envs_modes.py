@@ -261,22 +261,23 @@ def test_the_functional_form_is_the_gymnasium_form_bit_for_bit(episode, rollout)
     assert (np.asarray(status) == OK).all() and not np.asarray(terminated).any() and np.asarray(truncated)[-1]
 
 
-def test_the_vector_env_equals_single_envs(env_file):
-    horizon, n = 0.4, 3  # the first push engages each slot's human (its own factor) from about 0.35 s
-    codes = np.random.default_rng(1).integers(0, 4, size=(40, n))
-    vec = PhriVectorEnv(str(env_file), num_envs=n, horizon=horizon)
+def test_the_vector_env_equals_single_envs(env_file, gym_env):
+    n, steps = 3, 40  # 0.4 s: the first push engages each slot's human (its own factor) from about 0.35 s
+    codes = np.random.default_rng(1).integers(0, 4, size=(steps, n))
+    vec = PhriVectorEnv(str(env_file), num_envs=n)
     rows = [vec.reset(seed=30)[0]]
     rows += [vec.step(c)[0] for c in codes]
     modes = set()
     for i in range(n):
-        single = PhriEnv(str(env_file), horizon=horizon)
-        obs = single.reset(seed=30 + i)[0]
+        obs = gym_env.reset(seed=30 + i)[0]
         np.testing.assert_allclose(rows[0][i], obs, rtol=1e-12, atol=1e-15)
-        for j in range(40):
-            obs = single.step(int(codes[j, i]))[0]
+        for j in range(steps):
+            obs = gym_env.step(int(codes[j, i]))[0]
             np.testing.assert_allclose(rows[j + 1][i], obs, rtol=1e-12, atol=1e-15)
             modes.add(obs[0])
     assert modes == {MANUAL, ASSISTIVE, AUTONOMOUS}
+    forces = np.array([row[:, 2] for row in rows[-5:]])
+    assert np.ptp(forces[-1]) > 1e-3  # the slots' pushes differ: their factors are their own
 
 
 @pytest.mark.parametrize("action", [7, -1, 1.0, True, "manual", np.array([1]), None])
