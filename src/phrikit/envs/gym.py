@@ -100,6 +100,8 @@ class PhriEnv(_Base, gymnasium.Env):
     ``horizon``: the episode's length, s (default the experiment's ``t_final``).
     ``info`` carries ``status`` (code), ``status_name``, ``time`` (s), ``action``
     (applied, after clipping), ``clipped`` and the safety layer's signals.
+    A ``mode`` environment's action space is ``Discrete(4)`` (:data:`~phrikit.envs.MODE_CODES`:
+    0 manual, 1 assistive, 2 autonomous, 3 no request); anything else is one ParameterError line.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
