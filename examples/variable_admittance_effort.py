@@ -11,10 +11,15 @@ Printed: the effort ``int |F_h| dt`` (N s) over the run and over the push
 (10-20 s), the RMS distance of the end-effector from the operator's intent
 (mm), the tank's lowest level (J) and its balance ``level + drained - filled
 - initial`` (J). Run:
-``python examples/variable_admittance_effort.py`` (a few minutes on 2 cores).
+``python examples/variable_admittance_effort.py`` (a few minutes on 2 cores);
+``python examples/variable_admittance_effort.py force_derivative`` for Duchaine and
+Gosselin's force-derivative law (``law: force_derivative``, its defaults: ``Fdot_ref =
+1 N/s``, ``tau_f = 20 ms``) instead of Lecours et al.'s.
 """
 
 from __future__ import annotations
+
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -59,6 +64,8 @@ def summary(r, b) -> dict[str, float]:
 
 
 def main() -> None:
+    law = sys.argv[1] if len(sys.argv) > 1 else "acceleration"
+    layers = LAYERS.replace("variable_admittance: {}", f"variable_admittance: {{law: {law}}}")
     text = resolve_experiment("hri_operator").read_text()
     assert text.count(KEY) == 1
     # The file without its safety layer too: its workspace box (x_r <= 0.278 m, the intent reaches 0.282 m) holds
@@ -69,14 +76,14 @@ def main() -> None:
         base = None
         for name, t in (
             ("fixed admittance", base_text),
-            ("variable admittance + tank", base_text.replace("  path:  ", LAYERS + "  path:  ", 1)),
+            ("variable admittance + tank", base_text.replace("  path:  ", layers + "  path:  ", 1)),
         ):
             r, b = run(t)
             s = summary(r, b)
             base = base or s
             rise = 100 * (s["effort_Ns"] / base["effort_Ns"] - 1)
             push = 100 * (s["push_effort_Ns"] / base["push_effort_Ns"] - 1)
-            print(f"{label}, {name}: {s}; effort {rise:+.1f} %, over the push {push:+.1f} %", flush=True)
+            print(f"{law} law, {label}, {name}: {s}; effort {rise:+.1f} %, over the push {push:+.1f} %", flush=True)
 
 
 if __name__ == "__main__":

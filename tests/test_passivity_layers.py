@@ -158,6 +158,50 @@ def test_intent_damping_lowers_the_human_effort_and_the_tank_still_balances():
         np.testing.assert_allclose(o["tank_level"] + o["tank_drained"] - o["tank_filled"], tank.initial, rtol=1e-9)
 
 
+def test_the_force_derivative_law_lowers_the_damping_while_force_and_its_rate_agree():
+    """Duchaine and Gosselin's law (V4)-(V5), (V2)-(V3) at one instant: ``lambda = 1 - F Fdot / (|F| Fdot_ref)``
+    with ``Fdot = (F - z) / tau_f``, whatever the motion's direction."""
+    from phrikit.interaction.shaping import ShapingContext
+
+    law = VariableAdmittance(law="force_derivative", force_rate=10.0, force_filter=0.02)
+    adm = pk.CartesianAdmittance(pk.Constant([0.0]), 10.0, 10.0, 1.0)
+    zero = jnp.zeros(1)
+    # (F, z, expected lambda): |Fdot| = 0.1 N / 0.02 s = 5 N/s, so lambda = 1 -+ 5 / 10.
+    cases = [(2.0, 1.9, 0.5), (2.0, 2.1, 1.5), (-2.0, -1.9, 0.5), (-2.0, -2.1, 1.5)]
+    for F, z, expected in cases:
+        for v in (0.05, -0.05):
+            ctx = ShapingContext(0.0, zero, zero, zero, zero, jnp.array([v]), zero, jnp.array([v]),
+                                 jnp.array([F]), zero, PointMass(), adm)
+            a_in = jnp.array([0.3])
+            out, rate, signals = law(ctx, jnp.array([z]), a_in)
+            assert float(signals["damping_ratio"]) == pytest.approx(expected, abs=1e-6), (F, z, v)
+            np.testing.assert_allclose(rate, [(F - z) / 0.02], rtol=1e-12)  # dz/dt = Fdot (V4)
+            # (V3): the damping Cd -> lambda Cd, i.e. (1 - lambda) Cd v / Md added to the acceleration.
+            np.testing.assert_allclose(out, a_in + (1.0 - float(signals["damping_ratio"])) * 10.0 * v / 10.0,
+                                       rtol=1e-12)
+    assert law.init(0.0, PointMass(), adm).shape == (1,)  # z(0) = 0: the run starts unloaded
+
+
+def test_the_force_derivative_law_on_the_push_against_the_fixed_admittance():
+    """The one-mass push of the test above with Duchaine and Gosselin's law at its defaults (Fdot_ref = 1 N/s,
+    tau_f = 20 ms, lambda in [0.2, 2]): the effort measured 1.0 % below the fixed admittance's (2026-12-22);
+    the tank balances."""
+    hand = pushing_hand()
+    tank = EnergyTank()
+    runs = {}
+    for name, ratios in (("fixed", (1.0, 1.0)), ("intent", (0.2, 2.0))):
+        law = VariableAdmittance(0.1, *ratios, law="force_derivative")
+        ref = pk.CartesianAdmittance(pk.Constant([0.0]), 10.0, 10.0, 1.0, shapers=[law, tank])
+        runs[name] = pk.simulate(PointMass(), PD(), ref, q0=[0.0], interaction=hand, t_final=1.5)
+    effort = {k: np.trapezoid(np.abs(r.F_h[:, 0]), r.t) for k, r in runs.items()}  # N s
+    o = runs["intent"].outer
+    assert np.min(o["damping_ratio"]) == pytest.approx(0.2) and np.max(o["damping_ratio"]) == pytest.approx(2.0)
+    assert effort["intent"] < 0.995 * effort["fixed"]
+    for r in runs.values():
+        o = r.outer
+        np.testing.assert_allclose(o["tank_level"] + o["tank_drained"] - o["tank_filled"], tank.initial, rtol=1e-9)
+
+
 def test_the_admittance_port_tank_bounds_that_port_only():
     """Ferraguti's tank (port="admittance") keeps T >= T_min and -int F.v dt <= T(0) + H(0), also while an active
     stage (negative damping) drains it; the measured port is not bounded by it."""
@@ -239,6 +283,9 @@ def test_a_file_with_a_tank_plots_its_level(runs, tmp_path):
     ("  observer:\n    time_constant: 0\n", ["reference.observer.time_constant = 0", "> 0"]),
     ("  variable_admittance:\n    max_ratio: 0.5\n", ["reference.variable_admittance.max_ratio = 0.5", ">= 1"]),
     ("  variable_admittance:\n    min_ratio: 2\n", ["reference.variable_admittance.min_ratio = 2", "-1 to 1"]),
+    ("  variable_admittance:\n    law: jerk\n",
+     ["reference.variable_admittance.law = 'jerk'", "'acceleration' or 'force_derivative'"]),
+    ("  variable_admittance:\n    force_filter: 0\n", ["reference.variable_admittance.force_filter = 0", "> 0"]),
 ])
 def test_bad_file_values_name_the_key(section, expected):
     with pytest.raises(ExperimentFileError) as info:
