@@ -125,6 +125,28 @@ def test_observer_energy_is_the_integral_of_the_port_power(runs):
     assert np.all(r.outer["observer_energy"] <= r.outer["observer_port_energy"] + 1e-12)
 
 
+def test_the_observer_acts_only_on_a_deficit_beyond_its_initial_energy():
+    """(O2)-(O4) at one instant: ``E_obs = E_0 + E_port - H``; no damping while ``E_obs >= 0``, else
+    ``alpha = -E_obs / (tau (|v|^2 + v0^2))`` (below the cap)."""
+    from phrikit.interaction.passivity import V_FLOOR
+    from phrikit.interaction.shaping import ShapingContext
+
+    adm = admittance()  # Md = 1 kg, Gd = 0: H = v^2 / 2
+    zero, v = jnp.zeros(1), 0.1
+    ctx = ShapingContext(0.0, zero, zero, zero, zero, jnp.array([v]), zero, jnp.array([v]), jnp.array([2.0]), zero,
+                         PointMass(), adm)
+    H = 0.5 * v**2
+    for E0, E_port in ((0.0, 0.0), (0.02, 0.0), (0.02, -0.02), (0.0, 0.01)):
+        obs = PassivityObserver(time_constant=0.01, max_damping=1e6, initial_energy=E0)
+        out, power, signals = obs(ctx, jnp.asarray(E_port), jnp.array([0.3]))
+        E_obs = E0 + E_port - H
+        assert float(signals["observer_energy"]) == pytest.approx(E_obs, abs=1e-15)
+        alpha = max(0.0, -E_obs) / (0.01 * (v**2 + V_FLOOR**2))
+        assert float(signals["observer_damping"]) == pytest.approx(alpha, rel=1e-12, abs=1e-12), (E0, E_port)
+        np.testing.assert_allclose(out, [0.3 - alpha * v], rtol=1e-12)  # (O4), Md = 1 kg
+        assert float(power) == pytest.approx(2.0 * v)  # (O1): F . w, w = v without a measured state
+
+
 def pushing_hand(intent=0.0, push=0.025, stiffness=300.0):
     """hri_operator's operator (1.5 kg hand, 300 N/m, 25 N s/m) with its half-sine push of ``push`` (m), shortened
     to 0.1-1.1 s, its intent ``intent`` (m) off the path."""
@@ -281,6 +303,7 @@ def test_a_file_with_a_tank_plots_its_level(runs, tmp_path):
     ("  tank:\n    initial: 9\n", ["reference.tank.initial = 9", "upper"]),
     ("  tank:\n    port: joint\n", ["reference.tank.port = 'joint'", "'measured' or 'admittance'"]),
     ("  observer:\n    time_constant: 0\n", ["reference.observer.time_constant = 0", "> 0"]),
+    ("  observer:\n    initial_energy: -1\n", ["reference.observer.initial_energy = -1", ">= 0"]),
     ("  variable_admittance:\n    max_ratio: 0.5\n", ["reference.variable_admittance.max_ratio = 0.5", ">= 1"]),
     ("  variable_admittance:\n    min_ratio: 2\n", ["reference.variable_admittance.min_ratio = 2", "-1 to 1"]),
     ("  variable_admittance:\n    law: jerk\n",

@@ -191,12 +191,17 @@ MAX_DELAY = 5e-3
 #: explicit integration renders without ringing (RK4 is stable on a damper to 2.79, Euler to 2), with margin.
 DAMPING_STEP = 1.0
 
+#: The observer's initial energy ``E_0`` on the maps, J (docs/passivity.md (O2)): 4 times the largest deficit
+#: the plain loop's port showed in a stable cell of the 4 x 4 grid (24 mJ, 3.42 kg against 4,480 N/m).
+OBSERVER_RESERVE = 0.1
+
 
 def layer_shapers(layer: str, Md: float = PAPER_MD, dt: float = 1e-3) -> list:
     """The shapers of ``layer`` (one of :data:`LAYERS`) for virtual mass ``Md`` (kg) at step ``dt`` (s).
 
     ``"tank"``: :class:`~phrikit.interaction.passivity.EnergyTank` on the measured port (T1)-(T6);
-    ``"observer"``: :class:`~phrikit.interaction.passivity.PassivityObserver` (O1)-(O4);
+    ``"observer"``: :class:`~phrikit.interaction.passivity.PassivityObserver` (O1)-(O4) with the initial energy
+    :data:`OBSERVER_RESERVE`;
     ``"variable"``: :class:`~phrikit.interaction.variable.VariableAdmittance` (V1)-(V3) metered by the
     same tank; ``"none"``: no shaper. Each with its defaults (docs/passivity.md) but the largest damping,
     ``d_max = DAMPING_STEP Md / dt`` (:data:`DAMPING_STEP`): the defaults' 200 N s/m is a few percent of what
@@ -211,7 +216,7 @@ def layer_shapers(layer: str, Md: float = PAPER_MD, dt: float = 1e-3) -> list:
     if layer == "none":
         return []
     if layer == "observer":
-        return [PassivityObserver(max_damping=d_max)]
+        return [PassivityObserver(max_damping=d_max, initial_energy=OBSERVER_RESERVE)]
     tank = EnergyTank(max_damping=d_max)
     return [tank] if layer == "tank" else [VariableAdmittance(), tank]
 

@@ -228,9 +228,16 @@ class PassivityObserver(ReferenceShaper):
     The observer integrates the port power and subtracts what the admittance stores:
 
         (O1)  E_port = int F . w dt
-        (O2)  E_obs = E_port - H                  (H of (P1); H = 0 at the start)
+        (O2)  E_obs = E_0 + E_port - H            (H of (P1); H = 0 at the start)
 
-    ``E_obs >= 0`` is passivity at the port with storage ``H``. The controller
+    ``E_obs >= 0`` is passivity at the port with storage ``H`` and initial energy ``E_0``
+    (Ryu, Kwon and Hannaford 2004 count the initial stored energy in the observer):
+    ``-int F . w dt <= E_0 + H(0)``. With ``E_0 = 0`` (default) the controller acts on
+    any deficit; but the robot under its inner loop has storage the observer does not
+    see (the arm's kinetic energy, the inner loop's tracking error), which returns a few
+    millijoules at the start and during a push even where the plain loop is stable
+    (docs/passivity.md, "Transparency"), and at ``v`` near 0 the damping cannot dissipate
+    it, so it saturates. ``E_0`` is the reserve for that, as the tank's ``T(0)``. The controller
     dissipates the observed excess ``-E_obs`` within ``tau``:
 
         (O3)  alpha = min(alpha_max, max(0, -E_obs) / (tau (|v|^2 + v0^2)))   (v0: V_FLOOR)
@@ -249,19 +256,24 @@ class PassivityObserver(ReferenceShaper):
         ``tau``, s (> 0, default 0.01).
     max_damping : float
         ``alpha_max``, N s/m (>= 0, default 200); see :class:`EnergyTank`'s ``max_damping``.
+    initial_energy : float
+        ``E_0``, J (>= 0, default 0): the energy the port may return before the controller acts.
     """
 
     PARAMETERS: ClassVar = (
         Parameter("time_constant", "s", "a number > 0"),
         Parameter("max_damping", "N s/m", "a number >= 0"),
+        Parameter("initial_energy", "J", "a number >= 0"),
     )
 
     time_constant: jax.Array
     max_damping: jax.Array
+    initial_energy: jax.Array
 
-    def __init__(self, time_constant=0.01, max_damping=200.0):
+    def __init__(self, time_constant=0.01, max_damping=200.0, initial_energy=0.0):
         self.time_constant = v.scalar("time_constant", time_constant, positive=True)
         self.max_damping = v.scalar("max_damping", max_damping, nonnegative=True)
+        self.initial_energy = v.scalar("initial_energy", initial_energy, nonnegative=True)
 
     def check(self, robot, admittance) -> None:
         _cartesian_only("observer", admittance)
@@ -271,7 +283,7 @@ class PassivityObserver(ReferenceShaper):
 
     def __call__(self, ctx: ShapingContext, state, xddot_r):
         F, vel, w = port(ctx)
-        observed = state - _storage(ctx)
+        observed = self.initial_energy + state - _storage(ctx)
         alpha = _damping(-observed / self.time_constant, vel, self.max_damping)
         out = xddot_r - ctx.admittance.Md_inv @ (alpha * vel)
         signals = {"observer_energy": observed, "observer_port_energy": state, "observer_damping": alpha}
