@@ -180,6 +180,27 @@ def test_intent_damping_lowers_the_human_effort_and_the_tank_still_balances():
         np.testing.assert_allclose(o["tank_level"] + o["tank_drained"] - o["tank_filled"], tank.initial, rtol=1e-9)
 
 
+def test_the_observer_with_an_initial_energy_leaves_a_passive_loop_alone():
+    """The one-mass push (stable): the port returns a little of what the PD's lag stored (E_obs of (O2) with
+    E_0 = 0 dips, measured -0.26 mJ), so Hannaford and Ryu's controller acts and costs effort (measured +1.5 %);
+    with E_0 = 10 mJ it never acts and the run is the plain one (docs/passivity.md, "Transparency")."""
+    hand = pushing_hand()
+    runs = {}
+    # One structure (max_damping and initial_energy are leaves): one compilation for the three.
+    for name, (cap, E0) in {"plain": (0.0, 0.0), "E0 = 0": (1e4, 0.0), "E0 = 10 mJ": (1e4, 0.01)}.items():
+        ref = pk.CartesianAdmittance(pk.Constant([0.0]), 10.0, 10.0, 1.0,
+                                     shapers=[PassivityObserver(max_damping=cap, initial_energy=E0)])
+        runs[name] = pk.simulate(PointMass(), PD(), ref, q0=[0.0], interaction=hand, t_final=1.5)
+    effort = {k: np.trapezoid(np.abs(r.F_h[:, 0]), r.t) for k, r in runs.items()}  # N s
+    dip = np.min(runs["plain"].outer["observer_energy"])
+    assert -1e-3 < dip < -1e-4  # J: a deficit, far below the 10 mJ reserve
+    assert np.max(runs["E0 = 0"].outer["observer_damping"]) > 100.0 and effort["E0 = 0"] > 1.01 * effort["plain"]
+    assert np.all(runs["E0 = 10 mJ"].outer["observer_damping"] == 0.0)
+    assert effort["E0 = 10 mJ"] == pytest.approx(effort["plain"], rel=1e-12)
+    seen = {k: runs[k].outer["observer_energy"] for k in ("plain", "E0 = 10 mJ")}
+    np.testing.assert_allclose(seen["E0 = 10 mJ"], seen["plain"] + 0.01, atol=1e-12)  # (O2): E_0 + E_port - H
+
+
 def test_the_force_derivative_law_lowers_the_damping_while_force_and_its_rate_agree():
     """Duchaine and Gosselin's law (V4)-(V5), (V2)-(V3) at one instant: ``lambda = 1 - F Fdot / (|F| Fdot_ref)``
     with ``Fdot = (F - z) / tau_f``, whatever the motion's direction."""
