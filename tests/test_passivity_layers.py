@@ -125,6 +125,28 @@ def test_observer_energy_is_the_integral_of_the_port_power(runs):
     assert np.all(r.outer["observer_energy"] <= r.outer["observer_port_energy"] + 1e-12)
 
 
+def test_the_observer_acts_only_on_a_deficit_beyond_its_initial_energy():
+    """(O2)-(O4) at one instant: ``E_obs = E_0 + E_port - H``; no damping while ``E_obs >= 0``, else
+    ``alpha = -E_obs / (tau (|v|^2 + v0^2))`` (below the cap)."""
+    from phrikit.interaction.passivity import V_FLOOR
+    from phrikit.interaction.shaping import ShapingContext
+
+    adm = admittance()  # Md = 1 kg, Gd = 0: H = v^2 / 2
+    zero, v = jnp.zeros(1), 0.1
+    ctx = ShapingContext(0.0, zero, zero, zero, zero, jnp.array([v]), zero, jnp.array([v]), jnp.array([2.0]), zero,
+                         PointMass(), adm)
+    H = 0.5 * v**2
+    for E0, E_port in ((0.0, 0.0), (0.02, 0.0), (0.02, -0.02), (0.0, 0.01)):
+        obs = PassivityObserver(time_constant=0.01, max_damping=1e6, initial_energy=E0)
+        out, power, signals = obs(ctx, jnp.asarray(E_port), jnp.array([0.3]))
+        E_obs = E0 + E_port - H
+        assert float(signals["observer_energy"]) == pytest.approx(E_obs, abs=1e-15)
+        alpha = max(0.0, -E_obs) / (0.01 * (v**2 + V_FLOOR**2))
+        assert float(signals["observer_damping"]) == pytest.approx(alpha, rel=1e-12, abs=1e-12), (E0, E_port)
+        np.testing.assert_allclose(out, [0.3 - alpha * v], rtol=1e-12)  # (O4), Md = 1 kg
+        assert float(power) == pytest.approx(2.0 * v)  # (O1): F . w, w = v without a measured state
+
+
 def pushing_hand(intent=0.0, push=0.025, stiffness=300.0):
     """hri_operator's operator (1.5 kg hand, 300 N/m, 25 N s/m) with its half-sine push of ``push`` (m), shortened
     to 0.1-1.1 s, its intent ``intent`` (m) off the path."""
@@ -153,6 +175,71 @@ def test_intent_damping_lowers_the_human_effort_and_the_tank_still_balances():
     assert np.all(runs["fixed"].outer["damping_ratio"] == 1.0)
     assert np.min(intent) < 0.5 and np.max(intent) > 1.5  # lowered while speeding up, raised while braking
     assert effort["intent"] < 0.95 * effort["fixed"]
+    for r in runs.values():
+        o = r.outer
+        np.testing.assert_allclose(o["tank_level"] + o["tank_drained"] - o["tank_filled"], tank.initial, rtol=1e-9)
+
+
+def test_the_observer_with_an_initial_energy_leaves_a_passive_loop_alone():
+    """The one-mass push (stable): the port returns a little of what the PD's lag stored (E_obs of (O2) with
+    E_0 = 0 dips, measured -0.26 mJ), so Hannaford and Ryu's controller acts and costs effort (measured +1.5 %);
+    with E_0 = 10 mJ it never acts and the run is the plain one (docs/passivity.md, "Transparency")."""
+    hand = pushing_hand()
+    runs = {}
+    # One structure (max_damping and initial_energy are leaves): one compilation for the three.
+    for name, (cap, E0) in {"plain": (0.0, 0.0), "E0 = 0": (1e4, 0.0), "E0 = 10 mJ": (1e4, 0.01)}.items():
+        ref = pk.CartesianAdmittance(pk.Constant([0.0]), 10.0, 10.0, 1.0,
+                                     shapers=[PassivityObserver(max_damping=cap, initial_energy=E0)])
+        runs[name] = pk.simulate(PointMass(), PD(), ref, q0=[0.0], interaction=hand, t_final=1.5)
+    effort = {k: np.trapezoid(np.abs(r.F_h[:, 0]), r.t) for k, r in runs.items()}  # N s
+    dip = np.min(runs["plain"].outer["observer_energy"])
+    assert -1e-3 < dip < -1e-4  # J: a deficit, far below the 10 mJ reserve
+    assert np.max(runs["E0 = 0"].outer["observer_damping"]) > 100.0 and effort["E0 = 0"] > 1.01 * effort["plain"]
+    assert np.all(runs["E0 = 10 mJ"].outer["observer_damping"] == 0.0)
+    assert effort["E0 = 10 mJ"] == pytest.approx(effort["plain"], rel=1e-12)
+    seen = {k: runs[k].outer["observer_energy"] for k in ("plain", "E0 = 10 mJ")}
+    np.testing.assert_allclose(seen["E0 = 10 mJ"], seen["plain"] + 0.01, atol=1e-12)  # (O2): E_0 + E_port - H
+
+
+def test_the_force_derivative_law_lowers_the_damping_while_force_and_its_rate_agree():
+    """Duchaine and Gosselin's law (V4)-(V5), (V2)-(V3) at one instant: ``lambda = 1 - F Fdot / (|F| Fdot_ref)``
+    with ``Fdot = (F - z) / tau_f``, whatever the motion's direction."""
+    from phrikit.interaction.shaping import ShapingContext
+
+    law = VariableAdmittance(law="force_derivative", force_rate=10.0, force_filter=0.02)
+    adm = pk.CartesianAdmittance(pk.Constant([0.0]), 10.0, 10.0, 1.0)
+    zero = jnp.zeros(1)
+    # (F, z, expected lambda): |Fdot| = 0.1 N / 0.02 s = 5 N/s, so lambda = 1 -+ 5 / 10.
+    cases = [(2.0, 1.9, 0.5), (2.0, 2.1, 1.5), (-2.0, -1.9, 0.5), (-2.0, -2.1, 1.5)]
+    for F, z, expected in cases:
+        for v in (0.05, -0.05):
+            ctx = ShapingContext(0.0, zero, zero, zero, zero, jnp.array([v]), zero, jnp.array([v]),
+                                 jnp.array([F]), zero, PointMass(), adm)
+            a_in = jnp.array([0.3])
+            out, rate, signals = law(ctx, jnp.array([z]), a_in)
+            assert float(signals["damping_ratio"]) == pytest.approx(expected, abs=1e-6), (F, z, v)
+            np.testing.assert_allclose(rate, [(F - z) / 0.02], rtol=1e-12)  # dz/dt = Fdot (V4)
+            # (V3): the damping Cd -> lambda Cd, i.e. (1 - lambda) Cd v / Md added to the acceleration.
+            np.testing.assert_allclose(out, a_in + (1.0 - float(signals["damping_ratio"])) * 10.0 * v / 10.0,
+                                       rtol=1e-12)
+    assert law.init(0.0, PointMass(), adm).shape == (1,)  # z(0) = 0: the run starts unloaded
+
+
+def test_the_force_derivative_law_on_the_push_against_the_fixed_admittance():
+    """The one-mass push of the test above with Duchaine and Gosselin's law at its defaults (Fdot_ref = 1 N/s,
+    tau_f = 20 ms, lambda in [0.2, 2]): the effort measured 1.0 % below the fixed admittance's (2026-12-22);
+    the tank balances."""
+    hand = pushing_hand()
+    tank = EnergyTank()
+    runs = {}
+    for name, ratios in (("fixed", (1.0, 1.0)), ("intent", (0.2, 2.0))):
+        law = VariableAdmittance(0.1, *ratios, law="force_derivative")
+        ref = pk.CartesianAdmittance(pk.Constant([0.0]), 10.0, 10.0, 1.0, shapers=[law, tank])
+        runs[name] = pk.simulate(PointMass(), PD(), ref, q0=[0.0], interaction=hand, t_final=1.5)
+    effort = {k: np.trapezoid(np.abs(r.F_h[:, 0]), r.t) for k, r in runs.items()}  # N s
+    o = runs["intent"].outer
+    assert np.min(o["damping_ratio"]) == pytest.approx(0.2) and np.max(o["damping_ratio"]) == pytest.approx(2.0)
+    assert effort["intent"] < 0.995 * effort["fixed"]
     for r in runs.values():
         o = r.outer
         np.testing.assert_allclose(o["tank_level"] + o["tank_drained"] - o["tank_filled"], tank.initial, rtol=1e-9)
@@ -237,8 +324,12 @@ def test_a_file_with_a_tank_plots_its_level(runs, tmp_path):
     ("  tank:\n    initial: 9\n", ["reference.tank.initial = 9", "upper"]),
     ("  tank:\n    port: joint\n", ["reference.tank.port = 'joint'", "'measured' or 'admittance'"]),
     ("  observer:\n    time_constant: 0\n", ["reference.observer.time_constant = 0", "> 0"]),
+    ("  observer:\n    initial_energy: -1\n", ["reference.observer.initial_energy = -1", ">= 0"]),
     ("  variable_admittance:\n    max_ratio: 0.5\n", ["reference.variable_admittance.max_ratio = 0.5", ">= 1"]),
     ("  variable_admittance:\n    min_ratio: 2\n", ["reference.variable_admittance.min_ratio = 2", "-1 to 1"]),
+    ("  variable_admittance:\n    law: jerk\n",
+     ["reference.variable_admittance.law = 'jerk'", "'acceleration' or 'force_derivative'"]),
+    ("  variable_admittance:\n    force_filter: 0\n", ["reference.variable_admittance.force_filter = 0", "> 0"]),
 ])
 def test_bad_file_values_name_the_key(section, expected):
     with pytest.raises(ExperimentFileError) as info:
