@@ -473,8 +473,9 @@ class _CartesianAdmittanceSection(_Strict):
         "on the reference (docs/model.md section 12); leave out for none"
     )
     variable_admittance: _VariableSection | None = Field(
-        None, description="phrikit.interaction.variable.VariableAdmittance (Lecours et al. 2012): the damping "
-        "lowered while the human accelerates the motion, raised while it brakes it; after modes, before the tank, "
+        None, description="phrikit.interaction.variable.VariableAdmittance (law: acceleration, Lecours et al. "
+        "2012; law: force_derivative, Duchaine and Gosselin 2007): the damping lowered while the human speeds the "
+        "motion up, raised while it brakes it; after modes, before the tank, "
         "which meters it (docs/passivity.md); leave out for none"
     )
     tank: _TankSection | None = Field(
