@@ -242,11 +242,13 @@ def test_the_operator_figure_is_scaled_to_the_data_and_marks_a_box_face_beyond_i
     the curves' scale and names the face's distance instead of drawing it."""
     from matplotlib.figure import Figure
 
+    from phrikit.experiments.figure_data import figure_run
     from phrikit.experiments.figures import _operator_panels
 
-    r = operator_run.results["ARINNSE"]
+    drawn = figure_run(operator_run)  # what the figure workers get: the intent x_i(t) computed here
+    r = drawn.results["ARINNSE"]
     fig = Figure()
-    top = _operator_panels(fig, operator_run, r, None)
+    top = _operator_panels(fig, drawn, r, None)
     curves = [line.get_ydata() for line in top.get_lines() if line.get_label() in ("reference $x_r$", "actual $x$")]
     span = max(float(np.ptp(np.concatenate(curves))), 1e-9)
     low, high = top.get_ylim()

@@ -1,5 +1,5 @@
 """Start-up and exit: ``phrikit --help`` imports no JAX, every public name still resolves, float64 is still on,
-and the figure workers' forkserver ends without the interpreter's teardown.
+the figure workers' forkserver ends without the interpreter's teardown, and the figure workers import no JAX.
 
 ``phrikit/__init__`` imports its parts on first use (PEP 562); these run in
 fresh interpreters, since the test process has long imported everything.
@@ -9,6 +9,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -90,3 +91,42 @@ with fp.FigurePool(1) as pool:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
     assert out.returncode == 0 and out.stdout.strip() == "[]", out.stderr
     assert marker.exists() is not fast_exit
+
+
+def test_the_figure_workers_import_no_jax_and_draw_the_same_files(tmp_path):
+    """The CLI hands its workers a FigureRun (plain arrays): unpickling it and drawing from it imports neither
+    JAX nor the schema, in the worker or in the process that unpickles it, and the PNG files are byte for byte
+    those drawn in this process from the ExperimentRun itself. A Deferred argument is computed once for the
+    groups that share it."""
+    import pickle
+
+    from phrikit.experiments import figures, load_experiment, run_experiment, shipped_experiments
+    from phrikit.experiments.figure_data import figure_run
+
+    run = run_experiment(load_experiment(shipped_experiments()["paper_hri"]).with_overrides(t_final=0.2))
+    for folder in ("here", "worker"):
+        (tmp_path / folder).mkdir()
+    here = figures.hri_figures(run, tmp_path / "here", only=(0, 6))  # Figures 11 and 17: a joint, the weights
+    (tmp_path / "run.pkl").write_bytes(pickle.dumps(figure_run(run)))
+    watched = ["jax", "jaxlib", "equinox", "pydantic", "phrikit.experiments.schema", "phrikit.simulation"]
+    got = _fresh(f"""
+import json, pickle, sys
+import phrikit.cli.figure_pool as fp
+calls = []
+def load(path):
+    calls.append(path)
+    return pickle.loads(open(path, "rb").read())
+run = fp.Deferred(load, {str(tmp_path / "run.pkl")!r})
+with fp.FigurePool(1) as pool:  # one worker: the one that drew is the one asked what it imported
+    for only in ((0,), (6,)):
+        pool.submit("phrikit.experiments.figures:hri_figures", run, {str(tmp_path / "worker")!r}, only=only)
+    pool.submit("phrikit.cli.figure_pool:loaded_modules", {watched!r})
+    got = [str(p) for p in pool.collect()]
+print(json.dumps({{"pngs": [p for p in got if p.endswith(".png")], "worker": [p for p in got if not p.endswith(".png")],
+                  "here": fp.loaded_modules({watched!r}), "calls": len(calls)}}))
+""")
+    assert (got["worker"], got["here"], got["calls"]) == ([], [], 1)
+    assert [Path(p).name for p in got["pngs"]] == [p.name for p in here] == [
+        "figure11_hri_joint1.png", "figure17_hri_nn_weights.png"]
+    for drawn, own in zip(got["pngs"], here, strict=True):
+        assert Path(drawn).read_bytes() == own.read_bytes()

@@ -9,6 +9,15 @@ fork, never a second JAX import, and no process is forked from a
 multithreaded one. Where ``forkserver`` does not exist (Windows) or
 ``workers=0``, the groups are drawn in this process, in order.
 
+The workers import no JAX: the plotting code imports NumPy and matplotlib
+only, and the commands hand them each run as a
+:class:`~phrikit.experiments.figure_data.FigureRun` (plain arrays, made
+here, by a :class:`Deferred`, in the thread that submits the group), never
+the ``ExperimentRun`` whose pydantic config would import the schema and JAX
+to unpickle. So the forkserver starts in a fraction of a second and leaves
+the other core to this process's tracing (benchmarks/README.md, #26 third
+stage; :func:`loaded_modules` lets tests/test_startup.py check it).
+
 Ctrl-C reaches every process of the terminal's process group. The
 forkserver is started with SIGINT ignored, so it and the workers it forks
 ignore it too (an ignored signal stays ignored across ``exec`` and
@@ -21,6 +30,7 @@ from __future__ import annotations
 import importlib
 import multiprocessing
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -36,6 +46,36 @@ def _timed(target: str, args: tuple, kwargs: dict) -> tuple[list[Path], float]:
     start = time.perf_counter()
     module, name = target.split(":")
     return getattr(importlib.import_module(module), name)(*args, **kwargs), time.perf_counter() - start
+
+
+def loaded_modules(names: list[str]) -> list[str]:
+    """Those of ``names`` this process has imported (a figure "group" of no files, for tests and diagnostics)."""
+    return [name for name in names if name in sys.modules]
+
+
+class Deferred:
+    """An argument of :meth:`FigurePool.submit` computed when the group is handed to a worker, once for all the
+    groups that share it: ``fn(*args)``, in the submitting thread, so the command goes on meanwhile."""
+
+    def __init__(self, fn: Callable[..., Any], *args: Any):
+        self._fn, self._args = fn, args
+        self._lock = threading.Lock()
+        self._done = False
+        self._value: Any = None
+
+    def value(self) -> Any:
+        with self._lock:
+            if not self._done:
+                self._value = self._fn(*self._args)
+                self._done, self._fn, self._args = True, None, ()
+            return self._value
+
+
+def _resolved(args: tuple, kwargs: dict) -> tuple[tuple, dict]:
+    def get(a: Any) -> Any:
+        return a.value() if isinstance(a, Deferred) else a
+
+    return tuple(get(a) for a in args), {k: get(v) for k, v in kwargs.items()}
 
 
 def _ignore_sigint() -> None:
@@ -130,15 +170,16 @@ class FigurePool:
         self._submitters.append(thread)
 
     def submit(self, target: str, *args: Any, **kwargs: Any) -> None:
+        """Draw ``target(*args, **kwargs)`` in a worker; a :class:`Deferred` argument is computed first."""
         if self._pool is None:
-            self._jobs.append(_timed(target, args, kwargs))
+            self._jobs.append(_timed(target, *_resolved(args, kwargs)))
             return
         slot = len(self._jobs)
         self._jobs.append(None)
 
         def put() -> None:
             try:
-                self._jobs[slot] = self._pool.submit(_timed, target, args, kwargs)
+                self._jobs[slot] = self._pool.submit(_timed, target, *_resolved(args, kwargs))
             except Exception as exc:  # raised by collect(), in the main thread, not printed by this one
                 self._jobs[slot] = exc
 

@@ -281,7 +281,7 @@ def reproduce(
     """
     started = time.perf_counter()
     console = stderr()
-    from phrikit.cli.figure_pool import FigurePool, start_early
+    from phrikit.cli.figure_pool import Deferred, FigurePool, start_early
 
     if figures:
         start_early()  # the workers' imports overlap this process's
@@ -289,6 +289,7 @@ def reproduce(
 
     import phrikit
     from phrikit.experiments import load_experiment, shipped_experiments
+    from phrikit.experiments.figure_data import figure_run
     from phrikit.experiments.paper import EXPERIMENTS, FIGURE_GROUPS
     from phrikit.experiments.report import results_document, tables_markdown
     from phrikit.experiments.runner import scaled_t_final
@@ -333,9 +334,10 @@ def reproduce(
                     # Drawn by the workers while the next runs simulate, as two interleaved halves
                     # (odd and even figures are of similar cost), so both workers share each group.
                     name, first, count = FIGURE_GROUPS[section]
+                    drawn = Deferred(figure_run, runs[section])  # plain arrays: the workers import no JAX
                     for half in (0, 1):
                         pool.submit(
-                            f"phrikit.experiments.figures:{name}", runs[section], out, first_number=first,
+                            f"phrikit.experiments.figures:{name}", drawn, out, first_number=first,
                             only=tuple(range(half, count, 2)),
                         )
         runs = {sec: runs[sec] for sec in configs}  # the paper's order again, for the tables
@@ -386,13 +388,14 @@ def run(
     """
     started = time.perf_counter()
     console = stderr()
-    from phrikit.cli.figure_pool import FigurePool, start_early
+    from phrikit.cli.figure_pool import Deferred, FigurePool, start_early
 
     if figures:
         start_early()  # the workers' imports overlap this process's
     enable_cache(cache_dir, not no_cache)
 
     from phrikit.experiments import load_experiment
+    from phrikit.experiments.figure_data import figure_run
     from phrikit.experiments.figure_plan import figure_plan
     from phrikit.experiments.report import run_document, run_markdown
 
@@ -423,8 +426,9 @@ def run(
                 on_done=lambda *_: steps.done(),
             ))
             if c is config:
+                drawn = Deferred(figure_run, results[0])  # plain arrays: the workers import no JAX
                 for target, kwargs in _figure_jobs(plan):
-                    pool.submit(f"phrikit.experiments.figures:{target}", results[0], out, **kwargs)
+                    pool.submit(f"phrikit.experiments.figures:{target}", drawn, out, **kwargs)
         main_run, fine = results[0], (results[1] if len(results) > 1 else None)
         _write_outputs(
             steps, out, run_document(main_run), run_markdown(main_run, fine),

@@ -19,13 +19,19 @@ checkout they are also under ``experiments/`` at the repository root.
 
 from __future__ import annotations
 
+import importlib
 from importlib import resources
 from pathlib import Path
 
-from phrikit.experiments.friction_study import friction_study
-from phrikit.experiments.operator_study import gain_study, stability_map
-from phrikit.experiments.runner import ExperimentRun, build, run_experiment
-from phrikit.experiments.schema import Experiment, ExperimentFileError, load_experiment, parse_experiment
+#: Public name -> the module that defines it, imported on first access (PEP 562), so that the figure
+#: workers can import :mod:`~phrikit.experiments.figures` without the schema, the runner and JAX.
+_EXPORTS = {
+    "friction_study": "phrikit.experiments.friction_study",
+    **dict.fromkeys(("gain_study", "stability_map"), "phrikit.experiments.operator_study"),
+    **dict.fromkeys(("ExperimentRun", "build", "run_experiment"), "phrikit.experiments.runner"),
+    **dict.fromkeys(("Experiment", "ExperimentFileError", "load_experiment", "parse_experiment"),
+                    "phrikit.experiments.schema"),
+}
 
 __all__ = [
     "Experiment",
@@ -65,8 +71,22 @@ def resolve_experiment(name_or_path: str | Path) -> Path:
     if stem in shipped:
         return shipped[stem]
     names = ", ".join(shipped) or "none"
+    from phrikit.experiments.schema import ExperimentFileError
+
     raise ExperimentFileError(
         str(name_or_path), "file", str(name_or_path), "",
         message=f"no such file, and not a shipped experiment (shipped: {names})",
     )
 
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(_EXPORTS[name]), name)
+        globals()[name] = value  # found once; later reads do not come here
+        return value
+    raise AttributeError(f"module 'phrikit.experiments' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_EXPORTS})

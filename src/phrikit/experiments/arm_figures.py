@@ -14,27 +14,30 @@ Four figures, each with every controller of the file (``phrikit run``):
   no meshes: the shipped models are inertial-only).
 
 The two-link arm keeps the paper's figures (:mod:`phrikit.experiments.figures`).
+Like those, these read a :class:`~phrikit.experiments.figure_data.FigureRun`,
+whose :class:`~phrikit.experiments.figure_data.ArmData` holds the joint frames
+of the poses (computed with JAX where the run was simulated), so drawing them
+imports no JAX.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import jax
 import matplotlib as mpl
 import numpy as np
 
 from phrikit.analysis.plots import ROLE_COLORS, STYLE, controller_color, new_figure, plot_series, save_png, shade_window
-from phrikit.experiments.runner import ExperimentRun, build_robot
+from phrikit.experiments.figure_data import ArmData, FigureRun, as_figure_run
+
+if TYPE_CHECKING:
+    from phrikit.experiments.runner import ExperimentRun
 
 __all__ = ["ARM_FIGURES", "arm_figures"]
 
 #: File stems of :func:`arm_figures`, in drawing order.
 ARM_FIGURES = ("arm_path", "arm_joint_errors", "arm_torques", "arm_poses")
-
-#: Instants of the pose drawing, as fractions of the run.
-POSE_FRACTIONS = (0.0, 0.25, 0.5, 0.75, 1.0)
-
 
 def _save(fig, out_dir: Path, name: str) -> Path:
     path = out_dir / f"{name}.png"
@@ -47,21 +50,16 @@ def _grid(n: int) -> tuple[int, int]:
     return -(-n // cols), cols
 
 
-def _window(run: ExperimentRun):
-    from phrikit.experiments.figures import push_window  # figures imports this module's neighbours
-
-    return push_window(run.config)
-
-
-def arm_figures(run: ExperimentRun, out_dir: Path) -> list[Path]:
+def arm_figures(run: FigureRun | ExperimentRun, out_dir: Path) -> list[Path]:
     """Draw :data:`ARM_FIGURES` for ``run`` into ``out_dir``; returns the paths written."""
+    run = as_figure_run(run)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    robot = build_robot(run.config.robot)
+    robot = run.arm
     results = run.results
     colors = {name: controller_color(name, i) for i, name in enumerate(results)}
-    window = _window(run)
-    title = run.config.name  # the file's title is a sentence: too long above a 3-D axes
+    window = run.push
+    title = run.name  # the file's title is a sentence: too long above a 3-D axes
     paths = []
     with mpl.rc_context(STYLE):
         paths.append(_path_figure(results, colors, window, title, out_dir))
@@ -100,11 +98,14 @@ def _path_figure(results, colors, window, title, out_dir):
 
 
 def _joint_figure(results, colors, window, title, out_dir, robot, kind):
+    """``robot``: an :class:`ArmData` or an arm (anything with ``n_joints`` and, if it has limits,
+    ``torque_limit``)."""
     n = robot.n_joints
     rows, cols = _grid(n)
     fig = new_figure((4.2 * cols, 2.3 * rows + 0.6))
     axes = fig.subplots(rows, cols, squeeze=False, sharex=True).ravel()
-    limit = np.asarray(robot.torque_limit, dtype=float) if hasattr(robot, "torque_limit") else np.full(n, np.inf)
+    stated = getattr(robot, "torque_limit", None)
+    limit = np.full(n, np.inf) if stated is None else np.asarray(stated, dtype=float)
     for j in range(n):
         ax = axes[j]
         for name, r in results.items():
@@ -137,10 +138,9 @@ def _joint_figure(results, colors, window, title, out_dir, robot, kind):
     return _save(fig, out_dir, "arm_joint_errors" if kind == "errors" else "arm_torques")
 
 
-def _pose_figure(results, title, out_dir, robot):
+def _pose_figure(results, title, out_dir, arm: ArmData):
     name, r = next(iter(results.items()))
-    idx = sorted({min(len(r.t) - 1, round(f * (len(r.t) - 1))) for f in POSE_FRACTIONS})
-    frames = np.asarray(jax.vmap(robot.frame_positions)(np.asarray(r.q[idx])))
+    idx, frames = list(arm.pose_index), arm.frames
     fig = new_figure((7, 6))
     ax = fig.add_subplot(projection="3d")
     shades = np.linspace(0.75, 0.1, len(idx))

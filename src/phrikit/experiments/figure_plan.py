@@ -1,7 +1,9 @@
 """Which figures ``phrikit run`` draws for an experiment: they follow what the experiment contains.
 
 Kept apart from :mod:`phrikit.experiments.figures` so the CLI can count the
-figures (for its progress display) without importing matplotlib.
+figures (for its progress display) without importing matplotlib; and the
+schema is imported only where a plan is made, so the figure workers, which
+unpickle a :class:`FigureGroup`, never import it (nor JAX, which it imports).
 
 - Every controller of the file appears in the comparison figures (joint
   tracking, error and control input per joint), drawn for every file with
@@ -28,8 +30,10 @@ figures (for its progress display) without importing matplotlib.
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
-from phrikit.experiments import schema as s
+if TYPE_CHECKING:
+    from phrikit.experiments import schema as s
 
 __all__ = ["FigureGroup", "figure_plan", "has_modes", "has_operator", "has_passivity"]
 
@@ -55,12 +59,16 @@ class FigureGroup:
 
 def has_modes(config: s.Experiment) -> bool:
     """True where the reference has cooperation modes or an emergency stop (the ``"modes"`` figure)."""
+    from phrikit.experiments import schema as s
+
     ref = config.reference
     return isinstance(ref, s.CartesianAdmittanceConfig) and (ref.modes is not None or ref.emergency_stop is not None)
 
 
 def has_passivity(config: s.Experiment) -> bool:
     """True where the reference has an energy tank, a passivity observer or a variable admittance."""
+    from phrikit.experiments import schema as s
+
     ref = config.reference
     return isinstance(ref, s.CartesianAdmittanceConfig) and any(
         x is not None for x in (ref.tank, ref.observer, ref.variable_admittance))
@@ -73,6 +81,8 @@ def has_operator(config: s.Experiment) -> bool:
 
 def figure_plan(config: s.Experiment) -> list[FigureGroup]:
     """The figure groups of ``config``, in drawing order (see the module docstring)."""
+    from phrikit.experiments import schema as s
+
     n_joints = len(config.initial_state.q0)
     if not isinstance(config.robot, s.TwoLinkConfig):
         groups = [FigureGroup(None, ("arm",), 4)]

@@ -12,12 +12,18 @@ axes and a legend; the tracking figures add a panel zooming on the first
 2 s, where the transient is, and the interaction figures shade the 10-15 s
 window of the human's push. The same drawings, unnumbered, serve
 ``phrikit run`` for any experiment file.
+
+The drawings read a :class:`~phrikit.experiments.figure_data.FigureRun`
+(an ``ExperimentRun`` is converted on entry), so this module imports
+neither JAX nor the experiment schema: the figure workers of the CLI
+import it without them.
 """
 
 from __future__ import annotations
 
 from collections.abc import Collection, Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib as mpl
 import numpy as np
@@ -35,24 +41,17 @@ from phrikit.analysis.plots import (
     shade_window,
 )
 from phrikit.errors import ParameterError
-from phrikit.experiments import schema as s
-from phrikit.experiments.figure_plan import PARTS, FigureGroup, figure_plan, has_modes, has_operator, has_passivity
+from phrikit.experiments.figure_data import FigureRun, FigureSeries, as_figure_run, push_window
+from phrikit.experiments.figure_plan import PARTS, FigureGroup
 from phrikit.experiments.paper import FIGURE_GROUPS
-from phrikit.experiments.runner import ExperimentRun
-from phrikit.simulation import SimulationResult
+
+if TYPE_CHECKING:
+    from phrikit.experiments.runner import ExperimentRun
 
 __all__ = ["experiment_figures", "hri_figures", "paper_figures", "push_window", "tracking_figures"]
 
 #: Length of the zoom on the transient, s.
 ZOOM_S = 2.0
-
-
-def push_window(config: s.Experiment) -> tuple[float, float] | None:
-    """``(t_start, t_end)`` of the human-force pulse of an experiment, s, if it has one."""
-    force = config.interaction.human_force
-    if isinstance(force, s.HalfSinePulseConfig | s.ConstantPulseConfig):
-        return (force.t_start, force.t_end)
-    return None
 
 
 def _title(number: int | None, text: str, prefix: str) -> str:
@@ -65,7 +64,7 @@ def _save(fig: Figure, out_dir: Path, name: str) -> Path:
     return path
 
 
-def _setting(run: ExperimentRun) -> str:
+def _setting(run: FigureRun) -> str:
     return f"phrikit, RK4 dt = {run.dt:g} s"
 
 
@@ -89,7 +88,7 @@ def _legend_below(fig: Figure, ax: Axes, ncol: int | None = None) -> None:
 
 
 def _comparison(
-    run: ExperimentRun, signal: str, joint: int, title: str, ylabel: str, *, log_panel: bool = False,
+    run: FigureRun, signal: str, joint: int, title: str, ylabel: str, *, log_panel: bool = False,
     abs_label: str | None = None,
 ) -> Figure:
     """Full run (left), the first 2 s (right) and optionally ``|signal|`` on a log scale (below)."""
@@ -152,7 +151,7 @@ def _comparison(
     zoom.set_xlim(*zoom_range)
     if low is not None:
         low.set_yscale("log")
-        window = run.config.simulation.metrics_window
+        window = run.metrics_window
         low.axvspan(t_end - window, t_end, color="0.85", alpha=0.7, lw=0, zorder=0,
                     label=f"Ema window (last {window:g} s)")
         low.set_xlim(first.t[0], t_end)
@@ -180,15 +179,16 @@ def _selection(only: Collection[int] | None, count: int) -> Collection[int] | No
 
 
 def tracking_figures(
-    run: ExperimentRun, out_dir: Path, *, first_number: int | None = 5, only: Collection[int] | None = None
+    run: FigureRun | ExperimentRun, out_dir: Path, *, first_number: int | None = 5, only: Collection[int] | None = None
 ) -> list[Path]:
     """Figures 5-10 (or their unnumbered equivalents): tracking, error and control per joint.
 
     ``only`` draws just those figures of the group (0-based, in order; the
     numbering is unchanged), so the group can be split between workers.
     """
+    run = as_figure_run(run)
     out_dir = Path(out_dir)
-    prefix = run.config.name
+    prefix = run.name
     n_joints = next(iter(run.results.values())).q.shape[1]
     paths = []
     # (signal, caption, y label, with a log panel of |e_j|, file stem)
@@ -221,7 +221,7 @@ def tracking_figures(
 
 
 def _deviation_pair(
-    fig: Figure, r: SimulationResult, actual: np.ndarray, reference: np.ndarray, desired: np.ndarray,
+    fig: Figure, r: FigureSeries, actual: np.ndarray, reference: np.ndarray, desired: np.ndarray,
     sym: str, index: int, unit: str, small_unit: str, factor: float, window,
 ) -> Axes:
     """Actual, reference and desired (top) and their deviations from desired (bottom); returns the top axes."""
@@ -248,7 +248,7 @@ def _deviation_pair(
 
 
 def _per_joint(
-    fig: Figure, r: SimulationResult, y: np.ndarray, sym: str, unit: str, window, *, zoom: bool
+    fig: Figure, r: FigureSeries, y: np.ndarray, sym: str, unit: str, window, *, zoom: bool
 ) -> Axes:
     """One row per joint (plus a zoom on the first 2 s); returns the top-left axes."""
     n = y.shape[1]
@@ -281,17 +281,10 @@ def _per_joint(
     return rows[0][0]
 
 
-def _operator_panels(fig: Figure, run: ExperimentRun, r: SimulationResult, window) -> Axes:
+def _operator_panels(fig: Figure, run: FigureRun, r: FigureSeries, window) -> Axes:
     """Top: the operator's intent ``x_i``, ``x_r`` and ``x`` as deviations from ``x_d`` (mm) along the axis the
     intent leaves ``x_d`` most, with the safety layer's box there; bottom: ``F_h`` (N)."""
-    import jax
-
-    from phrikit.experiments.runner import build_operator, build_reference
-
-    cfg = run.config
-    reference = build_reference(cfg.reference)
-    op = build_operator(cfg.interaction.operator, getattr(reference, "path", None))
-    x_i = np.asarray(jax.vmap(lambda t: op.intended(t)[0])(r.t))
+    x_i = r.intent
     k = int(np.argmax(np.max(np.abs(x_i - r.x_d), axis=0)))
     top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(3, 2))
     curves = []
@@ -304,8 +297,7 @@ def _operator_panels(fig: Figure, run: ExperimentRun, r: SimulationResult, windo
     finite = np.concatenate([c[np.isfinite(c)] for c in curves] + [np.zeros(1)])
     pad = max(0.08 * float(np.ptp(finite)), 0.05)
     low, high = float(finite.min()) - pad, float(finite.max()) + pad
-    safety = getattr(cfg.reference, "safety", None)
-    for bound, name in ((getattr(safety, "box_lower", None), "lower"), (getattr(safety, "box_upper", None), "upper")):
+    for bound, name in ((run.box_lower, "lower"), (run.box_upper, "upper")):
         if bound is None:
             continue
         face = 1e3 * (bound[k] - r.x_d[:, k])
@@ -336,7 +328,7 @@ def _operator_panels(fig: Figure, run: ExperimentRun, r: SimulationResult, windo
 
 
 def hri_figures(
-    run: ExperimentRun,
+    run: FigureRun | ExperimentRun,
     out_dir: Path,
     *,
     controller: str | None = None,
@@ -354,11 +346,12 @@ def hri_figures(
     names carry the controller's label when ``controller`` is given and
     ``prefixed`` is true.
     """
+    run = as_figure_run(run)
     out_dir = Path(out_dir)
     name = controller or next(iter(run.results))
     r = run.results[name]
-    window = push_window(run.config)
-    prefix = run.config.name if controller is None or not prefixed else f"{run.config.name}_{name}"
+    window = run.push
+    prefix = run.name if controller is None or not prefixed else f"{run.name}_{name}"
     if parts is not None and (first_number is not None or not set(parts) <= set(PARTS)):
         raise ParameterError("parts", parts, f"None, or with first_number=None a subset of {', '.join(PARTS)}")
     push = f"; human push {window[0]:g}-{window[1]:g} s shaded" if window is not None else ""
@@ -402,17 +395,15 @@ def hri_figures(
     def modes():
         from phrikit.experiments.modes_figure import draw_modes
 
-        ref = run.config.reference
         fig = new_figure((11, 8))
-        top = draw_modes(fig, r, *(None if c is None else c.model_dump() for c in (ref.modes, ref.emergency_stop)))
+        top = draw_modes(fig, r, run.modes, run.stop)
         emit(fig, top, "Cooperation mode and emergency stop on the measured force", "modes")
 
     def passivity():
         from phrikit.experiments.passivity_figure import draw_passivity
 
-        tank = run.config.reference.tank
         fig = new_figure((11, 6))
-        top = draw_passivity(fig, r, None if tank is None else tank.model_dump())
+        top = draw_passivity(fig, r, run.tank)
         emit(fig, top, "Passivity layers: energy tank level, observed energy, gain and damping ratio", "passivity")
 
     def operator():
@@ -430,9 +421,9 @@ def hri_figures(
                                           "Norm of the NN weights of the designed controller", "nn_weights")),
         ("beta", lambda: adaptation(r.beta, "reference", r"$\beta$",
                                     "Adaptive term β of the designed controller", "beta")),
-        *((("modes", modes),) if has_modes(run.config) else ()),
-        *((("passivity", passivity),) if has_passivity(run.config) else ()),
-        *((("operator", operator),) if has_operator(run.config) else ()),
+        *((("modes", modes),) if run.has_modes else ()),
+        *((("passivity", passivity),) if run.has_passivity else ()),
+        *((("operator", operator),) if run.has_operator else ()),
     ]
     only = _selection(only, len(figures))
     with mpl.rc_context(STYLE):
@@ -446,7 +437,7 @@ def hri_figures(
 # --- entry points ------------------------------------------------------------------
 
 
-def paper_figures(runs: Mapping[str, ExperimentRun], out_dir: Path) -> list[Path]:
+def paper_figures(runs: Mapping[str, FigureRun | ExperimentRun], out_dir: Path) -> list[Path]:
     """Figures 5-18 from the ``"tracking"`` and ``"hri"`` runs of ``phrikit reproduce``."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -456,16 +447,20 @@ def paper_figures(runs: Mapping[str, ExperimentRun], out_dir: Path) -> list[Path
     return paths
 
 
-def experiment_figures(run: ExperimentRun, out_dir: Path, group: FigureGroup | None = None) -> list[Path]:
-    """Unnumbered figures for any experiment (``phrikit run``), as :func:`figure_plan` lists them.
+def experiment_figures(
+    run: FigureRun | ExperimentRun, out_dir: Path, group: FigureGroup | None = None
+) -> list[Path]:
+    """Unnumbered figures for any experiment (``phrikit run``), as
+    :func:`~phrikit.experiments.figure_plan.figure_plan` lists them.
 
     ``group`` draws one group of that plan (so the groups can be shared
     between workers); default: all of them.
     """
+    run = as_figure_run(run)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
-    for g in figure_plan(run.config) if group is None else [group]:
+    for g in run.plan if group is None else [group]:
         if g.parts == ("arm",):
             from phrikit.experiments.arm_figures import arm_figures
 

@@ -7,11 +7,15 @@ Drawn by ``phrikit run`` for an experiment whose Cartesian admittance has
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from matplotlib.figure import Figure
 
 from phrikit.analysis.plots import plot_series
-from phrikit.simulation import SimulationResult
+
+if TYPE_CHECKING:
+    from phrikit.simulation import SimulationResult
 
 __all__ = ["draw_passivity"]
 
