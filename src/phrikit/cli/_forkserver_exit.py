@@ -1,7 +1,8 @@
 """Imported by the figure workers' forkserver only, as its last preload: it ends without the interpreter's teardown.
 
 The forkserver ends when the command does (its pipe from the command closes). Its
-ordinary exit would then tear down the JAX and matplotlib it imported, 0.4-1 s during
+ordinary exit would then tear down the matplotlib (and, before the workers stopped
+importing it, the JAX) it imported, 0.4-1 s during
 which it still holds the command's stdout and stderr open, so whoever reads the
 command's output (a pipe, ``subprocess.run(capture_output=True)``) waits for it
 (benchmarks/README.md, #26 second stage). This handler, registered after every
