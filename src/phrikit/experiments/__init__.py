@@ -20,6 +20,7 @@ checkout they are also under ``experiments/`` at the repository root.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 from importlib import resources
 from pathlib import Path
 
@@ -85,6 +86,9 @@ def __getattr__(name: str):
         value = getattr(importlib.import_module(_EXPORTS[name]), name)
         globals()[name] = value  # found once; later reads do not come here
         return value
+    # A submodule (``phrikit.experiments.schema``, ...): imported on first use, as the names are.
+    if not name.startswith("__") and importlib.util.find_spec(f"{__name__}.{name}") is not None:
+        return importlib.import_module(f"{__name__}.{name}")
     raise AttributeError(f"module 'phrikit.experiments' has no attribute {name!r}")
 
 
