@@ -26,8 +26,9 @@ from pathlib import Path
 
 #: Public name -> the module that defines it, imported on first access (PEP 562), so that the figure
 #: workers can import :mod:`~phrikit.experiments.figures` without the schema, the runner and JAX.
+#: (The friction study's function is not among them: its name is its module's, which the import system binds here
+#: whenever ``phrikit.experiments.friction_study`` is imported, so it is ``friction_study.friction_study``.)
 _EXPORTS = {
-    "friction_study": "phrikit.experiments.friction_study",
     **dict.fromkeys(("gain_study", "stability_map"), "phrikit.experiments.operator_study"),
     **dict.fromkeys(("ExperimentRun", "build", "run_experiment"), "phrikit.experiments.runner"),
     **dict.fromkeys(("Experiment", "ExperimentFileError", "load_experiment", "parse_experiment"),
@@ -39,7 +40,6 @@ __all__ = [
     "ExperimentFileError",
     "ExperimentRun",
     "build",
-    "friction_study",
     "gain_study",
     "load_experiment",
     "parse_experiment",
