@@ -2,9 +2,10 @@
 (docs/tuning.md).
 
 Every test shares one tuning problem (PD on the paper's two-link arm, its damping tuned over 0.4 s, four
-scenarios of the inertia b1, a scripted 5 N push from 0.1 s to 0.3 s, a torque limit and the ISO margin
-as constraints that do not bind at these numbers), so the value and gradient programs compile once for the
-file: the constraints' numbers are traced, so a file that makes them bind runs the same programs.
+scenarios of the inertia b1, a scripted 5 N push from 0.1 s to 0.3 s, a torque limit, the ISO margin and the
+stability oracle's margin as constraints that do not bind at these numbers), so the value and gradient
+programs compile once for the file: the constraints' numbers are traced, so a file that makes them bind runs
+the same programs.
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ held_out: {{samples: 4, seed: 1}}
 constraints:
   torque_limit: {{limit: 1000.0, margin: 0.0}}
   iso: {{margin: 0.0, regions: [{REGIONS}]}}
+  stability: {{margin: -1000.0, weight: 1.0, settle: 0.1}}
 learning_rate: 0.2
 batch: 2
 """
@@ -262,6 +264,85 @@ def test_gradient_free_methods_share_the_objective(tuning, tmp_path):
     assert len(rep["history"]) == 12
 
 
+#: The file with the stability oracle's margin as a constraint: a decay of at least 2 1/s (max Re(lambda) <= -2),
+#: which the unconstrained optimum (kd about 80 N m s/rad, past critical damping: its slowest pole near
+#: -1.3 1/s) does not keep.
+STABLE = FILE.replace("stability: {margin: -1000.0,", "stability: {margin: 2.0,")
+
+
+@pytest.fixture(scope="module")
+def stable():
+    tuning = parse_tuning(STABLE)
+    return tuning, problem(tuning, "PD", tuning.train, [0], np.array([20.0]))
+
+
+def _oracle_decay(tuning, kd: float) -> np.ndarray:
+    """``-max Re(lambda)`` (1/s) of each training scenario at damping ``kd``, by phrikit.stability.analyse."""
+    from phrikit.stability import analyse
+    from phrikit.sweeps.spec import set_path
+    from phrikit.tuning.objective import _parts
+
+    out = []
+    for row in tuning.train.values():
+        data = tuning.train.experiment("PD", row)
+        set_path(data, "controllers[PD].kd", kd)
+        part = _parts(tuning, data)
+        s = part.system
+        out.append(-analyse(s.robot, s.controller, s.reference, q0=part.q0, interaction=s.interaction, settle=0.1,
+                            dt=1e-3).margin())
+    return np.array(out)
+
+
+def test_stability_margin_is_the_oracles_and_its_gradient_agrees(stable, train):
+    """The penalty's margin is the oracle's (analyse, settled 0.1 s) per scenario; the objective's forward-mode
+    gradient with the penalty active, and jax.grad of the smoothed margin itself, agree with central
+    differences to 1e-5."""
+    from phrikit.stability.oracle import traced_margin
+    from phrikit.tuning.objective import _parts, inject
+
+    tuning, pr = stable
+    obj, _, m = pr.values(np.array([[20.0], [90.0]]))
+    for i, kd in enumerate((20.0, 90.0)):
+        np.testing.assert_allclose(m["stability_margin"][i], _oracle_decay(tuning, kd), rtol=1e-9)
+    assert m["stability_margin"][0].min() > 2.0 > m["stability_margin"][1].max()  # kd 90 is past the bound
+    free = train.values(np.array([[20.0], [90.0]]))[0]
+    assert obj[0] == pytest.approx(free[0], rel=1e-12)  # no penalty while the margin holds
+    # weight 1 * (2 - decay)^2, the mean over the scenarios (the softmax's 1e-3 1/s is below rel 1e-3 here)
+    assert obj[1] - free[1] == pytest.approx(np.mean((2.0 - m["stability_margin"][1]) ** 2), rel=1e-3)
+    kd = 90.0
+    _, g, failed = pr.gradient(np.array([kd]))
+    h = 1e-4 * kd
+    fp, fm = pr.values(np.array([[kd + h], [kd - h]]))[0]
+    assert failed == 0 and g[0] == pytest.approx((fp - fm) / (2 * h), rel=1e-5)
+    # jax.grad (reverse mode) through the settling scan, jax.jacfwd and the eigenvalues, on one scenario.
+    part = _parts(tuning, tuning.train.experiment("PD", tuning.train.values()[0]))
+
+    def smooth(kd):
+        system = inject(part.system, jnp.reshape(kd, (1,)), pr.inj)
+        return traced_margin(system, jnp.asarray(part.q0), jnp.asarray(part.qdot0), pr.cfg.stability_keep, t=0.0,
+                             n=pr.cfg.stability_steps, dt=1e-3, smoothing=1e-3)[1]
+
+    d = jax.jit(jax.grad(smooth))(jnp.float64(kd))
+    value = jax.jit(smooth)
+    assert float(d) == pytest.approx(float(value(kd + h) - value(kd - h)) / (2 * h), rel=1e-5)
+    assert float(d) < 0  # past critical damping more damping slows the slowest pole
+
+
+def test_the_stability_constraint_keeps_the_margin(stable, lbfgs, tmp_path):
+    """The free optimum's slowest pole is slower than -2 1/s; tuned with the constraint, the damping moves down
+    to the boundary damping kd_b where the scenarios' mean oracle decay is 2 1/s (found on a grid of the
+    objective's margin metric, which is the oracle's: the test above), within 1 %, keeping the margin."""
+    tuning, pr = stable
+    free = lbfgs[0]["controllers"]["PD"]["tuned"][0]
+    assert _oracle_decay(tuning, free).max() < 1.9
+    grid = np.linspace(44.0, 56.0, 13)
+    decay = pr.values(grid[:, None])[2]["stability_margin"].mean(axis=1)  # falls with kd here
+    kd_b = float(np.interp(-2.0, -decay, grid))
+    tuned = run_tuning(tuning, tmp_path / "stable", method="lbfgs", budget=40)["controllers"]["PD"]["tuned"][0]
+    assert tuned == pytest.approx(kd_b, rel=0.01) and tuned < free
+    assert _oracle_decay(tuning, tuned).mean() >= 2.0 * 0.99  # weight 1: the penalty's give is below 1 %
+
+
 DIGITAL = """
 name: tune_pd_digital
 base: digital_base.yaml
@@ -321,6 +402,16 @@ def test_an_encoder_refuses_the_gradient_methods_in_one_line(digital_folder, tmp
         assert "\n" not in str(err.value)
 
 
+def test_the_stability_oracle_refuses_an_encoder_in_one_line(digital_folder):
+    """The oracle linearizes the encoder's rounding to slope 0 (the loop open in q): the stability constraint is
+    refused on such a base in one line, whatever the method."""
+    text = DIGITAL.replace("digital_base.yaml", "digital_loop") + "constraints: {stability: {margin: 1.0}}\n"
+    with pytest.raises(ExperimentFileError) as err:
+        parse_tuning(text, base_dir=digital_folder)
+    assert "constraints.stability" in str(err.value) and "encoder" in str(err.value)
+    assert "\n" not in str(err.value)
+
+
 def test_sign_surrogate_is_opt_in_and_exact_forward():
     x = jnp.array([-0.3, -1e-9, 0.0, 2e-3, 4.0])
     assert jnp.array_equal(sign(x), jnp.sign(x))
@@ -359,6 +450,9 @@ BAD_PARSE = [
     ("iso: {margin: 0.0,", "iso: {margin: 1.0,", "constraints.iso.margin"),
     ("  iso: {", "  safety: {margin: {box: 0.01}}\n  iso: {", "constraints.safety"),
     ("  iso: {", "  safety: {margin: {boxx: 0.01}}\n  iso: {", "constraints.safety.margin"),
+    ("weight: 1.0, settle: 0.1}", "wieght: 1.0, settle: 0.1}", "constraints.stability.wieght"),
+    ("settle: 0.1}", "settle: -0.1}", "constraints.stability.settle"),
+    ("stability: {margin: -1000.0,", "stability: {margin: .inf,", "constraints.stability.margin"),
 ]
 
 

@@ -46,7 +46,8 @@ from phrikit.interaction.forces import Interaction
 from phrikit.simulation.integrate import rk4
 from phrikit.simulation.system import ClosedLoop, SimState
 
-__all__ = ["Linearization", "analyse", "eigenvalues", "linearize", "operating_point", "spectral_radius", "stable"]
+__all__ = ["Linearization", "analyse", "eigenvalues", "kept_states", "linearize", "operating_point", "spectral_radius",
+           "stable", "traced_margin"]
 
 #: Default relative tolerance of :func:`stable`: ``Re(lambda) < tol max|lambda|`` (continuous),
 #: ``rho < 1 + tol`` (sampled). Loops with a continuum of equilibria (an adaptive network and an integral
@@ -155,11 +156,14 @@ def _split(tree):
     return flat, rebuild, tuple(names)
 
 
+def _passive(J: np.ndarray, kind: str) -> np.ndarray:
+    """The states the linearization leaves alone: zero rows of ``A``, or identity rows of a period map."""
+    return np.all(J == 0.0, axis=1) if kind == "continuous" else np.all(J == np.eye(J.shape[0]), axis=1)
+
+
 def _reduce(J: np.ndarray, residual: np.ndarray, names, kind: str, period):
     """Drop the states the linearization leaves alone (zero rows, or identity rows of a period map)."""
-    n = J.shape[0]
-    eye = np.eye(n)
-    passive = np.all(J == 0.0, axis=1) if kind == "continuous" else np.all(J == eye, axis=1)
+    passive = _passive(J, kind)
     keep = ~passive
     return Linearization(
         J[np.ix_(keep, keep)], kind, period, tuple(np.asarray(names)[keep]), tuple(np.asarray(names)[passive]),
@@ -176,9 +180,8 @@ def _relaxed_hand(closed: ClosedLoop, t, q, qdot):
     return () if op is None else op.init(t, *closed.end_effector(q, qdot))
 
 
-@eqx.filter_jit
-def _settle_continuous(closed: ClosedLoop, t, X: SimState, dt, n):
-    _, rebuild, _ = _split(X)
+def _settling_step(closed: ClosedLoop, t, rebuild, dt):
+    """One RK4 step of the settling (time frozen at ``t``) on the flat state vector."""
 
     def rate(y):
         # The hand put on the end-effector at every stage: no grasp force, whatever the operator's stiffness.
@@ -187,10 +190,14 @@ def _settle_continuous(closed: ClosedLoop, t, X: SimState, dt, n):
         dX = closed.rhs(t, X)[0]
         return _split(dX._replace(operator=jax.tree.map(jnp.zeros_like, dX.operator)))[0]
 
-    def step(_, y):
-        return rk4(lambda s, y: rate(y), t, y, dt)
+    return lambda y: rk4(lambda s, y: rate(y), t, y, dt)
 
-    X = rebuild(lax.fori_loop(0, n, step, _split(X)[0]))
+
+@eqx.filter_jit
+def _settle_continuous(closed: ClosedLoop, t, X: SimState, dt, n):
+    _, rebuild, _ = _split(X)
+    step = _settling_step(closed, t, rebuild, dt)
+    X = rebuild(lax.fori_loop(0, n, lambda _, y: step(y), _split(X)[0]))
     return X._replace(operator=_relaxed_hand(closed, t, X.q, X.qdot))
 
 
@@ -279,6 +286,62 @@ def _jacobian_digital(system: DigitalSystem, key, S: DigitalState, n_sub: int):
         return _split(_frozen_period(system, key, rebuild(y), n_sub))[0]
 
     return jax.jacfwd(f)(flat), f(flat) - flat
+
+
+def traced_margin(system, q0, qdot0, keep, *, t, n: int, dt, key=None, smoothing=None):
+    """:func:`analyse`'s margin as a traced JAX function (jit, vmap, ``jax.grad``, ``jax.jacfwd``).
+
+    ``system`` and ``key`` as in :func:`operating_point`; the loop is settled for ``n`` steps of ``dt`` (s; static
+    ``n``, a ``lax.scan``, so reverse mode runs through it; the digital loop one period a step, ``dt`` unused),
+    time frozen at ``t`` (s), then linearized by ``jax.jacfwd``; ``keep`` (static indices into the flat state,
+    :func:`kept_states`) are the states :func:`linearize` keeps. Returns ``(decay, smooth)``: ``decay =
+    -max Re(lambda)`` (1/s, continuous) or ``1 - max |lambda|`` (sampled), so ``-``:meth:`Linearization.margin`
+    (> 0 stable), and ``smooth``, the same with the maximum replaced by the softmax-weighted mean
+    ``sum_i w_i r_i``, ``w = softmax(r / smoothing)`` (``r`` the real parts or moduli; ``smoothing`` in their
+    unit, None: the plain maximum). The eigenvalues' derivative is ``jnp.linalg.eigvals``' (``diag(V^-1 dA
+    V)``, for eigenvalues only), which is exact for a diagonalizable matrix; the weighted mean is a symmetric
+    function of the eigenvalues, so eigenvalues that cross or coincide (a conjugate pair, a cluster) change
+    it smoothly, where the maximum has a kink.
+    """
+    keep = jnp.asarray(keep, dtype=int)
+    t = jnp.asarray(t, jnp.float64)
+    if isinstance(system, ClosedLoop):
+        X = system.init(t, q0, qdot0)
+        y0, rebuild, _ = _split(X)
+        step = _settling_step(system, t, rebuild, dt)
+        if n:  # as operating_point: settled, then the hand put on the end-effector
+            X = rebuild(lax.scan(lambda y, _: (step(y), None), y0, None, length=n)[0])
+            X = X._replace(operator=_relaxed_hand(system, t, X.q, X.qdot))
+        y, rebuild, _ = _split(X)
+        J = jax.jacfwd(lambda z: _split(system.rhs(t, rebuild(z))[0])[0])(y)
+        lam = jnp.linalg.eigvals(J[keep][:, keep])
+        r = jnp.real(lam)
+        sign = -1.0
+    else:
+        digital, n_sub = system
+        key = jax.random.key(0) if key is None else key
+        S = digital.init(key, t, q0, qdot0)
+        t_star = S.firmware.t0 + S.firmware.k * digital.loop.period
+        S = lax.scan(lambda S, _: (_digital_hand(digital, _frozen_period(digital, key, S, n_sub), t_star), None),
+                     S, None, length=n)[0] if n else S
+        y, rebuild, _ = _split(S)
+        J = jax.jacfwd(lambda z: _split(_frozen_period(digital, key, rebuild(z), n_sub))[0])(y)
+        lam = jnp.linalg.eigvals(J[keep][:, keep])
+        r = jnp.sqrt(jnp.real(lam) ** 2 + jnp.imag(lam) ** 2 + 1e-300)
+        sign = 1.0
+    offset = 0.0 if sign < 0 else 1.0
+    exact = offset + sign * jnp.max(r)
+    if smoothing is None:
+        return exact, exact
+    w = jax.nn.softmax(r / smoothing)
+    return exact, offset + sign * jnp.sum(w * r)
+
+
+def kept_states(lin: Linearization, state) -> tuple[int, ...]:
+    """Indices into ``state``'s flat vector (:func:`traced_margin`'s ``keep``) of the states ``lin`` keeps."""
+    names = _split(state)[2]
+    kept = set(lin.states)
+    return tuple(i for i, name in enumerate(names) if name in kept)
 
 
 def linearize(system, state, *, t=0.0, key=None) -> Linearization:

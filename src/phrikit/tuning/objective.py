@@ -56,6 +56,7 @@ from phrikit.simulation.checks import batch_inputs, stack
 from phrikit.simulation.harness import OK, outside_limits
 from phrikit.simulation.integrate import ContinuousStepper
 from phrikit.simulation.system import ClosedLoop
+from phrikit.stability.oracle import traced_margin
 from phrikit.sweeps.spec import Sweep, set_path
 from phrikit.tuning.spec import Tuning
 
@@ -90,6 +91,9 @@ class Config:
     energy: bool = False  # a human force: accumulate the interaction energy and the human effort
     operator: bool = False  # a simulated operator: accumulate the intent error
     n_sub: int = 0  # the digital loop's plant sub-steps per period (0: the continuous loop)
+    stability: bool = False  # the stability oracle's margin as a penalty
+    stability_steps: int = 0  # its settling steps (of dt; the digital loop's periods)
+    stability_keep: tuple[int, ...] = ()  # the states its linearization keeps (phrikit.stability.kept_states)
 
 
 class Limits(NamedTuple):
@@ -108,6 +112,10 @@ class Limits(NamedTuple):
     safety_margin: jax.Array
     safety_weight: jax.Array
     torque_fail: jax.Array  # a scenario whose max|tau_j| passes torque_fail * torque_limit_j has failed (inf: never)
+    stability_margin: jax.Array = 0.0  # the oracle's required decay (1/s, or 1 - spectral radius)
+    stability_weight: jax.Array = 0.0
+    stability_t: jax.Array = 0.0  # its frozen time, s
+    stability_smoothing: jax.Array = 1.0  # the softmax width of its maximum, in the margin's unit
 
 
 class _Acc(NamedTuple):
@@ -342,9 +350,17 @@ def scenario(p, system: ClosedLoop, q0, qdot0, t0, dt, lim: Limits, loop, key, c
     if cfg.safety_groups:
         metrics["safety_h"] = acc.h_min
         cost = cost + lim.safety_weight * jnp.sum(_shortfall(lim.safety_margin, acc.h_min))
+    stab_ok = jnp.asarray(True)
+    if cfg.stability:
+        exact, smooth = traced_margin(system if loop is None else (DigitalSystem(system, loop), cfg.n_sub), q0, qdot0,
+                                      cfg.stability_keep, t=lim.stability_t, n=cfg.stability_steps, dt=dt, key=key,
+                                      smoothing=lim.stability_smoothing)
+        metrics["stability_margin"] = exact
+        stab_ok = jnp.isfinite(smooth)  # the settling diverged: no rest point, the scenario failed
+        cost = cost + lim.stability_weight * _shortfall(lim.stability_margin, jnp.where(stab_ok, smooth, 0.0))
     # A loop that rings without diverging (torques far past the limit, every state finite) fails too, so that
     # an optimiser's line search meets the failure penalty there and backs off (docs/tuning.md).
-    failed = ~acc.ok | ~jnp.isfinite(cost) | jnp.any(acc.tau_max > lim.torque_fail * lim.torque_limit)
+    failed = ~acc.ok | ~stab_ok | ~jnp.isfinite(cost) | jnp.any(acc.tau_max > lim.torque_fail * lim.torque_limit)
     return jnp.where(failed, cfg.penalty, cost), (failed, metrics)
 
 
@@ -481,9 +497,10 @@ def problem(tuning: Tuning, controller: str, sweep: Sweep, ks: list[int], p0: np
     lim, structure = limits(tuning, n)
     # The human force's metrics are accumulated wherever there is one (the report shows them), named or not.
     inter = systems[0].interaction
+    stability = _stability(tuning, parts[0], sim["dt"]) if f.constraints.stability is not None else {}
     cfg = Config(n_steps, block, sim["t_final"], sim["metrics_window"], terms, f.constraints.torque_limit is not None,
                  float(f.failure_penalty), float(f.sign_width), energy=bool(inter.has_force),
-                 operator=inter.operator is not None, n_sub=n_sub, **structure)
+                 operator=inter.operator is not None, n_sub=n_sub, **structure, **stability)
     if cfg.safety_groups:
         _check_groups(tuning, systems[0], q0[0], qdot0[0], sim["dt"], cfg.safety_groups, parts[0])
     mode = f.gradient if f.gradient != "auto" else ("forward" if len(ks) <= FORWARD_UP_TO else "reverse")
@@ -510,7 +527,42 @@ def limits(tuning: Tuning, n_joints: int) -> tuple[Limits, dict]:
     groups = tuple(g for g in GROUPS if sf is not None and g in sf.margin)
     safety = (a([sf.margin[g] for g in groups]), a(sf.weight)) if groups else (none, a(0.0))
     fail = a(tl.fail_above if tl is not None and tl.fail_above is not None else np.inf)
-    return Limits(*torque, *iso_part, *safety, fail), {"iso_regions": len(regions), "safety_groups": groups}
+    st = c.stability
+    stab = (a(st.margin), a(st.weight), a(st.t), a(st.smoothing)) if st is not None else (a(0.0), a(0.0), a(0.0),
+                                                                                          a(1.0))
+    return Limits(*torque, *iso_part, *safety, fail, *stab), {"iso_regions": len(regions), "safety_groups": groups}
+
+
+def _stability(tuning: Tuning, part: _Parts, dt: float) -> dict:
+    """The :class:`Config` fields of the stability penalty (settling steps, kept states), from the oracle run on
+    the first scenario at the base values; a base the oracle does not answer for is refused in one line."""
+    from phrikit.stability.oracle import TOLERANCE, _system, eigenvalues, kept_states, linearize, operating_point
+
+    st = tuning.file.constraints.stability
+    system = _system(part.system.robot, part.system.controller, part.system.reference, part.system.interaction,
+                     part.loop, dt)
+    key = part.key if part.key is not None else None
+    state = operating_point(system, part.q0, part.qdot0, t=st.t, settle=st.settle, dt=dt, key=key)
+
+    def refuse(why):
+        raise ExperimentFileError(tuning.source, "constraints.stability", f"<{why}>",
+                                  "a base the stability oracle answers for at the base values: " + why)
+
+    if not all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree.leaves(state) if
+               np.issubdtype(np.asarray(x).dtype, np.inexact)):
+        refuse(f"its settling from q0 diverges within settle = {st.settle:g} s (no rest point)")
+    lin = linearize(system, state, t=st.t, key=key)
+    lam = eigenvalues(lin)
+    if lam.size == 0:
+        refuse("its linearization keeps no state")
+    if not np.all(np.isfinite(lam)):
+        refuse("its linearization is not finite")
+    if lin.kind == "continuous" and abs(np.max(lam.real)) <= TOLERANCE * max(1.0, float(np.max(np.abs(lam)))):
+        refuse("max Re(lambda) is 0 to the oracle's tolerance (a continuum of rest points, e.g. an integral and "
+               "an adaptive term both holding gravity): the margin is 0 whatever the gains")
+    period = part.loop is not None
+    n = round(st.settle / (float(part.loop.period) if period else dt))
+    return {"stability": True, "stability_steps": n, "stability_keep": kept_states(lin, state)}
 
 
 def _check_groups(tuning: Tuning, system: ClosedLoop, q0, qdot0, dt: float, groups, part: _Parts) -> None:

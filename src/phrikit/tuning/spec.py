@@ -22,6 +22,7 @@ A tuning file (YAML, ``docs/tuning.md``)::
       torque_limit: {limit: 50.0, margin: 0.1, weight: 100.0}
       iso: {margin: 0.3, regions: [hands_fingers], weight: 100.0}   # ISO/TS 15066 audit margin
       safety: {margin: {box: 0.002}, weight: 1.0e4}                # the safety layer's barrier h, per group
+      stability: {margin: 5.0, weight: 10.0, settle: 2.0}          # the stability oracle's decay, 1/s
 
 Scenario sets and parameter paths are checked by the sweep files' own loader
 (:func:`phrikit.sweeps.spec.parse_sweep`): the same key-path syntax, the same
@@ -140,10 +141,25 @@ class SafetyMargin(_Model):
     weight: _Pos = 100.0
 
 
+class StabilityMargin(_Model):
+    """Penalty ``weight * max(0, margin - d)^2``, ``d`` the analytic oracle's decay at the tuned parameters
+    (:func:`phrikit.stability.traced_margin`): ``-max Re(lambda)`` (1/s) of the continuous loop, or ``1 -``
+    the spectral radius of the digital loop's period map, linearized at the rest point the loop settles to in
+    ``settle`` s with time frozen at ``t`` s (:func:`phrikit.stability.operating_point`)."""
+
+    margin: Annotated[float, Field(strict=False, allow_inf_nan=False,
+                                   description="required decay: 1/s (continuous) or 1 - spectral radius")] = 0.0
+    weight: _Pos = 100.0
+    t: Annotated[float, Field(strict=False, ge=0, allow_inf_nan=False, description="frozen time, s")] = 0.0
+    settle: Annotated[float, Field(strict=False, ge=0, allow_inf_nan=False, description="settling time, s")] = 8.0
+    smoothing: Annotated[_Pos, Field(description="softmax width of the max, in the margin's unit")] = 1e-3
+
+
 class Constraints(_Model):
     torque_limit: TorqueLimit | None = None
     iso: IsoMargin | None = None
     safety: SafetyMargin | None = None
+    stability: StabilityMargin | None = None
 
 
 class _TuningOwn(_Model):
@@ -321,6 +337,13 @@ def parse_tuning(text: str, source: str = "<string>", *, base_dir: str | Path | 
         if not any(r.max_force(iso.contact) > 0 for r in regions):
             raise ExperimentFileError(source, "constraints.iso.regions", iso.regions,
                                       f"at least one region that allows {iso.contact} contact")
+    impl = base.get("implementation") or {}
+    if file.constraints.stability is not None and impl.get("mode", "continuous") == "digital" \
+            and impl.get("encoder") is not None:
+        raise ExperimentFileError(source, "constraints.stability", "<digital loop with an encoder>",
+                                  "a base the stability oracle linearizes: the encoder's rounding has slope 0, so "
+                                  "the oracle's loop would be open in q (implementation.encoder: null, or drop the "
+                                  "constraint)")
     if file.constraints.safety is not None and not (base.get("reference") or {}).get("safety"):
         raise ExperimentFileError(source, "constraints.safety", "<no safety layer>",
                                   "a base whose reference has a safety: section (the barriers h are its)")
