@@ -91,7 +91,7 @@ class _Spent(Exception):
 
 
 def _multistart(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed: int, store: TuneStore,
-                method: str, controller: str, on_step, to_su, run_one):
+                method: str, controller: str, on_step, to_su, run_one, coarse=None):
     """Multi-start: every start evaluated once (steps ``0 .. n-1``, start ``i`` at step ``i``), then the method
     run from each, the lowest first, until the budget (gradient evaluations, those ``n`` included) is spent.
     A start where a scenario failed is screened only (unless all are).
@@ -99,9 +99,15 @@ def _multistart(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed:
     Start ``j`` in that order gets ``(budget left) // (starts left)`` evaluations, its first included: one
     that stops early leaves the rest to those after it. Each step's state holds its start, its
     point ``s`` and its gradient in ``s``, so a resumed run finds where it was from the store alone.
-    ``to_su(point) -> (s, u)`` places a start in the method's coordinates; ``run_one(s, rows, evaluate)``
-    runs the method from start point ``s`` (``rows``: the start's steps so far), calling
-    ``evaluate(s, u=None) -> (f, g)`` until it raises :class:`_Spent`.
+    ``to_su(point) -> (s, u)`` places a start in the method's coordinates; ``run_one(s, rows, evaluate,
+    smallest)`` runs the method from start point ``s`` (``rows``: the start's steps so far), calling
+    ``evaluate(s, u=None) -> (f, g)`` until it raises :class:`_Spent` (or, L-BFGS-B, until its restart box
+    is below ``smallest``; None: the method's own finest).
+
+    ``coarse`` (L-BFGS-B with several starts): the starts are first run with ``smallest = coarse``, then again
+    from their best points, the lowest best cost first, each with all the budget left, with ``smallest`` None
+    (each step's state records its phase, 0 or 1, so a resumed run continues in its phase). A point within
+    :data:`NEAR` of one evaluated is served that one's stored value and gradient.
     """
     n = min(starts, budget)
     first = int(store.remember(f"starts.{method}.{controller}", str(n)))
@@ -114,11 +120,20 @@ def _multistart(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed:
     cache = {np.asarray(r.state["s"]).tobytes(): (r.cost, np.asarray(r.state["g"])) for r in rows}
     count = {i: sum(1 for r in rows if r.state["start"] == i) for i in range(n)}
     allowed = {"start": 0, "n": budget}
+    phase = {"now": 0}
 
     def evaluate(s, u=None):
         nonlocal k
         s = np.clip(np.asarray(s, float), 0.0, 1.0)
         hit = cache.get(s.tobytes())
+        if hit is None and cache:
+            # A point within NEAR (unit coordinates) of one evaluated: L-BFGS-B's line search backing off a
+            # failed trial to a step of nearly 0, or its restart at the best point, served the stored value
+            # (on the benchmark's problem a third of the evaluations were such repeats, docs/tuning.md).
+            points = np.array([np.frombuffer(b) for b in cache])
+            d = np.max(np.abs(points - s), axis=1)
+            if d.min() <= NEAR:
+                hit = cache[points[int(np.argmin(d))].tobytes()]
         if hit is not None:  # L-BFGS-B's first call at its start: the screening's evaluation, served again
             return hit
         i = allowed["start"]
@@ -129,7 +144,7 @@ def _multistart(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed:
         g = g_p * tr.dp_ds(s)
         u = tr.logit(s, LBFGS_EDGE) if u is None else np.asarray(u, float)
         store.add(method, controller, Step(k, u.tolist(), f, float(np.linalg.norm(g)), n_failed,
-                                           {"start": i, "s": s.tolist(), "g": g.tolist()},
+                                           {"start": i, "s": s.tolist(), "g": g.tolist(), "phase": phase["now"]},
                                            time.perf_counter() - started))
         cache[s.tobytes()] = (f, g)
         count[i] += 1
@@ -145,17 +160,39 @@ def _multistart(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed:
     # scenarios', toward a region that fails), unless every start failed somewhere.
     order = sorted((i for i in range(n) if rows[i].failed == 0), key=lambda i: rows[i].cost) or \
         sorted(range(n), key=lambda i: rows[i].cost)
-    later = [order.index(r.state["start"]) for r in rows[n:]]
-    for j in range(max(later, default=0), len(order)):
+    later = [order.index(r.state["start"]) for r in rows[n:] if r.state.get("phase", 0) == 0]
+    polished = any(r.state.get("phase", 0) == 1 for r in rows[n:])
+    phase["now"] = 0
+    for j in range(max(later, default=0), len(order) if not polished else 0):
         i = order[j]
         allowed["start"] = i
         allowed["n"] = (budget - n + len(order) - sum(count[order[m]] for m in range(j))) // (len(order) - j)
         if count[i] >= allowed["n"]:
             continue
         try:
-            run_one(points[i][0], [r for r in store.steps(method, controller) if r.state["start"] == i], evaluate)
+            run_one(points[i][0], [r for r in store.steps(method, controller) if r.state["start"] == i], evaluate,
+                    coarse)
         except _Spent:
             pass
+    if coarse is None:
+        return
+    # The second phase: the starts again, the lowest best cost first, each with all the budget left, polished
+    # down to the method's finest restart box (one that converges leaves the rest to the next).
+    phase["now"] = 1
+    rows = store.steps(method, controller)
+    best = {i: min(r.cost for r in rows if r.state["start"] == i) for i in order}
+    second = sorted(order, key=lambda i: best[i])
+    later = [second.index(r.state["start"]) for r in rows[n:] if r.state.get("phase", 0) == 1]
+    for i in second[max(later, default=0):]:
+        allowed["start"] = i
+        allowed["n"] = count[i] + budget - k
+        try:
+            run_one(points[i][0], [r for r in store.steps(method, controller) if r.state["start"] == i], evaluate,
+                    None)
+        except _Spent:
+            pass
+        if k >= budget:
+            return
 
 
 def _adam(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed: int, lr: float, store: TuneStore,
@@ -164,7 +201,7 @@ def _adam(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed: int, 
     gradients on a resume, so a resumed run continues exactly."""
     b1, b2, eps = 0.9, 0.999, 1e-8
 
-    def run_one(_s, rows, evaluate):
+    def run_one(_s, rows, evaluate, _coarse):
         m = v = np.zeros(len(s0))
         u, t = None, 0
 
@@ -197,7 +234,8 @@ def _lbfgs(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed: int,
     mid-run restarts from its best point."""
     from scipy.optimize import minimize
 
-    def run_one(s, rows, evaluate):
+    def run_one(s, rows, evaluate, smallest):
+        smallest = LBFGS_SMALLEST_BOX if smallest is None else smallest
         best = min(rows, key=lambda r: r.cost)
         best = [best.cost, np.asarray(best.state["s"])]
 
@@ -208,7 +246,7 @@ def _lbfgs(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed: int,
             return f, g
 
         radius = 1.0
-        while radius >= LBFGS_SMALLEST_BOX:
+        while radius >= smallest:
             s = best[1]
             minimize(fun, s, jac=True, method="L-BFGS-B",
                      bounds=list(zip(np.maximum(s - radius, 0.0), np.minimum(s + radius, 1.0), strict=True)),
@@ -216,7 +254,7 @@ def _lbfgs(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed: int,
             radius /= LBFGS_SHRINK
 
     _multistart(pr, tr, s0, budget, starts, seed, store, "lbfgs", controller, on_step,
-                lambda x: (np.clip(x, 0.0, 1.0), None), run_one)
+                lambda x: (np.clip(x, 0.0, 1.0), None), run_one, LBFGS_COARSE_BOX if starts > 1 else None)
 
 
 #: When L-BFGS-B stops with evaluations left to its start (a line search that met a failed point, or
@@ -225,6 +263,15 @@ def _lbfgs(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed: int,
 #: shrink toward an optimum that lies against a cliff (a gain past which the loop rings and fails).
 LBFGS_SHRINK = 4.0
 LBFGS_SMALLEST_BOX = 1e-3
+#: With several starts, each is first polished only down to this box (1, 1/4, 1/16: two restarts), then the
+#: starts again, the lowest best cost first, down to ``LBFGS_SMALLEST_BOX``: the budget goes to the basin
+#: found best after a coarse look at every start, not to the fine steps of the first one polished.
+LBFGS_COARSE_BOX = 1.0 / 16
+
+#: Points within this distance (max over the unit coordinates) of an evaluated one are served its stored
+#: objective and gradient instead of being evaluated again (a relative change of the parameters below about
+#: 1e-6 in the log transform's decades).
+NEAR = 1e-7
 
 #: How close to a bound L-BFGS-B's stored ``u = logit(s)`` keeps ``s`` (it may sit on the bound itself).
 LBFGS_EDGE = 1e-15
