@@ -322,10 +322,11 @@ def test_stability_margin_is_the_oracles_and_its_gradient_agrees(stable, train):
         return traced_margin(system, jnp.asarray(part.q0), jnp.asarray(part.qdot0), pr.cfg.stability_keep, t=0.0,
                              n=pr.cfg.stability_steps, dt=1e-3, smoothing=1e-3)[1]
 
-    d = jax.jit(jax.grad(smooth))(jnp.float64(kd))
-    value = jax.jit(smooth)
-    assert float(d) == pytest.approx(float(value(kd + h) - value(kd - h)) / (2 * h), rel=1e-5)
-    assert float(d) < 0  # past critical damping more damping slows the slowest pole
+    value_and_grad = jax.jit(jax.value_and_grad(smooth))  # one program: the values below are its own
+    d = float(value_and_grad(jnp.float64(kd))[1])
+    up, down = (float(value_and_grad(jnp.float64(kd + x))[0]) for x in (h, -h))
+    assert d == pytest.approx((up - down) / (2 * h), rel=1e-5)
+    assert d < 0  # past critical damping more damping slows the slowest pole
 
 
 def test_the_stability_constraint_keeps_the_margin(stable, lbfgs, tmp_path):

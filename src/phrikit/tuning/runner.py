@@ -263,10 +263,10 @@ def _lbfgs(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed: int,
 #: shrink toward an optimum that lies against a cliff (a gain past which the loop rings and fails).
 LBFGS_SHRINK = 4.0
 LBFGS_SMALLEST_BOX = 1e-3
-#: With several starts, each is first polished only down to this box (1, 1/4, 1/16: two restarts), then the
+#: With several starts, each is first polished only down to this box (1, then 1/4: one restart), then the
 #: starts again, the lowest best cost first, down to ``LBFGS_SMALLEST_BOX``: the budget goes to the basin
 #: found best after a coarse look at every start, not to the fine steps of the first one polished.
-LBFGS_COARSE_BOX = 1.0 / 16
+LBFGS_COARSE_BOX = 1.0 / 4
 
 #: Points within this distance (max over the unit coordinates) of an evaluated one are served its stored
 #: objective and gradient instead of being evaluated again (a relative change of the parameters below about
