@@ -47,7 +47,7 @@ held_out: {{samples: 4, seed: 1}}
 constraints:
   torque_limit: {{limit: 1000.0, margin: 0.0}}
   iso: {{margin: 0.0, regions: [{REGIONS}]}}
-  stability: {{margin: -1000.0, weight: 1.0, settle: 0.1}}
+  stability: {{margin: -1000.0, weight: 1.0, settle: 0.0}}
 learning_rate: 0.2
 batch: 2
 """
@@ -288,15 +288,16 @@ def _oracle_decay(tuning, kd: float) -> np.ndarray:
         set_path(data, "controllers[PD].kd", kd)
         part = _parts(tuning, data)
         s = part.system
-        out.append(-analyse(s.robot, s.controller, s.reference, q0=part.q0, interaction=s.interaction, settle=0.1,
+        out.append(-analyse(s.robot, s.controller, s.reference, q0=part.q0, interaction=s.interaction, settle=0.0,
                             dt=1e-3).margin())
     return np.array(out)
 
 
 def test_stability_margin_is_the_oracles_and_its_gradient_agrees(stable, train):
-    """The penalty's margin is the oracle's (analyse, settled 0.1 s) per scenario; the objective's forward-mode
-    gradient with the penalty active, and jax.grad of the smoothed margin itself, agree with central
-    differences to 1e-5."""
+    """The penalty's margin is the oracle's (analyse; settle 0, the initial state, which keeps the shared
+    programs small: the settling is the oracle's own RK4 step, _settling_step) per scenario; the objective's
+    forward-mode gradient with the penalty active, and jax.grad of the smoothed margin itself, agree with
+    central differences to 1e-5."""
     from phrikit.stability.oracle import traced_margin
     from phrikit.tuning.objective import _parts, inject
 
@@ -314,7 +315,7 @@ def test_stability_margin_is_the_oracles_and_its_gradient_agrees(stable, train):
     h = 1e-4 * kd
     fp, fm = pr.values(np.array([[kd + h], [kd - h]]))[0]
     assert failed == 0 and g[0] == pytest.approx((fp - fm) / (2 * h), rel=1e-5)
-    # jax.grad (reverse mode) through the settling scan, jax.jacfwd and the eigenvalues, on one scenario.
+    # jax.grad (reverse mode) through jax.jacfwd and the eigenvalues, on one scenario.
     part = _parts(tuning, tuning.train.experiment("PD", tuning.train.values()[0]))
 
     def smooth(kd):
@@ -451,8 +452,8 @@ BAD_PARSE = [
     ("iso: {margin: 0.0,", "iso: {margin: 1.0,", "constraints.iso.margin"),
     ("  iso: {", "  safety: {margin: {box: 0.01}}\n  iso: {", "constraints.safety"),
     ("  iso: {", "  safety: {margin: {boxx: 0.01}}\n  iso: {", "constraints.safety.margin"),
-    ("weight: 1.0, settle: 0.1}", "wieght: 1.0, settle: 0.1}", "constraints.stability.wieght"),
-    ("settle: 0.1}", "settle: -0.1}", "constraints.stability.settle"),
+    ("weight: 1.0, settle: 0.0}", "wieght: 1.0, settle: 0.0}", "constraints.stability.wieght"),
+    ("settle: 0.0}", "settle: -0.1}", "constraints.stability.settle"),
     ("stability: {margin: -1000.0,", "stability: {margin: .inf,", "constraints.stability.margin"),
 ]
 
