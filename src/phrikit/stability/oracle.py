@@ -316,7 +316,6 @@ def traced_margin(system, q0, qdot0, keep, *, t, n: int, dt, key=None, smoothing
         J = jax.jacfwd(lambda z: _split(system.rhs(t, rebuild(z))[0])[0])(y)
         lam = jnp.linalg.eigvals(J[keep][:, keep])
         r = jnp.real(lam)
-        sign = -1.0
     else:
         digital, n_sub = system
         key = jax.random.key(0) if key is None else key
@@ -328,13 +327,12 @@ def traced_margin(system, q0, qdot0, keep, *, t, n: int, dt, key=None, smoothing
         J = jax.jacfwd(lambda z: _split(_frozen_period(digital, key, rebuild(z), n_sub))[0])(y)
         lam = jnp.linalg.eigvals(J[keep][:, keep])
         r = jnp.sqrt(jnp.real(lam) ** 2 + jnp.imag(lam) ** 2 + 1e-300)
-        sign = 1.0
-    offset = 0.0 if sign < 0 else 1.0
-    exact = offset + sign * jnp.max(r)
+    offset = 0.0 if isinstance(system, ClosedLoop) else 1.0  # decay: -max Re(lambda), or 1 - max |lambda|
+    exact = offset - jnp.max(r)
     if smoothing is None:
         return exact, exact
     w = jax.nn.softmax(r / smoothing)
-    return exact, offset + sign * jnp.sum(w * r)
+    return exact, offset - jnp.sum(w * r)
 
 
 def kept_states(lin: Linearization, state) -> tuple[int, ...]:

@@ -545,8 +545,8 @@ def _stability(tuning: Tuning, part: _Parts, dt: float) -> dict:
     state = operating_point(system, part.q0, part.qdot0, t=st.t, settle=st.settle, dt=dt, key=key)
 
     def refuse(why):
-        raise ExperimentFileError(tuning.source, "constraints.stability", f"<{why}>",
-                                  "a base the stability oracle answers for at the base values: " + why)
+        raise ExperimentFileError(tuning.source, "constraints.stability", "<the base at the base values>",
+                                  "a base the stability oracle answers for: " + why)
 
     if not all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree.leaves(state) if
                np.issubdtype(np.asarray(x).dtype, np.inexact)):
@@ -559,7 +559,10 @@ def _stability(tuning: Tuning, part: _Parts, dt: float) -> dict:
         refuse("its linearization is not finite")
     if lin.kind == "continuous" and abs(np.max(lam.real)) <= TOLERANCE * max(1.0, float(np.max(np.abs(lam)))):
         refuse("max Re(lambda) is 0 to the oracle's tolerance (a continuum of rest points, e.g. an integral and "
-               "an adaptive term both holding gravity): the margin is 0 whatever the gains")
+               "an adaptive term both holding gravity), so the margin cannot be asked of it")
+    if lin.kind == "sampled" and abs(float(np.max(np.abs(lam))) - 1.0) <= TOLERANCE:
+        refuse("the period map's spectral radius is 1 to the oracle's tolerance (a marginal mode), so the margin "
+               "cannot be asked of it")
     period = part.loop is not None
     n = round(st.settle / (float(part.loop.period) if period else dt))
     return {"stability": True, "stability_steps": n, "stability_keep": kept_states(lin, state)}
