@@ -18,7 +18,8 @@ interaction energy ``int |F_h . xdot| dt`` (J) and the human effort
 file's terms plus the constraints' penalties, each ``weight * max(0,
 required - achieved)^2`` on a margin: the torque margin ``1 - max|tau_j| /
 limit_j`` per joint, the ISO/TS 15066 audit's worst margin ``1 - v / v_max``
-(:func:`_extras`), the safety layer's smallest barrier value ``h`` per group. A scenario that fails
+(:func:`_extras`), the safety layer's smallest barrier value ``h`` per group, the stability oracle's decay at
+the settled rest point (:func:`phrikit.stability.traced_margin`). A scenario that fails
 (a bad reference margin, a non-finite state, a joint outside its range)
 freezes at its last good state and costs the file's ``failure_penalty``; its
 gradient is 0 (the penalty is a constant), never NaN.
