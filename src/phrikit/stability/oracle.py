@@ -46,8 +46,8 @@ from phrikit.interaction.forces import Interaction
 from phrikit.simulation.integrate import rk4
 from phrikit.simulation.system import ClosedLoop, SimState
 
-__all__ = ["Linearization", "analyse", "eigenvalues", "kept_states", "linearize", "operating_point", "spectral_radius",
-           "stable", "traced_margin"]
+__all__ = ["Linearization", "analyse", "coupled_system", "eigenvalues", "kept_states", "linearize", "operating_point",
+           "spectral_radius", "stable", "traced_margin"]
 
 #: Default relative tolerance of :func:`stable`: ``Re(lambda) < tol max|lambda|`` (continuous),
 #: ``rho < 1 + tol`` (sampled). Loops with a continuum of equilibria (an adaptive network and an integral
@@ -227,7 +227,10 @@ def _settle_digital(system: DigitalSystem, key, S: DigitalState, n_sub: int, n):
     return lax.fori_loop(0, n, step, S)
 
 
-def _system(robot, controller, reference, interaction, digital, dt):
+def coupled_system(robot, controller, reference, interaction=None, digital=None, dt: float = 1e-3):
+    """The loop :func:`operating_point` and :func:`linearize` take: a :class:`~phrikit.simulation.ClosedLoop`, or
+    with ``digital`` (a :class:`~phrikit.digital.DigitalLoop`) the pair ``(DigitalSystem, n_sub)``, ``n_sub``
+    plant steps of ``dt`` (s) a period."""
     closed = ClosedLoop(robot, controller, reference, Interaction() if interaction is None else interaction)
     if digital is None:
         return closed
@@ -369,6 +372,6 @@ def analyse(
     the sampled form, ``dt`` its plant sub-step, s); ``t`` the frozen time and ``settle`` the settling
     time, s.
     """
-    system = _system(robot, controller, reference, interaction, digital, dt)
+    system = coupled_system(robot, controller, reference, interaction, digital, dt)
     state = operating_point(system, q0, qdot0, t=t, settle=settle, dt=dt, key=key)
     return linearize(system, state, t=t, key=key)

@@ -537,11 +537,11 @@ def limits(tuning: Tuning, n_joints: int) -> tuple[Limits, dict]:
 def _stability(tuning: Tuning, part: _Parts, dt: float) -> dict:
     """The :class:`Config` fields of the stability penalty (settling steps, kept states), from the oracle run on
     the first scenario at the base values; a base the oracle does not answer for is refused in one line."""
-    from phrikit.stability.oracle import TOLERANCE, _system, eigenvalues, kept_states, linearize, operating_point
+    from phrikit.stability.oracle import TOLERANCE, coupled_system, eigenvalues, kept_states, linearize, operating_point
 
     st = tuning.file.constraints.stability
-    system = _system(part.system.robot, part.system.controller, part.system.reference, part.system.interaction,
-                     part.loop, dt)
+    system = coupled_system(part.system.robot, part.system.controller, part.system.reference,
+                            part.system.interaction, part.loop, dt)
     key = part.key if part.key is not None else None
     state = operating_point(system, part.q0, part.qdot0, t=st.t, settle=st.settle, dt=dt, key=key)
 
