@@ -18,7 +18,7 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "phrikit"
 
 #: Module (dotted, without ``phrikit.``) or package prefix -> layer; the longest matching prefix wins.
 LAYERS = {
-    "_validation": 0, "_math": 0, "_xla": 0, "_linalg": 0, "errors": 0, "yamlfile": 0,
+    "_validation": 0, "_math": 0, "_xla": 0, "_linalg": 0, "_lazy": 0, "errors": 0, "yamlfile": 0,
     "robots": 1, "trajectories": 1,
     # Drawing arrays is a leaf too: results (layer 3) draw themselves with it.
     "analysis": 1,
@@ -85,7 +85,7 @@ def test_no_module_imports_another_packages_private_name(module):
                if n.startswith("_") and m.split(".")[0] != package]
     private += [(m, ()) for m, _ in _imports(MODULES[module])
                 if m.split(".")[-1].startswith("_") and m.split(".")[0] not in (package, "_validation", "_math",
-                                                                                   "_xla", "_linalg")]
+                                                                                   "_xla", "_linalg", "_lazy")]
     assert not private, f"phrikit.{module} imports private names of other packages: {private}"
 
 

@@ -25,7 +25,7 @@ import importlib.abc
 import importlib.util
 import sys
 
-from phrikit import _xla
+from phrikit import _lazy, _xla
 
 #: Public name -> the module that defines it; imported on first access.
 _EXPORTS = {
@@ -121,19 +121,7 @@ else:
 _xla.configure_small_loops()
 
 
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        value = getattr(importlib.import_module(_EXPORTS[name]), name)
-        globals()[name] = value  # found once; later reads do not come here
-        return value
-    # A subpackage (``phrikit.digital``, ``phrikit.experiments``): imported on first use, as the names are.
-    if not name.startswith("__") and importlib.util.find_spec(f"phrikit.{name}") is not None:
-        return importlib.import_module(f"phrikit.{name}")
-    raise AttributeError(f"module 'phrikit' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *_EXPORTS})
+__getattr__, __dir__ = _lazy.lazy_attributes(__name__, _EXPORTS, globals())
 
 
 __version__ = "0.1.0"

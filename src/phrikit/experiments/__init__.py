@@ -19,10 +19,10 @@ checkout they are also under ``experiments/`` at the repository root.
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 from importlib import resources
 from pathlib import Path
+
+from phrikit._lazy import lazy_attributes
 
 #: Public name -> the module that defines it, imported on first access (PEP 562), so that the figure
 #: workers can import :mod:`~phrikit.experiments.figures` without the schema, the runner and JAX.
@@ -80,17 +80,4 @@ def resolve_experiment(name_or_path: str | Path) -> Path:
     )
 
 
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        value = getattr(importlib.import_module(_EXPORTS[name]), name)
-        globals()[name] = value  # found once; later reads do not come here
-        return value
-    # A submodule (``phrikit.experiments.schema``, ...): imported on first use, as the names are.
-    if not name.startswith("__") and importlib.util.find_spec(f"{__name__}.{name}") is not None:
-        return importlib.import_module(f"{__name__}.{name}")
-    raise AttributeError(f"module 'phrikit.experiments' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *_EXPORTS})
+__getattr__, __dir__ = lazy_attributes(__name__, _EXPORTS, globals())
