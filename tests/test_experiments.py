@@ -275,6 +275,40 @@ def test_run_experiment_can_pick_controllers_and_rejects_unknown_ones(runs):
         run_experiment(cfg, t_final=2.0, controllers=["PID"])
 
 
+def test_controllers_run_at_once_give_their_sequential_results(runs, monkeypatch):
+    # run_experiment runs RUN_THREADS controllers at once; one at a time must give the same bits.
+    from phrikit.experiments import runner
+    from phrikit.simulation import CHANNELS
+
+    assert runner.RUN_THREADS > 1
+    monkeypatch.setattr(runner, "RUN_THREADS", 1)
+    alone = run_experiment(load_experiment(SHIPPED["paper_tracking"]), t_final=2.0)
+    together = runs["tracking"]
+    assert list(alone.results) == list(together.results) == ["SMC", "RISE", "ARINNSE"]
+    for name, result in alone.results.items():
+        for channel in ("t", *CHANNELS):
+            np.testing.assert_array_equal(getattr(result, channel), getattr(together.results[name], channel),
+                                          err_msg=f"{name}.{channel}")
+
+
+def test_a_compile_timer_counts_the_compilations_of_its_own_thread_only():
+    import threading
+
+    import jax
+    import jax.numpy as jnp
+
+    from phrikit.experiments.runner import CompileTimer
+
+    with CompileTimer() as mine:
+        other = threading.Thread(target=lambda: jax.jit(lambda x: 3.0 * x + 1.0)(jnp.ones(7)))
+        other.start()
+        other.join()
+    assert mine.seconds == 0.0
+    with CompileTimer() as mine:
+        jax.jit(lambda x: 5.0 * x - 2.0)(jnp.ones(7))
+    assert mine.seconds > 0.0
+
+
 def test_results_document_has_exactly_the_required_shape(runs):
     doc = results_document(runs)
     assert set(doc) == {"settings", "tracking", "hri", "status"}

@@ -104,16 +104,26 @@ class CompileNotices:
     off]", "[reading the compilation cache]"), and "compiled LABEL in X s" once done; a cache
     read that saved at least ``after_s`` of compiling prints "LABEL: read from the compilation
     cache (saved X s of compiling)". ``label`` is what the command is doing
-    (set it as it moves on). The signals are JAX's ``jax.monitoring`` events (the cache's request and
-    hit events, the lowering and backend-compile durations); they come from the thread that
-    compiles, so several threads may compile at once.
+    (set it as it moves on; per thread, so runs compiling at once keep their own). The signals are
+    JAX's ``jax.monitoring`` events (the cache's request and hit events, the lowering and
+    backend-compile durations); they come from the thread that compiles, so several threads may
+    compile at once.
     """
 
     def __init__(self, console: Console, label: str = "", after_s: float = 1.0):
+        self._local = threading.local()  # .pending: the compiling thread's program in flight; .label its task
         self.console, self.label, self.after_s = console, label, after_s
-        self._local = threading.local()  # .pending: the compiling thread's program in flight
         self._timers: set[threading.Timer] = set()
         self._timers_lock = threading.Lock()
+
+    @property
+    def label(self) -> str:
+        """What this thread set last, else what any thread set last."""
+        return getattr(self._local, "label", self._label)
+
+    @label.setter
+    def label(self, text: str) -> None:
+        self._local.label = self._label = text
 
     def _event(self, event: str, **_: Any) -> None:
         pending = getattr(self._local, "pending", None)

@@ -16,8 +16,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from typing import Any
 
@@ -256,22 +258,29 @@ def _section(prefix: str) -> Iterator[None]:
 # --- running -----------------------------------------------------------------------
 
 
+#: Controllers of one experiment run at once (threads): two, for the two cores a laptop or CI runner has at least.
+RUN_THREADS = 2
+
+
 class CompileTimer:
     """Adds up JAX's compile-time events while active (use as a context manager).
 
     ``seconds`` is the sum of tracing, lowering and XLA compilation (or
     persistent-cache lookup) reported by ``jax.monitoring`` during the
-    ``with`` block, in s.
+    ``with`` block, in s, in the thread that entered it.
     """
 
     def __init__(self) -> None:
         self.seconds = 0.0
+        self._thread = threading.get_ident()
 
     def _listen(self, event: str, duration: float, **_: Any) -> None:
-        if event in COMPILE_EVENTS:
+        # JAX reports an event in the thread that compiles: runs compiling at once each count their own.
+        if event in COMPILE_EVENTS and threading.get_ident() == self._thread:
             self.seconds += duration
 
     def __enter__(self) -> CompileTimer:
+        self._thread = threading.get_ident()
         jax.monitoring.register_event_duration_secs_listener(self._listen)
         return self
 
@@ -290,7 +299,8 @@ class ExperimentRun:
     results : dict
         Controller label -> result, in the file's order.
     compile_s, simulate_s : float
-        Compile time (JAX's events) and the rest of the simulate wall time, s.
+        Compile time (JAX's events) and the rest of the simulate wall time, s, summed over the runs
+        (which may overlap).
     """
 
     config: s.Experiment
@@ -357,7 +367,9 @@ def run_experiment(
         at ``dt`` and reuses its compiled simulator.
     on_start, on_done : callable, optional
         Called with the label before, and with the label and result after,
-        each run (for progress displays).
+        each run (for progress displays), from the thread that runs it: up to
+        :data:`RUN_THREADS` controllers run at once (their compilations overlap;
+        each result is its sequential run's).
 
     Returns
     -------
@@ -385,9 +397,8 @@ def run_experiment(
         names = list(controllers)
     sim, init = config.simulation, config.initial_state
     save_every = sim.save_every if save_every is None else save_every
-    results: dict[str, SimulationResult] = {}
-    compile_s = wall_s = 0.0
-    for name in names:
+
+    def one(name: str) -> tuple[SimulationResult, float, float]:
         if on_start is not None:
             on_start(name)
         start = time.perf_counter()
@@ -404,10 +415,20 @@ def run_experiment(
                 # Keep going: the runs already finished, and the cut one, are all worth writing.
                 on_failure="ignore",
             )
-        wall_s += time.perf_counter() - start
-        compile_s += timer.seconds
-        results[name] = result
         if on_done is not None:
             on_done(name, result)
+        return result, time.perf_counter() - start, timer.seconds
+
+    # A cold run is mostly XLA compiling, one core per program: RUN_THREADS controllers compile at once
+    # (benchmarks/README.md, panda_first_result). Each result is its sequential run's, bit for bit: a program
+    # and its inputs do not depend on the thread. A MuJoCo plant's host loop is one model: sequential.
+    threads = min(RUN_THREADS, len(names)) if built.plant is None else 1
+    if threads > 1:
+        with ThreadPoolExecutor(threads, thread_name_prefix="phrikit-run") as pool:
+            done = list(pool.map(one, names))
+    else:
+        done = [one(name) for name in names]
+    results = {name: result for name, (result, _, _) in zip(names, done, strict=True)}
+    wall_s, compile_s = sum(d[1] for d in done), sum(d[2] for d in done)
     return ExperimentRun(config, results, compile_s, max(wall_s - compile_s, 0.0))
 
