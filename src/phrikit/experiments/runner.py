@@ -424,8 +424,11 @@ def run_experiment(
     # and its inputs do not depend on the thread. A MuJoCo plant's host loop is one model: sequential.
     threads = min(RUN_THREADS, len(names)) if built.plant is None else 1
     if threads > 1:
-        with ThreadPoolExecutor(threads, thread_name_prefix="phrikit-run") as pool:
+        pool = ThreadPoolExecutor(threads, thread_name_prefix="phrikit-run")
+        try:
             done = list(pool.map(one, names))
+        finally:  # Ctrl-C or an error: the runs not yet started are dropped, as one after the other would be
+            pool.shutdown(wait=False, cancel_futures=True)
     else:
         done = [one(name) for name in names]
     results = {name: result for name, (result, _, _) in zip(names, done, strict=True)}
