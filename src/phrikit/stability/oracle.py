@@ -156,14 +156,9 @@ def _split(tree):
     return flat, rebuild, tuple(names)
 
 
-def _passive(J: np.ndarray, kind: str) -> np.ndarray:
-    """The states the linearization leaves alone: zero rows of ``A``, or identity rows of a period map."""
-    return np.all(J == 0.0, axis=1) if kind == "continuous" else np.all(J == np.eye(J.shape[0]), axis=1)
-
-
 def _reduce(J: np.ndarray, residual: np.ndarray, names, kind: str, period):
     """Drop the states the linearization leaves alone (zero rows, or identity rows of a period map)."""
-    passive = _passive(J, kind)
+    passive = np.all(J == 0.0, axis=1) if kind == "continuous" else np.all(J == np.eye(J.shape[0]), axis=1)
     keep = ~passive
     return Linearization(
         J[np.ix_(keep, keep)], kind, period, tuple(np.asarray(names)[keep]), tuple(np.asarray(names)[passive]),
@@ -193,12 +188,19 @@ def _settling_step(closed: ClosedLoop, t, rebuild, dt):
     return lambda y: rk4(lambda s, y: rate(y), t, y, dt)
 
 
-@eqx.filter_jit
-def _settle_continuous(closed: ClosedLoop, t, X: SimState, dt, n):
+def _settled_continuous(closed: ClosedLoop, t, X: SimState, dt, n):
+    """``X`` after ``n`` settling steps of ``dt`` (s), the hand then put on the end-effector.
+
+    A traced ``n`` is a while loop (:func:`operating_point`, compiled once for any ``n``); a Python int a
+    scan, which reverse mode runs through (:func:`traced_margin`).
+    """
     _, rebuild, _ = _split(X)
     step = _settling_step(closed, t, rebuild, dt)
     X = rebuild(lax.fori_loop(0, n, lambda _, y: step(y), _split(X)[0]))
     return X._replace(operator=_relaxed_hand(closed, t, X.q, X.qdot))
+
+
+_settle_continuous = eqx.filter_jit(_settled_continuous)
 
 
 def _digital_hand(system: DigitalSystem, S: DigitalState, t):
@@ -217,14 +219,18 @@ def _frozen_period(system: DigitalSystem, key, S: DigitalState, n_sub: int) -> D
     return nxt._replace(firmware=nxt.firmware._replace(k=S.firmware.k))
 
 
-@eqx.filter_jit
-def _settle_digital(system: DigitalSystem, key, S: DigitalState, n_sub: int, n):
+def _settled_digital(system: DigitalSystem, key, S: DigitalState, n_sub: int, n):
+    """``S`` after ``n`` frozen periods, the hand put on the end-effector after each (``n`` as in
+    :func:`_settled_continuous`)."""
     t = S.firmware.t0 + S.firmware.k * system.loop.period
 
     def step(_, S):
         return _digital_hand(system, _frozen_period(system, key, S, n_sub), t)
 
     return lax.fori_loop(0, n, step, S)
+
+
+_settle_digital = eqx.filter_jit(_settled_digital)
 
 
 def coupled_system(robot, controller, reference, interaction=None, digital=None, dt: float = 1e-3):
@@ -271,8 +277,8 @@ def operating_point(system, q0, qdot0=None, *, t=0.0, settle: float = 8.0, dt: f
     return S if n == 0 else _settle_digital(digital, key, S, n_sub, jnp.asarray(n))
 
 
-@eqx.filter_jit
-def _jacobian_continuous(closed: ClosedLoop, t, X: SimState):
+def _continuous_jacobian(closed: ClosedLoop, t, X: SimState):
+    """``(d rhs / dX, rhs)`` at ``X`` on the flat state vector (1/s; the state's units per second)."""
     flat, rebuild, _ = _split(X)
 
     def f(y):
@@ -281,14 +287,18 @@ def _jacobian_continuous(closed: ClosedLoop, t, X: SimState):
     return jax.jacfwd(f)(flat), f(flat)
 
 
-@eqx.filter_jit
-def _jacobian_digital(system: DigitalSystem, key, S: DigitalState, n_sub: int):
+def _digital_jacobian(system: DigitalSystem, key, S: DigitalState, n_sub: int):
+    """``(d S_{k+1} / d S_k, S_{k+1} - S_k)`` of the frozen period map at ``S`` on the flat state vector."""
     flat, rebuild, _ = _split(S)
 
     def f(y):
         return _split(_frozen_period(system, key, rebuild(y), n_sub))[0]
 
     return jax.jacfwd(f)(flat), f(flat) - flat
+
+
+_jacobian_continuous = eqx.filter_jit(_continuous_jacobian)
+_jacobian_digital = eqx.filter_jit(_digital_jacobian)
 
 
 def traced_margin(system, q0, qdot0, keep, *, t, n: int, dt, key=None, smoothing=None):
@@ -308,26 +318,19 @@ def traced_margin(system, q0, qdot0, keep, *, t, n: int, dt, key=None, smoothing
     """
     keep = jnp.asarray(keep, dtype=int)
     t = jnp.asarray(t, jnp.float64)
+    n = int(n)  # static: the settling is a scan (reverse mode runs through it)
     if isinstance(system, ClosedLoop):
         X = system.init(t, q0, qdot0)
-        y0, rebuild, _ = _split(X)
-        step = _settling_step(system, t, rebuild, dt)
-        if n:  # as operating_point: settled, then the hand put on the end-effector
-            X = rebuild(lax.scan(lambda y, _: (step(y), None), y0, None, length=n)[0])
-            X = X._replace(operator=_relaxed_hand(system, t, X.q, X.qdot))
-        y, rebuild, _ = _split(X)
-        J = jax.jacfwd(lambda z: _split(system.rhs(t, rebuild(z))[0])[0])(y)
+        X = _settled_continuous(system, t, X, dt, n) if n else X  # as operating_point
+        J = _continuous_jacobian(system, t, X)[0]
         lam = jnp.linalg.eigvals(J[keep][:, keep])
         r = jnp.real(lam)
     else:
         digital, n_sub = system
         key = jax.random.key(0) if key is None else key
         S = digital.init(key, t, q0, qdot0)
-        t_star = S.firmware.t0 + S.firmware.k * digital.loop.period
-        S = lax.scan(lambda S, _: (_digital_hand(digital, _frozen_period(digital, key, S, n_sub), t_star), None),
-                     S, None, length=n)[0] if n else S
-        y, rebuild, _ = _split(S)
-        J = jax.jacfwd(lambda z: _split(_frozen_period(digital, key, rebuild(z), n_sub))[0])(y)
+        S = _settled_digital(digital, key, S, n_sub, n) if n else S
+        J = _digital_jacobian(digital, key, S, n_sub)[0]
         lam = jnp.linalg.eigvals(J[keep][:, keep])
         r = jnp.sqrt(jnp.real(lam) ** 2 + jnp.imag(lam) ** 2 + 1e-300)
     offset = 0.0 if isinstance(system, ClosedLoop) else 1.0  # decay: -max Re(lambda), or 1 - max |lambda|
