@@ -125,17 +125,15 @@ def _multistart(pr: Problem, tr: _Transform, s0, budget: int, starts: int, seed:
     def evaluate(s, u=None):
         nonlocal k
         s = np.clip(np.asarray(s, float), 0.0, 1.0)
-        hit = cache.get(s.tobytes())
-        if hit is None and cache:
-            # A point within NEAR (unit coordinates) of one evaluated: L-BFGS-B's line search backing off a
-            # failed trial to a step of nearly 0, or its restart at the best point, served the stored value
-            # (on the benchmark's problem a third of the evaluations were such repeats, docs/tuning.md).
-            points = np.array([np.frombuffer(b) for b in cache])
-            d = np.max(np.abs(points - s), axis=1)
+        if cache:
+            # A point evaluated, or within NEAR of one (unit coordinates), is served the stored value: L-BFGS-B's
+            # first call at its start (the screening's evaluation), its line search backing off a failed trial to
+            # a step of nearly 0, its restart at the best point (on the benchmark's problem a third of the
+            # evaluations were such repeats, docs/tuning.md).
+            seen = np.array([np.frombuffer(b) for b in cache])
+            d = np.max(np.abs(seen - s), axis=1)
             if d.min() <= NEAR:
-                hit = cache[points[int(np.argmin(d))].tobytes()]
-        if hit is not None:  # L-BFGS-B's first call at its start: the screening's evaluation, served again
-            return hit
+                return cache[seen[int(np.argmin(d))].tobytes()]
         i = allowed["start"]
         if k >= budget or count[i] >= allowed["n"]:
             raise _Spent
