@@ -404,11 +404,9 @@ def make(env_file, *, horizon: float | None = None) -> tuple[Env, EnvFile]:
     low, high = (np.asarray([] if b is None else b, float) for b in (spec.action.low, spec.action.high))
     shaper_index, gains = -1, ()
     if spec.action.type == "mode":
-        found = [i for i, s in enumerate(getattr(built.reference, "shapers", ())) if isinstance(s, CooperationModes)]
-        if not found:
-            raise ParameterError("action.type", "mode", "an experiment with reference.modes (the cooperation modes "
-                                 "whose takeover latch a mode request acts on), or damping, residual or gains")
-        shaper_index = found[0]
+        shaper_index = _shaper_index(built.reference, CooperationModes, "mode", (
+            "an experiment with reference.modes (the cooperation modes whose takeover latch a mode request acts "
+            "on), or damping, residual or gains"))
         # Integer codes: the bounds of Gymnasium's Discrete(4), not clipped (a code outside them is a fault).
         low, high, default = np.asarray(0), np.asarray(NO_REQUEST), np.asarray(NO_REQUEST)
     elif spec.action.type == "gains":
@@ -419,14 +417,10 @@ def make(env_file, *, horizon: float | None = None) -> tuple[Env, EnvFile]:
         controller = ResidualTorque(controller, jnp.zeros(n))
         default = np.clip(np.zeros(n), low, high)
     else:
-        shapers = getattr(built.reference, "shapers", ())
-        found = [i for i, s in enumerate(shapers) if isinstance(s, VariableAdmittance)]
-        if not found:
-            raise ParameterError("action.type", "damping",
-                                 "residual, or an experiment with reference.variable_admittance (damping)")
+        shaper_index = _shaper_index(built.reference, VariableAdmittance, "damping",
+                                     "residual, or an experiment with reference.variable_admittance (damping)")
         if low.shape != (1,):
             raise ParameterError("action.low", spec.action.low, "one number (the damping ratio)")
-        shaper_index = found[0]
         default = np.clip(np.ones(1), low, high)
     sim = config.simulation
     t_final = sim.t_final if horizon is None else horizon
@@ -474,6 +468,14 @@ def make(env_file, *, horizon: float | None = None) -> tuple[Env, EnvFile]:
                 raise ParameterError(field, name, f"a signal of this loop: {', '.join(sorted(shapes))}")
     n_obs = sum(int(np.prod(shapes[name].shape)) for name in spec.observation)
     return dataclasses.replace(env, observation_dim=n_obs), spec
+
+
+def _shaper_index(reference, cls: type, action: str, allowed: str) -> int:
+    """Where the first ``cls`` stage is in the reference's shaper chain; none: one line on ``action.type``."""
+    found = [i for i, s in enumerate(getattr(reference, "shapers", ())) if isinstance(s, cls)]
+    if not found:
+        raise ParameterError("action.type", action, allowed)
+    return found[0]
 
 
 def _gains_action(config, name: str, controller, action, low: np.ndarray, high: np.ndarray):
