@@ -89,23 +89,26 @@ def start_early() -> None:
     A command that will draw calls this first thing; :class:`FigurePool` then finds the
     forkserver running. A no-op where there is no ``forkserver``.
     """
-    if "forkserver" in multiprocessing.get_all_start_methods():
-        ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(PRELOAD)
-        _start_forkserver(ctx)
+    _forkserver()
 
 
-def _start_forkserver(ctx) -> None:
-    """Start the forkserver now, with SIGINT ignored, so it and its children inherit that."""
+def _forkserver():
+    """The ``forkserver`` context with :data:`PRELOAD`, its server started now with SIGINT ignored (so it and its
+    children inherit that); None where there is no ``forkserver``."""
     from multiprocessing import forkserver
 
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return None
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(PRELOAD)
     if threading.current_thread() is not threading.main_thread():
-        return  # signal handlers can only be changed here; the pool starts it later as usual
+        return ctx  # signal handlers can only be changed here; the pool starts it later as usual
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         forkserver.ensure_running()
     finally:
         signal.signal(signal.SIGINT, previous)
+    return ctx
 
 
 class FigurePool:
@@ -124,10 +127,8 @@ class FigurePool:
         self._pool: ProcessPoolExecutor | None = None
         self._jobs: list[Future | tuple[list[Path], float] | BaseException | None] = []
         self._submitters: list[threading.Thread] = []
-        if workers > 0 and "forkserver" in multiprocessing.get_all_start_methods():
-            ctx = multiprocessing.get_context("forkserver")
-            ctx.set_forkserver_preload(PRELOAD)
-            _start_forkserver(ctx)
+        ctx = _forkserver() if workers > 0 else None
+        if ctx is not None:
             self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_ignore_sigint)
             # Start the workers now, so the forkserver's imports overlap the first simulations.
             self._in_background(self._quiet(self._pool.submit), int)
