@@ -74,3 +74,78 @@ def test_equal_realtime_loops_share_their_compiled_tick():
     assert len(programs._cache) == size
     pk.RealtimeLoop(arm, pk.ARINNSE(ks=3.0), ref).compile(q, qd)  # another gain is another tick
     assert len(programs._cache) == size + 2
+
+
+# --- programs kept across processes (stored_call, through phrikit.simulate) ------------------------------------
+
+
+@pytest.fixture
+def store(tmp_path, monkeypatch):
+    """The stored-program folder, as if JAX's persistent compilation cache were on in ``tmp_path``."""
+    folder = tmp_path / programs.STORE_FOLDER
+    monkeypatch.setattr(programs, "_store", lambda: folder)
+    return folder
+
+
+def _digital_run(t_final=0.2):
+    """A short digital-loop run with random effects (a PRNG key among the program's arguments)."""
+    loop = pk.digital.DigitalLoop(jitter=pk.digital.Jitter(0.1), packet_loss=pk.digital.PacketLoss(1e-2))
+    return pk.simulate(pk.TwoLinkArm(), pk.RISE(), pk.JointReference(pk.paper_tracking_trajectory()),
+                       q0=[0.0, 1.0], t_final=t_final, digital=loop, key=7)
+
+
+def _same_bits(a, b):
+    for name in ("t", "q", "qdot", "U", "x"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+def test_a_stored_program_gives_the_traced_programs_bits_and_a_new_process_does_not_trace(store, monkeypatch):
+    traced = _digital_run()  # no store yet: the plain jax.jit path
+    monkeypatch.setattr(programs, "_store", lambda: store)
+    first = _digital_run()  # traced once more, exported, written
+    files = sorted(store.glob("*.exported"))
+    assert len(files) == 1
+    _same_bits(first, traced)
+
+    programs.clear()  # as a new process: nothing loaded in memory
+
+    def no_trace(*args, **kwargs):
+        raise AssertionError("the simulator was traced although its program is stored")
+
+    from phrikit.simulation import entry
+
+    monkeypatch.setattr(entry, "_single", no_trace)
+    again = _digital_run()
+    _same_bits(again, traced)
+    assert sorted(store.glob("*.exported")) == files
+
+
+def test_a_cut_file_is_made_again_and_other_structures_get_their_own(store):
+    first = _digital_run()
+    (path,) = store.glob("*.exported")
+    path.write_bytes(path.read_bytes()[:100])  # a file cut short (or another version's)
+    programs.clear()
+    _same_bits(_digital_run(), first)
+    assert len(path.read_bytes()) > 100  # written again, whole
+    _digital_run(t_final=0.3)  # another number of samples: another program
+    assert len(list(store.glob("*.exported"))) == 2
+
+
+class _UserPD(pk.PDGravity):
+    """A user's controller class (outside phrikit): its code is not in the store's key."""
+
+
+def test_a_users_class_is_never_stored(store):
+    result = pk.simulate(pk.TwoLinkArm(), _UserPD(), pk.JointReference(pk.paper_tracking_trajectory()),
+                         q0=[0.0, 1.0], t_final=0.1)
+    assert result.completed
+    assert not store.exists() or not list(store.glob("*.exported"))
+
+
+def test_the_key_names_module_class_and_static_fields():
+    import jax
+
+    arm = pk.TwoLinkArm()
+    text = programs._node_text(jax.tree.structure((arm, pk.PDGravity(), None)))
+    assert "phrikit.robots.two_link.TwoLinkArm" in text and "phrikit.controllers" in text
+    assert programs._node_text(jax.tree.structure(_UserPD())) is None

@@ -39,8 +39,10 @@ def test_a_second_process_reads_what_warmup_compiled(tmp_path, small_file):
     cache = tmp_path / "cache"
     warm = _phrikit("warmup", small_file, "--t-final", "0.5", "--cache-dir", cache)
     assert warm.returncode == 0, warm.stderr
-    simulators = {name for name in cache_entries(cache) if name.startswith("jit__single")}
+    simulators = {name for name in cache_entries(cache) if name.startswith("jit_stored_simulate")}
     assert simulators, sorted(cache_entries(cache))
+    stored = sorted((cache / "phrikit-programs").glob("*.exported"))  # the traced programs, for a trace-free run
+    assert len(stored) == 1
     assert "new programs" in warm.stdout
     assert not list(tmp_path.glob("*.png")) and not (tmp_path / "results.json").exists()  # nothing but the cache
 
@@ -50,8 +52,9 @@ def test_a_second_process_reads_what_warmup_compiled(tmp_path, small_file):
     assert run.returncode == 0, run.stderr
     assert (tmp_path / "out" / "results.json").exists()
     # Every simulator the run needed was in the cache: a miss would have written a new entry.
-    new = {name for name in cache_entries(cache) - before if name.startswith("jit__single")}
+    new = {name for name in cache_entries(cache) - before if name.startswith("jit_stored_simulate")}
     assert not new, new
+    assert sorted((cache / "phrikit-programs").glob("*.exported")) == stored
 
 
 def test_warmup_of_a_missing_file_is_one_line(tmp_path):
@@ -83,3 +86,10 @@ def test_a_cache_read_says_so_and_a_short_compile_says_nothing():
     assert text.strip() == "paper_tracking: SMC: read from the compilation cache (saved 3.0 s of compiling)"
     assert _notices((common._LOWERED, 0.1, 0), (common._REQUEST, None, 0), (common._COMPILED, 0.02, 0.1),
                     after_s=1.0) == ""
+
+
+def test_a_lowering_never_compiled_says_nothing():
+    """jax.export lowers a stored program without compiling it; the program compiled next is the one announced."""
+    text = _notices((common._LOWERED, 0.1, 0), (common._LOWERED, 0.1, 0), (common._REQUEST, None, 0.1),
+                    (common._COMPILED, 0.5, 0))
+    assert text.count("compiling paper_tracking: SMC") == 1, text

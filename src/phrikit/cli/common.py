@@ -133,6 +133,8 @@ class CompileNotices:
     def _duration(self, event: str, duration: float, **_: Any) -> None:
         pending = getattr(self._local, "pending", None)
         if event == _LOWERED:
+            if pending is not None:  # lowered but never compiled here (jax.export's lowering of a stored program)
+                self._drop(pending)
             pending = self._local.pending = _Pending(self.label)
             pending.timer = threading.Timer(self.after_s, self._compiling, args=(pending,))
             pending.timer.daemon = True
@@ -144,15 +146,19 @@ class CompileNotices:
         elif event == _SAVED and duration >= self.after_s:
             self._say(f"{pending.label}: read from the compilation cache (saved {duration:.1f} s of compiling)")
         elif event == _COMPILED:
-            pending.timer.cancel()
-            with self._timers_lock:
-                self._timers.discard(pending.timer)
-            self._local.pending = None
+            self._drop(pending)
             with pending.lock:
                 said, pending.done = pending.said, True
             if said:
                 verb = "read" if pending.cache == "hit" else "compiled"
                 self._say(f"{verb} {pending.label} in {duration:.1f} s")
+
+    def _drop(self, pending: _Pending) -> None:
+        """``pending`` is no longer this thread's program in flight: its notice is not due."""
+        pending.timer.cancel()
+        with self._timers_lock:
+            self._timers.discard(pending.timer)
+        self._local.pending = None
 
     def _compiling(self, pending: _Pending) -> None:
         with pending.lock:

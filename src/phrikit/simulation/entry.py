@@ -31,7 +31,7 @@ from phrikit.errors import (
 from phrikit.interaction.admittance import ReferenceGenerator
 from phrikit.interaction.forces import Interaction
 from phrikit.robots.base import Robot
-from phrikit.simulation import checks, harness
+from phrikit.simulation import checks, harness, programs
 from phrikit.simulation.harness import SINGULAR
 from phrikit.simulation.integrate import ContinuousStepper
 from phrikit.simulation.result import (
@@ -360,9 +360,20 @@ def _run_single(stepper, key, q0, qdot0, window_start, n_saved, save_every, bloc
     sorting the leaves first. A user's module with other leaves (a Python
     number or function as a field) takes ``filter_jit``, which holds them static.
     """
-    core = _single_arrays if arrays_only(stepper) else _single_filtered
-    return core(stepper, key, q0, qdot0, window_start, n_saved=n_saved, save_every=save_every, block=block,
-                unroll=unroll)
+    if not arrays_only(stepper):
+        return _single_filtered(stepper, key, q0, qdot0, window_start, n_saved=n_saved, save_every=save_every,
+                                block=block, unroll=unroll)
+    static = {"n_saved": n_saved, "block": block, "unroll": unroll}
+    # With the persistent compilation cache on, a process that has run this structure before skips the trace.
+    out = programs.stored_call("simulate", _single_stored, (stepper, key, q0, qdot0, window_start, save_every), static)
+    if out is not None:
+        return out
+    return _single_arrays(stepper, key, q0, qdot0, window_start, save_every=save_every, **static)
+
+
+def _single_stored(stepper, key, q0, qdot0, window_start, save_every, *, n_saved, block, unroll):
+    """:func:`_single` with its traced arguments first, as :func:`~phrikit.simulation.programs.stored_call` calls it."""
+    return _single(stepper, key, q0, qdot0, window_start, n_saved, save_every, block, unroll)
 
 
 def arrays_only(tree) -> bool:

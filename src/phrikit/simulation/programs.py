@@ -20,14 +20,38 @@ vectors (a second run with other gains or another seed reuses it);
 ``constant`` arguments are baked into it (XLA folds them: the real-time tick
 does this, since its latency budget is a few tens of microseconds) and are
 part of the key by value.
+
+**Programs kept across processes** (:func:`stored_call`, used by
+:func:`phrikit.simulate`). With JAX's persistent compilation cache on (the
+CLI's commands), a new process still traces and lowers every simulator
+before the cache can serve its executable: about 0.3 s a program, most of a
+warm ``phrikit run`` (benchmarks/README.md, "Fifth stage"). So the traced
+program is also kept, as a ``jax.export`` artefact, in the cache folder's
+``phrikit-programs`` subfolder, keyed by the structure of its arguments; a
+later process deserializes it and JAX compiles (or reads from its cache) that
+program without tracing phrikit's code. The key holds everything a trace
+depends on: each tree node's module and class with its static fields' repr,
+every leaf's shape, dtype and weak type, the static arguments, phrikit's own
+source (a digest of every ``.py`` file of the package), the versions of
+JAX, jaxlib, equinox and NumPy, and the configuration flags that change a
+trace. Only trees made of phrikit's own classes are kept (a user's class may
+call code that the digest does not cover), and a static field whose repr is
+not its value (an object's address, NumPy's ``...``) keeps a program out of
+the store: such a run traces as before. The output's tree structure is
+stored beside the program, as a tree of zeros, with :mod:`pickle`: the folder
+is the user's own cache, trusted as the compilation cache is.
 """
 
 from __future__ import annotations
 
 import hashlib
+import os
+import pickle
+import sys
 import threading
 from collections import OrderedDict
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import equinox as eqx
@@ -36,7 +60,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-__all__ = ["CACHE_SIZE", "FlatProgram", "clear", "program", "structure"]
+__all__ = ["CACHE_SIZE", "STORE_FOLDER", "FlatProgram", "clear", "program", "stored_call", "structure"]
 
 #: Programs kept (least recently used dropped first): about 30 loop structures a process, each 1-20 MB.
 CACHE_SIZE = 32
@@ -170,6 +194,178 @@ def program(name: str, fn: Callable, dynamic: tuple, constant: tuple = ()) -> Fl
 
 
 def clear() -> None:
-    """Drop every cached program (their memory is freed when no caller holds them)."""
+    """Drop every cached program, the stored ones loaded in this process too (their memory is freed when no
+    caller holds them; the store's files stay)."""
     with _cache_lock:
         _cache.clear()
+        _loaded.clear()
+
+
+# --- programs kept across processes ---------------------------------------------------
+
+#: The subfolder of JAX's persistent compilation cache that holds the exported programs.
+STORE_FOLDER = "phrikit-programs"
+# jax.config flags that change what a trace produces (the rest change compilation, which the persistent
+# compilation cache keys itself).
+_TRACE_FLAGS = ("jax_enable_x64", "jax_default_matmul_precision", "jax_numpy_rank_promotion", "jax_default_prng_impl")
+
+_loaded: OrderedDict[str, tuple[Callable, Any]] = OrderedDict()
+_unstorable: set[str] = set()
+_environment: list[str] = []
+
+
+def _store() -> Path | None:
+    """The store's folder, when JAX's persistent compilation cache is on (else None: nothing is kept)."""
+    if not jax.config.jax_enable_compilation_cache or not jax.config.jax_compilation_cache_dir:
+        return None
+    return Path(jax.config.jax_compilation_cache_dir) / STORE_FOLDER
+
+
+def _environment_digest() -> str:
+    """phrikit's source (every ``.py`` file of the package), the libraries' versions, the trace flags; once."""
+    if not _environment:
+        import equinox
+        import jaxlib
+
+        digest = hashlib.blake2b(digest_size=20)
+        package = Path(__file__).resolve().parents[1]
+        for path in sorted(package.rglob("*.py")):
+            digest.update(str(path.relative_to(package)).encode())
+            digest.update(path.read_bytes())
+        versions = (sys.version, jax.__version__, jaxlib.__version__, equinox.__version__, np.__version__)
+        digest.update(repr(versions).encode())
+        digest.update(repr([getattr(jax.config, flag, None) for flag in _TRACE_FLAGS]).encode())
+        _environment.append(digest.hexdigest())
+    return _environment[0]
+
+
+def _node_text(treedef) -> str | None:
+    """``treedef`` written out, each node as its module, class and static data; None where that is not its value."""
+    data = treedef.node_data()
+    if data is None:  # a leaf
+        return "*"
+    kind, aux = data
+    module = getattr(kind, "__module__", "")
+    if not (module.startswith("phrikit.") or kind in (tuple, list, dict, type(None))):
+        return None  # a user's class: its code is outside the source digest
+    aux_text = repr(aux)
+    if " at 0x" in aux_text or "..." in aux_text:
+        return None
+    children = [_node_text(child) for child in treedef.children()]
+    if any(c is None for c in children):
+        return None
+    return f"{module}.{kind.__qualname__}[{aux_text}]({', '.join(children)})"
+
+
+def _key_impl(leaf) -> str | None:
+    """The PRNG implementation of a key-array leaf (a digital loop's ``key``), else None."""
+    if isinstance(leaf, jax.Array) and jax.dtypes.issubdtype(leaf.dtype, jax.dtypes.extended):
+        return str(jax.random.key_impl(leaf))
+    return None
+
+
+def _stored_key(name: str, treedef, leaves: list, impls: list, static: dict) -> str | None:
+    tree = _node_text(treedef)
+    if tree is None:
+        return None
+    avals = []
+    for leaf, impl in zip(leaves, impls, strict=True):
+        if not isinstance(leaf, jax.Array | np.ndarray | np.generic) or isinstance(leaf, jax.core.Tracer):
+            return None  # a Python scalar (its weak type), or inside a transformation: traced as before
+        avals.append((np.shape(leaf), str(leaf.dtype), bool(getattr(leaf, "weak_type", False)), impl))
+    digest = hashlib.blake2b(digest_size=20)
+    for part in (_environment_digest(), name, tree, repr(avals), repr(sorted(static.items()))):
+        digest.update(part.encode())
+        digest.update(b"\0")
+    return digest.hexdigest()
+
+
+def _export(fn: Callable, treedef, arrays: list, impls: list, static: dict) -> tuple[bytes, Any]:
+    """``fn`` traced on ``arrays`` (PRNG keys as their data), as serialized ``jax.export`` bytes and its
+    output's tree structure."""
+    out_tree: list = []
+
+    def flat(*values):
+        values = [v if impl is None else jax.random.wrap_key_data(v, impl=impl)
+                  for v, impl in zip(values, impls, strict=True)]
+        out_leaves, structure = jax.tree.flatten(fn(*jax.tree.unflatten(treedef, values), **static))
+        out_tree.append(structure)
+        return out_leaves
+
+    exported = jax.export.export(jax.jit(flat))(*arrays)
+    return bytes(exported.serialize()), out_tree[0]
+
+
+def _template(structure) -> Any:
+    """A tree of ``structure`` with 0 as every leaf: what is pickled (a pickled treedef would carry copies
+    of equinox's field sentinels, which its unflatten does not recognise); :func:`jax.tree.structure` of it
+    unpickled is ``structure`` again."""
+    return jax.tree.unflatten(structure, [0] * structure.num_leaves)
+
+
+def _write(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` whole or not at all (a reader never sees half a file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.partial")
+    partial.write_bytes(data)
+    os.replace(partial, path)
+
+
+def stored_call(name: str, fn: Callable, dynamic: tuple, static: dict) -> Any | None:
+    """``fn(*dynamic, **static)`` through the program stored for its structure, or None when none can be kept.
+
+    ``dynamic`` are the traced arguments (pytrees of arrays), ``static`` the
+    hashable ones that shape the program. The first call of a structure, in
+    any process sharing the cache folder, traces ``fn`` and writes the
+    program; every later one deserializes it (once a process) and calls it, so
+    ``fn`` is not traced again. The result is the same, bit for bit, as
+    ``jax.jit(fn, static_argnames=...)``'s (tests/test_programs.py). None (the
+    caller then traces as before) when the persistent compilation cache is
+    off, when the trees are not phrikit's own, or when ``jax.export`` cannot
+    take the program (its error is the caller's to raise, by tracing).
+    """
+    folder = _store()
+    if folder is None:
+        return None
+    leaves, treedef = jax.tree.flatten(dynamic)
+    try:
+        impls = [_key_impl(leaf) for leaf in leaves]
+    except TypeError:  # an extended dtype that is not a PRNG key
+        return None
+    key = _stored_key(name, treedef, leaves, impls, static)
+    if key is None or key in _unstorable:
+        return None
+    arrays = [leaf if impl is None else jax.random.key_data(leaf) for leaf, impl in zip(leaves, impls, strict=True)]
+    with _cache_lock:
+        hit = _loaded.get(key)
+        if hit is not None:
+            _loaded.move_to_end(key)
+    if hit is None:
+        path = folder / f"{key}.exported"
+        try:
+            data, template = pickle.loads(path.read_bytes())
+            exported, out_tree = jax.export.deserialize(bytearray(data)), jax.tree.structure(template)
+        except Exception:  # none yet, or unreadable (another version's, cut short): made again
+            exported = None
+        if exported is None:
+            try:
+                data, out_tree = _export(fn, treedef, arrays, impls, static)
+                exported = jax.export.deserialize(bytearray(data))
+            except Exception:  # not exportable (or fn's own error): the caller traces and reports it
+                _unstorable.add(key)
+                return None
+            try:
+                _write(path, pickle.dumps((data, _template(out_tree)), protocol=pickle.HIGHEST_PROTOCOL))
+            except OSError:  # an unwritable cache only costs speed
+                pass
+        def stored(*values, exported=exported):
+            return exported.call(*values)
+
+        stored.__name__ = stored.__qualname__ = f"stored_{name}"  # names its entry in the compilation cache
+        hit = (jax.jit(stored), out_tree)
+        with _cache_lock:
+            _loaded[key] = hit
+            while len(_loaded) > CACHE_SIZE:
+                _loaded.popitem(last=False)
+    call, out_tree = hit
+    return jax.tree.unflatten(out_tree, call(*arrays))
