@@ -164,6 +164,70 @@ def test_a_figure_group_draws_only_the_kinds_asked_for(tmp_path):
             figures.hri_figures(run, tmp_path, **bad)
 
 
+@pytest.mark.parametrize("scale", [1.0, 1e-3, 1e4])
+def test_the_tracking_figures_fixed_layout_keeps_every_text_inside_the_figure_and_apart(tmp_path, monkeypatch,
+                                                                                      scale):
+    """The comparison figures are placed by ``inch_grid`` (no layout engine measures them): at the paper's
+    scale, and with values that need an offset text ("1e-3", "1e4") on both linear panels, every text stays
+    on the page and none overlaps another (titles, offset texts, axis labels, legend, tick labels against the
+    rest)."""
+    import dataclasses
+
+    import matplotlib as mpl
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.text import Text
+
+    from phrikit.experiments import figures, load_experiment, run_experiment, shipped_experiments
+    from phrikit.experiments.figure_data import as_figure_run
+
+    run = as_figure_run(run_experiment(load_experiment(shipped_experiments()["paper_tracking"]).with_overrides(
+        t_final=0.5)))
+    scaled = {k: dataclasses.replace(r, q=r.q * scale, q_r=r.q_r * scale, q_d=r.q_d * scale, U=r.U * scale)
+              for k, r in run.results.items()}
+    figs = _captured(monkeypatch, figures)
+    figures.tracking_figures(dataclasses.replace(run, results=scaled), tmp_path, first_number=None)
+    assert len(figs) == 6
+    offsets = 0
+    for fig in figs:
+        assert fig.get_layout_engine() is None
+        renderer = FigureCanvasAgg(fig).get_renderer()
+        with mpl.rc_context(figures.STYLE):
+            fig.draw(renderer)
+        page = fig.bbox
+        ticks = {id(t) for ax in fig.axes for t in (*ax.get_xticklabels(), *ax.get_yticklabels())}
+        boxes = [(t.get_text(), t.get_window_extent(renderer), id(t) in ticks) for t in fig.findobj(Text)
+                 if t.get_visible() and t.get_text().strip()]
+        offsets += sum(bool(ax.yaxis.offsetText.get_text()) for ax in fig.axes)
+        for text, bb, _ in boxes:
+            assert page.x0 - 0.5 <= bb.x0 and bb.x1 <= page.x1 + 0.5, (text, bb, page)
+            assert page.y0 - 0.5 <= bb.y0 and bb.y1 <= page.y1 + 0.5, (text, bb, page)
+        for i, (a, box_a, tick_a) in enumerate(boxes):
+            for b, box_b, tick_b in boxes[i + 1:]:
+                if tick_a and tick_b:  # two tick labels meeting at an axes' corner: matplotlib's, any layout's
+                    continue
+                w = min(box_a.x1, box_b.x1) - max(box_a.x0, box_b.x0)
+                h = min(box_a.y1, box_b.y1) - max(box_a.y0, box_b.y0)
+                assert w <= 1 or h <= 1, f"{a!r} overlaps {b!r} (scale {scale})"
+    if scale != 1.0:
+        assert offsets >= 4  # the case the layout has to leave room for did happen
+
+
+def test_inch_grid_places_panels_at_the_margins_it_is_given_and_refuses_no_room():
+    from matplotlib.figure import Figure
+
+    from phrikit.analysis.plots import inch_grid
+    from phrikit.errors import ParameterError
+
+    fig = Figure(figsize=(10, 4))
+    grid = inch_grid(fig, 1, 2, left=1.0, right=0.5, top=0.5, bottom=1.0, wspace=0.5)
+    a, b = fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1])
+    pa, pb = (ax.get_position().bounds for ax in (a, b))  # figure fractions: (x0, y0, width, height)
+    np.testing.assert_allclose([pa[0] * 10, pa[1] * 4, (pa[1] + pa[3]) * 4], [1.0, 1.0, 3.5])
+    np.testing.assert_allclose([(pb[0] - pa[0] - pa[2]) * 10, (pb[0] + pb[2]) * 10, pa[2] * 10], [0.5, 9.5, 4.0])
+    with pytest.raises(ParameterError, match=r"^figsize = \(2\.0, 4\.0\) is invalid: room for the panels"):
+        inch_grid(Figure(figsize=(2, 4)), 1, 2, left=1.0, right=0.5, top=0.5, bottom=1.0, wspace=0.5)
+
+
 # --- what the figures of issue #20 show ------------------------------------------------
 
 

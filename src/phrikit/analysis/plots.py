@@ -31,6 +31,7 @@ __all__ = [
     "STYLE",
     "column_envelope",
     "controller_color",
+    "inch_grid",
     "new_figure",
     "plot_result",
     "plot_series",
@@ -71,13 +72,38 @@ def controller_color(name: str, index: int = 0) -> str:
     return _FALLBACK[index % len(_FALLBACK)]
 
 
-def new_figure(figsize: tuple[float, float], *, pyplot: bool = False) -> Figure:
-    """A figure with a constrained layout, from pyplot (interactive) or standalone (files)."""
+def new_figure(figsize: tuple[float, float], *, pyplot: bool = False, layout: str | None = "constrained") -> Figure:
+    """A figure (size in inches) with a constrained layout (``layout=None``: placed by the caller, as
+    :func:`inch_grid` does), from pyplot (interactive) or standalone (files)."""
     if pyplot:
         import matplotlib.pyplot as plt
 
-        return plt.figure(figsize=figsize, layout="constrained")
-    return Figure(figsize=figsize, layout="constrained")
+        return plt.figure(figsize=figsize, layout=layout)
+    return Figure(figsize=figsize, layout=layout)
+
+
+def inch_grid(
+    fig: Figure, nrows: int, ncols: int, *, left: float, right: float, top: float, bottom: float,
+    wspace: float = 0.0, hspace: float = 0.0, **kwargs: Any,
+):
+    """A grid of panels with its margins and gaps in inches (``fig`` without a layout engine).
+
+    A fixed layout for a figure kind whose decorations have a known size:
+    the constrained layout measures every tick label two times over before
+    the draw measures them again, 40 % of drawing a tracking figure
+    (benchmarks/README.md, "Fifth stage"). ``left``, ``right``, ``top`` and
+    ``bottom`` are the margins, ``wspace`` and ``hspace`` the gaps between
+    panels; ``kwargs`` go to :meth:`Figure.add_gridspec` (``width_ratios``, ...).
+    """
+    width, height = fig.get_size_inches()
+    panel_w = (width - left - right - (ncols - 1) * wspace) / ncols
+    panel_h = (height - top - bottom - (nrows - 1) * hspace) / nrows
+    if panel_w <= 0 or panel_h <= 0:
+        raise ParameterError("figsize", (float(width), float(height)), "room for the panels inside the margins")
+    return fig.add_gridspec(
+        nrows, ncols, left=left / width, right=1 - right / width, top=1 - top / height, bottom=bottom / height,
+        wspace=wspace / panel_w, hspace=hspace / panel_h, **kwargs,
+    )
 
 
 def save_png(fig: Figure, path, *, dpi: float | None = None) -> None:

@@ -35,6 +35,7 @@ from phrikit.analysis.plots import (
     ROLE_COLORS,
     STYLE,
     controller_color,
+    inch_grid,
     new_figure,
     plot_series,
     save_png,
@@ -73,7 +74,18 @@ def _subtitle(ax: Axes, text: str) -> None:
     ax.set_title(text, loc="right", fontsize=8.5, color="0.35")
 
 
-def _legend_below(fig: Figure, ax: Axes, ncol: int | None = None) -> None:
+def _fixed_header(fig: Figure, title: str, setting: str) -> None:
+    """The title and, small and grey, the run's settings above the panels of a figure laid out by
+    :func:`inch_grid` with a top margin of at least 0.7 in (the constrained figures put the settings at the right
+    of the top panel's title instead)."""
+    height = fig.get_size_inches()[1]
+    fig.suptitle(title, fontsize=12, y=1 - 0.1 / height, va="top")
+    fig.text(0.5, 1 - 0.4 / height, setting, ha="center", va="top", fontsize=8.5, color="0.35")
+
+
+def _legend_below(fig: Figure, ax: Axes, ncol: int | None = None, *, outside: bool = True) -> None:
+    """``ax``'s legend, one row under the panels: outside them by the constrained layout (``outside``) or at
+    the bottom edge of a figure laid out by :func:`inch_grid`."""
     handles, labels = ax.get_legend_handles_labels()
     seen: dict[str, object] = {}
     for h, lab in zip(handles, labels, strict=True):
@@ -81,7 +93,8 @@ def _legend_below(fig: Figure, ax: Axes, ncol: int | None = None) -> None:
             # A staggered dash offset looks broken in a short legend swatch; show a plain dash.
             h = Line2D([], [], color=h.get_color(), lw=h.get_linewidth(), ls="--")
         seen.setdefault(lab, h)
-    fig.legend(list(seen.values()), list(seen), loc="outside lower center", ncol=ncol or len(seen), frameon=False)
+    fig.legend(list(seen.values()), list(seen), loc="outside lower center" if outside else "lower center",
+               ncol=ncol or len(seen), frameon=False)
 
 
 # --- Section 4.1: several controllers on one joint ----------------------------------
@@ -97,13 +110,17 @@ def _comparison(
     first = max(results.values(), key=lambda r: r.t.shape[0])
     t_end = float(first.t[-1])
     height = 6.4 if log_panel else 4.2
-    fig = new_figure((11, height))
+    # A fixed layout (inches): the suptitle and the setting above the panels, the legend under them. The
+    # y offset text ("1e-3") sits at the right end, so it never meets a panel's title on the left.
+    fig = new_figure((11, height), layout=None)
+    grid = inch_grid(fig, 2 if log_panel else 1, 2, left=0.85, right=0.3, top=0.85, bottom=0.95, wspace=0.85,
+                     hspace=0.9, width_ratios=(3, 1.25))
     if log_panel:
-        grid = fig.add_gridspec(2, 2, width_ratios=(3, 1.25), height_ratios=(1, 1))
         full, zoom, low = fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1]), fig.add_subplot(grid[1, :])
     else:
-        grid = fig.add_gridspec(1, 2, width_ratios=(3, 1.25))
         full, zoom, low = fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1]), None
+    for ax in (full, zoom):
+        ax.yaxis.set_offset_position("right")
     zoom_range = (float(first.t[0]), min(float(first.t[0]) + ZOOM_S, t_end))
     if signal == "q":
         for ax, rng in ((full, None), (zoom, zoom_range)):
@@ -142,8 +159,9 @@ def _comparison(
         magnitudes = magnitudes[np.isfinite(magnitudes) & (magnitudes > 0)]
         if low is not None and magnitudes.size:
             low.set_ylim(float(magnitudes.min()) / 3, float(magnitudes.max()) * 3)
-    full.set_title(f"whole run, 0-{t_end:g} s", loc="left")
-    zoom.set_title(f"zoom: first {zoom_range[1] - zoom_range[0]:g} s (transient)", loc="left")
+    # y given: matplotlib then does not lay out each axis's ticks again to look for an offset text to avoid.
+    full.set_title(f"whole run, 0-{t_end:g} s", loc="left", y=1.0)
+    zoom.set_title(f"zoom: first {zoom_range[1] - zoom_range[0]:g} s (transient)", loc="left", y=1.0)
     for ax in (full, zoom):
         ax.set_xlabel("time t (s)")
         ax.set_ylabel(ylabel)
@@ -157,10 +175,9 @@ def _comparison(
         low.set_xlim(first.t[0], t_end)
         low.set_xlabel("time t (s)")
         low.set_ylabel(abs_label or ylabel)
-        low.set_title("magnitude on a log scale (steady-state accuracy)", loc="left")
-    fig.suptitle(title, fontsize=12)
-    _subtitle(full, _setting(run))
-    _legend_below(fig, low if low is not None else full)
+        low.set_title("magnitude on a log scale (steady-state accuracy)", loc="left", y=1.0)
+    _fixed_header(fig, title, _setting(run))
+    _legend_below(fig, low if low is not None else full, outside=False)
     return fig
 
 
@@ -361,8 +378,11 @@ def hri_figures(
 
     def emit(fig: Figure, top: Axes, text: str, slug: str) -> None:
         nonlocal number
-        fig.suptitle(_title(number, text, prefix), fontsize=12)
-        _subtitle(top, tag)
+        if fig.get_layout_engine() is None:  # laid out by inch_grid
+            _fixed_header(fig, _title(number, text, prefix), tag)
+        else:
+            fig.suptitle(_title(number, text, prefix), fontsize=12)
+            _subtitle(top, tag)
         stem = f"figure{number:02d}_hri_{slug}" if number is not None else f"{prefix}_{slug}"
         paths.append(_save(fig, out_dir, stem))
 
@@ -382,8 +402,8 @@ def hri_figures(
         emit(fig, top, text, slug)
 
     def adaptation(y, role, symbol, title, stem):
-        fig = new_figure((11, 4))
-        ax = fig.subplots()
+        fig = new_figure((11, 4), layout=None)  # one panel, no offset text to meet a title: a fixed layout
+        ax = fig.add_subplot(inch_grid(fig, 1, 1, left=0.85, right=0.3, top=0.7, bottom=0.6)[0, 0])
         plot_series(ax, r.t, y, color=ROLE_COLORS[role], lw=1.3, label=symbol)
         ax.set_xlim(r.t[0], r.t[-1])
         shade_window(ax, window)
