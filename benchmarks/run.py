@@ -426,12 +426,14 @@ def naive_paper_runs(sections=("tracking",)):
     return sum(timed(run)[0] for section in sections for run in runs[section])
 
 
-def bench_run_end_to_end(repeats=1):
+def bench_run_end_to_end(repeats=3):
     """``phrikit run paper_tracking`` with the persistent cache warm, figures included, against the naive loops.
 
     A first ``phrikit run`` (untimed) fills a new cache folder; then ``repeats`` fresh processes are
     timed end to end (interpreter start to exit) and the median compared with :func:`naive_paper_runs`
     of the same three 20 s runs (no figures). ``speedup`` = naive / phrikit (must >= 3, goal 10).
+    Three warm runs, not one: one warm run swings 3.0-3.7 s between minutes on the idle 2-core machine
+    (benchmarks/README.md, "Fifth stage").
     """
     cmd, help_text = phrikit_command()
     if cmd is None:

@@ -40,6 +40,7 @@ from __future__ import annotations
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -342,9 +343,9 @@ def reproduce(
                         )
         runs = {sec: runs[sec] for sec in configs}  # the paper's order again, for the tables
         checks = {sec: checks[sec] for sec in checks_cfg}
-        text = tables_markdown(runs, checks or None, version=phrikit.__version__, shortened=t_final_scale != 1.0)
         _write_outputs(
-            steps, out, results_document(runs), text,
+            steps, out, results_document(runs),
+            lambda: tables_markdown(runs, checks or None, version=phrikit.__version__, shortened=t_final_scale != 1.0),
             ("drawing Figures 5-18", pool) if figures else None,
             [*runs.values(), *checks.values()], started,
         )
@@ -431,7 +432,7 @@ def run(
                     pool.submit(f"phrikit.experiments.figures:{target}", drawn, out, **kwargs)
         main_run, fine = results[0], (results[1] if len(results) > 1 else None)
         _write_outputs(
-            steps, out, run_document(main_run), run_markdown(main_run, fine),
+            steps, out, run_document(main_run), lambda: run_markdown(main_run, fine),
             ("drawing figures", pool) if plan else None,
             results, started,
         )
@@ -706,8 +707,10 @@ def list_experiments() -> None:
     console.print(Text(f"{len(shipped)} experiments in {folder}"), soft_wrap=True)
 
 
-def _write_outputs(steps, out: Path, document: dict, tables: str, draw, runs: list, started: float) -> None:
-    """Write results.json and tables.md, draw the figures, then timings.json and the summary line.
+def _write_outputs(steps, out: Path, document: dict, tables: Callable[[], str], draw, runs: list,
+                   started: float) -> None:
+    """Write results.json, then tables.md (``tables()``: its ISO/TS 15066 audit compiles the arm's dynamics,
+    so it comes after the first result), draw the figures, then timings.json and the summary line.
 
     ``draw`` is ``(label, FigurePool)``, whose groups are already drawing, or ``None`` for no
     figures. ``plot_s`` is the wall time spent waiting for them once the simulations are done;
@@ -717,7 +720,7 @@ def _write_outputs(steps, out: Path, document: dict, tables: str, draw, runs: li
 
     steps.start("writing tables.md and results.json")
     write_json(document, out / "results.json")
-    (out / "tables.md").write_text(tables, encoding="utf-8")
+    (out / "tables.md").write_text(tables(), encoding="utf-8")
     steps.done()
     plot_start = time.perf_counter()
     pngs, draw_s = [], 0.0
