@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import signal
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -75,6 +76,21 @@ def robot():
 def tracking_reference():
     """docs/model.md section 7, test 1: ``q_r = q_d = [sin t, cos t]``."""
     return pk.JointReference(pk.paper_tracking_trajectory())
+
+
+#: JAX's persistent-cache folder when the session started (None: no folder, so no stored simulators either).
+_CACHE_DIR_AT_START = jax.config.jax_compilation_cache_dir
+
+
+@pytest.fixture(autouse=True)
+def _cache_folder_as_found():
+    """A command run in-process (:func:`invoke`) sets JAX's persistent-cache folder for the whole worker process,
+    and with it phrikit's stored simulators (simulation/programs.py), which every later test of that worker
+    would then export and write, one new structure after another (+30 % on test_experiments.py after
+    test_cli.py, measured). Each test that wants the folder sets it; afterwards it is put back."""
+    yield
+    if jax.config.jax_compilation_cache_dir != _CACHE_DIR_AT_START:
+        jax.config.update("jax_compilation_cache_dir", _CACHE_DIR_AT_START)
 
 
 def invoke(*args):

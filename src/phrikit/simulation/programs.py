@@ -358,6 +358,7 @@ def stored_call(name: str, fn: Callable, dynamic: tuple, static: dict) -> Any | 
                 _write(path, pickle.dumps((data, _template(out_tree)), protocol=pickle.HIGHEST_PROTOCOL))
             except OSError:  # an unwritable cache only costs speed
                 pass
+
         def stored(*values, exported=exported):
             return exported.call(*values)
 
