@@ -83,9 +83,9 @@ def _fixed_header(fig: Figure, title: str, setting: str) -> None:
     fig.text(0.5, 1 - 0.4 / height, setting, ha="center", va="top", fontsize=8.5, color="0.35")
 
 
-def _legend_below(fig: Figure, ax: Axes, ncol: int | None = None, *, outside: bool = True) -> None:
-    """``ax``'s legend, one row under the panels: outside them by the constrained layout (``outside``) or at
-    the bottom edge of a figure laid out by :func:`inch_grid`."""
+def _legend_below(fig: Figure, ax: Axes, ncol: int | None = None) -> None:
+    """``ax``'s legend, one row under the panels: outside them by the constrained layout, or at the bottom
+    edge of a figure laid out by :func:`inch_grid` (no layout engine)."""
     handles, labels = ax.get_legend_handles_labels()
     seen: dict[str, object] = {}
     for h, lab in zip(handles, labels, strict=True):
@@ -93,8 +93,8 @@ def _legend_below(fig: Figure, ax: Axes, ncol: int | None = None, *, outside: bo
             # A staggered dash offset looks broken in a short legend swatch; show a plain dash.
             h = Line2D([], [], color=h.get_color(), lw=h.get_linewidth(), ls="--")
         seen.setdefault(lab, h)
-    fig.legend(list(seen.values()), list(seen), loc="outside lower center" if outside else "lower center",
-               ncol=ncol or len(seen), frameon=False)
+    loc = "lower center" if fig.get_layout_engine() is None else "outside lower center"
+    fig.legend(list(seen.values()), list(seen), loc=loc, ncol=ncol or len(seen), frameon=False)
 
 
 # --- Section 4.1: several controllers on one joint ----------------------------------
@@ -177,7 +177,7 @@ def _comparison(
         low.set_ylabel(abs_label or ylabel)
         low.set_title("magnitude on a log scale (steady-state accuracy)", loc="left", y=1.0)
     _fixed_header(fig, title, _setting(run))
-    _legend_below(fig, low if low is not None else full, outside=False)
+    _legend_below(fig, low if low is not None else full)
     return fig
 
 
