@@ -304,6 +304,18 @@ def phrikit_command():
     return cmd, help_text.stdout
 
 
+def user_env(cache_dir):
+    """Environment of a ``phrikit`` command as a user runs it, its persistent cache in ``cache_dir``.
+
+    Without ``PYTHONDONTWRITEBYTECODE``: a user's Python writes the bytecode of the modules it imports (pip
+    writes it at install), and a process without it compiles phrikit's sources on every start (about 0.15 s
+    of a warm ``phrikit run``, measured on this machine, whose shell sets the variable: benchmarks/README.md).
+    """
+    env = {**os.environ, "PHRIKIT_CACHE_DIR": str(cache_dir)}
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    return env
+
+
 def quick_flags(help_text):
     """The CLI's own quick mode: ``--quick`` if it has one, else a 0.1 horizon without the dt check."""
     if "--quick" in help_text:
@@ -330,7 +342,7 @@ def bench_reproduce(quick):
     flags = quick_flags(help_text) if quick else []
     extra = {"available": True, "flags": flags}
     with tempfile.TemporaryDirectory(prefix="phrikit-bench-") as tmp:
-        env = {**os.environ, "PHRIKIT_CACHE_DIR": str(Path(tmp) / "jax-cache")}
+        env = user_env(Path(tmp) / "jax-cache")
         runs = {}
         for label in ("cold", "warm"):
             out = Path(tmp) / f"out-{label}"
@@ -441,7 +453,7 @@ def bench_run_end_to_end(repeats=3):
     naive_s = naive_paper_runs(("tracking",))
     walls = []
     with tempfile.TemporaryDirectory(prefix="phrikit-bench-") as tmp:
-        env = {**os.environ, "PHRIKIT_CACHE_DIR": str(Path(tmp) / "jax-cache")}
+        env = user_env(Path(tmp) / "jax-cache")
         for i in range(repeats + 1):
             out = Path(tmp) / f"out-{i}"
             wall, proc = timed(lambda out=out: subprocess.run(
@@ -485,7 +497,7 @@ def bench_panda_first_result():
         log(f"panda_first_result: MuJoCo loop, {name}: {wall:.2f} s")
         mujoco_s += wall
     with tempfile.TemporaryDirectory(prefix="phrikit-bench-") as tmp:
-        env = {**os.environ, "PHRIKIT_CACHE_DIR": str(Path(tmp) / "jax-cache")}
+        env = user_env(Path(tmp) / "jax-cache")
         out = Path(tmp) / "out"
         start = time.perf_counter()
         proc = subprocess.Popen([*cmd, "run", "panda_hri", "--out", str(out)], stdout=subprocess.PIPE,

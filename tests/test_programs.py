@@ -149,3 +149,54 @@ def test_the_key_names_module_class_and_static_fields():
     text = programs._node_text(jax.tree.structure((arm, pk.PDGravity(), None)))
     assert "phrikit.robots.two_link.TwoLinkArm" in text and "phrikit.controllers" in text
     assert programs._node_text(jax.tree.structure(_UserPD())) is None
+
+
+def _solve(a, b):
+    return jnp.linalg.solve(a, b)  # LAPACK's getrf/getrs on CPU
+
+
+def _scaled(a, b):
+    return a @ b + 1.0  # no LAPACK
+
+
+_LOADER = """
+import json, sys
+import jax, numpy as np
+jax.config.update("jax_enable_compilation_cache", True)
+jax.config.update("jax_compilation_cache_dir", sys.argv[1])
+from phrikit.simulation import programs
+
+def traced(*args):
+    raise AssertionError("traced although stored")
+
+a, b = np.eye(3) * 2.0 + 0.5, np.arange(3.0)
+out = programs.stored_call("scaled", traced, (a, b), {})
+print("scaled", json.dumps([np.asarray(out).tolist(), "scipy.linalg" in sys.modules]))
+out = programs.stored_call("solve", traced, (a, b), {})
+print("solve", json.dumps([np.asarray(out).tolist(), "scipy.linalg" in sys.modules]))
+"""
+
+
+def test_a_stored_program_without_lapack_skips_its_initialization_and_one_with_lapack_gets_it(tmp_path, monkeypatch):
+    """jax.export's call initializes LAPACK (importing scipy.linalg, 0.3 s) for any program: only one that calls
+    LAPACK needs it. In a new process the plain program runs without scipy.linalg, the solve with it, both right."""
+    import subprocess
+    import sys
+
+    folder = tmp_path / programs.STORE_FOLDER
+    monkeypatch.setattr(programs, "_store", lambda: folder)
+    a, b = np.eye(3) * 2.0 + 0.5, np.arange(3.0)
+    programs.stored_call("scaled", _scaled, (a, b), {})
+    programs.stored_call("solve", _solve, (a, b), {})
+    assert len(list(folder.glob("*.exported"))) == 2
+    proc = subprocess.run([sys.executable, "-c", _LOADER, str(tmp_path)], capture_output=True, text=True,
+                          timeout=300, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    import json
+
+    (scaled, scipy_after_scaled), (solved, scipy_after_solve) = (
+        json.loads(line.split(" ", 1)[1]) for line in proc.stdout.splitlines())
+    assert not scipy_after_scaled  # no LAPACK, no scipy.linalg
+    assert scipy_after_solve
+    np.testing.assert_allclose(scaled, a @ b + 1.0, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(solved, np.linalg.solve(a, b), rtol=1e-12)

@@ -39,7 +39,9 @@ call code that the digest does not cover), and a static field whose repr is
 not its value (an object's address, NumPy's ``...``) keeps a program out of
 the store: such a run traces as before. The output's tree structure is
 stored beside the program, as a tree of zeros, with :mod:`pickle`: the folder
-is the user's own cache, trusted as the compilation cache is.
+is the user's own cache, trusted as the compilation cache is. A program
+without custom calls is lowered without JAX's LAPACK initialization, which
+would import SciPy for nothing (:func:`_lowered`).
 """
 
 from __future__ import annotations
@@ -280,9 +282,10 @@ def _stored_key(name: str, treedef, leaves: list, impls: list, static: dict) -> 
     return digest.hexdigest()
 
 
-def _export(fn: Callable, treedef, arrays: list, impls: list, static: dict) -> tuple[bytes, Any]:
-    """``fn`` traced on ``arrays`` (PRNG keys as their data), as serialized ``jax.export`` bytes and its
-    output's tree structure."""
+def _export(fn: Callable, treedef, arrays: list, impls: list, static: dict) -> tuple[bytes, Any, bool]:
+    """``fn`` traced on ``arrays`` (PRNG keys as their data), as serialized ``jax.export`` bytes, its
+    output's tree structure, and whether it makes any custom call (LAPACK's among them, which XLA:CPU
+    resolves through SciPy's LAPACK once JAX has initialized it)."""
     out_tree: list = []
 
     def flat(*values):
@@ -293,7 +296,7 @@ def _export(fn: Callable, treedef, arrays: list, impls: list, static: dict) -> t
         return out_leaves
 
     exported = jax.export.export(jax.jit(flat))(*arrays)
-    return bytes(exported.serialize()), out_tree[0]
+    return bytes(exported.serialize()), out_tree[0], "custom_call" in exported.mlir_module()
 
 
 def _template(structure) -> Any:
@@ -301,6 +304,35 @@ def _template(structure) -> Any:
     of equinox's field sentinels, which its unflatten does not recognise); :func:`jax.tree.structure` of it
     unpickled is ``structure`` again."""
     return jax.tree.unflatten(structure, [0] * structure.num_leaves)
+
+
+_lowering_lock = threading.Lock()
+
+
+def _lowered(call: Callable, arrays: list, custom_calls: bool):
+    """``call`` (an exported program's ``call``, jitted) lowered for ``arrays``, and compiled.
+
+    Lowering ``jax.export``'s call initializes JAX's LAPACK kernels on CPU, whether the program uses
+    them or not, and that imports ``scipy.linalg`` (about 0.3 s of a process, and with the runs'
+    threads waiting on the import, 0.3-0.5 s of a warm ``phrikit run``: benchmarks/README.md). A
+    program without a custom call (every simulator of the two-link arm) needs none of it, so its
+    lowering skips that step; one with any (LAPACK's solves of an arm's mass matrix) lowers as JAX has
+    it: a LAPACK call left uninitialized would crash the process, not fail. The lock keeps a skipping
+    lowering from overlapping a needing one.
+    """
+    from jax._src.export import _export as export_internals  # the step skipped; absent in another JAX: no skip
+
+    ensure = getattr(export_internals, "_ensure_backends_initialized", None)
+    with _lowering_lock:
+        if custom_calls or ensure is None:
+            lowered = call.lower(*arrays)
+        else:
+            export_internals._ensure_backends_initialized = lambda platforms: None
+            try:
+                lowered = call.lower(*arrays)
+            finally:
+                export_internals._ensure_backends_initialized = ensure
+    return lowered.compile()
 
 
 def _write(path: Path, data: bytes) -> None:
@@ -343,19 +375,19 @@ def stored_call(name: str, fn: Callable, dynamic: tuple, static: dict) -> Any | 
     if hit is None:
         path = folder / f"{key}.exported"
         try:
-            data, template = pickle.loads(path.read_bytes())
+            data, template, custom_calls = pickle.loads(path.read_bytes())
             exported, out_tree = jax.export.deserialize(bytearray(data)), jax.tree.structure(template)
         except Exception:  # none yet, or unreadable (another version's, cut short): made again
             exported = None
         if exported is None:
             try:
-                data, out_tree = _export(fn, treedef, arrays, impls, static)
+                data, out_tree, custom_calls = _export(fn, treedef, arrays, impls, static)
                 exported = jax.export.deserialize(bytearray(data))
             except Exception:  # not exportable (or fn's own error): the caller traces and reports it
                 _unstorable.add(key)
                 return None
             try:
-                _write(path, pickle.dumps((data, _template(out_tree)), protocol=pickle.HIGHEST_PROTOCOL))
+                _write(path, pickle.dumps((data, _template(out_tree), custom_calls), protocol=pickle.HIGHEST_PROTOCOL))
             except OSError:  # an unwritable cache only costs speed
                 pass
 
@@ -363,7 +395,7 @@ def stored_call(name: str, fn: Callable, dynamic: tuple, static: dict) -> Any | 
             return exported.call(*values)
 
         stored.__name__ = stored.__qualname__ = f"stored_{name}"  # names its entry in the compilation cache
-        hit = (jax.jit(stored), out_tree)
+        hit = (_lowered(jax.jit(stored), arrays, custom_calls), out_tree)
         with _cache_lock:
             _loaded[key] = hit
             while len(_loaded) > CACHE_SIZE:
